@@ -1,0 +1,148 @@
+r"""Passivity-based pose stabilization of one robot (paper Section IV.A, eqs. (25)–(26), Theorem 1).
+
+.. math::
+
+    \gamma(q,t) = \begin{bmatrix} k_\gamma\,\theta \sin(w t) \\ 0 \end{bmatrix}, \qquad
+    \Psi(q,t) = \begin{bmatrix} x - \dfrac{k_\gamma\,\theta\cos\theta\cos(w t)}{w\,\tilde m^{1/2}} \\
+                                y\cos\theta - x\sin\theta \\ \theta \end{bmatrix}, \qquad
+    W(\bar q) = \tfrac12 \bar q^\top K \bar q,
+
+    \hat H = \tfrac12|M^{1/2}\nu + \gamma|^2 + W(\Psi(q,t)), \qquad
+    u = (J_{22} - R_{22})M^{-1/2}\gamma - M^{1/2}\dot\gamma - (\Psi_q J_{12})^\top K\bar q - C\bar y,
+
+with :math:`\dot\gamma = [k_\gamma(\omega \sin wt + \theta w \cos wt), 0]`. The paper's choice is
+:math:`k_\gamma = w = 1`, :math:`K = I_3`, :math:`C = \operatorname{diag}(1, 5)`; (26) solves PDE (14) for any
+:math:`k_\gamma, w` with the :math:`1/w` factor above. Along the closed loop :math:`\dot{\hat H} = -\bar y^\top C\bar y`
+(Theorem 1; see :mod:`baselines.theorem1`).
+
+The heading enters Ψ and γ un-wrapped, as in the paper; the policy recovers θ from (cos θ, sin θ) in (−π, π],
+so a trajectory that crosses θ = ±π sees the law jump (documented limitation of (25)–(26)).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from baselines.policy import ObservationPolicy, as_gain_matrix
+from baselines.theorem1 import passivity_based_input, storage_function
+from pbc_envs.dynamics import RobotParams
+from pbc_envs.tasks import split_stabilize_observation
+
+__all__ = ["StabilizerGains", "stabilizer_terms", "stabilizer_input", "stabilizer_storage", "PBCStabilizer"]
+
+
+@dataclass(frozen=True)
+class StabilizerGains:
+    """Gains of the stabilizer (defaults: the paper's).
+
+    Attributes:
+        gamma_amplitude: k_γ in γ = [k_γ θ sin(w t), 0] (√(kg)·m/s per rad).
+        gamma_frequency: w (rad/s); must equal the env's ``phase_frequency``.
+        potential_weights: diagonal of K in W = ½ q̄ᵀ K q̄.
+        damping_gain: C (2×2 SPD, or its diagonal).
+    """
+
+    gamma_amplitude: float = 1.0
+    gamma_frequency: float = 1.0
+    potential_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    damping_gain: tuple = field(default=(1.0, 5.0))
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.gamma_amplitude):
+            raise ValueError(f"gamma_amplitude must be finite, got {self.gamma_amplitude!r}")
+        if not (np.isfinite(self.gamma_frequency) and self.gamma_frequency > 0):
+            raise ValueError(f"gamma_frequency must be finite and > 0, got {self.gamma_frequency!r}")
+        weights = np.asarray(self.potential_weights, dtype=np.float64)
+        if weights.shape != (3,) or not np.all(np.isfinite(weights)) or np.any(weights <= 0):
+            raise ValueError(f"potential_weights must be 3 finite numbers > 0, got {self.potential_weights!r}")
+        as_gain_matrix(self.damping_gain, "damping_gain")
+
+
+def stabilizer_terms(
+    q: NDArray, nu: NDArray, sin_wt: NDArray, cos_wt: NDArray, gains: StabilizerGains, params: RobotParams
+):
+    """Return γ, γ̇, Ψ and ∂Ψ/∂q, shapes (N,2), (N,2), (N,3), (N,3,3)."""
+    x, y, theta = q[..., 0], q[..., 1], q[..., 2]
+    k, w = gains.gamma_amplitude, gains.gamma_frequency
+    zeros = np.zeros_like(theta)
+    gamma = np.stack([k * theta * sin_wt, zeros], axis=-1)
+    gamma_rate = np.stack([k * (nu[..., 1] * sin_wt + theta * w * cos_wt), zeros], axis=-1)
+    cos, sin = np.cos(theta), np.sin(theta)
+    scale = k * cos_wt / (w * np.sqrt(params.mass_tilde))
+    psi = np.stack([x - scale * theta * cos, y * cos - x * sin, theta], axis=-1)
+    jacobian = np.zeros(theta.shape + (3, 3))
+    jacobian[..., 0, 0] = 1.0
+    jacobian[..., 0, 2] = -scale * (cos - theta * sin)
+    jacobian[..., 1, 0] = -sin
+    jacobian[..., 1, 1] = cos
+    jacobian[..., 1, 2] = -y * sin - x * cos
+    jacobian[..., 2, 2] = 1.0
+    return gamma, gamma_rate, psi, jacobian
+
+
+def stabilizer_input(
+    q, nu, sin_wt, cos_wt, gains: StabilizerGains, params: RobotParams, nominal_damping: ArrayLike = 0.0
+) -> NDArray[np.float64]:
+    """The stabilizing input u = [u1, u2] (N, N·m), shape (N, 2)."""
+    gamma, gamma_rate, psi, jacobian = stabilizer_terms(q, nu, sin_wt, cos_wt, gains, params)
+    weights = np.asarray(gains.potential_weights)
+    return passivity_based_input(
+        q, nu, gamma, gamma_rate, jacobian, weights * psi, as_gain_matrix(gains.damping_gain), params, nominal_damping
+    )
+
+
+def stabilizer_storage(q, nu, sin_wt, cos_wt, gains: StabilizerGains, params: RobotParams) -> NDArray[np.float64]:
+    """Closed-loop storage Ĥ = ½|p̄|² + ½ Ψᵀ K Ψ, shape (N,)."""
+    gamma, _, psi, _ = stabilizer_terms(q, nu, sin_wt, cos_wt, gains, params)
+    potential = 0.5 * np.sum(np.asarray(gains.potential_weights) * psi**2, axis=-1)
+    return storage_function(nu, gamma, potential, params)
+
+
+class PBCStabilizer(ObservationPolicy):
+    """The paper's stabilizer as a policy on ``DiffDriveStabilize-v0`` observations (SB3 ``predict`` protocol).
+
+    Args:
+        params: Nominal robot parameters the law assumes.
+        action_limits: Generalized force/torque (N, N·m) that action ±1 means in the env.
+        gains: :class:`StabilizerGains` (paper defaults).
+        nominal_damping: R22 diagonal the law compensates (default 0, as in the paper).
+
+    Example:
+        >>> import gymnasium as gym, pbc_envs
+        >>> env = gym.make("pbc_envs/DiffDriveStabilize-v0")
+        >>> policy = PBCStabilizer.for_env(env)
+        >>> obs, _ = env.reset(seed=0)
+        >>> action, _ = policy.predict(obs, deterministic=True)
+    """
+
+    def __init__(
+        self,
+        params: RobotParams | None = None,
+        action_limits: tuple[float, float] = (100.0, 50.0),
+        gains: StabilizerGains | None = None,
+        nominal_damping: ArrayLike = 0.0,
+    ) -> None:
+        super().__init__(params, action_limits, nominal_damping)
+        self.gains = gains if gains is not None else StabilizerGains()
+
+    @classmethod
+    def for_env(cls, env, gains: StabilizerGains | None = None) -> PBCStabilizer:
+        """Build from an env: nominal parameters, action limits and the env's phase frequency."""
+        base = env.unwrapped
+        gains = gains if gains is not None else StabilizerGains()
+        if gains.gamma_frequency != base.phase_frequency:
+            gains = StabilizerGains(
+                gains.gamma_amplitude, base.phase_frequency, gains.potential_weights, gains.damping_gain
+            )
+        return cls(base.nominal_params, base.action_limits, gains, base.nominal_damping)
+
+    def control(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)
+        return stabilizer_input(q, nu, sin_wt, cos_wt, self.gains, self.params, self.nominal_damping)
+
+    def storage(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)
+        return stabilizer_storage(q, nu, sin_wt, cos_wt, self.gains, self.params)

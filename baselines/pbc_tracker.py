@@ -1,0 +1,160 @@
+r"""Passivity-based trajectory tracking of one robot (paper Section IV.C, Theorem 1, MODEL-NOTES erratum 3).
+
+Kinetic-energy shaping with :math:`\gamma = -M^{1/2}\nu_d(t)` (independent of q), so PDE (14) asks Ψ(·, t)
+to be constant along the reference flow :math:`\dot q = J_{12}(q)\nu_d(t)`. That flow is left-invariant on
+SE(2) (:math:`g(t) = g(0)\,\Phi(t)`), so :math:`E = g\,g_d(t)^{-1}` is constant along it. With
+:math:`e_\theta = \theta - \theta_d` and :math:`(a_x, a_y) = R(e_\theta)\,p_d`:
+
+.. math::
+
+    \Psi(q,t) = \begin{bmatrix} x - a_x \\ y - a_y \\ \cos e_\theta \\ \sin e_\theta \end{bmatrix}, \qquad
+    \bar q_d = \Psi(q_d(t), t) = [0, 0, 1, 0]^\top, \qquad
+    W = \tfrac12 (\bar q - \bar q_d)^\top K (\bar q - \bar q_d)
+      = \tfrac{k_p}{2}|p - R(e_\theta)p_d|^2 + k_\theta (1 - \cos e_\theta),
+
+a smooth function on the circle (an error of 2π is no error). :math:`\bar q_d` is constant, so
+:math:`\partial W/\partial t = 0` and the Theorem 1 input becomes
+
+.. math::
+
+    u = -(J_{22}(p) - R_{22})\,\nu_d + M\dot\nu_d - (\Psi_q J_{12})^\top K(\bar q - \bar q_d) - C(\nu - \nu_d),
+    \qquad \dot{\hat H} = -\bar y^\top C \bar y, \quad \bar y = \nu - \nu_d,
+
+with :math:`\hat H = \tfrac12 (\nu-\nu_d)^\top M (\nu - \nu_d) + W`.
+Paper gains: :math:`K = I`, :math:`C = \operatorname{diag}(1, 5)`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from baselines.policy import ObservationPolicy, as_gain_matrix
+from baselines.theorem1 import passivity_based_input, storage_function
+from pbc_envs.dynamics import RobotParams
+from pbc_envs.tasks import split_track_observation
+
+__all__ = ["TrackerGains", "tracking_coordinates", "tracker_input", "tracker_storage", "PBCTracker"]
+
+
+@dataclass(frozen=True)
+class TrackerGains:
+    """Gains of the tracker (defaults: the paper's unit weights and C = diag(1, 5)).
+
+    Attributes:
+        position_weight: k_p (N/m per m of error, i.e. the stiffness of W in position).
+        heading_weight: k_θ (N·m per rad at small error).
+        damping_gain: C (2×2 SPD, or its diagonal).
+    """
+
+    position_weight: float = 1.0
+    heading_weight: float = 1.0
+    damping_gain: tuple = (1.0, 5.0)
+
+    def __post_init__(self) -> None:
+        for name in ("position_weight", "heading_weight"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        as_gain_matrix(self.damping_gain, "damping_gain")
+
+    @property
+    def potential_weights(self) -> NDArray[np.float64]:
+        return np.array([self.position_weight, self.position_weight, self.heading_weight, self.heading_weight])
+
+
+def tracking_coordinates(q: NDArray, reference_pose: NDArray) -> tuple[NDArray, NDArray]:
+    """Ψ(q, t) for the reference pose q_d(t) and its Jacobian ∂Ψ/∂q: shapes (N, 4), (N, 4, 3)."""
+    heading_error = q[..., 2] - reference_pose[..., 2]
+    cos, sin = np.cos(heading_error), np.sin(heading_error)
+    rotated_x = cos * reference_pose[..., 0] - sin * reference_pose[..., 1]
+    rotated_y = sin * reference_pose[..., 0] + cos * reference_pose[..., 1]
+    psi = np.stack([q[..., 0] - rotated_x, q[..., 1] - rotated_y, cos, sin], axis=-1)
+    jacobian = np.zeros(heading_error.shape + (4, 3))
+    jacobian[..., 0, 0] = 1.0
+    jacobian[..., 0, 2] = rotated_y  # −∂(R p_d)_x/∂θ
+    jacobian[..., 1, 1] = 1.0
+    jacobian[..., 1, 2] = -rotated_x
+    jacobian[..., 2, 2] = -sin
+    jacobian[..., 3, 2] = cos
+    return psi, jacobian
+
+
+_PSI_AT_REFERENCE = np.array([0.0, 0.0, 1.0, 0.0])
+
+
+def _sqrt_inertia(params: RobotParams) -> NDArray[np.float64]:
+    return np.array([np.sqrt(params.mass_tilde), np.sqrt(params.inertia_tilde)])
+
+
+def tracker_input(
+    q,
+    nu,
+    reference_pose,
+    reference_velocity,
+    reference_acceleration,
+    gains: TrackerGains,
+    params: RobotParams,
+    nominal_damping: ArrayLike = 0.0,
+) -> NDArray[np.float64]:
+    """The tracking input u = [u1, u2] (N, N·m), shape (N, 2)."""
+    sqrt_inertia = _sqrt_inertia(params)
+    psi, jacobian = tracking_coordinates(q, reference_pose)
+    gradient = gains.potential_weights * (psi - _PSI_AT_REFERENCE)
+    return passivity_based_input(
+        q,
+        nu,
+        -sqrt_inertia * reference_velocity,
+        -sqrt_inertia * reference_acceleration,
+        jacobian,
+        gradient,
+        as_gain_matrix(gains.damping_gain),
+        params,
+        nominal_damping,
+    )
+
+
+def tracker_storage(
+    q, nu, reference_pose, reference_velocity, gains: TrackerGains, params: RobotParams
+) -> NDArray[np.float64]:
+    """Ĥ = ½(ν − ν_d)ᵀM(ν − ν_d) + W, shape (N,)."""
+    psi, _ = tracking_coordinates(q, reference_pose)
+    potential = 0.5 * np.sum(gains.potential_weights * (psi - _PSI_AT_REFERENCE) ** 2, axis=-1)
+    return storage_function(nu, -_sqrt_inertia(params) * reference_velocity, potential, params)
+
+
+class PBCTracker(ObservationPolicy):
+    """The paper's tracker as a policy on ``DiffDriveTrack-v0`` observations (SB3 ``predict`` protocol).
+
+    Args:
+        params: Nominal robot parameters the law assumes.
+        action_limits: Generalized force/torque (N, N·m) that action ±1 means in the env.
+        gains: :class:`TrackerGains` (paper defaults).
+        nominal_damping: R22 diagonal the law compensates (default 0).
+    """
+
+    def __init__(
+        self,
+        params: RobotParams | None = None,
+        action_limits: tuple[float, float] = (100.0, 50.0),
+        gains: TrackerGains | None = None,
+        nominal_damping: ArrayLike = 0.0,
+    ) -> None:
+        super().__init__(params, action_limits, nominal_damping)
+        self.gains = gains if gains is not None else TrackerGains()
+
+    @classmethod
+    def for_env(cls, env, gains: TrackerGains | None = None) -> PBCTracker:
+        """Build from an env: its nominal parameters and action limits."""
+        base = env.unwrapped
+        return cls(base.nominal_params, base.action_limits, gains, base.nominal_damping)
+
+    def control(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, q_d, nu_d, nu_dot_d = split_track_observation(observation)
+        return tracker_input(q, nu, q_d, nu_d, nu_dot_d, self.gains, self.params, self.nominal_damping)
+
+    def storage(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, q_d, nu_d, _ = split_track_observation(observation)
+        return tracker_storage(q, nu, q_d, nu_d, self.gains, self.params)

@@ -1,0 +1,77 @@
+"""A common base for controllers that act from the observation alone, with stable-baselines3's protocol.
+
+``predict(observation, state=None, episode_start=None, deterministic=False) -> (action, state)``
+takes one observation (obs_dim,) or a batch (N, obs_dim) and returns normalized actions in [−1, 1]²,
+so one evaluation loop serves these controllers and trained SB3 agents alike.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pbc_envs.dynamics import RobotParams, validate_damping
+from pbc_envs.tasks import positive_pair
+
+__all__ = ["ObservationPolicy", "as_gain_matrix"]
+
+
+def as_gain_matrix(gain: ArrayLike, name: str = "damping_gain") -> NDArray[np.float64]:
+    """Return a 2×2 symmetric positive-definite gain from a matrix or its diagonal."""
+    matrix = np.asarray(gain, dtype=np.float64)
+    if matrix.shape == (2,):
+        matrix = np.diag(matrix)
+    if matrix.shape != (2, 2) or not np.all(np.isfinite(matrix)):
+        raise ValueError(f"{name} must be a finite 2x2 matrix or 2 diagonal entries, got {gain!r}")
+    if not np.allclose(matrix, matrix.T) or np.min(np.linalg.eigvalsh(matrix)) <= 0:
+        raise ValueError(f"{name} must be symmetric positive definite, got {gain!r}")
+    return matrix
+
+
+class ObservationPolicy(abc.ABC):
+    """Maps observations to generalized inputs ``u`` and scales them to the env's normalized action.
+
+    Subclasses implement :meth:`control` (observation batch → u, shape (N, 2)) and, where the law has one,
+    :meth:`storage` (observation batch → closed-loop storage Ĥ, shape (N,)).
+    """
+
+    def __init__(self, params: RobotParams | None, action_limits: ArrayLike, nominal_damping: ArrayLike = 0.0):
+        self.params = params if params is not None else RobotParams()
+        if not isinstance(self.params, RobotParams):
+            raise TypeError(f"params must be a RobotParams, got {type(self.params).__name__}")
+        self.action_limits = np.asarray(positive_pair(action_limits, "action_limits", "N, N·m"))
+        self.nominal_damping = validate_damping(nominal_damping)
+
+    @abc.abstractmethod
+    def control(self, observation: NDArray) -> NDArray[np.float64]:
+        """Generalized force and torque u (N, N·m) for a batch of observations, shape (N, 2)."""
+
+    def storage(self, observation: NDArray) -> NDArray[np.float64]:
+        """Closed-loop storage function Ĥ for a batch of observations, shape (N,)."""
+        raise NotImplementedError(f"{type(self).__name__} has no storage function")
+
+    def _as_batch(self, observation: ArrayLike) -> tuple[NDArray[np.float64], bool]:
+        obs = np.asarray(observation, dtype=np.float64)
+        single = obs.ndim == 1
+        return (obs[None] if single else obs), single
+
+    def predict(
+        self,
+        observation: ArrayLike,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = False,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """Normalized action clip(u / action_limits, −1, 1) (float32); the law is deterministic either way."""
+        obs, single = self._as_batch(observation)
+        action = np.clip(self.control(obs) / self.action_limits, -1.0, 1.0).astype(np.float32)
+        return (action[0] if single else action), state
+
+    def storage_function(self, observation: ArrayLike) -> float | NDArray[np.float64]:
+        """Ĥ at one observation (float) or at each row of a batch (array)."""
+        obs, single = self._as_batch(observation)
+        values = self.storage(obs)
+        return float(values[0]) if single else values

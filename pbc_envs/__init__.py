@@ -1,0 +1,37 @@
+"""pbc-envs: port-Hamiltonian differential-drive robot environments and passivity-based control baselines.
+
+Importing the package registers the Gymnasium envs ``pbc_envs/DiffDriveStabilize-v0`` and
+``pbc_envs/DiffDriveTrack-v0``.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from pbc_envs.dynamics import RobotParams
+from pbc_envs.envs.stabilize import DiffDriveStabilizeEnv
+from pbc_envs.envs.track import DiffDriveTrackEnv
+from pbc_envs.references import CircleReference, LineReference, Reference
+
+__all__ = [
+    "RobotParams",
+    "DiffDriveStabilizeEnv",
+    "DiffDriveTrackEnv",
+    "Reference",
+    "CircleReference",
+    "LineReference",
+    "EPISODE_SECONDS",
+]
+__version__ = "0.1.0"
+
+#: Default episode length in simulated seconds (1200 steps at the default dt = 0.05 s).
+EPISODE_SECONDS = 60.0
+
+_ENVS = {
+    "pbc_envs/DiffDriveStabilize-v0": "pbc_envs.envs.stabilize:DiffDriveStabilizeEnv",
+    "pbc_envs/DiffDriveTrack-v0": "pbc_envs.envs.track:DiffDriveTrackEnv",
+}
+
+for _env_id, _entry_point in _ENVS.items():
+    if _env_id not in registry:
+        register(id=_env_id, entry_point=_entry_point, max_episode_steps=1200)

@@ -1,0 +1,168 @@
+"""Pose stabilization of a differential-drive robot (paper Section IV.A, Fig. 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pbc_envs import tasks
+from pbc_envs.dynamics import RobotParams
+from pbc_envs.envs.base import DiffDriveEnv, RobotTaskConfig, check_positive
+
+ORIGIN = np.zeros(3)
+
+
+class DiffDriveStabilizeEnv(DiffDriveEnv):
+    r"""Drive a torque-controlled differential-drive robot to the pose (0, 0, 0) and hold it there.
+
+    The plant is the port-Hamiltonian model of the paper's eq. (24) (:mod:`pbc_envs.dynamics`), integrated
+    with RK4 under zero-order hold. Nonholonomic: no smooth static feedback stabilizes it (Brockett), so the
+    paper's PBC (:class:`baselines.PBCStabilizer`) is time-periodic; the observation carries the time phase.
+
+    ## Action Space
+    ``Box(-1, 1, (2,), float32)``, scaled inside the env to ``u = a ⊙ action_limits``:
+
+    | Num | Action | Unit after scaling | Default limit |
+    |-----|--------|--------------------|---------------|
+    | 0 | generalized force u₁ = (τ_L + τ_R)/r | N | 100 |
+    | 1 | generalized torque u₂ = l(τ_R − τ_L)/(2r) | N·m | 50 |
+
+    Out-of-range actions are clipped; NaN/inf or a wrong shape raise ``ValueError``. Wheel torques are
+    ``pbc_envs.dynamics.inputs_to_wheel_torques(u, params)``. With the defaults, the paper PBC from the Fig. 2
+    start saturates in 0 % of the steps of a 60 s episode (largest |u| ≈ 12 N, 5 N·m).
+
+    ## Observation Space
+    ``Box(low, high, (8,), float32)``:
+
+    | Num | Observation | Unit | Bound |
+    |-----|-------------|------|-------|
+    | 0 | x | m | ± ``arena_size`` |
+    | 1 | y | m | ± ``arena_size`` |
+    | 2 | cos θ | – | ±1 |
+    | 3 | sin θ | – | ±1 |
+    | 4 | v (forward body velocity) | m/s | ± ``velocity_limits[0]`` |
+    | 5 | ω (yaw rate) | rad/s | ± ``velocity_limits[1]`` |
+    | 6 | sin(w t) | – | ±1 |
+    | 7 | cos(w t) | – | ±1 |
+
+    ``w = phase_frequency`` (rad/s), ``t`` the time since reset.
+
+    ## Rewards
+    ``r = −(x² + y² + 2 w_θ (1 − cos θ) + w_u |a|²)`` per step, ``w_θ = heading_weight`` (1),
+    ``w_u = effort_weight`` (0.01); a terminating failure adds ``−failure_penalty`` (100).
+
+    ## Starting State
+    Without ``options``: x, y ~ U(±``init_position_range``) (2 m), θ ~ U(±``init_heading_range``) (π rad),
+    v, ω ~ U(±``init_velocity_range``) (0), all from ``self.np_random``. ``reset(options={"state": [x, y, θ, v, ω]})``
+    starts from exactly that state (the paper's Fig. 2 scenario here: ``[1, 1, π/4, 0, 0]``).
+
+    ## Episode End
+    Terminated when the state is non-finite (``info["diverged"]``, the last finite state is kept), the robot
+    leaves the arena ``max(|x|, |y|) > arena_size`` (``info["out_of_arena"]``) or a speed bound is exceeded
+    (``info["speed_limit"]``). Truncated after ``max_episode_steps`` = 1200 steps (60 s at the default
+    ``dt``; pass ``max_episode_steps=round(60 / dt)`` to ``gym.make`` when changing ``dt``).
+
+    ## Info
+    ``state`` (float64 [x, y, θ, v, ω], θ not wrapped), ``time`` (s), ``energy`` (plant H = ½pᵀM⁻¹p, J),
+    ``pose_error`` (m, position), ``heading_error`` (rad, wrapped) and the three failure flags.
+
+    ## Arguments
+    ``gym.make("pbc_envs/DiffDriveStabilize-v0", **kwargs)``; every argument is keyword-only and an unknown one
+    raises ``TypeError``.
+
+    | Argument | Default | Meaning |
+    |---|---|---|
+    | dt | 0.05 | control period (s) |
+    | substeps | 2 | RK4 steps per control period |
+    | params | ``RobotParams()`` | plant parameters (the paper's) |
+    | nominal_params | ``params`` | parameters the controllers assume (``for_env`` reads them) |
+    | damping | 0 | unmodelled viscous damping diag(R22) (N·s/m, N·m·s/rad) |
+    | action_limits | (100, 50) | u at action ±1 (N, N·m) |
+    | arena_size | 10 | half-width of the square arena (m) |
+    | velocity_limits | (10, 10) | bounds on v (m/s), ω (rad/s) |
+    | phase_frequency | 1 | w of the time phase (rad/s) |
+    | init_position_range, init_heading_range, init_velocity_range | 2, π, 0 | starting distribution |
+    | heading_weight, effort_weight, failure_penalty | 1, 0.01, 100 | reward |
+    | render_mode | None | ``"rgb_array"`` (headless) or ``"human"`` |
+
+    ## Example
+    >>> import gymnasium as gym, pbc_envs
+    >>> from baselines import PBCStabilizer
+    >>> env = gym.make("pbc_envs/DiffDriveStabilize-v0")
+    >>> obs, info = env.reset(seed=0, options={"state": [1.0, 1.0, 0.785398, 0.0, 0.0]})
+    >>> policy = PBCStabilizer.for_env(env)
+    >>> for _ in range(10):
+    ...     action, _ = policy.predict(obs, deterministic=True)
+    ...     obs, reward, terminated, truncated, info = env.step(action)
+    >>> round(info["time"], 2)
+    0.5
+
+    ## Version History
+    * v0: initial release.
+    """
+
+    def __init__(
+        self,
+        *,
+        dt: float = 0.05,
+        substeps: int = 2,
+        params: RobotParams | None = None,
+        nominal_params: RobotParams | None = None,
+        damping=0.0,
+        action_limits=(100.0, 50.0),
+        arena_size: float = 10.0,
+        velocity_limits=(10.0, 10.0),
+        phase_frequency: float = 1.0,
+        init_position_range: float = 2.0,
+        init_heading_range: float = np.pi,
+        init_velocity_range: float = 0.0,
+        heading_weight: float = 1.0,
+        effort_weight: float = 0.01,
+        failure_penalty: float = 100.0,
+        render_mode: str | None = None,
+    ) -> None:
+        self.phase_frequency = check_positive(phase_frequency, "phase_frequency", "rad/s")
+        config = RobotTaskConfig(
+            dt,
+            substeps,
+            params,
+            nominal_params,
+            damping,
+            action_limits,
+            arena_size,
+            velocity_limits,
+            heading_weight,
+            effort_weight,
+            failure_penalty,
+        )
+        super().__init__(config, init_position_range, init_heading_range, init_velocity_range, render_mode)
+
+    def _observation_bounds(self):
+        low, high = self.config.robot_observation_bounds()
+        return np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
+
+    def _observation(self, state, time):
+        return tasks.stabilize_observation(state, np.full(state.shape[0], time), self.phase_frequency)
+
+    def _target_pose(self, time):
+        return ORIGIN
+
+    def _sample_initial_state(self):
+        return sample_pose_state(
+            self.np_random, ORIGIN, self.init_position_range, self.init_heading_range, self.init_velocity_range
+        )
+
+    def _task_info(self, state, time):
+        return {
+            "pose_error": float(np.hypot(state[0], state[1])),
+            "heading_error": float(tasks.wrap_angle(state[2])),
+        }
+
+
+def sample_pose_state(
+    rng: np.random.Generator, center_pose, position_range: float, heading_range: float, velocity_range: float
+) -> np.ndarray:
+    """A state uniformly spread around ``center_pose`` (x, y, θ) with uniform body velocities."""
+    offsets = rng.uniform(-1.0, 1.0, size=5) * np.array(
+        [position_range, position_range, heading_range, velocity_range, velocity_range]
+    )
+    return np.concatenate([np.asarray(center_pose, dtype=np.float64), np.zeros(2)]) + offsets

@@ -1,0 +1,162 @@
+"""Trajectory tracking of a differential-drive robot (paper Section IV.C, Figs. 5–6)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pbc_envs import tasks
+from pbc_envs.dynamics import RobotParams
+from pbc_envs.envs.base import DiffDriveEnv, RobotTaskConfig
+from pbc_envs.envs.stabilize import sample_pose_state
+from pbc_envs.references import Reference, make_reference
+
+
+class DiffDriveTrackEnv(DiffDriveEnv):
+    r"""Make a torque-controlled differential-drive robot follow a feasible reference trajectory.
+
+    The reference (default: the paper's circle x_d = cos t, y_d = sin t) has its heading θ_d from the
+    nonholonomic constraint (29) (:mod:`pbc_envs.references`), so a perfect tracker exists; the paper's
+    PBC is :class:`baselines.PBCTracker`.
+
+    ## Action Space
+    ``Box(-1, 1, (2,), float32)`` scaled to ``u = a ⊙ action_limits`` (N, N·m); see
+    :class:`~pbc_envs.envs.stabilize.DiffDriveStabilizeEnv`. With the defaults the paper PBC saturates in 0 %
+    of the steps of the Figs. 5–6 scenario (largest |u| ≈ 71 N, 31 N·m, in the first second).
+
+    ## Observation Space
+    ``Box(low, high, (14,), float32)``:
+
+    | Num | Observation | Unit | Bound |
+    |-----|-------------|------|-------|
+    | 0, 1 | x, y | m | ± ``arena_size`` |
+    | 2, 3 | cos θ, sin θ | – | ±1 |
+    | 4, 5 | v, ω | m/s, rad/s | ± ``velocity_limits`` |
+    | 6, 7 | x_d, y_d (reference position) | m | ± ``arena_size`` |
+    | 8, 9 | cos θ_d, sin θ_d | – | ±1 |
+    | 10, 11 | v_d, ω_d (reference body velocities) | m/s, rad/s | ± ``velocity_limits`` |
+    | 12, 13 | v̇_d, ω̇_d (reference accelerations) | m/s², rad/s² | ± ``velocity_limits / dt`` |
+
+    ## Rewards
+    ``r = −(|p − p_d|² + 2 w_θ (1 − cos(θ − θ_d)) + w_u |a|²)``, defaults w_θ = 1, w_u = 0.01;
+    a terminating failure adds ``−failure_penalty`` (100).
+
+    ## Starting State
+    Without ``options``: the reference pose q_d(0) plus x, y offsets ~ U(±``init_position_range``) (1 m),
+    heading offset ~ U(±``init_heading_range``) (π/4), v, ω ~ U(±``init_velocity_range``) (0).
+    ``reset(options={"state": [...]})`` sets the state exactly; the Figs. 5–6 scenario is ``[0, 0, 0, 0, 0]``.
+
+    ## Episode End
+    As the stabilization env (``diverged``, ``out_of_arena``, ``speed_limit`` terminate); additionally the
+    episode is truncated with ``info["reference_out_of_arena"]`` if the reference leaves the arena.
+    ``max_episode_steps`` = 1200 (60 s at the default ``dt``).
+
+    ## Info
+    ``state``, ``time``, ``energy`` as in the stabilization env, plus ``reference`` (q_d, float64 (3,)),
+    ``reference_velocity`` (ν_d), ``tracking_error`` (|p − p_d|, m), ``heading_error`` (θ − θ_d wrapped, rad)
+    and ``reference_out_of_arena``.
+
+    ## Arguments
+    As :class:`~pbc_envs.envs.stabilize.DiffDriveStabilizeEnv` (without ``phase_frequency``), plus
+    ``reference``: ``"circle"`` (default), ``"line"`` or a :class:`pbc_envs.references.Reference` instance;
+    defaults ``init_position_range=1``, ``init_heading_range=π/4``.
+
+    ## Example
+    >>> import gymnasium as gym, pbc_envs
+    >>> from baselines import PBCTracker
+    >>> env = gym.make("pbc_envs/DiffDriveTrack-v0")
+    >>> obs, info = env.reset(seed=0, options={"state": [0.0, 0.0, 0.0, 0.0, 0.0]})
+    >>> policy = PBCTracker.for_env(env)
+    >>> action, _ = policy.predict(obs, deterministic=True)
+    >>> obs, reward, terminated, truncated, info = env.step(action)
+
+    ## Version History
+    * v0: initial release.
+    """
+
+    def __init__(
+        self,
+        *,
+        dt: float = 0.05,
+        substeps: int = 2,
+        params: RobotParams | None = None,
+        nominal_params: RobotParams | None = None,
+        damping=0.0,
+        action_limits=(100.0, 50.0),
+        arena_size: float = 10.0,
+        velocity_limits=(10.0, 10.0),
+        reference: str | Reference = "circle",
+        init_position_range: float = 1.0,
+        init_heading_range: float = np.pi / 4,
+        init_velocity_range: float = 0.0,
+        heading_weight: float = 1.0,
+        effort_weight: float = 0.01,
+        failure_penalty: float = 100.0,
+        render_mode: str | None = None,
+    ) -> None:
+        config = RobotTaskConfig(
+            dt,
+            substeps,
+            params,
+            nominal_params,
+            damping,
+            action_limits,
+            arena_size,
+            velocity_limits,
+            heading_weight,
+            effort_weight,
+            failure_penalty,
+        )
+        self.reference = make_reference(reference, config.nominal_params.d)
+        super().__init__(config, init_position_range, init_heading_range, init_velocity_range, render_mode)
+
+    def _observation_bounds(self):
+        low, high = self.config.robot_observation_bounds()
+        v_max, omega_max = self.config.velocity_limits
+        reference_high = np.array(
+            [
+                self.config.arena_size,
+                self.config.arena_size,
+                1.0,
+                1.0,
+                v_max,
+                omega_max,
+                v_max / self.config.dt,
+                omega_max / self.config.dt,
+            ],
+            dtype=np.float32,
+        )
+        return np.concatenate([low, -reference_high]), np.concatenate([high, reference_high])
+
+    def _observation(self, state, time):
+        sample = self.reference(time)
+        return tasks.track_observation(state, sample.pose, sample.velocity, sample.acceleration)
+
+    def _target_pose(self, time):
+        return self.reference(time).pose
+
+    def _sample_initial_state(self):
+        return sample_pose_state(
+            self.np_random,
+            self.reference(0.0).pose,
+            self.init_position_range,
+            self.init_heading_range,
+            self.init_velocity_range,
+        )
+
+    def _task_info(self, state, time):
+        sample = self.reference(time)
+        return {
+            "reference": sample.pose.copy(),
+            "reference_velocity": sample.velocity.copy(),
+            "tracking_error": float(np.hypot(*(state[:2] - sample.pose[:2]))),
+            "heading_error": float(tasks.wrap_angle(state[2] - sample.pose[2])),
+            "reference_out_of_arena": bool(np.max(np.abs(sample.pose[:2])) > self.config.arena_size),
+        }
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, reward, terminated, truncated or info["reference_out_of_arena"], info
+
+    def _render_reference(self):
+        times = np.linspace(max(0.0, self.time - 2 * np.pi), self.time + 2 * np.pi, 200)
+        return self.reference(times).pose[:, :2], self._target_pose(self.time)

@@ -1,0 +1,97 @@
+"""Top-down pygame rendering of one or several robots, their paths, targets and a reference path.
+
+Works headless for ``render_mode="rgb_array"`` (no display is opened); ``"human"`` opens a window.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from gymnasium.error import DependencyNotInstalled
+from numpy.typing import NDArray
+
+SCREEN_SIZE = 500
+ROBOT_COLORS = [
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+]
+
+
+class Renderer:
+    """Draws frames of the plane ``[-extent, extent]²`` centred on the first robot's target region."""
+
+    def __init__(self, render_mode: str, extent: float, fps: int) -> None:
+        try:
+            if render_mode != "human":
+                os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+            import pygame
+        except ImportError as error:  # pragma: no cover - exercised only without the extra
+            raise DependencyNotInstalled('pygame is not installed, run `pip install "pbc-envs[render]"`') from error
+        self.pygame = pygame
+        self.render_mode = render_mode
+        self.extent = extent
+        self.fps = fps
+        self.window = None
+        self.clock = None
+        pygame.init()
+        if render_mode == "human":
+            pygame.display.init()
+            self.window = pygame.display.set_mode((SCREEN_SIZE, SCREEN_SIZE))
+            self.clock = pygame.time.Clock()
+        self.surface = pygame.Surface((SCREEN_SIZE, SCREEN_SIZE))
+
+    def _to_pixels(self, points: NDArray) -> NDArray:
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        scale = SCREEN_SIZE / (2.0 * self.extent)
+        pixels = np.empty_like(points)
+        pixels[:, 0] = (points[:, 0] + self.extent) * scale
+        pixels[:, 1] = (self.extent - points[:, 1]) * scale
+        return np.clip(pixels, -10 * SCREEN_SIZE, 10 * SCREEN_SIZE)
+
+    def draw(
+        self,
+        poses: NDArray,
+        paths: list[NDArray],
+        targets: NDArray | None = None,
+        reference_path: NDArray | None = None,
+        time: float = 0.0,
+    ) -> NDArray[np.uint8] | None:
+        """Draw robots at ``poses`` (n, 3), their ``paths``, ``targets`` poses (n, 3) and a reference path."""
+        pygame = self.pygame
+        surface = self.surface
+        surface.fill((255, 255, 255))
+        axes = self._to_pixels([[-self.extent, 0], [self.extent, 0], [0, -self.extent], [0, self.extent]])
+        pygame.draw.line(surface, (220, 220, 220), axes[0], axes[1])
+        pygame.draw.line(surface, (220, 220, 220), axes[2], axes[3])
+        if reference_path is not None and len(reference_path) > 1:
+            pygame.draw.lines(surface, (160, 160, 160), False, self._to_pixels(reference_path).tolist(), 2)
+        radius = max(4, int(0.15 * SCREEN_SIZE / (2 * self.extent)))
+        for index, pose in enumerate(np.asarray(poses)):
+            color = ROBOT_COLORS[index % len(ROBOT_COLORS)]
+            if len(paths) > index and len(paths[index]) > 1:
+                pygame.draw.lines(surface, color, False, self._to_pixels(paths[index]).tolist(), 1)
+            if targets is not None and index < len(targets):
+                target = self._to_pixels(targets[index][:2])[0]
+                pygame.draw.circle(surface, color, target, radius, 1)
+            center = self._to_pixels(pose[:2])[0]
+            nose = self._to_pixels(pose[:2] + 0.3 * np.array([np.cos(pose[2]), np.sin(pose[2])]))[0]
+            pygame.draw.circle(surface, color, center, radius)
+            pygame.draw.line(surface, (0, 0, 0), center, nose, 2)
+        if self.render_mode == "human":
+            self.window.blit(surface, (0, 0))
+            pygame.event.pump()
+            pygame.display.flip()
+            self.clock.tick(self.fps)
+            return None
+        return np.transpose(np.array(pygame.surfarray.pixels3d(surface)), axes=(1, 0, 2)).copy()
+
+    def close(self) -> None:
+        if self.window is not None:
+            self.pygame.display.quit()
+            self.window = None
