@@ -141,7 +141,7 @@ def test_continuous_closed_loop_dissipates_exactly(loop):
         atol=1e-12,
         t_eval=np.linspace(0, 30, 3001),
     )
-    storage = np.array([loop.storage(s, t) for s, t in zip(solution.y.T, solution.t)])
+    storage = np.array([loop.storage(s, t) for s, t in zip(solution.y.T, solution.t, strict=True)])
     assert np.max(np.diff(storage)) <= 1e-8
     assert storage[-1] < storage[0]
 

@@ -101,7 +101,9 @@ def test_batched_step_equals_loop():
     states, inputs = rng.normal(size=(7, 5)), rng.normal(size=(7, 2))
     damping = np.abs(rng.normal(size=(7, 2)))
     batched = dynamics.rk4_step(states, inputs, PARAMS, 0.05, 3, damping)
-    looped = np.stack([dynamics.rk4_step(s, u, PARAMS, 0.05, 3, b) for s, u, b in zip(states, inputs, damping)])
+    looped = np.stack(
+        [dynamics.rk4_step(s, u, PARAMS, 0.05, 3, b) for s, u, b in zip(states, inputs, damping, strict=True)]
+    )
     np.testing.assert_array_equal(batched, looped)
 
 
@@ -110,7 +112,9 @@ def test_per_robot_parameters_broadcast():
     states, inputs = rng.normal(size=(3, 5)), rng.normal(size=(3, 2))
     masses = np.array([0.5, 1.0, 2.0])
     batched = dynamics.vector_field(states, inputs, RobotParams(m=masses))
-    looped = np.stack([dynamics.vector_field(s, u, RobotParams(m=m)) for s, u, m in zip(states, inputs, masses)])
+    looped = np.stack(
+        [dynamics.vector_field(s, u, RobotParams(m=m)) for s, u, m in zip(states, inputs, masses, strict=True)]
+    )
     np.testing.assert_allclose(batched, looped, rtol=1e-15)
 
 

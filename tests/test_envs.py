@@ -50,7 +50,7 @@ def rollout(env_id, seed, steps=300):
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_same_seed_same_rollout_different_seed_differs(env_id):
     first, second, other = rollout(env_id, 3), rollout(env_id, 3), rollout(env_id, 4)
-    for a, b in zip(first, second):
+    for a, b in zip(first, second, strict=True):
         np.testing.assert_array_equal(a, b)
     assert not np.array_equal(first[0], other[0])
 
