@@ -1,0 +1,638 @@
+r"""Leader–follower formation of differential-drive robots as a PettingZoo parallel env (paper IV.B, IV.D).
+
+One leader and ``n_followers`` followers share one plant model (:mod:`pbc_envs.dynamics`); all robots are
+integrated together in one ``(n_robots, 5)`` array by :func:`pbc_envs.dynamics.rk4_step`. The formation
+objective (paper (27)/(30) with the sign erratum of MODEL-NOTES.md) is
+
+.. math::
+
+    q_i(t) - q_L(t) - r_i \to 0, \qquad r_i = [r_{i,x}, r_{i,y}, 0],
+
+with world-frame offsets r_i whose relative heading must be 0 (otherwise the shifted reference
+:math:`q_d + r_i` would violate the nonholonomic constraint (29)). In ``mode="stabilize"`` the leader goes
+to the origin (Fig. 3); in ``mode="track"`` it follows a reference (default: the paper's circle, Figs. 7–8).
+
+Usage::
+
+    from pbc_envs import formation_v0
+    env = formation_v0.parallel_env(mode="track", dt=0.01)   # PettingZoo ParallelEnv
+    aec = formation_v0.env(mode="track")                      # AEC, through PettingZoo's parallel_to_aec
+
+Agents: ``"leader"``, ``"follower_0"``, …, ``"follower_{n-1}"`` (with ``scripted_leader=True`` the leader is
+driven by its paper PBC inside the env and only the followers are agents). Every agent acts with
+``Box(-1, 1, (2,), float32)``, scaled to ``u = a ⊙ action_limits`` (N, N·m) as in the single-robot envs.
+
+## Observations (float32, finite bounds, clipped to them)
+
+Leader: exactly the single-robot observation of its task, so :class:`baselines.PBCStabilizer` and
+:class:`baselines.PBCTracker` act on it unchanged (stabilize: 8 entries; track: 14).
+
+Follower i: its own task block followed by a leader block:
+
+| Entries | Stabilize (16) | Track (22) |
+|---|---|---|
+| own block | ``[x, y, cos θ, sin θ, v, ω, sin wt, cos wt]`` (0–7) | ``[x, y, cos θ, sin θ, v, ω]`` and the   |
+|           |                                                      | leader's reference shifted by r_i,      |
+|           |                                                      | ``[x_d + r_x, y_d + r_y, cos θ_d,       |
+|           |                                                      | sin θ_d, v_d, ω_d, v̇_d, ω̇_d]`` (0–13)  |
+| leader block | ``[Δx, Δy, cos Δθ, sin Δθ, v_L, ω_L, r_x, r_y]`` (8–15) | same (14–21) |
+
+with ``Δ = q_L − q_i`` in the world frame (so the follower's target is ``q_i + Δ + r_i``). Bounds: positions
+± ``arena_size``, relative positions ± 2 ``arena_size``, offsets ± ``arena_size``, velocities
+± ``velocity_limits``, reference accelerations ± ``velocity_limits / dt``, unit-circle entries ± 1.
+
+## Rewards (per agent, per step)
+
+* leader: ``−(|p_L − p*|² + 2 w_θ (1 − cos(θ_L − θ*)) + w_u |a_L|²)`` with ``q* = 0`` (stabilize) or
+  ``q* = q_d(t)`` (track) — the single-robot reward;
+* follower i: ``−(|p_i − p_L − r_i|² + 2 w_θ (1 − cos(θ_i − θ_L)) + w_u |a_i|²)`` — formation error plus effort;
+* a robot whose failure ends the episode also gets ``−failure_penalty``.
+
+## Episode end
+
+All agents terminate together when any robot's state is non-finite (the last finite state is kept), leaves
+the arena or exceeds a speed bound (``info["diverged"|"out_of_arena"|"speed_limit"]`` of that robot). All are
+truncated after ``max_cycles`` steps (default: 60 s of simulated time, ``round(60 / dt)``) or when a target
+(``q_d(t) + r_i``) leaves the arena (``info["target_out_of_arena"]``).
+
+## Starting state
+
+``reset(seed, options={"states": {agent: [x, y, θ, v, ω], ...}})`` sets the given robots exactly (the scripted
+leader may be given too); the others are sampled: the leader uniformly around its target at t = 0 (position
+± ``init_position_range``, heading ± ``init_heading_range``, velocities ± ``init_velocity_range``), each
+follower the same way around ``q_L(0) + r_i``. Other ``options`` keys are ignored (PettingZoo's API test
+passes arbitrary options). :data:`PAPER_INITIAL_STATES` are the documented starts of the paper scenarios
+(the paper does not state them).
+
+## Infos
+
+Per agent: ``"state"`` (float64 (5,), θ not wrapped), ``"time"`` (s), ``"energy"`` (plant H, J), ``"target"``
+(the pose q* it is rewarded for, (3,)), ``"pose_error"`` (|p − p*|, m), ``"heading_error"`` (wrapped, rad) and
+the failure flags; followers also carry ``"formation_error"`` (= pose_error, |p_i − p_L − r_i|, m) and the
+leader ``"max_formation_error"`` (m).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import ArrayLike, NDArray
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
+
+from pbc_envs import dynamics, tasks
+from pbc_envs.dynamics import RobotParams
+from pbc_envs.envs.base import RobotTaskConfig, check_non_negative, check_positive
+from pbc_envs.references import Reference, make_reference
+
+__all__ = [
+    "FormationParallelEnv",
+    "parallel_env",
+    "env",
+    "raw_env",
+    "LEADER",
+    "MODES",
+    "PAPER_OFFSETS",
+    "PAPER_INITIAL_STATES",
+    "EPISODE_SECONDS",
+    "LEADER_BLOCK_DIM",
+    "follower_names",
+    "validate_offsets",
+    "leader_block",
+    "split_leader_block",
+]
+
+LEADER = "leader"
+MODES = ("stabilize", "track")
+EPISODE_SECONDS = 60.0
+#: Entries of the leader block at the end of every follower observation.
+LEADER_BLOCK_DIM = 8
+
+#: The paper's relative poses r_i (Section IV.B: Fig. 3; Section IV.D: Figs. 7–8).
+PAPER_OFFSETS: dict[str, tuple[tuple[float, float, float], ...]] = {
+    "stabilize": ((-2.0, -2.0, 0.0), (2.0, 2.0, 0.0)),
+    "track": ((-3.0, -3.0, 0.0), (3.0, -3.0, 0.0)),
+}
+
+#: Documented starting states of the paper scenarios (not given in the paper). Stabilize: the leader starts
+#: at the single-robot Fig. 2 pose; track: the leader at the Figs. 5–6 start, the followers away from their
+#: slots so the formation has to form.
+PAPER_INITIAL_STATES: dict[str, dict[str, tuple[float, ...]]] = {
+    "stabilize": {
+        LEADER: (1.0, 1.0, math.pi / 4, 0.0, 0.0),
+        "follower_0": (-2.0, 0.5, 0.0, 0.0, 0.0),
+        "follower_1": (2.0, 1.5, 0.0, 0.0, 0.0),
+    },
+    "track": {
+        LEADER: (0.0, 0.0, 0.0, 0.0, 0.0),
+        "follower_0": (-3.0, -1.0, 0.0, 0.0, 0.0),
+        "follower_1": (2.0, -1.5, 0.0, 0.0, 0.0),
+    },
+}
+
+
+def follower_names(n_followers: int) -> list[str]:
+    """``["follower_0", …, "follower_{n-1}"]``."""
+    return [f"follower_{index}" for index in range(n_followers)]
+
+
+def validate_offsets(offsets: ArrayLike, arena_size: float = math.inf) -> NDArray[np.float64]:
+    """Return offsets as an ``(n, 3)`` float array ``[r_x, r_y, 0]``; rows may be given as ``(r_x, r_y)``.
+
+    Raises:
+        ValueError: Non-numeric, wrong shape, non-finite, position beyond ``arena_size`` or a non-zero
+            relative heading (the shifted reference would violate constraint (29)).
+    """
+    try:
+        array = np.asarray(offsets, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"offsets must be a sequence of (r_x, r_y[, 0]) rows, got {offsets!r}") from error
+    if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] not in (2, 3):
+        raise ValueError(f"offsets must have shape (n_followers, 2) or (n_followers, 3), n >= 1, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"offsets must be finite, got {array.tolist()!r}")
+    if array.shape[1] == 2:
+        array = np.concatenate([array, np.zeros((array.shape[0], 1))], axis=1)
+    if np.any(array[:, 2] != 0.0):
+        raise ValueError(
+            "offsets must have relative heading 0 (third entry): a heading offset makes the shifted reference "
+            f"q_d + r_i violate the nonholonomic constraint (29); got {array.tolist()!r}"
+        )
+    if np.max(np.abs(array[:, :2])) > arena_size:
+        raise ValueError(f"offsets must satisfy |r_x|, |r_y| <= arena_size = {arena_size}, got {array.tolist()!r}")
+    return array
+
+
+def leader_block(follower_states: NDArray, leader_state: NDArray, offsets: NDArray) -> NDArray[np.float64]:
+    """``[Δx, Δy, cos Δθ, sin Δθ, v_L, ω_L, r_x, r_y]`` per follower, Δ = q_L − q_i (world frame), (n, 8)."""
+    n = follower_states.shape[0]
+    block = np.empty((n, LEADER_BLOCK_DIM))
+    block[:, :2] = leader_state[:2] - follower_states[:, :2]
+    heading = leader_state[2] - follower_states[:, 2]
+    block[:, 2] = np.cos(heading)
+    block[:, 3] = np.sin(heading)
+    block[:, 4:6] = leader_state[3:5]
+    block[:, 6:8] = offsets[:, :2]
+    return block
+
+
+def split_leader_block(observation: ArrayLike):
+    """Inverse of :func:`leader_block` from the last 8 entries: ``(Δq, ν_L, r)``, Δθ in (−π, π]."""
+    obs = np.asarray(observation, dtype=np.float64)[..., -LEADER_BLOCK_DIM:]
+    relative = np.stack([obs[..., 0], obs[..., 1], np.arctan2(obs[..., 3], obs[..., 2])], axis=-1)
+    offsets = np.concatenate([obs[..., 6:8], np.zeros(obs.shape[:-1] + (1,))], axis=-1)
+    return relative, obs[..., 4:6], offsets
+
+
+def _leader_policy(mode: str, config: RobotTaskConfig, phase_frequency: float):
+    """The paper PBC of the leader's task, imported lazily (baselines depends on pbc_envs, not the reverse)."""
+    if mode == "stabilize":
+        from baselines.pbc_stabilizer import PBCStabilizer, StabilizerGains
+
+        gains = StabilizerGains(gamma_frequency=phase_frequency)
+        return PBCStabilizer(config.nominal_params, tuple(config.action_limits), gains)
+    from baselines.pbc_tracker import PBCTracker
+
+    return PBCTracker(config.nominal_params, tuple(config.action_limits))
+
+
+class FormationParallelEnv(ParallelEnv):
+    """Leader–follower formation (stabilize or track) of differential-drive robots; see the module docstring.
+
+    Args (all keyword-only; an unknown one raises ``TypeError``):
+        mode: ``"stabilize"`` (leader to the origin, Fig. 3) or ``"track"`` (leader on ``reference``, Figs. 7–8).
+        n_followers: Number of followers (default: ``len(offsets)``, 2 with the paper offsets).
+        offsets: Relative poses r_i, rows ``(r_x, r_y[, 0])`` in m (default: :data:`PAPER_OFFSETS` [mode]).
+        dt: Control period (s), default 0.05. substeps: RK4 steps per period, default 2.
+        max_cycles: Steps per episode (default ``round(60 / dt)``: 60 s).
+        params: Plant parameters (default: the paper's). nominal_params: what controllers assume (default ``params``).
+        damping: Unmodelled viscous damping diag(R22) (N·s/m, N·m·s/rad), default 0.
+        action_limits: u at action ±1 (N, N·m), default (100, 50).
+        arena_size: Half-width of the square arena (m), default 10. velocity_limits: |v|, |ω| bounds, default (10, 10).
+        phase_frequency: w of the stabilization time phase (rad/s), default 1.
+        reference: ``"circle"`` (default), ``"line"`` or a :class:`~pbc_envs.references.Reference` (track mode).
+        init_position_range, init_heading_range, init_velocity_range: Random start spread (m, rad, m/s & rad/s);
+            defaults (2, π, 0) in stabilize mode and (1, π/4, 0) in track mode, as the single-robot envs.
+        heading_weight, effort_weight, failure_penalty: Reward weights (1, 0.01, 100).
+        scripted_leader: ``False`` (the leader is an agent), ``True`` (driven by its paper PBC) or a callable
+            mapping the leader's observation (float32 array) to its normalized action.
+        render_mode: ``None``, ``"rgb_array"`` (headless) or ``"human"``.
+    """
+
+    metadata = {
+        "render_modes": ["human", "rgb_array"],
+        "name": "formation_v0",
+        "is_parallelizable": True,
+        "render_fps": 20,
+    }
+
+    def __init__(
+        self,
+        *,
+        mode: str = "stabilize",
+        n_followers: int | None = None,
+        offsets: ArrayLike | None = None,
+        dt: float = 0.05,
+        substeps: int = 2,
+        max_cycles: int | None = None,
+        params: RobotParams | None = None,
+        nominal_params: RobotParams | None = None,
+        damping: ArrayLike = 0.0,
+        action_limits: ArrayLike = (100.0, 50.0),
+        arena_size: float = 10.0,
+        velocity_limits: ArrayLike = (10.0, 10.0),
+        phase_frequency: float = 1.0,
+        reference: str | Reference = "circle",
+        init_position_range: float | None = None,
+        init_heading_range: float | None = None,
+        init_velocity_range: float = 0.0,
+        heading_weight: float = 1.0,
+        effort_weight: float = 0.01,
+        failure_penalty: float = 100.0,
+        scripted_leader: bool | Callable[[NDArray[np.float32]], ArrayLike] = False,
+        render_mode: str | None = None,
+    ) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        self.mode = mode
+        self.config = RobotTaskConfig(
+            dt,
+            substeps,
+            params,
+            nominal_params,
+            damping,
+            action_limits,
+            arena_size,
+            velocity_limits,
+            heading_weight,
+            effort_weight,
+            failure_penalty,
+        )
+        cfg = self.config
+        if offsets is None:
+            if n_followers is not None and n_followers != len(PAPER_OFFSETS[mode]):
+                raise ValueError(
+                    f"offsets must be given when n_followers != {len(PAPER_OFFSETS[mode])} (the paper's formation), "
+                    f"got n_followers={n_followers!r}"
+                )
+            offsets = PAPER_OFFSETS[mode]
+        self.offsets = validate_offsets(offsets, cfg.arena_size)
+        if n_followers is not None and (
+            isinstance(n_followers, bool) or int(n_followers) != n_followers or n_followers != len(self.offsets)
+        ):
+            raise ValueError(
+                f"n_followers must be an integer equal to the number of offsets ({len(self.offsets)}), "
+                f"got {n_followers!r}"
+            )
+        self.n_followers = len(self.offsets)
+        if max_cycles is None:
+            max_cycles = round(EPISODE_SECONDS / cfg.dt)
+        if isinstance(max_cycles, bool) or int(max_cycles) != max_cycles or max_cycles < 1:
+            raise ValueError(f"max_cycles must be an integer >= 1 (steps), got {max_cycles!r}")
+        self.max_cycles = int(max_cycles)
+        self.phase_frequency = check_positive(phase_frequency, "phase_frequency", "rad/s")
+        self.reference = make_reference(reference, cfg.nominal_params.d) if mode == "track" else None
+        defaults = (2.0, math.pi) if mode == "stabilize" else (1.0, math.pi / 4)
+        self.init_position_range = check_non_negative(
+            defaults[0] if init_position_range is None else init_position_range, "init_position_range", "m"
+        )
+        self.init_heading_range = check_non_negative(
+            defaults[1] if init_heading_range is None else init_heading_range, "init_heading_range", "rad"
+        )
+        self.init_velocity_range = check_non_negative(init_velocity_range, "init_velocity_range", "m/s, rad/s")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+
+        if scripted_leader is True:
+            self._leader_controller = _leader_policy(mode, cfg, self.phase_frequency)
+            self._leader_act = lambda obs: self._leader_controller.predict(obs)[0]
+        elif scripted_leader is False:
+            self._leader_act = None
+        elif callable(scripted_leader):
+            self._leader_act = scripted_leader
+        else:
+            raise ValueError(
+                f"scripted_leader must be True, False or a callable obs -> action, got {scripted_leader!r}"
+            )
+        self.scripted_leader = self._leader_act is not None
+
+        self.followers = follower_names(self.n_followers)
+        self.robots = [LEADER, *self.followers]
+        self.possible_agents = list(self.followers) if self.scripted_leader else list(self.robots)
+        self.agents: list[str] = []
+        self._robot_index = {name: index for index, name in enumerate(self.robots)}
+
+        action_space = spaces.Box(-1.0, 1.0, (dynamics.ACTION_DIM,), np.float32)
+        self._leader_low, self._leader_high = self._leader_bounds()
+        self._follower_low, self._follower_high = self._follower_bounds()
+        self._observation_spaces = {
+            LEADER: spaces.Box(self._leader_low, self._leader_high, dtype=np.float32),
+            **{name: spaces.Box(self._follower_low, self._follower_high, dtype=np.float32) for name in self.followers},
+        }
+        self._action_spaces = {name: action_space for name in self.robots}
+        if self.scripted_leader:
+            self._observation_spaces.pop(LEADER)
+            self._action_spaces.pop(LEADER)
+        self.observation_spaces = self._observation_spaces
+        self.action_spaces = self._action_spaces
+
+        self._rng = np.random.default_rng()
+        self.states = np.zeros((len(self.robots), dynamics.STATE_DIM))
+        self.time = 0.0
+        self._steps = 0
+        self._paths: list[list[NDArray]] = [[] for _ in self.robots]
+        self._renderer = None
+        self._reference_cache: tuple[NDArray, NDArray, NDArray] | None = None
+
+    # --- spaces -----------------------------------------------------------------------------------
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._action_spaces[agent]
+
+    def _leader_bounds(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        low, high = self.config.robot_observation_bounds()
+        if self.mode == "stabilize":
+            extra = np.ones(2, np.float32)
+        else:
+            v_max, omega_max = self.config.velocity_limits
+            size, dt = self.config.arena_size, self.config.dt
+            extra = np.array([size, size, 1.0, 1.0, v_max, omega_max, v_max / dt, omega_max / dt], np.float32)
+        return np.concatenate([low, -extra]), np.concatenate([high, extra])
+
+    def _follower_bounds(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        low, high = self._leader_bounds()
+        size = self.config.arena_size
+        v_max, omega_max = self.config.velocity_limits
+        block = np.array([2 * size, 2 * size, 1.0, 1.0, v_max, omega_max, size, size], np.float32)
+        return np.concatenate([low, -block]), np.concatenate([high, block])
+
+    # --- properties read by the controllers (as the single-robot envs) ---------------------------
+    @property
+    def nominal_params(self) -> RobotParams:
+        return self.config.nominal_params
+
+    @property
+    def action_limits(self) -> NDArray[np.float64]:
+        return self.config.action_limits
+
+    @property
+    def nominal_damping(self) -> NDArray[np.float64]:
+        """The controllers assume no damping: R22 is unmodelled."""
+        return np.zeros(2)
+
+    @property
+    def dt(self) -> float:
+        return self.config.dt
+
+    # --- task quantities ---------------------------------------------------------------------------
+    def _reference_sample(self, step: int) -> tuple[NDArray, NDArray, NDArray]:
+        """q_d, ν_d, ν̇_d at ``t = step·dt``, from a per-env cache of the (time-only) reference."""
+        cache = self._reference_cache
+        if cache is None or step >= cache[0].shape[0]:
+            length = max(step + 1, self.max_cycles + 1, 2 * (0 if cache is None else cache[0].shape[0]))
+            sample = self.reference(np.arange(length) * self.config.dt)
+            self._reference_cache = cache = (sample.pose, sample.velocity, sample.acceleration)
+        return cache[0][step], cache[1][step], cache[2][step]
+
+    def leader_target(self, step: int | None = None) -> NDArray[np.float64]:
+        """The leader's goal pose q* at step ``step`` (default: now): the origin or q_d(t)."""
+        if self.mode == "stabilize":
+            return np.zeros(3)
+        return self._reference_sample(self._steps if step is None else step)[0].copy()
+
+    def formation_targets(self, states: NDArray | None = None) -> NDArray[np.float64]:
+        """q_L + r_i for every follower, (n_followers, 3)."""
+        states = self.states if states is None else states
+        return states[0, :3] + self.offsets
+
+    def formation_errors(self, states: NDArray | None = None) -> NDArray[np.float64]:
+        """|p_i − p_L − r_i| (m) for every follower, (n_followers,)."""
+        states = self.states if states is None else states
+        return np.hypot(*(states[1:, :2] - states[0, :2] - self.offsets[:, :2]).T)
+
+    def _observations(self) -> dict[str, NDArray[np.float32]]:
+        states, step = self.states, self._steps
+        leader, followers = states[0], states[1:]
+        if self.mode == "stabilize":
+            times = np.full(len(self.robots), self.time)
+            own = tasks.stabilize_observation(states, times, self.phase_frequency)
+        else:
+            pose, velocity, acceleration = self._reference_sample(step)
+            targets = np.empty((len(self.robots), 3))
+            targets[0] = pose
+            targets[1:] = pose + self.offsets
+            own = tasks.track_observation(states, targets, velocity, acceleration)
+        follower_obs = np.concatenate([own[1:], leader_block(followers, leader, self.offsets)], axis=1)
+        follower_obs = np.clip(follower_obs, self._follower_low, self._follower_high).astype(np.float32)
+        observations = {name: follower_obs[index] for index, name in enumerate(self.followers)}
+        leader_obs = np.clip(own[0], self._leader_low, self._leader_high)
+        if self.scripted_leader:
+            self._leader_observation = leader_obs
+        else:
+            observations = {LEADER: leader_obs, **observations}
+        return observations
+
+    def _infos(self, targets: NDArray, flags: tuple[NDArray, NDArray, NDArray] | None = None):
+        states = self.states
+        errors = np.hypot(*(states[:, :2] - targets[:, :2]).T)
+        heading_errors = tasks.wrap_angle(states[:, 2] - targets[:, 2])
+        energies = dynamics.hamiltonian(states, self.config.params)
+        infos: dict[str, dict[str, Any]] = {}
+        for index, name in enumerate(self.robots):
+            info = {
+                "state": states[index].copy(),
+                "time": self.time,
+                "energy": float(energies[index]),
+                "target": targets[index].copy(),
+                "pose_error": float(errors[index]),
+                "heading_error": float(heading_errors[index]),
+                "diverged": False if flags is None else bool(flags[0][index]),
+                "out_of_arena": False if flags is None else bool(flags[1][index]),
+                "speed_limit": False if flags is None else bool(flags[2][index]),
+            }
+            if index == 0:
+                info["max_formation_error"] = float(np.max(errors[1:]))
+            else:
+                info["formation_error"] = float(errors[index])
+            infos[name] = info
+        if self.scripted_leader:
+            infos.pop(LEADER)
+        return infos
+
+    def _reward_targets(self) -> NDArray[np.float64]:
+        targets = np.empty((len(self.robots), 3))
+        targets[0] = self.leader_target()
+        targets[1:] = self.formation_targets()
+        return targets
+
+    # --- PettingZoo API ----------------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self.agents = list(self.possible_agents)
+        self.time = 0.0
+        self._steps = 0
+        given = self._given_states(options)
+        states = np.empty((len(self.robots), dynamics.STATE_DIM))
+        spread = np.array(
+            [
+                self.init_position_range,
+                self.init_position_range,
+                self.init_heading_range,
+                self.init_velocity_range,
+                self.init_velocity_range,
+            ]
+        )
+        for index, name in enumerate(self.robots):
+            noise = self._rng.uniform(-1.0, 1.0, size=dynamics.STATE_DIM) * spread
+            if name in given:
+                states[index] = given[name]
+                continue
+            center = self.leader_target(0) if index == 0 else states[0, :3] + self.offsets[index - 1]
+            states[index] = np.concatenate([center, np.zeros(2)]) + noise
+        self.states = states
+        self._paths = [[state[:2].copy()] for state in states]
+        observations = self._observations()
+        infos = self._infos(self._reward_targets())
+        if self.render_mode == "human":
+            self.render()
+        return observations, infos
+
+    def _given_states(self, options: Mapping[str, Any] | None) -> dict[str, NDArray[np.float64]]:
+        if not options or "states" not in options:
+            return {}
+        given = options["states"]
+        if not isinstance(given, Mapping):
+            raise ValueError(f"options['states'] must be a dict agent -> [x, y, theta, v, omega], got {given!r}")
+        unknown = set(given) - set(self.robots)
+        if unknown:
+            raise ValueError(f"options['states'] has unknown agents {sorted(unknown)}; robots are {self.robots}")
+        return {
+            name: tasks.validate_state(value, f"options['states'][{name!r}]", self.config.arena_size)
+            for name, value in given.items()
+        }
+
+    def step(self, actions: Mapping[str, ArrayLike]):
+        if not self.agents:
+            raise RuntimeError("the episode is over (no live agents); call reset() first")
+        unknown = set(actions) - set(self.agents)
+        if unknown:
+            raise ValueError(f"actions for unknown or finished agents {sorted(unknown)}; live agents: {self.agents}")
+        joint = np.empty((len(self.robots), dynamics.ACTION_DIM))
+        for name in self.agents:
+            if name not in actions:
+                raise ValueError(f"missing action for agent {name!r}; every live agent must act")
+            joint[self._robot_index[name]] = tasks.validate_action(actions[name])
+        if self.scripted_leader:
+            joint[0] = tasks.validate_action(self._leader_act(self._leader_observation))
+
+        previous = self.states
+        candidate = self.config.step_physics(previous, joint)
+        flags = tasks.failure_flags(candidate, self.config.arena_size, self.config.velocity_limits)
+        diverged = flags[0]
+        self.states = np.where(diverged[:, None], previous, candidate) if diverged.any() else candidate
+        self._steps += 1
+        self.time = self._steps * self.config.dt
+        for path, state in zip(self._paths, self.states, strict=True):
+            path.append(state[:2].copy())
+
+        targets = self._reward_targets()
+        rewards_all = tasks.task_reward(
+            self.states, targets, joint, self.config.heading_weight, self.config.effort_weight
+        )
+        failed = flags[0] | flags[1] | flags[2]
+        rewards_all = rewards_all - self.config.failure_penalty * failed
+        terminated = bool(failed.any())
+        truncated = self._steps >= self.max_cycles
+        if self.mode == "track":
+            goal_positions = np.concatenate([targets[:1, :2], (targets[0, :3] + self.offsets)[:, :2]])
+            target_out = bool(np.max(np.abs(goal_positions)) > self.config.arena_size)
+            truncated = truncated or target_out
+        else:
+            target_out = False
+
+        observations = self._observations()
+        infos = self._infos(targets, flags)
+        for info in infos.values():
+            info["target_out_of_arena"] = target_out
+        rewards = {name: float(rewards_all[self._robot_index[name]]) for name in self.agents}
+        terminations = dict.fromkeys(self.agents, terminated)
+        truncations = dict.fromkeys(self.agents, truncated and not terminated)
+        if terminated or truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def render(self) -> NDArray[np.uint8] | None:
+        if self.render_mode is None:
+            import gymnasium as gym
+
+            gym.logger.warn("render() called without render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        from pbc_envs.rendering import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.render_mode, extent=self._render_extent(), fps=self.metadata["render_fps"])
+        reference_path = None
+        if self.mode == "track":
+            times = np.linspace(max(0.0, self.time - 2 * np.pi), self.time + 2 * np.pi, 200)
+            reference_path = self.reference(times).pose[:, :2]
+        return self._renderer.draw(
+            poses=self.states[:, :3],
+            paths=[np.asarray(path) for path in self._paths],
+            targets=self._reward_targets(),
+            reference_path=reference_path,
+            time=self.time,
+        )
+
+    def _render_extent(self) -> float:
+        reach = float(np.max(np.abs(self.offsets[:, :2]))) + 2.5
+        return min(self.config.arena_size, max(4.0, reach))
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def state(self) -> NDArray[np.float32]:
+        """Global state: all robot states ``[x, y, θ, v, ω]`` stacked (leader first), float32 (n_robots·5,)."""
+        return self.states.astype(np.float32).ravel()
+
+
+def parallel_env(**kwargs: Any) -> FormationParallelEnv:
+    """The formation env as a PettingZoo ``ParallelEnv`` (keyword arguments: :class:`FormationParallelEnv`)."""
+    return FormationParallelEnv(**kwargs)
+
+
+def raw_env(**kwargs: Any) -> parallel_to_aec_wrapper:
+    """The AEC form without PettingZoo's order-enforcing wrapper."""
+    return parallel_to_aec_wrapper(FormationParallelEnv(**kwargs))
+
+
+def env(**kwargs: Any):
+    """The AEC form, through PettingZoo's ``parallel_to_aec`` (order-enforcing wrapper applied)."""
+    return parallel_to_aec(FormationParallelEnv(**kwargs))
+
+
+def _register() -> None:
+    """Register ``pbc_envs/Formation-v0`` in PettingZoo's AEC and parallel registries (pettingzoo >= 1.27)."""
+    try:
+        from pettingzoo.env_registry import aec_registry, parallel_registry, register
+    except ImportError:  # pragma: no cover - older PettingZoo has no registry
+        return
+    env_id = "pbc_envs/Formation-v0"
+    if env_id not in parallel_registry:
+        register("parallel", env_id, entry_point="pbc_envs.formation_v0:parallel_env")
+    if env_id not in aec_registry:
+        register("aec", env_id, entry_point="pbc_envs.formation_v0:env")
+
+
+_register()
