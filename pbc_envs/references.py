@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
 
-__all__ = ["Reference", "CircleReference", "LineReference", "ReferenceSample", "make_reference"]
+__all__ = ["Reference", "CircleReference", "LineReference", "ShiftedReference", "ReferenceSample", "make_reference"]
 
 
 class ReferenceSample:
@@ -214,6 +214,45 @@ class LineReference(Reference):
 
     def spec(self) -> dict:
         return super().spec() | {"speed": self.speed, "direction": self.direction, "start": self.start.tolist()}
+
+
+class ShiftedReference(Reference):
+    r"""A reference translated by a constant world-frame offset: :math:`q_d(t) + [r_x, r_y, 0]`.
+
+    Constraint (29) involves only :math:`\dot x_d, \dot y_d, \theta_d`, so the translated path keeps the base
+    heading θ_d(t) and body velocities ν_d(t): it is feasible exactly when the relative heading is 0
+    (the formation offsets of paper Section IV.D).
+
+    Args:
+        base: The reference to translate (e.g. the formation leader's).
+        offset: ``(r_x, r_y)`` (m), or ``(r_x, r_y, 0)``; a non-zero heading raises ``ValueError``.
+    """
+
+    name = "shifted"
+
+    def __init__(self, base: Reference, offset: ArrayLike) -> None:
+        if not isinstance(base, Reference):
+            raise TypeError(f"base must be a Reference, got {type(base).__name__}")
+        shift = np.asarray(offset, dtype=np.float64).ravel()
+        if shift.shape not in ((2,), (3,)) or not np.all(np.isfinite(shift)):
+            raise ValueError(f"offset must be 2 finite numbers (r_x, r_y) or (r_x, r_y, 0), got {offset!r}")
+        if shift.shape == (3,) and shift[2] != 0.0:
+            raise ValueError(f"offset heading must be 0 (a heading offset violates constraint (29)), got {offset!r}")
+        # No heading integration of its own: θ_d is the base's (see heading()).
+        self.base = base
+        self.offset = shift[:2].copy()
+        self.d = base.d
+        self.theta0 = base.theta0
+
+    def path(self, t):
+        position, velocity, acceleration = self.base.path(t)
+        return position + self.offset, velocity, acceleration
+
+    def heading(self, t: ArrayLike) -> NDArray[np.float64]:
+        return self.base.heading(t)
+
+    def spec(self) -> dict:
+        return {"name": self.name, "base": self.base.spec(), "offset": self.offset.tolist()}
 
 
 _REFERENCES: dict[str, type[Reference]] = {"circle": CircleReference, "line": LineReference}
