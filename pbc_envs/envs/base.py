@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from pbc_envs import dynamics, tasks
+from pbc_envs import dynamics, perturbations, tasks
 from pbc_envs.dynamics import RobotParams
 
 
@@ -58,6 +58,9 @@ class RobotTaskConfig:
         heading_weight: float,
         effort_weight: float,
         failure_penalty: float,
+        observation_noise: Any = 0.0,
+        control_delay: int = 0,
+        randomization: Any = None,
     ) -> None:
         self.dt = check_positive(dt, "dt", "s")
         if isinstance(substeps, bool) or int(substeps) != substeps or substeps < 1:
@@ -76,6 +79,14 @@ class RobotTaskConfig:
         self.heading_weight = check_non_negative(heading_weight, "heading_weight", "m² per unit of 2(1 − cos e_θ)")
         self.effort_weight = check_non_negative(effort_weight, "effort_weight", "per unit |a|²")
         self.failure_penalty = check_non_negative(failure_penalty, "failure_penalty", "reward units")
+        # Sensor noise, control delay and domain randomization: see pbc_envs.perturbations.
+        self.observation_noise = perturbations.validate_noise_std(observation_noise)
+        self.control_delay = perturbations.validate_delay(control_delay)
+        self.randomization = perturbations.validate_randomization(randomization)
+
+    def sample_plant(self, rng: np.random.Generator, size: int | None = None) -> tuple[RobotParams, NDArray]:
+        """Plant parameters and damping for one episode (``size`` robots): ``params``/``damping`` randomized."""
+        return perturbations.sample_plant(rng, self.params, self.damping, self.randomization, size)
 
     def robot_observation_bounds(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """Bounds of ``[x, y, cos θ, sin θ, v, ω]``."""
@@ -83,10 +94,15 @@ class RobotTaskConfig:
         high = np.array([self.arena_size, self.arena_size, 1.0, 1.0, v_max, omega_max], dtype=np.float32)
         return -high, high
 
-    def step_physics(self, state: NDArray, action: NDArray) -> NDArray[np.float64]:
-        """Scale normalized actions to u and integrate one control period."""
+    def step_physics(
+        self, state: NDArray, action: NDArray, params: RobotParams | None = None, damping: NDArray | None = None
+    ) -> NDArray[np.float64]:
+        """Scale normalized actions to u and integrate one control period (plant: ``params``/``damping`` or the
+        episode's from :meth:`sample_plant`)."""
         inputs = action * self.action_limits
-        return dynamics.rk4_step(state, inputs, self.params, self.dt, self.substeps, self.damping)
+        params = self.params if params is None else params
+        damping = self.damping if damping is None else damping
+        return dynamics.rk4_step(state, inputs, params, self.dt, self.substeps, damping)
 
 
 class DiffDriveEnv(gym.Env):
@@ -112,6 +128,10 @@ class DiffDriveEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (dynamics.ACTION_DIM,), np.float32)
         low, high = self._observation_bounds()
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self._noise_std = perturbations.broadcast_noise_std(config.observation_noise, low.shape[0])
+        self._action_delay = perturbations.ActionDelay(config.control_delay, (dynamics.ACTION_DIM,))
+        #: The plant of the current episode (differs from config.params under domain randomization).
+        self.plant_params, self.plant_damping = config.params, config.damping
         self.state = np.zeros(dynamics.STATE_DIM)
         self.time = 0.0
         self._steps = 0
@@ -155,13 +175,14 @@ class DiffDriveEnv(gym.Env):
     # --- the Gymnasium API ------------------------------------------------------------------------
     def _clipped_observation(self) -> NDArray[np.float32]:
         obs = self._observation(self.state[None], self.time)[0]
+        obs = perturbations.add_observation_noise(self.np_random, obs, self._noise_std)
         return np.clip(obs, self.observation_space.low, self.observation_space.high)
 
     def _info(self, **flags: bool) -> dict[str, Any]:
         info = {
             "state": self.state.copy(),
             "time": self.time,
-            "energy": float(dynamics.hamiltonian(self.state, self.config.params)),
+            "energy": float(dynamics.hamiltonian(self.state, self.plant_params)),
             "diverged": False,
             "out_of_arena": False,
             "speed_limit": False,
@@ -182,6 +203,8 @@ class DiffDriveEnv(gym.Env):
             self.state = tasks.validate_state(options["state"], "options['state']", self.config.arena_size)
         else:
             self.state = self._sample_initial_state()
+        self.plant_params, self.plant_damping = self.config.sample_plant(self.np_random)
+        self._action_delay.reset()
         self._path = [self.state[:2].copy()]
         if self.render_mode == "human":
             self.render()
@@ -190,7 +213,8 @@ class DiffDriveEnv(gym.Env):
     def step(self, action):
         action = tasks.validate_action(action)
         previous = self.state
-        candidate = self.config.step_physics(previous[None], action[None])[0]
+        applied = self._action_delay.push(action)
+        candidate = self.config.step_physics(previous[None], applied[None], self.plant_params, self.plant_damping)[0]
         diverged, out_of_arena, speed_limit = (
             flag[0]
             for flag in tasks.failure_flags(candidate[None], self.config.arena_size, self.config.velocity_limits)

@@ -82,7 +82,14 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     | phase_frequency | 1 | w of the time phase (rad/s) |
     | init_position_range, init_heading_range, init_velocity_range | 2, π, 0 | starting distribution |
     | heading_weight, effort_weight, failure_penalty | 1, 0.01, 100 | reward |
+    | observation_noise | 0 | sensor-noise std, scalar or one per observation component |
+    | control_delay | 0 | steps between commanding and applying an action |
+    | randomization | None | per-episode multiplicative ranges, e.g. ``{"m": (0.8, 1.2), "damping": (0.5, 1.5)}`` |
     | render_mode | None | ``"rgb_array"`` (headless) or ``"human"`` |
+
+    ``params`` ≠ ``nominal_params``, ``damping``, ``action_limits``, ``observation_noise``, ``control_delay`` and
+    ``randomization`` model what the controllers do not know (:mod:`pbc_envs.perturbations`); named combinations
+    are in :mod:`pbc_envs.scenarios` (``make_env("stabilize", "combined")``).
 
     ## Example
     >>> import gymnasium as gym, pbc_envs
@@ -118,6 +125,9 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
         heading_weight: float = 1.0,
         effort_weight: float = 0.01,
         failure_penalty: float = 100.0,
+        observation_noise=0.0,
+        control_delay: int = 0,
+        randomization=None,
         render_mode: str | None = None,
     ) -> None:
         self.phase_frequency = check_positive(phase_frequency, "phase_frequency", "rad/s")
@@ -133,6 +143,9 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
             heading_weight,
             effort_weight,
             failure_penalty,
+            observation_noise,
+            control_delay,
+            randomization,
         )
         super().__init__(config, init_position_range, init_heading_range, init_velocity_range, render_mode)
 

@@ -58,7 +58,9 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     ## Arguments
     As :class:`~pbc_envs.envs.stabilize.DiffDriveStabilizeEnv` (without ``phase_frequency``), plus
     ``reference``: ``"circle"`` (default), ``"line"`` or a :class:`pbc_envs.references.Reference` instance;
-    defaults ``init_position_range=1``, ``init_heading_range=π/4``.
+    defaults ``init_position_range=1``, ``init_heading_range=π/4``. Mismatch and noise (``params`` ≠
+    ``nominal_params``, ``damping``, ``action_limits``, ``observation_noise``, ``control_delay``, ``randomization``)
+    as there (:mod:`pbc_envs.perturbations`, named scenarios in :mod:`pbc_envs.scenarios`).
 
     ## Example
     >>> import gymnasium as gym, pbc_envs
@@ -91,6 +93,9 @@ class DiffDriveTrackEnv(DiffDriveEnv):
         heading_weight: float = 1.0,
         effort_weight: float = 0.01,
         failure_penalty: float = 100.0,
+        observation_noise=0.0,
+        control_delay: int = 0,
+        randomization=None,
         render_mode: str | None = None,
     ) -> None:
         config = RobotTaskConfig(
@@ -105,6 +110,9 @@ class DiffDriveTrackEnv(DiffDriveEnv):
             heading_weight,
             effort_weight,
             failure_penalty,
+            observation_noise,
+            control_delay,
+            randomization,
         )
         self.reference = make_reference(reference, config.nominal_params.d)
         super().__init__(config, init_position_range, init_heading_range, init_velocity_range, render_mode)

@@ -1,0 +1,194 @@
+r"""Model mismatch and measurement imperfections of the robot envs, as small pure pieces.
+
+The envs (single-robot, vector and formation) take these as keyword arguments through
+:class:`pbc_envs.envs.base.RobotTaskConfig`; the controllers never see them (they use ``nominal_params`` and
+assume no damping), so each one is a mismatch between the plant and the model a controller was designed on.
+
+* **Parameter error** — ``params`` (the plant) differ from ``nominal_params`` (what a controller assumes).
+* **Unmodelled damping** — ``damping`` = diag(R₂₂) ≥ 0 (:func:`pbc_envs.dynamics.validate_damping`).
+* **Actuator saturation** — ``action_limits``: the generalized force/torque at action ±1.
+* **Sensor noise** — ``observation_noise``: the observation is :math:`o + \sigma \odot \varepsilon`,
+  :math:`\varepsilon \sim \mathcal N(0, I)` drawn from the env's ``np_random`` at every reset and step, then
+  clipped to the observation space. ``σ`` is a scalar (every component) or one std per component
+  (:func:`robot_sensor_noise` builds one that touches only the robot's own measurements). Rewards, ``info`` and
+  termination use the true state.
+* **Control delay** — ``control_delay`` = k ≥ 0 steps: the action applied during step n is the one commanded at
+  step n − k (zeros for the first k steps of an episode). The effort term of the reward uses the commanded action.
+* **Domain randomization** — ``randomization``: a mapping from ``"m"``, ``"I"``, ``"J"``, ``"d"`` and
+  ``"damping"`` to a multiplicative range ``(low, high)``, ``0 < low ≤ high``. At every reset the plant uses
+  ``params.<name> · U(low, high)`` (and ``damping · U(low, high)``, one factor for both channels), drawn from
+  ``np_random`` after the initial state, in the order of :data:`RANDOMIZABLE` (so a given seed starts from the
+  same state with or without randomization). ``nominal_params`` are never randomized.
+
+With every option at its default nothing is drawn from ``np_random`` and the envs behave exactly as without them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pbc_envs.dynamics import RobotParams
+
+__all__ = [
+    "RANDOMIZABLE",
+    "validate_noise_std",
+    "broadcast_noise_std",
+    "robot_sensor_noise",
+    "add_observation_noise",
+    "validate_delay",
+    "ActionDelay",
+    "validate_randomization",
+    "sample_plant",
+]
+
+#: Quantities :func:`sample_plant` can randomize, in the order their factors are drawn.
+RANDOMIZABLE = ("m", "I", "J", "d", "damping")
+
+
+def validate_noise_std(std: ArrayLike) -> NDArray[np.float64]:
+    """Return the sensor-noise std as a float array (shape () or (k,)), checking it is finite and ≥ 0."""
+    try:
+        array = np.array(std, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"observation_noise must be a number or a 1-D array of stds >= 0, got {std!r}") from error
+    if array.ndim > 1 or not np.all(np.isfinite(array)) or np.any(array < 0.0):
+        raise ValueError(f"observation_noise must be a finite std >= 0 or a 1-D array of them, got {std!r}")
+    return array
+
+
+def broadcast_noise_std(std: ArrayLike, obs_dim: int) -> NDArray[np.float64]:
+    """The per-component std, shape (obs_dim,); a scalar applies to every component."""
+    array = validate_noise_std(std)
+    if array.ndim == 1 and array.shape != (obs_dim,):
+        raise ValueError(
+            f"observation_noise must be a scalar or have one std per observation component ({obs_dim}), "
+            f"got shape {array.shape}"
+        )
+    return np.broadcast_to(array, (obs_dim,)).copy()
+
+
+def robot_sensor_noise(
+    obs_dim: int, position: float = 0.0, heading: float = 0.0, velocity: float = 0.0
+) -> NDArray[np.float64]:
+    """A per-component std that perturbs only the robot's own measurements ``[x, y, cos θ, sin θ, v, ω]``.
+
+    Both single-robot tasks start their observation with these six components; the remaining ones (time phase,
+    reference) are known exactly to the controller and get no noise.
+
+    Args:
+        obs_dim: Observation length of the task (8 stabilize, 14 track).
+        position: Std of x and y (m).
+        heading: Std of cos θ and sin θ (≈ rad at small angles).
+        velocity: Std of v (m/s) and ω (rad/s).
+    """
+    if obs_dim < 6:
+        raise ValueError(f"obs_dim must be >= 6 (the robot's own measurements), got {obs_dim}")
+    std = np.zeros(obs_dim)
+    std[:6] = [position, position, heading, heading, velocity, velocity]
+    return broadcast_noise_std(std, obs_dim)
+
+
+def add_observation_noise(
+    rng: np.random.Generator, observation: NDArray[np.float32], std: NDArray[np.float64]
+) -> NDArray[np.float32]:
+    """``observation + std ⊙ N(0, I)`` (float32); draws nothing and returns the input when ``std`` is all zero."""
+    if not np.any(std):
+        return observation
+    noise = std * rng.standard_normal(observation.shape)
+    return (observation + noise).astype(np.float32)
+
+
+def validate_delay(delay: Any) -> int:
+    """Return the control delay as an int ≥ 0 (steps)."""
+    if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
+        raise ValueError(f"control_delay must be an integer >= 0 (control steps), got {delay!r}")
+    return int(delay)
+
+
+class ActionDelay:
+    """A FIFO of ``delay`` actions: :meth:`push` returns the action commanded ``delay`` pushes earlier.
+
+    Args:
+        delay: Number of control steps (0 passes actions through).
+        action_shape: Shape of one (possibly batched) action; the queue starts filled with zeros of it.
+    """
+
+    def __init__(self, delay: int, action_shape: tuple[int, ...]) -> None:
+        self.delay = validate_delay(delay)
+        self.action_shape = tuple(action_shape)
+        self._queue: deque[NDArray[np.float64]] = deque()
+        self.reset()
+
+    def reset(self, mask: NDArray[np.bool_] | None = None) -> None:
+        """Refill with zeros; with ``mask`` (batched actions), only the rows where ``mask`` is true."""
+        if mask is None:
+            self._queue = deque(np.zeros(self.action_shape) for _ in range(self.delay))
+        else:
+            for queued in self._queue:
+                queued[mask] = 0.0
+
+    def push(self, action: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Enqueue the commanded action and return the one to apply now."""
+        if self.delay == 0:
+            return action
+        self._queue.append(np.array(action, dtype=np.float64))
+        return self._queue.popleft()
+
+
+def validate_randomization(ranges: Mapping[str, Any] | None) -> dict[str, tuple[float, float]]:
+    """Return the randomization ranges as ``{name: (low, high)}`` with ``0 < low <= high`` finite.
+
+    ``None`` or an empty mapping means no randomization. Unknown names raise ``ValueError`` listing the allowed ones.
+    """
+    if ranges is None:
+        return {}
+    if not isinstance(ranges, Mapping):
+        raise ValueError(f"randomization must be a mapping {{name: (low, high)}} or None, got {ranges!r}")
+    unknown = set(ranges) - set(RANDOMIZABLE)
+    if unknown:
+        raise ValueError(f"randomization keys must be among {list(RANDOMIZABLE)}, got unknown {sorted(unknown)}")
+    validated = {}
+    for name in RANDOMIZABLE:
+        if name not in ranges:
+            continue
+        try:
+            low, high = (float(value) for value in ranges[name])
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"randomization[{name!r}] must be a pair (low, high), got {ranges[name]!r}") from error
+        if not (math.isfinite(low) and math.isfinite(high) and 0.0 < low <= high):
+            raise ValueError(
+                f"randomization[{name!r}] must satisfy 0 < low <= high (finite factors), got {ranges[name]!r}"
+            )
+        validated[name] = (low, high)
+    return validated
+
+
+def sample_plant(
+    rng: np.random.Generator,
+    params: RobotParams,
+    damping: NDArray[np.float64],
+    ranges: Mapping[str, tuple[float, float]],
+    size: int | None = None,
+) -> tuple[RobotParams, NDArray[np.float64]]:
+    """Draw one plant (``size=None``) or ``size`` plants of randomized parameters and damping.
+
+    Returns ``(params, damping)``: with ``size`` the randomized fields of ``params`` are arrays of shape (size,)
+    (the dynamics broadcast them over the batch) and ``damping`` has shape (size, 2). Without ranges the inputs
+    are returned unchanged and nothing is drawn.
+    """
+    if not ranges:
+        return params, damping if size is None else np.broadcast_to(damping, (size, 2)).copy()
+    factors = {name: rng.uniform(*ranges[name], size=size) for name in RANDOMIZABLE if name in ranges}
+    damping_factor = factors.pop("damping", 1.0)
+    sampled = dataclasses.replace(params, **{name: getattr(params, name) * f for name, f in factors.items()})
+    scaled_damping = np.asarray(damping_factor, dtype=np.float64)[..., None] * damping
+    if size is not None:
+        scaled_damping = np.broadcast_to(scaled_damping, (size, 2)).copy()
+    return sampled, scaled_damping

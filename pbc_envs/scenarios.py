@@ -1,0 +1,95 @@
+"""Named mismatch scenarios: env kwargs that make the plant differ from what the controllers assume.
+
+Every scenario is a dict of env keyword arguments (:mod:`pbc_envs.perturbations` explains each one); the
+controllers are built with ``for_env`` and so always use the paper's parameters and no damping.
+
+| Name | Plant vs. the controllers' model |
+|---|---|
+| ``nominal`` | identical (the paper's parameters, no damping, no noise) |
+| ``heavy`` | m, I, J all +50 % (the plant is heavier and more inert than the model) |
+| ``damped`` | unmodelled viscous damping R₂₂ = diag(10 N·s/m, 5 N·m·s/rad) |
+| ``noisy`` | sensor noise: 2 cm on x, y; 0.02 on cos θ, sin θ; 0.05 m/s, rad/s on v, ω |
+| ``delayed`` | one-step (50 ms) control delay |
+| ``combined`` | ``heavy`` + ``damped`` + ``noisy`` + ``delayed`` + per-episode ±10 % m, I, J and ±20 % damping |
+
+Example:
+    >>> from pbc_envs.scenarios import make_env, scenario_kwargs
+    >>> env = make_env("track", "combined")
+    >>> sorted(scenario_kwargs("track", "heavy"))
+    ['nominal_params', 'params']
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+from pbc_envs.dynamics import RobotParams
+from pbc_envs.perturbations import robot_sensor_noise
+from pbc_envs.tasks import STABILIZE_OBS_DIM, TRACK_OBS_DIM
+
+__all__ = ["TASK_IDS", "SCENARIOS", "scenario_names", "scenario_kwargs", "make_env"]
+
+#: Gymnasium ids of the single-robot tasks.
+TASK_IDS = {"stabilize": "pbc_envs/DiffDriveStabilize-v0", "track": "pbc_envs/DiffDriveTrack-v0"}
+_OBS_DIM = {"stabilize": STABILIZE_OBS_DIM, "track": TRACK_OBS_DIM}
+
+PAPER_PARAMS = RobotParams()
+HEAVY_PARAMS = PAPER_PARAMS.scaled(m=1.5, I=1.5, J=1.5)
+DAMPING = (10.0, 5.0)
+SENSOR_NOISE = {"position": 0.02, "heading": 0.02, "velocity": 0.05}
+RANDOMIZATION = {"m": (0.9, 1.1), "I": (0.9, 1.1), "J": (0.9, 1.1), "damping": (0.8, 1.2)}
+
+
+def _heavy(task: str) -> dict[str, Any]:
+    return {"params": HEAVY_PARAMS, "nominal_params": PAPER_PARAMS}
+
+
+def _damped(task: str) -> dict[str, Any]:
+    return {"damping": DAMPING}
+
+
+def _noisy(task: str) -> dict[str, Any]:
+    return {"observation_noise": robot_sensor_noise(_OBS_DIM[task], **SENSOR_NOISE)}
+
+
+def _delayed(task: str) -> dict[str, Any]:
+    return {"control_delay": 1}
+
+
+def _combined(task: str) -> dict[str, Any]:
+    return {**_heavy(task), **_damped(task), **_noisy(task), **_delayed(task), "randomization": dict(RANDOMIZATION)}
+
+
+SCENARIOS = {
+    "nominal": lambda task: {},
+    "heavy": _heavy,
+    "damped": _damped,
+    "noisy": _noisy,
+    "delayed": _delayed,
+    "combined": _combined,
+}
+
+
+def scenario_names() -> list[str]:
+    """Names accepted by :func:`scenario_kwargs` and :func:`make_env`."""
+    return list(SCENARIOS)
+
+
+def scenario_kwargs(task: str, scenario: str | dict[str, Any] = "nominal") -> dict[str, Any]:
+    """Env kwargs of a named scenario for ``task`` (``"stabilize"`` or ``"track"``); a dict is returned as a copy."""
+    if task not in TASK_IDS:
+        raise ValueError(f"task must be one of {list(TASK_IDS)}, got {task!r}")
+    if isinstance(scenario, dict):
+        return dict(scenario)
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {scenario_names()} or a dict of env kwargs, got {scenario!r}")
+    return SCENARIOS[scenario](task)
+
+
+def make_env(task: str, scenario: str | dict[str, Any] = "nominal", **overrides: Any) -> gym.Env:
+    """``gym.make`` the task's env with the scenario's kwargs, updated by ``overrides`` (e.g. ``render_mode``)."""
+    import pbc_envs  # noqa: F401 - registers the env ids
+
+    return gym.make(TASK_IDS[task], **{**scenario_kwargs(task, scenario), **overrides})
