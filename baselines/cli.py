@@ -1,0 +1,415 @@
+"""``pbc-eval``: evaluate controllers on the robot tasks and write tables, per-episode records and figures.
+
+Examples::
+
+    pbc-eval                                   # every task, the PBC and the classical baselines
+    pbc-eval --task track --policy pbc --policy kanayama --episodes 10 --out results/track
+    pbc-eval --task stabilize --policy runs/sac/model.zip     # a saved SB3 model (algorithm detected)
+    python -m baselines.cli --task all --video
+
+Writes ``OUT/summary.csv``, ``OUT/summary.md``, ``OUT/episodes.csv``, ``OUT/episodes.json``, ``OUT/figures/*.png``
+(and ``OUT/videos/*.gif`` with ``--video``) and prints the Markdown table. Bad input exits with status 2 and a
+one-line reason on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from baselines import evaluation
+
+__all__ = ["EvalArgs", "parse_args", "run", "main", "DEFAULT_EPISODES", "markdown_table"]
+
+#: Random initial conditions per task and policy (besides the paper scenario). With 8, ``pbc-eval`` on every
+#: task with the PBC and classical baselines takes about 30 s on a 2-core machine (measured, docs/evaluation.md).
+DEFAULT_EPISODES = 8
+
+DEFAULT_POLICIES = {"stabilize": ("pbc", "polar"), "track": ("pbc", "kanayama")}
+
+
+class UsageError(ValueError):
+    """Bad command-line input; reported as one line and exit status 2."""
+
+
+@dataclass
+class EvalArgs:
+    """Arguments of ``pbc-eval`` (see ``pbc-eval --help``)."""
+
+    task: list[str] = field(default_factory=lambda: ["all"])
+    policy: list[str] = field(default_factory=list)
+    episodes: int = DEFAULT_EPISODES
+    seed: int = 0
+    out: Path = Path("results/eval")
+    video: bool = False
+    dt: float | None = None
+    condition: str = "nominal"
+    position_tolerance: float = 0.05
+    heading_tolerance: float = 0.05
+    figures: bool = True
+    progress: bool = True
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line instead of usage + message
+        raise UsageError(message)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="pbc-eval",
+        description="Evaluate the PBC, classical baselines and saved SB3 agents on the pbc-envs tasks.",
+    )
+    parser.add_argument(
+        "--task",
+        action="append",
+        help=f"task to run, repeatable: {', '.join(available_tasks())} or all (default: all)",
+    )
+    parser.add_argument(
+        "--policy",
+        action="append",
+        help="policy, repeatable: pbc, kanayama, polar, or a saved SB3 model PATH / ALGO:PATH "
+        "(default: pbc and the classical law of each task)",
+    )
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=DEFAULT_EPISODES,
+        help="random initial conditions per task (besides the paper's)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the scenario set (same seed, same numbers)")
+    parser.add_argument("--out", type=Path, default=Path("results/eval"), help="output folder")
+    parser.add_argument("--video", action="store_true", help="also write a GIF of each paper-scenario rollout")
+    parser.add_argument("--dt", type=float, default=None, help="control period (s); episodes stay 60 s long")
+    parser.add_argument(
+        "--condition",
+        default="nominal",
+        help="plant/model mismatch from pbc_envs.scenarios: nominal, heavy, damped, noisy, delayed, combined",
+    )
+    parser.add_argument("--position-tolerance", type=float, default=0.05, help="settling band on position (m)")
+    parser.add_argument("--heading-tolerance", type=float, default=0.05, help="settling band on heading (rad)")
+    parser.add_argument("--no-figures", dest="figures", action="store_false", help="skip the PNG figures")
+    parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    return parser
+
+
+def available_tasks() -> list[str]:
+    """Task names the command accepts (formation tasks appear when the formation env is installed)."""
+    return list(evaluation.TASKS) + list(_formation_tasks())
+
+
+def _formation_tasks() -> dict[str, Any]:
+    try:
+        from baselines import formation_eval
+    except ImportError:
+        return {}
+    return formation_eval.TASKS
+
+
+def parse_args(argv: list[str] | None = None) -> EvalArgs:
+    """Parse and validate command-line arguments; raises :class:`UsageError` with a one-line reason."""
+    namespace = _parser().parse_args(argv)
+    args = EvalArgs(
+        task=namespace.task or ["all"],
+        policy=namespace.policy or [],
+        episodes=namespace.episodes,
+        seed=namespace.seed,
+        out=namespace.out,
+        video=namespace.video,
+        dt=namespace.dt,
+        condition=namespace.condition,
+        position_tolerance=namespace.position_tolerance,
+        heading_tolerance=namespace.heading_tolerance,
+        figures=namespace.figures,
+        progress=namespace.progress,
+    )
+    tasks = available_tasks()
+    for task in args.task:
+        if task != "all" and task not in tasks:
+            raise UsageError(f"unknown task {task!r}; choose from {', '.join(tasks)}, all")
+    if args.episodes <= 0:
+        raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
+        raise UsageError(f"--dt must be a number > 0 (s), got {args.dt}")
+    for name in ("position_tolerance", "heading_tolerance"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and value > 0):
+            raise UsageError(f"--{name.replace('_', '-')} must be a number > 0, got {value}")
+    from pbc_envs.scenarios import scenario_names
+
+    if args.condition not in scenario_names():
+        raise UsageError(f"unknown --condition {args.condition!r}; choose from {', '.join(scenario_names())}")
+    for policy in args.policy:
+        if policy not in evaluation.BUILTIN_POLICIES and not _looks_like_path(policy):
+            raise UsageError(
+                f"unknown policy {policy!r}; choose from {', '.join(evaluation.BUILTIN_POLICIES)} or a model .zip path"
+            )
+    return args
+
+
+def _looks_like_path(text: str) -> bool:
+    return text.endswith(".zip") or "/" in text or Path(text).exists() or ":" in text
+
+
+def _selected_tasks(args: EvalArgs) -> list[str]:
+    tasks = available_tasks() if "all" in args.task else args.task
+    return list(dict.fromkeys(tasks))
+
+
+# --------------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Job:
+    task: str
+    name: str
+    policy: Any  # built-in name or a loaded model
+
+
+def _plan(args: EvalArgs, tasks: list[str]) -> tuple[list[_Job], list[str]]:
+    """(task, policy) pairs to run, and notes about skipped pairs."""
+    import gymnasium as gym
+
+    formation = _formation_tasks()
+    jobs, notes = [], []
+    models = {}
+    for spec in args.policy:
+        if spec not in evaluation.BUILTIN_POLICIES:
+            try:
+                models[spec] = evaluation.load_sb3_model(spec)
+            except ValueError as error:
+                raise UsageError(str(error)) from None
+    for task in tasks:
+        if task in formation:
+            names = [p for p in (args.policy or ["pbc"]) if p == "pbc"]
+            if not names:
+                notes.append(f"{task}: only the PBC formation controller is available; skipped {args.policy}")
+            jobs += [_Job(task, "pbc", "pbc")]
+            continue
+        requested = args.policy or list(DEFAULT_POLICIES.get(task, ("pbc",)))
+        env = gym.make(evaluation.TASKS[task].env_id)
+        for spec in requested:
+            if spec in evaluation.BUILTIN_POLICIES:
+                if task in evaluation.BUILTIN_POLICIES[spec][1]:
+                    jobs.append(_Job(task, spec, spec))
+                else:
+                    notes.append(f"{spec} does not apply to {task} (it is a {_kind(spec)} law); skipped")
+            else:
+                model = models[spec]
+                if model.observation_space.shape == env.observation_space.shape:
+                    jobs.append(_Job(task, Path(spec.split(":")[-1]).stem, model))
+                else:
+                    notes.append(
+                        f"{spec}: observation shape {model.observation_space.shape} does not match {task} "
+                        f"{env.observation_space.shape}; skipped"
+                    )
+        env.close()
+    if not jobs:
+        raise UsageError("no policy applies to the selected tasks: " + "; ".join(notes))
+    return jobs, notes
+
+
+def _kind(policy: str) -> str:
+    return {"kanayama": "tracking", "polar": "pose-stabilization"}.get(policy, "")
+
+
+def _env_kwargs(args: EvalArgs, task: str) -> dict[str, Any]:
+    from pbc_envs.scenarios import scenario_kwargs
+
+    kwargs = scenario_kwargs(task, args.condition)
+    if args.dt is not None:
+        kwargs["dt"] = args.dt
+        kwargs["max_episode_steps"] = max(1, round(60.0 / args.dt))
+    return kwargs
+
+
+def run(args: EvalArgs) -> list[dict[str, Any]]:
+    """Run the evaluation described by ``args``, write every output file and return the summary rows."""
+    tasks = _selected_tasks(args)
+    jobs, notes = _plan(args, tasks)
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    records, trajectories, summary = [], [], []
+    formation_results = []
+    bar = _progress_bar(args, jobs)
+    try:
+        for job in jobs:
+            if job.task in _formation_tasks():
+                result = _formation_tasks()[job.task](args, progress=bar.update if bar else None)
+                formation_results.append(result)
+                summary += result.summary
+                records += result.records
+                continue
+            result = evaluation.evaluate(
+                job.policy,
+                job.task,
+                episodes=args.episodes,
+                seed=args.seed,
+                policy_name=job.name,
+                env_kwargs=_env_kwargs(args, job.task),
+                position_tolerance=args.position_tolerance,
+                heading_tolerance=args.heading_tolerance,
+                progress=bar.update if bar else None,
+            )
+            records += result.records
+            trajectories += result.trajectories
+            summary += result.summary
+    finally:
+        if bar:
+            bar.close()
+    table = markdown_table(summary, args)
+    _write_outputs(out, summary, records, table)
+    if args.figures:
+        from baselines.figures import write_figures
+
+        write_figures(trajectories, out / "figures")
+        for result in formation_results:
+            result.write_figures(out / "figures")
+    if args.video:
+        for job in jobs:
+            if job.task in evaluation.TASKS:
+                write_video(job, args, out / "videos" / f"{job.task}_{job.name}.gif")
+    print(table)
+    return summary
+
+
+def _progress_bar(args: EvalArgs, jobs: list[_Job]):
+    if not args.progress:
+        return None
+    from tqdm import tqdm
+
+    steps = (args.episodes + 1) * round(60.0 / (args.dt or 0.05))
+    return tqdm(total=steps * len(jobs), unit="step", unit_scale=True, desc="pbc-eval", leave=False, file=sys.stderr)
+
+
+COLUMNS = [
+    ("task", "task", None),
+    ("policy", "policy", None),
+    ("scenarios", "scenarios", None),
+    ("episodes", "n", None),
+    ("rmse_position", "RMSE pos (m)", 3),
+    ("rmse_heading", "RMSE θ (rad)", 3),
+    ("final_position_error", "pos err @T (m)", 3),
+    ("final_heading_error", "θ err @T (rad)", 3),
+    ("settled", "settled", 2),
+    ("settling_time", "settling (s)", 3),
+    ("control_effort", "∫|u|²dt (N²s)", 3),
+    ("saturation_fraction", "saturated", 2),
+    ("episode_return", "return", 4),
+    ("storage_max_rise", "max Ĥ rise", 2),
+    ("storage_rises", "Ĥ rises", 3),
+    ("failures", "failures", None),
+    ("wall_time_s", "wall (s/ep)", 2),
+]
+
+
+def _format(value: Any, digits: int | None) -> str:
+    if digits is None or not isinstance(value, float):
+        return str(value)
+    if math.isnan(value):
+        return "–"
+    return f"{value:.{digits}g}"
+
+
+def markdown_table(summary: list[dict[str, Any]], args: EvalArgs | None = None) -> str:
+    """The summary rows as a Markdown table (one row per task, policy and scenario kind)."""
+    columns = [c for c in COLUMNS if any(c[0] in row for row in summary)]
+    extra = sorted({key for row in summary for key in row} - {c[0] for c in COLUMNS})
+    lines = [
+        "| " + " | ".join([c[1] for c in columns] + extra) + " |",
+        "|" + "---|" * (len(columns) + len(extra)),
+    ]
+    for row in summary:
+        cells = [_format(row.get(key, math.nan), digits) for key, _, digits in columns]
+        cells += [_format(row.get(key, math.nan), 3) for key in extra]
+        lines.append("| " + " | ".join(cells) + " |")
+    header = ""
+    if args is not None:
+        header = (
+            f"pbc-eval: seed {args.seed}, {args.episodes} random + 1 paper scenario per task, condition "
+            f"{args.condition}, dt {args.dt or 'env default'}, settling band {args.position_tolerance} m / "
+            f"{args.heading_tolerance} rad, 60 s episodes\n\n"
+        )
+    return header + "\n".join(lines)
+
+
+def _write_outputs(out: Path, summary, records, table: str) -> None:
+    _write_csv(out / "summary.csv", summary)
+    (out / "summary.md").write_text(table + "\n", encoding="utf-8")
+    rows = [r.as_dict() if hasattr(r, "as_dict") else dict(r) for r in records]
+    for row in rows:
+        row["initial_state"] = json.dumps(row.get("initial_state"))
+    _write_csv(out / "episodes.csv", rows)
+    json_rows = [r.as_dict() if hasattr(r, "as_dict") else dict(r) for r in records]
+    (out / "episodes.json").write_text(json.dumps(_json_safe(json_rows), indent=1), encoding="utf-8")
+
+
+def _json_safe(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    fields = list(dict.fromkeys(key for row in rows for key in row))
+    with open(path, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+
+
+def write_video(job: _Job, args: EvalArgs, path: Path, frame_stride: int = 10) -> Path:
+    """GIF of the paper-scenario rollout of ``job`` from the env's ``rgb_array`` frames (every ``frame_stride``-th)."""
+    import gymnasium as gym
+    import imageio.v3 as iio
+    import numpy as np
+
+    spec = evaluation.TASKS[job.task]
+    env = gym.make(spec.env_id, render_mode="rgb_array", **_env_kwargs(args, job.task))
+    policy = evaluation.make_policy(job.policy, env, job.task)
+    obs, _ = env.reset(seed=args.seed, options={"state": list(spec.paper_state)})
+    frames = [env.render()]
+    done, step, state = False, 0, None
+    while not done:
+        action, state = policy.predict(obs, state=state, deterministic=True)
+        obs, _, terminated, truncated, _ = env.step(action)
+        done = terminated or truncated
+        step += 1
+        if step % frame_stride == 0 or done:
+            frames.append(env.render())
+    env.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    seconds_per_frame = frame_stride * env.unwrapped.dt
+    iio.imwrite(path, np.stack(frames), extension=".gif", duration=int(1000 * seconds_per_frame / 2), loop=0)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point; returns the exit status (0 ok, 2 bad input)."""
+    try:
+        args = parse_args(argv)
+        start = time.perf_counter()
+        run(args)
+        print(f"\nwrote {args.out}/ in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+    except UsageError as error:
+        print(f"pbc-eval: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
