@@ -22,13 +22,22 @@ with :math:`\tilde m = m + 2J/r^2`, :math:`\tilde I = I + m d^2 + (l^2/r^2)J`, :
 
 Every function accepts ``params`` fields that are floats or arrays broadcastable to the batch shape,
 which is how per-robot parameter randomization is expressed.
+
+Speed: the equations are written once, in element-wise helpers (:func:`state_derivative`,
+:func:`rk4_components`) that work on NumPy arrays *and* on scalars. The public NumPy functions call them on
+arrays; when numba is importable (``pip install pbc-envs[fast]``) :func:`rk4_step` with scalar parameters runs
+a row loop that calls the same helpers compiled with ``numba.njit`` (set ``PBC_ENVS_NUMBA=0`` to force the
+NumPy path). Both paths agree to rounding (tested).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -46,7 +55,56 @@ __all__ = [
     "wheel_torques_to_inputs",
     "inputs_to_wheel_torques",
     "validate_damping",
+    "NUMBA_ENABLED",
+    "maybe_njit",
+    "jitable",
+    "select",
+    "state_derivative",
+    "rk4_components",
+    "kinetic_energy",
+    "plant_coefficients",
+    "rk4_row",
 ]
+
+try:  # numba is the optional `fast` extra
+    if os.environ.get("PBC_ENVS_NUMBA", "1") == "0":
+        raise ImportError("disabled by PBC_ENVS_NUMBA=0")
+    import numba
+    from numba.extending import overload, register_jitable
+except ImportError:  # pragma: no cover - exercised with PBC_ENVS_NUMBA=0
+    numba = None
+
+#: True when the row kernels are compiled with numba; False means the pure-NumPy path.
+NUMBA_ENABLED = numba is not None
+
+
+def maybe_njit(function: Callable) -> Callable:
+    """``numba.njit(cache=True)(function)`` when numba is available, else ``function`` unchanged."""
+    return numba.njit(cache=True)(function) if NUMBA_ENABLED else function
+
+
+def jitable(function: Callable) -> Callable:
+    """Mark a Python function callable from numba-compiled code (``numba.extending.register_jitable``).
+
+    The function stays a plain Python function for NumPy callers; compiled callers compile the same source.
+    """
+    return register_jitable(function) if NUMBA_ENABLED else function
+
+
+def select(condition: Any, if_true: Any, if_false: Any) -> Any:
+    """Element-wise ``if_true if condition else if_false``: ``np.where`` on arrays, an ``if`` under numba."""
+    return np.where(condition, if_true, if_false)
+
+
+if NUMBA_ENABLED:
+
+    @overload(select)
+    def _select_scalar(condition, if_true, if_false):
+        def implementation(condition, if_true, if_false):
+            return if_true if condition else if_false
+
+        return implementation
+
 
 STATE_DIM = 5
 ACTION_DIM = 2
@@ -119,6 +177,107 @@ def validate_damping(damping: ArrayLike) -> NDArray[np.float64]:
     return values
 
 
+@jitable
+def state_derivative(
+    theta: Any,
+    v: Any,
+    omega: Any,
+    u1: Any,
+    u2: Any,
+    d: Any,
+    mass_tilde: Any,
+    inertia_tilde: Any,
+    md: Any,
+    b_v: Any,
+    b_omega: Any,
+) -> tuple[Any, Any, Any, Any, Any]:
+    """The plant equations, element-wise on arrays or scalars: returns (ẋ, ẏ, θ̇, v̇, ω̇).
+
+    ``md`` is m·d; the other arguments are as in :func:`vector_field`. This is the only copy of eq. (24).
+    """
+    cos, sin = np.cos(theta), np.sin(theta)
+    # M ν̇ = J22 ν − R22 ν + u, J22 ν = [m d ω², −m d ω v]
+    return (
+        v * cos - d * omega * sin,
+        v * sin + d * omega * cos,
+        omega,
+        (md * omega * omega - b_v * v + u1) / mass_tilde,
+        (-md * omega * v - b_omega * omega + u2) / inertia_tilde,
+    )
+
+
+@jitable
+def rk4_components(
+    x: Any,
+    y: Any,
+    theta: Any,
+    v: Any,
+    omega: Any,
+    u1: Any,
+    u2: Any,
+    d: Any,
+    mass_tilde: Any,
+    inertia_tilde: Any,
+    md: Any,
+    b_v: Any,
+    b_omega: Any,
+    h: float,
+    substeps: int,
+) -> tuple[Any, Any, Any, Any, Any]:
+    """``substeps`` classical RK4 steps of length ``h`` on the state components (arrays or scalars).
+
+    Written against :func:`state_derivative`; under numba it is compiled with the compiled derivative.
+    """
+    for _ in range(substeps):
+        k1 = state_derivative(theta, v, omega, u1, u2, d, mass_tilde, inertia_tilde, md, b_v, b_omega)
+        k2 = state_derivative(
+            theta + 0.5 * h * k1[2],
+            v + 0.5 * h * k1[3],
+            omega + 0.5 * h * k1[4],
+            u1,
+            u2,
+            d,
+            mass_tilde,
+            inertia_tilde,
+            md,
+            b_v,
+            b_omega,
+        )
+        k3 = state_derivative(
+            theta + 0.5 * h * k2[2],
+            v + 0.5 * h * k2[3],
+            omega + 0.5 * h * k2[4],
+            u1,
+            u2,
+            d,
+            mass_tilde,
+            inertia_tilde,
+            md,
+            b_v,
+            b_omega,
+        )
+        k4 = state_derivative(
+            theta + h * k3[2],
+            v + h * k3[3],
+            omega + h * k3[4],
+            u1,
+            u2,
+            d,
+            mass_tilde,
+            inertia_tilde,
+            md,
+            b_v,
+            b_omega,
+        )
+        sixth = h / 6.0
+        x = x + sixth * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        y = y + sixth * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        theta = theta + sixth * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        v = v + sixth * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        omega = omega + sixth * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+    return x, y, theta, v, omega
+
+
 def kinematic_matrix(theta: ArrayLike, d: float) -> NDArray[np.float64]:
     """J12(q), shape (..., 3, 2): maps body velocities ν = [v, ω] to q̇ = [ẋ, ẏ, θ̇]."""
     theta = np.asarray(theta, dtype=np.float64)
@@ -151,8 +310,13 @@ def momentum(state: ArrayLike, params: RobotParams) -> NDArray[np.float64]:
 def hamiltonian(state: ArrayLike, params: RobotParams) -> NDArray[np.float64]:
     """Kinetic energy H = ½ pᵀM⁻¹p = ½(m̃ v² + Ĩ ω²) in J, shape (...)."""
     state = np.asarray(state, dtype=np.float64)
-    v, omega = state[..., 3], state[..., 4]
-    return 0.5 * (params.mass_tilde * v * v + params.inertia_tilde * omega * omega)
+    return kinetic_energy(state[..., 3], state[..., 4], params.mass_tilde, params.inertia_tilde)
+
+
+@jitable
+def kinetic_energy(v: Any, omega: Any, mass_tilde: Any, inertia_tilde: Any) -> Any:
+    """½(m̃ v² + Ĩ ω²), element-wise on arrays or scalars."""
+    return 0.5 * (mass_tilde * v * v + inertia_tilde * omega * omega)
 
 
 def vector_field(
@@ -171,20 +335,29 @@ def vector_field(
     """
     state = np.asarray(state, dtype=np.float64)
     inputs = np.asarray(inputs, dtype=np.float64)
-    damping = np.asarray(damping, dtype=np.float64)
-    theta, v, omega = state[..., 2], state[..., 3], state[..., 4]
-    cos, sin = np.cos(theta), np.sin(theta)
-    b_v = damping[..., 0] if damping.ndim else damping
-    b_omega = damping[..., 1] if damping.ndim else damping
-    md = params.m * params.d
+    b_v, b_omega = _damping_components(damping)
     out = np.empty(np.broadcast_shapes(state.shape, inputs.shape[:-1] + (5,)))
-    out[..., 0] = v * cos - params.d * omega * sin
-    out[..., 1] = v * sin + params.d * omega * cos
-    out[..., 2] = omega
-    # M ν̇ = J22 ν − R22 ν + u, J22 ν = [m d ω², −m d ω v]
-    out[..., 3] = (md * omega * omega - b_v * v + inputs[..., 0]) / params.mass_tilde
-    out[..., 4] = (-md * omega * v - b_omega * omega + inputs[..., 1]) / params.inertia_tilde
+    derivative = state_derivative(
+        state[..., 2],
+        state[..., 3],
+        state[..., 4],
+        inputs[..., 0],
+        inputs[..., 1],
+        params.d,
+        params.mass_tilde,
+        params.inertia_tilde,
+        params.m * params.d,
+        b_v,
+        b_omega,
+    )
+    for index, component in enumerate(derivative):
+        out[..., index] = component
     return out
+
+
+def _damping_components(damping: ArrayLike) -> tuple[Any, Any]:
+    damping = np.asarray(damping, dtype=np.float64)
+    return (damping[..., 0], damping[..., 1]) if damping.ndim else (damping, damping)
 
 
 def rk4_step(
@@ -203,15 +376,86 @@ def rk4_step(
         raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
     if int(substeps) != substeps or substeps < 1:
         raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
-    x = np.array(state, dtype=np.float64)
+    state = np.asarray(state, dtype=np.float64)
+    inputs = np.asarray(inputs, dtype=np.float64)
     h = dt / substeps
-    for _ in range(int(substeps)):
-        k1 = vector_field(x, inputs, params, damping)
-        k2 = vector_field(x + 0.5 * h * k1, inputs, params, damping)
-        k3 = vector_field(x + 0.5 * h * k2, inputs, params, damping)
-        k4 = vector_field(x + h * k3, inputs, params, damping)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return x
+    damping = np.asarray(damping, dtype=np.float64)
+    coefficients = _scalar_coefficients(params, damping)
+    if (
+        NUMBA_ENABLED
+        and coefficients is not None
+        and state.ndim == 2
+        and state.shape[1] == STATE_DIM
+        and inputs.shape == (state.shape[0], ACTION_DIM)
+    ):
+        out = np.empty_like(state)
+        _rk4_rows(state, inputs, coefficients, h, int(substeps), out)
+        return out
+    b_v, b_omega = _damping_components(damping)
+    components = rk4_components(
+        state[..., 0],
+        state[..., 1],
+        state[..., 2],
+        state[..., 3],
+        state[..., 4],
+        inputs[..., 0],
+        inputs[..., 1],
+        params.d,
+        params.mass_tilde,
+        params.inertia_tilde,
+        params.m * params.d,
+        b_v,
+        b_omega,
+        h,
+        int(substeps),
+    )
+    return np.stack(np.broadcast_arrays(*components), axis=-1)
+
+
+def plant_coefficients(params: RobotParams, damping: ArrayLike = 0.0) -> NDArray[np.float64]:
+    """``[d, m̃, Ĩ, m d, b_v, b_ω]`` as a float array, the layout the compiled row kernels take (scalar params)."""
+    coefficients = _scalar_coefficients(params, np.asarray(damping, dtype=np.float64))
+    if coefficients is None:
+        raise ValueError("plant_coefficients needs scalar RobotParams fields and a damping of shape () or (2,)")
+    return coefficients
+
+
+def _scalar_coefficients(params: RobotParams, damping: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    values = (params.d, params.mass_tilde, params.inertia_tilde, params.m * params.d)
+    if damping.shape not in ((), (2,)) or any(np.ndim(value) for value in values):
+        return None
+    b_v, b_omega = _damping_components(damping)
+    return np.array([*values, b_v, b_omega], dtype=np.float64)
+
+
+@jitable
+def rk4_row(state: Any, u1: float, u2: float, coefficients: Any, h: float, substeps: int) -> tuple:
+    """RK4 of one robot's state (5,) with plant ``coefficients`` (see :func:`plant_coefficients`)."""
+    return rk4_components(
+        state[0],
+        state[1],
+        state[2],
+        state[3],
+        state[4],
+        u1,
+        u2,
+        coefficients[0],
+        coefficients[1],
+        coefficients[2],
+        coefficients[3],
+        coefficients[4],
+        coefficients[5],
+        h,
+        substeps,
+    )
+
+
+@maybe_njit
+def _rk4_rows(state, inputs, coefficients, h, substeps, out):  # pragma: no cover - compiled
+    for row in range(state.shape[0]):
+        components = rk4_row(state[row], inputs[row, 0], inputs[row, 1], coefficients, h, substeps)
+        for column in range(5):
+            out[row, column] = components[column]
 
 
 def wheel_torques_to_inputs(torques: ArrayLike, params: RobotParams) -> NDArray[np.float64]:

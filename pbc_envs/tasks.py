@@ -2,17 +2,32 @@
 
 The single-robot envs, their native vector versions and the formation env call these functions, so
 every equation of a task is written once. Shapes: a leading batch axis ``N`` everywhere.
+
+The equations live in element-wise helpers (``*_components``, ``*_features``) that take arrays or scalars.
+The public batched functions call them on NumPy arrays; :func:`transition`, :func:`observe_stabilize` and
+:func:`observe_track` call them from numba-compiled row loops when numba is importable (the envs' hot path)
+and fall back to the NumPy functions otherwise.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pbc_envs.dynamics import ACTION_DIM, STATE_DIM
+from pbc_envs.dynamics import (
+    ACTION_DIM,
+    NUMBA_ENABLED,
+    STATE_DIM,
+    jitable,
+    kinetic_energy,
+    maybe_njit,
+    rk4_components,
+    select,
+)
 
 __all__ = [
     "STABILIZE_OBS_DIM",
@@ -28,6 +43,16 @@ __all__ = [
     "validate_action",
     "validate_state",
     "positive_pair",
+    "TRANSITION_COEFFICIENTS",
+    "pose_cost_components",
+    "reward_components",
+    "failure_components",
+    "transition_components",
+    "stabilize_features",
+    "track_features",
+    "transition",
+    "observe_stabilize",
+    "observe_track",
 ]
 
 STABILIZE_OBS_DIM = 8
@@ -44,20 +69,14 @@ def stabilize_observation(state: ArrayLike, time: ArrayLike, phase_frequency: fl
     """``[x, y, cos θ, sin θ, v, ω, sin(w t), cos(w t)]`` for states (N, 5) and times (N,)."""
     state = np.asarray(state, dtype=np.float64)
     phase = phase_frequency * np.asarray(time, dtype=np.float64)
-    theta = state[..., 2]
-    return np.stack(
-        [
-            state[..., 0],
-            state[..., 1],
-            np.cos(theta),
-            np.sin(theta),
-            state[..., 3],
-            state[..., 4],
-            np.sin(phase) * np.ones_like(theta),
-            np.cos(phase) * np.ones_like(theta),
-        ],
-        axis=-1,
-    ).astype(np.float32)
+    features = stabilize_features(state[..., 0], state[..., 1], state[..., 2], state[..., 3], state[..., 4], phase)
+    return np.stack(np.broadcast_arrays(*features), axis=-1).astype(np.float32)
+
+
+@jitable
+def stabilize_features(x: Any, y: Any, theta: Any, v: Any, omega: Any, phase: Any) -> tuple:
+    """The 8 stabilization observation entries (element-wise), ``phase = w t``."""
+    return (x, y, np.cos(theta), np.sin(theta), v, omega, np.sin(phase), np.cos(phase))
 
 
 def split_stabilize_observation(observation: ArrayLike):
@@ -73,25 +92,59 @@ def track_observation(
 ) -> NDArray[np.float32]:
     """``[x, y, cos θ, sin θ, v, ω, x_d, y_d, cos θ_d, sin θ_d, v_d, ω_d, v̇_d, ω̇_d]`` (N, 14)."""
     state = np.asarray(state, dtype=np.float64)
-    ref = np.asarray(reference_pose, dtype=np.float64)
-    ref = np.broadcast_to(ref, state.shape[:-1] + (3,))
-    velocity = np.broadcast_to(np.asarray(reference_velocity, dtype=np.float64), state.shape[:-1] + (2,))
-    acceleration = np.broadcast_to(np.asarray(reference_acceleration, dtype=np.float64), state.shape[:-1] + (2,))
-    theta, theta_d = state[..., 2], ref[..., 2]
-    return np.concatenate(
-        [
-            state[..., :2],
-            np.cos(theta)[..., None],
-            np.sin(theta)[..., None],
-            state[..., 3:5],
-            ref[..., :2],
-            np.cos(theta_d)[..., None],
-            np.sin(theta_d)[..., None],
-            velocity,
-            acceleration,
-        ],
-        axis=-1,
-    ).astype(np.float32)
+    batch = state.shape[:-1]
+    ref = np.broadcast_to(np.asarray(reference_pose, dtype=np.float64), batch + (3,))
+    velocity = np.broadcast_to(np.asarray(reference_velocity, dtype=np.float64), batch + (2,))
+    acceleration = np.broadcast_to(np.asarray(reference_acceleration, dtype=np.float64), batch + (2,))
+    features = track_features(
+        state[..., 0],
+        state[..., 1],
+        state[..., 2],
+        state[..., 3],
+        state[..., 4],
+        ref[..., 0],
+        ref[..., 1],
+        ref[..., 2],
+        velocity[..., 0],
+        velocity[..., 1],
+        acceleration[..., 0],
+        acceleration[..., 1],
+    )
+    return np.stack(features, axis=-1).astype(np.float32)
+
+
+@jitable
+def track_features(
+    x: Any,
+    y: Any,
+    theta: Any,
+    v: Any,
+    omega: Any,
+    x_d: Any,
+    y_d: Any,
+    theta_d: Any,
+    v_d: Any,
+    omega_d: Any,
+    v_dot_d: Any,
+    omega_dot_d: Any,
+) -> tuple:
+    """The 14 tracking observation entries (element-wise)."""
+    return (
+        x,
+        y,
+        np.cos(theta),
+        np.sin(theta),
+        v,
+        omega,
+        x_d,
+        y_d,
+        np.cos(theta_d),
+        np.sin(theta_d),
+        v_d,
+        omega_d,
+        v_dot_d,
+        omega_dot_d,
+    )
 
 
 def split_track_observation(observation: ArrayLike):
@@ -106,9 +159,15 @@ def pose_cost(state: ArrayLike, target_pose: ArrayLike, heading_weight: float = 
     """``|p − p_d|² + 2 w_θ (1 − cos(θ − θ_d))`` (m²): the squared pose error, 2π-periodic in heading."""
     state = np.asarray(state, dtype=np.float64)
     target = np.asarray(target_pose, dtype=np.float64)
-    position_error = state[..., :2] - target[..., :2]
-    heading_error = state[..., 2] - target[..., 2]
-    return np.sum(position_error**2, axis=-1) + 2.0 * heading_weight * (1.0 - np.cos(heading_error))
+    return pose_cost_components(
+        state[..., 0] - target[..., 0], state[..., 1] - target[..., 1], state[..., 2] - target[..., 2], heading_weight
+    )
+
+
+@jitable
+def pose_cost_components(dx: Any, dy: Any, heading_error: Any, heading_weight: Any) -> Any:
+    """``dx² + dy² + 2 w_θ (1 − cos e_θ)``, element-wise."""
+    return dx * dx + dy * dy + 2.0 * heading_weight * (1.0 - np.cos(heading_error))
 
 
 def task_reward(
@@ -119,8 +178,39 @@ def task_reward(
     effort_weight: float,
 ) -> NDArray[np.float64]:
     """``r = −(|p − p_d|² + 2 w_θ(1 − cos e_θ) + w_u |a|²)`` with ``a`` the normalized action in [−1, 1]²."""
+    state = np.asarray(state, dtype=np.float64)
+    target = np.asarray(target_pose, dtype=np.float64)
     action = np.asarray(action, dtype=np.float64)
-    return -(pose_cost(state, target_pose, heading_weight) + effort_weight * np.sum(action**2, axis=-1))
+    return reward_components(
+        state[..., 0],
+        state[..., 1],
+        state[..., 2],
+        target[..., 0],
+        target[..., 1],
+        target[..., 2],
+        action[..., 0],
+        action[..., 1],
+        heading_weight,
+        effort_weight,
+    )
+
+
+@jitable
+def reward_components(
+    x: Any,
+    y: Any,
+    theta: Any,
+    target_x: Any,
+    target_y: Any,
+    target_theta: Any,
+    a0: Any,
+    a1: Any,
+    heading_weight: Any,
+    effort_weight: Any,
+) -> Any:
+    """The task reward of :func:`task_reward`, element-wise."""
+    cost = pose_cost_components(x - target_x, y - target_y, theta - target_theta, heading_weight)
+    return -(cost + effort_weight * (a0 * a0 + a1 * a1))
 
 
 def failure_flags(
@@ -132,13 +222,28 @@ def failure_flags(
     ``speed_limit``: ``|v| > v_max`` or ``|ω| > ω_max``.
     """
     state = np.asarray(state, dtype=np.float64)
-    diverged = ~np.all(np.isfinite(state), axis=-1)
     with np.errstate(invalid="ignore"):
-        out_of_arena = ~diverged & (np.max(np.abs(state[..., :2]), axis=-1) > arena_size)
-        speed_limit = ~diverged & (
-            (np.abs(state[..., 3]) > velocity_limits[0]) | (np.abs(state[..., 4]) > velocity_limits[1])
+        return failure_components(
+            state[..., 0],
+            state[..., 1],
+            state[..., 2],
+            state[..., 3],
+            state[..., 4],
+            arena_size,
+            velocity_limits[0],
+            velocity_limits[1],
         )
-    return diverged, out_of_arena, speed_limit
+
+
+@jitable
+def failure_components(
+    x: Any, y: Any, theta: Any, v: Any, omega: Any, arena_size: Any, v_max: Any, omega_max: Any
+) -> tuple[Any, Any, Any]:
+    """``(diverged, out_of_arena, speed_limit)`` of :func:`failure_flags`, element-wise."""
+    finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(theta) & np.isfinite(v) & np.isfinite(omega)
+    out_of_arena = finite & ((np.abs(x) > arena_size) | (np.abs(y) > arena_size))
+    speed_limit = finite & ((np.abs(v) > v_max) | (np.abs(omega) > omega_max))
+    return np.logical_not(finite), out_of_arena, speed_limit
 
 
 def validate_action(action: ArrayLike, batch_shape: tuple[int, ...] = ()) -> NDArray[np.float64]:
@@ -176,3 +281,224 @@ def positive_pair(value: ArrayLike, name: str, unit: str) -> tuple[float, float]
     if not np.all(np.isfinite(array)) or np.any(array <= 0.0):
         raise ValueError(f"{name} must be two finite numbers > 0 ({unit}), got {value!r}")
     return float(array[0]), float(array[1])
+
+
+#: Layout of the ``coefficients`` vector that :func:`transition` takes (built by ``RobotTaskConfig``).
+TRANSITION_COEFFICIENTS = (
+    "u1_max",
+    "u2_max",
+    "d",
+    "mass_tilde",
+    "inertia_tilde",
+    "md",
+    "b_v",
+    "b_omega",
+    "arena_size",
+    "v_max",
+    "omega_max",
+    "heading_weight",
+    "effort_weight",
+    "failure_penalty",
+)
+
+
+@jitable
+def transition_components(
+    x: Any,
+    y: Any,
+    theta: Any,
+    v: Any,
+    omega: Any,
+    a0: Any,
+    a1: Any,
+    commanded0: Any,
+    commanded1: Any,
+    target_x: Any,
+    target_y: Any,
+    target_theta: Any,
+    coefficients: Any,
+    h: float,
+    substeps: int,
+) -> tuple:
+    """One control period of a robot task, element-wise: physics, failure flags, reward.
+
+    The applied normalized action ``a`` is clipped to [−1, 1] and scaled by the action limits (the commanded one,
+    which differs under a control delay, enters the effort term, also clipped); the plant is integrated
+    with RK4 (:func:`pbc_envs.dynamics.rk4_components`); a diverged (non-finite) state is replaced by the last
+    finite one; the reward (:func:`reward_components`) is evaluated at the new state against the target pose
+    and a terminating failure subtracts ``failure_penalty``.
+
+    Returns:
+        ``(x, y, θ, v, ω, reward, terminated, diverged, out_of_arena, speed_limit, energy)``.
+    """
+    c = coefficients
+    a0 = np.minimum(np.maximum(a0, -1.0), 1.0)
+    a1 = np.minimum(np.maximum(a1, -1.0), 1.0)
+    commanded0 = np.minimum(np.maximum(commanded0, -1.0), 1.0)
+    commanded1 = np.minimum(np.maximum(commanded1, -1.0), 1.0)
+    nx, ny, ntheta, nv, nomega = rk4_components(
+        x, y, theta, v, omega, a0 * c[0], a1 * c[1], c[2], c[3], c[4], c[5], c[6], c[7], h, substeps
+    )
+    diverged, out_of_arena, speed_limit = failure_components(nx, ny, ntheta, nv, nomega, c[8], c[9], c[10])
+    # A diverged state is never shown: the episode ends on the last finite state.
+    nx = select(diverged, x, nx)
+    ny = select(diverged, y, ny)
+    ntheta = select(diverged, theta, ntheta)
+    nv = select(diverged, v, nv)
+    nomega = select(diverged, omega, nomega)
+    terminated = diverged | out_of_arena | speed_limit
+    reward = reward_components(nx, ny, ntheta, target_x, target_y, target_theta, commanded0, commanded1, c[11], c[12])
+    reward = reward - select(terminated, c[13], 0.0)
+    energy = kinetic_energy(nv, nomega, c[3], c[4])
+    return nx, ny, ntheta, nv, nomega, reward, terminated, diverged, out_of_arena, speed_limit, energy
+
+
+def transition(
+    states: NDArray[np.float64],
+    actions: NDArray,
+    commanded_actions: NDArray,
+    targets: NDArray[np.float64],
+    coefficients: NDArray[np.float64],
+    h: float,
+    substeps: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.float64]]:
+    """Batched :func:`transition_components` (the envs' step): one compiled row loop when numba is available.
+
+    Args:
+        states: (N, 5) float64. actions: (N, 2) finite normalized actions applied to the plant (clipped here).
+        commanded_actions: (N, 2) the actions the agent commanded, for the effort term (= ``actions`` without
+            a control delay).
+        targets: (N, 3) target poses at the new time.
+        coefficients: (14,) or per-robot (N, 14), layout :data:`TRANSITION_COEFFICIENTS`.
+        h: RK4 step (s). substeps: RK4 steps per control period.
+
+    Returns:
+        ``(new_states (N, 5), rewards (N,), flags (N, 4) bool, energies (N,))`` with flag columns
+        ``[terminated, diverged, out_of_arena, speed_limit]`` and energies the plant H at the new states.
+    """
+    n = states.shape[0]
+    coefficients = np.broadcast_to(coefficients, (n, len(TRANSITION_COEFFICIENTS)))
+    if NUMBA_ENABLED:
+        new_states = np.empty((n, STATE_DIM))
+        rewards = np.empty(n)
+        flags = np.empty((n, 4), dtype=np.bool_)
+        energies = np.empty(n)
+        _transition_rows(
+            states, actions, commanded_actions, targets, coefficients, h, substeps, new_states, rewards, flags, energies
+        )
+        return new_states, rewards, flags, energies
+    actions = np.asarray(actions, dtype=np.float64)
+    commanded_actions = np.asarray(commanded_actions, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        out = transition_components(
+            states[:, 0],
+            states[:, 1],
+            states[:, 2],
+            states[:, 3],
+            states[:, 4],
+            actions[:, 0],
+            actions[:, 1],
+            commanded_actions[:, 0],
+            commanded_actions[:, 1],
+            targets[:, 0],
+            targets[:, 1],
+            targets[:, 2],
+            coefficients.T,
+            h,
+            substeps,
+        )
+    return np.stack(out[:5], axis=-1), out[5], np.stack(out[6:10], axis=-1), out[10]
+
+
+@maybe_njit
+def _transition_rows(
+    states, actions, commanded, targets, coefficients, h, substeps, new_states, rewards, flags, energies
+):  # pragma: no cover - compiled
+    for row in range(states.shape[0]):
+        out = transition_components(
+            states[row, 0],
+            states[row, 1],
+            states[row, 2],
+            states[row, 3],
+            states[row, 4],
+            np.float64(actions[row, 0]),
+            np.float64(actions[row, 1]),
+            np.float64(commanded[row, 0]),
+            np.float64(commanded[row, 1]),
+            targets[row, 0],
+            targets[row, 1],
+            targets[row, 2],
+            coefficients[row],
+            h,
+            substeps,
+        )
+        new_states[row, 0] = out[0]
+        new_states[row, 1] = out[1]
+        new_states[row, 2] = out[2]
+        new_states[row, 3] = out[3]
+        new_states[row, 4] = out[4]
+        rewards[row] = out[5]
+        flags[row, 0] = out[6]
+        flags[row, 1] = out[7]
+        flags[row, 2] = out[8]
+        flags[row, 3] = out[9]
+        energies[row] = out[10]
+
+
+def observe_stabilize(
+    states: NDArray[np.float64], times: NDArray[np.float64], phase_frequency: float, low: NDArray, high: NDArray
+) -> NDArray[np.float32]:
+    """:func:`stabilize_observation` of (N, 5) states at times (N,), clipped to ``[low, high]`` (float32)."""
+    if NUMBA_ENABLED:
+        out = np.empty((states.shape[0], STABILIZE_OBS_DIM), dtype=np.float32)
+        _stabilize_observation_rows(states, times, phase_frequency, low, high, out)
+        return out
+    return np.clip(stabilize_observation(states, times, phase_frequency), low, high)
+
+
+def observe_track(
+    states: NDArray[np.float64],
+    reference_pose: NDArray[np.float64],
+    reference_velocity: NDArray[np.float64],
+    reference_acceleration: NDArray[np.float64],
+    low: NDArray,
+    high: NDArray,
+) -> NDArray[np.float32]:
+    """:func:`track_observation` of (N, 5) states against (N, ·) reference rows, clipped to ``[low, high]``."""
+    if NUMBA_ENABLED:
+        out = np.empty((states.shape[0], TRACK_OBS_DIM), dtype=np.float32)
+        _track_observation_rows(states, reference_pose, reference_velocity, reference_acceleration, low, high, out)
+        return out
+    observation = track_observation(states, reference_pose, reference_velocity, reference_acceleration)
+    return np.clip(observation, low, high)
+
+
+@maybe_njit
+def _stabilize_observation_rows(states, times, phase_frequency, low, high, out):  # pragma: no cover - compiled
+    for row in range(states.shape[0]):
+        features = stabilize_features(
+            states[row, 0], states[row, 1], states[row, 2], states[row, 3], states[row, 4], phase_frequency * times[row]
+        )
+        for column in range(STABILIZE_OBS_DIM):
+            out[row, column] = min(max(np.float32(features[column]), low[column]), high[column])
+
+
+@maybe_njit
+def _track_observation_rows(states, pose, velocity, acceleration, low, high, out):  # pragma: no cover - compiled
+    for row in range(states.shape[0]):
+        features = track_features(
+            states[row, 0],
+            states[row, 1],
+            states[row, 2],
+            states[row, 3],
+            states[row, 4],
+            pose[row, 0],
+            pose[row, 1],
+            pose[row, 2],
+            velocity[row, 0],
+            velocity[row, 1],
+            acceleration[row, 0],
+            acceleration[row, 1],
+        )
+        for column in range(TRACK_OBS_DIM):
+            out[row, column] = min(max(np.float32(features[column]), low[column]), high[column])

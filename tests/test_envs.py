@@ -132,11 +132,11 @@ def test_leaving_the_arena_terminates_with_flag():
     assert reward < -100.0
 
 
-def test_non_finite_state_terminates_with_flag_and_finite_observation(monkeypatch):
-    env = gym.make("pbc_envs/DiffDriveStabilize-v0")
+def test_non_finite_state_terminates_with_flag_and_finite_observation():
+    # Absurd actuator limits overflow the RK4 step to inf/NaN (the step is one compiled kernel, not patchable).
+    env = gym.make("pbc_envs/DiffDriveStabilize-v0", action_limits=(1e308, 1e308))
     env.reset(seed=0, options={"state": [0.5, 0.5, 0.0, 0.0, 0.0]})
-    monkeypatch.setattr(env.unwrapped.config, "step_physics", lambda state, *args: np.full_like(state, np.nan))
-    obs, reward, terminated, _, info = env.step(np.zeros(2, np.float32))
+    obs, reward, terminated, _, info = env.step(np.ones(2, np.float32))
     assert terminated and info["diverged"]
     assert np.all(np.isfinite(obs)) and np.isfinite(reward)
     np.testing.assert_array_equal(info["state"], [0.5, 0.5, 0.0, 0.0, 0.0])

@@ -2,6 +2,10 @@
 
 Subclasses only say what the task observes and where the target pose is; the physics comes from
 :mod:`pbc_envs.dynamics` and the reward/termination from :mod:`pbc_envs.tasks`.
+
+Every task hook is *batched* over robots (states (N, 5), step counts (N,)): the single env calls them with
+N = 1 and the native vector env (:mod:`pbc_envs.vector`) with N robots, so both run the same code. Time is
+always ``steps * dt``, which lets the track env read its reference from a cached grid.
 """
 
 from __future__ import annotations
@@ -79,6 +83,10 @@ class RobotTaskConfig:
         self.heading_weight = check_non_negative(heading_weight, "heading_weight", "m² per unit of 2(1 − cos e_θ)")
         self.effort_weight = check_non_negative(effort_weight, "effort_weight", "per unit |a|²")
         self.failure_penalty = check_non_negative(failure_penalty, "failure_penalty", "reward units")
+        #: RK4 step length (s).
+        self.h = self.dt / self.substeps
+        #: The coefficients :func:`pbc_envs.tasks.transition` takes for the nominal plant ``params``/``damping``.
+        self.transition_coefficients = self.coefficients_for(self.params, self.damping)
         # Sensor noise, control delay and domain randomization: see pbc_envs.perturbations.
         self.observation_noise = perturbations.validate_noise_std(observation_noise)
         self.control_delay = perturbations.validate_delay(control_delay)
@@ -87,6 +95,31 @@ class RobotTaskConfig:
     def sample_plant(self, rng: np.random.Generator, size: int | None = None) -> tuple[RobotParams, NDArray]:
         """Plant parameters and damping for one episode (``size`` robots): ``params``/``damping`` randomized."""
         return perturbations.sample_plant(rng, self.params, self.damping, self.randomization, size)
+
+    def coefficients_for(self, params: RobotParams, damping: NDArray) -> NDArray[np.float64]:
+        """The (14,) coefficient vector of :func:`pbc_envs.tasks.transition` (``tasks.TRANSITION_COEFFICIENTS``)
+        for one plant (scalar ``params``, ``damping`` (2,))."""
+        return np.concatenate(
+            [
+                self.action_limits,
+                dynamics.plant_coefficients(params, damping),
+                [self.arena_size, *self.velocity_limits, self.heading_weight, self.effort_weight, self.failure_penalty],
+            ]
+        )
+
+    def transition(
+        self,
+        states: NDArray,
+        applied_actions: NDArray,
+        commanded_actions: NDArray,
+        targets: NDArray,
+        coefficients: NDArray | None = None,
+    ):
+        """One control period of N robots: :func:`pbc_envs.tasks.transition` (default: the nominal plant)."""
+        coefficients = self.transition_coefficients if coefficients is None else coefficients
+        return tasks.transition(
+            states, applied_actions, commanded_actions, targets, coefficients, self.h, self.substeps
+        )
 
     def robot_observation_bounds(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """Bounds of ``[x, y, cos θ, sin θ, v, ω]``."""
@@ -128,10 +161,12 @@ class DiffDriveEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (dynamics.ACTION_DIM,), np.float32)
         low, high = self._observation_bounds()
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self._observation_low, self._observation_high = self.observation_space.low, self.observation_space.high
         self._noise_std = perturbations.broadcast_noise_std(config.observation_noise, low.shape[0])
         self._action_delay = perturbations.ActionDelay(config.control_delay, (dynamics.ACTION_DIM,))
         #: The plant of the current episode (differs from config.params under domain randomization).
         self.plant_params, self.plant_damping = config.params, config.damping
+        self._coefficients = config.transition_coefficients
         self.state = np.zeros(dynamics.STATE_DIM)
         self.time = 0.0
         self._steps = 0
@@ -156,40 +191,89 @@ class DiffDriveEnv(gym.Env):
     def dt(self) -> float:
         return self.config.dt
 
-    # --- what a task defines -------------------------------------------------------------------
+    # --- what a task defines (batched over robots; ``steps`` are step counts, time = steps * dt) ----------
     def _observation_bounds(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         raise NotImplementedError
 
-    def _observation(self, state: NDArray, time: float) -> NDArray[np.float32]:
+    def _observe(self, states: NDArray, steps: NDArray, low: NDArray, high: NDArray) -> NDArray[np.float32]:
+        """Observations (N, obs_dim) float32 without noise, clipped to ``[low, high]``."""
         raise NotImplementedError
 
-    def _target_pose(self, time: float) -> NDArray[np.float64]:
+    def _targets(self, steps: NDArray) -> NDArray[np.float64]:
+        """Target poses (N, 3) at times ``steps * dt``."""
         raise NotImplementedError
 
-    def _sample_initial_state(self) -> NDArray[np.float64]:
+    def _sample_initial_state(self, rng: np.random.Generator) -> NDArray[np.float64]:
+        """One initial state (5,) drawn from ``rng``."""
         raise NotImplementedError
 
-    def _task_info(self, state: NDArray, time: float) -> dict[str, Any]:
+    def _task_info(self, states: NDArray, steps: NDArray) -> dict[str, NDArray]:
+        """Task-specific info entries, each an array with leading axis N."""
         return {}
 
-    # --- the Gymnasium API ------------------------------------------------------------------------
-    def _clipped_observation(self) -> NDArray[np.float32]:
-        obs = self._observation(self.state[None], self.time)[0]
-        obs = perturbations.add_observation_noise(self.np_random, obs, self._noise_std)
-        return np.clip(obs, self.observation_space.low, self.observation_space.high)
+    def _task_truncated(self, steps: NDArray) -> NDArray[np.bool_] | None:
+        """Task-specific truncation at times ``steps * dt`` (N,), or None for never."""
+        return None
 
-    def _info(self, **flags: bool) -> dict[str, Any]:
+    # --- batched step/reset, shared with the native vector env -------------------------------------------
+    def _batch_step(self, states: NDArray, applied: NDArray, commanded: NDArray, steps: NDArray, coefficients: NDArray):
+        """Advance N robots one period; ``steps`` are the step counts *after* the step.
+
+        ``applied`` actions drive the plant, ``commanded`` ones enter the effort term (they differ under a
+        control delay). Returns ``(new_states, rewards, flags, energies, truncated_by_task)``, see
+        :func:`pbc_envs.tasks.transition`.
+        """
+        new_states, rewards, flags, energies = self.config.transition(
+            states, applied, commanded, self._targets(steps), coefficients
+        )
+        return new_states, rewards, flags, energies, self._task_truncated(steps)
+
+    def _batch_observation(self, states: NDArray, steps: NDArray, rngs) -> NDArray[np.float32]:
+        """Observations (N, obs_dim), with sensor noise drawn from ``rngs[i]`` for robot i, then clipped."""
+        if not self._noise_std.any():
+            return self._observe(states, steps, self._observation_low, self._observation_high)
+        unbounded = np.full(self._observation_low.shape, np.inf, dtype=np.float32)
+        raw = self._observe(states, steps, -unbounded, unbounded)
+        noisy = [
+            perturbations.add_observation_noise(rng, row, self._noise_std) for rng, row in zip(rngs, raw, strict=True)
+        ]
+        return np.clip(np.stack(noisy), self._observation_low, self._observation_high)
+
+    def _batch_info(self, states: NDArray, steps: NDArray, energies: NDArray, flags: NDArray | None) -> dict:
+        """Per-robot info arrays: state, time, energy, the three failure flags and the task's entries."""
+        no_flags = np.zeros(states.shape[0], dtype=np.bool_)
         info = {
-            "state": self.state.copy(),
-            "time": self.time,
-            "energy": float(dynamics.hamiltonian(self.state, self.plant_params)),
-            "diverged": False,
-            "out_of_arena": False,
-            "speed_limit": False,
+            "state": states.copy(),
+            "time": steps * self.config.dt,
+            "energy": energies,
+            "diverged": no_flags if flags is None else flags[:, 1],
+            "out_of_arena": no_flags if flags is None else flags[:, 2],
+            "speed_limit": no_flags if flags is None else flags[:, 3],
         }
-        info.update(flags)
-        info.update(self._task_info(self.state, self.time))
+        info.update(self._task_info(states, steps))
         return info
+
+    def _reset_robot(self, rng: np.random.Generator, state: Any = None):
+        """One robot's episode start: ``(state (5,), plant params, plant damping, coefficients (14,))``.
+
+        Draws from ``rng`` in this order: the initial state (unless given), then the randomized plant.
+        """
+        if state is not None:
+            state = tasks.validate_state(state, "options['state']", self.config.arena_size)
+        else:
+            state = self._sample_initial_state(rng)
+        params, damping = self.config.sample_plant(rng)
+        coefficients = (
+            self.config.coefficients_for(params, damping)
+            if self.config.randomization
+            else self.config.transition_coefficients
+        )
+        return state, params, damping, coefficients
+
+    # --- the Gymnasium API ------------------------------------------------------------------------
+    def _single_info(self, energies: NDArray, flags: NDArray | None) -> dict[str, Any]:
+        info = self._batch_info(self.state[None], np.array([self._steps]), energies, flags)
+        return {key: (value[0].copy() if value.ndim > 1 else value[0].item()) for key, value in info.items()}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -199,46 +283,38 @@ class DiffDriveEnv(gym.Env):
             raise ValueError(f"reset options may contain only 'state', got unknown keys {sorted(unknown)}")
         self.time = 0.0
         self._steps = 0
-        if "state" in options:
-            self.state = tasks.validate_state(options["state"], "options['state']", self.config.arena_size)
-        else:
-            self.state = self._sample_initial_state()
-        self.plant_params, self.plant_damping = self.config.sample_plant(self.np_random)
+        self.state, self.plant_params, self.plant_damping, self._coefficients = self._reset_robot(
+            self.np_random, options.get("state")
+        )
         self._action_delay.reset()
         self._path = [self.state[:2].copy()]
         if self.render_mode == "human":
             self.render()
-        return self._clipped_observation(), self._info()
+        states, steps = self.state[None], np.zeros(1, dtype=np.int64)
+        energies = dynamics.kinetic_energy(states[:, 3], states[:, 4], self._coefficients[3], self._coefficients[4])
+        observation = self._batch_observation(states, steps, (self.np_random,))[0]
+        return observation, self._single_info(energies, None)
 
     def step(self, action):
-        action = tasks.validate_action(action)
-        previous = self.state
-        applied = self._action_delay.push(action)
-        candidate = self.config.step_physics(previous[None], applied[None], self.plant_params, self.plant_damping)[0]
-        diverged, out_of_arena, speed_limit = (
-            flag[0]
-            for flag in tasks.failure_flags(candidate[None], self.config.arena_size, self.config.velocity_limits)
+        commanded = tasks.validate_action(action)
+        applied = self._action_delay.push(commanded)
+        steps = np.array([self._steps + 1])
+        states, rewards, flags, energies, truncated = self._batch_step(
+            self.state[None], applied[None], commanded[None], steps, self._coefficients
         )
-        self.time = (self._steps + 1) * self.config.dt
         self._steps += 1
-        # A diverged state is never shown: the episode ends on the last finite state.
-        self.state = previous if diverged else candidate
-        target = self._target_pose(self.time)
-        reward = float(
-            tasks.task_reward(self.state, target, action, self.config.heading_weight, self.config.effort_weight)
-        )
-        terminated = bool(diverged or out_of_arena or speed_limit)
-        if terminated:
-            reward -= self.config.failure_penalty
+        self.time = self._steps * self.config.dt
+        self.state = states[0]
         self._path.append(self.state[:2].copy())
         if self.render_mode == "human":
             self.render()
-        info = self._info(diverged=bool(diverged), out_of_arena=bool(out_of_arena), speed_limit=bool(speed_limit))
-        return self._clipped_observation(), reward, terminated, False, info
+        observation = self._batch_observation(states, steps, (self.np_random,))[0]
+        info = self._single_info(energies, flags)
+        return observation, rewards.item(), bool(flags[0, 0]), truncated is not None and bool(truncated[0]), info
 
     def _render_reference(self) -> tuple[NDArray | None, NDArray | None]:
         """(reference path points, target pose) drawn under the robot."""
-        return None, self._target_pose(self.time)
+        return None, self._targets(np.array([self._steps]))[0]
 
     def render(self):
         if self.render_mode is None:

@@ -153,21 +153,21 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
         low, high = self.config.robot_observation_bounds()
         return np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
 
-    def _observation(self, state, time):
-        return tasks.stabilize_observation(state, np.full(state.shape[0], time), self.phase_frequency)
+    def _observe(self, states, steps, low, high):
+        return tasks.observe_stabilize(states, steps * self.config.dt, self.phase_frequency, low, high)
 
-    def _target_pose(self, time):
-        return ORIGIN
+    def _targets(self, steps):
+        return np.zeros((steps.shape[0], 3))
 
-    def _sample_initial_state(self):
+    def _sample_initial_state(self, rng):
         return sample_pose_state(
-            self.np_random, ORIGIN, self.init_position_range, self.init_heading_range, self.init_velocity_range
+            rng, ORIGIN, self.init_position_range, self.init_heading_range, self.init_velocity_range
         )
 
-    def _task_info(self, state, time):
+    def _task_info(self, states, steps):
         return {
-            "pose_error": float(np.hypot(state[0], state[1])),
-            "heading_error": float(tasks.wrap_angle(state[2])),
+            "pose_error": np.hypot(states[:, 0], states[:, 1]),
+            "heading_error": tasks.wrap_angle(states[:, 2]),
         }
 
 

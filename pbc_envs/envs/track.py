@@ -115,6 +115,7 @@ class DiffDriveTrackEnv(DiffDriveEnv):
             randomization,
         )
         self.reference = make_reference(reference, config.nominal_params.d)
+        self._grid = ReferenceGrid(self.reference, config.dt, config.arena_size)
         super().__init__(config, init_position_range, init_heading_range, init_velocity_range, render_mode)
 
     def _observation_bounds(self):
@@ -135,36 +136,72 @@ class DiffDriveTrackEnv(DiffDriveEnv):
         )
         return np.concatenate([low, -reference_high]), np.concatenate([high, reference_high])
 
-    def _observation(self, state, time):
-        sample = self.reference(time)
-        return tasks.track_observation(state, sample.pose, sample.velocity, sample.acceleration)
+    def _observe(self, states, steps, low, high):
+        pose, velocity, acceleration, _ = self._grid.rows(steps)
+        return tasks.observe_track(states, pose, velocity, acceleration, low, high)
 
-    def _target_pose(self, time):
-        return self.reference(time).pose
+    def _targets(self, steps):
+        return self._grid.rows(steps)[0]
 
-    def _sample_initial_state(self):
+    def _sample_initial_state(self, rng):
         return sample_pose_state(
-            self.np_random,
-            self.reference(0.0).pose,
+            rng,
+            self._grid.rows(np.zeros(1, dtype=np.int64))[0][0],
             self.init_position_range,
             self.init_heading_range,
             self.init_velocity_range,
         )
 
-    def _task_info(self, state, time):
-        sample = self.reference(time)
+    def _task_info(self, states, steps):
+        pose, velocity, _, out_of_arena = self._grid.rows(steps)
         return {
-            "reference": sample.pose.copy(),
-            "reference_velocity": sample.velocity.copy(),
-            "tracking_error": float(np.hypot(*(state[:2] - sample.pose[:2]))),
-            "heading_error": float(tasks.wrap_angle(state[2] - sample.pose[2])),
-            "reference_out_of_arena": bool(np.max(np.abs(sample.pose[:2])) > self.config.arena_size),
+            "reference": pose,
+            "reference_velocity": velocity,
+            "tracking_error": np.hypot(states[:, 0] - pose[:, 0], states[:, 1] - pose[:, 1]),
+            "heading_error": tasks.wrap_angle(states[:, 2] - pose[:, 2]),
+            "reference_out_of_arena": out_of_arena,
         }
 
-    def step(self, action):
-        obs, reward, terminated, truncated, info = super().step(action)
-        return obs, reward, terminated, truncated or info["reference_out_of_arena"], info
+    def _task_truncated(self, steps):
+        return self._grid.rows(steps)[3]
 
     def _render_reference(self):
         times = np.linspace(max(0.0, self.time - 2 * np.pi), self.time + 2 * np.pi, 200)
-        return self.reference(times).pose[:, :2], self._target_pose(self.time)
+        return self.reference(times).pose[:, :2], self._targets(np.array([self._steps]))[0]
+
+
+class ReferenceGrid:
+    """The reference sampled at the control instants ``k * dt``, evaluated chunk by chunk and cached.
+
+    The envs only ask for the reference at whole steps, so a per-step scipy dense-output call is replaced by
+    an array lookup. Values are the reference's own (``reference(k * dt)`` on a chunk of ``k``).
+
+    Args:
+        reference: The reference trajectory.
+        dt: Control period (s).
+        arena_size: Half-width of the arena (m), for the ``out_of_arena`` column.
+        chunk: Number of instants evaluated at a time.
+    """
+
+    def __init__(self, reference: Reference, dt: float, arena_size: float, chunk: int = 2048) -> None:
+        self.reference, self.dt, self.arena_size, self.chunk = reference, dt, arena_size, chunk
+        self.pose = np.empty((0, 3))
+        self.velocity = np.empty((0, 2))
+        self.acceleration = np.empty((0, 2))
+        self.out_of_arena = np.empty(0, dtype=np.bool_)
+
+    def _extend(self, last_step: int) -> None:
+        size = self.pose.shape[0]
+        new_size = (last_step // self.chunk + 1) * self.chunk
+        sample = self.reference(np.arange(size, new_size) * self.dt)
+        self.pose = np.concatenate([self.pose, sample.pose])
+        self.velocity = np.concatenate([self.velocity, sample.velocity])
+        self.acceleration = np.concatenate([self.acceleration, sample.acceleration])
+        outside = np.max(np.abs(sample.pose[:, :2]), axis=-1) > self.arena_size
+        self.out_of_arena = np.concatenate([self.out_of_arena, outside])
+
+    def rows(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(pose (N, 3), velocity (N, 2), acceleration (N, 2), out_of_arena (N,))`` at step counts (N,)."""
+        if steps.shape[0] and steps.max() >= self.pose.shape[0]:
+            self._extend(int(steps.max()))
+        return self.pose[steps], self.velocity[steps], self.acceleration[steps], self.out_of_arena[steps]
