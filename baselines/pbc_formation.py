@@ -1,0 +1,461 @@
+r"""Passivity-based formation control of a leader and followers (paper Sections IV.B and IV.D).
+
+**Leader.** The single-robot laws: :class:`~baselines.pbc_stabilizer.PBCStabilizer` (to the origin) or
+:class:`~baselines.pbc_tracker.PBCTracker` (on the reference :math:`q_d`), with
+:math:`\dot{\hat H}_L = -\bar y_L^\top C \bar y_L` in continuous time.
+
+**Followers, stabilization.** Follower i uses the stabilizer's :math:`\gamma` and :math:`\Psi` (eqs. (25)–(26))
+with the potential of (28), sign corrected (MODEL-NOTES erratum 4):
+
+.. math::
+
+    W_i(\bar q_i, t) = \tfrac12 (\bar q_i - s_i(t))^\top K (\bar q_i - s_i(t)), \qquad
+    \bar q_i = \Psi(q_i, t), \qquad s_i(t) = \Psi(q_L(t) + r_i, t),
+
+    \hat H_i = \tfrac12 |M^{1/2}\nu_i + \gamma(q_i, t)|^2 + W_i, \qquad
+    u_i = (J_{22} - R_{22})M^{-1/2}\gamma_i - M^{1/2}\dot\gamma_i - (\Psi_q J_{12})^\top K(\bar q_i - s_i) - C\bar y_i,
+
+the Theorem 1 input of :func:`baselines.theorem1.passivity_based_input`. Because the leader moves, W_i depends on
+time explicitly and the energy balance of :mod:`baselines.theorem1` reads
+
+.. math::
+
+    \frac{d\hat H_i}{dt} = -\bar y_i^\top C \bar y_i - (\bar q_i - s_i)^\top K \dot s_i, \qquad
+    \dot s_i = \Psi_q(q_T, t) J_{12}(\theta_L)\,\bigl(\nu_L + M^{-1/2}\gamma(q_T, t)\bigr), \quad q_T = q_L + r_i,
+
+(the last form uses PDE (14), :math:`\partial_t\Psi = \Psi_q J_{12} M^{-1/2}\gamma`, and :math:`\dot q_T = J_{12}
+(\theta_L)\nu_L` since :math:`r_i` is constant with zero heading). This is a cascade: the leader subsystem is
+autonomous and drives the follower only through :math:`\dot s_i`. With
+:math:`|(\bar q - s)^\top K\dot s| \le \sqrt{2W_i}\,|\dot s_i|_K \le \sqrt{2\hat H_i}\,|\dot s_i|_K`
+(:math:`|z|_K = \sqrt{z^\top K z}`) the follower storage obeys
+
+.. math::
+
+    \sqrt{\hat H_i(t)} \le \sqrt{\hat H_i(0)} + \tfrac{1}{\sqrt 2}\int_0^t |\dot s_i(\tau)|_K\, d\tau ,
+
+so it stays bounded whenever the leader's target path has finite length, and it is non-increasing whenever the
+leader is at rest at its goal (then :math:`\dot s_i = 0` and :math:`\dot{\hat H}_i = -\bar y_i^\top C\bar y_i`).
+It is *not* monotone in general while the leader moves; the tests check the balance pointwise, the bound, and
+monotonicity with a resting leader. Like the single-robot stabilizer, θ enters un-wrapped, as in the paper.
+
+**Followers, tracking.** Follower i runs the tracking law on the leader's reference shifted by
+:math:`r_i` (:class:`pbc_envs.references.ShiftedReference`, feasible because the relative heading is 0), so its
+loop does not depend on the leader's state: :math:`\dot{\hat H}_i = -\bar y_i^\top C\bar y_i` exactly, and
+:math:`|q_i - q_L - r_i| \le |q_i - q_d - r_i| + |q_L - q_d| \to 0`.
+
+Every agent acts from its own observation (:mod:`pbc_envs.formation_v0`), so the follower law is also an SB3-style
+policy over follower observation batches (:meth:`PBCFormation.predict`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from baselines.pbc_stabilizer import PBCStabilizer, StabilizerGains, stabilizer_terms
+from baselines.pbc_tracker import PBCTracker, TrackerGains, tracker_input, tracker_storage
+from baselines.policy import ObservationPolicy, as_gain_matrix
+from baselines.theorem1 import passivity_based_input, storage_function
+from pbc_envs import formation_v0, tasks
+from pbc_envs.dynamics import RobotParams, kinematic_matrix
+from pbc_envs.formation_v0 import LEADER, FormationParallelEnv
+
+__all__ = [
+    "formation_target",
+    "follower_stabilizer_input",
+    "follower_stabilizer_storage",
+    "follower_coordinates",
+    "follower_potential_gradient",
+    "formation_target_rate",
+    "FollowerStabilizer",
+    "FollowerTracker",
+    "PBCFormation",
+    "FormationResult",
+    "run_formation_scenario",
+]
+
+
+def formation_target(leader_q: NDArray, offsets: NDArray) -> NDArray[np.float64]:
+    """q_T = q_L + r_i (offsets (N, 3) with zero heading), shape (N, 3)."""
+    return np.asarray(leader_q, dtype=np.float64) + np.asarray(offsets, dtype=np.float64)
+
+
+def follower_coordinates(q: NDArray, leader_q: NDArray, offsets: NDArray, slot_centred: bool = True):
+    """The follower's pose and target in the frame its Ψ is evaluated in: ``(q − c, q_L + r − c)``.
+
+    ``c = r_i`` (``slot_centred``, default: the leader's coordinates, translation invariant) or ``c = 0``
+    (``slot_centred=False``: world coordinates, the literal W_i = ½|Ψ(q_i,t) − Ψ(q_L + r_i,t)|²). Both are valid:
+    γ and J12 depend on θ only, so Ψ(q − c, t) solves PDE (14) whenever Ψ does.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    offsets = np.broadcast_to(np.asarray(offsets, dtype=np.float64), q.shape)
+    if slot_centred:
+        return q - offsets, np.broadcast_to(np.asarray(leader_q, dtype=np.float64), q.shape)
+    return q, formation_target(leader_q, offsets)
+
+
+def follower_potential_gradient(
+    q: NDArray,
+    leader_q: NDArray,
+    offsets: NDArray,
+    sin_wt,
+    cos_wt,
+    gains: StabilizerGains,
+    params: RobotParams,
+    slot_centred: bool = True,
+) -> NDArray[np.float64]:
+    """∇W_i = K(Ψ(q_i − c, t) − Ψ(q_L + r_i − c, t)), shape (N, 3) (c: see :func:`follower_coordinates`)."""
+    own, target = follower_coordinates(q, leader_q, offsets, slot_centred)
+    zeros = np.zeros(own.shape[:-1] + (2,))
+    _, _, psi, _ = stabilizer_terms(own, zeros, sin_wt, cos_wt, gains, params)
+    _, _, psi_target, _ = stabilizer_terms(target, zeros, sin_wt, cos_wt, gains, params)
+    return np.asarray(gains.potential_weights) * (psi - psi_target)
+
+
+def follower_stabilizer_input(
+    q,
+    nu,
+    leader_q,
+    offsets,
+    sin_wt,
+    cos_wt,
+    gains: StabilizerGains,
+    params: RobotParams,
+    nominal_damping: ArrayLike = 0.0,
+    slot_centred: bool = True,
+) -> NDArray[np.float64]:
+    """The follower's stabilizing input u_i = [u1, u2] (N, N·m), shape (N, 2) (formula in the module docstring)."""
+    own, _ = follower_coordinates(q, leader_q, offsets, slot_centred)
+    gamma, gamma_rate, _, jacobian = stabilizer_terms(own, nu, sin_wt, cos_wt, gains, params)
+    gradient = follower_potential_gradient(q, leader_q, offsets, sin_wt, cos_wt, gains, params, slot_centred)
+    damping_gain = as_gain_matrix(gains.damping_gain)
+    return passivity_based_input(own, nu, gamma, gamma_rate, jacobian, gradient, damping_gain, params, nominal_damping)
+
+
+def follower_stabilizer_storage(
+    q, nu, leader_q, offsets, sin_wt, cos_wt, gains: StabilizerGains, params: RobotParams, slot_centred: bool = True
+) -> NDArray[np.float64]:
+    """Ĥ_i = ½|M^{1/2}ν_i + γ(q_i, t)|² + ½(q̄_i − s_i)ᵀK(q̄_i − s_i), shape (N,)."""
+    own, _ = follower_coordinates(q, leader_q, offsets, slot_centred)
+    gamma, _, _, _ = stabilizer_terms(own, nu, sin_wt, cos_wt, gains, params)
+    gradient = follower_potential_gradient(q, leader_q, offsets, sin_wt, cos_wt, gains, params, slot_centred)
+    potential = 0.5 * np.sum(gradient**2 / np.asarray(gains.potential_weights), axis=-1)
+    return storage_function(nu, gamma, potential, params)
+
+
+def formation_target_rate(
+    leader_q,
+    leader_nu,
+    offsets,
+    sin_wt,
+    cos_wt,
+    gains: StabilizerGains,
+    params: RobotParams,
+    slot_centred: bool = True,
+) -> NDArray[np.float64]:
+    """ṡ_i = d/dt Ψ(q_T, t) = Ψ_q(q_T) J12(θ_L)(ν_L + M^{-1/2}γ(q_T, t)), q_T = q_L + r_i − c, shape (N, 3)."""
+    offsets = np.asarray(offsets, dtype=np.float64)
+    leader_q = np.broadcast_to(np.asarray(leader_q, dtype=np.float64), offsets.shape)
+    target = leader_q if slot_centred else formation_target(leader_q, offsets)
+    leader_nu = np.broadcast_to(np.asarray(leader_nu, dtype=np.float64), target.shape[:-1] + (2,))
+    gamma, _, _, jacobian = stabilizer_terms(target, leader_nu, sin_wt, cos_wt, gains, params)
+    sqrt_inertia = np.array([np.sqrt(params.mass_tilde), np.sqrt(params.inertia_tilde)])
+    velocity = kinematic_matrix(target[..., 2], params.d) @ (leader_nu + gamma / sqrt_inertia)[..., None]
+    return (jacobian @ velocity)[..., 0]
+
+
+def _split_follower_stabilize(observation: NDArray):
+    q, nu, sin_wt, cos_wt = tasks.split_stabilize_observation(observation[..., : tasks.STABILIZE_OBS_DIM])
+    relative, leader_nu, offsets = formation_v0.split_leader_block(observation)
+    leader_q = q + relative
+    leader_q[..., 2] = tasks.wrap_angle(leader_q[..., 2])
+    return q, nu, sin_wt, cos_wt, leader_q, leader_nu, offsets
+
+
+class FollowerStabilizer(ObservationPolicy):
+    """The follower's formation-stabilization PBC on ``formation_v0`` follower observations (16 entries).
+
+    Args:
+        params: Nominal robot parameters. action_limits: u at action ±1 (N, N·m).
+        gains: :class:`~baselines.pbc_stabilizer.StabilizerGains` (paper defaults; ``gamma_frequency`` must be the
+            env's ``phase_frequency``). nominal_damping: R22 diagonal the law compensates (default 0).
+        slot_centred: Evaluate Ψ in coordinates centred on the slot (default) or the world origin
+            (:func:`follower_coordinates`).
+    """
+
+    def __init__(
+        self,
+        params: RobotParams | None = None,
+        action_limits: tuple[float, float] = (100.0, 50.0),
+        gains: StabilizerGains | None = None,
+        nominal_damping: ArrayLike = 0.0,
+        slot_centred: bool = True,
+    ) -> None:
+        super().__init__(params, action_limits, nominal_damping)
+        self.gains = gains if gains is not None else StabilizerGains()
+        self.slot_centred = bool(slot_centred)
+
+    def control(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, sin_wt, cos_wt, leader_q, _, offsets = _split_follower_stabilize(observation)
+        return follower_stabilizer_input(
+            q, nu, leader_q, offsets, sin_wt, cos_wt, self.gains, self.params, self.nominal_damping, self.slot_centred
+        )
+
+    def storage(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, sin_wt, cos_wt, leader_q, _, offsets = _split_follower_stabilize(observation)
+        return follower_stabilizer_storage(
+            q, nu, leader_q, offsets, sin_wt, cos_wt, self.gains, self.params, self.slot_centred
+        )
+
+
+class FollowerTracker(ObservationPolicy):
+    """The follower's formation-tracking PBC: the tracker on the shifted reference in obs[0:14] (22 entries).
+
+    With ``slot_centred`` (default) the tracker's Ψ is evaluated at ``(q_i − r_i; q_d)`` instead of
+    ``(q_i; q_d + r_i)`` — the same law in coordinates centred on the slot (see :func:`follower_coordinates`).
+    """
+
+    def __init__(
+        self,
+        params: RobotParams | None = None,
+        action_limits: tuple[float, float] = (100.0, 50.0),
+        gains: TrackerGains | None = None,
+        nominal_damping: ArrayLike = 0.0,
+        slot_centred: bool = True,
+    ) -> None:
+        super().__init__(params, action_limits, nominal_damping)
+        self.gains = gains if gains is not None else TrackerGains()
+        self.slot_centred = bool(slot_centred)
+
+    def _split(self, observation: NDArray):
+        q, nu, q_d, nu_d, nu_dot_d = tasks.split_track_observation(observation[..., : tasks.TRACK_OBS_DIM])
+        if self.slot_centred:
+            _, _, offsets = formation_v0.split_leader_block(observation)
+            q, q_d = q - offsets, q_d - offsets
+        return q, nu, q_d, nu_d, nu_dot_d
+
+    def control(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, q_d, nu_d, nu_dot_d = self._split(observation)
+        return tracker_input(q, nu, q_d, nu_d, nu_dot_d, self.gains, self.params, self.nominal_damping)
+
+    def storage(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, q_d, nu_d, _ = self._split(observation)
+        return tracker_storage(q, nu, q_d, nu_d, self.gains, self.params)
+
+
+def _formation_base(env: Any) -> FormationParallelEnv:
+    """The :class:`FormationParallelEnv` inside ``env`` (parallel env, AEC conversion or wrappers)."""
+    base = env
+    for _ in range(16):
+        if isinstance(base, FormationParallelEnv):
+            return base
+        inner = getattr(base, "unwrapped", base)
+        base = inner if inner is not base else getattr(base, "env", None)
+        if base is None:
+            break
+    raise TypeError(f"expected a pbc_envs.formation_v0 env, got {type(env).__name__}")
+
+
+class PBCFormation:
+    """The paper's formation controller: the leader's stabilizer/tracker and the followers' laws.
+
+    Args:
+        mode: ``"stabilize"`` or ``"track"``.
+        params: Nominal robot parameters (all robots).
+        action_limits: u at action ±1 (N, N·m).
+        stabilizer_gains: Gains of the leader's and followers' stabilizers (paper defaults).
+        tracker_gains: Gains of the leader's and followers' trackers (paper defaults).
+        nominal_damping: R22 diagonal the laws compensate (default 0).
+        include_leader: Whether :meth:`act` expects (and answers) the leader (``False`` for a scripted leader).
+        slot_centred: Followers evaluate Ψ centred on their slot (default) or on the world origin
+            (:func:`follower_coordinates`).
+
+    Example:
+        >>> from pbc_envs import formation_v0
+        >>> env = formation_v0.parallel_env(mode="track", dt=0.01)
+        >>> obs, infos = env.reset(seed=0)
+        >>> policy = PBCFormation.for_env(env)
+        >>> obs, rewards, terms, truncs, infos = env.step(policy.act(obs))
+    """
+
+    def __init__(
+        self,
+        mode: str = "stabilize",
+        params: RobotParams | None = None,
+        action_limits: tuple[float, float] = (100.0, 50.0),
+        stabilizer_gains: StabilizerGains | None = None,
+        tracker_gains: TrackerGains | None = None,
+        nominal_damping: ArrayLike = 0.0,
+        include_leader: bool = True,
+        slot_centred: bool = True,
+    ) -> None:
+        if mode not in formation_v0.MODES:
+            raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
+        self.mode = mode
+        self.include_leader = bool(include_leader)
+        if mode == "stabilize":
+            gains = stabilizer_gains if stabilizer_gains is not None else StabilizerGains()
+            self.leader: ObservationPolicy = PBCStabilizer(params, action_limits, gains, nominal_damping)
+            self.follower: ObservationPolicy = FollowerStabilizer(
+                params, action_limits, gains, nominal_damping, slot_centred
+            )
+        else:
+            gains = tracker_gains if tracker_gains is not None else TrackerGains()
+            self.leader = PBCTracker(params, action_limits, gains, nominal_damping)
+            self.follower = FollowerTracker(params, action_limits, gains, nominal_damping, slot_centred)
+
+    @classmethod
+    def for_env(
+        cls,
+        env: Any,
+        stabilizer_gains: StabilizerGains | None = None,
+        tracker_gains: TrackerGains | None = None,
+        slot_centred: bool = True,
+    ) -> PBCFormation:
+        """Build from a formation env: its mode, nominal parameters, action limits and phase frequency."""
+        base = _formation_base(env)
+        gains = stabilizer_gains if stabilizer_gains is not None else StabilizerGains()
+        if gains.gamma_frequency != base.phase_frequency:
+            gains = StabilizerGains(
+                gains.gamma_amplitude, base.phase_frequency, gains.potential_weights, gains.damping_gain
+            )
+        return cls(
+            base.mode,
+            base.nominal_params,
+            tuple(base.action_limits),
+            gains,
+            tracker_gains,
+            base.nominal_damping,
+            include_leader=not base.scripted_leader,
+            slot_centred=slot_centred,
+        )
+
+    def act(self, observations: dict[str, ArrayLike]) -> dict[str, NDArray[np.float32]]:
+        """Normalized actions for every agent in ``observations`` (dict agent -> float32 (2,))."""
+        names = [name for name in observations if name != LEADER]
+        actions: dict[str, NDArray[np.float32]] = {}
+        if LEADER in observations:
+            actions[LEADER] = self.leader.predict(observations[LEADER])[0]
+        if names:
+            batch, _ = self.follower.predict(np.stack([np.asarray(observations[name]) for name in names]))
+            actions.update(zip(names, batch, strict=True))
+        return actions
+
+    def predict(
+        self, observation: ArrayLike, state: Any = None, episode_start: Any = None, deterministic: bool = False
+    ) -> tuple[NDArray[np.float32], Any]:
+        """SB3-style ``predict`` of the follower law for one follower observation or a batch."""
+        return self.follower.predict(observation, state, episode_start, deterministic)
+
+    def storage(self, observations: dict[str, ArrayLike]) -> dict[str, float]:
+        """Closed-loop storage Ĥ of every agent in ``observations`` (from float32 observations)."""
+        out = {}
+        for name, obs in observations.items():
+            policy = self.leader if name == LEADER else self.follower
+            out[name] = float(policy.storage_function(obs))
+        return out
+
+
+@dataclass
+class FormationResult:
+    """Time series of a closed-loop formation run (all arrays float64; robot axis: leader first).
+
+    Attributes:
+        mode: ``"stabilize"`` or ``"track"``. robots: ``["leader", "follower_0", …]``. dt: control period (s).
+        offsets: r_i, (n_followers, 3).
+        times: (T + 1,) s. states: (T + 1, n_robots, 5) ``[x, y, θ, v, ω]``.
+        targets: (T + 1, n_robots, 3): the leader's goal (origin or q_d(t)) and q_L + r_i for followers.
+        formation_errors: (T + 1, n_followers) |p_i − p_L − r_i| (m).
+        storages: (T + 1, n_robots) closed-loop Ĥ of each agent's law (J).
+        actions: (T, n_robots, 2) normalized actions. reference: (T + 1, 3) q_d(t) (track) or zeros.
+    """
+
+    mode: str
+    robots: list[str]
+    dt: float
+    offsets: NDArray[np.float64]
+    times: NDArray[np.float64]
+    states: NDArray[np.float64]
+    targets: NDArray[np.float64]
+    formation_errors: NDArray[np.float64]
+    storages: NDArray[np.float64]
+    actions: NDArray[np.float64]
+    reference: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+
+    def error_at(self, seconds: float) -> NDArray[np.float64]:
+        """Formation errors of every follower at the sample closest to ``seconds``."""
+        return self.formation_errors[int(np.argmin(np.abs(self.times - seconds)))]
+
+
+def run_formation_scenario(
+    mode: str = "track",
+    seconds: float = 60.0,
+    dt: float = 0.01,
+    initial_states: dict[str, ArrayLike] | None = None,
+    stabilizer_gains: StabilizerGains | None = None,
+    tracker_gains: TrackerGains | None = None,
+    slot_centred: bool = True,
+    **env_kwargs: Any,
+) -> FormationResult:
+    """Run the paper's formation scenario (Fig. 3 for ``"stabilize"``, Figs. 7–8 for ``"track"``) with the PBC.
+
+    Args:
+        mode: ``"stabilize"`` or ``"track"``.
+        seconds: Simulated time (s). dt: Control period (s).
+        initial_states: Starting states per robot (default :data:`pbc_envs.formation_v0.PAPER_INITIAL_STATES`,
+            which only covers the paper's two followers; give all robots for other formations).
+        stabilizer_gains, tracker_gains: Controller gains (paper defaults).
+        slot_centred: Follower coordinates (:class:`PBCFormation`).
+        **env_kwargs: Further :class:`~pbc_envs.formation_v0.FormationParallelEnv` arguments (offsets, params, …).
+
+    Returns:
+        A :class:`FormationResult`; the episode may end early if a robot fails (then the series are shorter).
+    """
+    steps = round(seconds / dt)
+    par_env = formation_v0.parallel_env(mode=mode, dt=dt, max_cycles=max(steps, 1), **env_kwargs)
+    if initial_states is None:
+        initial_states = {
+            name: state for name, state in formation_v0.PAPER_INITIAL_STATES[mode].items() if name in par_env.robots
+        }
+    policy = PBCFormation.for_env(par_env, stabilizer_gains, tracker_gains, slot_centred)
+    obs, _ = par_env.reset(seed=0, options={"states": initial_states})
+    n = len(par_env.robots)
+    states, targets, errors, storages, actions, times, reference = [], [], [], [], [], [], []
+
+    def record(observations):
+        states.append(par_env.states.copy())
+        target = np.empty((n, 3))
+        target[0] = par_env.leader_target()
+        target[1:] = par_env.formation_targets()
+        targets.append(target)
+        errors.append(par_env.formation_errors())
+        values = policy.storage(observations)
+        storages.append([values.get(name, np.nan) for name in par_env.robots])
+        times.append(par_env.time)
+        reference.append(target[0])
+
+    record(obs)
+    for _ in range(steps):
+        action = policy.act(obs)
+        obs, _, terminations, truncations, _ = par_env.step(action)
+        actions.append([action.get(name, np.full(2, np.nan)) for name in par_env.robots])
+        record(obs)
+        if any(terminations.values()):
+            break
+    par_env.close()
+    return FormationResult(
+        mode=mode,
+        robots=list(par_env.robots),
+        dt=dt,
+        offsets=par_env.offsets.copy(),
+        times=np.asarray(times),
+        states=np.asarray(states),
+        targets=np.asarray(targets),
+        formation_errors=np.asarray(errors),
+        storages=np.asarray(storages, dtype=np.float64),
+        actions=np.asarray(actions, dtype=np.float64).reshape(-1, n, 2),
+        reference=np.asarray(reference),
+    )
