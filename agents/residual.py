@@ -1,0 +1,329 @@
+r"""Residual reinforcement learning on top of the passivity-based controllers.
+
+The executed action is
+
+.. math::
+
+    a = \operatorname{clip}\bigl(a_\mathrm{PBC}(o) + s\,a_\mathrm{RL}(o'),\,-1,\,1\bigr), \qquad
+    o' = [o,\ a_\mathrm{PBC}(o)] \ \text{(or } o' = o\text{)},
+
+with :math:`o` the env's observation (noisy if the env adds sensor noise: the PBC and the learner see the same
+measurement), :math:`s` = ``scale`` and :math:`a_\mathrm{RL} \in [-1, 1]^2` the learner's action. The learner's
+last actor layer starts at zero (:func:`zero_init_residual`), so its deterministic action is exactly 0 and an
+untrained residual agent executes :math:`\operatorname{clip}(a_\mathrm{PBC} + s \cdot 0) = a_\mathrm{PBC}` bit for
+bit. :class:`ActorBurnIn` optionally freezes the actor for the first N environment steps while the critic learns
+the value of the PBC (Silver et al. 2018, *Residual Policy Learning*).
+
+Pieces:
+
+* :class:`ResidualWrapper` — a Gymnasium wrapper whose action is the residual; any SB3 algorithm trains on it.
+* :func:`zero_init_residual` — zero the last actor layer of an SB3 SAC, TD3 or PPO model.
+* :class:`ResidualAgent` — learner + base controller with SB3's ``predict`` on the *raw* env observation, so the
+  evaluation harness runs it like any policy; :meth:`ResidualAgent.save` / :func:`load_agent`.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from stable_baselines3.common.callbacks import BaseCallback
+
+from pbc_envs.dynamics import RobotParams
+
+__all__ = [
+    "base_controller_for",
+    "ResidualWrapper",
+    "zero_init_residual",
+    "ActorBurnIn",
+    "ResidualAgent",
+    "load_agent",
+    "ALGORITHMS",
+]
+
+#: Metadata file stored inside the SB3 zip.
+METADATA_NAME = "pbc_agent.json"
+
+
+def _algorithms() -> dict[str, type]:
+    from stable_baselines3 import PPO, SAC, TD3
+
+    return {"sac": SAC, "td3": TD3, "ppo": PPO}
+
+
+ALGORITHMS = ("sac", "td3", "ppo")
+
+
+def base_controller_for(env: gym.Env):
+    """The paper's PBC for a single-robot env: :class:`~baselines.PBCStabilizer` or :class:`~baselines.PBCTracker`."""
+    from baselines import PBCStabilizer, PBCTracker
+
+    return PBCStabilizer.for_env(env) if hasattr(env.unwrapped, "phase_frequency") else PBCTracker.for_env(env)
+
+
+def _check_scale(scale: float) -> float:
+    scale = float(scale)
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale must be a finite number > 0 (fraction of the action range), got {scale!r}")
+    return scale
+
+
+def combine(base_action: NDArray, residual_action: NDArray, scale: float) -> NDArray[np.float32]:
+    """``clip(base + scale · residual, −1, 1)`` in float32 (base + scale · 0 is base, bit for bit)."""
+    base_action = np.asarray(base_action, dtype=np.float32)
+    residual = np.asarray(residual_action, dtype=np.float32)
+    return np.clip(base_action + np.float32(scale) * residual, -1.0, 1.0).astype(np.float32)
+
+
+def augment_observation(observation: NDArray, base_action: NDArray, include_base_action: bool) -> NDArray[np.float32]:
+    """o' = [o, a_PBC(o)] (or o), float32, for one observation or a batch."""
+    observation = np.asarray(observation, dtype=np.float32)
+    if not include_base_action:
+        return observation
+    return np.concatenate([observation, np.asarray(base_action, dtype=np.float32)], axis=-1)
+
+
+class ResidualWrapper(gym.Wrapper):
+    """The env seen by a residual learner: its action is the correction added to the base controller's.
+
+    Args:
+        env: A single-robot env (``DiffDriveStabilize-v0`` / ``DiffDriveTrack-v0``, wrappers allowed).
+        base_policy: Object with SB3 ``predict`` on the env's observation (default: the paper PBC for ``env``).
+        scale: s > 0, the residual's share of the normalized action range.
+        include_base_action: Append the base action to the observation.
+
+    ``info`` of every step gains ``base_action``, ``residual_action`` and ``executed_action``.
+    """
+
+    def __init__(
+        self, env: gym.Env, base_policy: Any = None, scale: float = 0.2, include_base_action: bool = True
+    ) -> None:
+        super().__init__(env)
+        self.base_policy = base_policy if base_policy is not None else base_controller_for(env)
+        self.scale = _check_scale(scale)
+        self.include_base_action = bool(include_base_action)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, env.action_space.shape, np.float32)
+        low, high = env.observation_space.low, env.observation_space.high
+        if self.include_base_action:
+            low, high = np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
+        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self._base_action = np.zeros(2, np.float32)
+
+    def _augment(self, observation: NDArray) -> NDArray[np.float32]:
+        self._base_action, _ = self.base_policy.predict(observation, deterministic=True)
+        self._base_action = np.asarray(self._base_action, dtype=np.float32)
+        return augment_observation(observation, self._base_action, self.include_base_action)
+
+    def reset(self, **kwargs):
+        observation, info = self.env.reset(**kwargs)
+        return self._augment(observation), info
+
+    def step(self, action):
+        residual = np.asarray(action, dtype=np.float32)
+        base_action = self._base_action
+        executed = combine(base_action, residual, self.scale)
+        observation, reward, terminated, truncated, info = self.env.step(executed)
+        info = {**info, "base_action": base_action, "residual_action": residual, "executed_action": executed}
+        return self._augment(observation), reward, terminated, truncated, info
+
+
+def zero_init_residual(model: Any, initial_log_std: float | None = -1.0) -> Any:
+    """Zero the last actor layer of an SB3 SAC, TD3 or PPO model so its deterministic action is exactly 0.
+
+    SAC: ``actor.mu`` weights and bias = 0 (tanh(0) = 0); the state-dependent ``log_std`` layer gets zero weights
+    and bias ``initial_log_std`` (exploration std e^{initial_log_std} before the squash). TD3: the last ``Linear``
+    of ``actor.mu`` and of ``actor_target.mu``. PPO: ``action_net`` = 0 and ``log_std`` = ``initial_log_std``.
+    ``initial_log_std=None`` leaves the exploration noise as SB3 initialised it. Returns ``model``.
+    """
+    import torch
+
+    policy = model.policy
+    with torch.no_grad():
+        if hasattr(policy, "action_net"):  # PPO / A2C
+            policy.action_net.weight.zero_()
+            policy.action_net.bias.zero_()
+            if initial_log_std is not None:
+                policy.log_std.fill_(initial_log_std)
+        elif hasattr(policy.actor, "log_std"):  # SAC
+            policy.actor.mu.weight.zero_()
+            policy.actor.mu.bias.zero_()
+            if initial_log_std is not None and isinstance(policy.actor.log_std, torch.nn.Linear):
+                policy.actor.log_std.weight.zero_()
+                policy.actor.log_std.bias.fill_(initial_log_std)
+        else:  # TD3 / DDPG
+            for actor in (policy.actor, policy.actor_target):
+                last = [layer for layer in actor.mu if isinstance(layer, torch.nn.Linear)][-1]
+                last.weight.zero_()
+                last.bias.zero_()
+    return model
+
+
+def _actor_parameters(model: Any) -> list:
+    policy = model.policy
+    if hasattr(policy, "action_net"):  # PPO: the actor branch of the shared optimizer
+        params = list(policy.action_net.parameters()) + [policy.log_std]
+        params += list(policy.mlp_extractor.policy_net.parameters())
+        if not policy.share_features_extractor:
+            params += list(policy.pi_features_extractor.parameters())
+        return params
+    return list(policy.actor.parameters())
+
+
+class ActorBurnIn(BaseCallback):
+    """SB3 callback: keep the actor fixed for the first ``steps`` env steps while the critic trains.
+
+    The optimizers that hold actor parameters drop those parameters' gradients before each step during the
+    burn-in (so Adam leaves them, and its moments, untouched); after ``steps`` training proceeds normally.
+    """
+
+    def __init__(self, steps: int, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if isinstance(steps, bool) or int(steps) != steps or steps < 0:
+            raise ValueError(f"burn-in steps must be an integer >= 0, got {steps!r}")
+        self.steps = int(steps)
+
+    def _on_training_start(self) -> None:
+        actor_params = {id(p) for p in _actor_parameters(self.model)}
+        modules = self.model.policy.modules()
+        optimizers = {id(module.optimizer): module.optimizer for module in modules if hasattr(module, "optimizer")}
+        self._restore = []
+        for optimizer in optimizers.values():
+            owned = [p for group in optimizer.param_groups for p in group["params"] if id(p) in actor_params]
+            if owned:
+                self._restore.append((optimizer, optimizer.step))
+                optimizer.step = self._gated(optimizer.step, owned)
+
+    def _on_training_end(self) -> None:
+        for optimizer, step in self._restore:
+            optimizer.step = step
+        self._restore = []
+
+    def _gated(self, step, params):
+        def gated_step(*args, **kwargs):
+            if self.model.num_timesteps < self.steps:
+                for p in params:
+                    p.grad = None
+            return step(*args, **kwargs)
+
+        return gated_step
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class ResidualAgent:
+    """A trained (or untrained) learner combined with its base controller, acting on raw env observations.
+
+    ``predict(obs)`` = ``clip(a_PBC(obs) + scale · learner.predict([obs, a_PBC(obs)]), −1, 1)`` for one observation
+    or a batch: the SB3 protocol, so :func:`baselines.evaluation.evaluate` runs it like the PBC.
+
+    Args:
+        model: An SB3 model trained on :class:`ResidualWrapper` (or any object with ``predict``).
+        base_policy: The base controller (SB3 ``predict``).
+        scale: The wrapper's ``scale``.
+        include_base_action: The wrapper's ``include_base_action``.
+        metadata: Stored with :meth:`save` (task, algorithm, scenario, …).
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        base_policy: Any,
+        scale: float = 0.2,
+        include_base_action: bool = True,
+        metadata: dict[str, Any] | None = None,
+    ) -> None:
+        self.model = model
+        self.base_policy = base_policy
+        self.scale = _check_scale(scale)
+        self.include_base_action = bool(include_base_action)
+        self.metadata = dict(metadata or {})
+
+    @classmethod
+    def from_wrapper(cls, model: Any, wrapper: ResidualWrapper, metadata: dict[str, Any] | None = None):
+        """Build from the model and the :class:`ResidualWrapper` it was trained on."""
+        return cls(model, wrapper.base_policy, wrapper.scale, wrapper.include_base_action, metadata)
+
+    def predict(
+        self, observation: ArrayLike, state: Any = None, episode_start: Any = None, deterministic: bool = False
+    ) -> tuple[NDArray[np.float32], Any]:
+        """The executed action (float32, in [−1, 1]²) for one observation (obs_dim,) or a batch (N, obs_dim)."""
+        observation = np.asarray(observation, dtype=np.float32)
+        base_action, _ = self.base_policy.predict(observation, deterministic=True)
+        augmented = augment_observation(observation, base_action, self.include_base_action)
+        residual, _ = self.model.predict(augmented, deterministic=deterministic)
+        return combine(base_action, residual, self.scale), state
+
+    def save(self, path: str | Path) -> Path:
+        """Save as one SB3 zip (``.zip`` appended if missing) with the residual settings inside."""
+        path = Path(path)
+        path = path if path.suffix == ".zip" else path.with_suffix(path.suffix + ".zip")
+        self.model.save(path)
+        metadata = {
+            **self.metadata,
+            "mode": "residual",
+            "scale": self.scale,
+            "include_base_action": self.include_base_action,
+            "base_policy": type(self.base_policy).__name__,
+            "nominal_params": _params_dict(getattr(self.base_policy, "params", RobotParams())),
+            "action_limits": [float(v) for v in getattr(self.base_policy, "action_limits", (100.0, 50.0))],
+        }
+        write_metadata(path, metadata)
+        return path
+
+
+def _params_dict(params: RobotParams) -> dict[str, float]:
+    return {name: float(getattr(params, name)) for name in ("d", "l", "r", "m", "I", "J")}
+
+
+def write_metadata(path: str | Path, metadata: dict[str, Any]) -> None:
+    """Add (or replace) the agent metadata file inside an SB3 zip."""
+    with zipfile.ZipFile(path, "a") as archive:
+        if METADATA_NAME in archive.namelist():
+            raise ValueError(f"{path} already holds {METADATA_NAME}")
+        archive.writestr(METADATA_NAME, json.dumps(metadata, indent=2, sort_keys=True))
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The agent metadata stored in an SB3 zip (empty for a plain SB3 model)."""
+    with zipfile.ZipFile(path) as archive:
+        if METADATA_NAME not in archive.namelist():
+            return {}
+        return json.loads(archive.read(METADATA_NAME))
+
+
+def _base_from_metadata(metadata: dict[str, Any]):
+    from baselines import PBCStabilizer, PBCTracker
+
+    classes = {"PBCStabilizer": PBCStabilizer, "PBCTracker": PBCTracker}
+    name = metadata.get("base_policy")
+    if name not in classes:
+        raise ValueError(f"unknown base_policy {name!r} in the agent metadata (expected one of {sorted(classes)})")
+    return classes[name](RobotParams(**metadata["nominal_params"]), tuple(metadata["action_limits"]))
+
+
+def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"):
+    """Load a model saved by ``pbc-train`` or :meth:`ResidualAgent.save`.
+
+    Returns a :class:`ResidualAgent` for residual models (base controller rebuilt from the stored nominal
+    parameters, or from ``env`` with ``for_env`` if given) and the bare SB3 model for pure-RL ones; both have
+    ``predict`` on raw env observations.
+    """
+    path = Path(path)
+    if not path.exists() and path.with_suffix(path.suffix + ".zip").exists():
+        path = path.with_suffix(path.suffix + ".zip")
+    metadata = read_metadata(path)
+    algo = metadata.get("algo")
+    algorithms = _algorithms()
+    if algo not in algorithms:
+        raise ValueError(f"{path}: algo must be one of {list(algorithms)} in the metadata, got {algo!r}")
+    model = algorithms[algo].load(path, device=device)
+    if metadata.get("mode") != "residual":
+        return model
+    base = base_controller_for(env) if env is not None else _base_from_metadata(metadata)
+    return ResidualAgent(model, base, metadata["scale"], metadata["include_base_action"], metadata)

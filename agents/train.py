@@ -1,0 +1,285 @@
+"""``pbc-train``: train a residual (on top of the PBC) or pure RL agent with stable-baselines3, in one readable file.
+
+CleanRL style: every setting is a field of :class:`Args` (parsed by tyro), the script reads top to bottom.
+
+    pbc-train --task track --algo sac --mode residual --scenario combined --timesteps 20000 --seed 0 --out runs
+
+writes ``runs/<task>-<scenario>-<mode>-<algo>-s<seed>/``:
+
+* ``model.zip`` — the final agent, loadable with :func:`agents.residual.load_agent` and ``pbc-eval --policy PATH``;
+* ``checkpoints/step_<n>.zip`` every ``--checkpoint-every`` steps;
+* ``evaluations.csv`` — ``step, mean_return, std_return, rmse_position`` of the deterministic agent on fixed
+  evaluation episodes (paper start + ``--eval-episodes`` seeded random starts, :func:`baselines.evaluation.evaluate`),
+  at step 0 (the untrained agent: the PBC for a residual one) and every ``--eval-every`` steps;
+* ``monitor.csv`` (training episode returns), ``tb/`` (TensorBoard), ``args.json``, ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+__all__ = ["Args", "make_training_env", "build_model", "evaluate_agent", "train", "main"]
+
+
+@dataclass
+class Args:
+    """Arguments of ``pbc-train``."""
+
+    task: Literal["track", "stabilize"] = "track"
+    """single-robot task"""
+    algo: Literal["sac", "td3", "ppo"] = "sac"
+    """stable-baselines3 algorithm"""
+    mode: Literal["residual", "pure"] = "residual"
+    """residual: learn a correction on top of the PBC; pure: learn the whole action"""
+    scenario: str = "nominal"
+    """mismatch scenario (pbc_envs.scenarios): nominal, heavy, damped, noisy, delayed, combined"""
+    timesteps: int = 20_000
+    """environment steps to train for"""
+    seed: int = 0
+    """seed of the learner and of the training env"""
+    out: Path = Path("runs")
+    """output directory (a run folder is created inside)"""
+    run_name: str | None = None
+    """run folder name (default: <task>-<scenario>-<mode>-<algo>-s<seed>)"""
+    residual_scale: float = 0.3
+    """residual share of the normalized action range (mode residual)"""
+    include_base_action: bool = True
+    """append the PBC action to the learner's observation (mode residual)"""
+    burn_in: int = 0
+    """critic burn-in: env steps with the actor frozen (mode residual)"""
+    net_arch: tuple[int, ...] = (64, 64)
+    """hidden layers of actor and critic"""
+    learning_rate: float = 1e-3
+    """optimizer step size"""
+    gamma: float = 0.98
+    """discount factor"""
+    learning_starts: int = 1000
+    """SAC/TD3: random-action steps before learning"""
+    reward_scale: float = 0.01
+    """training-only reward multiplier (keeps value targets O(1); evaluations use the env's reward)"""
+    initial_log_std: float = -1.0
+    """initial exploration log-std of the learner (SAC/PPO)"""
+    n_envs: int = 1
+    """parallel training envs (PPO)"""
+    eval_every: int = 5000
+    """evaluate every this many env steps (0: only at the start and the end)"""
+    eval_episodes: int = 3
+    """seeded random evaluation starts (plus the paper start)"""
+    eval_seed: int = 1000
+    """seed of the evaluation starts (disjoint from training seeds)"""
+    checkpoint_every: int = 0
+    """save a checkpoint every this many env steps (0: none)"""
+    progress: bool = True
+    """show a progress bar"""
+    device: str = "cpu"
+    """torch device"""
+    torch_threads: int = 1
+    """torch CPU threads (1 is fastest for these small networks on a shared machine)"""
+
+
+def make_training_env(args: Args, seed: int | None = None):
+    """The env the learner acts in: the scenario's env, wrapped in :class:`ResidualWrapper` in residual mode."""
+    import gymnasium as gym
+    from stable_baselines3.common.monitor import Monitor
+
+    from agents.residual import ResidualWrapper
+    from pbc_envs.scenarios import make_env
+
+    env = make_env(args.task, args.scenario)
+    if args.reward_scale != 1.0:
+        env = gym.wrappers.TransformReward(env, lambda reward: args.reward_scale * reward)
+    if args.mode == "residual":
+        env = ResidualWrapper(env, scale=args.residual_scale, include_base_action=args.include_base_action)
+    env = Monitor(env)
+    env.reset(seed=seed)
+    return env
+
+
+def build_model(args: Args, env: Any, tensorboard_log: str | None = None):
+    """The SB3 model for ``args`` (zero-initialized last actor layer in residual mode)."""
+    from agents.residual import _algorithms, zero_init_residual
+
+    algorithm = _algorithms()[args.algo]
+    policy_kwargs: dict[str, Any] = {"net_arch": list(args.net_arch)}
+    kwargs: dict[str, Any] = {"learning_rate": args.learning_rate, "gamma": args.gamma}
+    if args.algo in ("sac", "td3"):
+        kwargs.update(learning_starts=args.learning_starts, batch_size=256, buffer_size=max(args.timesteps, 1000))
+    if args.algo == "td3":
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(2), float(np.exp(args.initial_log_std)) * np.ones(2))
+    if args.algo == "ppo":
+        policy_kwargs["log_std_init"] = args.initial_log_std
+        kwargs.update(n_steps=max(64, 2048 // args.n_envs), batch_size=64)
+    model = algorithm(
+        "MlpPolicy",
+        env,
+        policy_kwargs=policy_kwargs,
+        seed=args.seed,
+        device=args.device,
+        tensorboard_log=tensorboard_log,
+        verbose=0,
+        **kwargs,
+    )
+    if args.mode == "residual":
+        zero_init_residual(model, args.initial_log_std if args.algo != "td3" else None)
+    return model
+
+
+def as_agent(args: Args, model: Any, env: Any):
+    """What acts on raw env observations: a :class:`ResidualAgent` (residual mode) or the model itself."""
+    from agents.residual import ResidualAgent, ResidualWrapper
+
+    if args.mode == "pure":
+        return model
+    wrapper = env
+    while not isinstance(wrapper, ResidualWrapper):
+        wrapper = wrapper.env
+    return ResidualAgent.from_wrapper(model, wrapper, metadata=metadata(args))
+
+
+def metadata(args: Args) -> dict[str, Any]:
+    """What :func:`agents.residual.load_agent` needs, plus the training settings."""
+    return {
+        "algo": args.algo,
+        "mode": args.mode,
+        "task": args.task,
+        "scenario": args.scenario,
+        "seed": args.seed,
+        "timesteps": args.timesteps,
+    }
+
+
+def evaluate_agent(agent: Any, args: Args) -> dict[str, float]:
+    """Deterministic evaluation with the harness: mean/std return and mean position RMSE over the episodes."""
+    from baselines.evaluation import evaluate
+    from pbc_envs.scenarios import scenario_kwargs
+
+    result = evaluate(
+        agent,
+        args.task,
+        episodes=args.eval_episodes,
+        seed=args.eval_seed,
+        env_kwargs=scenario_kwargs(args.task, args.scenario),
+        policy_name=f"{args.mode}-{args.algo}",
+    )
+    returns = np.array([record.episode_return for record in result.records])
+    rmse = np.array([record.rmse_position for record in result.records])
+    return {
+        "mean_return": float(returns.mean()),
+        "std_return": float(returns.std()),
+        "rmse_position": float(rmse.mean()),
+        "failures": int(sum(record.failure != "" for record in result.records)),
+    }
+
+
+def save_agent(args: Args, model: Any, env: Any, path: Path) -> Path:
+    """Save the model as one zip with the metadata :func:`agents.residual.load_agent` reads."""
+    from agents.residual import write_metadata
+
+    if args.mode == "residual":
+        return as_agent(args, model, env).save(path)
+    model.save(path)
+    write_metadata(path, metadata(args))
+    return path
+
+
+def train(args: Args) -> dict[str, Any]:
+    """Train, evaluate periodically, checkpoint and save; returns the summary written to ``summary.json``."""
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+    from agents.residual import ActorBurnIn
+
+    torch.set_num_threads(args.torch_threads)
+    run_dir = Path(args.out) / (args.run_name or f"{args.task}-{args.scenario}-{args.mode}-{args.algo}-s{args.seed}")
+    (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+    (run_dir / "args.json").write_text(json.dumps(dataclasses.asdict(args), default=str, indent=2))
+
+    env = make_training_env(args, seed=args.seed)
+    if args.algo == "ppo" and args.n_envs > 1:
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        env = DummyVecEnv([lambda i=i: make_training_env(args, seed=args.seed + 7919 * i) for i in range(args.n_envs)])
+    model = build_model(args, env, tensorboard_log=str(run_dir / "tb"))
+    first_env = env.envs[0] if hasattr(env, "envs") else env
+
+    evaluations = run_dir / "evaluations.csv"
+    episodes_csv = run_dir / "monitor.csv"
+    with evaluations.open("w", newline="") as f:
+        csv.writer(f).writerow(["step", "wall_s", "mean_return", "std_return", "rmse_position", "failures"])
+    with episodes_csv.open("w", newline="") as f:
+        csv.writer(f).writerow(["step", "episode_return", "episode_length"])
+    start = time.perf_counter()
+
+    def log_evaluation(step: int) -> dict[str, float]:
+        scores = evaluate_agent(as_agent(args, model, first_env), args)
+        with evaluations.open("a", newline="") as f:
+            row = [step, round(time.perf_counter() - start, 2)]
+            csv.writer(f).writerow(
+                row + [scores[k] for k in ("mean_return", "std_return", "rmse_position", "failures")]
+            )
+        if step > 0:  # SB3 creates its logger in learn()
+            model.logger.record("eval/mean_return", scores["mean_return"])
+            model.logger.record("eval/rmse_position", scores["rmse_position"])
+        return scores
+
+    class Periodic(BaseCallback):
+        """Evaluation, checkpoints and the training-episode log, on env-step boundaries."""
+
+        def _on_step(self) -> bool:
+            step = self.num_timesteps
+            for info in self.locals.get("infos", []):
+                if "episode" in info:
+                    with episodes_csv.open("a", newline="") as f:
+                        csv.writer(f).writerow([step, info["episode"]["r"], info["episode"]["l"]])
+            n = self.training_env.num_envs
+            if args.eval_every and step % args.eval_every < n and step >= args.eval_every:
+                log_evaluation(step)
+            if args.checkpoint_every and step % args.checkpoint_every < n:
+                save_agent(args, model, first_env, run_dir / "checkpoints" / f"step_{step}.zip")
+            return True
+
+    initial = log_evaluation(0)
+    callbacks = [Periodic()]
+    if args.mode == "residual" and args.burn_in:
+        callbacks.append(ActorBurnIn(args.burn_in))
+    model.learn(args.timesteps, callback=CallbackList(callbacks), progress_bar=args.progress, tb_log_name="run")
+    train_seconds = time.perf_counter() - start
+    final = log_evaluation(model.num_timesteps) if not args.eval_every or args.timesteps % args.eval_every else None
+    if final is None:
+        with evaluations.open() as f:
+            last = list(csv.DictReader(f))[-1]
+        final = {k: float(last[k]) for k in ("mean_return", "std_return", "rmse_position", "failures")}
+    path = save_agent(args, model, first_env, run_dir / "model.zip")
+    summary = {
+        "run_dir": str(run_dir),
+        "model": str(path),
+        "timesteps": int(model.num_timesteps),
+        "train_seconds": round(train_seconds, 1),
+        "initial": initial,
+        "final": final,
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console entry point ``pbc-train``."""
+    import tyro
+
+    args = tyro.cli(Args, args=argv)
+    summary = train(args)
+    print(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()

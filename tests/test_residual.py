@@ -1,0 +1,108 @@
+"""Residual agents: exact PBC reproduction before training, save/load, short training smoke runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from stable_baselines3 import PPO, SAC, TD3
+
+from agents.residual import ActorBurnIn, ResidualAgent, ResidualWrapper, load_agent, zero_init_residual
+from baselines import PBCStabilizer, PBCTracker
+from pbc_envs.scenarios import make_env
+
+ALGOS = {"sac": SAC, "td3": TD3, "ppo": PPO}
+
+
+def small() -> dict:
+    return {"net_arch": [16, 16]}  # a fresh dict: SB3 adds keys to policy_kwargs in place
+
+
+def untrained(algo: str, env, seed: int = 0):
+    model = ALGOS[algo]("MlpPolicy", env, policy_kwargs=small(), seed=seed, device="cpu")
+    return zero_init_residual(model)
+
+
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+@pytest.mark.parametrize(("task", "controller"), [("track", PBCTracker), ("stabilize", PBCStabilizer)])
+def test_untrained_residual_reproduces_the_pbc_bit_for_bit(algo, task, controller):
+    """A whole 1200-step episode, under the combined scenario (noise and delay included): identical."""
+    pbc_env, agent_env = make_env(task, "combined"), make_env(task, "combined")
+    wrapper = ResidualWrapper(agent_env)
+    agent = ResidualAgent.from_wrapper(untrained(algo, wrapper), wrapper)
+    pbc = controller.for_env(pbc_env)
+    obs_pbc, _ = pbc_env.reset(seed=3)
+    obs_agent, _ = agent_env.reset(seed=3)
+    steps = 0
+    while True:
+        action_pbc, _ = pbc.predict(obs_pbc, deterministic=True)
+        action_agent, _ = agent.predict(obs_agent, deterministic=True)
+        assert action_agent.dtype == np.float32
+        np.testing.assert_array_equal(action_agent, action_pbc)
+        obs_pbc, r_pbc, term_pbc, trunc_pbc, info_pbc = pbc_env.step(action_pbc)
+        obs_agent, r_agent, term_agent, trunc_agent, info_agent = agent_env.step(action_agent)
+        np.testing.assert_array_equal(info_agent["state"], info_pbc["state"])
+        assert r_agent == r_pbc
+        steps += 1
+        if term_pbc or trunc_pbc:
+            break
+    assert steps == 1200
+
+
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_untrained_wrapper_executes_the_base_action(algo):
+    wrapper = ResidualWrapper(make_env("track", "heavy"))
+    model = untrained(algo, wrapper)
+    obs, _ = wrapper.reset(seed=0)
+    for _ in range(20):
+        residual, _ = model.predict(obs, deterministic=True)
+        assert np.all(residual == 0.0)
+        obs, _, _, _, info = wrapper.step(residual)
+        np.testing.assert_array_equal(info["executed_action"], info["base_action"])
+    assert obs.shape == (16,) and wrapper.observation_space.contains(obs)
+
+
+def test_batched_predict_matches_single():
+    wrapper = ResidualWrapper(make_env("track"))
+    model = SAC("MlpPolicy", wrapper, policy_kwargs=small(), seed=0, device="cpu")  # not zeroed: nonzero residual
+    agent = ResidualAgent.from_wrapper(model, wrapper)
+    env = make_env("track")
+    observations = np.stack([env.reset(seed=s)[0] for s in range(4)])
+    batch, _ = agent.predict(observations, deterministic=True)
+    for row, obs in zip(batch, observations, strict=True):
+        np.testing.assert_allclose(row, agent.predict(obs, deterministic=True)[0], rtol=0, atol=1e-6)
+    assert not np.array_equal(batch, PBCTracker.for_env(env).predict(observations)[0])
+
+
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_save_load_gives_identical_deterministic_actions(algo, tmp_path):
+    wrapper = ResidualWrapper(make_env("track", "combined"), scale=0.3)
+    model = ALGOS[algo]("MlpPolicy", wrapper, policy_kwargs=small(), seed=1, device="cpu")  # random, nonzero weights
+    agent = ResidualAgent.from_wrapper(model, wrapper, metadata={"algo": algo, "task": "track"})
+    path = agent.save(tmp_path / "agent")
+    loaded = load_agent(path)
+    assert isinstance(loaded, ResidualAgent) and loaded.scale == 0.3
+    env = make_env("track", "noisy")
+    observations = np.stack([env.reset(seed=s)[0] for s in range(8)])
+    np.testing.assert_array_equal(
+        loaded.predict(observations, deterministic=True)[0], agent.predict(observations, deterministic=True)[0]
+    )
+
+
+def test_wrapper_and_burn_in_arguments_are_checked():
+    with pytest.raises(ValueError, match="scale"):
+        ResidualWrapper(make_env("track"), scale=0.0)
+    with pytest.raises(ValueError, match="burn-in"):
+        ActorBurnIn(-1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+def test_burn_in_keeps_the_actor_at_zero(algo):
+    wrapper = ResidualWrapper(make_env("track", "combined"))
+    kwargs = {"learning_starts": 50, "batch_size": 32} if algo == "sac" else {"n_steps": 64, "batch_size": 32}
+    model = zero_init_residual(ALGOS[algo]("MlpPolicy", wrapper, policy_kwargs=small(), seed=0, device="cpu", **kwargs))
+    model.learn(300, callback=ActorBurnIn(10_000))
+    obs, _ = wrapper.reset(seed=0)
+    assert np.all(model.predict(obs, deterministic=True)[0] == 0.0)
+    model.learn(300, callback=ActorBurnIn(0), reset_num_timesteps=False)
+    assert np.any(model.predict(obs, deterministic=True)[0] != 0.0)
