@@ -31,7 +31,17 @@ _ENVS = {
     "pbc_envs/DiffDriveStabilize-v0": "pbc_envs.envs.stabilize:DiffDriveStabilizeEnv",
     "pbc_envs/DiffDriveTrack-v0": "pbc_envs.envs.track:DiffDriveTrackEnv",
 }
+# Native vector envs (pbc_envs.vector) for gym.make_vec(..., vectorization_mode="vector_entry_point").
+_VECTOR_ENVS = {
+    "pbc_envs/DiffDriveStabilize-v0": "pbc_envs.vector:DiffDriveStabilizeVectorEnv",
+    "pbc_envs/DiffDriveTrack-v0": "pbc_envs.vector:DiffDriveTrackVectorEnv",
+}
 
 for _env_id, _entry_point in _ENVS.items():
     if _env_id not in registry:
-        register(id=_env_id, entry_point=_entry_point, max_episode_steps=1200)
+        register(
+            id=_env_id,
+            entry_point=_entry_point,
+            vector_entry_point=_VECTOR_ENVS[_env_id],
+            max_episode_steps=1200,
+        )

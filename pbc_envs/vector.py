@@ -1,0 +1,219 @@
+"""Native vector versions of the single-robot envs: N robots in one (N, 5) array, one compiled step.
+
+``gym.make_vec("pbc_envs/DiffDriveTrack-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds a
+:class:`DiffDriveVectorEnv` around one instance of the single env class, built from the *same* keyword
+arguments: that instance is the task definition (observation, target, initial-state distribution, info,
+perturbations) and its batched hooks are called here with N robots, so any argument the single env accepts
+works here and no equation exists twice.
+
+Semantics, equal to ``SyncVectorEnv`` over single envs wrapped in ``TimeLimit``:
+
+* ``metadata["autoreset_mode"] = AutoresetMode.NEXT_STEP``: the step after an env terminated or truncated
+  resets it (its action is ignored, reward 0, flags false, ``info`` that of the reset).
+* Truncation after ``max_episode_steps`` (default 1200) counted per env, plus the task's own truncation.
+* Seeds: ``reset(seed=s)`` gives env ``i`` the generator ``np_random(s + i)`` (a list of seeds: one each), so env
+  ``i`` reproduces the single env reset with ``seed=s + i`` step for step, autoresets included.
+* ``info``: one array per key with a leading axis N (``state``, ``time``, ``energy``, the failure flags and the
+  task's entries) and Gymnasium's ``_key`` masks (all true).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from numpy.typing import NDArray
+
+from pbc_envs import dynamics, perturbations, tasks
+from pbc_envs.envs.base import DiffDriveEnv
+from pbc_envs.envs.stabilize import DiffDriveStabilizeEnv
+from pbc_envs.envs.track import DiffDriveTrackEnv
+
+__all__ = ["DiffDriveVectorEnv", "DiffDriveStabilizeVectorEnv", "DiffDriveTrackVectorEnv"]
+
+
+class DiffDriveVectorEnv(VectorEnv):
+    """N independent robots of one single-robot task, stepped together.
+
+    Args:
+        env_class: The single env class (the task).
+        num_envs: Number of robots N ≥ 1.
+        max_episode_steps: Steps after which an episode is truncated (≥ 1).
+        **kwargs: Keyword arguments of ``env_class`` (``render_mode`` is not supported).
+
+    Attributes:
+        task: The single env instance whose batched hooks define the task.
+        states: (N, 5) robot states. steps: (N,) steps since each env's reset.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, env_class: type[DiffDriveEnv], num_envs: int, max_episode_steps: int = 1200, **kwargs):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if (
+            isinstance(max_episode_steps, bool)
+            or not isinstance(max_episode_steps, (int, np.integer))
+            or max_episode_steps < 1
+        ):
+            raise ValueError(f"max_episode_steps must be an integer >= 1, got {max_episode_steps!r}")
+        if kwargs.get("render_mode") is not None:
+            raise ValueError("render_mode must be None for the native vector env (render a single env instead)")
+        self.task = env_class(**kwargs)
+        self.num_envs = int(num_envs)
+        self.max_episode_steps = int(max_episode_steps)
+        self.single_observation_space = self.task.observation_space
+        self.single_action_space = self.task.action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.render_mode = None
+        config = self.task.config
+        self.states = np.zeros((self.num_envs, dynamics.STATE_DIM))
+        self.steps = np.zeros(self.num_envs, dtype=np.int64)
+        self.coefficients = np.tile(config.transition_coefficients, (self.num_envs, 1))
+        self._action_delay = perturbations.ActionDelay(config.control_delay, (self.num_envs, dynamics.ACTION_DIM))
+        self._rngs: list[np.random.Generator] | None = None
+        self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
+        self._was_reset = False
+        self._observations: NDArray[np.float32] | None = None
+
+    # The parameters a controller may assume, as on the single env (``Policy.for_env`` reads them).
+    @property
+    def nominal_params(self):
+        return self.task.nominal_params
+
+    @property
+    def action_limits(self) -> NDArray[np.float64]:
+        return self.task.action_limits
+
+    @property
+    def nominal_damping(self) -> NDArray[np.float64]:
+        return self.task.nominal_damping
+
+    @property
+    def dt(self) -> float:
+        return self.task.dt
+
+    def __getattr__(self, name: str) -> Any:
+        # Task attributes a policy may read (``phase_frequency``, ``reference``); only public names.
+        if name.startswith("_") or name == "task":
+            raise AttributeError(name)
+        return getattr(self.task, name)
+
+    @property
+    def env_generators(self) -> list[np.random.Generator]:
+        """The per-env generators (env ``i`` draws its initial states, plants and sensor noise from entry ``i``)."""
+        if self._rngs is None:
+            self._seed(None)
+        return self._rngs
+
+    def _seed(self, seed: int | list[int | None] | None) -> None:
+        if seed is None or isinstance(seed, (int, np.integer)):
+            seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed must be an int, None or a list of {self.num_envs} seeds, got {len(seeds)}")
+        self._rngs = [seeding.np_random(s)[0] for s in seeds]
+        self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
+
+    def _reset_rows(self, rows: NDArray[np.intp], states: NDArray | None) -> None:
+        rngs = self.env_generators
+        for index, row in enumerate(rows):
+            state = None if states is None else states[index]
+            self.states[row], _, _, self.coefficients[row] = self.task._reset_robot(rngs[row], state)
+        self.steps[rows] = 0
+
+    def _energies(self, rows: NDArray | slice) -> NDArray[np.float64]:
+        states, coefficients = self.states[rows], self.coefficients[rows]
+        return dynamics.kinetic_energy(states[:, 3], states[:, 4], coefficients[:, 3], coefficients[:, 4])
+
+    def _finish(self, observations: NDArray, info: dict) -> tuple[NDArray, dict]:
+        for key in list(info):
+            info["_" + key] = np.ones(self.num_envs, dtype=np.bool_)
+        return observations, info
+
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        """Reset every env (or those in ``options["reset_mask"]``); ``options["state"]``: (5,) or (N, 5)."""
+        if seed is not None or self._rngs is None:
+            self._seed(seed)
+        options = dict(options or {})
+        unknown = set(options) - {"state", "reset_mask"}
+        if unknown:
+            raise ValueError(f"reset options may contain only 'state' and 'reset_mask', got {sorted(unknown)}")
+        mask = np.asarray(options.get("reset_mask", np.ones(self.num_envs, dtype=np.bool_)))
+        if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
+            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},)")
+        rows = np.flatnonzero(mask)
+        states = options.get("state")
+        if states is not None:
+            states = np.asarray(states, dtype=np.float64)
+            states = np.broadcast_to(states, (rows.size, dynamics.STATE_DIM)) if states.ndim == 1 else states
+            if states.shape != (rows.size, dynamics.STATE_DIM):
+                raise ValueError(f"options['state'] must have shape (5,) or ({rows.size}, 5), got {states.shape}")
+        self._reset_rows(rows, states)
+        self._action_delay.reset(mask)
+        self._autoreset[rows] = False
+        self._was_reset = True
+        rngs = self.env_generators
+        if rows.size == self.num_envs or self._observations is None:
+            self._observations = self.task._batch_observation(self.states, self.steps, rngs)
+        else:  # a partial reset leaves the other envs' observations (and their generators) untouched
+            self._observations = self._observations.copy()
+            self._observations[rows] = self.task._batch_observation(
+                self.states[rows], self.steps[rows], [rngs[row] for row in rows]
+            )
+        observations = self._observations
+        info = self.task._batch_info(self.states, self.steps, self._energies(slice(None)), None)
+        return self._finish(observations, info)
+
+    def step(self, actions):
+        """Step every env; envs that ended on the previous step are reset instead (their action is ignored)."""
+        if not self._was_reset:
+            raise gym.error.ResetNeeded("Cannot call step() before reset()")
+        commanded = tasks.validate_action(actions, (self.num_envs,))
+        applied = self._action_delay.push(commanded)
+        next_steps = self.steps + 1
+        states, rewards, flags, energies, task_truncated = self.task._batch_step(
+            self.states, applied, commanded, next_steps, self.coefficients
+        )
+        self.states, self.steps = states, next_steps
+        terminated = flags[:, 0].copy()
+        truncated = self.steps >= self.max_episode_steps
+        if task_truncated is not None:
+            truncated |= task_truncated
+        reset_rows = np.flatnonzero(self._autoreset)
+        if reset_rows.size:
+            self._reset_rows(reset_rows, None)
+            self._action_delay.reset(self._autoreset)
+            rewards[reset_rows] = 0.0
+            flags[reset_rows] = False
+            terminated[reset_rows] = False
+            truncated[reset_rows] = False
+            energies[reset_rows] = self._energies(reset_rows)
+        self._autoreset = terminated | truncated
+        observations = self._observations = self.task._batch_observation(self.states, self.steps, self.env_generators)
+        info = self.task._batch_info(self.states, self.steps, energies, flags)
+        observations, info = self._finish(observations, info)
+        return observations, rewards, terminated, truncated, info
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.task.close()
+
+
+class DiffDriveStabilizeVectorEnv(DiffDriveVectorEnv):
+    """Native vector :class:`~pbc_envs.envs.stabilize.DiffDriveStabilizeEnv` (same keyword arguments)."""
+
+    def __init__(self, num_envs: int = 1, max_episode_steps: int = 1200, **kwargs: Any) -> None:
+        super().__init__(DiffDriveStabilizeEnv, num_envs, max_episode_steps, **kwargs)
+
+
+class DiffDriveTrackVectorEnv(DiffDriveVectorEnv):
+    """Native vector :class:`~pbc_envs.envs.track.DiffDriveTrackEnv` (same keyword arguments)."""
+
+    def __init__(self, num_envs: int = 1, max_episode_steps: int = 1200, **kwargs: Any) -> None:
+        super().__init__(DiffDriveTrackEnv, num_envs, max_episode_steps, **kwargs)
