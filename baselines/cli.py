@@ -28,9 +28,9 @@ from baselines import evaluation
 
 __all__ = ["EvalArgs", "parse_args", "run", "main", "DEFAULT_EPISODES", "markdown_table"]
 
-#: Random initial conditions per task and policy (besides the paper scenario). With 8, ``pbc-eval`` on every
-#: task with the PBC and classical baselines takes about 30 s on a 2-core machine (measured, docs/evaluation.md).
-DEFAULT_EPISODES = 8
+#: Random initial conditions per task and policy (besides the paper scenario). With 20, ``pbc-eval`` on every
+#: task with the PBC and classical baselines takes under a minute on a 2-core machine (docs/evaluation.md).
+DEFAULT_EPISODES = 20
 
 DEFAULT_POLICIES = {"stabilize": ("pbc", "polar"), "track": ("pbc", "kanayama")}
 
@@ -50,6 +50,7 @@ class EvalArgs:
     out: Path = Path("results/eval")
     video: bool = False
     dt: float | None = None
+    seconds: float = 60.0
     condition: str = "nominal"
     position_tolerance: float = 0.05
     heading_tolerance: float = 0.05
@@ -87,7 +88,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenario set (same seed, same numbers)")
     parser.add_argument("--out", type=Path, default=Path("results/eval"), help="output folder")
     parser.add_argument("--video", action="store_true", help="also write a GIF of each paper-scenario rollout")
-    parser.add_argument("--dt", type=float, default=None, help="control period (s); episodes stay 60 s long")
+    parser.add_argument("--dt", type=float, default=None, help="control period (s) (default: the env's, 0.05)")
+    parser.add_argument("--seconds", type=float, default=60.0, help="episode length in simulated seconds")
     parser.add_argument(
         "--condition",
         default="nominal",
@@ -124,6 +126,7 @@ def parse_args(argv: list[str] | None = None) -> EvalArgs:
         out=namespace.out,
         video=namespace.video,
         dt=namespace.dt,
+        seconds=namespace.seconds,
         condition=namespace.condition,
         position_tolerance=namespace.position_tolerance,
         heading_tolerance=namespace.heading_tolerance,
@@ -138,6 +141,8 @@ def parse_args(argv: list[str] | None = None) -> EvalArgs:
         raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
     if args.dt is not None and not (math.isfinite(args.dt) and args.dt > 0):
         raise UsageError(f"--dt must be a number > 0 (s), got {args.dt}")
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise UsageError(f"--seconds must be a number > 0 (s), got {args.seconds}")
     for name in ("position_tolerance", "heading_tolerance"):
         value = getattr(args, name)
         if not (math.isfinite(value) and value > 0):
@@ -194,7 +199,7 @@ def _plan(args: EvalArgs, tasks: list[str]) -> tuple[list[_Job], list[str]]:
             jobs += [_Job(task, "pbc", "pbc")]
             continue
         requested = args.policy or list(DEFAULT_POLICIES.get(task, ("pbc",)))
-        env = gym.make(evaluation.TASKS[task].env_id)
+        env = gym.make(evaluation.TASKS[task].env_id) if models else None
         for spec in requested:
             if spec in evaluation.BUILTIN_POLICIES:
                 if task in evaluation.BUILTIN_POLICIES[spec][1]:
@@ -210,7 +215,8 @@ def _plan(args: EvalArgs, tasks: list[str]) -> tuple[list[_Job], list[str]]:
                         f"{spec}: observation shape {model.observation_space.shape} does not match {task} "
                         f"{env.observation_space.shape}; skipped"
                     )
-        env.close()
+        if env is not None:
+            env.close()
     if not jobs:
         raise UsageError("no policy applies to the selected tasks: " + "; ".join(notes))
     return jobs, notes
@@ -226,8 +232,29 @@ def _env_kwargs(args: EvalArgs, task: str) -> dict[str, Any]:
     kwargs = scenario_kwargs(task, args.condition)
     if args.dt is not None:
         kwargs["dt"] = args.dt
-        kwargs["max_episode_steps"] = max(1, round(60.0 / args.dt))
+    kwargs["max_episode_steps"] = _episode_steps(args)
     return kwargs
+
+
+def _shared_env_kwargs(args: EvalArgs, task: str) -> dict[str, Any]:
+    """:func:`_env_kwargs` plus the task's reference object, so that it is integrated once for all policies."""
+    import gymnasium as gym
+
+    kwargs = _env_kwargs(args, task)
+    env = gym.make(evaluation.TASKS[task].env_id, **kwargs)
+    reference = getattr(env.unwrapped, "reference", None)
+    env.close()
+    if reference is not None:
+        kwargs["reference"] = reference
+    return kwargs
+
+
+#: The single-robot envs' default control period (s).
+ENV_DEFAULT_DT = 0.05
+
+
+def _episode_steps(args: EvalArgs) -> int:
+    return max(1, round(args.seconds / (args.dt or ENV_DEFAULT_DT)))
 
 
 def run(args: EvalArgs) -> list[dict[str, Any]]:
@@ -240,6 +267,7 @@ def run(args: EvalArgs) -> list[dict[str, Any]]:
     out.mkdir(parents=True, exist_ok=True)
     records, trajectories, summary = [], [], []
     formation_results = []
+    env_kwargs = {task: _shared_env_kwargs(args, task) for task in tasks if task in evaluation.TASKS}
     bar = _progress_bar(args, jobs)
     try:
         for job in jobs:
@@ -255,7 +283,7 @@ def run(args: EvalArgs) -> list[dict[str, Any]]:
                 episodes=args.episodes,
                 seed=args.seed,
                 policy_name=job.name,
-                env_kwargs=_env_kwargs(args, job.task),
+                env_kwargs=env_kwargs[job.task],
                 position_tolerance=args.position_tolerance,
                 heading_tolerance=args.heading_tolerance,
                 progress=bar.update if bar else None,
@@ -287,7 +315,7 @@ def _progress_bar(args: EvalArgs, jobs: list[_Job]):
         return None
     from tqdm import tqdm
 
-    steps = (args.episodes + 1) * round(60.0 / (args.dt or 0.05))
+    steps = (args.episodes + 1) * _episode_steps(args)
     return tqdm(total=steps * len(jobs), unit="step", unit_scale=True, desc="pbc-eval", leave=False, file=sys.stderr)
 
 
@@ -337,7 +365,7 @@ def markdown_table(summary: list[dict[str, Any]], args: EvalArgs | None = None) 
         header = (
             f"pbc-eval: seed {args.seed}, {args.episodes} random + 1 paper scenario per task, condition "
             f"{args.condition}, dt {args.dt or 'env default'}, settling band {args.position_tolerance} m / "
-            f"{args.heading_tolerance} rad, 60 s episodes\n\n"
+            f"{args.heading_tolerance} rad, {args.seconds:g} s episodes\n\n"
         )
     return header + "\n".join(lines)
 

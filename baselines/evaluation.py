@@ -425,7 +425,11 @@ def evaluate(
         if isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 1:
             raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
         kwargs["max_episode_steps"] = int(max_steps)
-    envs = [gym.make(spec.env_id, **kwargs) for _ in scenarios]
+    envs = [gym.make(spec.env_id, **kwargs)]
+    shared = getattr(envs[0].unwrapped, "reference", None)
+    if shared is not None and not hasattr(kwargs.get("reference"), "path"):
+        kwargs["reference"] = shared  # the same trajectory; built (integrated) once for all scenarios
+    envs += [gym.make(spec.env_id, **kwargs) for _ in scenarios[1:]]
     try:
         return _rollout(
             policy,
