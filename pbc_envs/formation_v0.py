@@ -348,6 +348,16 @@ class FormationParallelEnv(ParallelEnv):
         self._paths: list[list[NDArray]] = [[] for _ in self.robots]
         self._renderer = None
         self._reference_cache: tuple[NDArray, NDArray, NDArray] | None = None
+        self._targets_buffer = np.empty((len(self.robots), 3))
+        self._velocity_buffer = np.empty((len(self.robots), 2))
+        self._acceleration_buffer = np.empty((len(self.robots), 2))
+        self._agent_rows = np.array([self._robot_index[name] for name in self.possible_agents])
+        self._block_low = self._follower_low[-LEADER_BLOCK_DIM:].astype(np.float64)
+        self._block_high = self._follower_high[-LEADER_BLOCK_DIM:].astype(np.float64)
+
+    @property
+    def _times_buffer(self) -> NDArray[np.float64]:
+        return np.full(len(self.robots), self.time)
 
     # --- spaces -----------------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -418,52 +428,60 @@ class FormationParallelEnv(ParallelEnv):
         return np.hypot(*(states[1:, :2] - states[0, :2] - self.offsets[:, :2]).T)
 
     def _observations(self) -> dict[str, NDArray[np.float32]]:
-        states, step = self.states, self._steps
-        leader, followers = states[0], states[1:]
-        if self.mode == "stabilize":
-            times = np.full(len(self.robots), self.time)
-            own = tasks.stabilize_observation(states, times, self.phase_frequency)
-        else:
-            pose, velocity, acceleration = self._reference_sample(step)
-            targets = np.empty((len(self.robots), 3))
-            targets[0] = pose
-            targets[1:] = pose + self.offsets
-            own = tasks.track_observation(states, targets, velocity, acceleration)
-        follower_obs = np.concatenate([own[1:], leader_block(followers, leader, self.offsets)], axis=1)
-        follower_obs = np.clip(follower_obs, self._follower_low, self._follower_high).astype(np.float32)
-        observations = {name: follower_obs[index] for index, name in enumerate(self.followers)}
-        leader_obs = np.clip(own[0], self._leader_low, self._leader_high)
-        if self.scripted_leader:
-            self._leader_observation = leader_obs
-        else:
-            observations = {LEADER: leader_obs, **observations}
-        return observations
-
-    def _infos(self, targets: NDArray, flags: tuple[NDArray, NDArray, NDArray] | None = None):
         states = self.states
-        errors = np.hypot(*(states[:, :2] - targets[:, :2]).T)
-        heading_errors = tasks.wrap_angle(states[:, 2] - targets[:, 2])
-        energies = dynamics.hamiltonian(states, self.config.params)
+        own_low, own_high = self._leader_low, self._leader_high
+        if self.mode == "stabilize":
+            own = tasks.observe_stabilize(states, self._times_buffer, self.phase_frequency, own_low, own_high)
+        else:
+            pose, velocity, acceleration = self._reference_sample(self._steps)
+            targets = self._targets_buffer
+            targets[:] = pose
+            targets[1:] += self.offsets
+            velocities, accelerations = self._velocity_buffer, self._acceleration_buffer
+            velocities[:] = velocity
+            accelerations[:] = acceleration
+            own = tasks.observe_track(states, targets, velocities, accelerations, own_low, own_high)
+        block = leader_block(states[1:], states[0], self.offsets)
+        block = np.minimum(np.maximum(block, self._block_low, out=block), self._block_high, out=block)
+        block = block.astype(np.float32)
+        follower_obs = np.concatenate([own[1:], block], axis=1)
+        observations = dict(zip(self.followers, follower_obs, strict=True))
+        if self.scripted_leader:
+            self._leader_observation = own[0]
+            return observations
+        return {LEADER: own[0], **observations}
+
+    def _infos(self, targets: NDArray, flags: NDArray | None = None, energies: NDArray | None = None):
+        """Per-agent infos; ``flags`` (n_robots, 4) = [terminated, diverged, out_of_arena, speed_limit]."""
+        states = self.states.copy()  # infos get views of this copy, never of the env's arrays
+        targets = targets.copy()
+        errors = np.hypot(states[:, 0] - targets[:, 0], states[:, 1] - targets[:, 1])
+        heading_errors = tasks.wrap_angle(states[:, 2] - targets[:, 2]).tolist()
+        energies = dynamics.hamiltonian(states, self.config.params) if energies is None else energies
+        energies = energies.tolist()
+        flag_rows = [[False] * 3] * len(self.robots) if flags is None else flags[:, 1:].tolist()
+        max_error = float(errors[1:].max())
+        errors = errors.tolist()
         infos: dict[str, dict[str, Any]] = {}
-        for index, name in enumerate(self.robots):
+        first = 1 if self.scripted_leader else 0
+        for index in range(first, len(self.robots)):
+            diverged, out_of_arena, speed_limit = flag_rows[index]
             info = {
-                "state": states[index].copy(),
+                "state": states[index],
                 "time": self.time,
-                "energy": float(energies[index]),
-                "target": targets[index].copy(),
-                "pose_error": float(errors[index]),
-                "heading_error": float(heading_errors[index]),
-                "diverged": False if flags is None else bool(flags[0][index]),
-                "out_of_arena": False if flags is None else bool(flags[1][index]),
-                "speed_limit": False if flags is None else bool(flags[2][index]),
+                "energy": energies[index],
+                "target": targets[index],
+                "pose_error": errors[index],
+                "heading_error": heading_errors[index],
+                "diverged": diverged,
+                "out_of_arena": out_of_arena,
+                "speed_limit": speed_limit,
             }
             if index == 0:
-                info["max_formation_error"] = float(np.max(errors[1:]))
+                info["max_formation_error"] = max_error
             else:
-                info["formation_error"] = float(errors[index])
-            infos[name] = info
-        if self.scripted_leader:
-            infos.pop(LEADER)
+                info["formation_error"] = errors[index]
+            infos[self.robots[index]] = info
         return infos
 
     def _reward_targets(self) -> NDArray[np.float64]:
@@ -522,44 +540,50 @@ class FormationParallelEnv(ParallelEnv):
     def step(self, actions: Mapping[str, ArrayLike]):
         if not self.agents:
             raise RuntimeError("the episode is over (no live agents); call reset() first")
-        unknown = set(actions) - set(self.agents)
-        if unknown:
-            raise ValueError(f"actions for unknown or finished agents {sorted(unknown)}; live agents: {self.agents}")
+        if len(actions) != len(self.agents) or not all(name in actions for name in self.agents):
+            unknown = sorted(set(actions) - set(self.agents))
+            if unknown:
+                raise ValueError(f"actions for unknown or finished agents {unknown}; live agents: {self.agents}")
+            missing = [name for name in self.agents if name not in actions]
+            raise ValueError(f"missing action for agent(s) {missing}; every live agent must act")
         joint = np.empty((len(self.robots), dynamics.ACTION_DIM))
-        for name in self.agents:
-            if name not in actions:
-                raise ValueError(f"missing action for agent {name!r}; every live agent must act")
-            joint[self._robot_index[name]] = tasks.validate_action(actions[name])
+        given = [np.asarray(actions[name]) for name in self.agents]
+        if all(action.shape == (dynamics.ACTION_DIM,) for action in given):
+            joint[self._agent_rows] = tasks.validate_action(np.stack(given), (len(given),))
+        else:
+            for name, action in zip(self.agents, given, strict=True):
+                joint[self._robot_index[name]] = tasks.validate_action(action)
         if self.scripted_leader:
             joint[0] = tasks.validate_action(self._leader_act(self._leader_observation))
 
-        previous = self.states
-        candidate = self.config.step_physics(previous, joint)
-        flags = tasks.failure_flags(candidate, self.config.arena_size, self.config.velocity_limits)
-        diverged = flags[0]
-        self.states = np.where(diverged[:, None], previous, candidate) if diverged.any() else candidate
+        # One fused call for all robots: RK4 (pbc_envs.dynamics), failure flags, energies, the leader's reward.
+        cfg = self.config
         self._steps += 1
-        self.time = self._steps * self.config.dt
-        for path, state in zip(self._paths, self.states, strict=True):
+        self.time = self._steps * cfg.dt
+        targets = np.empty((len(self.robots), 3))
+        targets[0] = self.leader_target()
+        targets[1:] = self.states[0, :3] + self.offsets  # placeholder; follower rewards are recomputed below
+        states, rewards_all, flags, energies = cfg.transition(self.states, joint, joint, targets)
+        self.states = states
+        for path, state in zip(self._paths, states, strict=True):
             path.append(state[:2].copy())
-
-        targets = self._reward_targets()
-        rewards_all = tasks.task_reward(
-            self.states, targets, joint, self.config.heading_weight, self.config.effort_weight
+        # Follower rewards are against q_L + r_i at the new leader pose.
+        targets[1:] = states[0, :3] + self.offsets
+        failed = flags[:, 0]
+        rewards_all[1:] = (
+            tasks.task_reward(states[1:], targets[1:], joint[1:], cfg.heading_weight, cfg.effort_weight)
+            - cfg.failure_penalty * failed[1:]
         )
-        failed = flags[0] | flags[1] | flags[2]
-        rewards_all = rewards_all - self.config.failure_penalty * failed
         terminated = bool(failed.any())
         truncated = self._steps >= self.max_cycles
         if self.mode == "track":
-            goal_positions = np.concatenate([targets[:1, :2], (targets[0, :3] + self.offsets)[:, :2]])
-            target_out = bool(np.max(np.abs(goal_positions)) > self.config.arena_size)
+            target_out = bool(abs(targets[:, :2]).max() > cfg.arena_size)
             truncated = truncated or target_out
         else:
             target_out = False
 
         observations = self._observations()
-        infos = self._infos(targets, flags)
+        infos = self._infos(targets, flags, energies)
         for info in infos.values():
             info["target_out_of_arena"] = target_out
         rewards = {name: float(rewards_all[self._robot_index[name]]) for name in self.agents}
