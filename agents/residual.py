@@ -60,8 +60,14 @@ ALGORITHMS = ("sac", "td3", "ppo")
 
 
 def base_controller_for(env: gym.Env):
-    """The paper's PBC for a single-robot env: :class:`~baselines.PBCStabilizer` or :class:`~baselines.PBCTracker`."""
+    """The paper's PBC for an env: :class:`~baselines.PBCStabilizer` or :class:`~baselines.PBCTracker` (single
+    robot), :class:`~baselines.pbc_formation.PBCFormation` (formation env; its ``predict`` is the follower law)."""
     from baselines import PBCStabilizer, PBCTracker
+
+    if hasattr(env, "possible_agents"):
+        from baselines.pbc_formation import PBCFormation
+
+        return PBCFormation.for_env(env)
 
     return PBCStabilizer.for_env(env) if hasattr(env.unwrapped, "phase_frequency") else PBCTracker.for_env(env)
 

@@ -67,6 +67,8 @@ class Args:
     """training-only reward multiplier (keeps value targets O(1); evaluations use the env's reward)"""
     initial_log_std: float = -1.0
     """initial exploration log-std of the learner (SAC/PPO)"""
+    clip_range: float = 0.2
+    """PPO clip range"""
     n_envs: int = 1
     """parallel training envs (PPO)"""
     eval_every: int = 5000
@@ -118,7 +120,7 @@ def build_model(args: Args, env: Any, tensorboard_log: str | None = None):
         kwargs["action_noise"] = NormalActionNoise(np.zeros(2), float(np.exp(args.initial_log_std)) * np.ones(2))
     if args.algo == "ppo":
         policy_kwargs["log_std_init"] = args.initial_log_std
-        kwargs.update(n_steps=max(64, 2048 // args.n_envs), batch_size=64)
+        kwargs.update(n_steps=max(64, 2048 // args.n_envs), batch_size=64, clip_range=args.clip_range)
     model = algorithm(
         "MlpPolicy",
         env,

@@ -106,3 +106,55 @@ def test_burn_in_keeps_the_actor_at_zero(algo):
     assert np.all(model.predict(obs, deterministic=True)[0] == 0.0)
     model.learn(300, callback=ActorBurnIn(0), reset_num_timesteps=False)
     assert np.any(model.predict(obs, deterministic=True)[0] != 0.0)
+
+
+def test_untrained_shared_follower_residual_reproduces_the_formation_pbc():
+    from agents.multi_agent import FollowerResidualVecEnv, act_formation, formation_residual_agent
+    from baselines.pbc_formation import PBCFormation
+    from pbc_envs import formation_v0
+
+    vec = FollowerResidualVecEnv(n_copies=1, mode="track")
+    agent = formation_residual_agent(untrained("ppo", vec), vec)
+    env_pbc = formation_v0.parallel_env(mode="track", scripted_leader=True)
+    env_agent = formation_v0.parallel_env(mode="track", scripted_leader=True)
+    pbc = PBCFormation.for_env(env_pbc)
+    obs_pbc, _ = env_pbc.reset(seed=5)
+    obs_agent, _ = env_agent.reset(seed=5)
+    for _ in range(200):
+        actions_pbc, actions_agent = pbc.act(obs_pbc), act_formation(agent, obs_agent)
+        for name, action in actions_pbc.items():
+            np.testing.assert_array_equal(actions_agent[name], action)
+        obs_pbc, *_ = env_pbc.step(actions_pbc)
+        obs_agent, *_ = env_agent.step(actions_agent)
+    np.testing.assert_array_equal(env_agent.states, env_pbc.states)
+
+
+@pytest.mark.slow
+def test_multi_agent_smoke_training_with_parameter_sharing(tmp_path):
+    from agents.multi_agent import FollowerResidualVecEnv, formation_residual_agent
+
+    vec = FollowerResidualVecEnv(n_copies=2, mode="track", max_cycles=100)
+    assert vec.num_envs == 4  # 2 formations × 2 followers, one policy
+    model = zero_init_residual(PPO("MlpPolicy", vec, n_steps=128, batch_size=64, policy_kwargs=small(), seed=0))
+    model.learn(1024)
+    agent = formation_residual_agent(model, vec, algo="ppo")
+    observations = vec.reset()[:, :-2]
+    actions, _ = agent.predict(observations, deterministic=True)
+    assert actions.shape == (4, 2) and np.all(np.abs(actions) <= 1.0)
+    loaded = load_agent(agent.save(tmp_path / "formation"), env=vec.copies[0])
+    np.testing.assert_array_equal(loaded.predict(observations, deterministic=True)[0], actions)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+def test_pbc_train_smoke(algo, tmp_path):
+    from agents.train import main
+
+    argv = ["--algo", algo, "--scenario", "combined", "--timesteps", "300", "--eval-every", "0"]
+    argv += ["--eval-episodes", "1", "--learning-starts", "100", "--out", str(tmp_path), "--no-progress"]
+    main(argv)
+    run = tmp_path / f"track-combined-residual-{algo}-s0"
+    agent = load_agent(run / "model.zip")
+    assert isinstance(agent, ResidualAgent) and agent.metadata["algo"] == algo
+    rows = (run / "evaluations.csv").read_text().splitlines()
+    assert len(rows) == 3  # header, step 0, final

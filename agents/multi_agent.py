@@ -1,0 +1,168 @@
+r"""Multi-agent residual RL on the formation env: the followers share one residual policy (parameter sharing).
+
+The leader is scripted (``formation_v0.parallel_env(scripted_leader=True)``, its paper PBC); every follower i
+executes
+
+.. math::
+
+    a_i = \operatorname{clip}\bigl(a_\mathrm{PBC}(o_i) + s\,\pi_\theta([o_i, a_\mathrm{PBC}(o_i)]),\,-1,\,1\bigr)
+
+with the *same* parameters θ for all followers and :class:`baselines.pbc_formation.PBCFormation`'s follower law
+as the base. :class:`FollowerResidualVecEnv` is a small SB3 ``VecEnv`` adapter (no SuperSuit needed): each
+follower of each formation copy is one sub-env, so any SB3 algorithm trains the shared policy on all followers'
+transitions. Episodes of all followers of one formation end together; that copy is then reset.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from stable_baselines3.common.vec_env import VecEnv
+
+from agents.residual import ResidualAgent, augment_observation, combine
+
+__all__ = ["FollowerResidualVecEnv", "formation_residual_agent", "act_formation"]
+
+
+class FollowerResidualVecEnv(VecEnv):
+    """SB3 ``VecEnv`` over ``n_copies`` formation envs × their followers, actions = shared residuals.
+
+    Args:
+        n_copies: Number of independent formation envs.
+        scale: Residual share s of the normalized action range.
+        include_base_action: Append the follower PBC action to each follower's observation.
+        seed: Seed of the first copy (copy k uses ``seed + k``).
+        env_kwargs: Keyword arguments of ``formation_v0.parallel_env`` (``mode``, ``params``, ``damping``, …);
+            ``scripted_leader`` is forced to ``True``.
+    """
+
+    def __init__(
+        self,
+        n_copies: int = 1,
+        scale: float = 0.3,
+        include_base_action: bool = True,
+        seed: int = 0,
+        **env_kwargs: Any,
+    ) -> None:
+        import gymnasium as gym
+
+        from baselines.pbc_formation import PBCFormation
+        from pbc_envs import formation_v0
+
+        if isinstance(n_copies, bool) or int(n_copies) != n_copies or n_copies < 1:
+            raise ValueError(f"n_copies must be an integer >= 1, got {n_copies!r}")
+        self.copies = [formation_v0.parallel_env(**{**env_kwargs, "scripted_leader": True}) for _ in range(n_copies)]
+        self.base_policy = PBCFormation.for_env(self.copies[0])
+        self.scale = float(scale)
+        self.include_base_action = bool(include_base_action)
+        self.followers = list(self.copies[0].possible_agents)
+        self.n_followers = len(self.followers)
+        space = self.copies[0].observation_space(self.followers[0])
+        low, high = space.low, space.high
+        if self.include_base_action:
+            low, high = np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
+        observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.render_mode = None
+        super().__init__(n_copies * self.n_followers, observation_space, action_space)
+        self._seed = int(seed)
+        self._seeded = False
+        self._raw = np.zeros((self.num_envs, space.shape[0]), np.float32)
+        self._base = np.zeros((self.num_envs, 2), np.float32)
+        self._returns = np.zeros(self.num_envs)
+        self._lengths = np.zeros(self.num_envs, dtype=int)
+        self._actions: NDArray[np.float32] | None = None
+
+    def _rows(self, copy: int) -> slice:
+        return slice(copy * self.n_followers, (copy + 1) * self.n_followers)
+
+    def _store(self, copy: int, observations: dict[str, NDArray]) -> None:
+        raw = np.stack([np.asarray(observations[name], np.float32) for name in self.followers])
+        self._raw[self._rows(copy)] = raw
+        self._base[self._rows(copy)] = self.base_policy.predict(raw)[0]
+
+    def _augmented(self, rows: slice | None = None) -> NDArray[np.float32]:
+        rows = slice(None) if rows is None else rows
+        return augment_observation(self._raw[rows], self._base[rows], self.include_base_action)
+
+    def _reset_copy(self, copy: int, seed: int | None = None) -> None:
+        observations, _ = self.copies[copy].reset(seed=seed)
+        self._store(copy, observations)
+
+    def reset(self) -> NDArray[np.float32]:
+        """Reset every copy; the first call seeds copy k with ``seed + k``, later ones continue its RNG."""
+        for copy in range(len(self.copies)):
+            self._reset_copy(copy, None if self._seeded else self._seed + copy)
+        self._seeded = True
+        self._returns[:] = 0.0
+        self._lengths[:] = 0
+        return self._augmented()
+
+    def step_async(self, actions: NDArray) -> None:
+        self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, 2)
+
+    def step_wait(self):
+        rewards = np.zeros(self.num_envs, np.float32)
+        dones = np.zeros(self.num_envs, dtype=bool)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        executed = combine(self._base, self._actions, self.scale)
+        for copy, env in enumerate(self.copies):
+            rows = self._rows(copy)
+            actions = dict(zip(self.followers, executed[rows], strict=True))
+            observations, reward, terminations, truncations, env_infos = env.step(actions)
+            rewards[rows] = [reward[name] for name in self.followers]
+            self._store(copy, observations)
+            self._returns[rows] += rewards[rows]
+            self._lengths[rows] += 1
+            done = any(terminations.values()) or any(truncations.values())
+            for k, name in enumerate(self.followers):
+                row = rows.start + k
+                infos[row] = dict(env_infos[name])
+                if done:
+                    truncated = truncations[name] and not terminations[name]
+                    infos[row]["TimeLimit.truncated"] = truncated
+                    infos[row]["terminal_observation"] = self._augmented(slice(row, row + 1))[0]
+                    infos[row]["episode"] = {"r": float(self._returns[row]), "l": int(self._lengths[row])}
+                    dones[row] = True
+            if done:
+                self._returns[rows] = 0.0
+                self._lengths[rows] = 0
+                self._reset_copy(copy)
+        return self._augmented(), rewards, dones, infos
+
+    def close(self) -> None:
+        for env in self.copies:
+            env.close()
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)
+
+
+def formation_residual_agent(model: Any, vec_env: FollowerResidualVecEnv, **metadata: Any) -> ResidualAgent:
+    """The shared follower policy as a :class:`ResidualAgent` on raw follower observations (batched)."""
+    return ResidualAgent(
+        model, vec_env.base_policy, vec_env.scale, vec_env.include_base_action, {"formation": True, **metadata}
+    )
+
+
+def act_formation(agent: ResidualAgent, observations: dict[str, NDArray]) -> dict[str, NDArray[np.float32]]:
+    """Actions of all followers (one batched, deterministic call of the shared policy)."""
+    names = list(observations)
+    batch, _ = agent.predict(np.stack([observations[name] for name in names]), deterministic=True)
+    return dict(zip(names, batch, strict=True))
