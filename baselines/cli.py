@@ -76,7 +76,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--policy",
         action="append",
-        help="policy, repeatable: pbc, kanayama, polar, or a saved SB3 model PATH / ALGO:PATH "
+        help="policy, repeatable: pbc, kanayama, polar, or a saved agent PATH / ALGO:PATH (SB3 or pbc-train zip) "
         "(default: pbc and the classical law of each task)",
     )
     parser.add_argument(
@@ -188,15 +188,17 @@ def _plan(args: EvalArgs, tasks: list[str]) -> tuple[list[_Job], list[str]]:
     for spec in args.policy:
         if spec not in evaluation.BUILTIN_POLICIES:
             try:
-                models[spec] = evaluation.load_sb3_model(spec)
+                models[spec] = evaluation.load_saved_policy(spec)
             except ValueError as error:
                 raise UsageError(str(error)) from None
     for task in tasks:
         if task in formation:
-            names = [p for p in (args.policy or ["pbc"]) if p == "pbc"]
-            if not names:
-                notes.append(f"{task}: only the PBC formation controller is available; skipped {args.policy}")
-            jobs += [_Job(task, "pbc", "pbc")]
+            if args.policy and "pbc" not in args.policy:
+                notes.append(f"{task}: only the PBC formation controller is available; skipped")
+            elif args.condition != "nominal":
+                notes.append(f"{task}: runs only under the nominal condition; skipped")
+            else:
+                jobs.append(_Job(task, "pbc", "pbc"))
             continue
         requested = args.policy or list(DEFAULT_POLICIES.get(task, ("pbc",)))
         env = gym.make(evaluation.TASKS[task].env_id) if models else None
@@ -208,11 +210,12 @@ def _plan(args: EvalArgs, tasks: list[str]) -> tuple[list[_Job], list[str]]:
                     notes.append(f"{spec} does not apply to {task} (it is a {_kind(spec)} law); skipped")
             else:
                 model = models[spec]
-                if model.observation_space.shape == env.observation_space.shape:
+                expected = evaluation.policy_observation_dim(model)
+                if expected in (None, env.observation_space.shape[0]):
                     jobs.append(_Job(task, Path(spec.split(":")[-1]).stem, model))
                 else:
                     notes.append(
-                        f"{spec}: observation shape {model.observation_space.shape} does not match {task} "
+                        f"{spec}: observation shape ({expected},) does not match {task} "
                         f"{env.observation_space.shape}; skipped"
                     )
         if env is not None:
@@ -301,7 +304,10 @@ def run(args: EvalArgs) -> list[dict[str, Any]]:
 
         write_figures(trajectories, out / "figures")
         for result in formation_results:
-            result.write_figures(out / "figures")
+            try:
+                result.write_figures(out / "figures")
+            except ImportError as error:  # the formation figures module is optional
+                print(f"note: formation figures skipped ({error})", file=sys.stderr)
     if args.video:
         for job in jobs:
             if job.task in evaluation.TASKS:
@@ -337,6 +343,8 @@ COLUMNS = [
     ("storage_rises", "Ĥ rises", 3),
     ("failures", "failures", None),
     ("wall_time_s", "wall (s/ep)", 2),
+    ("formation_error_at_T", "formation err @T (m)", 3),
+    ("leader_error_at_T", "leader err @T (m)", 3),
 ]
 
 

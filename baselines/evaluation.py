@@ -64,6 +64,8 @@ __all__ = [
     "METRIC_UNITS",
     "detect_sb3_algorithm",
     "load_sb3_model",
+    "load_saved_policy",
+    "policy_observation_dim",
 ]
 
 # --------------------------------------------------------------------------------------------------------------
@@ -588,6 +590,42 @@ def detect_sb3_algorithm(path: str | Path) -> str:
     if module.startswith("stable_baselines3.common") or module.startswith("sb3_contrib.common"):
         return "ppo" if "clip_range" in data else "a2c"
     raise ValueError(f"cannot tell the algorithm of {path} (policy module {module!r}); pass it as ALGO:PATH")
+
+
+def load_saved_policy(spec: str | Path):
+    """Load a saved agent: a ``pbc-train`` / residual agent zip (``agents.residual.load_agent``, when its metadata
+    is present) or a plain SB3 model (:func:`load_sb3_model`). ``spec`` is ``PATH`` or ``ALGO:PATH``.
+
+    Raises:
+        ValueError: Missing file, not a model, or an unknown algorithm.
+    """
+    path = Path(str(spec))
+    if path.is_file():
+        try:
+            from agents.residual import load_agent, read_metadata
+        except ImportError:
+            load_agent = read_metadata = None
+        if read_metadata is not None:
+            try:
+                metadata = read_metadata(path)
+            except (OSError, ValueError, KeyError):
+                metadata = {}
+            if metadata:
+                return load_agent(path)
+    return load_sb3_model(spec)
+
+
+def policy_observation_dim(policy: Any) -> int | None:
+    """Length of the env observation a loaded policy expects (a residual agent's learner also sees the base
+    action, which is removed here); None if unknown."""
+    space = getattr(policy, "observation_space", None)
+    if space is not None and space.shape:
+        return int(space.shape[0])
+    learner = getattr(policy, "model", None)
+    space = getattr(learner, "observation_space", None)
+    if space is None or not space.shape:
+        return None
+    return int(space.shape[0]) - (2 if getattr(policy, "include_base_action", False) else 0)
 
 
 def load_sb3_model(spec: str | Path):

@@ -270,13 +270,20 @@ def test_pbc_eval_smoke_writes_every_file_and_is_reproducible(tmp_path, capsys):
     assert {"fig2_stabilize_pbc.png", "fig5_track_pbc.png", "fig6_track_path.png", "storage.png"} <= figures
     assert {"compare_stabilize.png", "compare_track.png"} <= figures
     episodes = json.loads((first / "episodes.json").read_text())
-    assert len(episodes) == 2 * 2 * 2  # 2 tasks x 2 policies x (paper + 1 random)
+    single = [e for e in episodes if e["task"] in ("stabilize", "track")]
+    assert len(single) == 2 * 2 * 2  # 2 tasks x 2 policies x (paper + 1 random)
+    formation = {e["task"] for e in episodes} - {"stabilize", "track"}
+    assert formation <= {"formation-stabilize", "formation-track"}
+    if formation:  # the formation env and its figures are present: paper Figs. 3, 7, 8 and the error at T
+        assert {"fig3_formation_stabilize.png", "fig7_formation_track.png", "fig8_formation_paths.png"} <= figures
+        assert all(math.isfinite(e["formation_error_at_T"]) for e in episodes if e["task"] in formation)
     assert main(["--task", "all", "--out", str(second), *TINY]) == 0
     assert _numbers(first / "summary.csv") == _numbers(second / "summary.csv")
     assert _numbers(first / "episodes.csv") == _numbers(second / "episodes.csv")
     third = tmp_path / "c"
     assert main(["--task", "track", "--policy", "pbc", "--seed", "1", "--out", str(third), *TINY]) == 0
-    assert _numbers(third / "summary.csv")[1] != _numbers(first / "summary.csv")[5]
+    random_track = [r for r in _numbers(first / "summary.csv") if r["task"] == "track" and r["scenarios"] == "random"]
+    assert _numbers(third / "summary.csv")[1] != random_track[0]
 
 
 def test_pbc_eval_video(tmp_path):
@@ -299,7 +306,7 @@ def test_pbc_eval_loads_a_saved_sb3_model(tmp_path, capsys):
     assert main(["--task", "all", "--policy", str(path), "--policy", "pbc", "--out", str(out), *TINY]) == 0
     captured = capsys.readouterr()
     assert "does not match stabilize" in captured.err  # the 14-d model skips the 8-d task
-    rows = _numbers(out / "summary.csv")
+    rows = [r for r in _numbers(out / "summary.csv") if not r["task"].startswith("formation")]
     assert {(r["task"], r["policy"]) for r in rows} == {("stabilize", "pbc"), ("track", "tiny_ppo"), ("track", "pbc")}
 
 
@@ -332,3 +339,19 @@ def test_pbc_eval_module_entry_point_exit_status(tmp_path):
     )
     assert done.returncode == 2
     assert done.stderr.strip() == "pbc-eval: error: --episodes must be >= 1, got 0"
+
+
+def test_pbc_eval_loads_a_saved_residual_agent(tmp_path):
+    residual = pytest.importorskip("agents.residual")
+    from stable_baselines3 import SAC
+
+    from pbc_envs.scenarios import make_env
+
+    wrapper = residual.ResidualWrapper(make_env("stabilize"))
+    model = SAC("MlpPolicy", wrapper, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu")
+    agent = residual.ResidualAgent.from_wrapper(model, wrapper, metadata={"algo": "sac", "task": "stabilize"})
+    path = agent.save(tmp_path / "residual_sac")
+    out = tmp_path / "r"
+    assert main([*TINY, "--task", "all", "--policy", str(path), "--no-figures", "--out", str(out)]) == 0
+    rows = _numbers(out / "summary.csv")
+    assert {(r["task"], r["policy"]) for r in rows} == {("stabilize", "residual_sac")}
