@@ -649,7 +649,7 @@ def env(**kwargs: Any):
 def _register() -> None:
     """Register ``pbc_envs/Formation-v0`` in PettingZoo's AEC and parallel registries (pettingzoo >= 1.27)."""
     try:
-        from pettingzoo.env_registry import aec_registry, parallel_registry, register
+        from pettingzoo.env_registry.registration import aec_registry, parallel_registry, register
     except ImportError:  # pragma: no cover - older PettingZoo has no registry
         return
     env_id = "pbc_envs/Formation-v0"
