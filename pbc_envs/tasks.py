@@ -377,7 +377,8 @@ def transition(
         ``[terminated, diverged, out_of_arena, speed_limit]`` and energies the plant H at the new states.
     """
     n = states.shape[0]
-    coefficients = np.broadcast_to(coefficients, (n, len(TRANSITION_COEFFICIENTS)))
+    if coefficients.ndim == 1:  # one plant for every robot (cheaper than broadcast_to at N = 1)
+        coefficients = coefficients[None]
     if NUMBA_ENABLED:
         new_states = np.empty((n, STATE_DIM))
         rewards = np.empty(n)
@@ -428,7 +429,7 @@ def _transition_rows(
             targets[row, 0],
             targets[row, 1],
             targets[row, 2],
-            coefficients[row],
+            coefficients[row if coefficients.shape[0] > 1 else 0],
             h,
             substeps,
         )

@@ -1,0 +1,225 @@
+"""Speed of the pbc_envs envs next to Gymnasium's own, every figure measured in this one run.
+
+Rows (steps per second, best of ``--repeats``, after a warm-up that includes numba compilation):
+
+* single env through ``gym.make`` (default wrappers: PassiveEnvChecker, OrderEnforcing, TimeLimit) vs
+  ``Pendulum-v1`` (goal >= 0.6x);
+* native vector env (``vectorization_mode="vector_entry_point"``) at 1, 64, 1024, 4096 envs vs Gymnasium's
+  ``CartPoleVectorEnv`` at the same sizes, in env-steps/s (goal at 4096: >= 0.25x);
+* memory per env of the vector env (its state arrays and one step's outputs, measured with tracemalloc);
+* PBC ``predict`` on 4096 observations vs one 4096-env vector step (goal: predict is cheaper);
+* formation_v0 vs MPE2 ``simple_spread_v3`` (from ``benchmarks/formation_vs_mpe2.py``) when available.
+
+Actions are fixed samples (their sampling is not timed); episode ends and autoresets are counted in.
+
+Usage: ``python benchmarks/run_benchmarks.py [--quick] [--repeats 3] [--markdown]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import pbc_envs  # noqa: E402,F401 - registers the envs
+from baselines import PBCStabilizer, PBCTracker  # noqa: E402
+from pbc_envs import dynamics  # noqa: E402
+
+SINGLE = ["pbc_envs/DiffDriveStabilize-v0", "pbc_envs/DiffDriveTrack-v0"]
+VECTOR_SIZES = [1, 64, 1024, 4096]
+
+
+def best_rate(run, steps: int, repeats: int) -> float:
+    """Best of ``repeats`` runs of ``run(steps)``, in calls per second."""
+    best = 0.0
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run(steps)
+        best = max(best, steps / (time.perf_counter() - start))
+    return best
+
+
+def single_env_rate(env_id: str, steps: int, repeats: int) -> float:
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    action = env.action_space.sample()
+
+    def run(n):
+        for _ in range(n):
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                env.reset()
+
+    run(200)
+    return best_rate(run, steps, repeats)
+
+
+def vector_env(env_id: str, num_envs: int):
+    return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point")
+
+
+def vector_env_rate(env_id: str, num_envs: int, steps: int, repeats: int) -> float:
+    """Env-steps per second (vector steps/s × num_envs)."""
+    env = vector_env(env_id, num_envs)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = env.action_space.sample()
+
+    def run(n):
+        for _ in range(n):
+            env.step(actions)
+
+    run(20)
+    return best_rate(run, steps, repeats) * num_envs
+
+
+def memory_per_env(env_id: str, num_envs: int = 4096) -> float:
+    """Bytes per env allocated by building, resetting and stepping a vector env (tracemalloc)."""
+    tracemalloc.start()
+    env = vector_env(env_id, num_envs)
+    env.reset(seed=0)
+    result = env.step(env.action_space.sample())
+    current, _ = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    del env, result
+    return current / num_envs
+
+
+def predict_vs_step(env_id: str, policy_class, repeats: int, num_envs: int = 4096) -> tuple[float, float]:
+    """(seconds per predict on num_envs observations, seconds per num_envs-env vector step)."""
+    env = vector_env(env_id, num_envs)
+    obs, _ = env.reset(seed=0)
+    policy = policy_class.for_env(env)
+    actions = policy.predict(obs)[0]
+    predict = 1.0 / best_rate(lambda n: [policy.predict(obs) for _ in range(n)], 20, repeats)
+    step = 1.0 / best_rate(lambda n: [env.step(actions) for _ in range(n)], 20, repeats)
+    return predict, step
+
+
+def verdict(met: bool) -> str:
+    return "met" if met else "NOT met"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--quick", action="store_true", help="fewer steps (a smoke run, noisier figures)")
+    parser.add_argument("--markdown", action="store_true", help="also print the table as Markdown")
+    args = parser.parse_args()
+    single_steps = 3000 if args.quick else 20000
+    vector_steps = {1: 2000, 64: 1000, 1024: 200, 4096: 60} if not args.quick else {1: 300, 64: 200, 1024: 30, 4096: 10}
+
+    rows: list[tuple[str, str, str, str]] = []  # (what, ours, reference, ratio)
+    goals: list[str] = []
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}, gymnasium {gym.__version__}, "
+        f"numba kernels: {dynamics.NUMBA_ENABLED}, cpus: {os.cpu_count()}, "
+        f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '')!r}"
+    )
+
+    pendulum = single_env_rate("Pendulum-v1", single_steps, args.repeats)
+    for env_id in SINGLE:
+        ours = single_env_rate(env_id, single_steps, args.repeats)
+        name = env_id.split("/")[1]
+        rows.append(
+            (
+                f"single {name} (gym.make)",
+                f"{ours:,.0f} steps/s",
+                f"Pendulum-v1 {pendulum:,.0f}",
+                f"{ours / pendulum:.2f}x",
+            )
+        )
+        goals.append(f"single {name} >= 0.6x Pendulum-v1: {ours / pendulum:.2f}x {verdict(ours / pendulum >= 0.6)}")
+
+    for num_envs in VECTOR_SIZES:
+        cartpole = vector_env_rate("CartPole-v1", num_envs, vector_steps[num_envs], args.repeats)
+        for env_id in SINGLE:
+            ours = vector_env_rate(env_id, num_envs, vector_steps[num_envs], args.repeats)
+            name = env_id.split("/")[1]
+            rows.append(
+                (
+                    f"vector {name} x{num_envs}",
+                    f"{ours:,.0f} env-steps/s",
+                    f"CartPoleVectorEnv {cartpole:,.0f}",
+                    f"{ours / cartpole:.2f}x",
+                )
+            )
+            if num_envs == 4096:
+                ratio = ours / cartpole
+                goals.append(f"vector {name} @4096 >= 0.25x CartPoleVectorEnv: {ratio:.2f}x {verdict(ratio >= 0.25)}")
+
+    cartpole_memory = memory_per_env("CartPole-v1")
+    for env_id in SINGLE:
+        ours = memory_per_env(env_id)
+        rows.append(
+            (
+                f"memory per env {env_id.split('/')[1]} (4096 envs)",
+                f"{ours:,.0f} B",
+                f"CartPoleVectorEnv {cartpole_memory:,.0f} B",
+                f"{ours / cartpole_memory:.2f}x",
+            )
+        )
+
+    for env_id, policy_class in zip(SINGLE, (PBCStabilizer, PBCTracker), strict=True):
+        predict, step = predict_vs_step(env_id, policy_class, args.repeats)
+        name = policy_class.__name__
+        rows.append(
+            (
+                f"{name}.predict(4096 obs)",
+                f"{predict * 1e3:.2f} ms",
+                f"one x4096 step {step * 1e3:.2f} ms",
+                f"{predict / step:.2f}x",
+            )
+        )
+        goals.append(f"{name}.predict(4096) < one vector step: {predict / step:.2f}x {verdict(predict < step)}")
+
+    if (Path(__file__).resolve().parent.parent / "pbc_envs" / "formation_v0.py").exists():
+        try:
+            import formation_vs_mpe2
+            from mpe2 import simple_spread_v3
+
+            from pbc_envs import formation_v0
+
+            steps = 1000 if args.quick else 5000
+            mpe = formation_vs_mpe2.joint_steps_per_second(
+                simple_spread_v3.parallel_env(N=3, continuous_actions=True, max_cycles=25), steps, args.repeats
+            )
+            for mode in formation_v0.MODES:
+                ours = formation_vs_mpe2.joint_steps_per_second(
+                    formation_v0.parallel_env(mode=mode), steps, args.repeats
+                )
+                rows.append(
+                    (
+                        f"formation_v0 {mode} (3 robots)",
+                        f"{ours:,.0f} joint steps/s",
+                        f"MPE2 simple_spread_v3 {mpe:,.0f}",
+                        f"{ours / mpe:.2f}x",
+                    )
+                )
+        except ImportError as error:  # pragma: no cover - optional bench extra
+            print(f"formation vs MPE2 skipped: {error}")
+
+    width = max(len(row[0]) for row in rows)
+    for what, ours, reference, ratio in rows:
+        print(f"{what:{width}s}  {ours:>24s}  {reference:>34s}  {ratio:>7s}")
+    print("\nGoals:")
+    for goal in goals:
+        print("  " + goal)
+    if args.markdown:
+        print("\n| Measurement | pbc_envs | Reference | Ratio |\n|---|---|---|---|")
+        for row in rows:
+            print("| " + " | ".join(row) + " |")
+
+
+if __name__ == "__main__":
+    main()
