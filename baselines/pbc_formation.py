@@ -38,6 +38,17 @@ leader is at rest at its goal (then :math:`\dot s_i = 0` and :math:`\dot{\hat H}
 It is *not* monotone in general while the leader moves; the tests check the balance pointwise, the bound, and
 monotonicity with a resting leader. Like the single-robot stabilizer, θ enters un-wrapped, as in the paper.
 
+**Coordinates.** Ψ of (26) and of the tracker are not translation invariant (e.g. Ψ₂ = y cos θ − x sin θ), so
+*where* the origin sits changes the potential landscape. γ and J12 depend on θ only, hence Ψ(q − c, t) solves
+PDE (14) for any constant c, and W_i may equally be written in coordinates centred on the follower's slot,
+:math:`W_i = \tfrac12|\Psi(q_i - r_i, t) - \Psi(q_L, t)|^2_K` (``slot_centred=True``, the default: the follower
+runs the leader's law relative to its slot and the formation behaves the same wherever it is) or literally in
+world coordinates, :math:`\tfrac12|\Psi(q_i, t) - \Psi(q_L + r_i, t)|^2_K` (``slot_centred=False``). Everything
+above holds for both with :math:`q_T = q_L` or :math:`q_L + r_i`. Measured (paper gains, dt = 0.01, the starts of
+:data:`pbc_envs.formation_v0.PAPER_INITIAL_STATES`): stabilization formation errors at 60 s / 300 s are
+2.09, 0.21 m / 1.63, 0.29 m (slot) versus 2.28, 1.43 m / 3.29, 0.83 m (world); tracking 0.13, 0.75 m /
+0.002, 0.005 m (slot) versus 3.86, 2.46 m / 2.91, 2.51 m (world: heading errors are amplified by |p_d + r_i|).
+
 **Followers, tracking.** Follower i runs the tracking law on the leader's reference shifted by
 :math:`r_i` (:class:`pbc_envs.references.ShiftedReference`, feasible because the relative heading is 0), so its
 loop does not depend on the leader's state: :math:`\dot{\hat H}_i = -\bar y_i^\top C\bar y_i` exactly, and

@@ -14,29 +14,35 @@ import time
 import numpy as np
 
 
-def joint_steps_per_second(par_env, steps: int, repeats: int, seed: int = 0) -> float:
-    """Best-of-``repeats`` joint ``step`` calls per second (resets, when an episode ends, are counted in)."""
-    observations, _ = par_env.reset(seed=seed)
+def _fixed_actions(par_env, seed: int) -> dict:
     rng = np.random.default_rng(seed)
-    actions = {
-        agent: rng.uniform(-1, 1, par_env.action_space(agent).shape).astype(np.float32)
-        for agent in par_env.possible_agents
-    }
-    space = par_env.action_space(par_env.possible_agents[0])
-    actions = {agent: np.clip(action, space.low, space.high) for agent, action in actions.items()}
-    for _ in range(200):  # warm-up
+    actions = {}
+    for agent in par_env.possible_agents:
+        space = par_env.action_space(agent)
+        actions[agent] = rng.uniform(space.low, space.high).astype(np.float32)
+    return actions
+
+
+def time_steps(par_env, actions: dict, steps: int, seed: int = 0) -> float:
+    """Joint ``step`` calls per second over ``steps`` steps (resets, when an episode ends, are counted in)."""
+    par_env.reset(seed=seed)
+    start = time.perf_counter()
+    for _ in range(steps):
         par_env.step(actions)
         if not par_env.agents:
             par_env.reset()
-    best = 0.0
+    return steps / (time.perf_counter() - start)
+
+
+def compare(envs: dict, steps: int, repeats: int) -> dict[str, float]:
+    """Best rate of each env over ``repeats`` interleaved rounds (so machine load hits all of them alike)."""
+    actions = {name: _fixed_actions(par_env, 0) for name, par_env in envs.items()}
+    for name, par_env in envs.items():  # warm-up: numba compilation, caches
+        time_steps(par_env, actions[name], 300)
+    best = dict.fromkeys(envs, 0.0)
     for _ in range(repeats):
-        par_env.reset(seed=seed)
-        start = time.perf_counter()
-        for _ in range(steps):
-            par_env.step(actions)
-            if not par_env.agents:
-                par_env.reset()
-        best = max(best, steps / (time.perf_counter() - start))
+        for name, par_env in envs.items():
+            best[name] = max(best[name], time_steps(par_env, actions[name], steps))
     return best
 
 
@@ -50,18 +56,17 @@ def main() -> None:
 
     from pbc_envs import dynamics, formation_v0
 
-    mpe = simple_spread_v3.parallel_env(N=3, continuous_actions=True, max_cycles=25)
-    rows = [("mpe2 simple_spread_v3 (N=3, continuous)", joint_steps_per_second(mpe, args.steps, args.repeats))]
+    envs = {"mpe2 simple_spread_v3 (N=3, continuous)": simple_spread_v3.parallel_env(N=3, continuous_actions=True)}
     for mode in formation_v0.MODES:
-        ours = formation_v0.parallel_env(mode=mode)
-        rows.append(
-            (f"pbc_envs formation_v0 ({mode}, 3 robots)", joint_steps_per_second(ours, args.steps, args.repeats))
-        )
-    print(f"numba kernels: {dynamics.NUMBA_ENABLED}; {args.steps} joint steps, best of {args.repeats}")
-    baseline = rows[0][1]
-    for name, rate in rows:
+        envs[f"pbc_envs formation_v0 ({mode}, 3 robots)"] = formation_v0.parallel_env(mode=mode)
+    rates = compare(envs, args.steps, args.repeats)
+    print(
+        f"numba kernels: {dynamics.NUMBA_ENABLED}; {args.steps} joint steps, best of {args.repeats} interleaved rounds"
+    )
+    baseline = next(iter(rates.values()))
+    for name, rate in rates.items():
         print(f"{name:45s} {rate:10.0f} joint steps/s   {rate / baseline:5.2f}x mpe2")
-    worst = min(rate for _, rate in rows[1:]) / baseline
+    worst = min(list(rates.values())[1:]) / baseline
     print(f"ratio (slowest formation mode / mpe2): {worst:.2f}x (goal >= 5x)")
 
 
