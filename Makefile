@@ -17,7 +17,11 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 demo: $(STAMP)
-	MPLBACKEND=Agg $(BIN)/python scripts/paper_figures.py --out results/paper
+	# every task, PBC + classical laws, paper scenarios + 20 seeded random starts, 60 s (table + figures)
+	MPLBACKEND=Agg $(BIN)/pbc-eval --out results/eval
+	# the paper's PBC over 300 s at dt = 0.01 s: how slow the time-periodic stabilizer is
+	MPLBACKEND=Agg $(BIN)/pbc-eval --task stabilize --task track --policy pbc --episodes 1 --dt 0.01 \
+		--seconds 300 --out results/pbc-300s
 
 test: $(STAMP)
 	$(BIN)/ruff check .
