@@ -452,8 +452,24 @@ def rk4_row(state: Any, u1: float, u2: float, coefficients: Any, h: float, subst
 
 @maybe_njit
 def _rk4_rows(state, inputs, coefficients, h, substeps, out):  # pragma: no cover - compiled
-    for row in range(state.shape[0]):
-        components = rk4_row(state[row], inputs[row, 0], inputs[row, 1], coefficients, h, substeps)
+    for row in range(state.shape[0]):  # scalars, not a view per row (reference counting costs as much as RK4)
+        components = rk4_components(
+            state[row, 0],
+            state[row, 1],
+            state[row, 2],
+            state[row, 3],
+            state[row, 4],
+            inputs[row, 0],
+            inputs[row, 1],
+            coefficients[0],
+            coefficients[1],
+            coefficients[2],
+            coefficients[3],
+            coefficients[4],
+            coefficients[5],
+            h,
+            substeps,
+        )
         for column in range(5):
             out[row, column] = components[column]
 

@@ -169,12 +169,10 @@ def validate_offsets(offsets: ArrayLike, arena_size: float = math.inf) -> NDArra
 
 def leader_block(follower_states: NDArray, leader_state: NDArray, offsets: NDArray) -> NDArray[np.float64]:
     """``[Δx, Δy, cos Δθ, sin Δθ, v_L, ω_L, r_x, r_y]`` per follower, Δ = q_L − q_i (world frame), (n, 8)."""
-    n = follower_states.shape[0]
-    block = np.empty((n, LEADER_BLOCK_DIM))
-    block[:, :2] = leader_state[:2] - follower_states[:, :2]
-    heading = leader_state[2] - follower_states[:, 2]
-    block[:, 2] = np.cos(heading)
-    block[:, 3] = np.sin(heading)
+    block = np.empty((follower_states.shape[0], LEADER_BLOCK_DIM))
+    block[:, :3] = leader_state[:3] - follower_states[:, :3]
+    block[:, 3] = np.sin(block[:, 2])
+    block[:, 2] = np.cos(block[:, 2])
     block[:, 4:6] = leader_state[3:5]
     block[:, 6:8] = offsets[:, :2]
     return block
@@ -207,7 +205,7 @@ class FormationParallelEnv(ParallelEnv):
         mode: ``"stabilize"`` (leader to the origin, Fig. 3) or ``"track"`` (leader on ``reference``, Figs. 7–8).
         n_followers: Number of followers (default: ``len(offsets)``, 2 with the paper offsets).
         offsets: Relative poses r_i, rows ``(r_x, r_y[, 0])`` in m (default: :data:`PAPER_OFFSETS` [mode]).
-        dt: Control period (s), default 0.05. substeps: RK4 steps per period, default 2.
+        dt: Control period (s), default 0.05. substeps: RK4 steps per period, default 1.
         max_cycles: Steps per episode (default ``round(60 / dt)``: 60 s).
         params: Plant parameters (default: the paper's). nominal_params: what controllers assume (default ``params``).
         damping: Unmodelled viscous damping diag(R22) (N·s/m, N·m·s/rad), default 0.
@@ -237,7 +235,7 @@ class FormationParallelEnv(ParallelEnv):
         n_followers: int | None = None,
         offsets: ArrayLike | None = None,
         dt: float = 0.05,
-        substeps: int = 2,
+        substeps: int = 1,
         max_cycles: int | None = None,
         params: RobotParams | None = None,
         nominal_params: RobotParams | None = None,
@@ -547,12 +545,16 @@ class FormationParallelEnv(ParallelEnv):
             missing = [name for name in self.agents if name not in actions]
             raise ValueError(f"missing action for agent(s) {missing}; every live agent must act")
         joint = np.empty((len(self.robots), dynamics.ACTION_DIM))
-        given = [np.asarray(actions[name]) for name in self.agents]
-        if all(action.shape == (dynamics.ACTION_DIM,) for action in given):
-            joint[self._agent_rows] = tasks.validate_action(np.stack(given), (len(given),))
-        else:
-            for name, action in zip(self.agents, given, strict=True):
-                joint[self._robot_index[name]] = tasks.validate_action(action)
+        for row, name in zip(self._agent_rows, self.agents, strict=True):
+            action = actions[name]
+            if np.shape(action) == (dynamics.ACTION_DIM,):
+                joint[row] = action
+            else:
+                tasks.validate_action(action)  # raises with the expected shape in the message
+        if not np.isfinite(joint).all():
+            for name in self.agents:
+                tasks.validate_action(actions[name])  # raises for the non-finite one
+        np.clip(joint, -1.0, 1.0, out=joint)
         if self.scripted_leader:
             joint[0] = tasks.validate_action(self._leader_act(self._leader_observation))
 

@@ -415,7 +415,13 @@ def transition(
 def _transition_rows(
     states, actions, commanded, targets, coefficients, h, substeps, new_states, rewards, flags, energies
 ):  # pragma: no cover - compiled
+    # One plant for every robot: its coefficient row is taken once (an array view per robot costs reference
+    # counting, about as much as the physics).
+    shared = coefficients.shape[0] == 1
+    plant = coefficients[0]
     for row in range(states.shape[0]):
+        if not shared:
+            plant = coefficients[row]
         out = transition_components(
             states[row, 0],
             states[row, 1],
@@ -429,7 +435,7 @@ def _transition_rows(
             targets[row, 0],
             targets[row, 1],
             targets[row, 2],
-            coefficients[row if coefficients.shape[0] > 1 else 0],
+            plant,
             h,
             substeps,
         )

@@ -57,14 +57,15 @@ def test_vector_field_matches_eq_24_and_ph_form():
     [lambda t: np.array([3.0, -1.0]), lambda t: np.array([10.0 * np.sin(t), 5.0 * np.cos(2.0 * t)])],
     ids=["constant", "time-varying"],
 )
-def test_rk4_matches_solve_ivp_over_10_seconds(inputs_at):
+@pytest.mark.parametrize("substeps", [1, 2])  # 1 is the envs' default: errors ~6e-10 (constant), ~5e-9 (varying)
+def test_rk4_matches_solve_ivp_over_10_seconds(inputs_at, substeps):
     dt, steps = 0.05, 200
     state = np.array([0.3, -0.2, 0.5, 0.4, -0.3])
     reference = state.copy()
     worst = 0.0
     for k in range(steps):
         u = inputs_at(k * dt)
-        state = dynamics.rk4_step(state, u, PARAMS, dt, substeps=2)
+        state = dynamics.rk4_step(state, u, PARAMS, dt, substeps=substeps)
         reference = reference_zoh(reference, lambda _t, u=u: u, dt, 1)
         worst = max(worst, float(np.max(np.abs(state - reference))))
     assert worst <= 1e-6

@@ -72,7 +72,7 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     | Argument | Default | Meaning |
     |---|---|---|
     | dt | 0.05 | control period (s) |
-    | substeps | 2 | RK4 steps per control period |
+    | substeps | 1 | RK4 steps per control period (error vs a 1e-10 solver ≤ 1e-8 over 10 s at dt = 0.05) |
     | params | ``RobotParams()`` | plant parameters (the paper's) |
     | nominal_params | ``params`` | parameters the controllers assume (``for_env`` reads them) |
     | damping | 0 | unmodelled viscous damping diag(R22) (N·s/m, N·m·s/rad) |
@@ -111,7 +111,7 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
         self,
         *,
         dt: float = 0.05,
-        substeps: int = 2,
+        substeps: int = 1,
         params: RobotParams | None = None,
         nominal_params: RobotParams | None = None,
         damping=0.0,

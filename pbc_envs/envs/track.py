@@ -79,7 +79,7 @@ class DiffDriveTrackEnv(DiffDriveEnv):
         self,
         *,
         dt: float = 0.05,
-        substeps: int = 2,
+        substeps: int = 1,
         params: RobotParams | None = None,
         nominal_params: RobotParams | None = None,
         damping=0.0,
