@@ -1,7 +1,8 @@
 """Joint steps per second of ``pbc_envs.formation_v0`` next to MPE2 ``simple_spread_v3`` (N = 3, continuous).
 
 Both are PettingZoo parallel envs with three agents, stepped with fixed random actions (sampling cost excluded)
-in the same process, after a warm-up (numba compilation, caches). Prints both rates and their ratio (goal: >= 5x).
+in the same process, after a warm-up (numba compilation, caches), in interleaved rounds. MPE2 runs with its
+default ``max_cycles=25`` and without resets; the ratio uses the faster of the two (goal: >= 5x).
 
 Usage: ``python benchmarks/formation_vs_mpe2.py [--steps 5000] [--repeats 3]``
 """
@@ -56,7 +57,12 @@ def main() -> None:
 
     from pbc_envs import dynamics, formation_v0
 
-    envs = {"mpe2 simple_spread_v3 (N=3, continuous)": simple_spread_v3.parallel_env(N=3, continuous_actions=True)}
+    envs = {
+        "mpe2 simple_spread_v3 (N=3, continuous)": simple_spread_v3.parallel_env(N=3, continuous_actions=True),
+        "  same, max_cycles=10**6 (no resets)": simple_spread_v3.parallel_env(
+            N=3, continuous_actions=True, max_cycles=10**6
+        ),
+    }
     for mode in formation_v0.MODES:
         envs[f"pbc_envs formation_v0 ({mode}, 3 robots)"] = formation_v0.parallel_env(mode=mode)
     rates = compare(envs, args.steps, args.repeats)
@@ -66,8 +72,9 @@ def main() -> None:
     baseline = next(iter(rates.values()))
     for name, rate in rates.items():
         print(f"{name:45s} {rate:10.0f} joint steps/s   {rate / baseline:5.2f}x mpe2")
-    worst = min(list(rates.values())[1:]) / baseline
-    print(f"ratio (slowest formation mode / mpe2): {worst:.2f}x (goal >= 5x)")
+    mpe_best = max(list(rates.values())[:2])
+    worst = min(list(rates.values())[2:]) / mpe_best
+    print(f"ratio (slowest formation mode / faster mpe2 variant): {worst:.2f}x (goal >= 5x)")
 
 
 if __name__ == "__main__":

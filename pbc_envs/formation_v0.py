@@ -452,7 +452,6 @@ class FormationParallelEnv(ParallelEnv):
     def _infos(self, targets: NDArray, flags: NDArray | None = None, energies: NDArray | None = None):
         """Per-agent infos; ``flags`` (n_robots, 4) = [terminated, diverged, out_of_arena, speed_limit]."""
         states = self.states.copy()  # infos get views of this copy, never of the env's arrays
-        targets = targets.copy()
         errors = np.hypot(states[:, 0] - targets[:, 0], states[:, 1] - targets[:, 1])
         heading_errors = tasks.wrap_angle(states[:, 2] - targets[:, 2]).tolist()
         energies = dynamics.hamiltonian(states, self.config.params) if energies is None else energies
@@ -558,24 +557,21 @@ class FormationParallelEnv(ParallelEnv):
         if self.scripted_leader:
             joint[0] = tasks.validate_action(self._leader_act(self._leader_observation))
 
-        # One fused call for all robots: RK4 (pbc_envs.dynamics), failure flags, energies, the leader's reward.
+        # The shared fused kernel (RK4 of pbc_envs.dynamics, failure flags, energy, reward): the leader first, then
+        # the followers, whose reward targets q_L + r_i need the leader's new pose.
         cfg = self.config
         self._steps += 1
         self.time = self._steps * cfg.dt
         targets = np.empty((len(self.robots), 3))
         targets[0] = self.leader_target()
-        targets[1:] = self.states[0, :3] + self.offsets  # placeholder; follower rewards are recomputed below
-        states, rewards_all, flags, energies = cfg.transition(self.states, joint, joint, targets)
+        lead = cfg.transition(self.states[:1], joint[:1], joint[:1], targets[:1])
+        targets[1:] = lead[0][0, :3] + self.offsets
+        rest = cfg.transition(self.states[1:], joint[1:], joint[1:], targets[1:])
+        states, rewards_all, flags, energies = (np.concatenate(pair) for pair in zip(lead, rest, strict=True))
         self.states = states
         for path, state in zip(self._paths, states, strict=True):
             path.append(state[:2].copy())
-        # Follower rewards are against q_L + r_i at the new leader pose.
-        targets[1:] = states[0, :3] + self.offsets
         failed = flags[:, 0]
-        rewards_all[1:] = (
-            tasks.task_reward(states[1:], targets[1:], joint[1:], cfg.heading_weight, cfg.effort_weight)
-            - cfg.failure_penalty * failed[1:]
-        )
         terminated = bool(failed.any())
         truncated = self._steps >= self.max_cycles
         if self.mode == "track":
