@@ -123,9 +123,10 @@ class DiffDriveVectorEnv(VectorEnv):
 
     def _reset_rows(self, rows: NDArray[np.intp], states: NDArray | None) -> None:
         rngs = self.env_generators
-        for index, row in enumerate(rows):
-            state = None if states is None else states[index]
-            self.states[row], _, _, self.coefficients[row] = self.task._reset_robot(rngs[row], state)
+        new_states, _, coefficients = self.task._reset_robots([rngs[row] for row in rows], states)
+        self.states[rows] = new_states
+        if coefficients is not None:
+            self.coefficients[rows] = coefficients
         self.steps[rows] = 0
 
     def _energies(self, rows: NDArray | slice) -> NDArray[np.float64]:

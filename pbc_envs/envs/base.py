@@ -203,9 +203,13 @@ class DiffDriveEnv(gym.Env):
         """Target poses (N, 3) at times ``steps * dt``."""
         raise NotImplementedError
 
+    def _sample_initial_states(self, rngs) -> NDArray[np.float64]:
+        """Initial states (N, 5), row i drawn from ``rngs[i]`` exactly as the single env draws its one."""
+        raise NotImplementedError
+
     def _sample_initial_state(self, rng: np.random.Generator) -> NDArray[np.float64]:
         """One initial state (5,) drawn from ``rng``."""
-        raise NotImplementedError
+        return self._sample_initial_states((rng,))[0]
 
     def _task_info(self, states: NDArray, steps: NDArray) -> dict[str, NDArray]:
         """Task-specific info entries, each an array with leading axis N."""
@@ -253,22 +257,32 @@ class DiffDriveEnv(gym.Env):
         info.update(self._task_info(states, steps))
         return info
 
+    def _reset_robots(self, rngs, states: Any = None) -> tuple[NDArray, list, NDArray | None]:
+        """Episode starts of N robots: ``(states (N, 5), plants [(params, damping)] * N, coefficients)``.
+
+        Robot i draws from ``rngs[i]`` in this order: its initial state (unless ``states`` gives them, (N, 5)),
+        then its randomized plant. ``coefficients`` is (N, 14), or None for the nominal plant (no randomization).
+        """
+        if states is not None:
+            states = np.stack(
+                [tasks.validate_state(state, "options['state']", self.config.arena_size) for state in states]
+            )
+        else:
+            states = self._sample_initial_states(rngs)
+        if not self.config.randomization:  # nothing drawn: every robot has the nominal plant
+            return states, [(self.config.params, self.config.damping)] * len(rngs), None
+        plants = [self.config.sample_plant(rng) for rng in rngs]
+        coefficients = np.stack([self.config.coefficients_for(params, damping) for params, damping in plants])
+        return states, plants, coefficients
+
     def _reset_robot(self, rng: np.random.Generator, state: Any = None):
         """One robot's episode start: ``(state (5,), plant params, plant damping, coefficients (14,))``.
 
         Draws from ``rng`` in this order: the initial state (unless given), then the randomized plant.
         """
-        if state is not None:
-            state = tasks.validate_state(state, "options['state']", self.config.arena_size)
-        else:
-            state = self._sample_initial_state(rng)
-        params, damping = self.config.sample_plant(rng)
-        coefficients = (
-            self.config.coefficients_for(params, damping)
-            if self.config.randomization
-            else self.config.transition_coefficients
-        )
-        return state, params, damping, coefficients
+        states, plants, coefficients = self._reset_robots((rng,), None if state is None else (state,))
+        coefficients = self.config.transition_coefficients if coefficients is None else coefficients[0]
+        return states[0], *plants[0], coefficients
 
     # --- the Gymnasium API ------------------------------------------------------------------------
     def _single_info(self, energies: NDArray, flags: NDArray | None) -> dict[str, Any]:

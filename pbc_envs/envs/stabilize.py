@@ -159,9 +159,9 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     def _targets(self, steps):
         return np.zeros((steps.shape[0], 3))
 
-    def _sample_initial_state(self, rng):
-        return sample_pose_state(
-            rng, ORIGIN, self.init_position_range, self.init_heading_range, self.init_velocity_range
+    def _sample_initial_states(self, rngs):
+        return sample_pose_states(
+            rngs, ORIGIN, self.init_position_range, self.init_heading_range, self.init_velocity_range
         )
 
     def _task_info(self, states, steps):
@@ -175,7 +175,15 @@ def sample_pose_state(
     rng: np.random.Generator, center_pose, position_range: float, heading_range: float, velocity_range: float
 ) -> np.ndarray:
     """A state uniformly spread around ``center_pose`` (x, y, θ) with uniform body velocities."""
-    offsets = rng.uniform(-1.0, 1.0, size=5) * np.array(
-        [position_range, position_range, heading_range, velocity_range, velocity_range]
-    )
-    return np.concatenate([np.asarray(center_pose, dtype=np.float64), np.zeros(2)]) + offsets
+    return sample_pose_states((rng,), center_pose, position_range, heading_range, velocity_range)[0]
+
+
+def sample_pose_states(
+    rngs, center_pose, position_range: float, heading_range: float, velocity_range: float
+) -> np.ndarray:
+    """:func:`sample_pose_state` for N generators at once: states (N, 5), row i drawn from ``rngs[i]``."""
+    offsets = np.empty((len(rngs), 5))
+    for row, rng in enumerate(rngs):
+        offsets[row] = rng.uniform(-1.0, 1.0, size=5)
+    scales = np.array([position_range, position_range, heading_range, velocity_range, velocity_range])
+    return np.concatenate([np.asarray(center_pose, dtype=np.float64), np.zeros(2)]) + offsets * scales

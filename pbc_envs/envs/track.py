@@ -7,7 +7,7 @@ import numpy as np
 from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.envs.base import DiffDriveEnv, RobotTaskConfig
-from pbc_envs.envs.stabilize import sample_pose_state
+from pbc_envs.envs.stabilize import sample_pose_states
 from pbc_envs.references import Reference, make_reference
 
 
@@ -143,9 +143,9 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     def _targets(self, steps):
         return self._grid.rows(steps)[0]
 
-    def _sample_initial_state(self, rng):
-        return sample_pose_state(
-            rng,
+    def _sample_initial_states(self, rngs):
+        return sample_pose_states(
+            rngs,
             self._grid.rows(np.zeros(1, dtype=np.int64))[0][0],
             self.init_position_range,
             self.init_heading_range,
