@@ -1,7 +1,8 @@
 r"""Leader–follower formation of differential-drive robots as a PettingZoo parallel env (paper IV.B, IV.D).
 
 One leader and ``n_followers`` followers share one plant model (:mod:`pbc_envs.dynamics`); all robots are
-integrated together in one ``(n_robots, 5)`` array by :func:`pbc_envs.dynamics.rk4_step`. The formation
+integrated together in one ``(n_robots, 5)`` array by the shared fused kernel :func:`pbc_envs.tasks.transition`
+(the RK4 of :func:`pbc_envs.dynamics.rk4_step`, also used by the single-robot envs). The formation
 objective (paper (27)/(30) with the sign erratum of MODEL-NOTES.md) is
 
 .. math::
