@@ -75,11 +75,16 @@ class DiffDriveVectorEnv(VectorEnv):
         self.states = np.zeros((self.num_envs, dynamics.STATE_DIM))
         self.steps = np.zeros(self.num_envs, dtype=np.int64)
         self.coefficients = np.tile(config.transition_coefficients, (self.num_envs, 1))
+        # Without randomization every env has the nominal plant: the kernel gets its one (14,) row.
+        self._step_coefficients = self.coefficients if config.randomization else config.transition_coefficients
         self._action_delay = perturbations.ActionDelay(config.control_delay, (self.num_envs, dynamics.ACTION_DIM))
         self._rngs: list[np.random.Generator] | None = None
         self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
         self._was_reset = False
         self._observations: NDArray[np.float32] | None = None
+        # Gymnasium's ``info["_key"]`` masks: every key is set for every env, so one read-only array serves all.
+        self._all_envs = np.ones(self.num_envs, dtype=np.bool_)
+        self._all_envs.flags.writeable = False
 
     # The parameters a controller may assume, as on the single env (``Policy.for_env`` reads them).
     @property
@@ -135,7 +140,7 @@ class DiffDriveVectorEnv(VectorEnv):
 
     def _finish(self, observations: NDArray, info: dict) -> tuple[NDArray, dict]:
         for key in list(info):
-            info["_" + key] = np.ones(self.num_envs, dtype=np.bool_)
+            info["_" + key] = self._all_envs
         return observations, info
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
@@ -180,7 +185,7 @@ class DiffDriveVectorEnv(VectorEnv):
         applied = self._action_delay.push(commanded)
         next_steps = self.steps + 1
         states, rewards, flags, energies, task_truncated = self.task._batch_step(
-            self.states, applied, commanded, next_steps, self.coefficients
+            self.states, applied, commanded, next_steps, self._step_coefficients
         )
         self.states, self.steps = states, next_steps
         terminated = flags[:, 0].copy()

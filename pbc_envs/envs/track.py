@@ -185,23 +185,40 @@ class ReferenceGrid:
 
     def __init__(self, reference: Reference, dt: float, arena_size: float, chunk: int = 2048) -> None:
         self.reference, self.dt, self.arena_size, self.chunk = reference, dt, arena_size, chunk
-        self.pose = np.empty((0, 3))
-        self.velocity = np.empty((0, 2))
-        self.acceleration = np.empty((0, 2))
-        self.out_of_arena = np.empty(0, dtype=np.bool_)
+        #: One row per instant: ``[x_d, y_d, θ_d, v_d, ω_d, v̇_d, ω̇_d, out_of_arena]`` (the flag as 0/1), so a
+        #: lookup is one gather.
+        self.table = np.empty((0, 8))
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self.table[:, 0:3]
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self.table[:, 3:5]
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        return self.table[:, 5:7]
+
+    @property
+    def out_of_arena(self) -> np.ndarray:
+        return self.table[:, 7] != 0.0
 
     def _extend(self, last_step: int) -> None:
-        size = self.pose.shape[0]
+        size = self.table.shape[0]
         new_size = (last_step // self.chunk + 1) * self.chunk
         sample = self.reference(np.arange(size, new_size) * self.dt)
-        self.pose = np.concatenate([self.pose, sample.pose])
-        self.velocity = np.concatenate([self.velocity, sample.velocity])
-        self.acceleration = np.concatenate([self.acceleration, sample.acceleration])
         outside = np.max(np.abs(sample.pose[:, :2]), axis=-1) > self.arena_size
-        self.out_of_arena = np.concatenate([self.out_of_arena, outside])
+        chunk = np.concatenate([sample.pose, sample.velocity, sample.acceleration, outside[:, None]], axis=1)
+        self.table = np.concatenate([self.table, chunk])
 
     def rows(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(pose (N, 3), velocity (N, 2), acceleration (N, 2), out_of_arena (N,))`` at step counts (N,)."""
-        if steps.shape[0] and steps.max() >= self.pose.shape[0]:
+        """``(pose (N, 3), velocity (N, 2), acceleration (N, 2), out_of_arena (N,))`` at step counts (N,).
+
+        The first three are views of one fresh (N, 8) gather.
+        """
+        if steps.shape[0] and steps.max() >= self.table.shape[0]:
             self._extend(int(steps.max()))
-        return self.pose[steps], self.velocity[steps], self.acceleration[steps], self.out_of_arena[steps]
+        block = self.table.take(steps, axis=0)
+        return block[:, 0:3], block[:, 3:5], block[:, 5:7], block[:, 7] != 0.0
