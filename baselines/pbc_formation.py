@@ -197,6 +197,8 @@ class FollowerStabilizer(ObservationPolicy):
             (:func:`follower_coordinates`).
     """
 
+    gains_class = StabilizerGains
+
     def __init__(
         self,
         params: RobotParams | None = None,
@@ -205,8 +207,7 @@ class FollowerStabilizer(ObservationPolicy):
         nominal_damping: ArrayLike = 0.0,
         slot_centred: bool = True,
     ) -> None:
-        super().__init__(params, action_limits, nominal_damping)
-        self.gains = gains if gains is not None else StabilizerGains()
+        super().__init__(params, action_limits, gains, nominal_damping)
         self.slot_centred = bool(slot_centred)
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
@@ -229,6 +230,8 @@ class FollowerTracker(ObservationPolicy):
     ``(q_i; q_d + r_i)`` — the same law in coordinates centred on the slot (see :func:`follower_coordinates`).
     """
 
+    gains_class = TrackerGains
+
     def __init__(
         self,
         params: RobotParams | None = None,
@@ -237,8 +240,7 @@ class FollowerTracker(ObservationPolicy):
         nominal_damping: ArrayLike = 0.0,
         slot_centred: bool = True,
     ) -> None:
-        super().__init__(params, action_limits, nominal_damping)
-        self.gains = gains if gains is not None else TrackerGains()
+        super().__init__(params, action_limits, gains, nominal_damping)
         self.slot_centred = bool(slot_centred)
 
     def _split(self, observation: NDArray):

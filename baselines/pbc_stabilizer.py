@@ -21,6 +21,7 @@ so a trajectory that crosses θ = ±π sees the law jump (documented limitation 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -118,26 +119,14 @@ class PBCStabilizer(ObservationPolicy):
         >>> action, _ = policy.predict(obs, deterministic=True)
     """
 
-    def __init__(
-        self,
-        params: RobotParams | None = None,
-        action_limits: tuple[float, float] = (100.0, 50.0),
-        gains: StabilizerGains | None = None,
-        nominal_damping: ArrayLike = 0.0,
-    ) -> None:
-        super().__init__(params, action_limits, nominal_damping)
-        self.gains = gains if gains is not None else StabilizerGains()
+    gains_class = StabilizerGains
 
     @classmethod
     def for_env(cls, env, gains: StabilizerGains | None = None) -> PBCStabilizer:
         """Build from an env: nominal parameters, action limits and the env's phase frequency."""
-        base = env.unwrapped
         gains = gains if gains is not None else StabilizerGains()
-        if gains.gamma_frequency != base.phase_frequency:
-            gains = StabilizerGains(
-                gains.gamma_amplitude, base.phase_frequency, gains.potential_weights, gains.damping_gain
-            )
-        return cls(base.nominal_params, base.action_limits, gains, base.nominal_damping)
+        gains = dataclasses.replace(gains, gamma_frequency=env.unwrapped.phase_frequency)
+        return super().for_env(env, gains)
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)

@@ -135,21 +135,7 @@ class PBCTracker(ObservationPolicy):
         nominal_damping: R22 diagonal the law compensates (default 0).
     """
 
-    def __init__(
-        self,
-        params: RobotParams | None = None,
-        action_limits: tuple[float, float] = (100.0, 50.0),
-        gains: TrackerGains | None = None,
-        nominal_damping: ArrayLike = 0.0,
-    ) -> None:
-        super().__init__(params, action_limits, nominal_damping)
-        self.gains = gains if gains is not None else TrackerGains()
-
-    @classmethod
-    def for_env(cls, env, gains: TrackerGains | None = None) -> PBCTracker:
-        """Build from an env: its nominal parameters and action limits."""
-        base = env.unwrapped
-        return cls(base.nominal_params, base.action_limits, gains, base.nominal_damping)
+    gains_class = TrackerGains
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, q_d, nu_d, nu_dot_d = split_track_observation(observation)

@@ -44,11 +44,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from baselines.policy import ObservationPolicy
 from baselines.velocity_loop import axle_pose, computed_torque, positive_gain
-from pbc_envs.dynamics import RobotParams
 from pbc_envs.tasks import split_stabilize_observation, wrap_angle
 
 __all__ = ["PolarGains", "polar_command", "PolarStabilizer"]
@@ -139,21 +138,7 @@ class PolarStabilizer(ObservationPolicy):
         >>> action, _ = policy.predict(obs, deterministic=True)
     """
 
-    def __init__(
-        self,
-        params: RobotParams | None = None,
-        action_limits: tuple[float, float] = (100.0, 50.0),
-        gains: PolarGains | None = None,
-        nominal_damping: ArrayLike = 0.0,
-    ) -> None:
-        super().__init__(params, action_limits, nominal_damping)
-        self.gains = gains if gains is not None else PolarGains()
-
-    @classmethod
-    def for_env(cls, env, gains: PolarGains | None = None) -> PolarStabilizer:
-        """Build from an env: its nominal parameters and action limits."""
-        base = env.unwrapped
-        return cls(base.nominal_params, base.action_limits, gains, base.nominal_damping)
+    gains_class = PolarGains
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, _, _ = split_stabilize_observation(observation)

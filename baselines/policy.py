@@ -8,7 +8,7 @@ so one evaluation loop serves these controllers and trained SB3 agents alike.
 from __future__ import annotations
 
 import abc
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -34,16 +34,39 @@ def as_gain_matrix(gain: ArrayLike, name: str = "damping_gain") -> NDArray[np.fl
 class ObservationPolicy(abc.ABC):
     """Maps observations to generalized inputs ``u`` and scales them to the env's normalized action.
 
-    Subclasses implement :meth:`control` (observation batch → u, shape (N, 2)) and, where the law has one,
-    :meth:`storage` (observation batch → closed-loop storage Ĥ, shape (N,)).
+    Subclasses name their gains dataclass in ``gains_class`` and implement :meth:`control` (observation batch → u,
+    shape (N, 2)) and, where the law has one, :meth:`storage` (observation batch → closed-loop storage Ĥ, shape (N,)).
+
+    Args:
+        params: Nominal robot parameters the law assumes (default: the paper's).
+        action_limits: Generalized force/torque (N, N·m) that action ±1 means in the env.
+        gains: An instance of ``gains_class`` (default: its defaults).
+        nominal_damping: R22 diagonal the law compensates (default 0).
     """
 
-    def __init__(self, params: RobotParams | None, action_limits: ArrayLike, nominal_damping: ArrayLike = 0.0):
+    gains_class: ClassVar[type]
+
+    def __init__(
+        self,
+        params: RobotParams | None = None,
+        action_limits: ArrayLike = (100.0, 50.0),
+        gains: Any = None,
+        nominal_damping: ArrayLike = 0.0,
+    ) -> None:
         self.params = params if params is not None else RobotParams()
         if not isinstance(self.params, RobotParams):
             raise TypeError(f"params must be a RobotParams, got {type(self.params).__name__}")
         self.action_limits = np.asarray(positive_pair(action_limits, "action_limits", "N, N·m"))
         self.nominal_damping = validate_damping(nominal_damping)
+        self.gains = gains if gains is not None else self.gains_class()
+        if not isinstance(self.gains, self.gains_class):
+            raise TypeError(f"gains must be a {self.gains_class.__name__}, got {type(self.gains).__name__}")
+
+    @classmethod
+    def for_env(cls, env: Any, gains: Any = None, **options: Any):
+        """Build from an env: its nominal parameters, action limits and assumed damping."""
+        base = env.unwrapped
+        return cls(base.nominal_params, base.action_limits, gains, base.nominal_damping, **options)
 
     @abc.abstractmethod
     def control(self, observation: NDArray) -> NDArray[np.float64]:
