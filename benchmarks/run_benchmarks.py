@@ -68,19 +68,27 @@ def vector_env(env_id: str, num_envs: int):
     return gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point")
 
 
-def vector_env_rate(env_id: str, num_envs: int, steps: int, repeats: int) -> float:
-    """Env-steps per second (vector steps/s × num_envs)."""
-    env = vector_env(env_id, num_envs)
-    env.reset(seed=0)
-    env.action_space.seed(0)
-    actions = env.action_space.sample()
+def vector_env_rates(env_ids: list[str], num_envs: int, steps: int, repeats: int) -> list[float]:
+    """Env-steps per second (vector steps/s × num_envs) of each env, best of ``repeats`` interleaved rounds
+    (so load from other jobs hits every env alike)."""
+    runs = []
+    for env_id in env_ids:
+        env = vector_env(env_id, num_envs)
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        actions = env.action_space.sample()
 
-    def run(n):
-        for _ in range(n):
-            env.step(actions)
+        def run(n, env=env, actions=actions):
+            for _ in range(n):
+                env.step(actions)
 
-    run(20)
-    return best_rate(run, steps, repeats) * num_envs
+        run(20)
+        runs.append(run)
+    best = [0.0] * len(runs)
+    for _ in range(repeats):
+        for index, run in enumerate(runs):
+            best[index] = max(best[index], best_rate(run, steps, 1) * num_envs)
+    return best
 
 
 def memory_per_env(env_id: str, num_envs: int = 4096) -> float:
@@ -142,9 +150,10 @@ def main() -> None:
         goals.append(f"single {name} >= 0.6x Pendulum-v1: {ours / pendulum:.2f}x {verdict(ours / pendulum >= 0.6)}")
 
     for num_envs in VECTOR_SIZES:
-        cartpole = vector_env_rate("CartPole-v1", num_envs, vector_steps[num_envs], args.repeats)
-        for env_id in SINGLE:
-            ours = vector_env_rate(env_id, num_envs, vector_steps[num_envs], args.repeats)
+        cartpole, *ours_rates = vector_env_rates(
+            ["CartPole-v1", *SINGLE], num_envs, vector_steps[num_envs], args.repeats
+        )
+        for env_id, ours in zip(SINGLE, ours_rates, strict=True):
             name = env_id.split("/")[1]
             rows.append(
                 (
@@ -191,13 +200,12 @@ def main() -> None:
             from pbc_envs import formation_v0
 
             steps = 1000 if args.quick else 5000
-            mpe = formation_vs_mpe2.joint_steps_per_second(
-                simple_spread_v3.parallel_env(N=3, continuous_actions=True, max_cycles=25), steps, args.repeats
-            )
+            envs = {"mpe2": simple_spread_v3.parallel_env(N=3, continuous_actions=True, max_cycles=25)}
             for mode in formation_v0.MODES:
-                ours = formation_vs_mpe2.joint_steps_per_second(
-                    formation_v0.parallel_env(mode=mode), steps, args.repeats
-                )
+                envs[mode] = formation_v0.parallel_env(mode=mode)
+            rates = formation_vs_mpe2.compare(envs, steps, args.repeats)  # interleaved rounds
+            mpe = rates.pop("mpe2")
+            for mode, ours in rates.items():
                 rows.append(
                     (
                         f"formation_v0 {mode} (3 robots)",

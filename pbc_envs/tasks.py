@@ -255,9 +255,9 @@ def validate_action(action: ArrayLike, batch_shape: tuple[int, ...] = ()) -> NDA
     expected = batch_shape + (ACTION_DIM,)
     if array.shape != expected:
         raise ValueError(f"action must have shape {expected}, got shape {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ValueError(f"action must be finite (no NaN or inf), got {array!r}")
-    return np.clip(array, -1.0, 1.0)
+    return np.minimum(np.maximum(array, -1.0), 1.0)  # = np.clip on finite values, with less call overhead
 
 
 def validate_state(state: ArrayLike, name: str = "state", arena_size: float = math.inf) -> NDArray[np.float64]:

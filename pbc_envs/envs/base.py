@@ -287,7 +287,7 @@ class DiffDriveEnv(gym.Env):
     # --- the Gymnasium API ------------------------------------------------------------------------
     def _single_info(self, energies: NDArray, flags: NDArray | None) -> dict[str, Any]:
         info = self._batch_info(self.state[None], np.array([self._steps]), energies, flags)
-        return {key: (value[0].copy() if value.ndim > 1 else value[0].item()) for key, value in info.items()}
+        return {key: (value.item() if value.ndim == 1 else value[0].copy()) for key, value in info.items()}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)

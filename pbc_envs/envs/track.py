@@ -155,8 +155,8 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     def _task_info(self, states, steps):
         pose, velocity, _, out_of_arena = self._grid.rows(steps)
         return {
-            "reference": pose,
-            "reference_velocity": velocity,
+            "reference": pose.copy(),  # the grid may hand the same rows out again
+            "reference_velocity": velocity.copy(),
             "tracking_error": np.hypot(states[:, 0] - pose[:, 0], states[:, 1] - pose[:, 1]),
             "heading_error": tasks.wrap_angle(states[:, 2] - pose[:, 2]),
             "reference_out_of_arena": out_of_arena,
@@ -188,6 +188,7 @@ class ReferenceGrid:
         #: One row per instant: ``[x_d, y_d, θ_d, v_d, ω_d, v̇_d, ω̇_d, out_of_arena]`` (the flag as 0/1), so a
         #: lookup is one gather.
         self.table = np.empty((0, 8))
+        self._last_step, self._last_rows = -1, ()
 
     @property
     def pose(self) -> np.ndarray:
@@ -216,8 +217,18 @@ class ReferenceGrid:
     def rows(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(pose (N, 3), velocity (N, 2), acceleration (N, 2), out_of_arena (N,))`` at step counts (N,).
 
-        The first three are views of one fresh (N, 8) gather.
+        The first three are views of one (N, 8) gather, fresh for N > 1; for N = 1 the last one is reused while
+        the step is the same, so callers must not write into them.
         """
+        if steps.shape[0] == 1:  # the single env asks up to four times per step for the same instant
+            step = int(steps[0])
+            if step != self._last_step:
+                if step >= self.table.shape[0]:
+                    self._extend(step)
+                block = self.table[step : step + 1].copy()
+                self._last_rows = block[:, 0:3], block[:, 3:5], block[:, 5:7], block[:, 7] != 0.0
+                self._last_step = step
+            return self._last_rows
         if steps.shape[0] and steps.max() >= self.table.shape[0]:
             self._extend(int(steps.max()))
         block = self.table.take(steps, axis=0)
