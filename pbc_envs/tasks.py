@@ -62,7 +62,7 @@ TRACK_OBS_DIM = 14
 def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
     """Wrap angles to (−π, π]."""
     angle = np.asarray(angle, dtype=np.float64)
-    return -(np.mod(-angle + np.pi, 2.0 * np.pi) - np.pi)
+    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)  # = −(mod(−θ + π, 2π) − π) exactly, in three operations
 
 
 def stabilize_observation(state: ArrayLike, time: ArrayLike, phase_frequency: float) -> NDArray[np.float32]:

@@ -163,6 +163,7 @@ class DiffDriveEnv(gym.Env):
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self._observation_low, self._observation_high = self.observation_space.low, self.observation_space.high
         self._noise_std = perturbations.broadcast_noise_std(config.observation_noise, low.shape[0])
+        self._noisy = bool(self._noise_std.any())
         self._action_delay = perturbations.ActionDelay(config.control_delay, (dynamics.ACTION_DIM,))
         #: The plant of the current episode (differs from config.params under domain randomization).
         self.plant_params, self.plant_damping = config.params, config.damping
@@ -234,7 +235,7 @@ class DiffDriveEnv(gym.Env):
 
     def _batch_observation(self, states: NDArray, steps: NDArray, rngs) -> NDArray[np.float32]:
         """Observations (N, obs_dim), with sensor noise drawn from ``rngs[i]`` for robot i, then clipped."""
-        if not self._noise_std.any():
+        if not self._noisy:
             return self._observe(states, steps, self._observation_low, self._observation_high)
         unbounded = np.full(self._observation_low.shape, np.inf, dtype=np.float32)
         raw = self._observe(states, steps, -unbounded, unbounded)
@@ -245,14 +246,15 @@ class DiffDriveEnv(gym.Env):
 
     def _batch_info(self, states: NDArray, steps: NDArray, energies: NDArray, flags: NDArray | None) -> dict:
         """Per-robot info arrays: state, time, energy, the three failure flags and the task's entries."""
-        no_flags = np.zeros(states.shape[0], dtype=np.bool_)
+        if flags is None:  # at reset
+            flags = np.zeros((states.shape[0], 4), dtype=np.bool_)
         info = {
             "state": states.copy(),
             "time": steps * self.config.dt,
             "energy": energies,
-            "diverged": no_flags if flags is None else flags[:, 1],
-            "out_of_arena": no_flags if flags is None else flags[:, 2],
-            "speed_limit": no_flags if flags is None else flags[:, 3],
+            "diverged": flags[:, 1],
+            "out_of_arena": flags[:, 2],
+            "speed_limit": flags[:, 3],
         }
         info.update(self._task_info(states, steps))
         return info
