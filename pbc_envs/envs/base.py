@@ -321,9 +321,10 @@ class DiffDriveEnv(gym.Env):
         self._steps += 1
         self.time = self._steps * self.config.dt
         self.state = states[0]
-        self._path.append(self.state[:2].copy())
-        if self.render_mode == "human":
-            self.render()
+        if self.render_mode is not None:  # the drawn path; render() needs a render_mode
+            self._path.append(self.state[:2].copy())
+            if self.render_mode == "human":
+                self.render()
         observation = self._batch_observation(states, steps, (self.np_random,))[0]
         info = self._single_info(energies, flags)
         return observation, rewards.item(), bool(flags[0, 0]), truncated is not None and bool(truncated[0]), info
