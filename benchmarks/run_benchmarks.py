@@ -1,6 +1,7 @@
 """Speed of the pbc_envs envs next to Gymnasium's own, every figure measured in this one run.
 
-Rows (steps per second, best of ``--repeats``, after a warm-up that includes numba compilation):
+Rows (steps per second, best of ``--repeats``, after a warm-up that includes numba compilation; the vector and
+formation rows in interleaved rounds so that load from other jobs hits each env alike; all single-threaded):
 
 * single env through ``gym.make`` (default wrappers: PassiveEnvChecker, OrderEnforcing, TimeLimit) vs
   ``Pendulum-v1`` (goal >= 0.6x);
