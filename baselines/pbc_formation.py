@@ -68,7 +68,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from baselines.pbc_stabilizer import PBCStabilizer, StabilizerGains, stabilizer_terms
 from baselines.pbc_tracker import PBCTracker, TrackerGains, tracker_input, tracker_storage
-from baselines.policy import ObservationPolicy, as_gain_matrix
+from baselines.policy import ObservationPolicy
 from baselines.theorem1 import passivity_based_input, storage_function
 from pbc_envs import formation_v0, tasks
 from pbc_envs.dynamics import RobotParams, kinematic_matrix
@@ -142,7 +142,7 @@ def follower_stabilizer_input(
     own, _ = follower_coordinates(q, leader_q, offsets, slot_centred)
     gamma, gamma_rate, _, jacobian = stabilizer_terms(own, nu, sin_wt, cos_wt, gains, params)
     gradient = follower_potential_gradient(q, leader_q, offsets, sin_wt, cos_wt, gains, params, slot_centred)
-    damping_gain = as_gain_matrix(gains.damping_gain)
+    damping_gain = gains.damping_matrix
     return passivity_based_input(own, nu, gamma, gamma_rate, jacobian, gradient, damping_gain, params, nominal_damping)
 
 

@@ -22,6 +22,7 @@ so a trajectory that crosses θ = ±π sees the law jump (documented limitation 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,6 +62,11 @@ class StabilizerGains:
             raise ValueError(f"potential_weights must be 3 finite numbers > 0, got {self.potential_weights!r}")
         as_gain_matrix(self.damping_gain, "damping_gain")
 
+    @functools.cached_property
+    def damping_matrix(self) -> NDArray[np.float64]:
+        """C as a validated 2×2 matrix (computed once)."""
+        return as_gain_matrix(self.damping_gain, "damping_gain")
+
 
 def stabilizer_terms(
     q: NDArray, nu: NDArray, sin_wt: NDArray, cos_wt: NDArray, gains: StabilizerGains, params: RobotParams
@@ -91,7 +97,7 @@ def stabilizer_input(
     gamma, gamma_rate, psi, jacobian = stabilizer_terms(q, nu, sin_wt, cos_wt, gains, params)
     weights = np.asarray(gains.potential_weights)
     return passivity_based_input(
-        q, nu, gamma, gamma_rate, jacobian, weights * psi, as_gain_matrix(gains.damping_gain), params, nominal_damping
+        q, nu, gamma, gamma_rate, jacobian, weights * psi, gains.damping_matrix, params, nominal_damping
     )
 
 

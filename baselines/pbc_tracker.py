@@ -26,6 +26,7 @@ Paper gains: :math:`K = I`, :math:`C = \operatorname{diag}(1, 5)`.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,6 +60,11 @@ class TrackerGains:
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
         as_gain_matrix(self.damping_gain, "damping_gain")
+
+    @functools.cached_property
+    def damping_matrix(self) -> NDArray[np.float64]:
+        """C as a validated 2×2 matrix (computed once)."""
+        return as_gain_matrix(self.damping_gain, "damping_gain")
 
     @property
     def potential_weights(self) -> NDArray[np.float64]:
@@ -110,7 +116,7 @@ def tracker_input(
         -sqrt_inertia * reference_acceleration,
         jacobian,
         gradient,
-        as_gain_matrix(gains.damping_gain),
+        gains.damping_matrix,
         params,
         nominal_damping,
     )

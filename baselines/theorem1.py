@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from pbc_envs.dynamics import RobotParams, kinematic_matrix
+from pbc_envs.dynamics import RobotParams
 
 __all__ = ["shaped_momentum", "passivity_based_input", "storage_function"]
 
@@ -87,9 +87,16 @@ def passivity_based_input(
         ],
         axis=-1,
     )
-    # (∂Ψ/∂q J12)ᵀ ∇W
-    psi_j12 = psi_jacobian @ kinematic_matrix(q[..., 2], params.d)
-    potential_force = np.einsum("...kj,...k->...j", psi_j12, potential_gradient)
+    # (∂Ψ/∂q J12)ᵀ ∇W = J12ᵀ (∂Ψ/∂qᵀ ∇W), with J12ᵀ written out (no (N, 3, 2) matrices)
+    pose_force = np.einsum("...kj,...k->...j", psi_jacobian, potential_gradient)
+    cos, sin = np.cos(q[..., 2]), np.sin(q[..., 2])
+    potential_force = np.stack(
+        [
+            cos * pose_force[..., 0] + sin * pose_force[..., 1],
+            params.d * (cos * pose_force[..., 1] - sin * pose_force[..., 0]) + pose_force[..., 2],
+        ],
+        axis=-1,
+    )
     output = nu + scaled_gamma  # ȳ
-    injection = np.einsum("...ij,...j->...i", damping_gain, output)
+    injection = output @ np.swapaxes(damping_gain, -1, -2)  # C ȳ
     return interconnection_term - sqrt_inertia * gamma_rate - potential_force - injection
