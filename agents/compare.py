@@ -1,6 +1,6 @@
 """PBC vs residual RL vs pure RL (and the classical baselines) under model mismatch, over several training seeds.
 
-    python -m agents.compare --timesteps 150000 --seeds 0 1 2 --jobs 2        # train what is missing, then evaluate
+    python -m agents.compare --timesteps 15000 --seeds 0 1 2 --jobs 2        # train what is missing, then evaluate
     python -m agents.compare --no-train --runs models/runs                    # only evaluate existing runs
 
 For every task × scenario × training seed it trains (``pbc-train``, in ``--jobs`` parallel processes) a residual and
@@ -34,10 +34,12 @@ import numpy as np
 
 __all__ = ["Args", "MODE_SETTINGS", "main"]
 
-#: Training settings per mode (passed to ``pbc-train``); both use PPO with the same network and budget.
+#: Training settings per mode (passed to ``pbc-train``): the same SAC learner, network and budget; the residual
+#: mode adds its scale, a critic burn-in (``--burn-in``, after the 1000 random-action learning-start steps) and
+#: optionally a penalty on the residual (``--residual-penalty``).
 MODE_SETTINGS: dict[str, list[str]] = {
-    "residual": ["--learning-rate", "1e-4", "--clip-range", "0.1", "--burn-in", "20000", "--residual-scale", "0.3"],
-    "pure": ["--learning-rate", "3e-4", "--clip-range", "0.2"],
+    "residual": ["--learning-rate", "3e-4", "--gamma", "0.99", "--residual-scale", "0.05"],
+    "pure": ["--learning-rate", "3e-4", "--gamma", "0.99"],
 }
 CLASSICAL = {"track": ["pbc", "kanayama"], "stabilize": ["pbc", "polar"]}
 
@@ -52,14 +54,14 @@ class Args:
     """mismatch scenarios (pbc_envs.scenarios)"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """training seeds"""
-    algo: str = "ppo"
+    algo: str = "sac"
     """SB3 algorithm of both modes"""
-    timesteps: int = 150_000
+    timesteps: int = 15_000
     """env steps per training run"""
-    eval_every: int = 10_000
+    eval_every: int = 2500
     """training-time evaluation period (learning curves)"""
-    n_envs: int = 4
-    """parallel training envs per run"""
+    n_envs: int = 1
+    """parallel training envs per run (PPO)"""
     runs: Path = Path("runs/comparison")
     """where the training runs are (and go)"""
     out: Path = Path("results/residual")
@@ -72,6 +74,10 @@ class Args:
     """seeded random starts of the final evaluation (plus the paper start)"""
     eval_seed: int = 2000
     """seed of the final evaluation starts"""
+    burn_in: int = 2000
+    """residual mode: critic burn-in steps"""
+    residual_penalty: float = 0.0
+    """residual mode: training-only penalty weight on |a_RL|²"""
     extra: list[str] = field(default_factory=list)
     """extra pbc-train arguments for both modes"""
 
@@ -89,11 +95,14 @@ def train_missing(args: Args) -> float:
                 for mode in ("residual", "pure"):
                     if (run_dir(args, task, scenario, mode, seed) / "model.zip").exists():
                         continue
+                    settings = list(MODE_SETTINGS[mode])
+                    if mode == "residual":
+                        settings += ["--burn-in", str(args.burn_in), "--residual-penalty", str(args.residual_penalty)]
                     commands.append(
                         [sys.executable, "-m", "agents.train", "--task", task, "--scenario", scenario]
                         + ["--mode", mode, "--algo", args.algo, "--seed", str(seed), "--timesteps", str(args.timesteps)]
                         + ["--eval-every", str(args.eval_every), "--n-envs", str(args.n_envs), "--out", str(args.runs)]
-                        + ["--no-progress", *MODE_SETTINGS[mode], *args.extra]
+                        + ["--no-progress", *settings, *args.extra]
                     )
     start = time.perf_counter()
     running: list[tuple[subprocess.Popen, Any]] = []
@@ -154,7 +163,8 @@ def compare(args: Args) -> dict[str, Any]:
     """Evaluate and summarize (after training what is missing if ``args.train``)."""
     from agents.residual import load_agent
 
-    results: dict[str, Any] = {"settings": {"algo": args.algo, "timesteps": args.timesteps, "modes": MODE_SETTINGS}}
+    settings = {"algo": args.algo, "timesteps": args.timesteps, "modes": MODE_SETTINGS, "burn_in": args.burn_in}
+    results: dict[str, Any] = {"settings": {**settings, "residual_penalty": args.residual_penalty}}
     if args.train:
         results["training_wall_s"] = round(train_missing(args), 1)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import gymnasium as gym
 import numpy as np
 
 __all__ = ["Args", "make_training_env", "build_model", "evaluate_agent", "train", "main"]
@@ -53,6 +54,9 @@ class Args:
     """residual share of the normalized action range (mode residual)"""
     include_base_action: bool = True
     """append the PBC action to the learner's observation (mode residual)"""
+    residual_penalty: float = 0.0
+    """training only (mode residual): subtract this × |a_RL|² from each step's reward, so the learner moves away
+    from the PBC only where that pays"""
     burn_in: int = 0
     """critic burn-in: env steps with the actor frozen (mode residual)"""
     net_arch: tuple[int, ...] = (64, 64)
@@ -63,8 +67,14 @@ class Args:
     """discount factor"""
     learning_starts: int = 1000
     """SAC/TD3: random-action steps before learning"""
-    reward_scale: float = 0.01
-    """training-only reward multiplier (keeps value targets O(1); evaluations use the env's reward)"""
+    reward_scale: float = 0.1
+    """training-only reward multiplier (keeps value targets O(10); evaluations use the env's reward)"""
+    terminal_cost_to_go: bool = True
+    """training only: a terminating failure also costs the current step cost for every remaining step, so ending
+    the episode is never cheaper than staying (the env's failure_penalty alone makes leaving the arena pay)"""
+    ent_coef: str = "auto_0.01"
+    """SAC entropy coefficient ("auto_<initial>" adapts it; the initial value must stay well below the per-step
+    reward, or the entropy bonus dominates the objective)"""
     initial_log_std: float = -1.0
     """initial exploration log-std of the learner (SAC/PPO)"""
     clip_range: float = 0.2
@@ -87,19 +97,55 @@ class Args:
     """torch CPU threads (1 is fastest for these small networks on a shared machine)"""
 
 
+class TerminalCostToGo(gym.Wrapper):
+    """Training-only shaping: on a terminating failure at step k of T, add (T − k) × the step's reward (before
+    the failure penalty), i.e. the return of staying at that error until the time limit."""
+
+    def reset(self, **kwargs):
+        self._steps = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        self._steps += 1
+        if terminated:
+            base = self.env.unwrapped
+            remaining = max(self.env.spec.max_episode_steps - self._steps, 0) if self.env.spec else 0
+            step_cost = reward + base.config.failure_penalty
+            reward = reward + remaining * step_cost
+        return observation, reward, terminated, truncated, info
+
+
+class ResidualPenalty(gym.Wrapper):
+    """Training-only: reward − weight · |a_RL|² (the residual action the learner chose, in [−1, 1]²)."""
+
+    def __init__(self, env: gym.Env, weight: float) -> None:
+        super().__init__(env)
+        self.weight = float(weight)
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        residual = np.asarray(info["residual_action"], dtype=np.float64)
+        return observation, reward - self.weight * float(residual @ residual), terminated, truncated, info
+
+
 def make_training_env(args: Args, seed: int | None = None):
     """The env the learner acts in: the scenario's env, wrapped in :class:`ResidualWrapper` in residual mode."""
-    import gymnasium as gym
     from stable_baselines3.common.monitor import Monitor
 
     from agents.residual import ResidualWrapper
     from pbc_envs.scenarios import make_env
 
     env = make_env(args.task, args.scenario)
+    if args.terminal_cost_to_go:
+        env = TerminalCostToGo(env)
     if args.reward_scale != 1.0:
         env = gym.wrappers.TransformReward(env, lambda reward: args.reward_scale * reward)
     if args.mode == "residual":
         env = ResidualWrapper(env, scale=args.residual_scale, include_base_action=args.include_base_action)
+        if args.residual_penalty:
+            penalty = args.residual_penalty * args.reward_scale
+            env = ResidualPenalty(env, penalty)
     env = Monitor(env)
     env.reset(seed=seed)
     return env
@@ -114,6 +160,8 @@ def build_model(args: Args, env: Any, tensorboard_log: str | None = None):
     kwargs: dict[str, Any] = {"learning_rate": args.learning_rate, "gamma": args.gamma}
     if args.algo in ("sac", "td3"):
         kwargs.update(learning_starts=args.learning_starts, batch_size=256, buffer_size=max(args.timesteps, 1000))
+    if args.algo == "sac":
+        kwargs["ent_coef"] = args.ent_coef
     if args.algo == "td3":
         from stable_baselines3.common.noise import NormalActionNoise
 
