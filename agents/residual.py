@@ -17,6 +17,14 @@ the value of the PBC (Silver et al. 2018, *Residual Policy Learning*).
 Pieces:
 
 * :class:`ResidualWrapper` — a Gymnasium wrapper whose action is the residual; any SB3 algorithm trains on it.
+* :class:`ResidualVecEnv` — the same semantics as an SB3 ``VecEnvWrapper`` over a batched env (e.g.
+  :class:`pbc_envs.sb3.SB3VecEnvAdapter` over the native vector envs): one batched PBC call per step.
+* :func:`learner_observation` — the learner's input, in one place: :math:`o' = [o,\ a_\mathrm{PBC}(o),\
+  \phi(o)]` with optional features :math:`\phi` (``features="tracking_error"``: the tracking error in the
+  reference frame, :func:`tracking_error_features`), optionally normalized (:class:`ObservationNormalizer`, the
+  frozen statistics of SB3's ``VecNormalize``). The PBC always sees the raw observation.
+* :class:`ZeroPolicy` — base action 0: with ``scale=1`` and no base action in the input, the "residual" agent is
+  plain (pure) RL on the same features, so both modes share one code path.
 * :func:`zero_init_residual` — zero the last actor layer of an SB3 SAC, TD3 or PPO model.
 * :class:`ResidualAgent` — learner + base controller with SB3's ``predict`` on the *raw* env observation, so the
   evaluation harness runs it like any policy; :meth:`ResidualAgent.save` / :func:`load_agent`.
@@ -33,12 +41,19 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from pbc_envs.dynamics import RobotParams
 
 __all__ = [
     "base_controller_for",
+    "FEATURES",
+    "tracking_error_features",
+    "learner_observation",
+    "ObservationNormalizer",
+    "ZeroPolicy",
     "ResidualWrapper",
+    "ResidualVecEnv",
     "zero_init_residual",
     "ActorBurnIn",
     "ResidualAgent",
@@ -86,12 +101,109 @@ def combine(base_action: NDArray, residual_action: NDArray, scale: float) -> NDA
     return np.clip(base_action + np.float32(scale) * residual, -1.0, 1.0).astype(np.float32)
 
 
-def augment_observation(observation: NDArray, base_action: NDArray, include_base_action: bool) -> NDArray[np.float32]:
-    """o' = [o, a_PBC(o)] (or o), float32, for one observation or a batch."""
+#: Extra learner features: their names and how many columns each appends.
+FEATURES = {"none": 0, "tracking_error": 4}
+
+
+def _check_features(features: str) -> str:
+    if features not in FEATURES:
+        raise ValueError(f"features must be one of {sorted(FEATURES)}, got {features!r}")
+    return features
+
+
+def tracking_error_features(observation: ArrayLike) -> NDArray[np.float32]:
+    r"""The tracking error in the reference frame from a ``DiffDriveTrack-v0`` observation (14 columns):
+
+    .. math::
+
+        \begin{bmatrix} e_x \\ e_y \end{bmatrix} = R(\theta_d)^\top (p - p_d), \qquad
+        \phi = [e_x,\ e_y,\ \sin e_\theta,\ \cos e_\theta - 1], \qquad e_\theta = \theta - \theta_d,
+
+    with sin/cos of e_θ from the observed cos/sin of θ and θ_d (no angle wrapping). Shape (…, 4), float32.
+    """
+    obs = np.asarray(observation, dtype=np.float64)
+    if obs.shape[-1] != 14:
+        raise ValueError(f"tracking_error features need a track observation (14 columns), got {obs.shape[-1]}")
+    dx, dy = obs[..., 0] - obs[..., 6], obs[..., 1] - obs[..., 7]
+    cos, sin, cos_d, sin_d = obs[..., 2], obs[..., 3], obs[..., 8], obs[..., 9]
+    error_x = cos_d * dx + sin_d * dy
+    error_y = -sin_d * dx + cos_d * dy
+    sin_error = sin * cos_d - cos * sin_d
+    cos_error = cos * cos_d + sin * sin_d
+    return np.stack([error_x, error_y, sin_error, cos_error - 1.0], axis=-1).astype(np.float32)
+
+
+class ObservationNormalizer:
+    """Frozen observation normalization of SB3's ``VecNormalize``: clip((o' − μ)/√(σ² + ε), −c, c).
+
+    Args:
+        mean: μ, shape (d,). var: σ², shape (d,). clip: c > 0. epsilon: ε ≥ 0.
+    """
+
+    def __init__(self, mean: ArrayLike, var: ArrayLike, clip: float = 10.0, epsilon: float = 1e-8) -> None:
+        self.mean = np.array(mean, dtype=np.float64)
+        self.var = np.array(var, dtype=np.float64)
+        if self.mean.shape != self.var.shape or self.mean.ndim != 1:
+            raise ValueError(f"mean and var must be 1-D of one shape, got {self.mean.shape}, {self.var.shape}")
+        self.clip, self.epsilon = float(clip), float(epsilon)
+
+    @classmethod
+    def from_vec_normalize(cls, vec_normalize: Any) -> ObservationNormalizer:
+        """A copy of a ``VecNormalize``'s current statistics."""
+        rms = vec_normalize.obs_rms
+        return cls(rms.mean, rms.var, vec_normalize.clip_obs, vec_normalize.epsilon)
+
+    def __call__(self, observation: NDArray) -> NDArray[np.float32]:
+        normalized = np.clip((observation - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip, self.clip)
+        return normalized.astype(np.float32)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"mean": self.mean.tolist(), "var": self.var.tolist(), "clip": self.clip, "epsilon": self.epsilon}
+
+
+class ZeroPolicy:
+    """A base policy whose action is always 0 (pure RL through the residual code path: scale 1, no base input)."""
+
+    def predict(self, observation: ArrayLike, state: Any = None, episode_start: Any = None, deterministic=True):
+        observation = np.asarray(observation)
+        return np.zeros(observation.shape[:-1] + (2,), dtype=np.float32), state
+
+
+def augment_observation(
+    observation: NDArray, base_action: NDArray, include_base_action: bool, features: str = "none"
+) -> NDArray[np.float32]:
+    """o' = [o, a_PBC(o) (if ``include_base_action``), φ(o) (if ``features`` != "none")], float32, for one
+    observation or a batch."""
+    raw = observation
     observation = np.asarray(observation, dtype=np.float32)
-    if not include_base_action:
-        return observation
-    return np.concatenate([observation, np.asarray(base_action, dtype=np.float32)], axis=-1)
+    parts = [observation]
+    if include_base_action:
+        parts.append(np.asarray(base_action, dtype=np.float32))
+    if features == "tracking_error":
+        parts.append(tracking_error_features(raw))
+    return observation if len(parts) == 1 else np.concatenate(parts, axis=-1)
+
+
+def learner_observation(
+    observation: NDArray,
+    base_action: NDArray,
+    include_base_action: bool,
+    features: str = "none",
+    normalizer: ObservationNormalizer | None = None,
+) -> NDArray[np.float32]:
+    """What the learner sees: :func:`augment_observation`, then the frozen normalization if given."""
+    augmented = augment_observation(observation, base_action, include_base_action, features)
+    return augmented if normalizer is None else normalizer(augmented)
+
+
+def _learner_space(space: gym.spaces.Box, include_base_action: bool, features: str) -> gym.spaces.Box:
+    low, high = space.low, space.high
+    if include_base_action:
+        low, high = np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
+    if FEATURES[features]:
+        extra = np.full(FEATURES[features], np.inf, np.float32)
+        low, high = np.concatenate([low, -extra]), np.concatenate([high, extra])
+    return gym.spaces.Box(low, high, dtype=np.float32)
 
 
 class ResidualWrapper(gym.Wrapper):
@@ -102,28 +214,32 @@ class ResidualWrapper(gym.Wrapper):
         base_policy: Object with SB3 ``predict`` on the env's observation (default: the paper PBC for ``env``).
         scale: s > 0, the residual's share of the normalized action range.
         include_base_action: Append the base action to the observation.
+        features: Extra learner features (:data:`FEATURES`; ``"tracking_error"``: track task only).
 
     ``info`` of every step gains ``base_action``, ``residual_action`` and ``executed_action``.
     """
 
     def __init__(
-        self, env: gym.Env, base_policy: Any = None, scale: float = 0.2, include_base_action: bool = True
+        self,
+        env: gym.Env,
+        base_policy: Any = None,
+        scale: float = 0.2,
+        include_base_action: bool = True,
+        features: str = "none",
     ) -> None:
         super().__init__(env)
         self.base_policy = base_policy if base_policy is not None else base_controller_for(env)
         self.scale = _check_scale(scale)
         self.include_base_action = bool(include_base_action)
+        self.features = _check_features(features)
         self.action_space = gym.spaces.Box(-1.0, 1.0, env.action_space.shape, np.float32)
-        low, high = env.observation_space.low, env.observation_space.high
-        if self.include_base_action:
-            low, high = np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
-        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self.observation_space = _learner_space(env.observation_space, self.include_base_action, self.features)
         self._base_action = np.zeros(2, np.float32)
 
     def _augment(self, observation: NDArray) -> NDArray[np.float32]:
         self._base_action, _ = self.base_policy.predict(observation, deterministic=True)
         self._base_action = np.asarray(self._base_action, dtype=np.float32)
-        return augment_observation(observation, self._base_action, self.include_base_action)
+        return augment_observation(observation, self._base_action, self.include_base_action, self.features)
 
     def reset(self, **kwargs):
         observation, info = self.env.reset(**kwargs)
@@ -136,6 +252,72 @@ class ResidualWrapper(gym.Wrapper):
         observation, reward, terminated, truncated, info = self.env.step(executed)
         info = {**info, "base_action": base_action, "residual_action": residual, "executed_action": executed}
         return self._augment(observation), reward, terminated, truncated, info
+
+
+class ResidualVecEnv(VecEnvWrapper):
+    """:class:`ResidualWrapper` for a batch: an SB3 ``VecEnvWrapper`` whose actions are the N residuals.
+
+    Step: ``executed = combine(a_PBC(o), a_RL, scale)`` for all N rows at once (one batched ``predict``), with
+    ``o`` the raw observations of the wrapped ``VecEnv`` (the PBC never sees a normalized input: put
+    ``VecNormalize`` *outside* this wrapper). The returned observations are :func:`augment_observation` of the
+    new raw ones; ``infos[i]["terminal_observation"]`` is augmented the same way (with the base action of that
+    terminal observation), so value bootstrapping on truncation sees what the policy would.
+
+    Args:
+        venv: An SB3 ``VecEnv`` of a single-robot task (e.g. :class:`pbc_envs.sb3.SB3VecEnvAdapter`).
+        base_policy: Batched SB3 ``predict`` on the raw observations (default: the paper PBC of the task, built
+            with ``for_env`` from the adapter's native env).
+        scale: s > 0. include_base_action: append a_PBC. features: see :data:`FEATURES`.
+
+    ``infos[i]`` gains ``executed_action`` (the action the plant received, before any delay).
+    """
+
+    def __init__(
+        self,
+        venv: Any,
+        base_policy: Any = None,
+        scale: float = 0.2,
+        include_base_action: bool = True,
+        features: str = "none",
+    ) -> None:
+        if base_policy is None:
+            inner = venv
+            while not hasattr(inner, "env") and hasattr(inner, "venv"):
+                inner = inner.venv
+            base_policy = base_controller_for(inner.env)
+        self.base_policy = base_policy
+        self.scale = _check_scale(scale)
+        self.include_base_action = bool(include_base_action)
+        self.features = _check_features(features)
+        space = _learner_space(venv.observation_space, self.include_base_action, self.features)
+        super().__init__(venv, observation_space=space, action_space=gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
+        self._base_actions = np.zeros((self.num_envs, 2), np.float32)
+
+    def _base(self, observations: NDArray) -> NDArray[np.float32]:
+        return np.asarray(self.base_policy.predict(observations, deterministic=True)[0], dtype=np.float32)
+
+    def _augment(self, observations: NDArray) -> NDArray[np.float32]:
+        self._base_actions = self._base(observations)
+        return augment_observation(observations, self._base_actions, self.include_base_action, self.features)
+
+    def reset(self):
+        return self._augment(self.venv.reset())
+
+    def step_async(self, actions: NDArray) -> None:
+        executed = combine(self._base_actions, np.asarray(actions, dtype=np.float32), self.scale)
+        self._executed = executed
+        self.venv.step_async(executed)
+
+    def step_wait(self):
+        observations, rewards, dones, infos = self.venv.step_wait()
+        for index, info in enumerate(infos):
+            info["executed_action"] = self._executed[index]
+            if "terminal_observation" in info:
+                terminal = np.asarray(info["terminal_observation"])[None]
+                base = self._base(terminal)
+                augmented = augment_observation(terminal, base, self.include_base_action, self.features)
+                info["terminal_observation"] = augmented[0]
+        return self._augment(observations), rewards, dones, infos
 
 
 def zero_init_residual(model: Any, initial_log_std: float | None = -1.0) -> Any:
@@ -225,15 +407,19 @@ class ActorBurnIn(BaseCallback):
 class ResidualAgent:
     """A trained (or untrained) learner combined with its base controller, acting on raw env observations.
 
-    ``predict(obs)`` = ``clip(a_PBC(obs) + scale · learner.predict([obs, a_PBC(obs)]), −1, 1)`` for one observation
-    or a batch: the SB3 protocol, so :func:`baselines.evaluation.evaluate` runs it like the PBC.
+    ``predict(obs)`` = ``clip(a_PBC(obs) + scale · learner.predict(o'), −1, 1)`` with ``o'`` =
+    :func:`learner_observation` (``[obs, a_PBC(obs)]`` by default) for one observation or a batch: the SB3
+    protocol, so :func:`baselines.evaluation.evaluate` runs it like the PBC. With a :class:`ZeroPolicy` base,
+    ``scale=1`` and no base action in the input it is a pure-RL agent on the same features.
 
     Args:
-        model: An SB3 model trained on :class:`ResidualWrapper` (or any object with ``predict``).
+        model: An SB3 model trained on :class:`ResidualWrapper` / :class:`ResidualVecEnv` (any ``predict``).
         base_policy: The base controller (SB3 ``predict``).
         scale: The wrapper's ``scale``.
         include_base_action: The wrapper's ``include_base_action``.
         metadata: Stored with :meth:`save` (task, algorithm, scenario, …).
+        features: The wrapper's ``features``.
+        normalizer: Frozen ``VecNormalize`` statistics the learner was trained with (None: raw input).
     """
 
     def __init__(
@@ -243,17 +429,28 @@ class ResidualAgent:
         scale: float = 0.2,
         include_base_action: bool = True,
         metadata: dict[str, Any] | None = None,
+        features: str = "none",
+        normalizer: ObservationNormalizer | None = None,
     ) -> None:
         self.model = model
         self.base_policy = base_policy
         self.scale = _check_scale(scale)
         self.include_base_action = bool(include_base_action)
         self.metadata = dict(metadata or {})
+        self.features = _check_features(features)
+        self.normalizer = normalizer
 
     @classmethod
-    def from_wrapper(cls, model: Any, wrapper: ResidualWrapper, metadata: dict[str, Any] | None = None):
-        """Build from the model and the :class:`ResidualWrapper` it was trained on."""
-        return cls(model, wrapper.base_policy, wrapper.scale, wrapper.include_base_action, metadata)
+    def from_wrapper(
+        cls,
+        model: Any,
+        wrapper: ResidualWrapper | ResidualVecEnv,
+        metadata: dict[str, Any] | None = None,
+        normalizer: ObservationNormalizer | None = None,
+    ):
+        """Build from the model and the :class:`ResidualWrapper` or :class:`ResidualVecEnv` it was trained on."""
+        base, scale, include = wrapper.base_policy, wrapper.scale, wrapper.include_base_action
+        return cls(model, base, scale, include, metadata, wrapper.features, normalizer)
 
     def predict(
         self, observation: ArrayLike, state: Any = None, episode_start: Any = None, deterministic: bool = False
@@ -261,7 +458,9 @@ class ResidualAgent:
         """The executed action (float32, in [−1, 1]²) for one observation (obs_dim,) or a batch (N, obs_dim)."""
         observation = np.asarray(observation, dtype=np.float32)
         base_action, _ = self.base_policy.predict(observation, deterministic=True)
-        augmented = augment_observation(observation, base_action, self.include_base_action)
+        augmented = learner_observation(
+            observation, base_action, self.include_base_action, self.features, self.normalizer
+        )
         residual, _ = self.model.predict(augmented, deterministic=deterministic)
         return combine(base_action, residual, self.scale), state
 
@@ -270,11 +469,14 @@ class ResidualAgent:
         path = Path(path)
         path = path if path.suffix == ".zip" else path.with_suffix(path.suffix + ".zip")
         self.model.save(path)
+        pure = isinstance(self.base_policy, ZeroPolicy)
         metadata = {
             **self.metadata,
-            "mode": "residual",
+            "mode": "pure" if pure else "residual",
             "scale": self.scale,
             "include_base_action": self.include_base_action,
+            "features": self.features,
+            "normalizer": None if self.normalizer is None else self.normalizer.as_dict(),
             "base_policy": type(self.base_policy).__name__,
             "nominal_params": _params_dict(getattr(self.base_policy, "params", RobotParams())),
             "action_limits": [float(v) for v in getattr(self.base_policy, "action_limits", (100.0, 50.0))],
@@ -308,6 +510,8 @@ def _base_from_metadata(metadata: dict[str, Any]):
 
     classes = {"PBCStabilizer": PBCStabilizer, "PBCTracker": PBCTracker}
     name = metadata.get("base_policy")
+    if name == "ZeroPolicy":
+        return ZeroPolicy()
     if name not in classes:
         raise ValueError(f"unknown base_policy {name!r} in the agent metadata (expected one of {sorted(classes)})")
     return classes[name](RobotParams(**metadata["nominal_params"]), tuple(metadata["action_limits"]))
@@ -316,8 +520,9 @@ def _base_from_metadata(metadata: dict[str, Any]):
 def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"):
     """Load a model saved by ``pbc-train`` or :meth:`ResidualAgent.save`.
 
-    Returns a :class:`ResidualAgent` for residual models (base controller rebuilt from the stored nominal
-    parameters, or from ``env`` with ``for_env`` if given) and the bare SB3 model for pure-RL ones; both have
+    Returns a :class:`ResidualAgent` for models saved by :meth:`ResidualAgent.save` (base controller rebuilt
+    from the stored nominal parameters, or from ``env`` with ``for_env`` if given; a pure agent with features or
+    normalization keeps its :class:`ZeroPolicy` base) and the bare SB3 model for plain pure-RL zips; all have
     ``predict`` on raw env observations.
     """
     path = Path(path)
@@ -329,7 +534,19 @@ def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"
     if algo not in algorithms:
         raise ValueError(f"{path}: algo must be one of {list(algorithms)} in the metadata, got {algo!r}")
     model = algorithms[algo].load(path, device=device)
-    if metadata.get("mode") != "residual":
+    if "base_policy" not in metadata:
         return model
-    base = base_controller_for(env) if env is not None else _base_from_metadata(metadata)
-    return ResidualAgent(model, base, metadata["scale"], metadata["include_base_action"], metadata)
+    if metadata["base_policy"] == "ZeroPolicy" or env is None:
+        base = _base_from_metadata(metadata)
+    else:
+        base = base_controller_for(env)
+    normalizer = metadata.get("normalizer")
+    return ResidualAgent(
+        model,
+        base,
+        metadata["scale"],
+        metadata["include_base_action"],
+        metadata,
+        metadata.get("features", "none"),
+        None if normalizer is None else ObservationNormalizer(**normalizer),
+    )

@@ -26,8 +26,9 @@ from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.vec_env import VecEnvWrapper
 
-__all__ = ["Args", "make_training_env", "build_model", "evaluate_agent", "train", "main"]
+__all__ = ["Args", "make_training_env", "make_vector_training_env", "build_model", "evaluate_agent", "train", "main"]
 
 
 @dataclass
@@ -81,6 +82,26 @@ class Args:
     """PPO clip range"""
     n_envs: int = 1
     """parallel training envs (PPO)"""
+    vector_env: bool = False
+    """train on the native vector env (``n_envs`` robots in one batched env, through
+    :class:`pbc_envs.sb3.SB3VecEnvAdapter` and :class:`agents.residual.ResidualVecEnv`) instead of ``n_envs``
+    single envs"""
+    features: Literal["none", "tracking_error"] = "none"
+    """extra learner input (both modes): tracking_error = [e_x, e_y, sin e_θ, cos e_θ − 1] in the reference frame"""
+    normalize_observation: bool = False
+    """vector env only: normalize the learner's input with running statistics (VecNormalize; the PBC sees the raw
+    observation); the saved agent stores the frozen statistics"""
+    normalize_reward: bool = False
+    """vector env only, training only: VecNormalize's return-based reward scaling"""
+    n_steps: int = 0
+    """PPO rollout steps per env (0: max(64, 2048 // n_envs))"""
+    batch_size: int = 64
+    """PPO minibatch size"""
+    n_epochs: int = 10
+    """PPO epochs per rollout"""
+    keep_best: bool = False
+    """model.zip is the agent of the best periodic evaluation (training-time evaluation seeds, never the final
+    test seeds); the last one is final.zip"""
     eval_every: int = 5000
     """evaluate every this many env steps (0: only at the start and the end)"""
     eval_episodes: int = 3
@@ -142,12 +163,79 @@ def make_training_env(args: Args, seed: int | None = None):
     if args.reward_scale != 1.0:
         env = gym.wrappers.TransformReward(env, lambda reward: args.reward_scale * reward)
     if args.mode == "residual":
-        env = ResidualWrapper(env, scale=args.residual_scale, include_base_action=args.include_base_action)
+        env = ResidualWrapper(
+            env, scale=args.residual_scale, include_base_action=args.include_base_action, features=args.features
+        )
         if args.residual_penalty:
             penalty = args.residual_penalty * args.reward_scale
             env = ResidualPenalty(env, penalty)
+    elif args.features != "none":
+        from agents.residual import ZeroPolicy
+
+        env = ResidualWrapper(env, ZeroPolicy(), scale=1.0, include_base_action=False, features=args.features)
     env = Monitor(env)
     env.reset(seed=seed)
+    return env
+
+
+class VecTrainingReward(VecEnvWrapper):
+    """Training-only reward of the vector path: :class:`TerminalCostToGo` (if ``cost_to_go``) and then
+    ``reward_scale`` ×, for every row of an SB3 ``VecEnv`` that resets finished episodes itself."""
+
+    def __init__(self, venv: Any, reward_scale: float, cost_to_go: bool, failure_penalty: float, max_steps: int):
+        super().__init__(venv)
+        self.reward_scale, self.cost_to_go = float(reward_scale), bool(cost_to_go)
+        self.failure_penalty, self.max_steps = float(failure_penalty), int(max_steps)
+        self._steps = np.zeros(self.num_envs, dtype=np.int64)
+
+    def reset(self):
+        self._steps[:] = 0
+        return self.venv.reset()
+
+    def step_wait(self):
+        observations, rewards, dones, infos = self.venv.step_wait()
+        rewards = np.asarray(rewards, dtype=np.float64).copy()
+        self._steps += 1
+        if self.cost_to_go:
+            for index in np.flatnonzero(dones):
+                if not infos[index].get("TimeLimit.truncated", False):
+                    remaining = max(self.max_steps - self._steps[index], 0)
+                    rewards[index] += remaining * (rewards[index] + self.failure_penalty)
+        self._steps[dones] = 0
+        return observations, (self.reward_scale * rewards).astype(np.float32), dones, infos
+
+
+def make_vector_training_env(args: Args):
+    """The vector path: native vector env → SB3 adapter → training reward → :class:`ResidualVecEnv` (PBC + residual,
+    or :class:`~agents.residual.ZeroPolicy` + the whole action in pure mode) → VecMonitor → VecNormalize (optional,
+    on the learner's input only)."""
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from agents.residual import ResidualVecEnv, ZeroPolicy
+    from pbc_envs.sb3 import SB3VecEnvAdapter
+    from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
+
+    native = gym.make_vec(
+        TASK_IDS[args.task],
+        num_envs=args.n_envs,
+        vectorization_mode="vector_entry_point",
+        **scenario_kwargs(args.task, args.scenario),
+    )
+    adapter = SB3VecEnvAdapter(native)
+    base = native.unwrapped
+    env = VecTrainingReward(
+        adapter, args.reward_scale, args.terminal_cost_to_go, base.task.config.failure_penalty, base.max_episode_steps
+    )
+    if args.mode == "residual":
+        env = ResidualVecEnv(env, None, args.residual_scale, args.include_base_action, args.features)
+    else:
+        env = ResidualVecEnv(env, ZeroPolicy(), 1.0, False, args.features)
+    env = VecMonitor(env)
+    if args.normalize_observation or args.normalize_reward:
+        env = VecNormalize(
+            env, norm_obs=args.normalize_observation, norm_reward=args.normalize_reward, gamma=args.gamma
+        )
+    env.seed(args.seed)
     return env
 
 
@@ -168,7 +256,8 @@ def build_model(args: Args, env: Any, tensorboard_log: str | None = None):
         kwargs["action_noise"] = NormalActionNoise(np.zeros(2), float(np.exp(args.initial_log_std)) * np.ones(2))
     if args.algo == "ppo":
         policy_kwargs["log_std_init"] = args.initial_log_std
-        kwargs.update(n_steps=max(64, 2048 // args.n_envs), batch_size=64, clip_range=args.clip_range)
+        n_steps = args.n_steps or max(64, 2048 // args.n_envs)
+        kwargs.update(n_steps=n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs, clip_range=args.clip_range)
     model = algorithm(
         "MlpPolicy",
         env,
@@ -186,14 +275,18 @@ def build_model(args: Args, env: Any, tensorboard_log: str | None = None):
 
 def as_agent(args: Args, model: Any, env: Any):
     """What acts on raw env observations: a :class:`ResidualAgent` (residual mode) or the model itself."""
-    from agents.residual import ResidualAgent, ResidualWrapper
+    from stable_baselines3.common.vec_env import VecNormalize
 
-    if args.mode == "pure":
-        return model
-    wrapper = env
-    while not isinstance(wrapper, ResidualWrapper):
-        wrapper = wrapper.env
-    return ResidualAgent.from_wrapper(model, wrapper, metadata=metadata(args))
+    from agents.residual import ObservationNormalizer, ResidualAgent, ResidualVecEnv, ResidualWrapper
+
+    normalizer, wrapper = None, env
+    while not isinstance(wrapper, (ResidualWrapper, ResidualVecEnv)):
+        if isinstance(wrapper, VecNormalize) and wrapper.norm_obs:
+            normalizer = ObservationNormalizer.from_vec_normalize(wrapper)
+        if not hasattr(wrapper, "env") and not hasattr(wrapper, "venv"):
+            return model  # pure mode on the raw observation
+        wrapper = wrapper.venv if hasattr(wrapper, "venv") else wrapper.env
+    return ResidualAgent.from_wrapper(model, wrapper, metadata=metadata(args), normalizer=normalizer)
 
 
 def metadata(args: Args) -> dict[str, Any]:
@@ -235,8 +328,9 @@ def save_agent(args: Args, model: Any, env: Any, path: Path) -> Path:
     """Save the model as one zip with the metadata :func:`agents.residual.load_agent` reads."""
     from agents.residual import write_metadata
 
-    if args.mode == "residual":
-        return as_agent(args, model, env).save(path)
+    agent = as_agent(args, model, env)
+    if agent is not model:
+        return agent.save(path)
     model.save(path)
     write_metadata(path, metadata(args))
     return path
@@ -254,13 +348,20 @@ def train(args: Args) -> dict[str, Any]:
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     (run_dir / "args.json").write_text(json.dumps(dataclasses.asdict(args), default=str, indent=2))
 
-    env = make_training_env(args, seed=args.seed)
-    if args.algo == "ppo" and args.n_envs > 1:
-        from stable_baselines3.common.vec_env import DummyVecEnv
+    if args.vector_env:
+        env = make_vector_training_env(args)
+        first_env = env
+    else:
+        env = make_training_env(args, seed=args.seed)
+        if args.algo == "ppo" and args.n_envs > 1:
+            from stable_baselines3.common.vec_env import DummyVecEnv
 
-        env = DummyVecEnv([lambda i=i: make_training_env(args, seed=args.seed + 7919 * i) for i in range(args.n_envs)])
+            env = DummyVecEnv(
+                [lambda i=i: make_training_env(args, seed=args.seed + 7919 * i) for i in range(args.n_envs)]
+            )
+        first_env = env.envs[0] if hasattr(env, "envs") else env
     model = build_model(args, env, tensorboard_log=str(run_dir / "tb"))
-    first_env = env.envs[0] if hasattr(env, "envs") else env
+    best = {"mean_return": -np.inf, "step": 0}
 
     evaluations = run_dir / "evaluations.csv"
     episodes_csv = run_dir / "monitor.csv"
@@ -280,6 +381,9 @@ def train(args: Args) -> dict[str, Any]:
         if step > 0:  # SB3 creates its logger in learn()
             model.logger.record("eval/mean_return", scores["mean_return"])
             model.logger.record("eval/rmse_position", scores["rmse_position"])
+        if args.keep_best and scores["mean_return"] > best["mean_return"]:
+            best.update(mean_return=scores["mean_return"], step=step, scores=scores)
+            save_agent(args, model, first_env, run_dir / "best.zip")
         return scores
 
     class Periodic(BaseCallback):
@@ -309,7 +413,11 @@ def train(args: Args) -> dict[str, Any]:
         with evaluations.open() as f:
             last = list(csv.DictReader(f))[-1]
         final = {k: float(last[k]) for k in ("mean_return", "std_return", "rmse_position", "failures")}
-    path = save_agent(args, model, first_env, run_dir / "model.zip")
+    if args.keep_best:
+        save_agent(args, model, first_env, run_dir / "final.zip")
+        path = (run_dir / "best.zip").replace(run_dir / "model.zip")
+    else:
+        path = save_agent(args, model, first_env, run_dir / "model.zip")
     summary = {
         "run_dir": str(run_dir),
         "model": str(path),
@@ -318,6 +426,8 @@ def train(args: Args) -> dict[str, Any]:
         "initial": initial,
         "final": final,
     }
+    if args.keep_best:
+        summary.update(selected_step=best["step"], selected=best["scores"])
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 

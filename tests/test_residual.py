@@ -158,3 +158,102 @@ def test_pbc_train_smoke(algo, tmp_path):
     assert isinstance(agent, ResidualAgent) and agent.metadata["algo"] == algo
     rows = (run / "evaluations.csv").read_text().splitlines()
     assert len(rows) == 3  # header, step 0, final
+
+
+def _native_track_vector(num_envs: int = 4, scenario: str = "combined"):
+    import gymnasium as gym
+
+    from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
+
+    return gym.make_vec(
+        TASK_IDS["track"],
+        num_envs=num_envs,
+        vectorization_mode="vector_entry_point",
+        **scenario_kwargs("track", scenario),
+    )
+
+
+def test_untrained_vector_residual_reproduces_the_pbc_bit_for_bit():
+    """ResidualVecEnv under VecNormalize (learner input normalized, PBC on raw obs), combined scenario, more than
+    one episode (autoresets included): executed actions, observations, rewards and dones equal the PBC's."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.residual import ResidualVecEnv
+    from pbc_envs.sb3 import SB3VecEnvAdapter
+
+    pbc_vec = SB3VecEnvAdapter(_native_track_vector())
+    residual_vec = ResidualVecEnv(SB3VecEnvAdapter(_native_track_vector()), scale=0.05, features="tracking_error")
+    outer = VecNormalize(residual_vec, norm_reward=False)
+    model = zero_init_residual(PPO("MlpPolicy", outer, policy_kwargs=small(), seed=0, device="cpu"), -2.0)
+    pbc = PBCTracker.for_env(pbc_vec.env)
+    pbc_vec.seed(3)
+    outer.seed(3)
+    obs_pbc, obs = pbc_vec.reset(), outer.reset()
+    assert obs.shape == (4, 20)
+    done_count = 0
+    for _ in range(1250):
+        action_pbc, _ = pbc.predict(obs_pbc, deterministic=True)
+        residual, _ = model.predict(obs, deterministic=True)
+        assert np.all(residual == 0.0)
+        obs, rewards, dones, infos = outer.step(residual)
+        np.testing.assert_array_equal(np.stack([info["executed_action"] for info in infos]), action_pbc)
+        obs_pbc, rewards_pbc, dones_pbc, _ = pbc_vec.step(action_pbc)
+        np.testing.assert_array_equal(outer.get_original_obs()[:, :14], obs_pbc)
+        np.testing.assert_array_equal(outer.get_original_reward(), rewards_pbc)
+        np.testing.assert_array_equal(dones, dones_pbc)
+        done_count += int(dones.sum())
+    assert done_count == 4  # every env finished its 1200-step episode once
+
+
+def test_vector_agent_with_features_and_normalizer_save_load(tmp_path):
+    """Residual and pure (ZeroPolicy) agents with features and frozen normalization: identical after save → load,
+    and the agent's predict equals the PBC + residual computed from the vector wrapper's own learner input."""
+    from agents.residual import ObservationNormalizer, ResidualVecEnv, ZeroPolicy, learner_observation
+    from pbc_envs.sb3 import SB3VecEnvAdapter
+
+    env = make_env("track", "noisy")
+    observations = np.stack([env.reset(seed=s)[0] for s in range(8)])
+    for base, scale, include in ((None, 0.05, True), (ZeroPolicy(), 1.0, False)):
+        vec = ResidualVecEnv(SB3VecEnvAdapter(_native_track_vector(2)), base, scale, include, "tracking_error")
+        model = PPO("MlpPolicy", vec, policy_kwargs=small(), seed=1, device="cpu")  # random, nonzero weights
+        dim = vec.observation_space.shape[0]
+        normalizer = ObservationNormalizer(np.linspace(-1, 1, dim), np.linspace(0.5, 2, dim))
+        agent = ResidualAgent.from_wrapper(model, vec, metadata={"algo": "ppo", "task": "track"}, normalizer=normalizer)
+        loaded = load_agent(agent.save(tmp_path / f"agent-{scale}"))
+        assert isinstance(loaded, ResidualAgent) and loaded.features == "tracking_error"
+        assert isinstance(loaded.base_policy, type(vec.base_policy))
+        actions = agent.predict(observations, deterministic=True)[0]
+        np.testing.assert_array_equal(loaded.predict(observations, deterministic=True)[0], actions)
+        base_actions = vec.base_policy.predict(observations)[0]
+        learner_input = learner_observation(observations, base_actions, include, "tracking_error", normalizer)
+        residual = model.predict(learner_input, deterministic=True)[0]
+        np.testing.assert_array_equal(actions, np.clip(base_actions + np.float32(scale) * residual, -1, 1))
+
+
+def test_tracking_error_features_in_the_reference_frame():
+    from agents.residual import tracking_error_features
+
+    theta_d, theta = 0.5, 0.5 + 0.3
+    obs = np.zeros(14, np.float32)
+    obs[[0, 1, 2, 3]] = [1.0 + np.cos(theta_d) * 0.2, 2.0 + np.sin(theta_d) * 0.2, np.cos(theta), np.sin(theta)]
+    obs[[6, 7, 8, 9]] = [1.0, 2.0, np.cos(theta_d), np.sin(theta_d)]
+    np.testing.assert_allclose(tracking_error_features(obs), [0.2, 0.0, np.sin(0.3), np.cos(0.3) - 1], atol=1e-6)
+    with pytest.raises(ValueError, match="14 columns"):
+        tracking_error_features(np.zeros(8))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["residual", "pure"])
+def test_pbc_train_vector_smoke(mode, tmp_path):
+    from agents.train import main
+
+    argv = ["--algo", "ppo", "--mode", mode, "--scenario", "combined", "--timesteps", "512", "--vector-env"]
+    argv += ["--n-envs", "4", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--eval-every", "256"]
+    argv += ["--features", "tracking_error", "--normalize-observation", "--normalize-reward", "--keep-best"]
+    argv += ["--eval-episodes", "1", "--out", str(tmp_path), "--no-progress"]
+    main(argv)
+    run = tmp_path / f"track-combined-{mode}-ppo-s0"
+    agent = load_agent(run / "model.zip")
+    assert isinstance(agent, ResidualAgent) and agent.normalizer is not None
+    assert agent.metadata["mode"] == mode and (run / "final.zip").exists()
+    assert len((run / "evaluations.csv").read_text().splitlines()) == 4  # header, steps 0, 256, 512
