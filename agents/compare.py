@@ -32,15 +32,25 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Args", "MODE_SETTINGS", "main"]
+__all__ = ["Args", "PRESETS", "MODE_SETTINGS", "main"]
 
-#: Training settings per mode (passed to ``pbc-train``): the same SAC learner, network and budget; the residual
-#: mode adds its scale, a critic burn-in (``--burn-in``, after the 1000 random-action learning-start steps) and
-#: optionally a penalty on the residual (``--residual-penalty``).
-MODE_SETTINGS: dict[str, list[str]] = {
-    "residual": ["--learning-rate", "3e-4", "--gamma", "0.99", "--residual-scale", "0.05"],
-    "pure": ["--learning-rate", "3e-4", "--gamma", "0.99"],
+#: Training settings per algorithm and mode (passed to ``pbc-train``): within an algorithm both modes get the same
+#: learner, network, features, normalization and budget; the residual mode adds its scale (and, for SAC, a critic
+#: burn-in ``--burn-in`` after the 1000 random-action learning-start steps and an optional ``--residual-penalty``).
+#: ``sac``: the first round (single env). ``ppo``: the second round, on the native vector env (32 robots) with the
+#: tracking-error features, normalized learner input and rewards, and model selection on the training-time
+#: evaluation seeds (``--keep-best``; the final test seed is different).
+_PPO_COMMON = ["--learning-rate", "3e-4", "--gamma", "0.99", "--vector-env", "--n-envs", "32", "--n-steps", "128"]
+_PPO_COMMON += ["--batch-size", "1024", "--n-epochs", "5", "--initial-log-std", "-1.0", "--features", "tracking_error"]
+_PPO_COMMON += ["--normalize-observation", "--normalize-reward", "--keep-best"]
+PRESETS: dict[str, dict[str, list[str]]] = {
+    "sac": {
+        "residual": ["--learning-rate", "3e-4", "--gamma", "0.99", "--residual-scale", "0.05"],
+        "pure": ["--learning-rate", "3e-4", "--gamma", "0.99"],
+    },
+    "ppo": {"residual": [*_PPO_COMMON, "--residual-scale", "0.05"], "pure": list(_PPO_COMMON)},
 }
+MODE_SETTINGS = PRESETS["sac"]  # the first round's settings (kept for reference)
 CLASSICAL = {"track": ["pbc", "kanayama"], "stabilize": ["pbc", "polar"]}
 
 
@@ -54,14 +64,12 @@ class Args:
     """mismatch scenarios (pbc_envs.scenarios)"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """training seeds"""
-    algo: str = "sac"
-    """SB3 algorithm of both modes"""
-    timesteps: int = 15_000
+    algo: str = "ppo"
+    """SB3 algorithm of both modes: a key of PRESETS (ppo: vector env, features, normalization; sac: first round)"""
+    timesteps: int = 300_000
     """env steps per training run"""
-    eval_every: int = 2500
+    eval_every: int = 20_000
     """training-time evaluation period (learning curves)"""
-    n_envs: int = 1
-    """parallel training envs per run (PPO)"""
     runs: Path = Path("runs/comparison")
     """where the training runs are (and go)"""
     out: Path = Path("results/residual")
@@ -74,8 +82,8 @@ class Args:
     """seeded random starts of the final evaluation (plus the paper start)"""
     eval_seed: int = 2000
     """seed of the final evaluation starts"""
-    burn_in: int = 2000
-    """residual mode: critic burn-in steps"""
+    burn_in: int = 0
+    """residual mode: critic burn-in steps (the SAC round used 2000)"""
     residual_penalty: float = 0.0
     """residual mode: training-only penalty weight on |a_RL|²"""
     extra: list[str] = field(default_factory=list)
@@ -95,13 +103,13 @@ def train_missing(args: Args) -> float:
                 for mode in ("residual", "pure"):
                     if (run_dir(args, task, scenario, mode, seed) / "model.zip").exists():
                         continue
-                    settings = list(MODE_SETTINGS[mode])
-                    if mode == "residual":
+                    settings = list(PRESETS[args.algo][mode])
+                    if mode == "residual" and (args.burn_in or args.residual_penalty):
                         settings += ["--burn-in", str(args.burn_in), "--residual-penalty", str(args.residual_penalty)]
                     commands.append(
                         [sys.executable, "-m", "agents.train", "--task", task, "--scenario", scenario]
                         + ["--mode", mode, "--algo", args.algo, "--seed", str(seed), "--timesteps", str(args.timesteps)]
-                        + ["--eval-every", str(args.eval_every), "--n-envs", str(args.n_envs), "--out", str(args.runs)]
+                        + ["--eval-every", str(args.eval_every), "--out", str(args.runs)]
                         + ["--no-progress", *settings, *args.extra]
                     )
     start = time.perf_counter()
@@ -163,7 +171,7 @@ def compare(args: Args) -> dict[str, Any]:
     """Evaluate and summarize (after training what is missing if ``args.train``)."""
     from agents.residual import load_agent
 
-    settings = {"algo": args.algo, "timesteps": args.timesteps, "modes": MODE_SETTINGS, "burn_in": args.burn_in}
+    settings = {"algo": args.algo, "timesteps": args.timesteps, "modes": PRESETS[args.algo], "burn_in": args.burn_in}
     results: dict[str, Any] = {"settings": {**settings, "residual_penalty": args.residual_penalty}}
     if args.train:
         results["training_wall_s"] = round(train_missing(args), 1)

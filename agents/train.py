@@ -215,6 +215,8 @@ def make_vector_training_env(args: Args):
     from pbc_envs.sb3 import SB3VecEnvAdapter
     from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
 
+    if args.residual_penalty:
+        raise ValueError("residual_penalty is not supported with vector_env (use the single-env path)")
     native = gym.make_vec(
         TASK_IDS[args.task],
         num_envs=args.n_envs,
