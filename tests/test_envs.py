@@ -113,8 +113,9 @@ def test_unknown_kwarg_is_a_type_error(env_id):
     ],
 )
 def test_invalid_arguments_name_the_field(kwargs, field):
+    # The class itself: gym.make would first warn about an unknown render_mode, then call the same constructor.
     with pytest.raises(ValueError, match=field):
-        gym.make("pbc_envs/DiffDriveStabilize-v0", **kwargs)
+        pbc_envs.DiffDriveStabilizeEnv(**kwargs)
 
 
 def test_invalid_params_name_the_field():
