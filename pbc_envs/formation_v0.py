@@ -87,7 +87,7 @@ from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrappe
 
 from pbc_envs import dynamics, tasks
 from pbc_envs.dynamics import RobotParams
-from pbc_envs.envs.base import RobotTaskConfig, check_non_negative, check_positive
+from pbc_envs.envs.base import ControllerModel, RobotTaskConfig, check_non_negative, check_positive
 from pbc_envs.references import Reference, make_reference
 
 __all__ = [
@@ -199,7 +199,7 @@ def _leader_policy(mode: str, config: RobotTaskConfig, phase_frequency: float):
     return PBCTracker(config.nominal_params, tuple(config.action_limits))
 
 
-class FormationParallelEnv(ParallelEnv):
+class FormationParallelEnv(ControllerModel, ParallelEnv):
     """Leader–follower formation (stabilize or track) of differential-drive robots; see the module docstring.
 
     Args (all keyword-only; an unknown one raises ``TypeError``):
@@ -381,24 +381,6 @@ class FormationParallelEnv(ParallelEnv):
         v_max, omega_max = self.config.velocity_limits
         block = np.array([2 * size, 2 * size, 1.0, 1.0, v_max, omega_max, size, size], np.float32)
         return np.concatenate([low, -block]), np.concatenate([high, block])
-
-    # --- properties read by the controllers (as the single-robot envs) ---------------------------
-    @property
-    def nominal_params(self) -> RobotParams:
-        return self.config.nominal_params
-
-    @property
-    def action_limits(self) -> NDArray[np.float64]:
-        return self.config.action_limits
-
-    @property
-    def nominal_damping(self) -> NDArray[np.float64]:
-        """The controllers assume no damping: R22 is unmodelled."""
-        return np.zeros(2)
-
-    @property
-    def dt(self) -> float:
-        return self.config.dt
 
     # --- task quantities ---------------------------------------------------------------------------
     def _reference_sample(self, step: int) -> tuple[NDArray, NDArray, NDArray]:

@@ -86,25 +86,9 @@ class DiffDriveVectorEnv(VectorEnv):
         self._all_envs = np.ones(self.num_envs, dtype=np.bool_)
         self._all_envs.flags.writeable = False
 
-    # The parameters a controller may assume, as on the single env (``Policy.for_env`` reads them).
-    @property
-    def nominal_params(self):
-        return self.task.nominal_params
-
-    @property
-    def action_limits(self) -> NDArray[np.float64]:
-        return self.task.action_limits
-
-    @property
-    def nominal_damping(self) -> NDArray[np.float64]:
-        return self.task.nominal_damping
-
-    @property
-    def dt(self) -> float:
-        return self.task.dt
-
     def __getattr__(self, name: str) -> Any:
-        # Task attributes a policy may read (``phase_frequency``, ``reference``); only public names.
+        # Task attributes a policy may read (``nominal_params``, ``action_limits``, ``nominal_damping``, ``dt``,
+        # ``phase_frequency``, ``reference``), as on the single env; only public names.
         if name.startswith("_") or name == "task":
             raise AttributeError(name)
         return getattr(self.task, name)

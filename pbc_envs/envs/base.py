@@ -138,7 +138,33 @@ class RobotTaskConfig:
         return dynamics.rk4_step(state, inputs, params, self.dt, self.substeps, damping)
 
 
-class DiffDriveEnv(gym.Env):
+class ControllerModel:
+    """What a controller built with ``Policy.for_env(env)`` may assume, read from the env's ``config``.
+
+    Shared by the single-robot envs and the formation env (the vector envs delegate to their task env).
+    """
+
+    config: RobotTaskConfig
+
+    @property
+    def nominal_params(self) -> RobotParams:
+        return self.config.nominal_params
+
+    @property
+    def action_limits(self) -> NDArray[np.float64]:
+        return self.config.action_limits
+
+    @property
+    def nominal_damping(self) -> NDArray[np.float64]:
+        """The controllers assume no damping: R22 is unmodelled."""
+        return np.zeros(2)
+
+    @property
+    def dt(self) -> float:
+        return self.config.dt
+
+
+class DiffDriveEnv(ControllerModel, gym.Env):
     """Base class of the single-robot envs; see :class:`DiffDriveStabilizeEnv` and :class:`DiffDriveTrackEnv`."""
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
@@ -173,24 +199,6 @@ class DiffDriveEnv(gym.Env):
         self._steps = 0
         self._renderer = None
         self._path: list[NDArray] = []
-
-    # The parameters a controller may assume, read by ``Policy.for_env``.
-    @property
-    def nominal_params(self) -> RobotParams:
-        return self.config.nominal_params
-
-    @property
-    def action_limits(self) -> NDArray[np.float64]:
-        return self.config.action_limits
-
-    @property
-    def nominal_damping(self) -> NDArray[np.float64]:
-        """The controllers assume no damping: R22 is unmodelled."""
-        return np.zeros(2)
-
-    @property
-    def dt(self) -> float:
-        return self.config.dt
 
     # --- what a task defines (batched over robots; ``steps`` are step counts, time = steps * dt) ----------
     def _observation_bounds(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
