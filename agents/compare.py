@@ -1,6 +1,6 @@
 """PBC vs residual RL vs pure RL (and the classical baselines) under model mismatch, over several training seeds.
 
-    python -m agents.compare --timesteps 15000 --seeds 0 1 2 --jobs 2        # train what is missing, then evaluate
+    python -m agents.compare --seeds 0 1 2 --jobs 2                           # train what is missing (PPO preset)
     python -m agents.compare --no-train --runs models/runs                    # only evaluate existing runs
 
 For every task × scenario × training seed it trains (``pbc-train``, in ``--jobs`` parallel processes) a residual and

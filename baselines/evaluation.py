@@ -617,7 +617,7 @@ def load_saved_policy(spec: str | Path):
 
 def policy_observation_dim(policy: Any) -> int | None:
     """Length of the env observation a loaded policy expects (a residual agent's learner also sees the base
-    action, which is removed here); None if unknown."""
+    action and its extra features, which are removed here); None if unknown."""
     space = getattr(policy, "observation_space", None)
     if space is not None and space.shape:
         return int(space.shape[0])
@@ -625,7 +625,13 @@ def policy_observation_dim(policy: Any) -> int | None:
     space = getattr(learner, "observation_space", None)
     if space is None or not space.shape:
         return None
-    return int(space.shape[0]) - (2 if getattr(policy, "include_base_action", False) else 0)
+    extra = 2 if getattr(policy, "include_base_action", False) else 0
+    features = getattr(policy, "features", "none")
+    if features != "none":
+        from agents.residual import FEATURES
+
+        extra += FEATURES[features]
+    return int(space.shape[0]) - extra
 
 
 def load_sb3_model(spec: str | Path):
