@@ -102,6 +102,11 @@ class Args:
     keep_best: bool = False
     """model.zip is the agent of the best periodic evaluation (training-time evaluation seeds, never the final
     test seeds); the last one is final.zip"""
+    select_on: Literal["return", "rmse"] = "return"
+    """with keep_best: best = highest mean return, or lowest mean position RMSE, of the periodic evaluation"""
+    position_reward: bool = False
+    """vector env only, training only: the step reward is −|p − p_d|² (the position-RMSE objective; no heading or
+    effort terms), minus the env's failure penalty on a terminating failure"""
     eval_every: int = 5000
     """evaluate every this many env steps (0: only at the start and the end)"""
     eval_episodes: int = 3
@@ -182,8 +187,17 @@ class VecTrainingReward(VecEnvWrapper):
     """Training-only reward of the vector path: :class:`TerminalCostToGo` (if ``cost_to_go``) and then
     ``reward_scale`` ×, for every row of an SB3 ``VecEnv`` that resets finished episodes itself."""
 
-    def __init__(self, venv: Any, reward_scale: float, cost_to_go: bool, failure_penalty: float, max_steps: int):
+    def __init__(
+        self,
+        venv: Any,
+        reward_scale: float,
+        cost_to_go: bool,
+        failure_penalty: float,
+        max_steps: int,
+        position_reward: bool = False,
+    ):
         super().__init__(venv)
+        self.position_reward = bool(position_reward)
         self.reward_scale, self.cost_to_go = float(reward_scale), bool(cost_to_go)
         self.failure_penalty, self.max_steps = float(failure_penalty), int(max_steps)
         self._steps = np.zeros(self.num_envs, dtype=np.int64)
@@ -195,6 +209,11 @@ class VecTrainingReward(VecEnvWrapper):
     def step_wait(self):
         observations, rewards, dones, infos = self.venv.step_wait()
         rewards = np.asarray(rewards, dtype=np.float64).copy()
+        if self.position_reward:
+            errors = np.array([info["tracking_error"] for info in infos], dtype=np.float64)
+            truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=bool)
+            failed = np.asarray(dones, dtype=bool) & ~truncated
+            rewards = -(errors**2) - self.failure_penalty * failed
         self._steps += 1
         if self.cost_to_go:
             for index in np.flatnonzero(dones):
@@ -223,10 +242,11 @@ def make_vector_training_env(args: Args):
         vectorization_mode="vector_entry_point",
         **scenario_kwargs(args.task, args.scenario),
     )
-    adapter = SB3VecEnvAdapter(native)
+    adapter = SB3VecEnvAdapter(native, info_keys=("tracking_error",) if args.position_reward else ())
     base = native.unwrapped
+    penalty, steps = base.task.config.failure_penalty, base.max_episode_steps
     env = VecTrainingReward(
-        adapter, args.reward_scale, args.terminal_cost_to_go, base.task.config.failure_penalty, base.max_episode_steps
+        adapter, args.reward_scale, args.terminal_cost_to_go, penalty, steps, position_reward=args.position_reward
     )
     if args.mode == "residual":
         env = ResidualVecEnv(env, None, args.residual_scale, args.include_base_action, args.features)
@@ -363,7 +383,7 @@ def train(args: Args) -> dict[str, Any]:
             )
         first_env = env.envs[0] if hasattr(env, "envs") else env
     model = build_model(args, env, tensorboard_log=str(run_dir / "tb"))
-    best = {"mean_return": -np.inf, "step": 0}
+    best: dict[str, Any] = {"score": -np.inf, "step": 0}
 
     evaluations = run_dir / "evaluations.csv"
     episodes_csv = run_dir / "monitor.csv"
@@ -383,8 +403,9 @@ def train(args: Args) -> dict[str, Any]:
         if step > 0:  # SB3 creates its logger in learn()
             model.logger.record("eval/mean_return", scores["mean_return"])
             model.logger.record("eval/rmse_position", scores["rmse_position"])
-        if args.keep_best and scores["mean_return"] > best["mean_return"]:
-            best.update(mean_return=scores["mean_return"], step=step, scores=scores)
+        score = scores["mean_return"] if args.select_on == "return" else -scores["rmse_position"]
+        if args.keep_best and score > best["score"]:
+            best.update(score=score, step=step, scores=scores)
             save_agent(args, model, first_env, run_dir / "best.zip")
         return scores
 

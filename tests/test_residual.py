@@ -251,6 +251,8 @@ def test_pbc_train_vector_smoke(mode, tmp_path):
     argv += ["--n-envs", "4", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--eval-every", "256"]
     argv += ["--features", "tracking_error", "--normalize-observation", "--normalize-reward", "--keep-best"]
     argv += ["--eval-episodes", "1", "--out", str(tmp_path), "--no-progress"]
+    if mode == "pure":  # the training-only position reward and RMSE selection
+        argv += ["--position-reward", "--select-on", "rmse"]
     main(argv)
     run = tmp_path / f"track-combined-{mode}-ppo-s0"
     agent = load_agent(run / "model.zip")
