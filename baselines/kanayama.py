@@ -45,6 +45,7 @@ from numpy.typing import NDArray
 
 from baselines.policy import ObservationPolicy
 from baselines.velocity_loop import axle_pose, computed_torque, positive_gain
+from pbc_envs import tasks
 from pbc_envs.tasks import split_track_observation, wrap_angle
 
 __all__ = ["KanayamaGains", "kanayama_command", "KanayamaTracker"]
@@ -125,6 +126,7 @@ class KanayamaTracker(ObservationPolicy):
     """
 
     gains_class = KanayamaGains
+    observation_dim = tasks.TRACK_OBS_DIM
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, q_d, nu_d, nu_dot_d = split_track_observation(observation)

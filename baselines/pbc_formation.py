@@ -66,7 +66,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from baselines.pbc_stabilizer import PBCStabilizer, StabilizerGains, stabilizer_terms
+from baselines.pbc_stabilizer import PBCStabilizer, StabilizerGains, matched_phase_gains, stabilizer_terms
 from baselines.pbc_tracker import PBCTracker, TrackerGains, tracker_input, tracker_storage
 from baselines.policy import ObservationPolicy
 from baselines.theorem1 import passivity_based_input, storage_function
@@ -198,6 +198,7 @@ class FollowerStabilizer(ObservationPolicy):
     """
 
     gains_class = StabilizerGains
+    observation_dim = tasks.STABILIZE_OBS_DIM + formation_v0.LEADER_BLOCK_DIM
 
     def __init__(
         self,
@@ -231,6 +232,7 @@ class FollowerTracker(ObservationPolicy):
     """
 
     gains_class = TrackerGains
+    observation_dim = tasks.TRACK_OBS_DIM + formation_v0.LEADER_BLOCK_DIM
 
     def __init__(
         self,
@@ -282,7 +284,6 @@ class PBCFormation:
         stabilizer_gains: Gains of the leader's and followers' stabilizers (paper defaults).
         tracker_gains: Gains of the leader's and followers' trackers (paper defaults).
         nominal_damping: R22 diagonal the laws compensate (default 0).
-        include_leader: Whether :meth:`act` expects (and answers) the leader (``False`` for a scripted leader).
         slot_centred: Followers evaluate Ψ centred on their slot (default) or on the world origin
             (:func:`follower_coordinates`).
 
@@ -302,13 +303,11 @@ class PBCFormation:
         stabilizer_gains: StabilizerGains | None = None,
         tracker_gains: TrackerGains | None = None,
         nominal_damping: ArrayLike = 0.0,
-        include_leader: bool = True,
         slot_centred: bool = True,
     ) -> None:
         if mode not in formation_v0.MODES:
             raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
         self.mode = mode
-        self.include_leader = bool(include_leader)
         if mode == "stabilize":
             gains = stabilizer_gains if stabilizer_gains is not None else StabilizerGains()
             self.leader: ObservationPolicy = PBCStabilizer(params, action_limits, gains, nominal_damping)
@@ -330,11 +329,7 @@ class PBCFormation:
     ) -> PBCFormation:
         """Build from a formation env: its mode, nominal parameters, action limits and phase frequency."""
         base = _formation_base(env)
-        gains = stabilizer_gains if stabilizer_gains is not None else StabilizerGains()
-        if gains.gamma_frequency != base.phase_frequency:
-            gains = StabilizerGains(
-                gains.gamma_amplitude, base.phase_frequency, gains.potential_weights, gains.damping_gain
-            )
+        gains = matched_phase_gains(stabilizer_gains, base.phase_frequency)
         return cls(
             base.mode,
             base.nominal_params,
@@ -342,7 +337,6 @@ class PBCFormation:
             gains,
             tracker_gains,
             base.nominal_damping,
-            include_leader=not base.scripted_leader,
             slot_centred=slot_centred,
         )
 

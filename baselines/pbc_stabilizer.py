@@ -30,10 +30,18 @@ from numpy.typing import ArrayLike, NDArray
 
 from baselines.policy import ObservationPolicy, as_gain_matrix
 from baselines.theorem1 import passivity_based_input, storage_function
+from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.tasks import split_stabilize_observation
 
-__all__ = ["StabilizerGains", "stabilizer_terms", "stabilizer_input", "stabilizer_storage", "PBCStabilizer"]
+__all__ = [
+    "StabilizerGains",
+    "matched_phase_gains",
+    "stabilizer_terms",
+    "stabilizer_input",
+    "stabilizer_storage",
+    "PBCStabilizer",
+]
 
 
 @dataclass(frozen=True)
@@ -66,6 +74,23 @@ class StabilizerGains:
     def damping_matrix(self) -> NDArray[np.float64]:
         """C as a validated 2×2 matrix (computed once)."""
         return as_gain_matrix(self.damping_gain, "damping_gain")
+
+
+def matched_phase_gains(gains: StabilizerGains | None, phase_frequency: float) -> StabilizerGains:
+    """Gains whose w is the env's ``phase_frequency``: the law reads sin(wt), cos(wt) from the observation.
+
+    Raises:
+        ValueError: If ``gains`` sets a ``gamma_frequency`` other than the default and the env's.
+    """
+    if gains is None:
+        return StabilizerGains(gamma_frequency=phase_frequency)
+    default = StabilizerGains().gamma_frequency
+    if gains.gamma_frequency not in (default, phase_frequency):
+        raise ValueError(
+            f"gains.gamma_frequency = {gains.gamma_frequency} differs from the env's phase_frequency = "
+            f"{phase_frequency}; make the env with phase_frequency={gains.gamma_frequency} instead"
+        )
+    return dataclasses.replace(gains, gamma_frequency=phase_frequency)
 
 
 def stabilizer_terms(
@@ -126,13 +151,12 @@ class PBCStabilizer(ObservationPolicy):
     """
 
     gains_class = StabilizerGains
+    observation_dim = tasks.STABILIZE_OBS_DIM
 
     @classmethod
     def for_env(cls, env, gains: StabilizerGains | None = None) -> PBCStabilizer:
         """Build from an env: nominal parameters, action limits and the env's phase frequency."""
-        gains = gains if gains is not None else StabilizerGains()
-        gains = dataclasses.replace(gains, gamma_frequency=env.unwrapped.phase_frequency)
-        return super().for_env(env, gains)
+        return super().for_env(env, matched_phase_gains(gains, env.unwrapped.phase_frequency))
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)

@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from baselines.policy import ObservationPolicy, as_gain_matrix
 from baselines.theorem1 import passivity_based_input, storage_function
+from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.tasks import split_track_observation
 
@@ -142,6 +143,7 @@ class PBCTracker(ObservationPolicy):
     """
 
     gains_class = TrackerGains
+    observation_dim = tasks.TRACK_OBS_DIM
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, q_d, nu_d, nu_dot_d = split_track_observation(observation)

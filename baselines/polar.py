@@ -48,6 +48,7 @@ from numpy.typing import NDArray
 
 from baselines.policy import ObservationPolicy
 from baselines.velocity_loop import axle_pose, computed_torque, positive_gain
+from pbc_envs import tasks
 from pbc_envs.tasks import split_stabilize_observation, wrap_angle
 
 __all__ = ["PolarGains", "polar_command", "PolarStabilizer"]
@@ -139,6 +140,7 @@ class PolarStabilizer(ObservationPolicy):
     """
 
     gains_class = PolarGains
+    observation_dim = tasks.STABILIZE_OBS_DIM
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, _, _ = split_stabilize_observation(observation)

@@ -45,6 +45,8 @@ class ObservationPolicy(abc.ABC):
     """
 
     gains_class: ClassVar[type]
+    #: Width of the observations the law reads (checked by ``predict`` and ``storage_function``).
+    observation_dim: ClassVar[int]
 
     def __init__(
         self,
@@ -78,6 +80,11 @@ class ObservationPolicy(abc.ABC):
 
     def _as_batch(self, observation: ArrayLike) -> tuple[NDArray[np.float64], bool]:
         obs = np.asarray(observation, dtype=np.float64)
+        if obs.ndim not in (1, 2) or obs.shape[-1] != self.observation_dim:
+            raise ValueError(
+                f"{type(self).__name__} expects observations of shape ({self.observation_dim},) or "
+                f"(N, {self.observation_dim}), got shape {obs.shape}"
+            )
         single = obs.ndim == 1
         return (obs[None] if single else obs), single
 

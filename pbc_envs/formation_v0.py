@@ -61,9 +61,9 @@ truncated after ``max_cycles`` steps (default: 60 s of simulated time, ``round(6
 ``reset(seed, options={"states": {agent: [x, y, θ, v, ω], ...}})`` sets the given robots exactly (the scripted
 leader may be given too); the others are sampled: the leader uniformly around its target at t = 0 (position
 ± ``init_position_range``, heading ± ``init_heading_range``, velocities ± ``init_velocity_range``), each
-follower the same way around ``q_L(0) + r_i``. Other ``options`` keys are ignored (PettingZoo's API test
-passes arbitrary options). :data:`PAPER_INITIAL_STATES` are the documented starts of the paper scenarios
-(the paper does not state them).
+follower the same way around ``q_L(0) + r_i``. Any other ``options`` key raises ``ValueError``, except
+``"options"``, which PettingZoo's API test passes. :data:`PAPER_INITIAL_STATES` are the documented starts of
+the paper scenarios (the paper does not state them).
 
 ## Infos
 
@@ -504,6 +504,10 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         return observations, infos
 
     def _given_states(self, options: Mapping[str, Any] | None) -> dict[str, NDArray[np.float64]]:
+        # PettingZoo's API tests pass {"options": 1}; any other unknown key is a typo (e.g. the single env's "state").
+        unknown = set(options or {}) - {"states", "options"}
+        if unknown:
+            raise ValueError(f"reset options may contain only 'states', got unknown keys {sorted(unknown)}")
         if not options or "states" not in options:
             return {}
         given = options["states"]

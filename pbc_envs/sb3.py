@@ -52,7 +52,10 @@ class SB3VecEnvAdapter(VecEnv):
     def reset(self) -> VecEnvObs:
         seeds = list(self._seeds)
         seed = None if all(s is None for s in seeds) else seeds
-        observations, info = self.env.reset(seed=seed)
+        options = [dict(option) for option in self._options]
+        if any(option != options[0] for option in options):
+            raise ValueError("SB3VecEnvAdapter: set_options must give every env the same options (one batched reset)")
+        observations, info = self.env.reset(seed=seed, options=options[0] or None)
         self.reset_infos = self._infos(info)
         self._reset_seeds()
         self._reset_options()

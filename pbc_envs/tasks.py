@@ -277,7 +277,13 @@ def validate_state(state: ArrayLike, name: str = "state", arena_size: float = ma
 
 def positive_pair(value: ArrayLike, name: str, unit: str) -> tuple[float, float]:
     """Validate a pair of finite positive numbers (a scalar applies to both) and return it as floats."""
-    array = np.broadcast_to(np.asarray(value, dtype=np.float64), (2,))
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be a number or two numbers > 0 ({unit}), got {value!r}") from error
+    if array.shape not in ((), (2,)):
+        raise ValueError(f"{name} must be a number or two numbers > 0 ({unit}), got shape {array.shape}")
+    array = np.broadcast_to(array, (2,))
     if not np.all(np.isfinite(array)) or np.any(array <= 0.0):
         raise ValueError(f"{name} must be two finite numbers > 0 ({unit}), got {value!r}")
     return float(array[0]), float(array[1])

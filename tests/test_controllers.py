@@ -229,3 +229,19 @@ def test_invalid_gains():
         TrackerGains(damping_gain=(1.0, -1.0))
     with pytest.raises(ValueError, match="position_weight"):
         TrackerGains(position_weight=np.nan)
+
+
+def test_policy_rejects_observations_of_another_task():
+    stabilizer = PBCStabilizer.for_env(gym.make("pbc_envs/DiffDriveStabilize-v0"))
+    track_obs, _ = gym.make("pbc_envs/DiffDriveTrack-v0").reset(seed=0)
+    with pytest.raises(ValueError, match=r"expects observations of shape \(8,\)"):
+        stabilizer.predict(track_obs)
+    with pytest.raises(ValueError, match=r"\(N, 14\)"):
+        PBCTracker.for_env(gym.make("pbc_envs/DiffDriveTrack-v0")).storage_function(np.zeros((3, 8)))
+
+
+def test_for_env_refuses_a_phase_frequency_the_env_does_not_observe():
+    env = gym.make("pbc_envs/DiffDriveStabilize-v0", phase_frequency=0.5)
+    assert PBCStabilizer.for_env(env, StabilizerGains(gamma_amplitude=2.0)).gains.gamma_frequency == 0.5
+    with pytest.raises(ValueError, match="phase_frequency"):
+        PBCStabilizer.for_env(env, StabilizerGains(gamma_frequency=3.0))

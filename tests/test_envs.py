@@ -175,3 +175,9 @@ def test_contract_example():
     assert isinstance(policy.storage_function(obs), float)
     obs, reward, terminated, truncated, info = env.step(action)
     assert not terminated and info["time"] == pytest.approx(0.01)
+
+
+def test_a_one_element_limit_is_not_broadcast():
+    with pytest.raises(ValueError, match=r"action_limits must be a number or two numbers"):
+        pbc_envs.DiffDriveStabilizeEnv(action_limits=(100.0,))
+    assert list(pbc_envs.DiffDriveStabilizeEnv(action_limits=80.0).action_limits) == [80.0, 80.0]

@@ -541,3 +541,9 @@ def test_tracking_leader_storage_per_step_is_sampled_data_only(scenarios):
     rises = np.diff(storage)
     print("track leader: largest per-step rise of Ĥ", rises.max(), "at t =", result.times[np.argmax(rises)])
     assert rises.max() <= 1e-3 and storage[-1] < 1e-3 * storage[0]
+
+
+def test_misspelled_reset_option_is_an_error():
+    env = formation_v0.parallel_env(mode="track")
+    with pytest.raises(ValueError, match="only 'states'"):
+        env.reset(seed=0, options={"state": {"leader": [0.0, 0.0, 0.0, 0.0, 0.0]}})

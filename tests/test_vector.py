@@ -221,3 +221,13 @@ def test_ppo_trains_a_few_thousand_steps_on_64_envs():
     assert model.num_timesteps >= 4096
     actions, _ = model.predict(env.reset(), deterministic=True)
     assert actions.shape == (64, 2) and np.all(np.abs(actions) <= 1.0)
+
+
+def test_sb3_adapter_passes_reset_options_on():
+    from pbc_envs.sb3 import SB3VecEnvAdapter
+
+    adapter = SB3VecEnvAdapter(
+        gym.make_vec("pbc_envs/DiffDriveStabilize-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    )
+    adapter.set_options({"state": [1.0, -1.0, 0.0, 0.0, 0.0]})
+    np.testing.assert_allclose(adapter.reset()[:, :2], [[1.0, -1.0], [1.0, -1.0]])

@@ -28,7 +28,7 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
 
     Out-of-range actions are clipped; NaN/inf or a wrong shape raise ``ValueError``. Wheel torques are
     ``pbc_envs.dynamics.inputs_to_wheel_torques(u, params)``. With the defaults, the paper PBC from the Fig. 2
-    start saturates in 0 % of the steps of a 60 s episode (largest |u| ≈ 12 N, 5 N·m).
+    start saturates in 0 % of the steps of a 60 s episode (largest |u| ≈ 5.2 N, 0.33 N·m).
 
     ## Observation Space
     ``Box(low, high, (8,), float32)``:

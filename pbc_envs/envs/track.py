@@ -21,7 +21,7 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     ## Action Space
     ``Box(-1, 1, (2,), float32)`` scaled to ``u = a ⊙ action_limits`` (N, N·m); see
     :class:`~pbc_envs.envs.stabilize.DiffDriveStabilizeEnv`. With the defaults the paper PBC saturates in 0 %
-    of the steps of the Figs. 5–6 scenario (largest |u| ≈ 71 N, 31 N·m, in the first second).
+    of the steps of the Figs. 5–6 scenario (largest |u| ≈ 61 N, 27 N·m, in the first seconds).
 
     ## Observation Space
     ``Box(low, high, (14,), float32)``:
