@@ -186,7 +186,22 @@ def _split_follower_stabilize(observation: NDArray):
     return q, nu, sin_wt, cos_wt, leader_q, leader_nu, offsets
 
 
-class FollowerStabilizer(ObservationPolicy):
+class _FollowerPolicy(ObservationPolicy):
+    """A follower law: the observation policy plus the choice of coordinates for Ψ."""
+
+    def __init__(
+        self,
+        params: RobotParams | None = None,
+        action_limits: tuple[float, float] = (100.0, 50.0),
+        gains: StabilizerGains | TrackerGains | None = None,
+        nominal_damping: ArrayLike = 0.0,
+        slot_centred: bool = True,
+    ) -> None:
+        super().__init__(params, action_limits, gains, nominal_damping)
+        self.slot_centred = bool(slot_centred)
+
+
+class FollowerStabilizer(_FollowerPolicy):
     """The follower's formation-stabilization PBC on ``formation_v0`` follower observations (16 entries).
 
     Args:
@@ -199,17 +214,6 @@ class FollowerStabilizer(ObservationPolicy):
 
     gains_class = StabilizerGains
     observation_dim = tasks.STABILIZE_OBS_DIM + formation_v0.LEADER_BLOCK_DIM
-
-    def __init__(
-        self,
-        params: RobotParams | None = None,
-        action_limits: tuple[float, float] = (100.0, 50.0),
-        gains: StabilizerGains | None = None,
-        nominal_damping: ArrayLike = 0.0,
-        slot_centred: bool = True,
-    ) -> None:
-        super().__init__(params, action_limits, gains, nominal_damping)
-        self.slot_centred = bool(slot_centred)
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, sin_wt, cos_wt, leader_q, _, offsets = _split_follower_stabilize(observation)
@@ -224,7 +228,7 @@ class FollowerStabilizer(ObservationPolicy):
         )
 
 
-class FollowerTracker(ObservationPolicy):
+class FollowerTracker(_FollowerPolicy):
     """The follower's formation-tracking PBC: the tracker on the shifted reference in obs[0:14] (22 entries).
 
     With ``slot_centred`` (default) the tracker's Ψ is evaluated at ``(q_i − r_i; q_d)`` instead of
@@ -233,17 +237,6 @@ class FollowerTracker(ObservationPolicy):
 
     gains_class = TrackerGains
     observation_dim = tasks.TRACK_OBS_DIM + formation_v0.LEADER_BLOCK_DIM
-
-    def __init__(
-        self,
-        params: RobotParams | None = None,
-        action_limits: tuple[float, float] = (100.0, 50.0),
-        gains: TrackerGains | None = None,
-        nominal_damping: ArrayLike = 0.0,
-        slot_centred: bool = True,
-    ) -> None:
-        super().__init__(params, action_limits, gains, nominal_damping)
-        self.slot_centred = bool(slot_centred)
 
     def _split(self, observation: NDArray):
         q, nu, q_d, nu_d, nu_dot_d = tasks.split_track_observation(observation[..., : tasks.TRACK_OBS_DIM])
