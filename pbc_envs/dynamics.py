@@ -228,47 +228,13 @@ def rk4_components(
 
     Written against :func:`state_derivative`; under numba it is compiled with the compiled derivative.
     """
+    # The input and plant coefficients are the same at every stage (zero-order hold).
+    plant = (u1, u2, d, mass_tilde, inertia_tilde, md, b_v, b_omega)
     for _ in range(substeps):
-        k1 = state_derivative(theta, v, omega, u1, u2, d, mass_tilde, inertia_tilde, md, b_v, b_omega)
-        k2 = state_derivative(
-            theta + 0.5 * h * k1[2],
-            v + 0.5 * h * k1[3],
-            omega + 0.5 * h * k1[4],
-            u1,
-            u2,
-            d,
-            mass_tilde,
-            inertia_tilde,
-            md,
-            b_v,
-            b_omega,
-        )
-        k3 = state_derivative(
-            theta + 0.5 * h * k2[2],
-            v + 0.5 * h * k2[3],
-            omega + 0.5 * h * k2[4],
-            u1,
-            u2,
-            d,
-            mass_tilde,
-            inertia_tilde,
-            md,
-            b_v,
-            b_omega,
-        )
-        k4 = state_derivative(
-            theta + h * k3[2],
-            v + h * k3[3],
-            omega + h * k3[4],
-            u1,
-            u2,
-            d,
-            mass_tilde,
-            inertia_tilde,
-            md,
-            b_v,
-            b_omega,
-        )
+        k1 = state_derivative(theta, v, omega, *plant)
+        k2 = state_derivative(theta + 0.5 * h * k1[2], v + 0.5 * h * k1[3], omega + 0.5 * h * k1[4], *plant)
+        k3 = state_derivative(theta + 0.5 * h * k2[2], v + 0.5 * h * k2[3], omega + 0.5 * h * k2[4], *plant)
+        k4 = state_derivative(theta + h * k3[2], v + h * k3[3], omega + h * k3[4], *plant)
         sixth = h / 6.0
         x = x + sixth * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
         y = y + sixth * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
