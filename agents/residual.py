@@ -112,7 +112,7 @@ def _check_features(features: str) -> str:
 
 
 def tracking_error_features(observation: ArrayLike) -> NDArray[np.float32]:
-    r"""The tracking error in the reference frame from a ``DiffDriveTrack-v0`` observation (14 columns):
+    r"""The tracking error in the reference frame from a ``DiffDriveTrack-v1`` observation (14 columns):
 
     .. math::
 
@@ -210,7 +210,7 @@ class ResidualWrapper(gym.Wrapper):
     """The env seen by a residual learner: its action is the correction added to the base controller's.
 
     Args:
-        env: A single-robot env (``DiffDriveStabilize-v0`` / ``DiffDriveTrack-v0``, wrappers allowed).
+        env: A single-robot env (``DiffDriveStabilize-v1`` / ``DiffDriveTrack-v1``, wrappers allowed).
         base_policy: Object with SB3 ``predict`` on the env's observation (default: the paper PBC for ``env``).
         scale: s > 0, the residual's share of the normalized action range.
         include_base_action: Append the base action to the observation.

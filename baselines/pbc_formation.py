@@ -123,7 +123,7 @@ def follower_potential_gradient(
     zeros = np.zeros(own.shape[:-1] + (2,))
     _, _, psi, _ = stabilizer_terms(own, zeros, sin_wt, cos_wt, gains, params)
     _, _, psi_target, _ = stabilizer_terms(target, zeros, sin_wt, cos_wt, gains, params)
-    return np.asarray(gains.potential_weights) * (psi - psi_target)
+    return gains.component_weights * (psi - psi_target)
 
 
 def follower_stabilizer_input(
@@ -153,7 +153,7 @@ def follower_stabilizer_storage(
     own, _ = follower_coordinates(q, leader_q, offsets, slot_centred)
     gamma, _, _, _ = stabilizer_terms(own, nu, sin_wt, cos_wt, gains, params)
     gradient = follower_potential_gradient(q, leader_q, offsets, sin_wt, cos_wt, gains, params, slot_centred)
-    potential = 0.5 * np.sum(gradient**2 / np.asarray(gains.potential_weights), axis=-1)
+    potential = 0.5 * np.sum(gradient**2 / gains.component_weights, axis=-1)
     return storage_function(nu, gamma, potential, params)
 
 

@@ -2,21 +2,29 @@ r"""Passivity-based pose stabilization of one robot (paper Section IV.A, eqs. (2
 
 .. math::
 
-    \gamma(q,t) = \begin{bmatrix} k_\gamma\,\theta \sin(w t) \\ 0 \end{bmatrix}, \qquad
-    \Psi(q,t) = \begin{bmatrix} x - \dfrac{k_\gamma\,\theta\cos\theta\cos(w t)}{w\,\tilde m^{1/2}} \\
-                                y\cos\theta - x\sin\theta \\ \theta \end{bmatrix}, \qquad
-    W(\bar q) = \tfrac12 \bar q^\top K \bar q,
+    \gamma(q,t) = \begin{bmatrix} k_\gamma \sin\theta \sin(w t) \\ 0 \end{bmatrix}, \qquad
+    \Psi(q,t) = \begin{bmatrix} x - \dfrac{k_\gamma \sin\theta\cos\theta\cos(w t)}{w\,\tilde m^{1/2}} \\
+                                y\cos\theta - x\sin\theta \\ \cos\theta - 1 \\ \sin\theta \end{bmatrix}, \qquad
+    W(\bar q) = \tfrac12 \bar q^\top K \bar q = \tfrac12 K_1\bar q_1^2 + \tfrac12 K_2\bar q_2^2 + K_3(1 - \cos\theta),
 
     \hat H = \tfrac12|M^{1/2}\nu + \gamma|^2 + W(\Psi(q,t)), \qquad
     u = (J_{22} - R_{22})M^{-1/2}\gamma - M^{1/2}\dot\gamma - (\Psi_q J_{12})^\top K\bar q - C\bar y,
 
-with :math:`\dot\gamma = [k_\gamma(\omega \sin wt + \theta w \cos wt), 0]`. The paper's choice is
-:math:`k_\gamma = w = 1`, :math:`K = I_3`, :math:`C = \operatorname{diag}(1, 5)`; (26) solves PDE (14) for any
-:math:`k_\gamma, w` with the :math:`1/w` factor above. Along the closed loop :math:`\dot{\hat H} = -\bar y^\top C\bar y`
+with :math:`\dot\gamma = [k_\gamma(\omega\cos\theta \sin wt + w \sin\theta \cos wt), 0]` and
+:math:`K = \operatorname{diag}(K_1, K_2, K_3, K_3)`. Along the closed loop :math:`\dot{\hat H} = -\bar y^\top C\bar y`
 (Theorem 1; see :mod:`baselines.theorem1`).
 
-The heading enters Ψ and γ un-wrapped, as in the paper; the policy recovers θ from (cos θ, sin θ) in (−π, π],
-so a trajectory that crosses θ = ±π sees the law jump (documented limitation of (25)–(26)).
+**The heading on the circle.** The paper's (25)–(26) use the heading itself, :math:`\gamma_1 = \theta\sin t` and
+:math:`\Psi = [x - \theta\cos\theta\cos t/\tilde m^{1/2},\ y\cos\theta - x\sin\theta,\ \theta]`: a law that is not a
+function on the circle. Read from (cos θ, sin θ) in (−π, π], it jumps where the heading crosses ±π (a start with
+θ₀ ≈ 2.9 rad left the arena with every gain set). Along the flow of PDE (14), :math:`\dot x = a\cos\theta`,
+:math:`\dot y = a\sin\theta`, :math:`\dot\theta = 0` with :math:`a = k_\gamma f(\theta)\sin(wt)/\tilde m^{1/2}`, so
+(14) holds for :math:`\gamma_1 = k_\gamma f(\theta)\sin wt` and :math:`\Psi_1 = x - k_\gamma f(\theta)\cos\theta\cos(wt)
+/(w\tilde m^{1/2})` with *any* f, and any function of θ is a valid further coordinate. This module takes
+f = sin (= θ to first order, the paper's law near the target heading) and the heading coordinates
+(cos θ − 1, sin θ), whose potential :math:`K_3(1 - \cos\theta) = \tfrac12 K_3\theta^2 + O(\theta^4)` is the paper's
+:math:`\tfrac12\theta^2` near θ = 0: the law is smooth on the circle and the energy balance is untouched. The paper
+chooses :math:`k_\gamma = w = 1`, :math:`K = I`, :math:`C = \operatorname{diag}(1, 5)` (the ``"paper"`` preset).
 """
 
 from __future__ import annotations
@@ -49,9 +57,9 @@ class StabilizerGains:
     """Gains of the stabilizer (defaults: the paper's).
 
     Attributes:
-        gamma_amplitude: k_γ in γ = [k_γ θ sin(w t), 0] (√(kg)·m/s per rad).
+        gamma_amplitude: k_γ in γ = [k_γ sin θ sin(w t), 0] (√kg·m/s).
         gamma_frequency: w (rad/s); must equal the env's ``phase_frequency``.
-        potential_weights: diagonal of K in W = ½ q̄ᵀ K q̄.
+        potential_weights: (K_1, K_2, K_3) of W = ½K_1 q̄_1² + ½K_2 q̄_2² + K_3(1 − cos θ).
         damping_gain: C (2×2 SPD, or its diagonal).
     """
 
@@ -69,6 +77,12 @@ class StabilizerGains:
         if weights.shape != (3,) or not np.all(np.isfinite(weights)) or np.any(weights <= 0):
             raise ValueError(f"potential_weights must be 3 finite numbers > 0, got {self.potential_weights!r}")
         as_gain_matrix(self.damping_gain, "damping_gain")
+
+    @functools.cached_property
+    def component_weights(self) -> NDArray[np.float64]:
+        """diag(K) per component of Ψ: ``(K_1, K_2, K_3, K_3)`` (the heading weight serves cos θ − 1 and sin θ)."""
+        k1, k2, k3 = self.potential_weights
+        return np.array([k1, k2, k3, k3], dtype=np.float64)
 
     @functools.cached_property
     def damping_matrix(self) -> NDArray[np.float64]:
@@ -96,22 +110,23 @@ def matched_phase_gains(gains: StabilizerGains | None, phase_frequency: float) -
 def stabilizer_terms(
     q: NDArray, nu: NDArray, sin_wt: NDArray, cos_wt: NDArray, gains: StabilizerGains, params: RobotParams
 ):
-    """Return γ, γ̇, Ψ and ∂Ψ/∂q, shapes (N,2), (N,2), (N,3), (N,3,3)."""
+    """Return γ, γ̇, Ψ and ∂Ψ/∂q, shapes (N,2), (N,2), (N,4), (N,4,3) (module docstring)."""
     x, y, theta = q[..., 0], q[..., 1], q[..., 2]
     k, w = gains.gamma_amplitude, gains.gamma_frequency
     zeros = np.zeros_like(theta)
-    gamma = np.stack([k * theta * sin_wt, zeros], axis=-1)
-    gamma_rate = np.stack([k * (nu[..., 1] * sin_wt + theta * w * cos_wt), zeros], axis=-1)
     cos, sin = np.cos(theta), np.sin(theta)
+    gamma = np.stack([k * sin * sin_wt, zeros], axis=-1)
+    gamma_rate = np.stack([k * (nu[..., 1] * cos * sin_wt + sin * w * cos_wt), zeros], axis=-1)
     scale = k * cos_wt / (w * np.sqrt(params.mass_tilde))
-    psi = np.stack([x - scale * theta * cos, y * cos - x * sin, theta], axis=-1)
-    jacobian = np.zeros(theta.shape + (3, 3))
+    psi = np.stack([x - scale * sin * cos, y * cos - x * sin, cos - 1.0, sin], axis=-1)
+    jacobian = np.zeros(theta.shape + (4, 3))
     jacobian[..., 0, 0] = 1.0
-    jacobian[..., 0, 2] = -scale * (cos - theta * sin)
+    jacobian[..., 0, 2] = -scale * (cos * cos - sin * sin)
     jacobian[..., 1, 0] = -sin
     jacobian[..., 1, 1] = cos
     jacobian[..., 1, 2] = -y * sin - x * cos
-    jacobian[..., 2, 2] = 1.0
+    jacobian[..., 2, 2] = -sin
+    jacobian[..., 3, 2] = cos
     return gamma, gamma_rate, psi, jacobian
 
 
@@ -120,7 +135,7 @@ def stabilizer_input(
 ) -> NDArray[np.float64]:
     """The stabilizing input u = [u1, u2] (N, N·m), shape (N, 2)."""
     gamma, gamma_rate, psi, jacobian = stabilizer_terms(q, nu, sin_wt, cos_wt, gains, params)
-    weights = np.asarray(gains.potential_weights)
+    weights = gains.component_weights
     return passivity_based_input(
         q, nu, gamma, gamma_rate, jacobian, weights * psi, gains.damping_matrix, params, nominal_damping
     )
@@ -129,12 +144,12 @@ def stabilizer_input(
 def stabilizer_storage(q, nu, sin_wt, cos_wt, gains: StabilizerGains, params: RobotParams) -> NDArray[np.float64]:
     """Closed-loop storage Ĥ = ½|p̄|² + ½ Ψᵀ K Ψ, shape (N,)."""
     gamma, _, psi, _ = stabilizer_terms(q, nu, sin_wt, cos_wt, gains, params)
-    potential = 0.5 * np.sum(np.asarray(gains.potential_weights) * psi**2, axis=-1)
+    potential = 0.5 * np.sum(gains.component_weights * psi**2, axis=-1)
     return storage_function(nu, gamma, potential, params)
 
 
 class PBCStabilizer(ObservationPolicy):
-    """The paper's stabilizer as a policy on ``DiffDriveStabilize-v0`` observations (SB3 ``predict`` protocol).
+    """The paper's stabilizer as a policy on ``DiffDriveStabilize-v1`` observations (SB3 ``predict`` protocol).
 
     Args:
         params: Nominal robot parameters the law assumes.
@@ -144,7 +159,7 @@ class PBCStabilizer(ObservationPolicy):
 
     Example:
         >>> import gymnasium as gym, pbc_envs
-        >>> env = gym.make("pbc_envs/DiffDriveStabilize-v0")
+        >>> env = gym.make("pbc_envs/DiffDriveStabilize-v1")
         >>> policy = PBCStabilizer.for_env(env)
         >>> obs, _ = env.reset(seed=0)
         >>> action, _ = policy.predict(obs, deterministic=True)

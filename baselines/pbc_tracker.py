@@ -133,7 +133,7 @@ def tracker_storage(
 
 
 class PBCTracker(ObservationPolicy):
-    """The paper's tracker as a policy on ``DiffDriveTrack-v0`` observations (SB3 ``predict`` protocol).
+    """The paper's tracker as a policy on ``DiffDriveTrack-v1`` observations (SB3 ``predict`` protocol).
 
     Args:
         params: Nominal robot parameters the law assumes.

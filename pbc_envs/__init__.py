@@ -1,7 +1,8 @@
 """pbc-envs: port-Hamiltonian differential-drive robot environments and passivity-based control baselines.
 
-Importing the package registers the Gymnasium envs ``pbc_envs/DiffDriveStabilize-v0`` and
-``pbc_envs/DiffDriveTrack-v0``.
+Importing the package registers the Gymnasium envs ``pbc_envs/DiffDriveStabilize-v1`` and
+``pbc_envs/DiffDriveTrack-v1`` (with their native vector versions for ``gym.make_vec``). The envs end their
+episodes themselves after ``episode_seconds`` (60 s at any ``dt``), so no ``TimeLimit`` is registered.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 from gymnasium.envs.registration import register, registry
 
 from pbc_envs.dynamics import RobotParams
+from pbc_envs.envs.base import EPISODE_SECONDS
 from pbc_envs.envs.stabilize import DiffDriveStabilizeEnv
 from pbc_envs.envs.track import DiffDriveTrackEnv
 from pbc_envs.references import CircleReference, LineReference, Reference
@@ -24,17 +26,14 @@ __all__ = [
 ]
 __version__ = "0.1.0"
 
-#: Default episode length in simulated seconds (1200 steps at the default dt = 0.05 s).
-EPISODE_SECONDS = 60.0
-
 _ENVS = {
-    "pbc_envs/DiffDriveStabilize-v0": "pbc_envs.envs.stabilize:DiffDriveStabilizeEnv",
-    "pbc_envs/DiffDriveTrack-v0": "pbc_envs.envs.track:DiffDriveTrackEnv",
+    "pbc_envs/DiffDriveStabilize-v1": "pbc_envs.envs.stabilize:DiffDriveStabilizeEnv",
+    "pbc_envs/DiffDriveTrack-v1": "pbc_envs.envs.track:DiffDriveTrackEnv",
 }
 # Native vector envs (pbc_envs.vector) for gym.make_vec(..., vectorization_mode="vector_entry_point").
 _VECTOR_ENVS = {
-    "pbc_envs/DiffDriveStabilize-v0": "pbc_envs.vector:DiffDriveStabilizeVectorEnv",
-    "pbc_envs/DiffDriveTrack-v0": "pbc_envs.vector:DiffDriveTrackVectorEnv",
+    "pbc_envs/DiffDriveStabilize-v1": "pbc_envs.vector:DiffDriveStabilizeVectorEnv",
+    "pbc_envs/DiffDriveTrack-v1": "pbc_envs.vector:DiffDriveTrackVectorEnv",
 }
 
 for _env_id, _entry_point in _ENVS.items():
@@ -43,5 +42,4 @@ for _env_id, _entry_point in _ENVS.items():
             id=_env_id,
             entry_point=_entry_point,
             vector_entry_point=_VECTOR_ENVS[_env_id],
-            max_episode_steps=1200,
         )

@@ -26,17 +26,17 @@ driven by its paper PBC inside the env and only the followers are agents). Every
 ## Observations (float32, finite bounds, clipped to them)
 
 Leader: exactly the single-robot observation of its task, so :class:`baselines.PBCStabilizer` and
-:class:`baselines.PBCTracker` act on it unchanged (stabilize: 8 entries; track: 14).
+:class:`baselines.PBCTracker` act on it unchanged (stabilize: 8 entries; track: 20).
 
 Follower i: its own task block followed by a leader block:
 
-| Entries | Stabilize (16) | Track (22) |
+| Entries | Stabilize (16) | Track (28) |
 |---|---|---|
-| own block | ``[x, y, cos θ, sin θ, v, ω, sin wt, cos wt]`` (0–7) | ``[x, y, cos θ, sin θ, v, ω]`` and the   |
-|           |                                                      | leader's reference shifted by r_i,      |
-|           |                                                      | ``[x_d + r_x, y_d + r_y, cos θ_d,       |
-|           |                                                      | sin θ_d, v_d, ω_d, v̇_d, ω̇_d]`` (0–13)  |
-| leader block | ``[Δx, Δy, cos Δθ, sin Δθ, v_L, ω_L, r_x, r_y]`` (8–15) | same (14–21) |
+| own block | ``[x, y, cos θ, sin θ, v, ω, sin wt, cos wt]`` (0–7) | the track observation (0–19) against the |
+|           |                                                      | leader's reference shifted by r_i,       |
+|           |                                                      | ``q_d + r_i`` with ν_d, ν̇_d and the      |
+|           |                                                      | errors to it (``DiffDriveTrack-v1``)     |
+| leader block | ``[Δx, Δy, cos Δθ, sin Δθ, v_L, ω_L, r_x, r_y]`` (8–15) | same (20–27) |
 
 with ``Δ = q_L − q_i`` in the world frame (so the follower's target is ``q_i + Δ + r_i``). Bounds: positions
 ± ``arena_size``, relative positions ± 2 ``arena_size``, offsets ± ``arena_size``, velocities
@@ -44,10 +44,13 @@ with ``Δ = q_L − q_i`` in the world frame (so the follower's target is ``q_i 
 
 ## Rewards (per agent, per step)
 
-* leader: ``−(|p_L − p*|² + 2 w_θ (1 − cos(θ_L − θ*)) + w_u |a_L|²)`` with ``q* = 0`` (stabilize) or
+Every reward is ``−b tanh(c / b)`` of a step cost c (b = ``cost_bound``, 10), as in the single-robot envs:
+
+* leader: ``c = |p_L − p*|² + 2 w_θ (1 − cos(θ_L − θ*)) + w_u |a_L|²`` with ``q* = 0`` (stabilize) or
   ``q* = q_d(t)`` (track) — the single-robot reward;
-* follower i: ``−(|p_i − p_L − r_i|² + 2 w_θ (1 − cos(θ_i − θ_L)) + w_u |a_i|²)`` — formation error plus effort;
-* a robot whose failure ends the episode also gets ``−failure_penalty``.
+* follower i: ``c = |p_i − p_L − r_i|² + 2 w_θ (1 − cos(θ_i − θ_L)) + w_u |a_i|²`` — formation error plus effort;
+* a failure of any robot ends the episode for all, and every agent is charged ``b · (max_cycles − k)`` at that
+  step k (:func:`pbc_envs.tasks.failure_charge`): no agent earns more by ending the episode than by surviving.
 
 ## Episode end
 
@@ -87,7 +90,14 @@ from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrappe
 
 from pbc_envs import dynamics, tasks
 from pbc_envs.dynamics import RobotParams
-from pbc_envs.envs.base import ControllerModel, RobotTaskConfig, check_non_negative, check_positive
+from pbc_envs.envs.base import (
+    COST_BOUND,
+    EPISODE_SECONDS,
+    ControllerModel,
+    RobotTaskConfig,
+    check_non_negative,
+    check_positive,
+)
 from pbc_envs.references import Reference, make_reference
 
 __all__ = [
@@ -109,7 +119,6 @@ __all__ = [
 
 LEADER = "leader"
 MODES = ("stabilize", "track")
-EPISODE_SECONDS = 60.0
 #: Entries of the leader block at the end of every follower observation.
 LEADER_BLOCK_DIM = 8
 
@@ -216,7 +225,7 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         reference: ``"circle"`` (default), ``"line"`` or a :class:`~pbc_envs.references.Reference` (track mode).
         init_position_range, init_heading_range, init_velocity_range: Random start spread (m, rad, m/s & rad/s);
             defaults (2, π, 0) in stabilize mode and (1, π/4, 0) in track mode, as the single-robot envs.
-        heading_weight, effort_weight, failure_penalty: Reward weights (1, 0.01, 100).
+        heading_weight, effort_weight, cost_bound: Reward weights and the per-step cost bound (1, 0.01, 10).
         scripted_leader: ``False`` (the leader is an agent), ``True`` (driven by its paper PBC) or a callable
             mapping the leader's observation (float32 array) to its normalized action.
         render_mode: ``None``, ``"rgb_array"`` (headless) or ``"human"``.
@@ -251,7 +260,7 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         init_velocity_range: float = 0.0,
         heading_weight: float = 1.0,
         effort_weight: float = 0.01,
-        failure_penalty: float = 100.0,
+        cost_bound: float = COST_BOUND,
         scripted_leader: bool | Callable[[NDArray[np.float32]], ArrayLike] = False,
         render_mode: str | None = None,
     ) -> None:
@@ -269,7 +278,7 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
             velocity_limits,
             heading_weight,
             effort_weight,
-            failure_penalty,
+            cost_bound,
         )
         cfg = self.config
         if offsets is None:
@@ -366,13 +375,11 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         return self._action_spaces[agent]
 
     def _leader_bounds(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        low, high = self.config.robot_observation_bounds()
-        if self.mode == "stabilize":
-            extra = np.ones(2, np.float32)
-        else:
-            v_max, omega_max = self.config.velocity_limits
-            size, dt = self.config.arena_size, self.config.dt
-            extra = np.array([size, size, 1.0, 1.0, v_max, omega_max, v_max / dt, omega_max / dt], np.float32)
+        cfg = self.config
+        if self.mode == "track":
+            return tasks.track_observation_bounds(cfg.arena_size, cfg.velocity_limits, cfg.dt)
+        low, high = cfg.robot_observation_bounds()
+        extra = np.ones(2, np.float32)
         return np.concatenate([low, -extra]), np.concatenate([high, extra])
 
     def _follower_bounds(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
@@ -560,6 +567,8 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
             path.append(state[:2].copy())
         failed = flags[:, 0]
         terminated = bool(failed.any())
+        if terminated:  # the episode ends for every robot: each is charged the steps it will not live
+            rewards_all -= tasks.failure_charge(np.ones_like(failed), self._steps, self.max_cycles, cfg.cost_bound)
         truncated = self._steps >= self.max_cycles
         if self.mode == "track":
             target_out = bool(abs(targets[:, :2]).max() > cfg.arena_size)

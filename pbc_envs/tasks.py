@@ -40,6 +40,8 @@ __all__ = [
     "pose_cost",
     "task_reward",
     "failure_flags",
+    "failure_charge",
+    "track_observation_bounds",
     "validate_action",
     "validate_state",
     "positive_pair",
@@ -56,7 +58,7 @@ __all__ = [
 ]
 
 STABILIZE_OBS_DIM = 8
-TRACK_OBS_DIM = 14
+TRACK_OBS_DIM = 20
 
 
 def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
@@ -90,7 +92,8 @@ def split_stabilize_observation(observation: ArrayLike):
 def track_observation(
     state: ArrayLike, reference_pose: ArrayLike, reference_velocity: ArrayLike, reference_acceleration: ArrayLike
 ) -> NDArray[np.float32]:
-    """``[x, y, cos θ, sin θ, v, ω, x_d, y_d, cos θ_d, sin θ_d, v_d, ω_d, v̇_d, ω̇_d]`` (N, 14)."""
+    """``[x, y, cos θ, sin θ, v, ω, x_d, y_d, cos θ_d, sin θ_d, v_d, ω_d, v̇_d, ω̇_d, e_x, e_y, sin e_θ, cos e_θ,
+    v − v_d, ω − ω_d]`` (N, 20), ``[e_x, e_y] = R(θ_d)ᵀ(p − p_d)``, ``e_θ = θ − θ_d`` (:func:`track_features`)."""
     state = np.asarray(state, dtype=np.float64)
     batch = state.shape[:-1]
     ref = np.broadcast_to(np.asarray(reference_pose, dtype=np.float64), batch + (3,))
@@ -128,27 +131,59 @@ def track_features(
     v_dot_d: Any,
     omega_dot_d: Any,
 ) -> tuple:
-    """The 14 tracking observation entries (element-wise)."""
+    """The 20 tracking observation entries (element-wise).
+
+    Columns 14–19 are what a learner needs and the PBC does not read: the position error in the reference frame
+    ``[e_x, e_y] = R(θ_d)ᵀ(p − p_d)`` (along / across the reference heading), the heading error as
+    ``sin e_θ, cos e_θ`` (smooth on the circle) and the velocity error ``ν − ν_d``.
+    """
+    cos, sin, cos_d, sin_d = np.cos(theta), np.sin(theta), np.cos(theta_d), np.sin(theta_d)
+    dx, dy = x - x_d, y - y_d
     return (
         x,
         y,
-        np.cos(theta),
-        np.sin(theta),
+        cos,
+        sin,
         v,
         omega,
         x_d,
         y_d,
-        np.cos(theta_d),
-        np.sin(theta_d),
+        cos_d,
+        sin_d,
         v_d,
         omega_d,
         v_dot_d,
         omega_dot_d,
+        cos_d * dx + sin_d * dy,
+        cos_d * dy - sin_d * dx,
+        sin * cos_d - cos * sin_d,
+        cos * cos_d + sin * sin_d,
+        v - v_d,
+        omega - omega_d,
     )
 
 
+def track_observation_bounds(
+    arena_size: float, velocity_limits: Sequence[float], dt: float
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """``(low, high)`` of the 20 tracking observation entries (the spaces table of ``DiffDriveTrack-v1``).
+
+    Positions ± arena, reference accelerations ± velocity limits / dt, the reference-frame position error
+    ± 3 arena (two points of the arena are at most 2√2 arena apart), the velocity error ± 2 velocity limits.
+    """
+    v_max, omega_max = velocity_limits
+    size = arena_size
+    high = np.array(
+        [size, size, 1.0, 1.0, v_max, omega_max]
+        + [size, size, 1.0, 1.0, v_max, omega_max, v_max / dt, omega_max / dt]
+        + [3 * size, 3 * size, 1.0, 1.0, 2 * v_max, 2 * omega_max],
+        dtype=np.float32,
+    )
+    return -high, high
+
+
 def split_track_observation(observation: ArrayLike):
-    """Inverse of :func:`track_observation`: ``(q, nu, q_d, nu_d, nu_dot_d)`` with angles in (−π, π]."""
+    """Inverse of :func:`track_observation` (columns 0–13): ``(q, nu, q_d, nu_d, nu_dot_d)``, angles in (−π, π]."""
     obs = np.asarray(observation, dtype=np.float64)
     q = np.stack([obs[..., 0], obs[..., 1], np.arctan2(obs[..., 3], obs[..., 2])], axis=-1)
     q_d = np.stack([obs[..., 6], obs[..., 7], np.arctan2(obs[..., 9], obs[..., 8])], axis=-1)
@@ -176,8 +211,10 @@ def task_reward(
     action: ArrayLike,
     heading_weight: float,
     effort_weight: float,
+    cost_bound: float,
 ) -> NDArray[np.float64]:
-    """``r = −(|p − p_d|² + 2 w_θ(1 − cos e_θ) + w_u |a|²)`` with ``a`` the normalized action in [−1, 1]²."""
+    """``r = −b tanh(c / b)``, ``c = |p − p_d|² + 2 w_θ(1 − cos e_θ) + w_u |a|²`` with ``a`` the normalized action in
+    [−1, 1]² and ``b = cost_bound``: the step cost c, saturated smoothly at b (≈ c for c ≪ b, never below −b)."""
     state = np.asarray(state, dtype=np.float64)
     target = np.asarray(target_pose, dtype=np.float64)
     action = np.asarray(action, dtype=np.float64)
@@ -192,6 +229,7 @@ def task_reward(
         action[..., 1],
         heading_weight,
         effort_weight,
+        cost_bound,
     )
 
 
@@ -207,10 +245,30 @@ def reward_components(
     a1: Any,
     heading_weight: Any,
     effort_weight: Any,
+    cost_bound: Any,
 ) -> Any:
     """The task reward of :func:`task_reward`, element-wise."""
     cost = pose_cost_components(x - target_x, y - target_y, theta - target_theta, heading_weight)
-    return -(cost + effort_weight * (a0 * a0 + a1 * a1))
+    cost = cost + effort_weight * (a0 * a0 + a1 * a1)
+    return -cost_bound * np.tanh(cost / cost_bound)
+
+
+def failure_charge(terminated: ArrayLike, steps: ArrayLike, horizon: int, cost_bound: float) -> NDArray[np.float64]:
+    """What a terminating failure costs on top of its step: ``b · (horizon − k)`` for a failure at step ``k``.
+
+    Every step a surviving robot could still have lived costs at most ``b`` (the reward's bound), so charging
+    the remaining ``horizon − k`` steps at ``b`` makes a failure never worth more than surviving to the end,
+    undiscounted and at any discount γ ≤ 1 (the lump sum ``γᵏ b (H − k)`` bounds ``Σ_{j>k} γʲ b``).
+
+    Args:
+        terminated: (N,) bool, the robots whose failure ended the episode at this step.
+        steps: (N,) step counts *after* the step. horizon: steps of a full episode. cost_bound: b > 0.
+
+    Returns:
+        (N,) float64, the charge (≥ 0) to subtract from the step's reward.
+    """
+    remaining = np.maximum(horizon - np.asarray(steps), 0)
+    return np.where(terminated, cost_bound * remaining, 0.0)
 
 
 def failure_flags(
@@ -304,7 +362,7 @@ TRANSITION_COEFFICIENTS = (
     "omega_max",
     "heading_weight",
     "effort_weight",
-    "failure_penalty",
+    "cost_bound",
 )
 
 
@@ -331,8 +389,8 @@ def transition_components(
     The applied normalized action ``a`` is clipped to [−1, 1] and scaled by the action limits (the commanded one,
     which differs under a control delay, enters the effort term, also clipped); the plant is integrated
     with RK4 (:func:`pbc_envs.dynamics.rk4_components`); a diverged (non-finite) state is replaced by the last
-    finite one; the reward (:func:`reward_components`) is evaluated at the new state against the target pose
-    and a terminating failure subtracts ``failure_penalty``.
+    finite one; the bounded reward (:func:`reward_components`) is evaluated at the new state against the target
+    pose. The charge of a terminating failure depends on the step count: :func:`failure_charge`, added by the env.
 
     Returns:
         ``(x, y, θ, v, ω, reward, terminated, diverged, out_of_arena, speed_limit, energy)``.
@@ -353,8 +411,9 @@ def transition_components(
     nv = select(diverged, v, nv)
     nomega = select(diverged, omega, nomega)
     terminated = diverged | out_of_arena | speed_limit
-    reward = reward_components(nx, ny, ntheta, target_x, target_y, target_theta, commanded0, commanded1, c[11], c[12])
-    reward = reward - select(terminated, c[13], 0.0)
+    reward = reward_components(
+        nx, ny, ntheta, target_x, target_y, target_theta, commanded0, commanded1, c[11], c[12], c[13]
+    )
     energy = kinetic_energy(nv, nomega, c[3], c[4])
     return nx, ny, ntheta, nv, nomega, reward, terminated, diverged, out_of_arena, speed_limit, energy
 

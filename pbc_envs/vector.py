@@ -1,6 +1,6 @@
 """Native vector versions of the single-robot envs: N robots in one (N, 5) array, one compiled step.
 
-``gym.make_vec("pbc_envs/DiffDriveTrack-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds a
+``gym.make_vec("pbc_envs/DiffDriveTrack-v1", num_envs=N, vectorization_mode="vector_entry_point")`` builds a
 :class:`DiffDriveVectorEnv` around one instance of the single env class, built from the *same* keyword
 arguments: that instance is the task definition (observation, target, initial-state distribution, info,
 perturbations) and its batched hooks are called here with N robots, so any argument the single env accepts
@@ -10,7 +10,8 @@ Semantics, equal to ``SyncVectorEnv`` over single envs wrapped in ``TimeLimit``:
 
 * ``metadata["autoreset_mode"] = AutoresetMode.NEXT_STEP``: the step after an env terminated or truncated
   resets it (its action is ignored, reward 0, flags false, ``info`` that of the reset).
-* Truncation after ``max_episode_steps`` (default 1200) counted per env, plus the task's own truncation.
+* Truncation counted per env: the task's own (``episode_seconds``, the reference leaving the arena) and, if given,
+  after ``max_episode_steps``.
 * Seeds: ``reset(seed=s)`` gives env ``i`` the generator ``np_random(s + i)`` (a list of seeds: one each), so env
   ``i`` reproduces the single env reset with ``seed=s + i`` step for step, autoresets included.
 * ``info``: one array per key with a leading axis N (``state``, ``time``, ``energy``, the failure flags and the
@@ -42,7 +43,7 @@ class DiffDriveVectorEnv(VectorEnv):
     Args:
         env_class: The single env class (the task).
         num_envs: Number of robots N ≥ 1.
-        max_episode_steps: Steps after which an episode is truncated (≥ 1).
+        max_episode_steps: Steps after which an episode is truncated (≥ 1; default: the task's ``episode_seconds``).
         **kwargs: Keyword arguments of ``env_class`` (``render_mode`` is not supported).
 
     Attributes:
@@ -52,10 +53,10 @@ class DiffDriveVectorEnv(VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, env_class: type[DiffDriveEnv], num_envs: int, max_episode_steps: int = 1200, **kwargs):
+    def __init__(self, env_class: type[DiffDriveEnv], num_envs: int, max_episode_steps: int | None = None, **kwargs):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if (
+        if max_episode_steps is not None and (
             isinstance(max_episode_steps, bool)
             or not isinstance(max_episode_steps, (int, np.integer))
             or max_episode_steps < 1
@@ -65,7 +66,7 @@ class DiffDriveVectorEnv(VectorEnv):
             raise ValueError("render_mode must be None for the native vector env (render a single env instead)")
         self.task = env_class(**kwargs)
         self.num_envs = int(num_envs)
-        self.max_episode_steps = int(max_episode_steps)
+        self.max_episode_steps = self.task.config.episode_steps if max_episode_steps is None else int(max_episode_steps)
         self.single_observation_space = self.task.observation_space
         self.single_action_space = self.task.action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)

@@ -20,6 +20,11 @@ from numpy.typing import NDArray
 from pbc_envs import dynamics, perturbations, tasks
 from pbc_envs.dynamics import RobotParams
 
+#: Default episode length in simulated seconds (1200 steps at the default dt = 0.05 s).
+EPISODE_SECONDS = 60.0
+#: Default bound b of the per-step cost: the reward is −b tanh(c / b) (:func:`pbc_envs.tasks.reward_components`).
+COST_BOUND = 10.0
+
 
 def check_positive(value: float, name: str, unit: str, allow_inf: bool = False) -> float:
     """Return ``value`` as float if it is > 0 (and finite unless ``allow_inf``), else raise naming ``name``."""
@@ -61,10 +66,11 @@ class RobotTaskConfig:
         velocity_limits: Any,
         heading_weight: float,
         effort_weight: float,
-        failure_penalty: float,
+        cost_bound: float = COST_BOUND,
         observation_noise: Any = 0.0,
         control_delay: int = 0,
         randomization: Any = None,
+        episode_seconds: float = EPISODE_SECONDS,
     ) -> None:
         self.dt = check_positive(dt, "dt", "s")
         if isinstance(substeps, bool) or int(substeps) != substeps or substeps < 1:
@@ -82,7 +88,10 @@ class RobotTaskConfig:
         self.velocity_limits = tasks.positive_pair(velocity_limits, "velocity_limits", "m/s, rad/s")
         self.heading_weight = check_non_negative(heading_weight, "heading_weight", "m² per unit of 2(1 − cos e_θ)")
         self.effort_weight = check_non_negative(effort_weight, "effort_weight", "per unit |a|²")
-        self.failure_penalty = check_non_negative(failure_penalty, "failure_penalty", "reward units")
+        self.cost_bound = check_positive(cost_bound, "cost_bound", "reward units per step")
+        self.episode_seconds = check_positive(episode_seconds, "episode_seconds", "s")
+        #: Steps of a full episode: the env truncates there, and a failure is charged the steps left to it.
+        self.episode_steps = max(1, round(self.episode_seconds / self.dt))
         #: RK4 step length (s).
         self.h = self.dt / self.substeps
         #: The coefficients :func:`pbc_envs.tasks.transition` takes for the nominal plant ``params``/``damping``.
@@ -103,7 +112,7 @@ class RobotTaskConfig:
             [
                 self.action_limits,
                 dynamics.plant_coefficients(params, damping),
-                [self.arena_size, *self.velocity_limits, self.heading_weight, self.effort_weight, self.failure_penalty],
+                [self.arena_size, *self.velocity_limits, self.heading_weight, self.effort_weight, self.cost_bound],
             ]
         )
 
@@ -236,10 +245,14 @@ class DiffDriveEnv(ControllerModel, gym.Env):
         control delay). Returns ``(new_states, rewards, flags, energies, truncated_by_task)``, see
         :func:`pbc_envs.tasks.transition`.
         """
-        new_states, rewards, flags, energies = self.config.transition(
+        config = self.config
+        new_states, rewards, flags, energies = config.transition(
             states, applied, commanded, self._targets(steps), coefficients
         )
-        return new_states, rewards, flags, energies, self._task_truncated(steps)
+        rewards -= tasks.failure_charge(flags[:, 0], steps, config.episode_steps, config.cost_bound)
+        truncated = steps >= config.episode_steps
+        by_task = self._task_truncated(steps)
+        return new_states, rewards, flags, energies, truncated if by_task is None else truncated | by_task
 
     def _batch_observation(self, states: NDArray, steps: NDArray, rngs) -> NDArray[np.float32]:
         """Observations (N, obs_dim), with sensor noise drawn from ``rngs[i]`` for robot i, then clipped."""
@@ -335,7 +348,7 @@ class DiffDriveEnv(ControllerModel, gym.Env):
                 self.render()
         observation = self._batch_observation(states, steps, (self.np_random,))[0]
         info = self._single_info(energies, flags)
-        return observation, rewards.item(), bool(flags[0, 0]), truncated is not None and bool(truncated[0]), info
+        return observation, rewards.item(), bool(flags[0, 0]), bool(truncated[0]), info
 
     def _render_reference(self) -> tuple[NDArray | None, NDArray | None]:
         """(reference path points, target pose) drawn under the robot."""

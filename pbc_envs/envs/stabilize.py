@@ -6,7 +6,7 @@ import numpy as np
 
 from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
-from pbc_envs.envs.base import DiffDriveEnv, RobotTaskConfig, check_positive
+from pbc_envs.envs.base import COST_BOUND, EPISODE_SECONDS, DiffDriveEnv, RobotTaskConfig, check_positive
 
 ORIGIN = np.zeros(3)
 
@@ -47,8 +47,11 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     ``w = phase_frequency`` (rad/s), ``t`` the time since reset.
 
     ## Rewards
-    ``r = −(x² + y² + 2 w_θ (1 − cos θ) + w_u |a|²)`` per step, ``w_θ = heading_weight`` (1),
-    ``w_u = effort_weight`` (0.01); a terminating failure adds ``−failure_penalty`` (100).
+    ``r = −b tanh(c / b)`` per step with the step cost ``c = x² + y² + 2 w_θ (1 − cos θ) + w_u |a|²``,
+    ``w_θ = heading_weight`` (1), ``w_u = effort_weight`` (0.01), ``b = cost_bound`` (10): r ≈ −c near the target,
+    −b < r ≤ 0 always. A terminating failure at step k is charged ``b · (H − k)`` on top, with H =
+    ``round(episode_seconds / dt)`` the episode's steps: each step it did not live is paid at the bound, so a
+    failure never earns more than surviving, undiscounted or discounted (:func:`pbc_envs.tasks.failure_charge`).
 
     ## Starting State
     Without ``options``: x, y ~ U(±``init_position_range``) (2 m), θ ~ U(±``init_heading_range``) (π rad),
@@ -58,15 +61,15 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     ## Episode End
     Terminated when the state is non-finite (``info["diverged"]``, the last finite state is kept), the robot
     leaves the arena ``max(|x|, |y|) > arena_size`` (``info["out_of_arena"]``) or a speed bound is exceeded
-    (``info["speed_limit"]``). Truncated after ``max_episode_steps`` = 1200 steps (60 s at the default
-    ``dt``; pass ``max_episode_steps=round(60 / dt)`` to ``gym.make`` when changing ``dt``).
+    (``info["speed_limit"]``). Truncated after ``episode_seconds`` (60 s: 1200 steps at the default ``dt``; the env
+    truncates itself, so this holds for any ``dt``).
 
     ## Info
     ``state`` (float64 [x, y, θ, v, ω], θ not wrapped), ``time`` (s), ``energy`` (plant H = ½pᵀM⁻¹p, J),
     ``pose_error`` (m, position), ``heading_error`` (rad, wrapped) and the three failure flags.
 
     ## Arguments
-    ``gym.make("pbc_envs/DiffDriveStabilize-v0", **kwargs)``; every argument is keyword-only and an unknown one
+    ``gym.make("pbc_envs/DiffDriveStabilize-v1", **kwargs)``; every argument is keyword-only and an unknown one
     raises ``TypeError``.
 
     | Argument | Default | Meaning |
@@ -81,7 +84,8 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     | velocity_limits | (10, 10) | bounds on v (m/s), ω (rad/s) |
     | phase_frequency | 1 | w of the time phase (rad/s) |
     | init_position_range, init_heading_range, init_velocity_range | 2, π, 0 | starting distribution |
-    | heading_weight, effort_weight, failure_penalty | 1, 0.01, 100 | reward |
+    | heading_weight, effort_weight, cost_bound | 1, 0.01, 10 | reward |
+    | episode_seconds | 60 | episode length (s); a failure is charged the steps left to it |
     | observation_noise | 0 | sensor-noise std, scalar or one per observation component |
     | control_delay | 0 | steps between commanding and applying an action |
     | randomization | None | per-episode multiplicative ranges, e.g. ``{"m": (0.8, 1.2), "damping": (0.5, 1.5)}`` |
@@ -94,7 +98,7 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     ## Example
     >>> import gymnasium as gym, pbc_envs
     >>> from baselines import PBCStabilizer
-    >>> env = gym.make("pbc_envs/DiffDriveStabilize-v0")
+    >>> env = gym.make("pbc_envs/DiffDriveStabilize-v1")
     >>> obs, info = env.reset(seed=0, options={"state": [1.0, 1.0, 0.785398, 0.0, 0.0]})
     >>> policy = PBCStabilizer.for_env(env)
     >>> for _ in range(10):
@@ -104,6 +108,8 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     0.5
 
     ## Version History
+    * v1: bounded reward ``−b tanh(c / b)``; a failure charged ``b`` per remaining step instead of a fixed
+      ``failure_penalty`` (removed; driving off paid under v0); truncation at ``episode_seconds`` for any ``dt``.
     * v0: initial release.
     """
 
@@ -124,7 +130,8 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
         init_velocity_range: float = 0.0,
         heading_weight: float = 1.0,
         effort_weight: float = 0.01,
-        failure_penalty: float = 100.0,
+        cost_bound: float = COST_BOUND,
+        episode_seconds: float = EPISODE_SECONDS,
         observation_noise=0.0,
         control_delay: int = 0,
         randomization=None,
@@ -142,10 +149,11 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
             velocity_limits,
             heading_weight,
             effort_weight,
-            failure_penalty,
+            cost_bound,
             observation_noise,
             control_delay,
             randomization,
+            episode_seconds,
         )
         super().__init__(config, init_position_range, init_heading_range, init_velocity_range, render_mode)
 

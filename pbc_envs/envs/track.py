@@ -6,7 +6,7 @@ import numpy as np
 
 from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
-from pbc_envs.envs.base import DiffDriveEnv, RobotTaskConfig
+from pbc_envs.envs.base import COST_BOUND, EPISODE_SECONDS, DiffDriveEnv, RobotTaskConfig
 from pbc_envs.envs.stabilize import sample_pose_states
 from pbc_envs.references import Reference, make_reference
 
@@ -24,7 +24,7 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     of the steps of the Figs. 5–6 scenario (largest |u| ≈ 61 N, 27 N·m, in the first seconds).
 
     ## Observation Space
-    ``Box(low, high, (14,), float32)``:
+    ``Box(low, high, (20,), float32)``:
 
     | Num | Observation | Unit | Bound |
     |-----|-------------|------|-------|
@@ -35,10 +35,19 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     | 8, 9 | cos θ_d, sin θ_d | – | ±1 |
     | 10, 11 | v_d, ω_d (reference body velocities) | m/s, rad/s | ± ``velocity_limits`` |
     | 12, 13 | v̇_d, ω̇_d (reference accelerations) | m/s², rad/s² | ± ``velocity_limits / dt`` |
+    | 14, 15 | e_x, e_y = R(θ_d)ᵀ(p − p_d): error along / across the reference heading | m | ± 3 ``arena_size`` |
+    | 16, 17 | sin e_θ, cos e_θ, e_θ = θ − θ_d | – | ±1 |
+    | 18, 19 | v − v_d, ω − ω_d (velocity error) | m/s, rad/s | ± 2 ``velocity_limits`` |
+
+    Columns 0–13 are what the PBC reads; 14–19 restate the error in the frame where it is stationary on the
+    circle (in world coordinates v_d changes sign half the time), for learners.
 
     ## Rewards
-    ``r = −(|p − p_d|² + 2 w_θ (1 − cos(θ − θ_d)) + w_u |a|²)``, defaults w_θ = 1, w_u = 0.01;
-    a terminating failure adds ``−failure_penalty`` (100).
+    ``r = −b tanh(c / b)`` with the step cost ``c = |p − p_d|² + 2 w_θ (1 − cos(θ − θ_d)) + w_u |a|²``, defaults
+    w_θ = ``heading_weight`` = 1, w_u = ``effort_weight`` = 0.01, b = ``cost_bound`` = 10: r ≈ −c near the
+    reference and −b < r ≤ 0 always. A terminating failure at step k is charged ``b · (H − k)`` on top, H =
+    ``round(episode_seconds / dt)``: every step it did not live is paid at the bound, so failing never earns more
+    than surviving (:func:`pbc_envs.tasks.failure_charge`).
 
     ## Starting State
     Without ``options``: the reference pose q_d(0) plus x, y offsets ~ U(±``init_position_range``) (1 m),
@@ -48,7 +57,7 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     ## Episode End
     As the stabilization env (``diverged``, ``out_of_arena``, ``speed_limit`` terminate); additionally the
     episode is truncated with ``info["reference_out_of_arena"]`` if the reference leaves the arena.
-    ``max_episode_steps`` = 1200 (60 s at the default ``dt``).
+    Truncated after ``episode_seconds`` (60 s: 1200 steps at the default ``dt``, any ``dt``).
 
     ## Info
     ``state``, ``time``, ``energy`` as in the stabilization env, plus ``reference`` (q_d, float64 (3,)),
@@ -65,13 +74,16 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     ## Example
     >>> import gymnasium as gym, pbc_envs
     >>> from baselines import PBCTracker
-    >>> env = gym.make("pbc_envs/DiffDriveTrack-v0")
+    >>> env = gym.make("pbc_envs/DiffDriveTrack-v1")
     >>> obs, info = env.reset(seed=0, options={"state": [0.0, 0.0, 0.0, 0.0, 0.0]})
     >>> policy = PBCTracker.for_env(env)
     >>> action, _ = policy.predict(obs, deterministic=True)
     >>> obs, reward, terminated, truncated, info = env.step(action)
 
     ## Version History
+    * v1: bounded reward ``−b tanh(c / b)``; a failure charged ``b`` per remaining step instead of a fixed
+      ``failure_penalty`` (removed; leaving the arena paid under v0); truncation at ``episode_seconds`` for any
+      ``dt``; observation columns 14–19 (reference-frame and velocity errors).
     * v0: initial release.
     """
 
@@ -92,7 +104,8 @@ class DiffDriveTrackEnv(DiffDriveEnv):
         init_velocity_range: float = 0.0,
         heading_weight: float = 1.0,
         effort_weight: float = 0.01,
-        failure_penalty: float = 100.0,
+        cost_bound: float = COST_BOUND,
+        episode_seconds: float = EPISODE_SECONDS,
         observation_noise=0.0,
         control_delay: int = 0,
         randomization=None,
@@ -109,32 +122,18 @@ class DiffDriveTrackEnv(DiffDriveEnv):
             velocity_limits,
             heading_weight,
             effort_weight,
-            failure_penalty,
+            cost_bound,
             observation_noise,
             control_delay,
             randomization,
+            episode_seconds,
         )
         self.reference = make_reference(reference, config.nominal_params.d)
         self._grid = ReferenceGrid(self.reference, config.dt, config.arena_size)
         super().__init__(config, init_position_range, init_heading_range, init_velocity_range, render_mode)
 
     def _observation_bounds(self):
-        low, high = self.config.robot_observation_bounds()
-        v_max, omega_max = self.config.velocity_limits
-        reference_high = np.array(
-            [
-                self.config.arena_size,
-                self.config.arena_size,
-                1.0,
-                1.0,
-                v_max,
-                omega_max,
-                v_max / self.config.dt,
-                omega_max / self.config.dt,
-            ],
-            dtype=np.float32,
-        )
-        return np.concatenate([low, -reference_high]), np.concatenate([high, reference_high])
+        return tasks.track_observation_bounds(self.config.arena_size, self.config.velocity_limits, self.config.dt)
 
     def _observe(self, states, steps, low, high):
         pose, velocity, acceleration, _ = self._grid.rows(steps)
