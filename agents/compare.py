@@ -1,21 +1,26 @@
-"""PBC vs residual RL vs pure RL (and the classical baselines) under model mismatch, over several training seeds.
+"""PBC (paper and tuned gains) vs residual RL on each vs pure RL, under nominal and mismatched plants.
 
-    python -m agents.compare --seeds 0 1 2 --jobs 2                           # train what is missing (PPO preset)
-    python -m agents.compare --no-train --runs models/runs                    # only evaluate existing runs
+    python -m agents.compare --jobs 2                        # train the missing runs of the grid, then evaluate
+    python -m agents.compare --no-train --runs models/residual   # re-evaluate the shipped agents (README tables)
 
-For every task × scenario × training seed it trains (``pbc-train``, in ``--jobs`` parallel processes) a residual and
-a pure agent, then
+The protocol, top to bottom:
 
-* evaluates each final model, the PBC and the classical baselines with :func:`baselines.evaluation.evaluate` on
-  the paper start + ``--eval-episodes`` seeded random starts (``--eval-seed``, disjoint from the training-time
-  evaluation seed), and reports mean ± std over training seeds of the per-agent mean position RMSE and return;
-* draws learning curves (deterministic evaluation return vs env steps, mean ± std over seeds) from each run's
-  ``evaluations.csv`` with the PBC's return as a line;
-* measures sample efficiency: the target return is halfway between the PBC's return and the better of the
-  two modes' final mean returns (all on the training-time evaluation episodes); a run's steps-to-target is the
-  first evaluation step whose return reaches the target (``inf`` if none does).
+1. **Training** (``pbc-train``, ``--jobs`` processes): for every task × agent × seed, one run on the ``randomized``
+   scenario (:mod:`pbc_envs.scenarios`: plants from well below to well above every named mismatch, the nominal
+   one included, delays 0–2 steps, sensor noise), never on a named test scenario. Agents: ``residual-tuned`` and
+   ``residual-paper`` (a correction on the PBC with that gains preset) and ``pure`` (the whole action), all PPO
+   with :data:`PPO_SETTINGS`.
+2. **Selection**: each run keeps the model of its best periodic evaluation by position RMSE on its own
+   evaluation starts (``pbc-train --eval-seed 1000``), disjoint from the test starts below.
+3. **Test**: every selected model, the two PBC presets and the classical law (Kanayama / polar) run from the
+   ``--test-starts`` seeded starts of ``--test-seed`` (0, the ``pbc-eval`` starts) under every ``--scenarios``
+   entry, batched (:func:`baselines.evaluation.evaluate_batch`). Agents: mean ± std over training seeds of the
+   per-agent mean over starts.
+4. **Sample efficiency**: on the learning curves (evaluation RMSE vs env steps), the target is halfway between
+   the tuned PBC (the untrained ``residual-tuned`` agent, step 0) and the best final RMSE of ``residual-tuned``
+   and ``pure``; steps to reach it per seed (``inf`` if never).
 
-Writes ``<out>/comparison.json``, ``<out>/comparison.md`` and ``<out>/learning_curves_<task>_<scenario>.png``.
+Writes ``<out>/comparison.json``, ``<out>/comparison.md`` and ``<out>/learning_curves_<task>.png``.
 """
 
 from __future__ import annotations
@@ -32,44 +37,46 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Args", "PRESETS", "MODE_SETTINGS", "main"]
+__all__ = ["Args", "AGENTS", "PPO_SETTINGS", "compare", "main"]
 
-#: Training settings per algorithm and mode (passed to ``pbc-train``): within an algorithm both modes get the same
-#: learner, network, features, normalization and budget; the residual mode adds its scale (and, for SAC, a critic
-#: burn-in ``--burn-in`` after the 1000 random-action learning-start steps and an optional ``--residual-penalty``).
-#: ``sac``: the first round (single env). ``ppo``: the second round, on the native vector env (32 robots) with the
-#: tracking-error features, normalized learner input and rewards, and model selection on the training-time
-#: evaluation seeds (``--keep-best``; the final test seed is different).
-_PPO_COMMON = ["--learning-rate", "3e-4", "--gamma", "0.99", "--vector-env", "--n-envs", "32", "--n-steps", "128"]
-_PPO_COMMON += ["--batch-size", "1024", "--n-epochs", "5", "--initial-log-std", "-1.0", "--features", "tracking_error"]
-_PPO_COMMON += ["--normalize-observation", "--normalize-reward", "--keep-best"]
-PRESETS: dict[str, dict[str, list[str]]] = {
-    "sac": {
-        "residual": ["--learning-rate", "3e-4", "--gamma", "0.99", "--residual-scale", "0.05"],
-        "pure": ["--learning-rate", "3e-4", "--gamma", "0.99"],
-    },
-    "ppo": {"residual": [*_PPO_COMMON, "--residual-scale", "0.05"], "pure": list(_PPO_COMMON)},
+#: The learner shared by every agent (``pbc-train`` arguments): PPO on 64 robots of the native vector env,
+#: normalized input and reward, model kept on the evaluation RMSE.
+PPO_SETTINGS = [
+    "--algo", "ppo", "--vector-env", "--n-envs", "64", "--n-steps", "64", "--batch-size", "512", "--n-epochs", "10",
+    "--learning-rate", "3e-4", "--gamma", "0.99", "--normalize-observation", "--normalize-reward",
+    "--keep-best", "--select-on", "rmse",
+]  # fmt: skip
+#: agent name -> its own ``pbc-train`` arguments.
+AGENTS: dict[str, list[str]] = {
+    "residual-tuned": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", "--initial-log-std", "-0.5"],
+    "residual-paper": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.3", "--initial-log-std", "-0.5"],
+    "pure": ["--mode", "pure", "--initial-log-std", "-0.5"],
 }
-MODE_SETTINGS = PRESETS["sac"]  # the first round's settings (kept for reference)
-CLASSICAL = {"track": ["pbc", "kanayama"], "stabilize": ["pbc", "polar"]}
+#: The PBC presets and the classical law of each task (built-in names of :func:`baselines.evaluation.make_policy`).
+BASELINES = {"track": ["pbc", "pbc-tuned", "kanayama"], "stabilize": ["pbc", "pbc-tuned", "polar"]}
+TRAINING_SCENARIO = "randomized"
 
 
 @dataclass
 class Args:
     """Arguments of the comparison."""
 
-    tasks: tuple[str, ...] = ("track",)
+    tasks: tuple[str, ...] = ("track", "stabilize")
     """tasks to compare on"""
-    scenarios: tuple[str, ...] = ("nominal", "combined")
-    """mismatch scenarios (pbc_envs.scenarios)"""
+    agents: tuple[str, ...] = tuple(AGENTS)
+    """agents to train and test (keys of AGENTS)"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """training seeds"""
-    algo: str = "ppo"
-    """SB3 algorithm of both modes: a key of PRESETS (ppo: vector env, features, normalization; sac: first round)"""
-    timesteps: int = 300_000
+    timesteps: int = 1_000_000
     """env steps per training run"""
-    eval_every: int = 20_000
-    """training-time evaluation period (learning curves)"""
+    eval_every: int = 50_000
+    """training-time evaluation period (selection, learning curves)"""
+    scenarios: tuple[str, ...] = ("nominal", "combined", "heavy", "damped", "noisy", "delayed")
+    """test scenarios (pbc_envs.scenarios)"""
+    test_starts: int = 20
+    """seeded random test starts"""
+    test_seed: int = 0
+    """seed of the test starts (the pbc-eval starts; training selects on seed 1000, gain tuning on 2000)"""
     runs: Path = Path("runs/comparison")
     """where the training runs are (and go)"""
     out: Path = Path("results/residual")
@@ -78,47 +85,35 @@ class Args:
     """train the runs that have no model.zip yet"""
     jobs: int = 2
     """parallel training processes"""
-    eval_episodes: int = 10
-    """seeded random starts of the final evaluation (plus the paper start)"""
-    eval_seed: int = 2000
-    """seed of the final evaluation starts"""
-    burn_in: int = 0
-    """residual mode: critic burn-in steps (the SAC round used 2000)"""
-    residual_penalty: float = 0.0
-    """residual mode: training-only penalty weight on |a_RL|²"""
     extra: list[str] = field(default_factory=list)
-    """extra pbc-train arguments for both modes"""
+    """extra pbc-train arguments for every run"""
 
 
-def run_dir(args: Args, task: str, scenario: str, mode: str, seed: int) -> Path:
-    return args.runs / f"{task}-{scenario}-{mode}-{args.algo}-s{seed}"
+def run_name(task: str, agent: str, seed: int) -> str:
+    """The folder ``pbc-train`` names the run (:func:`agents.train.default_run_name`)."""
+    return f"{task}-{TRAINING_SCENARIO}-{agent}-ppo-s{seed}"
 
 
 def train_missing(args: Args) -> float:
     """Train every missing run in ``args.jobs`` parallel processes; returns the wall time (s)."""
     commands = []
     for task in args.tasks:
-        for scenario in args.scenarios:
+        for agent in args.agents:
             for seed in args.seeds:
-                for mode in ("residual", "pure"):
-                    if (run_dir(args, task, scenario, mode, seed) / "model.zip").exists():
-                        continue
-                    settings = list(PRESETS[args.algo][mode])
-                    if mode == "residual" and (args.burn_in or args.residual_penalty):
-                        settings += ["--burn-in", str(args.burn_in), "--residual-penalty", str(args.residual_penalty)]
-                    commands.append(
-                        [sys.executable, "-m", "agents.train", "--task", task, "--scenario", scenario]
-                        + ["--mode", mode, "--algo", args.algo, "--seed", str(seed), "--timesteps", str(args.timesteps)]
-                        + ["--eval-every", str(args.eval_every), "--out", str(args.runs)]
-                        + ["--no-progress", *settings, *args.extra]
-                    )
+                if (args.runs / run_name(task, agent, seed) / "model.zip").exists():
+                    continue
+                commands.append(
+                    [sys.executable, "-m", "agents.train", "--task", task, "--scenario", TRAINING_SCENARIO]
+                    + ["--seed", str(seed), "--timesteps", str(args.timesteps), "--eval-every", str(args.eval_every)]
+                    + ["--out", str(args.runs), "--no-progress", *PPO_SETTINGS, *AGENTS[agent], *args.extra]
+                )
     start = time.perf_counter()
     running: list[tuple[subprocess.Popen, Any]] = []
     args.runs.mkdir(parents=True, exist_ok=True)
     while commands or running:
         while commands and len(running) < args.jobs:
             command = commands.pop(0)
-            name = "-".join(command[command.index("--task") + 1 :: 2][:3]) + f"-{command[command.index('--seed') + 1]}"
+            name = run_name(command[4], _agent_of(command), int(command[command.index("--seed") + 1]))
             log = (args.runs / f"{name}.log").open("w")
             running.append((subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT), log))
         time.sleep(2)
@@ -131,34 +126,35 @@ def train_missing(args: Args) -> float:
     return time.perf_counter() - start
 
 
+def _agent_of(command: list[str]) -> str:
+    mode = command[command.index("--mode") + 1]
+    return f"residual-{command[command.index('--base') + 1]}" if mode == "residual" else "pure"
+
+
 def read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(steps, mean evaluation RMSE)`` of a run's ``evaluations.csv``."""
     with path.open() as f:
         rows = list(csv.DictReader(f))
-    return np.array([float(r["step"]) for r in rows]), np.array([float(r["mean_return"]) for r in rows])
+    return np.array([float(r["step"]) for r in rows]), np.array([float(r["rmse_position"]) for r in rows])
 
 
-def steps_to_target(steps: np.ndarray, returns: np.ndarray, target: float) -> float:
-    """First evaluation step whose return is ≥ target (inf if none)."""
-    reached = np.flatnonzero(returns >= target)
+def steps_to_target(steps: np.ndarray, rmse: np.ndarray, target: float) -> float:
+    """First evaluation step whose RMSE is ≤ target (inf if none)."""
+    reached = np.flatnonzero(rmse <= target)
     return float(steps[reached[0]]) if reached.size else math.inf
 
 
-def evaluate_policy(policy: Any, task: str, scenario: str, args: Args, name: str) -> dict[str, float]:
-    from baselines.evaluation import evaluate
+def test_scores(policy: Any, task: str, scenario: str, args: Args) -> dict[str, float]:
+    """Means over the test starts of one policy under one scenario."""
+    from baselines.evaluation import evaluate_batch, scenario_set
     from pbc_envs.scenarios import scenario_kwargs
 
-    result = evaluate(
-        policy,
-        task,
-        episodes=args.eval_episodes,
-        seed=args.eval_seed,
-        env_kwargs=scenario_kwargs(task, scenario),
-        policy_name=name,
-    )
+    seeds = [s.seed for s in scenario_set(task, args.test_starts, seed=args.test_seed, include_paper=False)]
+    metrics = evaluate_batch(policy, task, seeds, scenario_kwargs(task, scenario))
     return {
-        "rmse_position": float(np.mean([r.rmse_position for r in result.records])),
-        "episode_return": float(np.mean([r.episode_return for r in result.records])),
-        "failures": int(sum(r.failure != "" for r in result.records)),
+        "rmse_position": float(metrics["rmse_position"].mean()),
+        "final_position_error": float(metrics["final_position_error"].mean()),
+        "failures": int(metrics["failed"].sum()),
     }
 
 
@@ -168,144 +164,166 @@ def mean_std(values: list[float]) -> dict[str, float]:
 
 
 def compare(args: Args) -> dict[str, Any]:
-    """Evaluate and summarize (after training what is missing if ``args.train``)."""
+    """Train what is missing (if ``args.train``), test, and write the tables and figures."""
     from agents.residual import load_agent
 
-    settings = {"algo": args.algo, "timesteps": args.timesteps, "modes": PRESETS[args.algo], "burn_in": args.burn_in}
-    results: dict[str, Any] = {"settings": {**settings, "residual_penalty": args.residual_penalty}}
+    results: dict[str, Any] = {
+        "settings": {
+            "ppo": PPO_SETTINGS,
+            "agents": {name: AGENTS[name] for name in args.agents},
+            "training_scenario": TRAINING_SCENARIO,
+            "timesteps": args.timesteps,
+            "seeds": list(args.seeds),
+            "test_starts": args.test_starts,
+            "test_seed": args.test_seed,
+        }
+    }
     if args.train:
         results["training_wall_s"] = round(train_missing(args), 1)
     args.out.mkdir(parents=True, exist_ok=True)
     for task in args.tasks:
+        runs = {
+            agent: [args.runs / run_name(task, agent, seed) for seed in args.seeds]
+            for agent in args.agents
+            if all((args.runs / run_name(task, agent, seed) / "model.zip").exists() for seed in args.seeds)
+        }
+        models = {agent: [load_agent(directory / "model.zip") for directory in dirs] for agent, dirs in runs.items()}
+        entry: dict[str, Any] = {"scenarios": {}, "training": {}}
+        for agent, dirs in runs.items():
+            summaries = [json.loads((directory / "summary.json").read_text()) for directory in dirs]
+            entry["training"][agent] = {
+                "train_seconds": mean_std([s["train_seconds"] for s in summaries]),
+                "timesteps": [s["timesteps"] for s in summaries],
+                "selected_step": [s.get("selected_step") for s in summaries],
+            }
         for scenario in args.scenarios:
-            key = f"{task}/{scenario}"
-            entry: dict[str, Any] = {"baselines": {}, "agents": {}, "curves": {}}
-            for name in CLASSICAL[task]:
-                entry["baselines"][name] = evaluate_policy(name, task, scenario, args, name)
-            curves, train_seconds = {}, {}
-            for mode in ("residual", "pure"):
-                scores, curves[mode], train_seconds[mode] = [], [], []
-                for seed in args.seeds:
-                    directory = run_dir(args, task, scenario, mode, seed)
-                    if not (directory / "model.zip").exists():
-                        continue
-                    scores.append(evaluate_policy(load_agent(directory / "model.zip"), task, scenario, args, mode))
-                    curves[mode].append(read_curve(directory / "evaluations.csv"))
-                    summary = json.loads((directory / "summary.json").read_text())
-                    train_seconds[mode].append(summary["train_seconds"])
-                if scores:
-                    entry["agents"][mode] = {
-                        "rmse_position": mean_std([s["rmse_position"] for s in scores]),
-                        "episode_return": mean_std([s["episode_return"] for s in scores]),
-                        "failures": int(sum(s["failures"] for s in scores)),
-                        "train_seconds": mean_std(train_seconds[mode]),
-                    }
-            if curves.get("residual") and curves.get("pure"):
-                entry["sample_efficiency"] = sample_efficiency(curves)
-                plot_curves(
-                    curves, entry["sample_efficiency"], args.out / f"learning_curves_{task}_{scenario}.png", key
-                )
-            pbc = entry["baselines"]["pbc"]["rmse_position"]
-            if "residual" in entry["agents"]:
-                residual = entry["agents"]["residual"]["rmse_position"]["mean"]
-                entry["residual_rmse_change_vs_pbc"] = (residual - pbc) / pbc
-            results[key] = entry
-    (args.out / "comparison.json").write_text(json.dumps(results, indent=2, default=float))
+            rows: dict[str, Any] = {name: test_scores(name, task, scenario, args) for name in BASELINES[task]}
+            for agent, agents in models.items():
+                scores = [test_scores(model, task, scenario, args) for model in agents]
+                rows[agent] = {
+                    "rmse_position": mean_std([s["rmse_position"] for s in scores]),
+                    "final_position_error": mean_std([s["final_position_error"] for s in scores]),
+                    "failures": int(sum(s["failures"] for s in scores)),
+                    "per_seed_rmse": [s["rmse_position"] for s in scores],
+                }
+            for agent, base in (("residual-tuned", "pbc-tuned"), ("residual-paper", "pbc")):
+                if agent in rows:
+                    rows[agent]["rmse_change_vs_base"] = (
+                        rows[agent]["rmse_position"]["mean"] / rows[base]["rmse_position"] - 1.0
+                    )
+            entry["scenarios"][scenario] = rows
+        curves = {
+            agent: [read_curve(directory / "evaluations.csv") for directory in dirs] for agent, dirs in runs.items()
+        }
+        if "residual-tuned" in curves and "pure" in curves:
+            entry["sample_efficiency"] = sample_efficiency(curves)
+            plot_curves(curves, entry["sample_efficiency"], args.out / f"learning_curves_{task}.png", task)
+        results[task] = entry
+    (args.out / "comparison.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
     (args.out / "comparison.md").write_text(markdown(results, args))
     return results
 
 
 def sample_efficiency(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> dict[str, Any]:
-    """Target = (PBC return + better final mean return of the two modes) / 2; steps to reach it per seed."""
-    pbc_return = float(np.mean([returns[0] for _, returns in curves["residual"]]))  # the untrained residual = PBC
-    finals = {mode: float(np.mean([returns[-1] for _, returns in runs])) for mode, runs in curves.items()}
-    target = 0.5 * (pbc_return + max(finals.values()))
-    steps = {mode: [steps_to_target(s, r, target) for s, r in runs] for mode, runs in curves.items()}
-    mean_steps = {mode: float(np.mean(values)) for mode, values in steps.items()}
-    ratio = mean_steps["pure"] / mean_steps["residual"] if mean_steps["residual"] > 0 else math.inf
+    """Target = (tuned PBC RMSE + best final RMSE of residual-tuned and pure) / 2; steps to it per seed."""
+    base = float(np.mean([rmse[0] for _, rmse in curves["residual-tuned"]]))  # the untrained residual = its PBC
+    finals = {agent: float(np.mean([rmse[-1] for _, rmse in curves[agent]])) for agent in ("residual-tuned", "pure")}
+    best = {agent: float(np.mean([rmse.min() for _, rmse in curves[agent]])) for agent in finals}
+    target = 0.5 * (base + min(best.values()))
+    steps = {agent: [steps_to_target(s, r, target) for s, r in curves[agent]] for agent in finals}
     return {
-        "pbc_return": pbc_return,
-        "final_return": finals,
-        "target_return": target,
+        "base_rmse": base,
+        "final_rmse": finals,
+        "best_rmse": best,
+        "target_rmse": target,
         "steps_to_target": steps,
-        "mean_steps_to_target": mean_steps,
-        "pure_over_residual": ratio,
+        "mean_steps_to_target": {agent: float(np.mean(values)) for agent, values in steps.items()},
     }
 
 
-def plot_curves(curves, efficiency, path: Path, title: str) -> None:
+def plot_curves(curves, efficiency, path: Path, task: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axis = plt.subplots(figsize=(6, 4))
-    for mode, color in (("residual", "tab:blue"), ("pure", "tab:orange")):
-        length = min(len(s) for s, _ in curves[mode])
-        steps = curves[mode][0][0][:length]
-        returns = np.array([r[:length] for _, r in curves[mode]])
-        mean, std = returns.mean(0), returns.std(0)
-        axis.plot(steps, mean, color=color, label=f"{mode} RL ({len(returns)} seeds)")
-        axis.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2)
-    axis.axhline(efficiency["pbc_return"], color="k", linestyle="--", label="PBC")
-    axis.axhline(efficiency["target_return"], color="gray", linestyle=":", label="target")
+    figure, axis = plt.subplots(figsize=(6.5, 4))
+    colors = {"residual-tuned": "tab:blue", "residual-paper": "tab:green", "pure": "tab:orange"}
+    for agent, runs in curves.items():
+        length = min(len(s) for s, _ in runs)
+        steps = runs[0][0][:length]
+        rmse = np.array([r[:length] for _, r in runs])
+        mean, std = rmse.mean(0), rmse.std(0)
+        axis.plot(steps, mean, color=colors.get(agent), label=f"{agent} ({len(rmse)} seeds)")
+        axis.fill_between(steps, mean - std, mean + std, color=colors.get(agent), alpha=0.2)
+    axis.axhline(efficiency["base_rmse"], color="k", linestyle="--", label="tuned PBC")
+    axis.axhline(efficiency["target_rmse"], color="gray", linestyle=":", label="target (halfway)")
     axis.set_xlabel("env steps")
-    axis.set_ylabel("evaluation return")
-    axis.set_yscale("symlog")
-    axis.set_title(title)
-    axis.legend()
+    axis.set_ylabel("evaluation position RMSE (m)")
+    axis.set_yscale("log")
+    axis.set_title(f"{task}: training on '{TRAINING_SCENARIO}', evaluation starts (seed 1000)")
+    axis.legend(fontsize=8)
     figure.tight_layout()
     figure.savefig(path, dpi=120)
     plt.close(figure)
 
 
-def _fmt(stat: dict[str, float], digits: int = 3) -> str:
-    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+def _fmt(stat: dict[str, float] | float, digits: int = 3) -> str:
+    if isinstance(stat, dict):
+        return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+    return f"{stat:.{digits}f}"
 
 
 def markdown(results: dict[str, Any], args: Args) -> str:
+    """The tables of ``comparison.md`` (what the README includes)."""
+    settings = results["settings"]
     lines = [
-        f"Final evaluation: paper start + {args.eval_episodes} random starts (seed {args.eval_seed}); "
-        f"agents: mean ± std over {len(args.seeds)} training seeds "
-        f"({args.algo.upper()}, {args.timesteps} env steps each).",
-        "",
-        "| task / scenario | policy | position RMSE (m) | return | failures | train time (s) |",
-        "|---|---|---|---|---|---|",
+        f"Test: {settings['test_starts']} seeded starts (seed {settings['test_seed']}), 60 s each. Agents: PPO, "
+        f"{settings['timesteps']} env steps on `{TRAINING_SCENARIO}`, mean ± std over seeds {settings['seeds']}; "
+        "Δ = RMSE change vs the agent's own PBC base.",
     ]
-    for key, entry in results.items():
-        if "/" not in key:
+    for task in args.tasks:
+        if task not in results:
             continue
-        for name, score in entry["baselines"].items():
-            lines.append(
-                f"| {key} | {name} | {score['rmse_position']:.3f} | {score['episode_return']:.0f} "
-                f"| {score['failures']} | – |"
-            )
-        for mode, score in entry["agents"].items():
-            lines.append(
-                f"| {key} | {mode} RL | {_fmt(score['rmse_position'])} | {_fmt(score['episode_return'], 0)} "
-                f"| {score['failures']} | {score['train_seconds']['mean']:.0f} |"
-            )
-    lines += [
-        "",
-        "| task / scenario | target return | residual steps | pure steps | pure / residual |",
-        "|---|---|---|---|---|",
-    ]
-    for key, entry in results.items():
-        if "/" not in key or "sample_efficiency" not in entry:
-            continue
-        eff = entry["sample_efficiency"]
-        lines.append(
-            f"| {key} | {eff['target_return']:.0f} | {eff['steps_to_target']['residual']} "
-            f"| {eff['steps_to_target']['pure']} | {eff['pure_over_residual']:.2f} |"
-        )
+        entry = results[task]
+        lines += ["", f"**{task}**", "", "| scenario | policy | position RMSE (m) | final error (m) | failures | Δ |"]
+        lines.append("|---|---|---|---|---|---|")
+        for scenario, rows in entry["scenarios"].items():
+            for name, row in rows.items():
+                change = f"{100 * row['rmse_change_vs_base']:+.1f} %" if "rmse_change_vs_base" in row else ""
+                lines.append(
+                    f"| {scenario} | {name} | {_fmt(row['rmse_position'])} | {_fmt(row['final_position_error'])} "
+                    f"| {row['failures']} | {change} |"
+                )
+        training = entry["training"]
+        if training:
+            lines += [
+                "",
+                "| agent | train time per seed (s, 2 cores shared) | selected step per seed |",
+                "|---|---|---|",
+            ]
+            for agent, info in training.items():
+                lines.append(f"| {agent} | {_fmt(info['train_seconds'], 0)} | {info['selected_step']} |")
+        if "sample_efficiency" in entry:
+            eff = entry["sample_efficiency"]
+            lines += [
+                "",
+                f"Sample efficiency: target RMSE {eff['target_rmse']:.3f} m (tuned PBC {eff['base_rmse']:.3f} m); "
+                f"env steps to reach it per seed: residual-tuned {eff['steps_to_target']['residual-tuned']}, "
+                f"pure {eff['steps_to_target']['pure']}.",
+            ]
     return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> None:
     import tyro
 
-    results = compare(tyro.cli(Args, args=argv))
-    print(json.dumps({k: v for k, v in results.items() if k != "settings"}, indent=2, default=float)[:4000])
+    args = tyro.cli(Args, args=argv)
+    unknown = set(args.agents) - set(AGENTS)
+    if unknown:
+        raise SystemExit(f"--agents must be among {sorted(AGENTS)}, got {sorted(unknown)}")
+    compare(args)
+    print((args.out / "comparison.md").read_text())
 
 
 if __name__ == "__main__":

@@ -28,10 +28,13 @@ Pieces:
 * :func:`zero_init_residual` — zero the last actor layer of an SB3 SAC, TD3 or PPO model.
 * :class:`ResidualAgent` — learner + base controller with SB3's ``predict`` on the *raw* env observation, so the
   evaluation harness runs it like any policy; :meth:`ResidualAgent.save` / :func:`load_agent`.
+* :func:`guard_residual` — the passivity guard (``passivity_guard=True`` on the wrapper, the vec-env and the agent):
+  the residual input never injects energy into the PBC's shaped storage, :math:`\bar y^\top\Delta u \le 0`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import zipfile
 from pathlib import Path
@@ -52,6 +55,8 @@ __all__ = [
     "learner_observation",
     "ObservationNormalizer",
     "ZeroPolicy",
+    "guard_residual",
+    "combine",
     "ResidualWrapper",
     "ResidualVecEnv",
     "zero_init_residual",
@@ -74,17 +79,18 @@ def _algorithms() -> dict[str, type]:
 ALGORITHMS = ("sac", "td3", "ppo")
 
 
-def base_controller_for(env: gym.Env):
-    """The paper's PBC for an env: :class:`~baselines.PBCStabilizer` or :class:`~baselines.PBCTracker` (single
-    robot), :class:`~baselines.pbc_formation.PBCFormation` (formation env; its ``predict`` is the follower law)."""
+def base_controller_for(env: gym.Env, gains: str = "paper"):
+    """The PBC for an env with the gains preset ``gains`` (``"paper"`` or ``"tuned"``):
+    :class:`~baselines.PBCStabilizer` or :class:`~baselines.PBCTracker` (single robot, or a vector env of one),
+    :class:`~baselines.pbc_formation.PBCFormation` (formation env; its ``predict`` is the follower law)."""
     from baselines import PBCStabilizer, PBCTracker
 
     if hasattr(env, "possible_agents"):
         from baselines.pbc_formation import PBCFormation
 
-        return PBCFormation.for_env(env)
-
-    return PBCStabilizer.for_env(env) if hasattr(env.unwrapped, "phase_frequency") else PBCTracker.for_env(env)
+        return PBCFormation.for_env(env, gains=gains)
+    law = PBCStabilizer if hasattr(env.unwrapped, "phase_frequency") else PBCTracker
+    return law.for_env(env, gains)
 
 
 def _check_scale(scale: float) -> float:
@@ -94,11 +100,107 @@ def _check_scale(scale: float) -> float:
     return scale
 
 
-def combine(base_action: NDArray, residual_action: NDArray, scale: float) -> NDArray[np.float32]:
-    """``clip(base + scale · residual, −1, 1)`` in float32 (base + scale · 0 is base, bit for bit)."""
+def guard_residual(
+    base_action: ArrayLike, residual_delta: ArrayLike, output: ArrayLike, action_limits: ArrayLike
+) -> NDArray[np.float32]:
+    r"""The passivity-guarded residual: an action change :math:`\Delta a` whose input never injects energy.
+
+    With the base action :math:`a_\mathrm{PBC} \in [-1, 1]^2`, the passive output :math:`\bar y` of the PBC's
+    storage :math:`\hat H` (:meth:`baselines.policy.ObservationPolicy.passive_output`) and the action limits
+    :math:`L`, the residual input is :math:`\Delta u = L \odot \Delta a`, so :math:`\bar y^\top\Delta u =
+    g^\top\Delta a` with :math:`g = L \odot \bar y`. The guard returns
+
+    .. math::
+
+        \Delta a' = t\,\Bigl(\Delta a - \frac{\max(g^\top\Delta a,\ 0)}{|g|^2}\,g\Bigr), \qquad
+        t = \max\{\tau \in [0, 1] : a_\mathrm{PBC} + \tau\,\Delta a_\pi \in [-1, 1]^2\},
+
+    (:math:`\Delta a_\pi` the bracket; :math:`g = 0` leaves :math:`\Delta a` unchanged: then every input gives
+    :math:`\bar y^\top\Delta u = 0`): the Euclidean projection onto the half-space :math:`g^\top\Delta a \le 0`,
+    then the largest shrink that keeps the executed action in the box. The half-space is a cone through 0, so the
+    shrink keeps :math:`g^\top\Delta a' \le 0`, and :math:`t \ge 0` exists because :math:`a_\mathrm{PBC}` is
+    inside the box. Theorem 1 (:mod:`baselines.theorem1`) then gives, for *any* residual, in continuous time under
+    the nominal model,
+
+    .. math::
+
+        \frac{d\hat H}{dt} = -\bar y^\top C\bar y + \bar y^\top\Delta u' \le -\bar y^\top C\bar y .
+
+    A residual that already satisfies :math:`g^\top\Delta a \le 0` and keeps the action in the box is returned
+    unchanged (0 stays exactly 0). Computed in float64; the float32 result meets the inequality up to its rounding
+    (:math:`|g^\top\Delta a'| \lesssim 10^{-7}|g||\Delta a'|` where the projection is active).
+
+    Args:
+        base_action: :math:`a_\mathrm{PBC}`, shape (…, 2), inside [−1, 1]².
+        residual_delta: :math:`\Delta a` = scale · a_RL, shape (…, 2).
+        output: :math:`\bar y` at the observation that gave ``base_action``, shape (…, 2).
+        action_limits: :math:`L` (N, N·m), shape (2,).
+
+    Returns:
+        :math:`\Delta a'`, float32, the broadcast shape of the inputs.
+    """
+    base = np.asarray(base_action, dtype=np.float64)
+    delta = np.asarray(residual_delta, dtype=np.float64)
+    g = np.asarray(action_limits, dtype=np.float64) * np.asarray(output, dtype=np.float64)
+    power = np.sum(g * delta, axis=-1, keepdims=True)  # gᵀΔa = ȳᵀΔu
+    norm2 = np.sum(g * g, axis=-1, keepdims=True)
+    excess = np.where(power > 0.0, power, 0.0) / np.where(norm2 > 0.0, norm2, 1.0)
+    projected = delta - excess * g
+    # largest t in [0, 1] with |a_PBC + t Δa|_∞ ≤ 1, per component: t ≤ (±1 − a_i)/Δa_i where Δa_i ≠ 0
+    room = np.where(projected > 0.0, 1.0 - base, -1.0 - base)
+    ratio = np.where(projected != 0.0, room / np.where(projected != 0.0, projected, 1.0), 1.0)
+    shrink = np.clip(np.min(ratio, axis=-1, keepdims=True), 0.0, 1.0)
+    return (shrink * projected).astype(np.float32)
+
+
+def combine(
+    base_action: NDArray,
+    residual_action: NDArray,
+    scale: float,
+    passivity_guard: bool = False,
+    output: NDArray | None = None,
+    action_limits: ArrayLike | None = None,
+) -> NDArray[np.float32]:
+    """The executed action, float32: ``clip(base + scale · residual, −1, 1)`` (base + scale · 0 is base, bit for bit).
+
+    With ``passivity_guard``: ``clip(base + guard_residual(base, scale · residual, output, action_limits), −1, 1)``
+    (:func:`guard_residual`; the clip only absorbs float32 rounding), which needs ``output`` (ȳ) and
+    ``action_limits``.
+    """
     base_action = np.asarray(base_action, dtype=np.float32)
     residual = np.asarray(residual_action, dtype=np.float32)
-    return np.clip(base_action + np.float32(scale) * residual, -1.0, 1.0).astype(np.float32)
+    if not passivity_guard:
+        return np.clip(base_action + np.float32(scale) * residual, -1.0, 1.0).astype(np.float32)
+    if output is None or action_limits is None:
+        raise ValueError("combine with passivity_guard=True needs the passive output and the action limits")
+    delta = guard_residual(base_action, np.float32(scale) * residual, output, action_limits)
+    return np.clip(base_action + delta, -1.0, 1.0).astype(np.float32)
+
+
+def _check_guard(passivity_guard: bool, base_policy: Any) -> bool:
+    """``passivity_guard`` as a bool, checking that the base policy has a passive output and action limits."""
+    if not passivity_guard:
+        return False
+    from baselines.policy import ObservationPolicy
+
+    has_output = callable(getattr(base_policy, "passive_output", None))
+    if isinstance(base_policy, ObservationPolicy):
+        has_output = type(base_policy).output is not ObservationPolicy.output
+    if not has_output or getattr(base_policy, "action_limits", None) is None:
+        raise ValueError(
+            f"passivity_guard=True needs a base policy with passive_output (the PBC's passive output ȳ) and "
+            f"action_limits; {type(base_policy).__name__} has none"
+        )
+    return True
+
+
+def base_terms(base_policy: Any, observation: NDArray, passivity_guard: bool = False):
+    """``(a_PBC(o) float32, ȳ(o) or None)``: what :func:`combine` needs from the base policy, for one observation
+    or a batch (ȳ only with ``passivity_guard``). The wrapper, the vec-env and the agent all call this."""
+    base_action, _ = base_policy.predict(observation, deterministic=True)
+    base_action = np.asarray(base_action, dtype=np.float32)
+    output = np.asarray(base_policy.passive_output(observation), dtype=np.float64) if passivity_guard else None
+    return base_action, output
 
 
 #: Extra learner features: their names and how many columns each appends.
@@ -122,7 +224,7 @@ def tracking_error_features(observation: ArrayLike) -> NDArray[np.float32]:
     with sin/cos of e_θ from the observed cos/sin of θ and θ_d (no angle wrapping). Shape (…, 4), float32.
     """
     obs = np.asarray(observation, dtype=np.float64)
-    if obs.shape[-1] != 14:
+    if obs.shape[-1] < 14:
         raise ValueError(f"tracking_error features need a track observation (14 columns), got {obs.shape[-1]}")
     dx, dy = obs[..., 0] - obs[..., 6], obs[..., 1] - obs[..., 7]
     cos, sin, cos_d, sin_d = obs[..., 2], obs[..., 3], obs[..., 8], obs[..., 9]
@@ -215,6 +317,8 @@ class ResidualWrapper(gym.Wrapper):
         scale: s > 0, the residual's share of the normalized action range.
         include_base_action: Append the base action to the observation.
         features: Extra learner features (:data:`FEATURES`; ``"tracking_error"``: track task only).
+        passivity_guard: Execute the guarded residual (:func:`guard_residual`): the residual never injects energy
+            into the base PBC's storage (the base needs ``passive_output``).
 
     ``info`` of every step gains ``base_action``, ``residual_action`` and ``executed_action``.
     """
@@ -226,19 +330,21 @@ class ResidualWrapper(gym.Wrapper):
         scale: float = 0.2,
         include_base_action: bool = True,
         features: str = "none",
+        passivity_guard: bool = False,
     ) -> None:
         super().__init__(env)
         self.base_policy = base_policy if base_policy is not None else base_controller_for(env)
         self.scale = _check_scale(scale)
         self.include_base_action = bool(include_base_action)
         self.features = _check_features(features)
+        self.passivity_guard = _check_guard(passivity_guard, self.base_policy)
         self.action_space = gym.spaces.Box(-1.0, 1.0, env.action_space.shape, np.float32)
         self.observation_space = _learner_space(env.observation_space, self.include_base_action, self.features)
         self._base_action = np.zeros(2, np.float32)
+        self._output = None
 
     def _augment(self, observation: NDArray) -> NDArray[np.float32]:
-        self._base_action, _ = self.base_policy.predict(observation, deterministic=True)
-        self._base_action = np.asarray(self._base_action, dtype=np.float32)
+        self._base_action, self._output = base_terms(self.base_policy, observation, self.passivity_guard)
         return augment_observation(observation, self._base_action, self.include_base_action, self.features)
 
     def reset(self, **kwargs):
@@ -248,7 +354,8 @@ class ResidualWrapper(gym.Wrapper):
     def step(self, action):
         residual = np.asarray(action, dtype=np.float32)
         base_action = self._base_action
-        executed = combine(base_action, residual, self.scale)
+        limits = getattr(self.base_policy, "action_limits", None)
+        executed = combine(base_action, residual, self.scale, self.passivity_guard, self._output, limits)
         observation, reward, terminated, truncated, info = self.env.step(executed)
         info = {**info, "base_action": base_action, "residual_action": residual, "executed_action": executed}
         return self._augment(observation), reward, terminated, truncated, info
@@ -268,6 +375,7 @@ class ResidualVecEnv(VecEnvWrapper):
         base_policy: Batched SB3 ``predict`` on the raw observations (default: the paper PBC of the task, built
             with ``for_env`` from the adapter's native env).
         scale: s > 0. include_base_action: append a_PBC. features: see :data:`FEATURES`.
+        passivity_guard: Execute the guarded residual (:func:`guard_residual`), as :class:`ResidualWrapper`.
 
     ``infos[i]`` gains ``executed_action`` (the action the plant received, before any delay).
     """
@@ -279,6 +387,7 @@ class ResidualVecEnv(VecEnvWrapper):
         scale: float = 0.2,
         include_base_action: bool = True,
         features: str = "none",
+        passivity_guard: bool = False,
     ) -> None:
         if base_policy is None:
             inner = venv
@@ -289,22 +398,26 @@ class ResidualVecEnv(VecEnvWrapper):
         self.scale = _check_scale(scale)
         self.include_base_action = bool(include_base_action)
         self.features = _check_features(features)
+        self.passivity_guard = _check_guard(passivity_guard, base_policy)
         space = _learner_space(venv.observation_space, self.include_base_action, self.features)
         super().__init__(venv, observation_space=space, action_space=gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
         self._base_actions = np.zeros((self.num_envs, 2), np.float32)
+        self._outputs = None
 
     def _base(self, observations: NDArray) -> NDArray[np.float32]:
-        return np.asarray(self.base_policy.predict(observations, deterministic=True)[0], dtype=np.float32)
+        return base_terms(self.base_policy, observations)[0]
 
     def _augment(self, observations: NDArray) -> NDArray[np.float32]:
-        self._base_actions = self._base(observations)
+        self._base_actions, self._outputs = base_terms(self.base_policy, observations, self.passivity_guard)
         return augment_observation(observations, self._base_actions, self.include_base_action, self.features)
 
     def reset(self):
         return self._augment(self.venv.reset())
 
     def step_async(self, actions: NDArray) -> None:
-        executed = combine(self._base_actions, np.asarray(actions, dtype=np.float32), self.scale)
+        residual = np.asarray(actions, dtype=np.float32)
+        limits = getattr(self.base_policy, "action_limits", None)
+        executed = combine(self._base_actions, residual, self.scale, self.passivity_guard, self._outputs, limits)
         self._executed = executed
         self.venv.step_async(executed)
 
@@ -407,7 +520,8 @@ class ActorBurnIn(BaseCallback):
 class ResidualAgent:
     """A trained (or untrained) learner combined with its base controller, acting on raw env observations.
 
-    ``predict(obs)`` = ``clip(a_PBC(obs) + scale · learner.predict(o'), −1, 1)`` with ``o'`` =
+    ``predict(obs)`` = ``combine(a_PBC(obs), learner.predict(o'), scale, passivity_guard, …)`` (by default
+    ``clip(a_PBC(obs) + scale · learner.predict(o'), −1, 1)``) with ``o'`` =
     :func:`learner_observation` (``[obs, a_PBC(obs)]`` by default) for one observation or a batch: the SB3
     protocol, so :func:`baselines.evaluation.evaluate` runs it like the PBC. With a :class:`ZeroPolicy` base,
     ``scale=1`` and no base action in the input it is a pure-RL agent on the same features.
@@ -420,6 +534,7 @@ class ResidualAgent:
         metadata: Stored with :meth:`save` (task, algorithm, scenario, …).
         features: The wrapper's ``features``.
         normalizer: Frozen ``VecNormalize`` statistics the learner was trained with (None: raw input).
+        passivity_guard: The wrapper's ``passivity_guard`` (:func:`guard_residual`).
     """
 
     def __init__(
@@ -431,6 +546,7 @@ class ResidualAgent:
         metadata: dict[str, Any] | None = None,
         features: str = "none",
         normalizer: ObservationNormalizer | None = None,
+        passivity_guard: bool = False,
     ) -> None:
         self.model = model
         self.base_policy = base_policy
@@ -439,6 +555,7 @@ class ResidualAgent:
         self.metadata = dict(metadata or {})
         self.features = _check_features(features)
         self.normalizer = normalizer
+        self.passivity_guard = _check_guard(passivity_guard, base_policy)
 
     @classmethod
     def from_wrapper(
@@ -450,19 +567,20 @@ class ResidualAgent:
     ):
         """Build from the model and the :class:`ResidualWrapper` or :class:`ResidualVecEnv` it was trained on."""
         base, scale, include = wrapper.base_policy, wrapper.scale, wrapper.include_base_action
-        return cls(model, base, scale, include, metadata, wrapper.features, normalizer)
+        return cls(model, base, scale, include, metadata, wrapper.features, normalizer, wrapper.passivity_guard)
 
     def predict(
         self, observation: ArrayLike, state: Any = None, episode_start: Any = None, deterministic: bool = False
     ) -> tuple[NDArray[np.float32], Any]:
         """The executed action (float32, in [−1, 1]²) for one observation (obs_dim,) or a batch (N, obs_dim)."""
         observation = np.asarray(observation, dtype=np.float32)
-        base_action, _ = self.base_policy.predict(observation, deterministic=True)
+        base_action, output = base_terms(self.base_policy, observation, self.passivity_guard)
         augmented = learner_observation(
             observation, base_action, self.include_base_action, self.features, self.normalizer
         )
         residual, _ = self.model.predict(augmented, deterministic=deterministic)
-        return combine(base_action, residual, self.scale), state
+        limits = getattr(self.base_policy, "action_limits", None)
+        return combine(base_action, residual, self.scale, self.passivity_guard, output, limits), state
 
     def save(self, path: str | Path) -> Path:
         """Save as one SB3 zip (``.zip`` appended if missing) with the residual settings inside."""
@@ -476,13 +594,20 @@ class ResidualAgent:
             "scale": self.scale,
             "include_base_action": self.include_base_action,
             "features": self.features,
+            "passivity_guard": self.passivity_guard,
             "normalizer": None if self.normalizer is None else self.normalizer.as_dict(),
             "base_policy": type(self.base_policy).__name__,
+            "base_gains": _gains_dict(self.base_policy),
             "nominal_params": _params_dict(getattr(self.base_policy, "params", RobotParams())),
             "action_limits": [float(v) for v in getattr(self.base_policy, "action_limits", (100.0, 50.0))],
         }
         write_metadata(path, metadata)
         return path
+
+
+def _gains_dict(policy: Any) -> dict[str, Any] | None:
+    gains = getattr(policy, "gains", None)
+    return None if gains is None else dataclasses.asdict(gains)
 
 
 def _params_dict(params: RobotParams) -> dict[str, float]:
@@ -514,7 +639,14 @@ def _base_from_metadata(metadata: dict[str, Any]):
         return ZeroPolicy()
     if name not in classes:
         raise ValueError(f"unknown base_policy {name!r} in the agent metadata (expected one of {sorted(classes)})")
-    return classes[name](RobotParams(**metadata["nominal_params"]), tuple(metadata["action_limits"]))
+    law = classes[name]
+    stored = metadata.get("base_gains")  # absent in agents saved before the presets: the paper's gains
+    gains = (
+        None
+        if stored is None
+        else law.gains_class(**{k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()})
+    )
+    return law(RobotParams(**metadata["nominal_params"]), tuple(metadata["action_limits"]), gains)
 
 
 def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"):
@@ -538,8 +670,9 @@ def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"
         return model
     if metadata["base_policy"] == "ZeroPolicy" or env is None:
         base = _base_from_metadata(metadata)
-    else:
-        base = base_controller_for(env)
+    else:  # the env's nominal model, the stored gains
+        stored = _base_from_metadata(metadata)
+        base = type(stored).for_env(env, stored.gains)
     normalizer = metadata.get("normalizer")
     return ResidualAgent(
         model,
@@ -549,4 +682,5 @@ def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"
         metadata,
         metadata.get("features", "none"),
         None if normalizer is None else ObservationNormalizer(**normalizer),
+        bool(metadata.get("passivity_guard", False)),
     )

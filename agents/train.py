@@ -41,8 +41,10 @@ class Args:
     """stable-baselines3 algorithm"""
     mode: Literal["residual", "pure"] = "residual"
     """residual: learn a correction on top of the PBC; pure: learn the whole action"""
+    base: Literal["paper", "tuned"] = "tuned"
+    """gains preset of the PBC the residual corrects (mode residual)"""
     scenario: str = "nominal"
-    """mismatch scenario (pbc_envs.scenarios): nominal, heavy, damped, noisy, delayed, combined"""
+    """mismatch scenario (pbc_envs.scenarios): nominal, heavy, damped, noisy, delayed, combined, randomized"""
     timesteps: int = 20_000
     """environment steps to train for"""
     seed: int = 0
@@ -58,6 +60,9 @@ class Args:
     residual_penalty: float = 0.0
     """training only (mode residual): subtract this × |a_RL|² from each step's reward, so the learner moves away
     from the PBC only where that pays"""
+    passivity_guard: bool = False
+    """mode residual: project the residual input so it never injects energy into the PBC's storage (ȳᵀΔu ≤ 0,
+    :func:`agents.residual.guard_residual`); stored in the saved agent"""
     burn_in: int = 0
     """critic burn-in: env steps with the actor frozen (mode residual)"""
     net_arch: tuple[int, ...] = (64, 64)
@@ -70,9 +75,6 @@ class Args:
     """SAC/TD3: random-action steps before learning"""
     reward_scale: float = 0.1
     """training-only reward multiplier (keeps value targets O(10); evaluations use the env's reward)"""
-    terminal_cost_to_go: bool = True
-    """training only: a terminating failure also costs the current step cost for every remaining step, so ending
-    the episode is never cheaper than staying (the env's failure_penalty alone makes leaving the arena pay)"""
     ent_coef: str = "auto_0.01"
     """SAC entropy coefficient ("auto_<initial>" adapts it; the initial value must stay well below the per-step
     reward, or the entropy bonus dominates the objective)"""
@@ -104,15 +106,12 @@ class Args:
     test seeds); the last one is final.zip"""
     select_on: Literal["return", "rmse"] = "return"
     """with keep_best: best = highest mean return, or lowest mean position RMSE, of the periodic evaluation"""
-    position_reward: bool = False
-    """vector env only, training only: the step reward is −|p − p_d|² (the position-RMSE objective; no heading or
-    effort terms), minus the env's failure penalty on a terminating failure"""
     eval_every: int = 5000
     """evaluate every this many env steps (0: only at the start and the end)"""
-    eval_episodes: int = 3
-    """seeded random evaluation starts (plus the paper start)"""
+    eval_episodes: int = 16
+    """seeded random starts of the training-time evaluations (model selection, learning curves)"""
     eval_seed: int = 1000
-    """seed of the evaluation starts (disjoint from training seeds)"""
+    """seed of those starts (disjoint from the test starts, seed 0, and the gain-tuning starts, seed 2000)"""
     checkpoint_every: int = 0
     """save a checkpoint every this many env steps (0: none)"""
     progress: bool = True
@@ -121,25 +120,6 @@ class Args:
     """torch device"""
     torch_threads: int = 1
     """torch CPU threads (1 is fastest for these small networks on a shared machine)"""
-
-
-class TerminalCostToGo(gym.Wrapper):
-    """Training-only shaping: on a terminating failure at step k of T, add (T − k) × the step's reward (before
-    the failure penalty), i.e. the return of staying at that error until the time limit."""
-
-    def reset(self, **kwargs):
-        self._steps = 0
-        return self.env.reset(**kwargs)
-
-    def step(self, action):
-        observation, reward, terminated, truncated, info = self.env.step(action)
-        self._steps += 1
-        if terminated:
-            base = self.env.unwrapped
-            remaining = max(self.env.spec.max_episode_steps - self._steps, 0) if self.env.spec else 0
-            step_cost = reward + base.config.failure_penalty
-            reward = reward + remaining * step_cost
-        return observation, reward, terminated, truncated, info
 
 
 class ResidualPenalty(gym.Wrapper):
@@ -155,21 +135,30 @@ class ResidualPenalty(gym.Wrapper):
         return observation, reward - self.weight * float(residual @ residual), terminated, truncated, info
 
 
+def _check_passivity_guard(args: Args) -> None:
+    if args.passivity_guard and args.mode != "residual":
+        raise ValueError("passivity_guard needs mode residual (it guards the residual on top of the PBC)")
+
+
 def make_training_env(args: Args, seed: int | None = None):
     """The env the learner acts in: the scenario's env, wrapped in :class:`ResidualWrapper` in residual mode."""
     from stable_baselines3.common.monitor import Monitor
 
-    from agents.residual import ResidualWrapper
+    from agents.residual import ResidualWrapper, base_controller_for
     from pbc_envs.scenarios import make_env
 
+    _check_passivity_guard(args)
     env = make_env(args.task, args.scenario)
-    if args.terminal_cost_to_go:
-        env = TerminalCostToGo(env)
     if args.reward_scale != 1.0:
         env = gym.wrappers.TransformReward(env, lambda reward: args.reward_scale * reward)
     if args.mode == "residual":
         env = ResidualWrapper(
-            env, scale=args.residual_scale, include_base_action=args.include_base_action, features=args.features
+            env,
+            base_controller_for(env, args.base),
+            scale=args.residual_scale,
+            include_base_action=args.include_base_action,
+            features=args.features,
+            passivity_guard=args.passivity_guard,
         )
         if args.residual_penalty:
             penalty = args.residual_penalty * args.reward_scale
@@ -183,45 +172,20 @@ def make_training_env(args: Args, seed: int | None = None):
     return env
 
 
-class VecTrainingReward(VecEnvWrapper):
-    """Training-only reward of the vector path: :class:`TerminalCostToGo` (if ``cost_to_go``) and then
-    ``reward_scale`` ×, for every row of an SB3 ``VecEnv`` that resets finished episodes itself."""
+class VecRewardScale(VecEnvWrapper):
+    """Training-only: ``reward_scale`` × the env's reward, for every row of an SB3 ``VecEnv``."""
 
-    def __init__(
-        self,
-        venv: Any,
-        reward_scale: float,
-        cost_to_go: bool,
-        failure_penalty: float,
-        max_steps: int,
-        position_reward: bool = False,
-    ):
+    def __init__(self, venv: Any, reward_scale: float):
         super().__init__(venv)
-        self.position_reward = bool(position_reward)
-        self.reward_scale, self.cost_to_go = float(reward_scale), bool(cost_to_go)
-        self.failure_penalty, self.max_steps = float(failure_penalty), int(max_steps)
-        self._steps = np.zeros(self.num_envs, dtype=np.int64)
+        self.reward_scale = float(reward_scale)
 
     def reset(self):
-        self._steps[:] = 0
         return self.venv.reset()
 
     def step_wait(self):
         observations, rewards, dones, infos = self.venv.step_wait()
-        rewards = np.asarray(rewards, dtype=np.float64).copy()
-        if self.position_reward:
-            errors = np.array([info["tracking_error"] for info in infos], dtype=np.float64)
-            truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=bool)
-            failed = np.asarray(dones, dtype=bool) & ~truncated
-            rewards = -(errors**2) - self.failure_penalty * failed
-        self._steps += 1
-        if self.cost_to_go:
-            for index in np.flatnonzero(dones):
-                if not infos[index].get("TimeLimit.truncated", False):
-                    remaining = max(self.max_steps - self._steps[index], 0)
-                    rewards[index] += remaining * (rewards[index] + self.failure_penalty)
-        self._steps[dones] = 0
-        return observations, (self.reward_scale * rewards).astype(np.float32), dones, infos
+        scaled = (self.reward_scale * np.asarray(rewards, dtype=np.float64)).astype(np.float32)
+        return observations, scaled, dones, infos
 
 
 def make_vector_training_env(args: Args):
@@ -230,26 +194,25 @@ def make_vector_training_env(args: Args):
     on the learner's input only)."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from agents.residual import ResidualVecEnv, ZeroPolicy
+    from agents.residual import ResidualVecEnv, ZeroPolicy, base_controller_for
     from pbc_envs.sb3 import SB3VecEnvAdapter
     from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
 
     if args.residual_penalty:
         raise ValueError("residual_penalty is not supported with vector_env (use the single-env path)")
+    _check_passivity_guard(args)
     native = gym.make_vec(
         TASK_IDS[args.task],
         num_envs=args.n_envs,
         vectorization_mode="vector_entry_point",
         **scenario_kwargs(args.task, args.scenario),
     )
-    adapter = SB3VecEnvAdapter(native, info_keys=("tracking_error",) if args.position_reward else ())
-    base = native.unwrapped
-    penalty, steps = base.task.config.failure_penalty, base.max_episode_steps
-    env = VecTrainingReward(
-        adapter, args.reward_scale, args.terminal_cost_to_go, penalty, steps, position_reward=args.position_reward
-    )
+    env = VecRewardScale(SB3VecEnvAdapter(native), args.reward_scale)
     if args.mode == "residual":
-        env = ResidualVecEnv(env, None, args.residual_scale, args.include_base_action, args.features)
+        base = base_controller_for(native, args.base)
+        env = ResidualVecEnv(
+            env, base, args.residual_scale, args.include_base_action, args.features, args.passivity_guard
+        )
     else:
         env = ResidualVecEnv(env, ZeroPolicy(), 1.0, False, args.features)
     env = VecMonitor(env)
@@ -323,26 +286,25 @@ def metadata(args: Args) -> dict[str, Any]:
     }
 
 
+#: Columns of ``evaluations.csv`` after ``step, wall_s`` (the keys of :func:`evaluate_agent`).
+EVALUATION_COLUMNS = ("mean_return", "std_return", "rmse_position", "final_position_error", "failures")
+
+
 def evaluate_agent(agent: Any, args: Args) -> dict[str, float]:
-    """Deterministic evaluation with the harness: mean/std return and mean position RMSE over the episodes."""
-    from baselines.evaluation import evaluate
+    """Deterministic evaluation on the training scenario from ``--eval-episodes`` seeded starts (``--eval-seed``,
+    never the test starts), batched (:func:`baselines.evaluation.evaluate_batch`): mean/std return, mean position
+    RMSE and final position error, failures."""
+    from baselines.evaluation import evaluate_batch, scenario_set
     from pbc_envs.scenarios import scenario_kwargs
 
-    result = evaluate(
-        agent,
-        args.task,
-        episodes=args.eval_episodes,
-        seed=args.eval_seed,
-        env_kwargs=scenario_kwargs(args.task, args.scenario),
-        policy_name=f"{args.mode}-{args.algo}",
-    )
-    returns = np.array([record.episode_return for record in result.records])
-    rmse = np.array([record.rmse_position for record in result.records])
+    starts = scenario_set(args.task, args.eval_episodes, seed=args.eval_seed, include_paper=False)
+    metrics = evaluate_batch(agent, args.task, [s.seed for s in starts], scenario_kwargs(args.task, args.scenario))
     return {
-        "mean_return": float(returns.mean()),
-        "std_return": float(returns.std()),
-        "rmse_position": float(rmse.mean()),
-        "failures": int(sum(record.failure != "" for record in result.records)),
+        "mean_return": float(metrics["episode_return"].mean()),
+        "std_return": float(metrics["episode_return"].std()),
+        "rmse_position": float(metrics["rmse_position"].mean()),
+        "final_position_error": float(metrics["final_position_error"].mean()),
+        "failures": int(metrics["failed"].sum()),
     }
 
 
@@ -358,6 +320,12 @@ def save_agent(args: Args, model: Any, env: Any, path: Path) -> Path:
     return path
 
 
+def default_run_name(args: Args) -> str:
+    """``<task>-<scenario>-<mode>[-<base>]-<algo>-s<seed>`` (the base preset only in residual mode)."""
+    mode = f"residual-{args.base}" if args.mode == "residual" else "pure"
+    return f"{args.task}-{args.scenario}-{mode}-{args.algo}-s{args.seed}"
+
+
 def train(args: Args) -> dict[str, Any]:
     """Train, evaluate periodically, checkpoint and save; returns the summary written to ``summary.json``."""
     import torch
@@ -366,7 +334,7 @@ def train(args: Args) -> dict[str, Any]:
     from agents.residual import ActorBurnIn
 
     torch.set_num_threads(args.torch_threads)
-    run_dir = Path(args.out) / (args.run_name or f"{args.task}-{args.scenario}-{args.mode}-{args.algo}-s{args.seed}")
+    run_dir = Path(args.out) / (args.run_name or default_run_name(args))
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
     (run_dir / "args.json").write_text(json.dumps(dataclasses.asdict(args), default=str, indent=2))
 
@@ -388,7 +356,7 @@ def train(args: Args) -> dict[str, Any]:
     evaluations = run_dir / "evaluations.csv"
     episodes_csv = run_dir / "monitor.csv"
     with evaluations.open("w", newline="") as f:
-        csv.writer(f).writerow(["step", "wall_s", "mean_return", "std_return", "rmse_position", "failures"])
+        csv.writer(f).writerow(["step", "wall_s", *EVALUATION_COLUMNS])
     with episodes_csv.open("w", newline="") as f:
         csv.writer(f).writerow(["step", "episode_return", "episode_length"])
     start = time.perf_counter()
@@ -397,9 +365,7 @@ def train(args: Args) -> dict[str, Any]:
         scores = evaluate_agent(as_agent(args, model, first_env), args)
         with evaluations.open("a", newline="") as f:
             row = [step, round(time.perf_counter() - start, 2)]
-            csv.writer(f).writerow(
-                row + [scores[k] for k in ("mean_return", "std_return", "rmse_position", "failures")]
-            )
+            csv.writer(f).writerow(row + [scores[k] for k in EVALUATION_COLUMNS])
         if step > 0:  # SB3 creates its logger in learn()
             model.logger.record("eval/mean_return", scores["mean_return"])
             model.logger.record("eval/rmse_position", scores["rmse_position"])
@@ -435,7 +401,7 @@ def train(args: Args) -> dict[str, Any]:
     if final is None:
         with evaluations.open() as f:
             last = list(csv.DictReader(f))[-1]
-        final = {k: float(last[k]) for k in ("mean_return", "std_return", "rmse_position", "failures")}
+        final = {k: float(last[k]) for k in EVALUATION_COLUMNS}
     if args.keep_best:
         save_agent(args, model, first_env, run_dir / "final.zip")
         path = (run_dir / "best.zip").replace(run_dir / "model.zip")

@@ -235,7 +235,7 @@ def _env_kwargs(args: EvalArgs, task: str) -> dict[str, Any]:
     kwargs = scenario_kwargs(task, args.condition)
     if args.dt is not None:
         kwargs["dt"] = args.dt
-    kwargs["max_episode_steps"] = _episode_steps(args)
+    kwargs["episode_seconds"] = args.seconds  # the env truncates itself there
     return kwargs
 
 

@@ -55,6 +55,8 @@ __all__ = [
     "scenario_set",
     "evaluate",
     "make_policy",
+    "evaluate_batch",
+    "BATCH_METRICS",
     "rmse",
     "settling_time",
     "control_effort",
@@ -165,11 +167,15 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 
-def _pbc_for_env(env: gym.Env):
+def _pbc_for_env(env: gym.Env, gains: str = "paper"):
     from baselines import PBCStabilizer, PBCTracker
 
-    base = env.unwrapped
-    return PBCStabilizer.for_env(env) if hasattr(base, "phase_frequency") else PBCTracker.for_env(env)
+    law = PBCStabilizer if hasattr(env.unwrapped, "phase_frequency") else PBCTracker
+    return law.for_env(env, gains)
+
+
+def _tuned_pbc_for_env(env: gym.Env):
+    return _pbc_for_env(env, "tuned")
 
 
 def _kanayama_for_env(env: gym.Env):
@@ -187,6 +193,7 @@ def _polar_for_env(env: gym.Env):
 #: name -> (factory env -> policy, tasks it applies to).
 BUILTIN_POLICIES: dict[str, tuple[Callable[[gym.Env], Any], tuple[str, ...]]] = {
     "pbc": (_pbc_for_env, ("stabilize", "track")),
+    "pbc-tuned": (_tuned_pbc_for_env, ("stabilize", "track")),
     "kanayama": (_kanayama_for_env, ("track",)),
     "polar": (_polar_for_env, ("stabilize",)),
 }
@@ -245,6 +252,77 @@ def make_policy(policy: Any, env: gym.Env, task: str | None = None):
             raise TypeError(f"policy factory returned {type(built).__name__}, which has no predict method")
         return built
     raise TypeError(f"policy must have a predict method, be a factory env -> policy, or a name; got {policy!r}")
+
+
+#: Per-episode metrics of :func:`evaluate_batch`.
+BATCH_METRICS = (
+    "rmse_position",
+    "rmse_heading",
+    "final_position_error",
+    "final_heading_error",
+    "episode_return",
+    "failed",
+    "saturation_fraction",
+)
+
+
+def evaluate_batch(
+    policy: Any,
+    task: str | TaskSpec,
+    seeds: Sequence[int],
+    env_kwargs: dict[str, Any] | None = None,
+    deterministic: bool = True,
+) -> dict[str, NDArray]:
+    """One episode from each seeded start, all in one native vector env: the fast path of the metrics above.
+
+    Env ``i`` is the single env reset with ``seed=seeds[i]`` (the vector env's documented equivalence), so the
+    numbers equal :func:`evaluate`'s on ``scenarios=[Scenario(..., "random", seed)]`` (tested); one batched
+    ``predict`` per step. Returns arrays of shape ``(len(seeds),)`` for each of :data:`BATCH_METRICS`.
+    """
+    spec = _task_spec(task)
+    seeds = [int(seed) for seed in seeds]
+    envs = gym.make_vec(
+        spec.env_id,
+        num_envs=len(seeds),
+        vectorization_mode="vector_entry_point",
+        **{**spec.env_kwargs, **(env_kwargs or {})},
+    )
+    try:
+        controller = make_policy(policy, envs, spec.name)
+        observations, info = envs.reset(seed=seeds)
+        n = len(seeds)
+        position, heading = [info[spec.error_key]], [np.abs(info["heading_error"])]
+        returns, saturated, steps = np.zeros(n), np.zeros(n), np.zeros(n)
+        alive, failed = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
+        state, episode_start = None, np.ones(n, dtype=bool)
+        while alive.any():
+            actions, state = controller.predict(
+                observations, state=state, episode_start=episode_start, deterministic=deterministic
+            )
+            actions = np.asarray(actions, dtype=np.float32)
+            episode_start = np.zeros(n, dtype=bool)
+            saturated += alive & np.any(np.abs(actions) >= 1.0 - 1e-6, axis=-1)
+            observations, rewards, terminated, truncated, info = envs.step(actions)
+            returns += np.where(alive, rewards, 0.0)
+            steps += alive
+            failed |= alive & terminated
+            position.append(np.where(alive, info[spec.error_key], np.nan))
+            heading.append(np.where(alive, np.abs(info["heading_error"]), np.nan))
+            alive &= ~(terminated | truncated)
+    finally:
+        envs.close()
+    position, heading = np.asarray(position), np.asarray(heading)
+    last = np.sum(~np.isnan(position), axis=0) - 1
+    columns = np.arange(len(seeds))
+    return {
+        "rmse_position": np.sqrt(np.nanmean(position**2, axis=0)),
+        "rmse_heading": np.sqrt(np.nanmean(heading**2, axis=0)),
+        "final_position_error": position[last, columns],
+        "final_heading_error": heading[last, columns],
+        "episode_return": returns,
+        "failed": failed,
+        "saturation_fraction": saturated / np.maximum(steps, 1),
+    }
 
 
 def _storage_callable(policy: Any, observation: NDArray) -> Callable[[NDArray], NDArray] | None:
@@ -402,7 +480,7 @@ def evaluate(
         include_paper: Include the paper scenario.
         policy_name: Label in the records (default: the name, or the policy's class name).
         env_kwargs: Extra ``gym.make`` keyword arguments (e.g. ``damping``, ``params``).
-        max_steps: Episode length in steps (default: the env's ``max_episode_steps``, 60 s).
+        max_steps: Episode length in steps (default: the env's ``episode_seconds``, 60 s).
         position_tolerance: Settling band on the position error (m), > 0.
         heading_tolerance: Settling band on |wrap(θ − θ_d)| (rad), > 0.
         storage_tolerance: Relative tolerance of a storage rise, ≥ 0.
@@ -426,7 +504,10 @@ def evaluate(
     if max_steps is not None:
         if isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 1:
             raise ValueError(f"max_steps must be an integer >= 1, got {max_steps!r}")
-        kwargs["max_episode_steps"] = int(max_steps)
+        # The envs end their episodes at episode_seconds themselves: stretch it to the asked number of steps.
+        probe = gym.make(spec.env_id, **kwargs)
+        kwargs["episode_seconds"] = int(max_steps) * float(probe.unwrapped.dt)
+        probe.close()
     envs = [gym.make(spec.env_id, **kwargs)]
     shared = getattr(envs[0].unwrapped, "reference", None)
     if shared is not None and not hasattr(kwargs.get("reference"), "path"):

@@ -67,9 +67,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from baselines.pbc_stabilizer import PBCStabilizer, StabilizerGains, matched_phase_gains, stabilizer_terms
-from baselines.pbc_tracker import PBCTracker, TrackerGains, tracker_input, tracker_storage
-from baselines.policy import ObservationPolicy
-from baselines.theorem1 import passivity_based_input, storage_function
+from baselines.pbc_tracker import PBCTracker, TrackerGains, tracker_input, tracker_output, tracker_storage
+from baselines.policy import ObservationPolicy, preset_gains
+from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import formation_v0, tasks
 from pbc_envs.dynamics import RobotParams, kinematic_matrix
 from pbc_envs.formation_v0 import LEADER, FormationParallelEnv
@@ -78,6 +78,7 @@ __all__ = [
     "formation_target",
     "follower_stabilizer_input",
     "follower_stabilizer_storage",
+    "follower_stabilizer_output",
     "follower_coordinates",
     "follower_potential_gradient",
     "formation_target_rate",
@@ -157,6 +158,15 @@ def follower_stabilizer_storage(
     return storage_function(nu, gamma, potential, params)
 
 
+def follower_stabilizer_output(
+    q, nu, leader_q, offsets, sin_wt, cos_wt, gains: StabilizerGains, params: RobotParams, slot_centred: bool = True
+) -> NDArray[np.float64]:
+    """Passive output ȳ_i = ν_i + M^{-1/2}γ(q_i, t) of :func:`follower_stabilizer_storage`, shape (N, 2)."""
+    own, _ = follower_coordinates(q, leader_q, offsets, slot_centred)
+    gamma, _, _, _ = stabilizer_terms(own, nu, sin_wt, cos_wt, gains, params)
+    return passive_output(nu, gamma, params)
+
+
 def formation_target_rate(
     leader_q,
     leader_nu,
@@ -227,6 +237,12 @@ class FollowerStabilizer(_FollowerPolicy):
             q, nu, leader_q, offsets, sin_wt, cos_wt, self.gains, self.params, self.slot_centred
         )
 
+    def output(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, sin_wt, cos_wt, leader_q, _, offsets = _split_follower_stabilize(observation)
+        return follower_stabilizer_output(
+            q, nu, leader_q, offsets, sin_wt, cos_wt, self.gains, self.params, self.slot_centred
+        )
+
 
 class FollowerTracker(_FollowerPolicy):
     """The follower's formation-tracking PBC: the tracker on the shifted reference in obs[0:14] (22 entries).
@@ -252,6 +268,10 @@ class FollowerTracker(_FollowerPolicy):
     def storage(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, q_d, nu_d, _ = self._split(observation)
         return tracker_storage(q, nu, q_d, nu_d, self.gains, self.params)
+
+    def output(self, observation: NDArray) -> NDArray[np.float64]:
+        _, nu, _, nu_d, _ = self._split(observation)
+        return tracker_output(nu, nu_d, self.params)
 
 
 def _formation_base(env: Any) -> FormationParallelEnv:
@@ -279,6 +299,8 @@ class PBCFormation:
         nominal_damping: R22 diagonal the laws compensate (default 0).
         slot_centred: Followers evaluate Ψ centred on their slot (default) or on the world origin
             (:func:`follower_coordinates`).
+        follower_gains: Gains of the followers' law (default: the leader's ``stabilizer_gains`` /
+            ``tracker_gains``).
 
     Example:
         >>> from pbc_envs import formation_v0
@@ -297,20 +319,23 @@ class PBCFormation:
         tracker_gains: TrackerGains | None = None,
         nominal_damping: ArrayLike = 0.0,
         slot_centred: bool = True,
+        follower_gains: StabilizerGains | TrackerGains | None = None,
     ) -> None:
         if mode not in formation_v0.MODES:
             raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
         self.mode = mode
         if mode == "stabilize":
             gains = stabilizer_gains if stabilizer_gains is not None else StabilizerGains()
+            follower = follower_gains if follower_gains is not None else gains
             self.leader: ObservationPolicy = PBCStabilizer(params, action_limits, gains, nominal_damping)
             self.follower: ObservationPolicy = FollowerStabilizer(
-                params, action_limits, gains, nominal_damping, slot_centred
+                params, action_limits, follower, nominal_damping, slot_centred
             )
         else:
             gains = tracker_gains if tracker_gains is not None else TrackerGains()
+            follower = follower_gains if follower_gains is not None else gains
             self.leader = PBCTracker(params, action_limits, gains, nominal_damping)
-            self.follower = FollowerTracker(params, action_limits, gains, nominal_damping, slot_centred)
+            self.follower = FollowerTracker(params, action_limits, follower, nominal_damping, slot_centred)
 
     @classmethod
     def for_env(
@@ -319,18 +344,35 @@ class PBCFormation:
         stabilizer_gains: StabilizerGains | None = None,
         tracker_gains: TrackerGains | None = None,
         slot_centred: bool = True,
+        gains: str | None = None,
+        follower_gains: StabilizerGains | TrackerGains | None = None,
     ) -> PBCFormation:
-        """Build from a formation env: its mode, nominal parameters, action limits and phase frequency."""
+        """Build from a formation env: its mode, nominal parameters, action limits and phase frequency.
+
+        ``gains="paper"`` or ``"tuned"`` picks a preset for every law at once (it overrides the other gains): the
+        leader runs the single-robot preset (:meth:`PBCStabilizer.preset`, :meth:`PBCTracker.preset`); the
+        stabilizing followers run the ``"formation_stabilizer"`` preset (searched on the formation, with the
+        leader on the tuned stabilizer), the tracking followers the tracker's (their loop is the tracker's on a
+        shifted reference).
+        """
         base = _formation_base(env)
-        gains = matched_phase_gains(stabilizer_gains, base.phase_frequency)
+        if gains is not None:
+            stabilizer_gains, tracker_gains = PBCStabilizer.preset(gains), PBCTracker.preset(gains)
+            follower_gains = (
+                preset_gains(StabilizerGains, "formation_stabilizer", gains) if base.mode == "stabilize" else None
+            )
+        stabilizer_gains = matched_phase_gains(stabilizer_gains, base.phase_frequency)
+        if isinstance(follower_gains, StabilizerGains):
+            follower_gains = matched_phase_gains(follower_gains, base.phase_frequency)
         return cls(
             base.mode,
             base.nominal_params,
             tuple(base.action_limits),
-            gains,
+            stabilizer_gains,
             tracker_gains,
             base.nominal_damping,
             slot_centred=slot_centred,
+            follower_gains=follower_gains,
         )
 
     def act(self, observations: dict[str, ArrayLike]) -> dict[str, NDArray[np.float32]]:
@@ -349,6 +391,15 @@ class PBCFormation:
     ) -> tuple[NDArray[np.float32], Any]:
         """SB3-style ``predict`` of the follower law for one follower observation or a batch."""
         return self.follower.predict(observation, state, episode_start, deterministic)
+
+    def passive_output(self, observation: ArrayLike) -> NDArray[np.float64]:
+        """Passive output ȳ of the follower law for one follower observation (2,) or a batch (N, 2)."""
+        return self.follower.passive_output(observation)
+
+    @property
+    def action_limits(self) -> NDArray[np.float64]:
+        """u at action ±1 (N, N·m), as the follower law's."""
+        return self.follower.action_limits
 
     def storage(self, observations: dict[str, ArrayLike]) -> dict[str, float]:
         """Closed-loop storage Ĥ of every agent in ``observations`` (from float32 observations)."""

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from baselines.policy import ObservationPolicy, as_gain_matrix
-from baselines.theorem1 import passivity_based_input, storage_function
+from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.tasks import split_stabilize_observation
@@ -48,6 +48,7 @@ __all__ = [
     "stabilizer_terms",
     "stabilizer_input",
     "stabilizer_storage",
+    "stabilizer_output",
     "PBCStabilizer",
 ]
 
@@ -148,6 +149,12 @@ def stabilizer_storage(q, nu, sin_wt, cos_wt, gains: StabilizerGains, params: Ro
     return storage_function(nu, gamma, potential, params)
 
 
+def stabilizer_output(q, nu, sin_wt, cos_wt, gains: StabilizerGains, params: RobotParams) -> NDArray[np.float64]:
+    """Passive output ȳ = ν + M^{-1/2}γ of :func:`stabilizer_storage`, shape (N, 2)."""
+    gamma, _, _, _ = stabilizer_terms(q, nu, sin_wt, cos_wt, gains, params)
+    return passive_output(nu, gamma, params)
+
+
 class PBCStabilizer(ObservationPolicy):
     """The paper's stabilizer as a policy on ``DiffDriveStabilize-v1`` observations (SB3 ``predict`` protocol).
 
@@ -168,9 +175,16 @@ class PBCStabilizer(ObservationPolicy):
     gains_class = StabilizerGains
     observation_dim = tasks.STABILIZE_OBS_DIM
 
+    preset_key = "stabilizer"
+
     @classmethod
-    def for_env(cls, env, gains: StabilizerGains | None = None) -> PBCStabilizer:
-        """Build from an env: nominal parameters, action limits and the env's phase frequency."""
+    def for_env(cls, env, gains: StabilizerGains | str | None = None) -> PBCStabilizer:
+        """Build from an env: nominal parameters, action limits and the env's phase frequency.
+
+        ``gains``: :class:`StabilizerGains`, ``"paper"`` (default) or ``"tuned"`` (:meth:`preset`).
+        """
+        if isinstance(gains, str):
+            gains = cls.preset(gains)
         return super().for_env(env, matched_phase_gains(gains, env.unwrapped.phase_frequency))
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
@@ -180,3 +194,7 @@ class PBCStabilizer(ObservationPolicy):
     def storage(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)
         return stabilizer_storage(q, nu, sin_wt, cos_wt, self.gains, self.params)
+
+    def output(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)
+        return stabilizer_output(q, nu, sin_wt, cos_wt, self.gains, self.params)

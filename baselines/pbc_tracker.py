@@ -33,12 +33,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from baselines.policy import ObservationPolicy, as_gain_matrix
-from baselines.theorem1 import passivity_based_input, storage_function
+from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.tasks import split_track_observation
 
-__all__ = ["TrackerGains", "tracking_coordinates", "tracker_input", "tracker_storage", "PBCTracker"]
+__all__ = ["TrackerGains", "tracking_coordinates", "tracker_input", "tracker_storage", "tracker_output", "PBCTracker"]
 
 
 @dataclass(frozen=True)
@@ -132,6 +132,11 @@ def tracker_storage(
     return storage_function(nu, -_sqrt_inertia(params) * reference_velocity, potential, params)
 
 
+def tracker_output(nu, reference_velocity, params: RobotParams) -> NDArray[np.float64]:
+    """Passive output ȳ = ν + M^{-1/2}γ = ν − ν_d of :func:`tracker_storage` (γ = −M^{1/2}ν_d), shape (N, 2)."""
+    return passive_output(nu, -_sqrt_inertia(params) * reference_velocity, params)
+
+
 class PBCTracker(ObservationPolicy):
     """The paper's tracker as a policy on ``DiffDriveTrack-v1`` observations (SB3 ``predict`` protocol).
 
@@ -143,6 +148,7 @@ class PBCTracker(ObservationPolicy):
     """
 
     gains_class = TrackerGains
+    preset_key = "tracker"
     observation_dim = tasks.TRACK_OBS_DIM
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
@@ -152,3 +158,7 @@ class PBCTracker(ObservationPolicy):
     def storage(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, q_d, nu_d, _ = split_track_observation(observation)
         return tracker_storage(q, nu, q_d, nu_d, self.gains, self.params)
+
+    def output(self, observation: NDArray) -> NDArray[np.float64]:
+        _, nu, _, nu_d, _ = split_track_observation(observation)
+        return tracker_output(nu, nu_d, self.params)

@@ -8,6 +8,8 @@ so one evaluation loop serves these controllers and trained SB3 agents alike.
 from __future__ import annotations
 
 import abc
+import json
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -16,7 +18,31 @@ from numpy.typing import ArrayLike, NDArray
 from pbc_envs.dynamics import RobotParams, validate_damping
 from pbc_envs.tasks import positive_pair
 
-__all__ = ["ObservationPolicy", "as_gain_matrix"]
+__all__ = ["ObservationPolicy", "as_gain_matrix", "PRESETS_FILE", "PRESET_NAMES", "load_presets", "preset_gains"]
+
+#: The tuned gains, written by ``experiments/tune_gains.py`` (Optuna) with how they were found.
+PRESETS_FILE = Path(__file__).with_name("presets.json")
+#: ``"paper"``: the paper's gains (each gains class's defaults); ``"tuned"``: the Optuna search's.
+PRESET_NAMES = ("paper", "tuned")
+
+
+def load_presets() -> dict[str, Any]:
+    """The contents of :data:`PRESETS_FILE`: per law, the tuned gains and the search that found them."""
+    return json.loads(PRESETS_FILE.read_text())
+
+
+def preset_gains(gains_class: type, law: str, name: str) -> Any:
+    """Gains of a named preset for ``law`` (a key of :data:`PRESETS_FILE`): ``"paper"`` or ``"tuned"``.
+
+    Raises:
+        ValueError: If ``name`` is not a preset name.
+    """
+    if name not in PRESET_NAMES:
+        raise ValueError(f"gains must be a gains instance or one of {PRESET_NAMES}, got {name!r}")
+    if name == "paper":
+        return gains_class()
+    values = load_presets()[law]["gains"]
+    return gains_class(**{key: tuple(v) if isinstance(v, list) else v for key, v in values.items()})
 
 
 def as_gain_matrix(gain: ArrayLike, name: str = "damping_gain") -> NDArray[np.float64]:
@@ -35,7 +61,8 @@ class ObservationPolicy(abc.ABC):
     """Maps observations to generalized inputs ``u`` and scales them to the env's normalized action.
 
     Subclasses name their gains dataclass in ``gains_class`` and implement :meth:`control` (observation batch → u,
-    shape (N, 2)) and, where the law has one, :meth:`storage` (observation batch → closed-loop storage Ĥ, shape (N,)).
+    shape (N, 2)) and, where the law has one, :meth:`storage` (observation batch → closed-loop storage Ĥ, shape (N,))
+    and :meth:`output` (its passive output ȳ, shape (N, 2); :meth:`passive_output` is the public form).
 
     Args:
         params: Nominal robot parameters the law assumes (default: the paper's).
@@ -45,6 +72,8 @@ class ObservationPolicy(abc.ABC):
     """
 
     gains_class: ClassVar[type]
+    #: Key of the law's entry in :data:`PRESETS_FILE`.
+    preset_key: ClassVar[str]
     #: Width of the observations the law reads (checked by ``predict`` and ``storage_function``).
     observation_dim: ClassVar[int]
 
@@ -65,9 +94,19 @@ class ObservationPolicy(abc.ABC):
             raise TypeError(f"gains must be a {self.gains_class.__name__}, got {type(self.gains).__name__}")
 
     @classmethod
+    def preset(cls, name: str) -> Any:
+        """The gains of preset ``name``: ``"paper"`` (the paper's) or ``"tuned"`` (``experiments/tune_gains.py``)."""
+        return preset_gains(cls.gains_class, cls.preset_key, name)
+
+    @classmethod
     def for_env(cls, env: Any, gains: Any = None, **options: Any):
-        """Build from an env: its nominal parameters, action limits and assumed damping."""
+        """Build from an env: its nominal parameters, action limits and assumed damping.
+
+        ``gains``: a ``gains_class`` instance, a preset name (``"paper"``, the default, or ``"tuned"``) or None.
+        """
         base = env.unwrapped
+        if isinstance(gains, str):
+            gains = cls.preset(gains)
         return cls(base.nominal_params, base.action_limits, gains, base.nominal_damping, **options)
 
     @abc.abstractmethod
@@ -77,6 +116,13 @@ class ObservationPolicy(abc.ABC):
     def storage(self, observation: NDArray) -> NDArray[np.float64]:
         """Closed-loop storage function Ĥ for a batch of observations, shape (N,)."""
         raise NotImplementedError(f"{type(self).__name__} has no storage function")
+
+    def output(self, observation: NDArray) -> NDArray[np.float64]:
+        """Passive output ȳ = ν + M^{-1/2}γ of the storage Ĥ for a batch of observations, shape (N, 2).
+
+        The law's input makes dĤ/dt = −ȳᵀCȳ + ȳᵀΔu for any extra input Δu (continuous time, nominal model).
+        """
+        raise NotImplementedError(f"{type(self).__name__} has no passive output")
 
     def _as_batch(self, observation: ArrayLike) -> tuple[NDArray[np.float64], bool]:
         obs = np.asarray(observation, dtype=np.float64)
@@ -105,3 +151,9 @@ class ObservationPolicy(abc.ABC):
         obs, single = self._as_batch(observation)
         values = self.storage(obs)
         return float(values[0]) if single else values
+
+    def passive_output(self, observation: ArrayLike) -> NDArray[np.float64]:
+        """ȳ at one observation (shape (2,)) or at each row of a batch (shape (N, 2)); see :meth:`output`."""
+        obs, single = self._as_batch(observation)
+        values = self.output(obs)
+        return values[0] if single else values

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 
 from pbc_envs.dynamics import RobotParams
 
-__all__ = ["shaped_momentum", "passivity_based_input", "storage_function"]
+__all__ = ["shaped_momentum", "passive_output", "passivity_based_input", "storage_function"]
 
 
 def _sqrt_inertia(params: RobotParams) -> NDArray[np.float64]:
@@ -45,6 +45,11 @@ def _sqrt_inertia(params: RobotParams) -> NDArray[np.float64]:
 def shaped_momentum(nu: NDArray[np.float64], gamma: NDArray[np.float64], params: RobotParams) -> NDArray[np.float64]:
     """p̄ = M^{1/2} ν + γ, shape (N, 2)."""
     return _sqrt_inertia(params) * nu + gamma
+
+
+def passive_output(nu: NDArray[np.float64], gamma: NDArray[np.float64], params: RobotParams) -> NDArray[np.float64]:
+    """ȳ = M^{-1/2} p̄ = ν + M^{-1/2} γ, the passive output of the shaped storage, shape (N, 2)."""
+    return nu + gamma / _sqrt_inertia(params)
 
 
 def storage_function(
@@ -97,6 +102,6 @@ def passivity_based_input(
         ],
         axis=-1,
     )
-    output = nu + scaled_gamma  # ȳ
+    output = passive_output(nu, gamma, params)  # ȳ
     injection = output @ np.swapaxes(damping_gain, -1, -2)  # C ȳ
     return interconnection_term - sqrt_inertia * gamma_rate - potential_force - injection

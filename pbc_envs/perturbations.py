@@ -14,6 +14,7 @@ assume no damping), so each one is a mismatch between the plant and the model a 
   termination use the true state.
 * **Control delay** — ``control_delay`` = k ≥ 0 steps: the action applied during step n is the one commanded at
   step n − k (zeros for the first k steps of an episode). The effort term of the reward uses the commanded action.
+  A pair ``(k_min, k_max)`` draws k ~ U{k_min, …, k_max} per episode (per robot), after the plant.
 * **Domain randomization** — ``randomization``: a mapping from ``"m"``, ``"I"``, ``"J"``, ``"d"`` and
   ``"damping"`` to a multiplicative range ``(low, high)``, ``0 < low ≤ high``. At every reset the plant uses
   ``params.<name> · U(low, high)`` (and ``damping · U(low, high)``, one factor for both channels), drawn from
@@ -34,6 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
 
 __all__ = [
@@ -79,11 +81,12 @@ def robot_sensor_noise(
 ) -> NDArray[np.float64]:
     """A per-component std that perturbs only the robot's own measurements ``[x, y, cos θ, sin θ, v, ω]``.
 
-    Both single-robot tasks start their observation with these six components; the remaining ones (time phase,
-    reference) are known exactly to the controller and get no noise.
+    Both single-robot tasks start their observation with these six components; the time phase and the reference
+    are known exactly to the controller and get no noise. The track observation's error columns
+    ``[e_x, e_y, sin e_θ, cos e_θ, v − v_d, ω − ω_d]`` derive from the robot's measurements and get the same stds.
 
     Args:
-        obs_dim: Observation length of the task (8 stabilize, 14 track).
+        obs_dim: Observation length of the task (8 stabilize, 20 track).
         position: Std of x and y (m).
         heading: Std of cos θ and sin θ (≈ rad at small angles).
         velocity: Std of v (m/s) and ω (rad/s).
@@ -91,7 +94,10 @@ def robot_sensor_noise(
     if obs_dim < 6:
         raise ValueError(f"obs_dim must be >= 6 (the robot's own measurements), got {obs_dim}")
     std = np.zeros(obs_dim)
-    std[:6] = [position, position, heading, heading, velocity, velocity]
+    own = [position, position, heading, heading, velocity, velocity]
+    std[:6] = own
+    if obs_dim == tasks.TRACK_OBS_DIM:  # the track errors (columns 14-19) are measured with the robot's sensors too
+        std[14:20] = own
     return broadcast_noise_std(std, obs_dim)
 
 
@@ -105,41 +111,85 @@ def add_observation_noise(
     return (observation + noise).astype(np.float32)
 
 
-def validate_delay(delay: Any) -> int:
-    """Return the control delay as an int ≥ 0 (steps)."""
-    if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
-        raise ValueError(f"control_delay must be an integer >= 0 (control steps), got {delay!r}")
-    return int(delay)
+def _delay_steps(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise ValueError(
+            f"control_delay must be an integer >= 0 or a pair (k_min, k_max) of them (control steps), got {value!r}"
+        )
+    return int(value)
+
+
+def validate_delay(delay: Any) -> int | tuple[int, int]:
+    """Return the control delay: an int ≥ 0 (steps), or a range ``(k_min, k_max)`` drawn per episode."""
+    if isinstance(delay, (tuple, list)):
+        if len(delay) != 2:
+            raise ValueError(f"control_delay range must be a pair (k_min, k_max), got {delay!r}")
+        low, high = _delay_steps(delay[0]), _delay_steps(delay[1])
+        if low > high:
+            raise ValueError(f"control_delay range must satisfy k_min <= k_max, got {delay!r}")
+        return (low, high) if low < high else low
+    return _delay_steps(delay)
+
+
+def delay_bounds(delay: int | tuple[int, int]) -> tuple[int, int]:
+    """``(k_min, k_max)`` of a validated control delay (equal for a fixed one)."""
+    return delay if isinstance(delay, tuple) else (delay, delay)
+
+
+def sample_delays(rng: np.random.Generator, delay: int | tuple[int, int]) -> int:
+    """The delay of one episode: the fixed one (nothing drawn) or k ~ U{k_min, …, k_max} from ``rng``."""
+    if not isinstance(delay, tuple):
+        return delay
+    return int(rng.integers(delay[0], delay[1] + 1))
 
 
 class ActionDelay:
-    """A FIFO of ``delay`` actions: :meth:`push` returns the action commanded ``delay`` pushes earlier.
+    """The last ``max_delay`` commanded actions: :meth:`push` returns, per row, the one commanded ``delay`` pushes
+    earlier (zeros before the episode's first action).
 
     Args:
-        delay: Number of control steps (0 passes actions through).
-        action_shape: Shape of one (possibly batched) action; the queue starts filled with zeros of it.
+        delay: A validated control delay (:func:`validate_delay`): fixed, or a range whose draws
+            :meth:`set_delays` sets per episode (and per row of a batch).
+        action_shape: Shape of one (possibly batched) action.
     """
 
-    def __init__(self, delay: int, action_shape: tuple[int, ...]) -> None:
-        self.delay = validate_delay(delay)
+    def __init__(self, delay: int | tuple[int, int], action_shape: tuple[int, ...]) -> None:
+        low, self.max_delay = delay_bounds(validate_delay(delay))
         self.action_shape = tuple(action_shape)
+        batch = self.action_shape[:-1]
+        #: The delay of each row (steps), shape ``action_shape[:-1]``.
+        self.delays = np.full(batch, low, dtype=np.int64)
+        self._fixed = low == self.max_delay
         self._queue: deque[NDArray[np.float64]] = deque()
         self.reset()
+
+    def set_delays(self, delays: ArrayLike, mask: NDArray[np.bool_] | None = None) -> None:
+        """Set the delay of every row (or of the rows where ``mask`` is true) for the new episode."""
+        if mask is None:
+            self.delays[...] = delays
+        else:
+            self.delays[mask] = delays
 
     def reset(self, mask: NDArray[np.bool_] | None = None) -> None:
         """Refill with zeros; with ``mask`` (batched actions), only the rows where ``mask`` is true."""
         if mask is None:
-            self._queue = deque(np.zeros(self.action_shape) for _ in range(self.delay))
+            self._queue = deque(np.zeros(self.action_shape) for _ in range(self.max_delay))
         else:
             for queued in self._queue:
                 queued[mask] = 0.0
 
     def push(self, action: NDArray[np.float64]) -> NDArray[np.float64]:
         """Enqueue the commanded action and return the one to apply now."""
-        if self.delay == 0:
+        if self.max_delay == 0:
             return action
         self._queue.append(np.array(action, dtype=np.float64))
-        return self._queue.popleft()
+        if self._fixed:
+            return self._queue.popleft()
+        # queue[j] was commanded max_delay - j pushes ago (queue[-1] now): row r applies queue[max_delay - k_r]
+        stacked = np.stack(self._queue)
+        applied = np.take_along_axis(stacked, (self.max_delay - self.delays)[None, ..., None], axis=0)[0]
+        self._queue.popleft()
+        return applied
 
 
 def validate_randomization(ranges: Mapping[str, Any] | None) -> dict[str, tuple[float, float]]:

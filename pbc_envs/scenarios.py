@@ -11,6 +11,9 @@ controllers are built with ``for_env`` and so always use the paper's parameters 
 | ``noisy`` | sensor noise: 2 cm on x, y; 0.02 on cos θ, sin θ; 0.05 m/s, rad/s on v, ω |
 | ``delayed`` | one-step (50 ms) control delay |
 | ``combined`` | ``heavy`` + ``damped`` + ``noisy`` + ``delayed`` + per-episode ±10 % m, I, J and ±20 % damping |
+| ``randomized`` | the training distribution of the shipped agents: per episode m, I, J × U(0.7, 1.8), damping |
+|                | R₂₂ = diag(10, 5) × U(0.01, 1.5), delay k ∈ {0, 1, 2}, and the ``noisy`` sensors: it covers the |
+|                | nominal plant and every mismatch above (and more), so agents are trained for robustness |
 
 Example:
     >>> from pbc_envs.scenarios import make_env, scenario_kwargs
@@ -40,6 +43,9 @@ HEAVY_PARAMS = PAPER_PARAMS.scaled(m=1.5, I=1.5, J=1.5)
 DAMPING = (10.0, 5.0)
 SENSOR_NOISE = {"position": 0.02, "heading": 0.02, "velocity": 0.05}
 RANDOMIZATION = {"m": (0.9, 1.1), "I": (0.9, 1.1), "J": (0.9, 1.1), "damping": (0.8, 1.2)}
+#: The ``randomized`` scenario's ranges (factors of the paper's parameters and of :data:`DAMPING`).
+TRAINING_RANDOMIZATION = {"m": (0.7, 1.8), "I": (0.7, 1.8), "J": (0.7, 1.8), "damping": (0.01, 1.5)}
+TRAINING_DELAY = (0, 2)
 
 
 def _heavy(task: str) -> dict[str, Any]:
@@ -62,6 +68,15 @@ def _combined(task: str) -> dict[str, Any]:
     return {**_heavy(task), **_damped(task), **_noisy(task), **_delayed(task), "randomization": dict(RANDOMIZATION)}
 
 
+def _randomized(task: str) -> dict[str, Any]:
+    return {
+        **_damped(task),
+        **_noisy(task),
+        "control_delay": TRAINING_DELAY,
+        "randomization": dict(TRAINING_RANDOMIZATION),
+    }
+
+
 SCENARIOS = {
     "nominal": lambda task: {},
     "heavy": _heavy,
@@ -69,6 +84,7 @@ SCENARIOS = {
     "noisy": _noisy,
     "delayed": _delayed,
     "combined": _combined,
+    "randomized": _randomized,
 }
 
 

@@ -112,12 +112,19 @@ class DiffDriveVectorEnv(VectorEnv):
         self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
 
     def _reset_rows(self, rows: NDArray[np.intp], states: NDArray | None) -> None:
-        rngs = self.env_generators
-        new_states, _, coefficients = self.task._reset_robots([rngs[row] for row in rows], states)
+        rngs = [self.env_generators[row] for row in rows]
+        new_states, _, coefficients = self.task._reset_robots(rngs, states)
         self.states[rows] = new_states
         if coefficients is not None:
             self.coefficients[rows] = coefficients
+        self._action_delay.reset(self._row_mask(rows))
+        self._action_delay.set_delays(self.task._sample_delays(rngs), self._row_mask(rows))
         self.steps[rows] = 0
+
+    def _row_mask(self, rows: NDArray[np.intp]) -> NDArray[np.bool_]:
+        mask = np.zeros(self.num_envs, dtype=np.bool_)
+        mask[rows] = True
+        return mask
 
     def _energies(self, rows: NDArray | slice) -> NDArray[np.float64]:
         states, coefficients = self.states[rows], self.coefficients[rows]
@@ -147,7 +154,6 @@ class DiffDriveVectorEnv(VectorEnv):
             if states.shape != (rows.size, dynamics.STATE_DIM):
                 raise ValueError(f"options['state'] must have shape (5,) or ({rows.size}, 5), got {states.shape}")
         self._reset_rows(rows, states)
-        self._action_delay.reset(mask)
         self._autoreset[rows] = False
         self._was_reset = True
         rngs = self.env_generators
@@ -180,7 +186,6 @@ class DiffDriveVectorEnv(VectorEnv):
         reset_rows = np.flatnonzero(self._autoreset)
         if reset_rows.size:
             self._reset_rows(reset_rows, None)
-            self._action_delay.reset(self._autoreset)
             rewards[reset_rows] = 0.0
             flags[reset_rows] = False
             terminated[reset_rows] = False

@@ -96,7 +96,7 @@ class StabilizerLoop:
 
     def output(self, state, t):
         w = self.gains.gamma_frequency
-        gamma = np.array([self.gains.gamma_amplitude * state[2] * np.sin(w * t), 0.0])
+        gamma = np.array([self.gains.gamma_amplitude * np.sin(state[2]) * np.sin(w * t), 0.0])
         return state[3:] + gamma / SQRT_M
 
 
@@ -119,7 +119,18 @@ class TrackerLoop:
         return state[3:] - self.reference(t).velocity
 
 
-@pytest.mark.parametrize("loop", [StabilizerLoop(), TrackerLoop()], ids=["stabilizer", "tracker"])
+def tuned(loop, law):
+    """The loop with the law's tuned preset: the search keeps K > 0 and C ≻ 0, so Theorem 1 still holds."""
+    loop.gains = law.preset("tuned")
+    loop.damping = loop.gains.damping_matrix
+    return loop
+
+
+@pytest.mark.parametrize(
+    "loop",
+    [StabilizerLoop(), TrackerLoop(), tuned(StabilizerLoop(), PBCStabilizer), tuned(TrackerLoop(), PBCTracker)],
+    ids=["stabilizer", "tracker", "stabilizer-tuned", "tracker-tuned"],
+)
 def test_continuous_closed_loop_dissipates_exactly(loop):
     rng = np.random.default_rng(2)
     # Pointwise: dĤ/dt along the closed-loop vector field equals −ȳᵀCȳ.
@@ -236,7 +247,7 @@ def test_policy_rejects_observations_of_another_task():
     track_obs, _ = gym.make("pbc_envs/DiffDriveTrack-v1").reset(seed=0)
     with pytest.raises(ValueError, match=r"expects observations of shape \(8,\)"):
         stabilizer.predict(track_obs)
-    with pytest.raises(ValueError, match=r"\(N, 14\)"):
+    with pytest.raises(ValueError, match=r"\(N, 20\)"):
         PBCTracker.for_env(gym.make("pbc_envs/DiffDriveTrack-v1")).storage_function(np.zeros((3, 8)))
 
 

@@ -143,9 +143,18 @@ def test_non_finite_state_terminates_with_flag_and_finite_observation():
     np.testing.assert_array_equal(info["state"], [0.5, 0.5, 0.0, 0.0, 0.0])
 
 
-def test_time_limit_is_60_seconds_by_default():
-    env = gym.make("pbc_envs/DiffDriveStabilize-v1")
-    assert env.spec.max_episode_steps * env.unwrapped.dt == pytest.approx(pbc_envs.EPISODE_SECONDS)
+@pytest.mark.parametrize("dt", [0.05, 0.2])
+def test_episodes_end_after_60_seconds_at_any_dt(dt):
+    env = gym.make("pbc_envs/DiffDriveStabilize-v1", dt=dt)
+    env.reset(seed=0)
+    steps = 0
+    while True:
+        steps += 1
+        _, _, terminated, truncated, info = env.step(np.zeros(2, np.float32))
+        assert not terminated
+        if truncated:
+            break
+    assert steps == round(pbc_envs.EPISODE_SECONDS / dt) and info["time"] == pytest.approx(pbc_envs.EPISODE_SECONDS)
 
 
 def test_out_of_range_actions_are_clipped():

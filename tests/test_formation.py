@@ -69,7 +69,7 @@ def test_registry():
 def test_spaces_cached_bounded_and_observations_inside(mode):
     env = formation_v0.parallel_env(mode=mode)
     obs, _ = env.reset(seed=3)
-    dims = {"stabilize": (8, 16), "track": (14, 22)}[mode]
+    dims = {"stabilize": (8, 16), "track": (20, 28)}[mode]
     assert env.observation_space("leader").shape == (dims[0],)
     assert env.observation_space("follower_0").shape == (dims[1],)
     rng = np.random.default_rng(0)
@@ -94,7 +94,7 @@ def test_leader_observation_is_the_single_robot_observation():
     # The follower's own block holds the reference shifted by r_i; the leader block Δq, ν_L, r_i.
     shifted = ShiftedReference(env.reference, env.offsets[1])(0.0)
     expected = tasks.track_observation(env.states[2][None], shifted.pose, shifted.velocity, shifted.acceleration)
-    np.testing.assert_allclose(obs["follower_1"][:14], expected[0], atol=1e-6)
+    np.testing.assert_allclose(obs["follower_1"][:20], expected[0], atol=1e-6)
     relative, leader_nu, offsets = formation_v0.split_leader_block(obs["follower_1"])
     np.testing.assert_allclose(relative[:2], leader[:2] - env.states[2, :2], atol=1e-6)
     np.testing.assert_allclose(leader_nu, leader[3:], atol=1e-6)
@@ -168,7 +168,10 @@ def test_episode_ends_together_and_step_after_end_raises():
     env.reset(seed=0, options={"states": {"follower_0": [9.99, 0, 0, 5.0, 0]}})
     _, rewards, terms, _, infos = env.step({"leader": [0, 0], "follower_0": [1, 0], "follower_1": [0, 0]})
     assert all(terms.values()) and infos["follower_0"]["out_of_arena"] and not infos["leader"]["out_of_arena"]
-    assert rewards["follower_0"] < -env.config.failure_penalty
+    # The episode ends for all: each agent's bounded step reward (−b ≤ r ≤ 0) plus b per step left (3 − 1).
+    bound = env.config.cost_bound
+    for reward in rewards.values():
+        assert -bound * 3 <= reward <= -bound * 2
 
 
 def test_bad_actions():
@@ -229,7 +232,7 @@ def test_five_followers_with_custom_offsets_track_the_formation():
     env = formation_v0.parallel_env(mode="track", offsets=offsets, n_followers=5, dt=0.05, max_cycles=3600)
     obs, infos = env.reset(seed=4)
     assert env.agents == ["leader"] + [f"follower_{i}" for i in range(5)]
-    assert env.observation_space("follower_4").shape == (22,)
+    assert env.observation_space("follower_4").shape == (28,)
     policy = PBCFormation.for_env(env)
     for _ in range(3600):  # 180 s; measured errors at 180 s: 0.005-0.024 m (random start, seed 4)
         obs, _, terms, truncs, infos = env.step(policy.act(obs))
@@ -359,7 +362,7 @@ def _stabilize_closed_loop(t, x, offsets, slot_centred):
     y_f = nu[1:] + gamma_f / SQRT_M
     gradient = follower_potential_gradient(q[1:], leader_q, offsets, s, c, STAB, PARAMS, slot_centred)
     rate = formation_target_rate(q[0], nu[0], offsets, s, c, STAB, PARAMS, slot_centred)
-    weights = np.asarray(STAB.potential_weights)
+    weights = STAB.component_weights
     power_leader = -np.einsum("ni,ij,nj->n", y_l, C, y_l)
     power_followers = -np.einsum("ni,ij,nj->n", y_f, C, y_f) - np.sum(gradient * rate, axis=-1)
     rate_norm = np.sqrt(np.sum(weights * rate**2, axis=-1))

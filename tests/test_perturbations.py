@@ -35,12 +35,13 @@ def test_defaults_draw_nothing_and_match_explicit_zeros():
 
 
 def test_observation_noise_perturbs_only_the_observation():
-    std = perturbations.robot_sensor_noise(14, position=0.1, heading=0.05, velocity=0.1)
+    std = perturbations.robot_sensor_noise(20, position=0.1, heading=0.05, velocity=0.1)
     clean_obs, clean_states = rollout(gym.make(TRACK), ACTIONS)
     noisy_obs, noisy_states = rollout(gym.make(TRACK, observation_noise=std), ACTIONS)
     np.testing.assert_array_equal(clean_states, noisy_states)  # open loop: the plant does not see the noise
     difference = noisy_obs - clean_obs
-    assert np.all(difference[:, 6:] == 0.0)  # the reference is exact
+    assert np.all(difference[:, 6:14] == 0.0)  # the reference is exact
+    assert np.all(difference[:, 14:] != 0.0)  # the errors are measured with the robot's sensors
     assert 0.05 < np.std(difference[:, 0]) < 0.2
     # reproducible from the seed
     np.testing.assert_array_equal(noisy_obs, rollout(gym.make(TRACK, observation_noise=std), ACTIONS)[0])

@@ -58,7 +58,7 @@ def test_untrained_wrapper_executes_the_base_action(algo):
         assert np.all(residual == 0.0)
         obs, _, _, _, info = wrapper.step(residual)
         np.testing.assert_array_equal(info["executed_action"], info["base_action"])
-    assert obs.shape == (16,) and wrapper.observation_space.contains(obs)
+    assert obs.shape == (22,) and wrapper.observation_space.contains(obs)
 
 
 def test_batched_predict_matches_single():
@@ -189,7 +189,7 @@ def test_untrained_vector_residual_reproduces_the_pbc_bit_for_bit():
     pbc_vec.seed(3)
     outer.seed(3)
     obs_pbc, obs = pbc_vec.reset(), outer.reset()
-    assert obs.shape == (4, 20)
+    assert obs.shape == (4, 26)
     done_count = 0
     for _ in range(1250):
         action_pbc, _ = pbc.predict(obs_pbc, deterministic=True)

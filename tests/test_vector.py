@@ -109,7 +109,7 @@ def test_vector_env_api_checks():
     with pytest.raises(gym.error.ResetNeeded):
         env.step(np.zeros((3, 2), np.float32))
     obs, info = env.reset(seed=0, options={"state": [0.0, 0.0, 0.0, 0.0, 0.0]})
-    assert obs.shape == (3, 14) and all(value.shape[0] == 3 for value in info.values())
+    assert obs.shape == (3, 20) and all(value.shape[0] == 3 for value in info.values())
     assert info["_state"].all()
     first = obs.copy()
     obs, *_ = env.step(np.zeros((3, 2), np.float32))
@@ -185,17 +185,17 @@ def test_sb3_bridge_with_vec_normalize_and_vec_monitor():
     env = VecNormalize(VecMonitor(adapter), gamma=0.99)
     env.seed(0)
     obs = env.reset()
-    assert obs.shape == (8, 14)
+    assert obs.shape == (8, 20)
     episodes = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         for step in range(60):
             obs, rewards, dones, infos = env.step(np.zeros((8, 2), np.float32))
-            assert obs.shape == (8, 14) and rewards.shape == (8,) and dones.dtype == np.bool_
+            assert obs.shape == (8, 20) and rewards.shape == (8,) and dones.dtype == np.bool_
             if dones.any():
                 assert step in (24, 49)
                 for info in infos:
-                    assert info["TimeLimit.truncated"] and info["terminal_observation"].shape == (14,)
+                    assert info["TimeLimit.truncated"] and info["terminal_observation"].shape == (20,)
                     episodes.append(info["episode"])
                 # SB3 semantics: the returned observation is the new episode's first (time 0).
                 raw = env.get_original_obs()

@@ -284,7 +284,7 @@ class DiffDriveEnv(ControllerModel, gym.Env):
         """Episode starts of N robots: ``(states (N, 5), plants [(params, damping)] * N, coefficients)``.
 
         Robot i draws from ``rngs[i]`` in this order: its initial state (unless ``states`` gives them, (N, 5)),
-        then its randomized plant. ``coefficients`` is (N, 14), or None for the nominal plant (no randomization).
+        then its randomized plant (then, in the caller, its control delay: :meth:`_sample_delays`). ``coefficients`` is (N, 14), or None for the nominal plant (no randomization).
         """
         if states is not None:
             states = np.stack(
@@ -293,10 +293,16 @@ class DiffDriveEnv(ControllerModel, gym.Env):
         else:
             states = self._sample_initial_states(rngs)
         if not self.config.randomization:  # nothing drawn: every robot has the nominal plant
-            return states, [(self.config.params, self.config.damping)] * len(rngs), None
-        plants = [self.config.sample_plant(rng) for rng in rngs]
-        coefficients = np.stack([self.config.coefficients_for(params, damping) for params, damping in plants])
+            plants, coefficients = [(self.config.params, self.config.damping)] * len(rngs), None
+        else:
+            plants = [self.config.sample_plant(rng) for rng in rngs]
+            coefficients = np.stack([self.config.coefficients_for(params, damping) for params, damping in plants])
         return states, plants, coefficients
+
+    def _sample_delays(self, rngs) -> NDArray[np.int64]:
+        """Each robot's control delay for the new episode, drawn from ``rngs[i]`` after its plant (a fixed delay
+        draws nothing)."""
+        return np.array([perturbations.sample_delays(rng, self.config.control_delay) for rng in rngs])
 
     def _reset_robot(self, rng: np.random.Generator, state: Any = None):
         """One robot's episode start: ``(state (5,), plant params, plant damping, coefficients (14,))``.
@@ -324,6 +330,7 @@ class DiffDriveEnv(ControllerModel, gym.Env):
             self.np_random, options.get("state")
         )
         self._action_delay.reset()
+        self._action_delay.set_delays(self._sample_delays((self.np_random,))[0])
         self._path = [self.state[:2].copy()]
         if self.render_mode == "human":
             self.render()

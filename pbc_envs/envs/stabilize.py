@@ -49,7 +49,7 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     ## Rewards
     ``r = −b tanh(c / b)`` per step with the step cost ``c = x² + y² + 2 w_θ (1 − cos θ) + w_u |a|²``,
     ``w_θ = heading_weight`` (1), ``w_u = effort_weight`` (0.01), ``b = cost_bound`` (10): r ≈ −c near the target,
-    −b < r ≤ 0 always. A terminating failure at step k is charged ``b · (H − k)`` on top, with H =
+    −b ≤ r ≤ 0 always. A terminating failure at step k is charged ``b · (H − k)`` on top, with H =
     ``round(episode_seconds / dt)`` the episode's steps: each step it did not live is paid at the bound, so a
     failure never earns more than surviving, undiscounted or discounted (:func:`pbc_envs.tasks.failure_charge`).
 
@@ -87,7 +87,7 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     | heading_weight, effort_weight, cost_bound | 1, 0.01, 10 | reward |
     | episode_seconds | 60 | episode length (s); a failure is charged the steps left to it |
     | observation_noise | 0 | sensor-noise std, scalar or one per observation component |
-    | control_delay | 0 | steps between commanding and applying an action |
+    | control_delay | 0 | steps between commanding and applying an action, or a range (k_min, k_max) per episode |
     | randomization | None | per-episode multiplicative ranges, e.g. ``{"m": (0.8, 1.2), "damping": (0.5, 1.5)}`` |
     | render_mode | None | ``"rgb_array"`` (headless) or ``"human"`` |
 

@@ -45,7 +45,7 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     ## Rewards
     ``r = −b tanh(c / b)`` with the step cost ``c = |p − p_d|² + 2 w_θ (1 − cos(θ − θ_d)) + w_u |a|²``, defaults
     w_θ = ``heading_weight`` = 1, w_u = ``effort_weight`` = 0.01, b = ``cost_bound`` = 10: r ≈ −c near the
-    reference and −b < r ≤ 0 always. A terminating failure at step k is charged ``b · (H − k)`` on top, H =
+    reference and −b ≤ r ≤ 0 always. A terminating failure at step k is charged ``b · (H − k)`` on top, H =
     ``round(episode_seconds / dt)``: every step it did not live is paid at the bound, so failing never earns more
     than surviving (:func:`pbc_envs.tasks.failure_charge`).
 
