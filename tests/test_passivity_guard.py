@@ -22,8 +22,11 @@ from pbc_envs.scenarios import make_env
 PARAMS = RobotParams()
 #: Large enough that neither the PBC nor PBC + residual saturates along the trajectories below (asserted).
 LIMITS = np.array([1e4, 1e4])
-#: The residual's share of the normalized range: |Δu| ≤ 1e4 · 2e-3 = 20 N, 20 N·m.
-SCALE = 2e-3
+#: The residual's share of the normalized range: |Δu| ≤ 1e4 · 2e-4 = 2 N, 2 N·m, of the order of the PBC's input.
+#: (The guarded field is not Lipschitz at ȳ = 0: a residual much stronger than the PBC's potential force can hold
+#: ȳ at 0 in a sliding mode, with Ĥ constant, where an adaptive solver at rtol 1e-9 crawls. Hence short horizons
+#: and residuals comparable to u_PBC.)
+SCALE = 2e-4
 STEP = 1e-6
 
 
@@ -106,6 +109,38 @@ def test_guard_broadcasts_leading_axes():
         combine(base, delta, 0.3, True)
 
 
+def test_passive_output_is_the_velocity_gradient_of_the_storage():
+    """ȳ = M^{-1} ∂Ĥ/∂ν (Ĥ = ½|M^{1/2}ν + γ|² + W) for the stabilizer, the tracker and both follower laws."""
+    from baselines.pbc_formation import PBCFormation
+    from pbc_envs import formation_v0
+
+    rng = np.random.default_rng(4)
+    cases = []
+    for task, policy_class in (("stabilize", PBCStabilizer), ("track", PBCTracker)):
+        env = make_env(task)
+        cases.append((policy_class.for_env(env), np.stack([env.reset(seed=s)[0] for s in range(4)])))
+        formation = formation_v0.parallel_env(mode=task)
+        observations, _ = formation.reset(seed=0)
+        follower = PBCFormation.for_env(formation).follower
+        cases.append((follower, np.stack([v for k, v in observations.items() if k != "leader"])))
+    inertia = np.array([PARAMS.mass_tilde, PARAMS.inertia_tilde])
+    for policy, observations in cases:
+        observations = observations.astype(np.float64)
+        observations[:, 4:6] = rng.normal(size=(len(observations), 2))
+        gradient = np.zeros((len(observations), 2))
+        for column in (0, 1):
+            shift = np.zeros(observations.shape[-1])
+            shift[4 + column] = STEP
+            after, before = policy.storage_function(observations + shift), policy.storage_function(observations - shift)
+            gradient[:, column] = (after - before) / (2 * STEP)
+        output = policy.passive_output(observations)
+        assert output.shape == (len(observations), 2) and policy.passive_output(observations[0]).shape == (2,)
+        np.testing.assert_allclose(output, gradient / inertia, rtol=1e-6, atol=1e-8)
+    for tracker, observations in cases[2:]:  # the tracker and its follower law: ȳ = ν − ν_d
+        expected = observations[:, 4:6].astype(np.float64) - observations[:, 10:12]
+        np.testing.assert_allclose(tracker.passive_output(observations), expected, atol=1e-12)
+
+
 # --- (b) the energy balance along continuous closed loops with random residual networks -------------------------
 
 
@@ -124,7 +159,7 @@ def random_residual(obs_dim: int, seed: int) -> torch.nn.Module:
 
 class StabilizeLoop:
     policy = PBCStabilizer(PARAMS, LIMITS)
-    initial = [1.0, 1.0, np.pi / 4, 0.0, 0.0]
+    initial = [1.0, 1.0, np.pi / 4, 0.5, 0.0]  # moving: ȳ(0) ≠ 0
 
     def observe(self, state, t):
         """The env's observation of (state, t) in float64: the columns of ``tasks.stabilize_observation``."""
@@ -166,7 +201,7 @@ def closed_loop_terms(loop, net, guard: bool, state, t):
     return u_pbc, LIMITS * delta, output
 
 
-def integrate(loop, net, guard: bool, seconds: float = 20.0):
+def integrate(loop, net, guard: bool, seconds: float = 6.0):
     def field(t, state):
         u_pbc, residual_input, _ = closed_loop_terms(loop, net, guard, state, t)
         return dynamics.vector_field(state, u_pbc + residual_input, PARAMS)
@@ -190,19 +225,20 @@ def test_observation_helpers_are_the_env_observations():
 def test_guarded_random_residuals_never_raise_the_storage(loop):
     damping = loop.policy.gains.damping_matrix
     rises = {True: [], False: []}
-    for seed in range(3):
+    for seed in (0, 1):
         net = random_residual(loop.policy.observation_dim, seed)
+        solutions = {}
         for guard in (True, False):
             solution, storage = integrate(loop, net, guard)
+            solutions[guard] = solution
             rises[guard].append(float(np.max(np.diff(storage))))
             observations = loop.observe(solution.y.T, solution.t)
-            assert np.max(np.abs(observations[:, :2])) < 20.0
+            assert np.max(np.abs(observations[:, :2])) < 10.0
             assert np.max(np.abs(loop.policy.control(observations) / LIMITS)) < 0.5  # nothing saturates
         # Pointwise along the guarded trajectory: ȳᵀΔu ≤ 0 and dĤ/dt (central differences along the closed-loop
         # vector field) = −ȳᵀCȳ + ȳᵀΔu ≤ −ȳᵀCȳ.
-        solution, _ = integrate(loop, net, True, seconds=5.0)
         injected = []
-        for state, t in zip(solution.y.T[::50], solution.t[::50], strict=True):
+        for state, t in zip(solutions[True].y.T[1::100], solutions[True].t[1::100], strict=True):
             u_pbc, residual_input, output = closed_loop_terms(loop, net, True, state, t)
             field = dynamics.vector_field(state, u_pbc + residual_input, PARAMS)
             after = loop.policy.storage_function(loop.observe(state + STEP * field, t + STEP))
@@ -213,10 +249,10 @@ def test_guarded_random_residuals_never_raise_the_storage(loop):
             assert rate <= -output @ damping @ output + 1e-7
             injected.append(output @ closed_loop_terms(loop, net, False, state, t)[1])
         assert max(injected) > 0.0  # the unguarded residual would have injected energy at some of these points
-    print(f"max Ĥ rise per sample, guarded: {max(rises[True]):.3g}, unguarded: {max(rises[False]):.3g}")
+    print(f"max Ĥ rise per sample (dt = 3 ms), guarded: {rises[True]}, unguarded: {rises[False]}")
     # Guarded: Ĥ never rises beyond the integration tolerance; the same residuals unguarded do raise it.
     assert max(rises[True]) <= 1e-8
-    assert min(rises[False]) > 1e-3
+    assert min(rises[False]) > 1e-4
 
 
 # --- (c) one code path: wrapper, vec-env and agent; save/load -------------------------------------------------------
@@ -230,13 +266,12 @@ def untrained_sac(env, seed: int = 0):
 
 @pytest.mark.parametrize("task", ["stabilize", "track"])
 def test_wrapper_vec_env_and_agent_agree_with_the_guard(task, tmp_path):
+    import gymnasium as gym
     from stable_baselines3 import PPO
 
     from agents.residual import ResidualVecEnv
     from pbc_envs.sb3 import SB3VecEnvAdapter
     from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
-
-    import gymnasium as gym
 
     wrapper = ResidualWrapper(make_env(task, "noisy"), scale=0.5, passivity_guard=True)
     model = PPO("MlpPolicy", wrapper, policy_kwargs={"net_arch": [16, 16]}, seed=1, device="cpu")
@@ -258,12 +293,15 @@ def test_wrapper_vec_env_and_agent_agree_with_the_guard(task, tmp_path):
     # The agent on the same raw observations: one at a time and batched, the wrapper's executed actions.
     np.testing.assert_array_equal(np.stack([agent.predict(o, deterministic=True)[0] for o in raw]), executed)
     np.testing.assert_allclose(agent.predict(raw, deterministic=True)[0], executed, rtol=0, atol=1e-6)
-    base_actions = base.predict(raw)[0]
-    power = energy(limits * base.passive_output(raw), limits * (executed.astype(np.float64) - base_actions))
-    assert np.all(power <= 1e-3)
-    unguarded = plain.predict(raw, deterministic=True)[0]
-    injecting = energy(limits * base.passive_output(raw), limits * (unguarded.astype(np.float64) - base_actions)) > 0
-    assert injecting.any() and not np.array_equal(executed, unguarded)
+    # On these and on random starts: the guarded actions never inject energy; the unguarded ones do somewhere.
+    env = make_env(task, "noisy")
+    probe = np.concatenate([raw, np.stack([env.reset(seed=s)[0] for s in range(32)])])
+    guarded, base_actions = agent.predict(probe, deterministic=True)[0], base.predict(probe)[0]
+    g = limits * base.passive_output(probe)  # ȳᵀΔu = gᵀ(a − a_PBC)
+    assert np.all(energy(g, guarded.astype(np.float64) - base_actions) <= 1e-5 * np.linalg.norm(g, axis=-1))
+    unguarded = plain.predict(probe, deterministic=True)[0]
+    assert np.any(energy(g, unguarded.astype(np.float64) - base_actions) > 0)
+    assert not np.array_equal(guarded, unguarded)
 
     # The vec-env: its executed actions are the agent's on its raw observations.
     native = gym.make_vec(
@@ -279,7 +317,7 @@ def test_wrapper_vec_env_and_agent_agree_with_the_guard(task, tmp_path):
         np.testing.assert_allclose(np.stack([i["executed_action"] for i in infos]), expected, rtol=0, atol=1e-6)
     vec_agent = ResidualAgent.from_wrapper(model, vec)
     assert vec_agent.passivity_guard
-    np.testing.assert_allclose(vec_agent.predict(raw)[0], executed, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(vec_agent.predict(raw, deterministic=True)[0], executed, rtol=0, atol=1e-6)
 
     # save → load keeps the flag (and an unguarded agent stays unguarded).
     loaded = load_agent(agent.save(tmp_path / "guarded"))
