@@ -40,17 +40,19 @@ import numpy as np
 __all__ = ["Args", "AGENTS", "PPO_SETTINGS", "compare", "main"]
 
 #: The learner shared by every agent (``pbc-train`` arguments): PPO on 64 robots of the native vector env,
-#: normalized input and reward, model kept on the evaluation RMSE.
+#: normalized input and reward, model kept on the evaluation RMSE. Every agent also sees its last 3 executed actions
+#: and velocities (``--history 3``): trained on randomized plants, it needs them to tell which plant it drives.
 PPO_SETTINGS = [
     "--algo", "ppo", "--vector-env", "--n-envs", "64", "--n-steps", "64", "--batch-size", "512", "--n-epochs", "10",
     "--learning-rate", "3e-4", "--gamma", "0.99", "--normalize-observation", "--normalize-reward",
     "--keep-best", "--select-on", "rmse",
 ]  # fmt: skip
 #: agent name -> its own ``pbc-train`` arguments.
+_RESIDUAL = ["--mode", "residual", "--residual-scale", "0.3", "--initial-log-std", "-0.5", "--history", "3"]
 AGENTS: dict[str, list[str]] = {
-    "residual-tuned": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", "--initial-log-std", "-0.5"],
-    "residual-paper": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.3", "--initial-log-std", "-0.5"],
-    "pure": ["--mode", "pure", "--initial-log-std", "-0.5"],
+    "residual-tuned": [*_RESIDUAL, "--base", "tuned"],
+    "residual-paper": [*_RESIDUAL, "--base", "paper"],
+    "pure": ["--mode", "pure", "--initial-log-std", "-0.5", "--history", "3"],
 }
 #: The PBC presets and the classical law of each task (built-in names of :func:`baselines.evaluation.make_policy`).
 BASELINES = {"track": ["pbc", "pbc-tuned", "kanayama"], "stabilize": ["pbc", "pbc-tuned", "polar"]}

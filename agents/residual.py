@@ -271,11 +271,62 @@ class ZeroPolicy:
         return np.zeros(observation.shape[:-1] + (2,), dtype=np.float32), state
 
 
+class ActionHistory:
+    r"""The learner's memory: per row the last ``length`` executed actions and the body velocities they were
+    chosen at, :math:`h_t = [a_{t-1}, \dots, a_{t-k},\ \nu_{t-1}, \dots, \nu_{t-k}]` (4k columns).
+
+    With the current ν_t in the observation, h_t shows how the plant answered the last inputs (its inertia,
+    damping and delay), which a memoryless learner cannot see; a residual trained on randomized plants needs it to
+    tell the nominal plant from a mismatched one. At an episode start the actions are 0 and the velocities the
+    current ones. One class serves the wrapper, the vec-env and the agent (as its SB3 ``state``).
+
+    Args:
+        length: k ≥ 1. batch: number of rows.
+    """
+
+    def __init__(self, length: int, batch: int) -> None:
+        self.length = int(length)
+        self.actions = np.zeros((batch, self.length, 2), np.float32)
+        self.velocities = np.zeros((batch, self.length, 2), np.float32)
+
+    def reset(self, observations: NDArray, rows: NDArray[np.bool_] | None = None) -> None:
+        """Start the episodes of ``rows`` (default: all) at the velocities of ``observations`` (N, obs_dim)."""
+        rows = np.ones(len(self.actions), dtype=bool) if rows is None else np.asarray(rows, dtype=bool)
+        self.actions[rows] = 0.0
+        self.velocities[rows] = np.asarray(observations, dtype=np.float32)[rows, None, 4:6]
+
+    def push(self, executed: NDArray, observations: NDArray) -> None:
+        """Record the actions executed at ``observations`` (the ones they were chosen from)."""
+        self.actions = np.concatenate([np.asarray(executed, np.float32)[:, None], self.actions[:, :-1]], axis=1)
+        velocities = np.asarray(observations, dtype=np.float32)[:, None, 4:6]
+        self.velocities = np.concatenate([velocities, self.velocities[:, :-1]], axis=1)
+
+    def features(self) -> NDArray[np.float32]:
+        """h_t, shape (N, 4k)."""
+        n = len(self.actions)
+        return np.concatenate([self.actions.reshape(n, -1), self.velocities.reshape(n, -1)], axis=1)
+
+    def copy(self) -> ActionHistory:
+        clone = ActionHistory(self.length, len(self.actions))
+        clone.actions, clone.velocities = self.actions.copy(), self.velocities.copy()
+        return clone
+
+
+def _check_history(history: int) -> int:
+    if isinstance(history, bool) or int(history) != history or not 0 <= history <= 64:
+        raise ValueError(f"history must be an integer in [0, 64] (steps of executed actions), got {history!r}")
+    return int(history)
+
+
 def augment_observation(
-    observation: NDArray, base_action: NDArray, include_base_action: bool, features: str = "none"
+    observation: NDArray,
+    base_action: NDArray,
+    include_base_action: bool,
+    features: str = "none",
+    history: NDArray | None = None,
 ) -> NDArray[np.float32]:
-    """o' = [o, a_PBC(o) (if ``include_base_action``), φ(o) (if ``features`` != "none")], float32, for one
-    observation or a batch."""
+    """o' = [o, a_PBC(o) (if ``include_base_action``), φ(o) (if ``features`` != "none"), h (if ``history`` is
+    given: :meth:`ActionHistory.features`)], float32, for one observation or a batch."""
     raw = observation
     observation = np.asarray(observation, dtype=np.float32)
     parts = [observation]
@@ -283,6 +334,8 @@ def augment_observation(
         parts.append(np.asarray(base_action, dtype=np.float32))
     if features == "tracking_error":
         parts.append(tracking_error_features(raw))
+    if history is not None:
+        parts.append(history.reshape(observation.shape[:-1] + (-1,)))
     return observation if len(parts) == 1 else np.concatenate(parts, axis=-1)
 
 
@@ -292,18 +345,19 @@ def learner_observation(
     include_base_action: bool,
     features: str = "none",
     normalizer: ObservationNormalizer | None = None,
+    history: NDArray | None = None,
 ) -> NDArray[np.float32]:
     """What the learner sees: :func:`augment_observation`, then the frozen normalization if given."""
-    augmented = augment_observation(observation, base_action, include_base_action, features)
+    augmented = augment_observation(observation, base_action, include_base_action, features, history)
     return augmented if normalizer is None else normalizer(augmented)
 
 
-def _learner_space(space: gym.spaces.Box, include_base_action: bool, features: str) -> gym.spaces.Box:
+def _learner_space(space: gym.spaces.Box, include_base_action: bool, features: str, history: int = 0) -> gym.spaces.Box:
     low, high = space.low, space.high
     if include_base_action:
         low, high = np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
-    if FEATURES[features]:
-        extra = np.full(FEATURES[features], np.inf, np.float32)
+    extra = np.full(FEATURES[features] + 4 * history, np.inf, np.float32)
+    if extra.size:
         low, high = np.concatenate([low, -extra]), np.concatenate([high, extra])
     return gym.spaces.Box(low, high, dtype=np.float32)
 
@@ -319,6 +373,7 @@ class ResidualWrapper(gym.Wrapper):
         features: Extra learner features (:data:`FEATURES`; ``"tracking_error"``: track task only).
         passivity_guard: Execute the guarded residual (:func:`guard_residual`): the residual never injects energy
             into the base PBC's storage (the base needs ``passive_output``).
+        history: Append the last ``history`` executed actions and velocities (:class:`ActionHistory`; 0: none).
 
     ``info`` of every step gains ``base_action``, ``residual_action`` and ``executed_action``.
     """
@@ -331,6 +386,7 @@ class ResidualWrapper(gym.Wrapper):
         include_base_action: bool = True,
         features: str = "none",
         passivity_guard: bool = False,
+        history: int = 0,
     ) -> None:
         super().__init__(env)
         self.base_policy = base_policy if base_policy is not None else base_controller_for(env)
@@ -338,17 +394,26 @@ class ResidualWrapper(gym.Wrapper):
         self.include_base_action = bool(include_base_action)
         self.features = _check_features(features)
         self.passivity_guard = _check_guard(passivity_guard, self.base_policy)
+        self.history = _check_history(history)
         self.action_space = gym.spaces.Box(-1.0, 1.0, env.action_space.shape, np.float32)
-        self.observation_space = _learner_space(env.observation_space, self.include_base_action, self.features)
+        self.observation_space = _learner_space(
+            env.observation_space, self.include_base_action, self.features, self.history
+        )
         self._base_action = np.zeros(2, np.float32)
         self._output = None
+        self._memory = ActionHistory(self.history, 1) if self.history else None
+        self._observation = None
 
     def _augment(self, observation: NDArray) -> NDArray[np.float32]:
+        self._observation = observation
         self._base_action, self._output = base_terms(self.base_policy, observation, self.passivity_guard)
-        return augment_observation(observation, self._base_action, self.include_base_action, self.features)
+        history = None if self._memory is None else self._memory.features()[0]
+        return augment_observation(observation, self._base_action, self.include_base_action, self.features, history)
 
     def reset(self, **kwargs):
         observation, info = self.env.reset(**kwargs)
+        if self._memory is not None:
+            self._memory.reset(np.asarray(observation)[None])
         return self._augment(observation), info
 
     def step(self, action):
@@ -356,6 +421,8 @@ class ResidualWrapper(gym.Wrapper):
         base_action = self._base_action
         limits = getattr(self.base_policy, "action_limits", None)
         executed = combine(base_action, residual, self.scale, self.passivity_guard, self._output, limits)
+        if self._memory is not None:
+            self._memory.push(executed[None], np.asarray(self._observation)[None])
         observation, reward, terminated, truncated, info = self.env.step(executed)
         info = {**info, "base_action": base_action, "residual_action": residual, "executed_action": executed}
         return self._augment(observation), reward, terminated, truncated, info
@@ -376,6 +443,8 @@ class ResidualVecEnv(VecEnvWrapper):
             with ``for_env`` from the adapter's native env).
         scale: s > 0. include_base_action: append a_PBC. features: see :data:`FEATURES`.
         passivity_guard: Execute the guarded residual (:func:`guard_residual`), as :class:`ResidualWrapper`.
+        history: Append the last ``history`` executed actions and velocities (:class:`ActionHistory`), per row;
+            a finished episode's terminal observation sees its own history, the next one starts afresh.
 
     ``infos[i]`` gains ``executed_action`` (the action the plant received, before any delay).
     """
@@ -388,6 +457,7 @@ class ResidualVecEnv(VecEnvWrapper):
         include_base_action: bool = True,
         features: str = "none",
         passivity_guard: bool = False,
+        history: int = 0,
     ) -> None:
         if base_policy is None:
             inner = venv
@@ -399,37 +469,55 @@ class ResidualVecEnv(VecEnvWrapper):
         self.include_base_action = bool(include_base_action)
         self.features = _check_features(features)
         self.passivity_guard = _check_guard(passivity_guard, base_policy)
-        space = _learner_space(venv.observation_space, self.include_base_action, self.features)
+        self.history = _check_history(history)
+        space = _learner_space(venv.observation_space, self.include_base_action, self.features, self.history)
         super().__init__(venv, observation_space=space, action_space=gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
         self._base_actions = np.zeros((self.num_envs, 2), np.float32)
         self._outputs = None
+        self._memory = ActionHistory(self.history, self.num_envs) if self.history else None
+        self._observations = None
 
     def _base(self, observations: NDArray) -> NDArray[np.float32]:
         return base_terms(self.base_policy, observations)[0]
 
+    def _history(self) -> NDArray[np.float32] | None:
+        return None if self._memory is None else self._memory.features()
+
     def _augment(self, observations: NDArray) -> NDArray[np.float32]:
+        self._observations = observations
         self._base_actions, self._outputs = base_terms(self.base_policy, observations, self.passivity_guard)
-        return augment_observation(observations, self._base_actions, self.include_base_action, self.features)
+        return augment_observation(
+            observations, self._base_actions, self.include_base_action, self.features, self._history()
+        )
 
     def reset(self):
-        return self._augment(self.venv.reset())
+        observations = self.venv.reset()
+        if self._memory is not None:
+            self._memory.reset(observations)
+        return self._augment(observations)
 
     def step_async(self, actions: NDArray) -> None:
         residual = np.asarray(actions, dtype=np.float32)
         limits = getattr(self.base_policy, "action_limits", None)
         executed = combine(self._base_actions, residual, self.scale, self.passivity_guard, self._outputs, limits)
         self._executed = executed
+        if self._memory is not None:
+            self._memory.push(executed, self._observations)
         self.venv.step_async(executed)
 
     def step_wait(self):
         observations, rewards, dones, infos = self.venv.step_wait()
+        history = self._history()
         for index, info in enumerate(infos):
             info["executed_action"] = self._executed[index]
             if "terminal_observation" in info:
                 terminal = np.asarray(info["terminal_observation"])[None]
                 base = self._base(terminal)
-                augmented = augment_observation(terminal, base, self.include_base_action, self.features)
+                own = None if history is None else history[index : index + 1]
+                augmented = augment_observation(terminal, base, self.include_base_action, self.features, own)
                 info["terminal_observation"] = augmented[0]
+        if self._memory is not None and np.any(dones):
+            self._memory.reset(observations, np.asarray(dones, dtype=bool))
         return self._augment(observations), rewards, dones, infos
 
 
@@ -535,6 +623,8 @@ class ResidualAgent:
         features: The wrapper's ``features``.
         normalizer: Frozen ``VecNormalize`` statistics the learner was trained with (None: raw input).
         passivity_guard: The wrapper's ``passivity_guard`` (:func:`guard_residual`).
+        history: The wrapper's ``history``; then ``predict`` keeps the :class:`ActionHistory` as its SB3 ``state``
+            (pass ``state`` and ``episode_start`` back as for a recurrent policy; ``state=None`` starts afresh).
     """
 
     def __init__(
@@ -547,6 +637,7 @@ class ResidualAgent:
         features: str = "none",
         normalizer: ObservationNormalizer | None = None,
         passivity_guard: bool = False,
+        history: int = 0,
     ) -> None:
         self.model = model
         self.base_policy = base_policy
@@ -556,6 +647,7 @@ class ResidualAgent:
         self.features = _check_features(features)
         self.normalizer = normalizer
         self.passivity_guard = _check_guard(passivity_guard, base_policy)
+        self.history = _check_history(history)
 
     @classmethod
     def from_wrapper(
@@ -567,7 +659,8 @@ class ResidualAgent:
     ):
         """Build from the model and the :class:`ResidualWrapper` or :class:`ResidualVecEnv` it was trained on."""
         base, scale, include = wrapper.base_policy, wrapper.scale, wrapper.include_base_action
-        return cls(model, base, scale, include, metadata, wrapper.features, normalizer, wrapper.passivity_guard)
+        guard, history = wrapper.passivity_guard, wrapper.history
+        return cls(model, base, scale, include, metadata, wrapper.features, normalizer, guard, history)
 
     def predict(
         self, observation: ArrayLike, state: Any = None, episode_start: Any = None, deterministic: bool = False
@@ -575,12 +668,32 @@ class ResidualAgent:
         """The executed action (float32, in [−1, 1]²) for one observation (obs_dim,) or a batch (N, obs_dim)."""
         observation = np.asarray(observation, dtype=np.float32)
         base_action, output = base_terms(self.base_policy, observation, self.passivity_guard)
+        memory = self._memory(observation, state, episode_start)
+        history = None if memory is None else memory.features().reshape(observation.shape[:-1] + (-1,))
         augmented = learner_observation(
-            observation, base_action, self.include_base_action, self.features, self.normalizer
+            observation, base_action, self.include_base_action, self.features, self.normalizer, history
         )
         residual, _ = self.model.predict(augmented, deterministic=deterministic)
         limits = getattr(self.base_policy, "action_limits", None)
-        return combine(base_action, residual, self.scale, self.passivity_guard, output, limits), state
+        executed = combine(base_action, residual, self.scale, self.passivity_guard, output, limits)
+        if memory is None:
+            return executed, state
+        memory.push(executed.reshape(-1, 2), observation.reshape(-1, observation.shape[-1]))
+        return executed, memory
+
+    def _memory(self, observation: NDArray, state: Any, episode_start: Any) -> ActionHistory | None:
+        """The history to act on: ``state`` (copied, rows restarted where ``episode_start``) or a fresh one."""
+        if not self.history:
+            return None
+        rows = observation.reshape(-1, observation.shape[-1])
+        if not isinstance(state, ActionHistory) or len(state.actions) != len(rows):
+            memory = ActionHistory(self.history, len(rows))
+            memory.reset(rows)
+            return memory
+        memory = state.copy()
+        if episode_start is not None and np.any(episode_start):
+            memory.reset(rows, np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(rows),)))
+        return memory
 
     def save(self, path: str | Path) -> Path:
         """Save as one SB3 zip (``.zip`` appended if missing) with the residual settings inside."""
@@ -594,6 +707,7 @@ class ResidualAgent:
             "scale": self.scale,
             "include_base_action": self.include_base_action,
             "features": self.features,
+            "history": self.history,
             "passivity_guard": self.passivity_guard,
             "normalizer": None if self.normalizer is None else self.normalizer.as_dict(),
             "base_policy": type(self.base_policy).__name__,
@@ -683,4 +797,5 @@ def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"
         metadata.get("features", "none"),
         None if normalizer is None else ObservationNormalizer(**normalizer),
         bool(metadata.get("passivity_guard", False)),
+        int(metadata.get("history", 0)),
     )

@@ -88,6 +88,9 @@ class Args:
     """train on the native vector env (``n_envs`` robots in one batched env, through
     :class:`pbc_envs.sb3.SB3VecEnvAdapter` and :class:`agents.residual.ResidualVecEnv`) instead of ``n_envs``
     single envs"""
+    history: int = 0
+    """append the last k executed actions and velocities to the learner's input (both modes; lets a learner
+    trained on randomized plants tell which plant it drives)"""
     features: Literal["none", "tracking_error"] = "none"
     """extra learner input (both modes): tracking_error = [e_x, e_y, sin e_θ, cos e_θ − 1] in the reference frame"""
     normalize_observation: bool = False
@@ -159,14 +162,17 @@ def make_training_env(args: Args, seed: int | None = None):
             include_base_action=args.include_base_action,
             features=args.features,
             passivity_guard=args.passivity_guard,
+            history=args.history,
         )
         if args.residual_penalty:
             penalty = args.residual_penalty * args.reward_scale
             env = ResidualPenalty(env, penalty)
-    elif args.features != "none":
+    elif args.features != "none" or args.history:
         from agents.residual import ZeroPolicy
 
-        env = ResidualWrapper(env, ZeroPolicy(), scale=1.0, include_base_action=False, features=args.features)
+        env = ResidualWrapper(
+            env, ZeroPolicy(), scale=1.0, include_base_action=False, features=args.features, history=args.history
+        )
     env = Monitor(env)
     env.reset(seed=seed)
     return env
@@ -211,10 +217,10 @@ def make_vector_training_env(args: Args):
     if args.mode == "residual":
         base = base_controller_for(native, args.base)
         env = ResidualVecEnv(
-            env, base, args.residual_scale, args.include_base_action, args.features, args.passivity_guard
+            env, base, args.residual_scale, args.include_base_action, args.features, args.passivity_guard, args.history
         )
     else:
-        env = ResidualVecEnv(env, ZeroPolicy(), 1.0, False, args.features)
+        env = ResidualVecEnv(env, ZeroPolicy(), 1.0, False, args.features, history=args.history)
     env = VecMonitor(env)
     if args.normalize_observation or args.normalize_reward:
         env = VecNormalize(

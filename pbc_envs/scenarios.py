@@ -69,12 +69,7 @@ def _combined(task: str) -> dict[str, Any]:
 
 
 def _randomized(task: str) -> dict[str, Any]:
-    return {
-        **_damped(task),
-        **_noisy(task),
-        "control_delay": TRAINING_DELAY,
-        "randomization": dict(TRAINING_RANDOMIZATION),
-    }
+    return {**_damped(task), "control_delay": TRAINING_DELAY, "randomization": dict(TRAINING_RANDOMIZATION)}
 
 
 SCENARIOS = {

@@ -114,3 +114,34 @@ def test_scenario_registry_errors_and_dicts():
         scenario_kwargs("fly", "nominal")
     combined = scenario_kwargs("track", "combined")
     assert combined["control_delay"] == 1 and combined["params"] != combined["nominal_params"]
+
+
+def test_control_delay_range_draws_one_delay_per_episode_and_applies_it():
+    env = gym.make(TRACK, control_delay=(0, 2))
+    drawn = set()
+    for seed in range(12):
+        env.reset(seed=seed)
+        delay = int(env.unwrapped._action_delay.delays)
+        drawn.add(delay)
+        commanded = [np.array([0.1 * (k + 1), 0.0]) for k in range(5)]
+        applied = [env.unwrapped._action_delay.push(a) for a in commanded]
+        for k in range(5):
+            expected = commanded[k - delay] if k >= delay else np.zeros(2)
+            np.testing.assert_array_equal(applied[k], expected)
+    assert drawn == {0, 1, 2}
+    # A fixed delay draws nothing: the same starts as without a delay.
+    plain, fixed = gym.make(TRACK), gym.make(TRACK, control_delay=1)
+    np.testing.assert_array_equal(plain.reset(seed=4)[0], fixed.reset(seed=4)[0])
+    with pytest.raises(ValueError, match="control_delay"):
+        gym.make(TRACK, control_delay=(2, 1))
+
+
+def test_vector_env_draws_the_single_env_delays():
+    vector = gym.make_vec(TRACK, num_envs=6, vectorization_mode="vector_entry_point", control_delay=(0, 2))
+    vector.reset(seed=20)
+    singles = []
+    for i in range(6):
+        env = gym.make(TRACK, control_delay=(0, 2))
+        env.reset(seed=20 + i)
+        singles.append(int(env.unwrapped._action_delay.delays))
+    np.testing.assert_array_equal(vector.unwrapped._action_delay.delays, singles)

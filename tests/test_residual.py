@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import PPO, SAC, TD3
@@ -259,3 +260,35 @@ def test_pbc_train_vector_smoke(mode, tmp_path):
     assert isinstance(agent, ResidualAgent) and agent.normalizer is not None
     assert agent.metadata["mode"] == mode and (run / "final.zip").exists()
     assert len((run / "evaluations.csv").read_text().splitlines()) == 4  # header, steps 0, 256, 512
+
+
+def test_history_agent_matches_the_vec_env_across_episodes_and_survives_save_load(tmp_path):
+    from agents.residual import ResidualAgent, ResidualVecEnv, load_agent
+    from pbc_envs.sb3 import SB3VecEnvAdapter
+
+    native = gym.make_vec(
+        "pbc_envs/DiffDriveTrack-v1",
+        num_envs=3,
+        vectorization_mode="vector_entry_point",
+        control_delay=(0, 2),
+        max_episode_steps=30,
+    )
+    venv = ResidualVecEnv(SB3VecEnvAdapter(native), PBCTracker.for_env(native, "tuned"), 0.3, True, history=2)
+    assert venv.observation_space.shape == (20 + 2 + 8,)
+    model = PPO("MlpPolicy", venv, policy_kwargs=small(), seed=0, device="cpu")  # random weights: a real residual
+    agent = ResidualAgent.from_wrapper(model, venv, metadata={"algo": "ppo"})
+    loaded = load_agent(agent.save(tmp_path / "agent"))
+    assert loaded.history == 2
+    venv.seed(1)
+    obs = venv.reset()
+    state, loaded_state, start = None, None, np.ones(3, bool)
+    for _ in range(70):  # two episode boundaries
+        raw = venv._observations
+        action, state = agent.predict(raw, state, start, deterministic=True)
+        again, loaded_state = loaded.predict(raw, loaded_state, start, deterministic=True)
+        np.testing.assert_array_equal(action, again)
+        obs, _, dones, infos = venv.step(model.predict(obs, deterministic=True)[0])
+        np.testing.assert_array_equal(np.stack([info["executed_action"] for info in infos]), action)
+        start = dones
+    # the history columns hold the last executed actions (newest first) and the velocities they were chosen at
+    np.testing.assert_array_equal(obs[:, 22:24], np.stack([info["executed_action"] for info in infos]))
