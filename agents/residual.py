@@ -46,6 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
+from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
 
 __all__ = [
@@ -271,14 +272,27 @@ class ZeroPolicy:
         return np.zeros(observation.shape[:-1] + (2,), dtype=np.float32), state
 
 
-class ActionHistory:
-    r"""The learner's memory: per row the last ``length`` executed actions and the body velocities they were
-    chosen at, :math:`h_t = [a_{t-1}, \dots, a_{t-k},\ \nu_{t-1}, \dots, \nu_{t-k}]` (4k columns).
+#: Observation columns that vanish at the target, per task (by observation width): stabilize x, y, sin θ; track
+#: e_x, e_y, sin e_θ (the reference-frame errors).
+ERROR_COLUMNS = {tasks.STABILIZE_OBS_DIM: (0, 1, 3), tasks.TRACK_OBS_DIM: (14, 15, 16)}
+#: Time constant of the learner memory's leaky error integral, in control steps (10 s at dt = 0.05 s).
+INTEGRAL_STEPS = 200.0
 
-    With the current ν_t in the observation, h_t shows how the plant answered the last inputs (its inertia,
-    damping and delay), which a memoryless learner cannot see; a residual trained on randomized plants needs it to
-    tell the nominal plant from a mismatched one. At an episode start the actions are 0 and the velocities the
-    current ones. One class serves the wrapper, the vec-env and the agent (as its SB3 ``state``).
+
+class ActionHistory:
+    r"""The learner's memory, per row: the last ``length`` executed actions and the body velocities they were chosen
+    at, and a leaky integral of the error columns :data:`ERROR_COLUMNS`,
+
+    .. math::
+
+        h_t = [a_{t-1}, \dots, a_{t-k},\ \nu_{t-1}, \dots, \nu_{t-k},\ z_t], \qquad
+        z_{t+1} = (1 - 1/T)\, z_t + e_t \quad (T = \text{INTEGRAL\_STEPS}),
+
+    4k + 3 columns. A memoryless residual trained on randomized plants can only apply the *average* correction:
+    it removes the steady error of a heavy plant and adds one to the nominal plant. With z the learner can act
+    like integral action (high gain at low frequency, the steady error of any plant driven out) and with the past
+    actions and velocities see how the plant answers its inputs. At an episode start the actions and z are 0 and
+    the velocities the current ones. One class serves the wrapper, the vec-env and the agent (as its SB3 ``state``).
 
     Args:
         length: k ≥ 1. batch: number of rows.
@@ -288,27 +302,32 @@ class ActionHistory:
         self.length = int(length)
         self.actions = np.zeros((batch, self.length, 2), np.float32)
         self.velocities = np.zeros((batch, self.length, 2), np.float32)
+        self.integral = np.zeros((batch, 3), np.float32)
 
     def reset(self, observations: NDArray, rows: NDArray[np.bool_] | None = None) -> None:
         """Start the episodes of ``rows`` (default: all) at the velocities of ``observations`` (N, obs_dim)."""
         rows = np.ones(len(self.actions), dtype=bool) if rows is None else np.asarray(rows, dtype=bool)
         self.actions[rows] = 0.0
         self.velocities[rows] = np.asarray(observations, dtype=np.float32)[rows, None, 4:6]
+        self.integral[rows] = 0.0
 
     def push(self, executed: NDArray, observations: NDArray) -> None:
         """Record the actions executed at ``observations`` (the ones they were chosen from)."""
+        observations = np.asarray(observations, dtype=np.float32)
         self.actions = np.concatenate([np.asarray(executed, np.float32)[:, None], self.actions[:, :-1]], axis=1)
-        velocities = np.asarray(observations, dtype=np.float32)[:, None, 4:6]
-        self.velocities = np.concatenate([velocities, self.velocities[:, :-1]], axis=1)
+        self.velocities = np.concatenate([observations[:, None, 4:6], self.velocities[:, :-1]], axis=1)
+        errors = observations[:, list(ERROR_COLUMNS[observations.shape[-1]])]
+        self.integral = np.float32(1.0 - 1.0 / INTEGRAL_STEPS) * self.integral + errors
 
     def features(self) -> NDArray[np.float32]:
-        """h_t, shape (N, 4k)."""
+        """h_t, shape (N, 4k + 3)."""
         n = len(self.actions)
-        return np.concatenate([self.actions.reshape(n, -1), self.velocities.reshape(n, -1)], axis=1)
+        return np.concatenate([self.actions.reshape(n, -1), self.velocities.reshape(n, -1), self.integral], axis=1)
 
     def copy(self) -> ActionHistory:
         clone = ActionHistory(self.length, len(self.actions))
         clone.actions, clone.velocities = self.actions.copy(), self.velocities.copy()
+        clone.integral = self.integral.copy()
         return clone
 
 
@@ -356,7 +375,7 @@ def _learner_space(space: gym.spaces.Box, include_base_action: bool, features: s
     low, high = space.low, space.high
     if include_base_action:
         low, high = np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
-    extra = np.full(FEATURES[features] + 4 * history, np.inf, np.float32)
+    extra = np.full(FEATURES[features] + (4 * history + 3 if history else 0), np.inf, np.float32)
     if extra.size:
         low, high = np.concatenate([low, -extra]), np.concatenate([high, extra])
     return gym.spaces.Box(low, high, dtype=np.float32)
@@ -373,7 +392,8 @@ class ResidualWrapper(gym.Wrapper):
         features: Extra learner features (:data:`FEATURES`; ``"tracking_error"``: track task only).
         passivity_guard: Execute the guarded residual (:func:`guard_residual`): the residual never injects energy
             into the base PBC's storage (the base needs ``passive_output``).
-        history: Append the last ``history`` executed actions and velocities (:class:`ActionHistory`; 0: none).
+        history: Append the learner memory (:class:`ActionHistory`: the last ``history`` executed actions and
+            velocities and the leaky error integral; 0: none).
 
     ``info`` of every step gains ``base_action``, ``residual_action`` and ``executed_action``.
     """

@@ -89,8 +89,8 @@ class Args:
     :class:`pbc_envs.sb3.SB3VecEnvAdapter` and :class:`agents.residual.ResidualVecEnv`) instead of ``n_envs``
     single envs"""
     history: int = 0
-    """append the last k executed actions and velocities to the learner's input (both modes; lets a learner
-    trained on randomized plants tell which plant it drives)"""
+    """learner memory (both modes): the last k executed actions and velocities and a leaky integral of the error
+    (agents.residual.ActionHistory), so a learner trained on randomized plants can remove any plant's steady error"""
     features: Literal["none", "tracking_error"] = "none"
     """extra learner input (both modes): tracking_error = [e_x, e_y, sin e_θ, cos e_θ − 1] in the reference frame"""
     normalize_observation: bool = False

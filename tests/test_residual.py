@@ -274,7 +274,7 @@ def test_history_agent_matches_the_vec_env_across_episodes_and_survives_save_loa
         max_episode_steps=30,
     )
     venv = ResidualVecEnv(SB3VecEnvAdapter(native), PBCTracker.for_env(native, "tuned"), 0.3, True, history=2)
-    assert venv.observation_space.shape == (20 + 2 + 8,)
+    assert venv.observation_space.shape == (20 + 2 + 8 + 3,)
     model = PPO("MlpPolicy", venv, policy_kwargs=small(), seed=0, device="cpu")  # random weights: a real residual
     agent = ResidualAgent.from_wrapper(model, venv, metadata={"algo": "ppo"})
     loaded = load_agent(agent.save(tmp_path / "agent"))
