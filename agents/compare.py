@@ -39,21 +39,39 @@ import numpy as np
 
 __all__ = ["Args", "AGENTS", "PPO_SETTINGS", "compare", "main"]
 
-#: The learner shared by every agent (``pbc-train`` arguments): PPO on 64 robots of the native vector env,
-#: normalized input and reward, model kept on the evaluation RMSE. Every agent also sees its last 3 executed actions
-#: and velocities (``--history 3``): trained on randomized plants, it needs them to tell which plant it drives.
+#: The learner shared by the PPO agents (``pbc-train`` arguments): 64 robots of the native vector env, normalized
+#: input and reward, model kept on the evaluation RMSE, and the learner memory ``--history 1`` (the last executed
+#: action and velocity and a leaky error integral, :class:`agents.residual.ActionHistory`): trained on randomized
+#: plants, a memoryless residual can only apply the average correction, which adds a steady error to the nominal
+#: plant (measured: +19 % RMSE at nominal without the memory, +11 % with it, both −30 % under ``combined``).
 PPO_SETTINGS = [
     "--algo", "ppo", "--vector-env", "--n-envs", "64", "--n-steps", "64", "--batch-size", "512", "--n-epochs", "10",
     "--learning-rate", "3e-4", "--gamma", "0.99", "--normalize-observation", "--normalize-reward",
-    "--keep-best", "--select-on", "rmse",
+    "--keep-best", "--select-on", "rmse", "--history", "1",
 ]  # fmt: skip
-#: agent name -> its own ``pbc-train`` arguments.
-_RESIDUAL = ["--mode", "residual", "--residual-scale", "0.3", "--initial-log-std", "-0.5", "--history", "3"]
-AGENTS: dict[str, list[str]] = {
-    "residual-tuned": [*_RESIDUAL, "--base", "tuned"],
-    "residual-paper": [*_RESIDUAL, "--base", "paper"],
-    "pure": ["--mode", "pure", "--initial-log-std", "-0.5", "--history", "3"],
-}
+#: SAC (off-policy, ~20× fewer env steps per second here): 16 vector robots, same input and selection.
+SAC_SETTINGS = [
+    "--algo", "sac", "--vector-env", "--n-envs", "16", "--learning-rate", "3e-4", "--gamma", "0.99",
+    "--normalize-observation", "--keep-best", "--select-on", "rmse", "--history", "1", "--initial-log-std", "-1.0",
+]  # fmt: skip
+#: agent name -> (algorithm, its ``pbc-train`` arguments per task).
+AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
+    "residual-tuned": ("ppo", {
+        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", "--initial-log-std", "-0.5"],
+        "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", "--initial-log-std", "-1"],
+    }),
+    "residual-paper": ("ppo", {
+        "track": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.3", "--initial-log-std", "-0.5"],
+        "stabilize": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.05", "--initial-log-std", "-1"],
+    }),
+    "pure": ("ppo", {task: ["--mode", "pure", "--initial-log-std", "-0.5"] for task in ("track", "stabilize")}),
+    "residual-tuned-sac": ("sac", {
+        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3"],
+        "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05"],
+    }),
+}  # fmt: skip
+#: Env steps per run (``--timesteps`` scales them): the tracking residuals were still improving at 1 M.
+TIMESTEPS = {"residual-tuned": 1.5, "residual-paper": 1.0, "pure": 1.5, "residual-tuned-sac": 0.2}
 #: The PBC presets and the classical law of each task (built-in names of :func:`baselines.evaluation.make_policy`).
 BASELINES = {"track": ["pbc", "pbc-tuned", "kanayama"], "stabilize": ["pbc", "pbc-tuned", "polar"]}
 TRAINING_SCENARIO = "randomized"
@@ -65,12 +83,12 @@ class Args:
 
     tasks: tuple[str, ...] = ("track", "stabilize")
     """tasks to compare on"""
-    agents: tuple[str, ...] = tuple(AGENTS)
+    agents: tuple[str, ...] = ("residual-tuned", "residual-paper", "pure")
     """agents to train and test (keys of AGENTS)"""
     seeds: tuple[int, ...] = (0, 1, 2)
     """training seeds"""
     timesteps: int = 1_000_000
-    """env steps per training run"""
+    """env steps per training run, times the agent's TIMESTEPS factor"""
     eval_every: int = 50_000
     """training-time evaluation period (selection, learning curves)"""
     scenarios: tuple[str, ...] = ("nominal", "combined", "heavy", "damped", "noisy", "delayed")
@@ -92,31 +110,40 @@ class Args:
 
 
 def run_name(task: str, agent: str, seed: int) -> str:
-    """The folder ``pbc-train`` names the run (:func:`agents.train.default_run_name`)."""
-    return f"{task}-{TRAINING_SCENARIO}-{agent}-ppo-s{seed}"
+    """The run's folder: ``<task>-<training scenario>-<agent>-s<seed>``."""
+    return f"{task}-{TRAINING_SCENARIO}-{agent}-s{seed}"
+
+
+def training_command(args: Args, task: str, agent: str, seed: int) -> list[str]:
+    """The ``pbc-train`` command of one run."""
+    algo, settings = AGENTS[agent]
+    timesteps = round(args.timesteps * TIMESTEPS[agent])
+    return (
+        [sys.executable, "-m", "agents.train", "--task", task, "--scenario", TRAINING_SCENARIO, "--seed", str(seed)]
+        + ["--timesteps", str(timesteps), "--eval-every", str(args.eval_every), "--out", str(args.runs)]
+        + ["--run-name", run_name(task, agent, seed), "--no-progress"]
+        + (PPO_SETTINGS if algo == "ppo" else SAC_SETTINGS)
+        + settings[task]
+        + args.extra
+    )
 
 
 def train_missing(args: Args) -> float:
     """Train every missing run in ``args.jobs`` parallel processes; returns the wall time (s)."""
-    commands = []
-    for task in args.tasks:
-        for agent in args.agents:
-            for seed in args.seeds:
-                if (args.runs / run_name(task, agent, seed) / "model.zip").exists():
-                    continue
-                commands.append(
-                    [sys.executable, "-m", "agents.train", "--task", task, "--scenario", TRAINING_SCENARIO]
-                    + ["--seed", str(seed), "--timesteps", str(args.timesteps), "--eval-every", str(args.eval_every)]
-                    + ["--out", str(args.runs), "--no-progress", *PPO_SETTINGS, *AGENTS[agent], *args.extra]
-                )
+    commands = [
+        training_command(args, task, agent, seed)
+        for task in args.tasks
+        for agent in args.agents
+        for seed in args.seeds
+        if not (args.runs / run_name(task, agent, seed) / "model.zip").exists()
+    ]
     start = time.perf_counter()
     running: list[tuple[subprocess.Popen, Any]] = []
     args.runs.mkdir(parents=True, exist_ok=True)
     while commands or running:
         while commands and len(running) < args.jobs:
             command = commands.pop(0)
-            name = run_name(command[4], _agent_of(command), int(command[command.index("--seed") + 1]))
-            log = (args.runs / f"{name}.log").open("w")
+            log = (args.runs / f"{command[command.index('--run-name') + 1]}.log").open("w")
             running.append((subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT), log))
         time.sleep(2)
         for process, log in list(running):
@@ -126,11 +153,6 @@ def train_missing(args: Args) -> float:
                 if process.returncode != 0:
                     print(f"training failed ({process.returncode}): {' '.join(process.args)}", file=sys.stderr)
     return time.perf_counter() - start
-
-
-def _agent_of(command: list[str]) -> str:
-    mode = command[command.index("--mode") + 1]
-    return f"residual-{command[command.index('--base') + 1]}" if mode == "residual" else "pure"
 
 
 def read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -172,7 +194,9 @@ def compare(args: Args) -> dict[str, Any]:
     results: dict[str, Any] = {
         "settings": {
             "ppo": PPO_SETTINGS,
+            "sac": SAC_SETTINGS,
             "agents": {name: AGENTS[name] for name in args.agents},
+            "timesteps_factor": {name: TIMESTEPS[name] for name in args.agents},
             "training_scenario": TRAINING_SCENARIO,
             "timesteps": args.timesteps,
             "seeds": list(args.seeds),
@@ -184,10 +208,10 @@ def compare(args: Args) -> dict[str, Any]:
         results["training_wall_s"] = round(train_missing(args), 1)
     args.out.mkdir(parents=True, exist_ok=True)
     for task in args.tasks:
-        runs = {
-            agent: [args.runs / run_name(task, agent, seed) for seed in args.seeds]
+        runs = {  # an agent enters the tables with the seeds it has (SAC: fewer)
+            agent: dirs
             for agent in args.agents
-            if all((args.runs / run_name(task, agent, seed) / "model.zip").exists() for seed in args.seeds)
+            if (dirs := [d for s in args.seeds if ((d := args.runs / run_name(task, agent, s)) / "model.zip").exists()])
         }
         models = {agent: [load_agent(directory / "model.zip") for directory in dirs] for agent, dirs in runs.items()}
         entry: dict[str, Any] = {"scenarios": {}, "training": {}}
@@ -208,7 +232,11 @@ def compare(args: Args) -> dict[str, Any]:
                     "failures": int(sum(s["failures"] for s in scores)),
                     "per_seed_rmse": [s["rmse_position"] for s in scores],
                 }
-            for agent, base in (("residual-tuned", "pbc-tuned"), ("residual-paper", "pbc")):
+            for agent, base in (
+                ("residual-tuned", "pbc-tuned"),
+                ("residual-paper", "pbc"),
+                ("residual-tuned-sac", "pbc-tuned"),
+            ):
                 if agent in rows:
                     rows[agent]["rmse_change_vs_base"] = (
                         rows[agent]["rmse_position"]["mean"] / rows[base]["rmse_position"] - 1.0
