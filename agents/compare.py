@@ -107,6 +107,8 @@ class Args:
     """parallel training processes"""
     extra: list[str] = field(default_factory=list)
     """extra pbc-train arguments for every run"""
+    readme: Path | None = None
+    """also write the tables into this file, between the ``comparison:<tasks>`` markers (README.md)"""
 
 
 def run_name(task: str, agent: str, seed: int) -> str:
@@ -182,6 +184,32 @@ def test_scores(policy: Any, task: str, scenario: str, args: Args) -> dict[str, 
     }
 
 
+#: Residual agent -> the baseline row of its PBC base.
+BASE_OF = {
+    "residual-tuned": "pbc-tuned",
+    "residual-tuned+guard": "pbc-tuned",
+    "residual-paper": "pbc",
+    "residual-tuned-sac": "pbc-tuned",
+}
+
+
+def guarded(agent: Any) -> Any:
+    """The agent with :func:`agents.residual.guard_residual` on: its residual never injects energy into Ĥ."""
+    from agents.residual import ResidualAgent
+
+    return ResidualAgent(
+        agent.model,
+        agent.base_policy,
+        agent.scale,
+        agent.include_base_action,
+        agent.metadata,
+        agent.features,
+        agent.normalizer,
+        passivity_guard=True,
+        history=agent.history,
+    )
+
+
 def mean_std(values: list[float]) -> dict[str, float]:
     array = np.asarray(values, dtype=np.float64)
     return {"mean": float(array.mean()), "std": float(array.std()), "n": int(array.size)}
@@ -214,6 +242,8 @@ def compare(args: Args) -> dict[str, Any]:
             if (dirs := [d for s in args.seeds if ((d := args.runs / run_name(task, agent, s)) / "model.zip").exists()])
         }
         models = {agent: [load_agent(directory / "model.zip") for directory in dirs] for agent, dirs in runs.items()}
+        if "residual-tuned" in models:  # the same learners behind the passivity guard, switched on at test time
+            models["residual-tuned+guard"] = [guarded(agent) for agent in models["residual-tuned"]]
         entry: dict[str, Any] = {"scenarios": {}, "training": {}}
         for agent, dirs in runs.items():
             summaries = [json.loads((directory / "summary.json").read_text()) for directory in dirs]
@@ -232,11 +262,7 @@ def compare(args: Args) -> dict[str, Any]:
                     "failures": int(sum(s["failures"] for s in scores)),
                     "per_seed_rmse": [s["rmse_position"] for s in scores],
                 }
-            for agent, base in (
-                ("residual-tuned", "pbc-tuned"),
-                ("residual-paper", "pbc"),
-                ("residual-tuned-sac", "pbc-tuned"),
-            ):
+            for agent, base in BASE_OF.items():
                 if agent in rows:
                     rows[agent]["rmse_change_vs_base"] = (
                         rows[agent]["rmse_position"]["mean"] / rows[base]["rmse_position"] - 1.0
@@ -345,6 +371,23 @@ def markdown(results: dict[str, Any], args: Args) -> str:
     return "\n".join(lines) + "\n"
 
 
+def readme_markers(tasks: tuple[str, ...]) -> tuple[str, str]:
+    """The comment lines around the generated tables of ``tasks`` in the README."""
+    key = "+".join(tasks)
+    return f"<!-- comparison:{key}:begin (python -m agents.compare, do not edit) -->", f"<!-- comparison:{key}:end -->"
+
+
+def write_readme_block(path: Path, tasks: tuple[str, ...], table: str) -> None:
+    """Replace the text between the markers of ``tasks`` in ``path`` by ``table``."""
+    begin, end = readme_markers(tasks)
+    text = path.read_text()
+    if begin not in text or end not in text:
+        raise SystemExit(f"{path} has no block {begin} … {end}")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    path.write_text(f"{head}{begin}\n{table}{end}{tail}")
+
+
 def main(argv: list[str] | None = None) -> None:
     import tyro
 
@@ -353,7 +396,10 @@ def main(argv: list[str] | None = None) -> None:
     if unknown:
         raise SystemExit(f"--agents must be among {sorted(AGENTS)}, got {sorted(unknown)}")
     compare(args)
-    print((args.out / "comparison.md").read_text())
+    table = (args.out / "comparison.md").read_text()
+    if args.readme is not None:
+        write_readme_block(args.readme, args.tasks, table)
+    print(table)
 
 
 if __name__ == "__main__":

@@ -804,9 +804,11 @@ def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"
         return model
     if metadata["base_policy"] == "ZeroPolicy" or env is None:
         base = _base_from_metadata(metadata)
-    else:  # the env's nominal model, the stored gains
+    elif metadata["base_policy"] in ("PBCStabilizer", "PBCTracker"):  # the env's nominal model, the stored gains
         stored = _base_from_metadata(metadata)
         base = type(stored).for_env(env, stored.gains)
+    else:  # the formation law, rebuilt from the env
+        base = base_controller_for(env)
     normalizer = metadata.get("normalizer")
     return ResidualAgent(
         model,

@@ -154,7 +154,7 @@ def test_pbc_train_smoke(algo, tmp_path):
     argv = ["--algo", algo, "--scenario", "combined", "--timesteps", "300", "--eval-every", "0"]
     argv += ["--eval-episodes", "1", "--learning-starts", "100", "--out", str(tmp_path), "--no-progress"]
     main(argv)
-    run = tmp_path / f"track-combined-residual-{algo}-s0"
+    run = tmp_path / f"track-combined-residual-tuned-{algo}-s0"
     agent = load_agent(run / "model.zip")
     assert isinstance(agent, ResidualAgent) and agent.metadata["algo"] == algo
     rows = (run / "evaluations.csv").read_text().splitlines()
@@ -250,15 +250,15 @@ def test_pbc_train_vector_smoke(mode, tmp_path):
 
     argv = ["--algo", "ppo", "--mode", mode, "--scenario", "combined", "--timesteps", "512", "--vector-env"]
     argv += ["--n-envs", "4", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--eval-every", "256"]
-    argv += ["--features", "tracking_error", "--normalize-observation", "--normalize-reward", "--keep-best"]
+    argv += ["--history", "1", "--normalize-observation", "--normalize-reward", "--keep-best"]
     argv += ["--eval-episodes", "1", "--out", str(tmp_path), "--no-progress"]
-    if mode == "pure":  # the training-only position reward and RMSE selection
-        argv += ["--position-reward", "--select-on", "rmse"]
+    if mode == "pure":
+        argv += ["--select-on", "rmse"]
     main(argv)
-    run = tmp_path / f"track-combined-{mode}-ppo-s0"
+    run = tmp_path / ("track-combined-residual-tuned-ppo-s0" if mode == "residual" else "track-combined-pure-ppo-s0")
     agent = load_agent(run / "model.zip")
     assert isinstance(agent, ResidualAgent) and agent.normalizer is not None
-    assert agent.metadata["mode"] == mode and (run / "final.zip").exists()
+    assert agent.metadata["mode"] == mode and (run / "final.zip").exists() and agent.history == 1
     assert len((run / "evaluations.csv").read_text().splitlines()) == 4  # header, steps 0, 256, 512
 
 
