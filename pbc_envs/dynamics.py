@@ -42,6 +42,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pbc_envs import validation
+
 __all__ = [
     "STATE_DIM",
     "ACTION_DIM",
@@ -109,6 +111,18 @@ if NUMBA_ENABLED:
 STATE_DIM = 5
 ACTION_DIM = 2
 
+#: Accepted range of each :class:`RobotParams` field: a physical robot, with margins of several decades. They keep
+#: the inertias m̃, Ĩ and the energy finite, and the reference heading ODE (rate ∝ 1/d) cheap to integrate.
+PARAM_RANGES = {
+    "d": (0.05, 1e3),
+    "l": (1e-3, 1e3),
+    "r": (1e-3, 1e3),
+    "m": (1e-3, 1e6),
+    "I": (1e-6, 1e6),
+    "J": (0.0, 1e6),
+}
+PARAM_UNITS = {"d": "m", "l": "m", "r": "m", "m": "kg", "I": "kg·m²", "J": "kg·m²"}
+
 
 @dataclass(frozen=True)
 class RobotParams:
@@ -135,13 +149,23 @@ class RobotParams:
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
-            value = np.asarray(getattr(self, field.name), dtype=np.float64)
+            raw = getattr(self, field.name)
+            name = f"RobotParams.{field.name}"
+            # A real number, or a NumPy array of them (a batch of plants, as domain randomization builds).
+            if isinstance(raw, np.ndarray):
+                value = validation.real_array(raw, name)
+            else:
+                value = np.asarray(validation.real_number(raw, name, PARAM_UNITS[field.name]))
             if not np.all(np.isfinite(value)):
-                raise ValueError(f"RobotParams.{field.name} must be finite, got {value!r}")
+                raise ValueError(f"{name} must be finite, got {value!r}")
             lower_ok = np.all(value >= 0.0) if field.name == "J" else np.all(value > 0.0)
             if not lower_ok:
                 bound = ">= 0" if field.name == "J" else "> 0"
-                raise ValueError(f"RobotParams.{field.name} must be {bound}, got {value!r}")
+                raise ValueError(f"{name} must be {bound}, got {value!r}")
+            low, high = PARAM_RANGES[field.name]
+            if np.any(value > high) or (field.name != "J" and np.any(value < low)):
+                allowed = f"[0, {high:g}]" if field.name == "J" else f"[{low:g}, {high:g}]"
+                raise ValueError(f"{name} must lie in {allowed} ({PARAM_UNITS[field.name]}), got {value!r}")
 
     @property
     def mass_tilde(self) -> float:
@@ -171,7 +195,12 @@ def validate_damping(damping: ArrayLike) -> NDArray[np.float64]:
 
     A scalar applies to both channels.
     """
-    values = np.broadcast_to(np.asarray(damping, dtype=np.float64), (2,)).copy()
+    array = validation.real_array(damping, "damping", "shape () or (2,)")
+    if array.shape not in ((), (1,), (2,)):
+        raise ValueError(
+            f"damping (diag of R22, N·s/m and N·m·s/rad) must be a number or two numbers, got shape {array.shape}"
+        )
+    values = np.broadcast_to(array, (2,)).copy()
     if not np.all(np.isfinite(values)) or np.any(values < 0.0):
         raise ValueError(f"damping (diag of R22, N·s/m and N·m·s/rad) must be finite and >= 0, got {values!r}")
     return values

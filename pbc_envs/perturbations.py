@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pbc_envs import validation
 from pbc_envs.dynamics import RobotParams
 
 __all__ = [
@@ -45,6 +46,7 @@ __all__ = [
     "validate_delay",
     "ActionDelay",
     "validate_randomization",
+    "check_randomized_plants",
     "sample_plant",
 ]
 
@@ -54,12 +56,17 @@ RANDOMIZABLE = ("m", "I", "J", "d", "damping")
 
 def validate_noise_std(std: ArrayLike) -> NDArray[np.float64]:
     """Return the sensor-noise std as a float array (shape () or (k,)), checking it is finite and ≥ 0."""
-    try:
-        array = np.array(std, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"observation_noise must be a number or a 1-D array of stds >= 0, got {std!r}") from error
-    if array.ndim > 1 or not np.all(np.isfinite(array)) or np.any(array < 0.0):
-        raise ValueError(f"observation_noise must be a finite std >= 0 or a 1-D array of them, got {std!r}")
+    array = np.array(validation.real_array(std, "observation_noise", "a std >= 0 or a 1-D array of them"))
+    if (
+        array.ndim > 1
+        or not np.all(np.isfinite(array))
+        or np.any(array < 0.0)
+        or np.any(array > validation.MAX_NOISE_STD)
+    ):
+        raise ValueError(
+            f"observation_noise must be a finite std in [0, {validation.MAX_NOISE_STD:g}] or a 1-D array of them, "
+            f"got {std!r}"
+        )
     return array
 
 
@@ -106,9 +113,15 @@ def add_observation_noise(
 
 
 def validate_delay(delay: Any) -> int:
-    """Return the control delay as an int ≥ 0 (steps)."""
-    if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
-        raise ValueError(f"control_delay must be an integer >= 0 (control steps), got {delay!r}")
+    """Return the control delay as an int in [0, 10000] (steps)."""
+    if isinstance(delay, (bool, np.bool_)) or not isinstance(delay, (int, np.integer)):
+        raise validation.ArgumentTypeError(
+            f"control_delay must be an integer in [0, {validation.MAX_CONTROL_DELAY}] (control steps), got {delay!r}"
+        )
+    if not 0 <= delay <= validation.MAX_CONTROL_DELAY:
+        raise ValueError(
+            f"control_delay must be an integer in [0, {validation.MAX_CONTROL_DELAY}] (control steps), got {delay!r}"
+        )
     return int(delay)
 
 
@@ -150,7 +163,9 @@ def validate_randomization(ranges: Mapping[str, Any] | None) -> dict[str, tuple[
     if ranges is None:
         return {}
     if not isinstance(ranges, Mapping):
-        raise ValueError(f"randomization must be a mapping {{name: (low, high)}} or None, got {ranges!r}")
+        raise validation.ArgumentTypeError(
+            f"randomization must be a mapping {{name: (low, high)}} or None, got {ranges!r}"
+        )
     unknown = set(ranges) - set(RANDOMIZABLE)
     if unknown:
         raise ValueError(f"randomization keys must be among {list(RANDOMIZABLE)}, got unknown {sorted(unknown)}")
@@ -158,16 +173,34 @@ def validate_randomization(ranges: Mapping[str, Any] | None) -> dict[str, tuple[
     for name in RANDOMIZABLE:
         if name not in ranges:
             continue
-        try:
-            low, high = (float(value) for value in ranges[name])
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"randomization[{name!r}] must be a pair (low, high), got {ranges[name]!r}") from error
+        pair = validation.real_array(ranges[name], f"randomization[{name!r}]", "a pair (low, high)")
+        if pair.shape != (2,):
+            raise ValueError(f"randomization[{name!r}] must be a pair (low, high), got {ranges[name]!r}")
+        low, high = float(pair[0]), float(pair[1])
         if not (math.isfinite(low) and math.isfinite(high) and 0.0 < low <= high):
             raise ValueError(
                 f"randomization[{name!r}] must satisfy 0 < low <= high (finite factors), got {ranges[name]!r}"
             )
         validated[name] = (low, high)
     return validated
+
+
+def check_randomized_plants(
+    params: RobotParams, damping: NDArray[np.float64], ranges: Mapping[str, tuple[float, float]]
+) -> None:
+    """Refuse ranges under which a sampled plant could leave :data:`pbc_envs.dynamics.PARAM_RANGES` (raised at
+    construction, naming ``randomization``, instead of at some later reset)."""
+    for name, (low, high) in ranges.items():
+        if name == "damping":
+            continue  # any finite damping >= 0 is a valid plant
+        for factor in (low, high):
+            try:
+                dataclasses.replace(params, **{name: getattr(params, name) * factor})
+            except ValueError as error:
+                raise ValueError(
+                    f"randomization[{name!r}] = {(low, high)!r} can sample params.{name} = "
+                    f"{getattr(params, name)!r} * {factor!r} outside its range: {error}"
+                ) from None
 
 
 def sample_plant(

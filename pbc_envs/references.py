@@ -25,6 +25,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
 
+from pbc_envs import validation
+
 __all__ = ["Reference", "CircleReference", "LineReference", "ShiftedReference", "ReferenceSample", "make_reference"]
 
 
@@ -262,6 +264,11 @@ def make_reference(reference: str | Reference, d: float) -> Reference:
     """Return ``reference`` itself, or build the named one (``"circle"``, ``"line"``) for axle offset ``d``."""
     if isinstance(reference, Reference):
         return reference
+    if not isinstance(reference, str):
+        raise validation.ArgumentTypeError(
+            f"reference must be a pbc_envs.references.Reference or one of {sorted(_REFERENCES)}, "
+            f"got {type(reference).__name__} {reference!r}"
+        )
     if reference not in _REFERENCES:
         raise ValueError(f"reference must be a Reference or one of {sorted(_REFERENCES)}, got {reference!r}")
     return _REFERENCES[reference](d=d)

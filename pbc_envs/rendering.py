@@ -24,27 +24,46 @@ ROBOT_COLORS = [
 
 
 class Renderer:
-    """Draws frames of the plane ``[-extent, extent]²`` centred on the first robot's target region."""
+    """Draws frames of the plane ``[-extent, extent]²`` centred on the first robot's target region.
+
+    The pygame module, window, clock and drawing surface are not picklable: they are created on the first
+    :meth:`draw` after construction or unpickling and dropped by ``__getstate__``, so an env that has rendered can
+    still be copied (``copy.deepcopy``) and pickled; the copy opens its own surface (or window) when it draws.
+    """
+
+    _UNPICKLABLE = ("pygame", "window", "clock", "surface")
 
     def __init__(self, render_mode: str, extent: float, fps: int) -> None:
+        self.render_mode = render_mode
+        self.extent = extent
+        self.fps = fps
+        self.pygame = None
+        self.window = None
+        self.clock = None
+        self.surface = None
+        self._start()
+
+    def _start(self) -> None:
+        """Import and initialize pygame and create the surface (and the window in ``"human"`` mode)."""
         try:
-            if render_mode != "human":
+            if self.render_mode != "human":
                 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
             import pygame
         except ImportError as error:  # pragma: no cover - exercised only without the extra
             raise DependencyNotInstalled('pygame is not installed, run `pip install "pbc-envs[render]"`') from error
         self.pygame = pygame
-        self.render_mode = render_mode
-        self.extent = extent
-        self.fps = fps
-        self.window = None
-        self.clock = None
         pygame.init()
-        if render_mode == "human":
+        if self.render_mode == "human":
             pygame.display.init()
             self.window = pygame.display.set_mode((SCREEN_SIZE, SCREEN_SIZE))
             self.clock = pygame.time.Clock()
         self.surface = pygame.Surface((SCREEN_SIZE, SCREEN_SIZE))
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        for name in self._UNPICKLABLE:
+            state[name] = None
+        return state
 
     def _to_pixels(self, points: NDArray) -> NDArray:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -63,6 +82,8 @@ class Renderer:
         time: float = 0.0,
     ) -> NDArray[np.uint8] | None:
         """Draw robots at ``poses`` (n, 3), their ``paths``, ``targets`` poses (n, 3) and a reference path."""
+        if self.surface is None:  # after unpickling or copying
+            self._start()
         pygame = self.pygame
         surface = self.surface
         surface.fill((255, 255, 255))

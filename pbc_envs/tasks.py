@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pbc_envs import validation
 from pbc_envs.dynamics import (
     ACTION_DIM,
     NUMBA_ENABLED,
@@ -213,12 +214,17 @@ def reward_components(
     return -(cost + effort_weight * (a0 * a0 + a1 * a1))
 
 
+#: Largest state component magnitude that is not ``diverged`` (squares and products of such stay finite).
+DIVERGENCE_BOUND = 1e100
+
+
 def failure_flags(
     state: ArrayLike, arena_size: float, velocity_limits: Sequence[float]
 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
     """Return ``(diverged, out_of_arena, speed_limit)`` per robot.
 
-    ``diverged``: a non-finite state; ``out_of_arena``: ``max(|x|, |y|) > arena_size``;
+    ``diverged``: a non-finite state (or one beyond :data:`DIVERGENCE_BOUND`);
+    ``out_of_arena``: ``max(|x|, |y|) > arena_size``;
     ``speed_limit``: ``|v| > v_max`` or ``|ω| > ω_max``.
     """
     state = np.asarray(state, dtype=np.float64)
@@ -239,53 +245,69 @@ def failure_flags(
 def failure_components(
     x: Any, y: Any, theta: Any, v: Any, omega: Any, arena_size: Any, v_max: Any, omega_max: Any
 ) -> tuple[Any, Any, Any]:
-    """``(diverged, out_of_arena, speed_limit)`` of :func:`failure_flags`, element-wise."""
-    finite = np.isfinite(x) & np.isfinite(y) & np.isfinite(theta) & np.isfinite(v) & np.isfinite(omega)
+    """``(diverged, out_of_arena, speed_limit)`` of :func:`failure_flags`, element-wise.
+
+    A component beyond :data:`DIVERGENCE_BOUND` in magnitude counts as diverged, as a NaN or inf one does (its
+    square, in the reward and the energy, would overflow).
+    """
+    bound = DIVERGENCE_BOUND
+    finite = (np.abs(x) < bound) & (np.abs(y) < bound) & (np.abs(theta) < bound) & (np.abs(v) < bound)
+    finite = finite & (np.abs(omega) < bound)
     out_of_arena = finite & ((np.abs(x) > arena_size) | (np.abs(y) > arena_size))
     speed_limit = finite & ((np.abs(v) > v_max) | (np.abs(omega) > omega_max))
     return np.logical_not(finite), out_of_arena, speed_limit
 
 
-def validate_action(action: ArrayLike, batch_shape: tuple[int, ...] = ()) -> NDArray[np.float64]:
-    """Check an action (or a batch) is finite with shape ``batch_shape + (2,)``; clip it to [−1, 1]."""
-    try:
-        array = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"action must be numeric with shape {batch_shape + (ACTION_DIM,)}, got {action!r}") from error
+def validate_action(action: ArrayLike, batch_shape: tuple[int, ...] = (), name: str = "action") -> NDArray[np.float64]:
+    """Check an action (or a batch) is real, finite, with shape ``batch_shape + (2,)``; clip it to [−1, 1].
+
+    ``TypeError`` for strings, bools, complex numbers or objects; ``ValueError`` for a wrong shape or NaN/inf.
+    """
     expected = batch_shape + (ACTION_DIM,)
+    array = validation.real_array(action, name, f"shape {expected}")
     if array.shape != expected:
-        raise ValueError(f"action must have shape {expected}, got shape {array.shape}")
+        raise ValueError(f"{name} must have shape {expected}, got shape {array.shape}")
     if not np.isfinite(array).all():
-        raise ValueError(f"action must be finite (no NaN or inf), got {array!r}")
+        raise ValueError(f"{name} must be finite (no NaN or inf), got {array!r}")
     return np.minimum(np.maximum(array, -1.0), 1.0)  # = np.clip on finite values, with less call overhead
 
 
-def validate_state(state: ArrayLike, name: str = "state", arena_size: float = math.inf) -> NDArray[np.float64]:
-    """Check a user-given initial state ``[x, y, θ, v, ω]``: shape (5,), finite, inside the arena."""
-    try:
-        array = np.asarray(state, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be 5 numbers [x, y, theta, v, omega], got {state!r}") from error
+def validate_state(
+    state: ArrayLike,
+    name: str = "state",
+    arena_size: float = math.inf,
+    velocity_limits: Sequence[float] | None = None,
+    max_heading: float = math.inf,
+) -> NDArray[np.float64]:
+    """Check a user-given initial state ``[x, y, θ, v, ω]``: shape (5,), real, finite, inside the arena,
+    ``|θ| <= max_heading`` and, with ``velocity_limits``, ``|v| <= v_max`` and ``|ω| <= ω_max``."""
+    array = validation.real_array(state, name, "shape (5,) = [x, y, theta, v, omega]")
     if array.shape != (STATE_DIM,):
         raise ValueError(f"{name} must have shape (5,) = [x, y, theta, v, omega], got shape {array.shape}")
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} must be finite, got {array!r}")
     if np.max(np.abs(array[:2])) > arena_size:
         raise ValueError(f"{name} position must lie in the arena |x|, |y| <= {arena_size}, got {array[:2]!r}")
+    if abs(array[2]) > max_heading:
+        raise ValueError(f"{name} heading must satisfy |theta| <= {max_heading:g} rad, got {array[2]!r}")
+    if velocity_limits is not None and (abs(array[3]) > velocity_limits[0] or abs(array[4]) > velocity_limits[1]):
+        raise ValueError(
+            f"{name} velocities must satisfy |v| <= {velocity_limits[0]:g} m/s and |omega| <= "
+            f"{velocity_limits[1]:g} rad/s (velocity_limits), got {array[3:]!r}"
+        )
     return array
 
 
-def positive_pair(value: ArrayLike, name: str, unit: str) -> tuple[float, float]:
-    """Validate a pair of finite positive numbers (a scalar applies to both) and return it as floats."""
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be a number or two numbers > 0 ({unit}), got {value!r}") from error
+def positive_pair(value: ArrayLike, name: str, unit: str, maximum: float | None = None) -> tuple[float, float]:
+    """Validate a pair of finite positive numbers (a scalar applies to both), each at most ``maximum``, and return
+    it as floats."""
+    array = validation.real_array(value, name, f"a number or two numbers > 0 ({unit})")
     if array.shape not in ((), (2,)):
         raise ValueError(f"{name} must be a number or two numbers > 0 ({unit}), got shape {array.shape}")
     array = np.broadcast_to(array, (2,))
-    if not np.all(np.isfinite(array)) or np.any(array <= 0.0):
-        raise ValueError(f"{name} must be two finite numbers > 0 ({unit}), got {value!r}")
+    bound = "> 0" if maximum is None else f"in (0, {maximum:g}]"
+    if not np.all(np.isfinite(array)) or np.any(array <= 0.0) or (maximum is not None and np.any(array > maximum)):
+        raise ValueError(f"{name} must be two finite numbers {bound} ({unit}), got {value!r}")
     return float(array[0]), float(array[1])
 
 

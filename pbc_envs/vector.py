@@ -28,7 +28,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from pbc_envs import dynamics, perturbations, tasks
+from pbc_envs import dynamics, perturbations, tasks, validation
 from pbc_envs.envs.base import DiffDriveEnv
 from pbc_envs.envs.stabilize import DiffDriveStabilizeEnv
 from pbc_envs.envs.track import DiffDriveTrackEnv
@@ -53,14 +53,21 @@ class DiffDriveVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
     def __init__(self, env_class: type[DiffDriveEnv], num_envs: int, max_episode_steps: int = 1200, **kwargs):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if (
-            isinstance(max_episode_steps, bool)
-            or not isinstance(max_episode_steps, (int, np.integer))
-            or max_episode_steps < 1
+            isinstance(num_envs, (bool, np.bool_))
+            or not isinstance(num_envs, (int, np.integer))
+            or not 1 <= num_envs <= validation.MAX_ROBOTS
         ):
-            raise ValueError(f"max_episode_steps must be an integer >= 1, got {max_episode_steps!r}")
+            raise ValueError(f"num_envs must be an integer in [1, {validation.MAX_ROBOTS}], got {num_envs!r}")
+        if (
+            isinstance(max_episode_steps, (bool, np.bool_))
+            or not isinstance(max_episode_steps, (int, np.integer))
+            or not 1 <= max_episode_steps <= validation.MAX_EPISODE_STEPS
+        ):
+            raise ValueError(
+                f"max_episode_steps must be an integer in [1, {validation.MAX_EPISODE_STEPS}], "
+                f"got {max_episode_steps!r}"
+            )
         if kwargs.get("render_mode") is not None:
             raise ValueError("render_mode must be None for the native vector env (render a single env instead)")
         self.task = env_class(**kwargs)
@@ -100,6 +107,14 @@ class DiffDriveVectorEnv(VectorEnv):
             self._seed(None)
         return self._rngs
 
+    def _check_seed(self, seed: Any) -> int | list[int | None] | None:
+        """``seed``: None, an int >= 0 or a list of ``num_envs`` of them (else ``TypeError``/``ValueError``)."""
+        if seed is None or isinstance(seed, (int, np.integer)) and not isinstance(seed, (bool, np.bool_)):
+            return validation.check_seed(seed)
+        if not isinstance(seed, (list, tuple)) or len(seed) != self.num_envs:
+            raise ValueError(f"seed must be an int, None or a list of {self.num_envs} seeds, got {seed!r}")
+        return [validation.check_seed(entry, f"seed[{index}]") for index, entry in enumerate(seed)]
+
     def _seed(self, seed: int | list[int | None] | None) -> None:
         if seed is None or isinstance(seed, (int, np.integer)):
             seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
@@ -111,6 +126,8 @@ class DiffDriveVectorEnv(VectorEnv):
         self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
 
     def _reset_rows(self, rows: NDArray[np.intp], states: NDArray | None) -> None:
+        if rows.size == 0:
+            return
         rngs = self.env_generators
         new_states, _, coefficients = self.task._reset_robots([rngs[row] for row in rows], states)
         self.states[rows] = new_states
@@ -129,22 +146,32 @@ class DiffDriveVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         """Reset every env (or those in ``options["reset_mask"]``); ``options["state"]``: (5,) or (N, 5)."""
-        if seed is not None or self._rngs is None:
-            self._seed(seed)
-        options = dict(options or {})
-        unknown = set(options) - {"state", "reset_mask"}
-        if unknown:
-            raise ValueError(f"reset options may contain only 'state' and 'reset_mask', got {sorted(unknown)}")
-        mask = np.asarray(options.get("reset_mask", np.ones(self.num_envs, dtype=np.bool_)))
-        if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
-            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({self.num_envs},)")
+        # Everything is checked before anything changes (the generators included): a refused reset leaves the
+        # env exactly as it was.
+        options = validation.reset_options(options, ("state", "reset_mask"))
+        mask = options.get("reset_mask")
+        if mask is None:
+            mask = np.ones(self.num_envs, dtype=np.bool_)
+        else:
+            mask = np.asarray(mask)
+            if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
+                raise ValueError(
+                    f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), "
+                    f"got {mask.dtype} shape {mask.shape}"
+                )
         rows = np.flatnonzero(mask)
         states = options.get("state")
         if states is not None:
-            states = np.asarray(states, dtype=np.float64)
-            states = np.broadcast_to(states, (rows.size, dynamics.STATE_DIM)) if states.ndim == 1 else states
+            expected = f"shape (5,) or ({rows.size}, 5) = [x, y, theta, v, omega] per reset env"
+            states = validation.real_array(states, "options['state']", expected)
+            if states.shape == (dynamics.STATE_DIM,):
+                states = np.broadcast_to(states, (rows.size, dynamics.STATE_DIM))
             if states.shape != (rows.size, dynamics.STATE_DIM):
-                raise ValueError(f"options['state'] must have shape (5,) or ({rows.size}, 5), got {states.shape}")
+                raise ValueError(f"options['state'] must have {expected}, got shape {states.shape}")
+            states = np.array([self.task.config.validate_state(row, "options['state']") for row in states])
+            states = states.reshape(rows.size, dynamics.STATE_DIM)
+        if seed is not None or self._rngs is None:
+            self._seed(self._check_seed(seed))
         self._reset_rows(rows, states)
         self._action_delay.reset(mask)
         self._autoreset[rows] = False

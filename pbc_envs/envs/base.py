@@ -10,43 +10,38 @@ always ``steps * dt``, which lets the track env read its reference from a cached
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from pbc_envs import dynamics, perturbations, tasks
+from pbc_envs import dynamics, perturbations, tasks, validation
 from pbc_envs.dynamics import RobotParams
 
-
-def check_positive(value: float, name: str, unit: str, allow_inf: bool = False) -> float:
-    """Return ``value`` as float if it is > 0 (and finite unless ``allow_inf``), else raise naming ``name``."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be a number > 0 ({unit}), got {value!r}") from error
-    if not number > 0 or math.isnan(number) or (math.isinf(number) and not allow_inf):
-        raise ValueError(f"{name} must be a finite number > 0 ({unit}), got {value!r}")
-    return number
+# The shared checks live in pbc_envs.validation; re-exported here, where the envs have always imported them.
+check_positive = validation.check_positive
+check_non_negative = validation.check_non_negative
 
 
-def check_non_negative(value: float, name: str, unit: str) -> float:
-    """Return ``value`` as float if it is finite and >= 0, else raise naming ``name``."""
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{name} must be a number >= 0 ({unit}), got {value!r}") from error
-    if not (math.isfinite(number) and number >= 0):
-        raise ValueError(f"{name} must be a finite number >= 0 ({unit}), got {value!r}")
-    return number
+#: Largest |θ| of a given initial state and largest ``init_heading_range`` (rad).
+MAX_HEADING = 1e6
+
+
+def check_render_mode(render_mode: Any, allowed: list[str]) -> None:
+    """Refuse a ``render_mode`` that is not None or one of ``allowed``."""
+    if render_mode is not None and (not isinstance(render_mode, str) or render_mode not in allowed):
+        raise ValueError(f"render_mode must be None or one of {allowed}, got {render_mode!r}")
 
 
 class RobotTaskConfig:
     """Validated arguments common to every robot env (single, vector and formation).
 
-    Raises ``ValueError`` naming the argument when a value is outside its range.
+    Raises ``ValueError`` naming the argument when a value is outside its range and ``TypeError`` when it is not a
+    number (a string, a bool, a complex number). The ranges (:mod:`pbc_envs.validation`) are physical: dt in
+    [1e-4, 1] s, substeps in [1, 1000], arena_size in [1e-3, 1e6] m, velocity_limits in (0, 1e6], heading/effort
+    weights in [0, 1e6], failure_penalty in [0, 1e12], observation_noise in [0, 1e6], control_delay in
+    [0, 10000]; RobotParams fields as :data:`pbc_envs.dynamics.PARAM_RANGES`, also for every randomized plant.
     """
 
     def __init__(
@@ -66,10 +61,8 @@ class RobotTaskConfig:
         control_delay: int = 0,
         randomization: Any = None,
     ) -> None:
-        self.dt = check_positive(dt, "dt", "s")
-        if isinstance(substeps, bool) or int(substeps) != substeps or substeps < 1:
-            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
-        self.substeps = int(substeps)
+        self.dt = check_positive(dt, "dt", "s", minimum=validation.DT_RANGE[0], maximum=validation.DT_RANGE[1])
+        self.substeps = validation.check_integer(substeps, "substeps", 1, validation.MAX_SUBSTEPS, "RK4 steps per dt")
         self.params = params if params is not None else RobotParams()
         if not isinstance(self.params, RobotParams):
             raise TypeError(f"params must be a pbc_envs.RobotParams, got {type(self.params).__name__}")
@@ -78,11 +71,20 @@ class RobotTaskConfig:
             raise TypeError(f"nominal_params must be a pbc_envs.RobotParams, got {type(self.nominal_params).__name__}")
         self.damping = dynamics.validate_damping(damping)
         self.action_limits = np.asarray(tasks.positive_pair(action_limits, "action_limits", "N, N·m"))
-        self.arena_size = check_positive(arena_size, "arena_size", "m")
-        self.velocity_limits = tasks.positive_pair(velocity_limits, "velocity_limits", "m/s, rad/s")
-        self.heading_weight = check_non_negative(heading_weight, "heading_weight", "m² per unit of 2(1 − cos e_θ)")
-        self.effort_weight = check_non_negative(effort_weight, "effort_weight", "per unit |a|²")
-        self.failure_penalty = check_non_negative(failure_penalty, "failure_penalty", "reward units")
+        low, high = validation.ARENA_SIZE_RANGE
+        self.arena_size = check_positive(arena_size, "arena_size", "m", minimum=low, maximum=high)
+        self.velocity_limits = tasks.positive_pair(
+            velocity_limits, "velocity_limits", "m/s, rad/s", maximum=validation.MAX_VELOCITY_LIMIT
+        )
+        self.heading_weight = check_non_negative(
+            heading_weight, "heading_weight", "m² per unit of 2(1 − cos e_θ)", maximum=validation.MAX_REWARD_WEIGHT
+        )
+        self.effort_weight = check_non_negative(
+            effort_weight, "effort_weight", "per unit |a|²", maximum=validation.MAX_REWARD_WEIGHT
+        )
+        self.failure_penalty = check_non_negative(
+            failure_penalty, "failure_penalty", "reward units", maximum=validation.MAX_FAILURE_PENALTY
+        )
         #: RK4 step length (s).
         self.h = self.dt / self.substeps
         #: The coefficients :func:`pbc_envs.tasks.transition` takes for the nominal plant ``params``/``damping``.
@@ -91,6 +93,23 @@ class RobotTaskConfig:
         self.observation_noise = perturbations.validate_noise_std(observation_noise)
         self.control_delay = perturbations.validate_delay(control_delay)
         self.randomization = perturbations.validate_randomization(randomization)
+        perturbations.check_randomized_plants(self.params, self.damping, self.randomization)
+
+    def initial_ranges(
+        self, position_range: Any, heading_range: Any, velocity_range: Any
+    ) -> tuple[float, float, float]:
+        """Validated ``init_position_range`` (<= 2 arena_size: a start box around a target inside the arena then
+        already covers the whole arena), ``init_heading_range`` (<= 1e6 rad) and ``init_velocity_range``
+        (<= min(velocity_limits): a random start never violates the speed bound)."""
+        return (
+            check_non_negative(position_range, "init_position_range", "m", maximum=2.0 * self.arena_size),
+            check_non_negative(heading_range, "init_heading_range", "rad", maximum=MAX_HEADING),
+            check_non_negative(velocity_range, "init_velocity_range", "m/s, rad/s", maximum=min(self.velocity_limits)),
+        )
+
+    def validate_state(self, state: Any, name: str) -> NDArray[np.float64]:
+        """A user-given initial state: :func:`pbc_envs.tasks.validate_state` against the arena and speed bounds."""
+        return tasks.validate_state(state, name, self.arena_size, self.velocity_limits, MAX_HEADING)
 
     def sample_plant(self, rng: np.random.Generator, size: int | None = None) -> tuple[RobotParams, NDArray]:
         """Plant parameters and damping for one episode (``size`` robots): ``params``/``damping`` randomized."""
@@ -178,11 +197,10 @@ class DiffDriveEnv(ControllerModel, gym.Env):
         render_mode: str | None,
     ) -> None:
         self.config = config
-        self.init_position_range = check_non_negative(init_position_range, "init_position_range", "m")
-        self.init_heading_range = check_non_negative(init_heading_range, "init_heading_range", "rad")
-        self.init_velocity_range = check_non_negative(init_velocity_range, "init_velocity_range", "m/s, rad/s")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.init_position_range, self.init_heading_range, self.init_velocity_range = config.initial_ranges(
+            init_position_range, init_heading_range, init_velocity_range
+        )
+        check_render_mode(render_mode, self.metadata["render_modes"])
         self.render_mode = render_mode
         self.action_space = gym.spaces.Box(-1.0, 1.0, (dynamics.ACTION_DIM,), np.float32)
         low, high = self._observation_bounds()
@@ -274,9 +292,7 @@ class DiffDriveEnv(ControllerModel, gym.Env):
         then its randomized plant. ``coefficients`` is (N, 14), or None for the nominal plant (no randomization).
         """
         if states is not None:
-            states = np.stack(
-                [tasks.validate_state(state, "options['state']", self.config.arena_size) for state in states]
-            )
+            states = np.stack([self.config.validate_state(state, "options['state']") for state in states])
         else:
             states = self._sample_initial_states(rngs)
         if not self.config.randomization:  # nothing drawn: every robot has the nominal plant
@@ -300,16 +316,16 @@ class DiffDriveEnv(ControllerModel, gym.Env):
         return {key: (value.item() if value.ndim == 1 else value[0].copy()) for key, value in info.items()}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        # Everything is checked before anything changes (the generator included): a refused reset leaves the env
+        # exactly as it was.
+        seed = validation.check_seed(seed)
+        state = validation.reset_options(options, ("state",)).get("state")
+        if state is not None:
+            state = self.config.validate_state(state, "options['state']")
         super().reset(seed=seed)
-        options = dict(options or {})
-        unknown = set(options) - {"state"}
-        if unknown:
-            raise ValueError(f"reset options may contain only 'state', got unknown keys {sorted(unknown)}")
         self.time = 0.0
         self._steps = 0
-        self.state, self.plant_params, self.plant_damping, self._coefficients = self._reset_robot(
-            self.np_random, options.get("state")
-        )
+        self.state, self.plant_params, self.plant_damping, self._coefficients = self._reset_robot(self.np_random, state)
         self._action_delay.reset()
         self._path = [self.state[:2].copy()]
         if self.render_mode == "human":

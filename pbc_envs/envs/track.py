@@ -180,10 +180,17 @@ class ReferenceGrid:
         reference: The reference trajectory.
         dt: Control period (s).
         arena_size: Half-width of the arena (m), for the ``out_of_arena`` column.
-        chunk: Number of instants evaluated at a time.
+        chunk: Number of instants evaluated at a time (default: 2048, and at most ``CHUNK_SECONDS / dt``, so
+            that one chunk never asks the reference for more than 400 s of heading integration: a large ``dt``
+            does not make the first reset slow; for dt <= 0.195 s the default is 2048).
     """
 
-    def __init__(self, reference: Reference, dt: float, arena_size: float, chunk: int = 2048) -> None:
+    #: Longest stretch of simulated time (s) one chunk evaluates (the references' initial integration horizon).
+    CHUNK_SECONDS = 400.0
+
+    def __init__(self, reference: Reference, dt: float, arena_size: float, chunk: int | None = None) -> None:
+        if chunk is None:
+            chunk = max(1, min(2048, int(self.CHUNK_SECONDS // dt)))
         self.reference, self.dt, self.arena_size, self.chunk = reference, dt, arena_size, chunk
         #: One row per instant: ``[x_d, y_d, θ_d, v_d, ω_d, v̇_d, ω̇_d, out_of_arena]`` (the flag as 0/1), so a
         #: lookup is one gather.

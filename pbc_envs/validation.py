@@ -1,0 +1,168 @@
+"""Argument checks shared by every env (single, vector, formation), the plant parameters and the perturbations.
+
+Each check raises ``TypeError`` for a value of the wrong kind (a string, a bool, a complex number, ``None``, an
+object array) and ``ValueError`` for a value of the right kind outside its range or shape; the message always
+names the argument and states what is allowed. The range limits below are the physical bounds the envs accept
+(see :class:`pbc_envs.envs.base.RobotTaskConfig`): they keep every observation, reward and ``info`` entry finite
+and every call's work bounded.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+#: Control period dt (s): 0.1 ms up to 1 s.
+DT_RANGE = (1e-4, 1.0)
+#: RK4 substeps per control period.
+MAX_SUBSTEPS = 1000
+#: Half-width of the arena (m): 1 mm up to 1000 km (observation bounds stay far inside float32).
+ARENA_SIZE_RANGE = (1e-3, 1e6)
+#: Largest speed bound |v| (m/s) and |ω| (rad/s).
+MAX_VELOCITY_LIMIT = 1e6
+#: Largest reward weight (heading_weight, effort_weight) and failure penalty.
+MAX_REWARD_WEIGHT = 1e6
+MAX_FAILURE_PENALTY = 1e12
+#: Largest sensor-noise std (in observation units).
+MAX_NOISE_STD = 1e6
+#: Largest control delay (steps).
+MAX_CONTROL_DELAY = 10_000
+#: Largest episode length in steps (formation ``max_cycles``, vector ``max_episode_steps``).
+MAX_EPISODE_STEPS = 10**7
+#: Largest number of robots of a native vector env and of followers of the formation env.
+MAX_ROBOTS = 100_000
+
+
+class ArgumentTypeError(TypeError, ValueError):
+    """An argument of the wrong type (a string, a bool, a complex number, ``None``, an object).
+
+    A ``TypeError``, and also a ``ValueError`` so that code written against the envs' earlier behaviour (which
+    refused these with ``ValueError``) keeps catching it.
+    """
+
+
+def _kind(value: Any) -> str:
+    return type(value).__name__
+
+
+def real_number(value: Any, name: str, unit: str = "") -> float:
+    """``value`` as a float if it is a real number (int, float, NumPy scalar, 0-d array), else ``TypeError``.
+
+    Bools, strings, complex numbers and ``None`` are refused; NaN and inf pass (range checks refuse them).
+    """
+    unit_text = f" ({unit})" if unit else ""
+    if isinstance(value, (bool, np.bool_)):
+        raise ArgumentTypeError(f"{name} must be a real number{unit_text}, got the bool {value!r}")
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
+        return float(value)
+    if not isinstance(value, numbers.Real):
+        raise ArgumentTypeError(f"{name} must be a real number{unit_text}, got {_kind(value)} {value!r}")
+    try:
+        return float(value)
+    except OverflowError as error:  # an int beyond the float range
+        raise ValueError(f"{name} must be a finite number{unit_text}, got {value!r}") from error
+
+
+def real_array(value: Any, name: str, expected: str = "") -> NDArray[np.float64]:
+    """``value`` as a float64 array if it holds real numbers (ints or floats), else ``TypeError``.
+
+    Bool, complex, string and object arrays are refused; a ragged sequence raises ``ValueError``. ``expected``
+    (e.g. ``"shape (2,)"``) is added to the messages.
+    """
+    suffix = f" with {expected}" if expected else ""
+    if value is None or isinstance(value, (str, bytes, bool, np.bool_, dict, set)):
+        raise ArgumentTypeError(f"{name} must be numeric (real numbers){suffix}, got {_kind(value)} {value!r}")
+    try:
+        array = np.asarray(value)
+    except ValueError as error:  # ragged nesting
+        raise ValueError(f"{name} must be numeric (real numbers){suffix}, got {value!r}") from error
+    except (TypeError, OverflowError) as error:
+        message = f"{name} must be numeric (real numbers){suffix}, got {_kind(value)} {value!r}"
+        raise ArgumentTypeError(message) from error
+    if array.dtype.kind not in "iuf":
+        kinds = {"b": "bool", "c": "complex", "U": "str", "S": "bytes", "O": "object"}
+        kind = kinds.get(array.dtype.kind, str(array.dtype))
+        raise ArgumentTypeError(f"{name} must be numeric (real numbers){suffix}, got a {kind} value {value!r}")
+    return array.astype(np.float64, copy=False)
+
+
+def check_positive(
+    value: float, name: str, unit: str, allow_inf: bool = False, maximum: float | None = None, minimum: float = 0.0
+) -> float:
+    """``value`` as float if it is > ``minimum`` (default 0; at least ``minimum`` when that is > 0), at most
+    ``maximum`` and finite (unless ``allow_inf``); else ``ValueError`` (``TypeError`` for a non-number)."""
+    number = real_number(value, name, unit)
+    if minimum > 0.0:
+        ok_low, low_text = number >= minimum, f">= {minimum:g}"
+    else:
+        ok_low, low_text = number > 0.0, "> 0"
+    if maximum is None:
+        range_text = low_text
+    else:
+        range_text = f"in [{minimum:g}, {maximum:g}]" if minimum > 0.0 else f"in (0, {maximum:g}]"
+    if math.isnan(number) or not ok_low or (math.isinf(number) and not allow_inf):
+        raise ValueError(f"{name} must be a finite number {range_text} ({unit}), got {value!r}")
+    if maximum is not None and number > maximum:
+        raise ValueError(f"{name} must be a finite number {range_text} ({unit}), got {value!r}")
+    return number
+
+
+def check_non_negative(value: float, name: str, unit: str, maximum: float | None = None) -> float:
+    """``value`` as float if it is finite, >= 0 and at most ``maximum``; else ``ValueError`` (``TypeError`` for a
+    non-number)."""
+    number = real_number(value, name, unit)
+    range_text = ">= 0" if maximum is None else f"in [0, {maximum:g}]"
+    if not (math.isfinite(number) and number >= 0.0) or (maximum is not None and number > maximum):
+        raise ValueError(f"{name} must be a finite number {range_text} ({unit}), got {value!r}")
+    return number
+
+
+def check_integer(value: Any, name: str, minimum: int, maximum: int, unit: str = "") -> int:
+    """``value`` as int if it is an integer (a Python or NumPy int, or an integral float) in [minimum, maximum]."""
+    unit_text = f" ({unit})" if unit else ""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ArgumentTypeError(
+            f"{name} must be an integer in [{minimum}, {maximum}]{unit_text}, got {_kind(value)} {value!r}"
+        )
+    if isinstance(value, numbers.Integral):
+        integer = int(value)
+    else:
+        number = float(value)
+        if not (math.isfinite(number) and number.is_integer()):
+            raise ValueError(f"{name} must be an integer in [{minimum}, {maximum}]{unit_text}, got {value!r}")
+        integer = int(number)
+    if not minimum <= integer <= maximum:
+        raise ValueError(f"{name} must be an integer in [{minimum}, {maximum}]{unit_text}, got {value!r}")
+    return integer
+
+
+def reset_options(options: Any, allowed: tuple[str, ...], ignored: tuple[str, ...] = ()) -> dict[str, Any]:
+    """``options`` of a ``reset`` as a dict: ``None`` is ``{}``; a non-mapping raises ``TypeError``; a key outside
+    ``allowed`` (and ``ignored``, accepted and dropped) raises ``ValueError`` listing the allowed keys."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise ArgumentTypeError(
+            f"options must be a dict (or None) with keys among {list(allowed)}, got {_kind(options)} {options!r}"
+        )
+    unknown = [key for key in options if key not in allowed and key not in ignored]
+    if unknown:
+        quoted = " and ".join(repr(key) for key in allowed)
+        raise ValueError(f"reset options may contain only {quoted}, got unknown keys {sorted(map(repr, unknown))}")
+    return {key: value for key, value in options.items() if key in allowed}
+
+
+def check_seed(seed: Any, name: str = "seed") -> int | None:
+    """``seed`` as an int >= 0 or None (as Gymnasium requires), else ``TypeError``/``ValueError`` naming it."""
+    if seed is None:
+        return None
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral):
+        raise ArgumentTypeError(f"{name} must be an integer >= 0 or None, got {_kind(seed)} {seed!r}")
+    if seed < 0:
+        raise ValueError(f"{name} must be an integer >= 0 or None, got {seed!r}")
+    return int(seed)
