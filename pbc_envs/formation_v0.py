@@ -85,10 +85,12 @@ from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
-from pbc_envs import dynamics, tasks
+from pbc_envs import dynamics, tasks, validation
 from pbc_envs.dynamics import RobotParams
-from pbc_envs.envs.base import ControllerModel, RobotTaskConfig, check_non_negative, check_positive
+from pbc_envs.envs.base import ControllerModel, RobotTaskConfig, check_positive, check_render_mode
+from pbc_envs.envs.track import ReferenceGrid
 from pbc_envs.references import Reference, make_reference
+from pbc_envs.rendering import PathBuffer
 
 __all__ = [
     "FormationParallelEnv",
@@ -108,6 +110,7 @@ __all__ = [
 ]
 
 LEADER = "leader"
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 MODES = ("stabilize", "track")
 EPISODE_SECONDS = 60.0
 #: Entries of the leader block at the end of every follower observation.
@@ -148,12 +151,12 @@ def validate_offsets(offsets: ArrayLike, arena_size: float = math.inf) -> NDArra
         ValueError: Non-numeric, wrong shape, non-finite, position beyond ``arena_size`` or a non-zero
             relative heading (the shifted reference would violate constraint (29)).
     """
-    try:
-        array = np.asarray(offsets, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"offsets must be a sequence of (r_x, r_y[, 0]) rows, got {offsets!r}") from error
-    if array.ndim != 2 or array.shape[0] < 1 or array.shape[1] not in (2, 3):
-        raise ValueError(f"offsets must have shape (n_followers, 2) or (n_followers, 3), n >= 1, got {array.shape}")
+    array = validation.real_array(offsets, "offsets", "a sequence of (r_x, r_y[, 0]) rows")
+    if array.ndim != 2 or not 1 <= array.shape[0] <= validation.MAX_ROBOTS or array.shape[1] not in (2, 3):
+        raise ValueError(
+            f"offsets must have shape (n_followers, 2) or (n_followers, 3), 1 <= n <= {validation.MAX_ROBOTS}, "
+            f"got {array.shape}"
+        )
     if not np.all(np.isfinite(array)):
         raise ValueError(f"offsets must be finite, got {array.tolist()!r}")
     if array.shape[1] == 2:
@@ -220,6 +223,21 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         scripted_leader: ``False`` (the leader is an agent), ``True`` (driven by its paper PBC) or a callable
             mapping the leader's observation (float32 array) to its normalized action.
         render_mode: ``None``, ``"rgb_array"`` (headless) or ``"human"``.
+
+    Input checks: every argument, ``reset`` option and action dict is checked before anything changes (a wrong
+    type raises ``TypeError``, a bad value ``ValueError``, naming the argument, e.g. ``actions['leader']`` or
+    ``options['states']``); a refused ``reset``/``step`` leaves the env as it was (a finished episode stays
+    finished). Ranges as the single-robot envs (:mod:`pbc_envs.validation`), plus ``max_cycles`` in [1, 1e7].
+
+    ``state()`` has a matching ``state_space`` (every robot's ``[x, y, θ, v, ω]``, leader first, float32). The
+    reference (track mode) is evaluated in chunks as the episode reaches them, the drawn paths are kept only
+    with a ``render_mode``, and the env can be copied and pickled, also after ``render()``.
+
+    SuperSuit: with the leader as an agent (the default) the leader's observation space differs from the
+    followers' (8 or 14 entries against 16 or 22), so wrappers that need one space for all agents (e.g.
+    ``supersuit.pettingzoo_env_to_vec_env_v1`` for SB3) need ``supersuit.pad_observations_v0(env)`` first, or
+    ``scripted_leader=True`` (only followers act, all with the same spaces). Subprocess workers (SB3
+    ``SubprocVecEnv``) must ``import pbc_envs`` (or ``from pbc_envs import formation_v0``) before building it.
     """
 
     metadata = {
@@ -255,7 +273,7 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         scripted_leader: bool | Callable[[NDArray[np.float32]], ArrayLike] = False,
         render_mode: str | None = None,
     ) -> None:
-        if mode not in MODES:
+        if not isinstance(mode, str) or mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.mode = mode
         self.config = RobotTaskConfig(
@@ -281,7 +299,7 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
             offsets = PAPER_OFFSETS[mode]
         self.offsets = validate_offsets(offsets, cfg.arena_size)
         if n_followers is not None and (
-            isinstance(n_followers, bool) or int(n_followers) != n_followers or n_followers != len(self.offsets)
+            validation.check_integer(n_followers, "n_followers", 1, validation.MAX_ROBOTS) != len(self.offsets)
         ):
             raise ValueError(
                 f"n_followers must be an integer equal to the number of offsets ({len(self.offsets)}), "
@@ -290,21 +308,18 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         self.n_followers = len(self.offsets)
         if max_cycles is None:
             max_cycles = round(EPISODE_SECONDS / cfg.dt)
-        if isinstance(max_cycles, bool) or int(max_cycles) != max_cycles or max_cycles < 1:
-            raise ValueError(f"max_cycles must be an integer >= 1 (steps), got {max_cycles!r}")
-        self.max_cycles = int(max_cycles)
-        self.phase_frequency = check_positive(phase_frequency, "phase_frequency", "rad/s")
+        self.max_cycles = validation.check_integer(max_cycles, "max_cycles", 1, validation.MAX_EPISODE_STEPS, "steps")
+        self.phase_frequency = check_positive(
+            phase_frequency, "phase_frequency", "rad/s", maximum=validation.MAX_PHASE_FREQUENCY
+        )
         self.reference = make_reference(reference, cfg.nominal_params.d) if mode == "track" else None
         defaults = (2.0, math.pi) if mode == "stabilize" else (1.0, math.pi / 4)
-        self.init_position_range = check_non_negative(
-            defaults[0] if init_position_range is None else init_position_range, "init_position_range", "m"
+        self.init_position_range, self.init_heading_range, self.init_velocity_range = cfg.initial_ranges(
+            defaults[0] if init_position_range is None else init_position_range,
+            defaults[1] if init_heading_range is None else init_heading_range,
+            init_velocity_range,
         )
-        self.init_heading_range = check_non_negative(
-            defaults[1] if init_heading_range is None else init_heading_range, "init_heading_range", "rad"
-        )
-        self.init_velocity_range = check_non_negative(init_velocity_range, "init_velocity_range", "m/s, rad/s")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        check_render_mode(render_mode, self.metadata["render_modes"])
         self.render_mode = render_mode
 
         if scripted_leader is True:
@@ -339,14 +354,19 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
             self._action_spaces.pop(LEADER)
         self.observation_spaces = self._observation_spaces
         self.action_spaces = self._action_spaces
+        # state(): every robot's [x, y, θ, v, ω]. θ is not wrapped and a terminal state may lie beyond the arena and
+        # speed bounds, so the space is every finite float32 (state() clips to it: a no-op short of divergence).
+        self.state_space = spaces.Box(-_FLOAT32_MAX, _FLOAT32_MAX, (len(self.robots) * dynamics.STATE_DIM,), np.float32)
 
         self._rng = np.random.default_rng()
         self.states = np.zeros((len(self.robots), dynamics.STATE_DIM))
         self.time = 0.0
         self._steps = 0
-        self._paths: list[list[NDArray]] = [[] for _ in self.robots]
+        # The drawn paths, kept only with a render_mode (grown in chunks by PathBuffer).
+        self._paths = PathBuffer(len(self.robots)) if render_mode is not None else None
         self._renderer = None
-        self._reference_cache: tuple[NDArray, NDArray, NDArray] | None = None
+        # The reference at the control instants, evaluated chunk by chunk as the episode reaches them.
+        self._grid = ReferenceGrid(self.reference, cfg.dt, cfg.arena_size) if mode == "track" else None
         self._targets_buffer = np.empty((len(self.robots), 3))
         self._velocity_buffer = np.empty((len(self.robots), 2))
         self._acceleration_buffer = np.empty((len(self.robots), 2))
@@ -384,13 +404,9 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
 
     # --- task quantities ---------------------------------------------------------------------------
     def _reference_sample(self, step: int) -> tuple[NDArray, NDArray, NDArray]:
-        """q_d, ν_d, ν̇_d at ``t = step·dt``, from a per-env cache of the (time-only) reference."""
-        cache = self._reference_cache
-        if cache is None or step >= cache[0].shape[0]:
-            length = max(step + 1, self.max_cycles + 1, 2 * (0 if cache is None else cache[0].shape[0]))
-            sample = self.reference(np.arange(length) * self.config.dt)
-            self._reference_cache = cache = (sample.pose, sample.velocity, sample.acceleration)
-        return cache[0][step], cache[1][step], cache[2][step]
+        """q_d, ν_d, ν̇_d at ``t = step·dt``, from the env's chunked :class:`~pbc_envs.envs.track.ReferenceGrid`."""
+        pose, velocity, acceleration, _ = self._grid.rows(np.array([step]))
+        return pose[0], velocity[0], acceleration[0]
 
     def leader_target(self, step: int | None = None) -> NDArray[np.float64]:
         """The leader's goal pose q* at step ``step`` (default: now): the origin or q_d(t)."""
@@ -472,12 +488,15 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
 
     # --- PettingZoo API ----------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        # Everything is checked before anything changes (the generator included): a refused reset leaves the env
+        # exactly as it was (a finished episode stays finished).
+        seed = validation.check_seed(seed)
+        given = self._given_states(options)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self.agents = list(self.possible_agents)
         self.time = 0.0
         self._steps = 0
-        given = self._given_states(options)
         states = np.empty((len(self.robots), dynamics.STATE_DIM))
         spread = np.array(
             [
@@ -496,7 +515,8 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
             center = self.leader_target(0) if index == 0 else states[0, :3] + self.offsets[index - 1]
             states[index] = np.concatenate([center, np.zeros(2)]) + noise
         self.states = states
-        self._paths = [[state[:2].copy()] for state in states]
+        if self._paths is not None:
+            self._paths.reset(states[:, :2])
         observations = self._observations()
         infos = self._infos(self._reward_targets())
         if self.render_mode == "human":
@@ -505,27 +525,33 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
 
     def _given_states(self, options: Mapping[str, Any] | None) -> dict[str, NDArray[np.float64]]:
         # PettingZoo's API tests pass {"options": 1}; any other unknown key is a typo (e.g. the single env's "state").
-        unknown = set(options or {}) - {"states", "options"}
-        if unknown:
-            raise ValueError(f"reset options may contain only 'states', got unknown keys {sorted(unknown)}")
-        if not options or "states" not in options:
+        options = validation.reset_options(options, ("states",), ignored=("options",))
+        if options.get("states") is None:
             return {}
         given = options["states"]
         if not isinstance(given, Mapping):
-            raise ValueError(f"options['states'] must be a dict agent -> [x, y, theta, v, omega], got {given!r}")
-        unknown = set(given) - set(self.robots)
+            raise validation.ArgumentTypeError(
+                f"options['states'] must be a dict agent -> [x, y, theta, v, omega], got {given!r}"
+            )
+        unknown = [name for name in given if name not in self._robot_index]
         if unknown:
-            raise ValueError(f"options['states'] has unknown agents {sorted(unknown)}; robots are {self.robots}")
+            raise ValueError(
+                f"options['states'] has unknown agents {sorted(map(repr, unknown))}; robots are {self.robots}"
+            )
         return {
-            name: tasks.validate_state(value, f"options['states'][{name!r}]", self.config.arena_size)
-            for name, value in given.items()
+            name: self.config.validate_state(value, f"options['states'][{name!r}]") for name, value in given.items()
         }
 
     def step(self, actions: Mapping[str, ArrayLike]):
         if not self.agents:
             raise RuntimeError("the episode is over (no live agents); call reset() first")
+        if not isinstance(actions, Mapping):
+            raise validation.ArgumentTypeError(
+                f"actions must be a dict agent -> action (shape (2,)) for the live agents {self.agents}, "
+                f"got {type(actions).__name__}"
+            )
         if len(actions) != len(self.agents) or not all(name in actions for name in self.agents):
-            unknown = sorted(set(actions) - set(self.agents))
+            unknown = sorted(repr(name) for name in actions if name not in self.agents)
             if unknown:
                 raise ValueError(f"actions for unknown or finished agents {unknown}; live agents: {self.agents}")
             missing = [name for name in self.agents if name not in actions]
@@ -533,16 +559,18 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         joint = np.empty((len(self.robots), dynamics.ACTION_DIM))
         for row, name in zip(self._agent_rows, self.agents, strict=True):
             action = actions[name]
-            if np.shape(action) == (dynamics.ACTION_DIM,):
-                joint[row] = action
+            if type(action) is np.ndarray and action.shape == (dynamics.ACTION_DIM,) and action.dtype.kind == "f":
+                joint[row] = action  # the common case, checked for finiteness below
             else:
-                tasks.validate_action(action)  # raises with the expected shape in the message
+                joint[row] = tasks.validate_action(action, name=f"actions[{name!r}]")
         if not np.isfinite(joint).all():
             for name in self.agents:
-                tasks.validate_action(actions[name])  # raises for the non-finite one
+                tasks.validate_action(actions[name], name=f"actions[{name!r}]")  # raises for the non-finite one
         np.clip(joint, -1.0, 1.0, out=joint)
         if self.scripted_leader:
-            joint[0] = tasks.validate_action(self._leader_act(self._leader_observation))
+            joint[0] = tasks.validate_action(
+                self._leader_act(self._leader_observation), name="the scripted leader's action"
+            )
 
         # The shared fused kernel (RK4 of pbc_envs.dynamics, failure flags, energy, reward): the leader first, then
         # the followers, whose reward targets q_L + r_i need the leader's new pose.
@@ -556,8 +584,8 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         rest = cfg.transition(self.states[1:], joint[1:], joint[1:], targets[1:])
         states, rewards_all, flags, energies = (np.concatenate(pair) for pair in zip(lead, rest, strict=True))
         self.states = states
-        for path, state in zip(self._paths, states, strict=True):
-            path.append(state[:2].copy())
+        if self._paths is not None:
+            self._paths.append(states[:, :2])
         failed = flags[:, 0]
         terminated = bool(failed.any())
         truncated = self._steps >= self.max_cycles
@@ -596,7 +624,7 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
             reference_path = self.reference(times).pose[:, :2]
         return self._renderer.draw(
             poses=self.states[:, :3],
-            paths=[np.asarray(path) for path in self._paths],
+            paths=self._paths.paths(),
             targets=self._reward_targets(),
             reference_path=reference_path,
             time=self.time,
@@ -613,7 +641,7 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
 
     def state(self) -> NDArray[np.float32]:
         """Global state: all robot states ``[x, y, θ, v, ω]`` stacked (leader first), float32 (n_robots·5,)."""
-        return self.states.astype(np.float32).ravel()
+        return np.clip(self.states, -_FLOAT32_MAX, _FLOAT32_MAX).astype(np.float32).ravel()
 
 
 def parallel_env(**kwargs: Any) -> FormationParallelEnv:

@@ -116,3 +116,34 @@ class Renderer:
         if self.window is not None:
             self.pygame.display.quit()
             self.window = None
+
+
+class PathBuffer:
+    """The drawn paths of ``n`` robots: (x, y) points appended per step into an array grown in chunks.
+
+    The envs keep one only when they render (``render_mode`` is not None), so an unrendered episode stores nothing.
+    """
+
+    CHUNK = 1024
+
+    def __init__(self, n_paths: int) -> None:
+        self._points = np.empty((self.CHUNK, n_paths, 2))
+        self._length = 0
+
+    def reset(self, points: NDArray) -> None:
+        """Start every path at ``points`` (n, 2)."""
+        self._length = 0
+        self.append(points)
+
+    def append(self, points: NDArray) -> None:
+        """Append one point (n, 2) to every path."""
+        if self._length == self._points.shape[0]:
+            grown = np.empty((self._length + self.CHUNK,) + self._points.shape[1:])
+            grown[: self._length] = self._points[: self._length]
+            self._points = grown
+        self._points[self._length] = points
+        self._length += 1
+
+    def paths(self) -> list[NDArray]:
+        """One (length, 2) array per robot."""
+        return [self._points[: self._length, index] for index in range(self._points.shape[1])]

@@ -28,6 +28,8 @@ MAX_VELOCITY_LIMIT = 1e6
 #: Largest reward weight (heading_weight, effort_weight) and failure penalty.
 MAX_REWARD_WEIGHT = 1e6
 MAX_FAILURE_PENALTY = 1e12
+#: Largest time-phase frequency w (rad/s) of the stabilization observation: w·t stays finite over any episode.
+MAX_PHASE_FREQUENCY = 1e6
 #: Largest sensor-noise std (in observation units).
 MAX_NOISE_STD = 1e6
 #: Largest control delay (steps).

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pbc_envs import tasks
+from pbc_envs import tasks, validation
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.envs.base import DiffDriveEnv, RobotTaskConfig, check_positive
 
@@ -91,6 +91,21 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     ``randomization`` model what the controllers do not know (:mod:`pbc_envs.perturbations`); named combinations
     are in :mod:`pbc_envs.scenarios` (``make_env("stabilize", "combined")``).
 
+    ## Input checks
+    Every argument, ``reset`` option and action is checked before anything changes: a wrong type raises
+    ``TypeError`` and a bad value ``ValueError``, each naming the argument and the allowed range, and a refused
+    ``reset``/``step`` leaves the env exactly as it was. The accepted ranges are physical (constants in
+    :mod:`pbc_envs.validation`): dt in [1e-4, 1] s, substeps in [1, 1000], arena_size in [1e-3, 1e6] m,
+    velocity_limits ≤ 1e6, ``init_position_range`` ≤ 2 ``arena_size``, ``init_velocity_range`` ≤
+    min(``velocity_limits``), a given state inside the arena and the speed bounds, ``RobotParams`` fields in
+    :data:`pbc_envs.dynamics.PARAM_RANGES`. The env can be copied and pickled, also after ``render()``.
+
+    ## Subprocess vector envs (SB3 ``SubprocVecEnv``, Gymnasium ``AsyncVectorEnv``)
+    The ids are registered by ``import pbc_envs``. A worker started with the ``spawn``/``forkserver`` start method
+    is a fresh interpreter that has not imported the package, so either ``import pbc_envs`` in the function that
+    builds the env in the worker, or use the module-qualified id, which imports it:
+    ``gym.make("pbc_envs:pbc_envs/DiffDriveStabilize-v0")``.
+
     ## Example
     >>> import gymnasium as gym, pbc_envs
     >>> from baselines import PBCStabilizer
@@ -130,7 +145,9 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
         randomization=None,
         render_mode: str | None = None,
     ) -> None:
-        self.phase_frequency = check_positive(phase_frequency, "phase_frequency", "rad/s")
+        self.phase_frequency = check_positive(
+            phase_frequency, "phase_frequency", "rad/s", maximum=validation.MAX_PHASE_FREQUENCY
+        )
         config = RobotTaskConfig(
             dt,
             substeps,

@@ -62,6 +62,12 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     ``nominal_params``, ``damping``, ``action_limits``, ``observation_noise``, ``control_delay``, ``randomization``)
     as there (:mod:`pbc_envs.perturbations`, named scenarios in :mod:`pbc_envs.scenarios`).
 
+    ## Input checks, subprocess vector envs
+    As the stabilization env: every input is checked before anything changes (``TypeError``/``ValueError`` naming
+    the argument, ranges in :mod:`pbc_envs.validation`), and a ``SubprocVecEnv``/``AsyncVectorEnv`` worker needs
+    ``import pbc_envs`` or the id ``"pbc_envs:pbc_envs/DiffDriveTrack-v0"``. ``reference`` must be a name or a
+    :class:`~pbc_envs.references.Reference`.
+
     ## Example
     >>> import gymnasium as gym, pbc_envs
     >>> from baselines import PBCTracker
