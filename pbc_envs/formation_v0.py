@@ -555,7 +555,7 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
             if unknown:
                 raise ValueError(f"actions for unknown or finished agents {unknown}; live agents: {self.agents}")
             missing = [name for name in self.agents if name not in actions]
-            raise ValueError(f"missing action for agent(s) {missing}; every live agent must act")
+            raise ValueError(f"missing action for agent(s) {missing} in actions; every live agent must act")
         joint = np.empty((len(self.robots), dynamics.ACTION_DIM))
         for row, name in zip(self._agent_rows, self.agents, strict=True):
             action = actions[name]
