@@ -101,10 +101,12 @@ class RobotTaskConfig:
         """Validated ``init_position_range`` (<= 2 arena_size: a start box around a target inside the arena then
         already covers the whole arena), ``init_heading_range`` (<= 1e6 rad) and ``init_velocity_range``
         (<= min(velocity_limits): a random start never violates the speed bound)."""
+        position_unit = f"m; at most 2 arena_size = {2.0 * self.arena_size:g}"
+        velocity_unit = f"m/s, rad/s; at most min(velocity_limits) = {min(self.velocity_limits):g}"
         return (
-            check_non_negative(position_range, "init_position_range", "m", maximum=2.0 * self.arena_size),
+            check_non_negative(position_range, "init_position_range", position_unit, maximum=2.0 * self.arena_size),
             check_non_negative(heading_range, "init_heading_range", "rad", maximum=MAX_HEADING),
-            check_non_negative(velocity_range, "init_velocity_range", "m/s, rad/s", maximum=min(self.velocity_limits)),
+            check_non_negative(velocity_range, "init_velocity_range", velocity_unit, maximum=min(self.velocity_limits)),
         )
 
     def validate_state(self, state: Any, name: str) -> NDArray[np.float64]:
