@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pbc_envs import tasks
+from pbc_envs import tasks, validation
 from pbc_envs.dynamics import RobotParams
 
 __all__ = [
@@ -47,6 +47,7 @@ __all__ = [
     "validate_delay",
     "ActionDelay",
     "validate_randomization",
+    "check_randomized_plants",
     "sample_plant",
 ]
 
@@ -56,12 +57,17 @@ RANDOMIZABLE = ("m", "I", "J", "d", "damping")
 
 def validate_noise_std(std: ArrayLike) -> NDArray[np.float64]:
     """Return the sensor-noise std as a float array (shape () or (k,)), checking it is finite and ≥ 0."""
-    try:
-        array = np.array(std, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"observation_noise must be a number or a 1-D array of stds >= 0, got {std!r}") from error
-    if array.ndim > 1 or not np.all(np.isfinite(array)) or np.any(array < 0.0):
-        raise ValueError(f"observation_noise must be a finite std >= 0 or a 1-D array of them, got {std!r}")
+    array = np.array(validation.real_array(std, "observation_noise", "a std >= 0 or a 1-D array of them"))
+    if (
+        array.ndim > 1
+        or not np.all(np.isfinite(array))
+        or np.any(array < 0.0)
+        or np.any(array > validation.MAX_NOISE_STD)
+    ):
+        raise ValueError(
+            f"observation_noise must be a finite std in [0, {validation.MAX_NOISE_STD:g}] or a 1-D array of them, "
+            f"got {std!r}"
+        )
     return array
 
 
@@ -111,24 +117,27 @@ def add_observation_noise(
     return (observation + noise).astype(np.float32)
 
 
-def _delay_steps(value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise ValueError(
-            f"control_delay must be an integer >= 0 or a pair (k_min, k_max) of them (control steps), got {value!r}"
-        )
+_DELAY_TEXT = f"an integer in [0, {validation.MAX_CONTROL_DELAY}] or a pair (k_min, k_max) of them (control steps)"
+
+
+def _delay_steps(value: Any, delay: Any) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise validation.ArgumentTypeError(f"control_delay must be {_DELAY_TEXT}, got {delay!r}")
+    if not 0 <= value <= validation.MAX_CONTROL_DELAY:
+        raise ValueError(f"control_delay must be {_DELAY_TEXT}, got {delay!r}")
     return int(value)
 
 
 def validate_delay(delay: Any) -> int | tuple[int, int]:
-    """Return the control delay: an int ≥ 0 (steps), or a range ``(k_min, k_max)`` drawn per episode."""
+    """Return the control delay: an int in [0, 10000] (steps), or a range ``(k_min, k_max)`` drawn per episode."""
     if isinstance(delay, (tuple, list)):
         if len(delay) != 2:
             raise ValueError(f"control_delay range must be a pair (k_min, k_max), got {delay!r}")
-        low, high = _delay_steps(delay[0]), _delay_steps(delay[1])
+        low, high = _delay_steps(delay[0], delay), _delay_steps(delay[1], delay)
         if low > high:
             raise ValueError(f"control_delay range must satisfy k_min <= k_max, got {delay!r}")
         return (low, high) if low < high else low
-    return _delay_steps(delay)
+    return _delay_steps(delay, delay)
 
 
 def delay_bounds(delay: int | tuple[int, int]) -> tuple[int, int]:
@@ -200,7 +209,9 @@ def validate_randomization(ranges: Mapping[str, Any] | None) -> dict[str, tuple[
     if ranges is None:
         return {}
     if not isinstance(ranges, Mapping):
-        raise ValueError(f"randomization must be a mapping {{name: (low, high)}} or None, got {ranges!r}")
+        raise validation.ArgumentTypeError(
+            f"randomization must be a mapping {{name: (low, high)}} or None, got {ranges!r}"
+        )
     unknown = set(ranges) - set(RANDOMIZABLE)
     if unknown:
         raise ValueError(f"randomization keys must be among {list(RANDOMIZABLE)}, got unknown {sorted(unknown)}")
@@ -208,16 +219,34 @@ def validate_randomization(ranges: Mapping[str, Any] | None) -> dict[str, tuple[
     for name in RANDOMIZABLE:
         if name not in ranges:
             continue
-        try:
-            low, high = (float(value) for value in ranges[name])
-        except (TypeError, ValueError) as error:
-            raise ValueError(f"randomization[{name!r}] must be a pair (low, high), got {ranges[name]!r}") from error
+        pair = validation.real_array(ranges[name], f"randomization[{name!r}]", "a pair (low, high)")
+        if pair.shape != (2,):
+            raise ValueError(f"randomization[{name!r}] must be a pair (low, high), got {ranges[name]!r}")
+        low, high = float(pair[0]), float(pair[1])
         if not (math.isfinite(low) and math.isfinite(high) and 0.0 < low <= high):
             raise ValueError(
                 f"randomization[{name!r}] must satisfy 0 < low <= high (finite factors), got {ranges[name]!r}"
             )
         validated[name] = (low, high)
     return validated
+
+
+def check_randomized_plants(
+    params: RobotParams, damping: NDArray[np.float64], ranges: Mapping[str, tuple[float, float]]
+) -> None:
+    """Refuse ranges under which a sampled plant could leave :data:`pbc_envs.dynamics.PARAM_RANGES` (raised at
+    construction, naming ``randomization``, instead of at some later reset)."""
+    for name, (low, high) in ranges.items():
+        if name == "damping":
+            continue  # any finite damping >= 0 is a valid plant
+        for factor in (low, high):
+            try:
+                dataclasses.replace(params, **{name: getattr(params, name) * factor})
+            except ValueError as error:
+                raise ValueError(
+                    f"randomization[{name!r}] = {(low, high)!r} can sample params.{name} = "
+                    f"{getattr(params, name)!r} * {factor!r} outside its range: {error}"
+                ) from None
 
 
 def sample_plant(
