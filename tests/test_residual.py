@@ -199,7 +199,7 @@ def test_untrained_vector_residual_reproduces_the_pbc_bit_for_bit():
         obs, rewards, dones, infos = outer.step(residual)
         np.testing.assert_array_equal(np.stack([info["executed_action"] for info in infos]), action_pbc)
         obs_pbc, rewards_pbc, dones_pbc, _ = pbc_vec.step(action_pbc)
-        np.testing.assert_array_equal(outer.get_original_obs()[:, :14], obs_pbc)
+        np.testing.assert_array_equal(outer.get_original_obs()[:, :20], obs_pbc)
         np.testing.assert_array_equal(outer.get_original_reward(), rewards_pbc)
         np.testing.assert_array_equal(dones, dones_pbc)
         done_count += int(dones.sum())

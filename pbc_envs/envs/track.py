@@ -71,6 +71,12 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     ``nominal_params``, ``damping``, ``action_limits``, ``observation_noise``, ``control_delay``, ``randomization``)
     as there (:mod:`pbc_envs.perturbations`, named scenarios in :mod:`pbc_envs.scenarios`).
 
+    ## Input checks, subprocess vector envs
+    As the stabilization env: every input is checked before anything changes (``TypeError``/``ValueError`` naming
+    the argument, ranges in :mod:`pbc_envs.validation`), and a ``SubprocVecEnv``/``AsyncVectorEnv`` worker needs
+    ``import pbc_envs`` or the id ``"pbc_envs:pbc_envs/DiffDriveTrack-v1"``. ``reference`` must be a name or a
+    :class:`~pbc_envs.references.Reference`.
+
     ## Example
     >>> import gymnasium as gym, pbc_envs
     >>> from baselines import PBCTracker
@@ -179,10 +185,17 @@ class ReferenceGrid:
         reference: The reference trajectory.
         dt: Control period (s).
         arena_size: Half-width of the arena (m), for the ``out_of_arena`` column.
-        chunk: Number of instants evaluated at a time.
+        chunk: Number of instants evaluated at a time (default: 2048, and at most ``CHUNK_SECONDS / dt``, so
+            that one chunk never asks the reference for more than 400 s of heading integration: a large ``dt``
+            does not make the first reset slow; for dt <= 0.195 s the default is 2048).
     """
 
-    def __init__(self, reference: Reference, dt: float, arena_size: float, chunk: int = 2048) -> None:
+    #: Longest stretch of simulated time (s) one chunk evaluates (the references' initial integration horizon).
+    CHUNK_SECONDS = 400.0
+
+    def __init__(self, reference: Reference, dt: float, arena_size: float, chunk: int | None = None) -> None:
+        if chunk is None:
+            chunk = max(1, min(2048, int(self.CHUNK_SECONDS // dt)))
         self.reference, self.dt, self.arena_size, self.chunk = reference, dt, arena_size, chunk
         #: One row per instant: ``[x_d, y_d, θ_d, v_d, ω_d, v̇_d, ω̇_d, out_of_arena]`` (the flag as 0/1), so a
         #: lookup is one gather.
