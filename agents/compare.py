@@ -170,7 +170,7 @@ def steps_to_target(steps: np.ndarray, rmse: np.ndarray, target: float) -> float
     return float(steps[reached[0]]) if reached.size else math.inf
 
 
-def test_scores(policy: Any, task: str, scenario: str, args: Args) -> dict[str, float]:
+def scenario_scores(policy: Any, task: str, scenario: str, args: Args) -> dict[str, float]:
     """Means over the test starts of one policy under one scenario."""
     from baselines.evaluation import evaluate_batch, scenario_set
     from pbc_envs.scenarios import scenario_kwargs
@@ -253,9 +253,9 @@ def compare(args: Args) -> dict[str, Any]:
                 "selected_step": [s.get("selected_step") for s in summaries],
             }
         for scenario in args.scenarios:
-            rows: dict[str, Any] = {name: test_scores(name, task, scenario, args) for name in BASELINES[task]}
+            rows: dict[str, Any] = {name: scenario_scores(name, task, scenario, args) for name in BASELINES[task]}
             for agent, agents in models.items():
-                scores = [test_scores(model, task, scenario, args) for model in agents]
+                scores = [scenario_scores(model, task, scenario, args) for model in agents]
                 rows[agent] = {
                     "rmse_position": mean_std([s["rmse_position"] for s in scores]),
                     "final_position_error": mean_std([s["final_position_error"] for s in scores]),

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.compare import Args, markdown, readme_markers, run_name, test_scores
+from agents.compare import Args, markdown, readme_markers, run_name, scenario_scores
 from agents.residual import load_agent
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,8 +31,8 @@ def test_a_shipped_agent_reproduces_its_table_entry(task):
     args = Args(test_starts=results["settings"]["test_starts"], test_seed=results["settings"]["test_seed"])
     agent = load_agent(SHIPPED / run_name(task, "residual-tuned", 0) / "model.zip")
     row = results[task]["scenarios"]["combined"]["residual-tuned"]
-    assert test_scores(agent, task, "combined", args)["rmse_position"] == pytest.approx(
+    assert scenario_scores(agent, task, "combined", args)["rmse_position"] == pytest.approx(
         row["per_seed_rmse"][0], rel=1e-9
     )
     base = results[task]["scenarios"]["combined"]["pbc-tuned"]["rmse_position"]
-    assert test_scores("pbc-tuned", task, "combined", args)["rmse_position"] == pytest.approx(base, rel=1e-9)
+    assert scenario_scores("pbc-tuned", task, "combined", args)["rmse_position"] == pytest.approx(base, rel=1e-9)
