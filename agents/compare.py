@@ -305,12 +305,14 @@ def plot_curves(curves, efficiency, path: Path, task: str) -> None:
 
     figure, axis = plt.subplots(figsize=(6.5, 4))
     colors = {"residual-tuned": "tab:blue", "residual-paper": "tab:green", "pure": "tab:orange"}
+    colors["residual-tuned-sac"] = "tab:purple"
     for agent, runs in curves.items():
         length = min(len(s) for s, _ in runs)
         steps = runs[0][0][:length]
         rmse = np.array([r[:length] for _, r in runs])
         mean, std = rmse.mean(0), rmse.std(0)
-        axis.plot(steps, mean, color=colors.get(agent), label=f"{agent} ({len(rmse)} seeds)")
+        seeds = f"{len(rmse)} seed" + ("s" if len(rmse) > 1 else "")
+        axis.plot(steps, mean, color=colors.get(agent), label=f"{agent} ({seeds})")
         axis.fill_between(steps, mean - std, mean + std, color=colors.get(agent), alpha=0.2)
     axis.axhline(efficiency["base_rmse"], color="k", linestyle="--", label="tuned PBC")
     axis.axhline(efficiency["target_rmse"], color="gray", linestyle=":", label="target (halfway)")

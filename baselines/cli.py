@@ -32,7 +32,7 @@ __all__ = ["EvalArgs", "parse_args", "run", "main", "DEFAULT_EPISODES", "markdow
 #: task with the PBC and classical baselines takes under a minute on a 2-core machine (docs/evaluation.md).
 DEFAULT_EPISODES = 20
 
-DEFAULT_POLICIES = {"stabilize": ("pbc", "polar"), "track": ("pbc", "kanayama")}
+DEFAULT_POLICIES = {"stabilize": ("pbc", "pbc-tuned", "polar"), "track": ("pbc", "pbc-tuned", "kanayama")}
 
 
 class UsageError(ValueError):
@@ -76,7 +76,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--policy",
         action="append",
-        help="policy, repeatable: pbc, kanayama, polar, or a saved agent PATH / ALGO:PATH (SB3 or pbc-train zip) "
+        help="policy, repeatable: pbc, pbc-tuned, kanayama, polar, or a saved agent PATH / ALGO:PATH (SB3 or pbc-train zip) "
         "(default: pbc and the classical law of each task)",
     )
     parser.add_argument(
