@@ -76,13 +76,19 @@ def tracker_objective(trial: optuna.Trial, seeds: list[int]) -> float:
     return _score(evaluate_batch(lambda env: PBCTracker.for_env(env, gains), "track", seeds), with_final=False)
 
 
-def stabilizer_objective(trial: optuna.Trial, seeds: list[int]) -> float:
+def _suggest_stabilizer_gains(trial: optuna.Trial) -> StabilizerGains:
+    """The stabilizer's search space (k_γ, K, C; w stays the env's phase frequency), recorded on the trial."""
     gains = StabilizerGains(
         gamma_amplitude=_gain(trial, "gamma_amplitude", 0.1, 30.0),
         potential_weights=(_gain(trial, "k_x"), _gain(trial, "k_y"), _gain(trial, "k_theta")),
         damping_gain=(_gain(trial, "c_v"), _gain(trial, "c_omega")),
     )
     trial.set_user_attr("gains", dataclasses.asdict(gains))
+    return gains
+
+
+def stabilizer_objective(trial: optuna.Trial, seeds: list[int]) -> float:
+    gains = _suggest_stabilizer_gains(trial)
     return _score(evaluate_batch(lambda env: PBCStabilizer.for_env(env, gains), "stabilize", seeds), with_final=True)
 
 
@@ -112,12 +118,7 @@ def formation_rollout(follower_gains: StabilizerGains, seeds: list[int]) -> dict
 
 
 def formation_objective(trial: optuna.Trial, seeds: list[int]) -> float:
-    gains = StabilizerGains(
-        gamma_amplitude=_gain(trial, "gamma_amplitude", 0.1, 30.0),
-        potential_weights=(_gain(trial, "k_x"), _gain(trial, "k_y"), _gain(trial, "k_theta")),
-        damping_gain=(_gain(trial, "c_v"), _gain(trial, "c_omega")),
-    )
-    trial.set_user_attr("gains", dataclasses.asdict(gains))
+    gains = _suggest_stabilizer_gains(trial)
     return _score(formation_rollout(gains, seeds), with_final=True)
 
 
