@@ -263,7 +263,7 @@ def test_pbc_eval_smoke_writes_every_file_and_is_reproducible(tmp_path, capsys):
     first, second = tmp_path / "a", tmp_path / "b"
     assert main(["--task", "all", "--out", str(first), *TINY]) == 0
     printed = capsys.readouterr().out
-    assert "| task | policy |" in printed and "kanayama" in printed and "polar" in printed
+    assert "| task | policy |" in printed and "kanayama" in printed and "polar" in printed and "pbc-tuned" in printed
     for name in ("summary.csv", "summary.md", "episodes.csv", "episodes.json"):
         assert (first / name).stat().st_size > 0
     figures = {p.name for p in (first / "figures").glob("*.png")}
@@ -271,7 +271,7 @@ def test_pbc_eval_smoke_writes_every_file_and_is_reproducible(tmp_path, capsys):
     assert {"compare_stabilize.png", "compare_track.png"} <= figures
     episodes = json.loads((first / "episodes.json").read_text())
     single = [e for e in episodes if e["task"] in ("stabilize", "track")]
-    assert len(single) == 2 * 2 * 2  # 2 tasks x 2 policies x (paper + 1 random)
+    assert len(single) == 2 * 3 * 2  # 2 tasks x 3 policies (both PBC presets, the classical law) x (paper + 1 random)
     formation = {e["task"] for e in episodes} - {"stabilize", "track"}
     assert formation <= {"formation-stabilize", "formation-track"}
     if formation:  # the formation env and its figures are present: paper Figs. 3, 7, 8 and the error at T
