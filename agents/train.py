@@ -2,16 +2,21 @@
 
 CleanRL style: every setting is a field of :class:`Args` (parsed by tyro), the script reads top to bottom.
 
-    pbc-train --task track --algo sac --mode residual --scenario combined --timesteps 20000 --seed 0 --out runs
+    pbc-train --task track --algo ppo --vector-env --n-envs 64 --mode residual --base tuned --history 1 \
+        --scenario randomized --timesteps 1000000 --seed 0 --out runs
 
-writes ``runs/<task>-<scenario>-<mode>-<algo>-s<seed>/``:
+writes ``runs/<task>-<scenario>-<mode>[-<base>]-<algo>-s<seed>/`` (:func:`default_run_name`):
 
-* ``model.zip`` — the final agent, loadable with :func:`agents.residual.load_agent` and ``pbc-eval --policy PATH``;
+* ``model.zip`` — the agent (with ``--keep-best``: of the best periodic evaluation), loadable with
+  :func:`agents.residual.load_agent` and ``pbc-eval --policy PATH``;
 * ``checkpoints/step_<n>.zip`` every ``--checkpoint-every`` steps;
-* ``evaluations.csv`` — ``step, mean_return, std_return, rmse_position`` of the deterministic agent on fixed
-  evaluation episodes (paper start + ``--eval-episodes`` seeded random starts, :func:`baselines.evaluation.evaluate`),
-  at step 0 (the untrained agent: the PBC for a residual one) and every ``--eval-every`` steps;
+* ``evaluations.csv`` — ``step, wall_s, mean_return, std_return, rmse_position, final_position_error, failures`` of
+  the deterministic agent from ``--eval-episodes`` seeded starts (``--eval-seed``) under the training scenario
+  (:func:`evaluate_agent`, batched), at step 0 (the untrained agent: the PBC for a residual one) and every
+  ``--eval-every`` steps;
 * ``monitor.csv`` (training episode returns), ``tb/`` (TensorBoard), ``args.json``, ``summary.json``.
+
+The reward is the env's (v1: bounded, failures charged the remaining steps), times ``--reward-scale``.
 """
 
 from __future__ import annotations
