@@ -291,8 +291,9 @@ def evaluate_batch(
         controller = make_policy(policy, envs, spec.name)
         observations, info = envs.reset(seed=seeds)
         n = len(seeds)
-        position, heading = [info[spec.error_key]], [np.abs(info["heading_error"])]
-        returns, saturated, steps = np.zeros(n), np.zeros(n), np.zeros(n)
+        # Every row runs one episode; the logs of row i are its episode up to steps[i] (it is masked after that).
+        position, heading, actions_log = [info[spec.error_key]], [info["heading_error"]], []
+        returns, steps = np.zeros(n), np.zeros(n, dtype=np.int64)
         alive, failed = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
         state, episode_start = None, np.ones(n, dtype=bool)
         while alive.any():
@@ -301,27 +302,26 @@ def evaluate_batch(
             )
             actions = np.asarray(actions, dtype=np.float32)
             episode_start = np.zeros(n, dtype=bool)
-            saturated += alive & np.any(np.abs(actions) >= 1.0 - 1e-6, axis=-1)
+            actions_log.append(actions)
             observations, rewards, terminated, truncated, info = envs.step(actions)
             returns += np.where(alive, rewards, 0.0)
             steps += alive
             failed |= alive & terminated
-            position.append(np.where(alive, info[spec.error_key], np.nan))
-            heading.append(np.where(alive, np.abs(info["heading_error"]), np.nan))
+            position.append(info[spec.error_key])
+            heading.append(info["heading_error"])
             alive &= ~(terminated | truncated)
     finally:
         envs.close()
-    position, heading = np.asarray(position), np.asarray(heading)
-    last = np.sum(~np.isnan(position), axis=0) - 1
-    columns = np.arange(len(seeds))
+    position, heading, actions_log = np.asarray(position), np.asarray(heading), np.asarray(actions_log)
+    episodes = [slice(0, k + 1) for k in steps]  # the samples t_0 … t_k of each row's episode
     return {
-        "rmse_position": np.sqrt(np.nanmean(position**2, axis=0)),
-        "rmse_heading": np.sqrt(np.nanmean(heading**2, axis=0)),
-        "final_position_error": position[last, columns],
-        "final_heading_error": heading[last, columns],
+        "rmse_position": np.array([rmse(position[e, i]) for i, e in enumerate(episodes)]),
+        "rmse_heading": np.array([rmse(heading[e, i]) for i, e in enumerate(episodes)]),
+        "final_position_error": position[steps, np.arange(n)],
+        "final_heading_error": np.abs(heading[steps, np.arange(n)]),
         "episode_return": returns,
         "failed": failed,
-        "saturation_fraction": saturated / np.maximum(steps, 1),
+        "saturation_fraction": np.array([saturation_fraction(actions_log[:k, i]) for i, k in enumerate(steps)]),
     }
 
 
