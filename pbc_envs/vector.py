@@ -134,8 +134,9 @@ class DiffDriveVectorEnv(VectorEnv):
         self.states[rows] = new_states
         if coefficients is not None:
             self.coefficients[rows] = coefficients
-        self._action_delay.reset(self._row_mask(rows))
-        self._action_delay.set_delays(self.task._sample_delays(rngs), self._row_mask(rows))
+        mask = self._row_mask(rows)
+        self._action_delay.reset(mask)
+        self._action_delay.set_delays(self.task._sample_delays(rngs), mask)
         self.steps[rows] = 0
 
     def _row_mask(self, rows: NDArray[np.intp]) -> NDArray[np.bool_]:

@@ -310,14 +310,13 @@ class DiffDriveEnv(ControllerModel, gym.Env):
     def _reset_robots(self, rngs, states: Any = None) -> tuple[NDArray, list, NDArray | None]:
         """Episode starts of N robots: ``(states (N, 5), plants [(params, damping)] * N, coefficients)``.
 
-        Robot i draws from ``rngs[i]`` in this order: its initial state (unless ``states`` gives them, (N, 5)),
+        Robot i draws from ``rngs[i]`` in this order: its initial state (unless ``states`` gives them, (N, 5),
+        already validated with ``config.validate_state``),
         then its randomized plant (then, in the caller, its control delay: :meth:`_sample_delays`). ``coefficients``
         is (N, 14), or None for the nominal plant (no randomization).
         """
-        if states is not None:
-            states = np.stack([self.config.validate_state(state, "options['state']") for state in states])
-        else:
-            states = self._sample_initial_states(rngs)
+        # Given states were validated by the caller's reset, before it changed anything.
+        states = self._sample_initial_states(rngs) if states is None else np.stack(states).astype(np.float64)
         if not self.config.randomization:  # nothing drawn: every robot has the nominal plant
             plants, coefficients = [(self.config.params, self.config.damping)] * len(rngs), None
         else:
