@@ -24,18 +24,15 @@ Every function accepts ``params`` fields that are floats or arrays broadcastable
 which is how per-robot parameter randomization is expressed.
 
 Speed: the equations are written once, in element-wise helpers (:func:`state_derivative`,
-:func:`rk4_components`) that work on NumPy arrays *and* on scalars. The public NumPy functions call them on
-arrays; when numba is importable (``pip install pbc-envs[fast]``) :func:`rk4_step` with scalar parameters runs
-a row loop that calls the same helpers compiled with ``numba.njit`` (set ``PBC_ENVS_NUMBA=0`` to force the
-NumPy path). Both paths agree to rounding (tested).
+:func:`rk4_components`, :func:`kinetic_energy`) that work on NumPy arrays *and* on scalars. The public
+functions here call them on arrays; the envs' compiled step (the private ``pbc_envs._kernels``, numba when the
+``fast`` extra is installed) calls the very same helpers row by row.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import os
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,60 +50,13 @@ __all__ = [
     "vector_field",
     "rk4_step",
     "hamiltonian",
-    "momentum",
     "wheel_torques_to_inputs",
     "inputs_to_wheel_torques",
     "validate_damping",
-    "NUMBA_ENABLED",
-    "maybe_njit",
-    "jitable",
-    "select",
     "state_derivative",
     "rk4_components",
     "kinetic_energy",
-    "plant_coefficients",
-    "rk4_row",
 ]
-
-try:  # numba is the optional `fast` extra
-    if os.environ.get("PBC_ENVS_NUMBA", "1") == "0":
-        raise ImportError("disabled by PBC_ENVS_NUMBA=0")
-    import numba
-    from numba.extending import overload, register_jitable
-except ImportError:  # pragma: no cover - exercised with PBC_ENVS_NUMBA=0
-    numba = None
-
-#: True when the row kernels are compiled with numba; False means the pure-NumPy path.
-NUMBA_ENABLED = numba is not None
-
-
-def maybe_njit(function: Callable) -> Callable:
-    """``numba.njit(cache=True)(function)`` when numba is available, else ``function`` unchanged."""
-    return numba.njit(cache=True)(function) if NUMBA_ENABLED else function
-
-
-def jitable(function: Callable) -> Callable:
-    """Mark a Python function callable from numba-compiled code (``numba.extending.register_jitable``).
-
-    The function stays a plain Python function for NumPy callers; compiled callers compile the same source.
-    """
-    return register_jitable(function) if NUMBA_ENABLED else function
-
-
-def select(condition: Any, if_true: Any, if_false: Any) -> Any:
-    """Element-wise ``if_true if condition else if_false``: ``np.where`` on arrays, an ``if`` under numba."""
-    return np.where(condition, if_true, if_false)
-
-
-if NUMBA_ENABLED:
-
-    @overload(select)
-    def _select_scalar(condition, if_true, if_false):
-        def implementation(condition, if_true, if_false):
-            return if_true if condition else if_false
-
-        return implementation
-
 
 STATE_DIM = 5
 ACTION_DIM = 2
@@ -206,7 +156,6 @@ def validate_damping(damping: ArrayLike) -> NDArray[np.float64]:
     return values
 
 
-@jitable
 def state_derivative(
     theta: Any,
     v: Any,
@@ -235,7 +184,6 @@ def state_derivative(
     )
 
 
-@jitable
 def rk4_components(
     x: Any,
     y: Any,
@@ -296,19 +244,12 @@ def interconnection_matrix(omega: ArrayLike, params: RobotParams) -> NDArray[np.
     return out
 
 
-def momentum(state: ArrayLike, params: RobotParams) -> NDArray[np.float64]:
-    """p = M ν, shape (..., 2)."""
-    state = np.asarray(state, dtype=np.float64)
-    return np.stack([params.mass_tilde * state[..., 3], params.inertia_tilde * state[..., 4]], axis=-1)
-
-
 def hamiltonian(state: ArrayLike, params: RobotParams) -> NDArray[np.float64]:
     """Kinetic energy H = ½ pᵀM⁻¹p = ½(m̃ v² + Ĩ ω²) in J, shape (...)."""
     state = np.asarray(state, dtype=np.float64)
     return kinetic_energy(state[..., 3], state[..., 4], params.mass_tilde, params.inertia_tilde)
 
 
-@jitable
 def kinetic_energy(v: Any, omega: Any, mass_tilde: Any, inertia_tilde: Any) -> Any:
     """½(m̃ v² + Ĩ ω²), element-wise on arrays or scalars."""
     return 0.5 * (mass_tilde * v * v + inertia_tilde * omega * omega)
@@ -374,18 +315,6 @@ def rk4_step(
     state = np.asarray(state, dtype=np.float64)
     inputs = np.asarray(inputs, dtype=np.float64)
     h = dt / substeps
-    damping = np.asarray(damping, dtype=np.float64)
-    coefficients = _scalar_coefficients(params, damping)
-    if (
-        NUMBA_ENABLED
-        and coefficients is not None
-        and state.ndim == 2
-        and state.shape[1] == STATE_DIM
-        and inputs.shape == (state.shape[0], ACTION_DIM)
-    ):
-        out = np.empty_like(state)
-        _rk4_rows(state, inputs, coefficients, h, int(substeps), out)
-        return out
     b_v, b_omega = _damping_components(damping)
     components = rk4_components(
         state[..., 0],
@@ -405,68 +334,6 @@ def rk4_step(
         int(substeps),
     )
     return np.stack(np.broadcast_arrays(*components), axis=-1)
-
-
-def plant_coefficients(params: RobotParams, damping: ArrayLike = 0.0) -> NDArray[np.float64]:
-    """``[d, m̃, Ĩ, m d, b_v, b_ω]`` as a float array, the layout the compiled row kernels take (scalar params)."""
-    coefficients = _scalar_coefficients(params, np.asarray(damping, dtype=np.float64))
-    if coefficients is None:
-        raise ValueError("plant_coefficients needs scalar RobotParams fields and a damping of shape () or (2,)")
-    return coefficients
-
-
-def _scalar_coefficients(params: RobotParams, damping: NDArray[np.float64]) -> NDArray[np.float64] | None:
-    values = (params.d, params.mass_tilde, params.inertia_tilde, params.m * params.d)
-    if damping.shape not in ((), (2,)) or any(np.ndim(value) for value in values):
-        return None
-    b_v, b_omega = _damping_components(damping)
-    return np.array([*values, b_v, b_omega], dtype=np.float64)
-
-
-@jitable
-def rk4_row(state: Any, u1: float, u2: float, coefficients: Any, h: float, substeps: int) -> tuple:
-    """RK4 of one robot's state (5,) with plant ``coefficients`` (see :func:`plant_coefficients`)."""
-    return rk4_components(
-        state[0],
-        state[1],
-        state[2],
-        state[3],
-        state[4],
-        u1,
-        u2,
-        coefficients[0],
-        coefficients[1],
-        coefficients[2],
-        coefficients[3],
-        coefficients[4],
-        coefficients[5],
-        h,
-        substeps,
-    )
-
-
-@maybe_njit
-def _rk4_rows(state, inputs, coefficients, h, substeps, out):  # pragma: no cover - compiled
-    for row in range(state.shape[0]):  # scalars, not a view per row (reference counting costs as much as RK4)
-        components = rk4_components(
-            state[row, 0],
-            state[row, 1],
-            state[row, 2],
-            state[row, 3],
-            state[row, 4],
-            inputs[row, 0],
-            inputs[row, 1],
-            coefficients[0],
-            coefficients[1],
-            coefficients[2],
-            coefficients[3],
-            coefficients[4],
-            coefficients[5],
-            h,
-            substeps,
-        )
-        for column in range(5):
-            out[row, column] = components[column]
 
 
 def wheel_torques_to_inputs(torques: ArrayLike, params: RobotParams) -> NDArray[np.float64]:

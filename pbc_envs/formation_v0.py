@@ -1,7 +1,7 @@
 r"""Leader–follower formation of differential-drive robots as a PettingZoo parallel env (paper IV.B, IV.D).
 
 One leader and ``n_followers`` followers share one plant model (:mod:`pbc_envs.dynamics`); all robots are
-integrated together in one ``(n_robots, 5)`` array by the shared fused kernel :func:`pbc_envs.tasks.transition`
+integrated together in one ``(n_robots, 5)`` array by the task layer's fused step (:mod:`pbc_envs.robot_tasks`)
 (the RK4 of :func:`pbc_envs.dynamics.rk4_step`, also used by the single-robot envs). The formation
 objective (paper (27)/(30) with the sign erratum of MODEL-NOTES.md) is
 
@@ -88,19 +88,11 @@ from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
-from pbc_envs import dynamics, tasks, validation
-from pbc_envs.dynamics import RobotParams
-from pbc_envs.envs.base import (
-    COST_BOUND,
-    EPISODE_SECONDS,
-    ControllerModel,
-    RobotTaskConfig,
-    check_positive,
-    check_render_mode,
-)
-from pbc_envs.envs.track import ReferenceGrid
-from pbc_envs.references import Reference, make_reference
+from pbc_envs import dynamics, perturbations, tasks, validation
+from pbc_envs.envs.base import RenderMixin, check_render_mode
+from pbc_envs.references import Reference
 from pbc_envs.rendering import PathBuffer
+from pbc_envs.robot_tasks import ControllerModel, StabilizeTask, TrackTask, sample_pose_states
 
 __all__ = [
     "FormationParallelEnv",
@@ -111,7 +103,6 @@ __all__ = [
     "MODES",
     "PAPER_OFFSETS",
     "PAPER_INITIAL_STATES",
-    "EPISODE_SECONDS",
     "LEADER_BLOCK_DIM",
     "follower_names",
     "validate_offsets",
@@ -199,39 +190,47 @@ def split_leader_block(observation: ArrayLike):
     return relative, obs[..., 4:6], offsets
 
 
-def _leader_policy(mode: str, config: RobotTaskConfig, phase_frequency: float):
-    """The paper PBC of the leader's task, imported lazily (baselines depends on pbc_envs, not the reverse)."""
-    if mode == "stabilize":
-        from baselines.pbc_stabilizer import PBCStabilizer, StabilizerGains
+def _leader_actor(scripted_leader: Any) -> Callable[[NDArray[np.float32]], ArrayLike] | None:
+    """The scripted leader's obs -> action map: a policy's deterministic ``predict`` or the callable itself."""
+    if scripted_leader is False:
+        return None
+    if hasattr(scripted_leader, "predict"):
+        return lambda observation: scripted_leader.predict(observation, deterministic=True)[0]
+    if callable(scripted_leader) and scripted_leader is not True:
+        return scripted_leader
+    raise ValueError(
+        "scripted_leader must be False, a policy with predict(obs) (e.g. baselines.PBCTracker()) or a callable "
+        f"obs -> action (pbc_envs does not import the controllers, so True is not accepted), got {scripted_leader!r}"
+    )
 
-        gains = StabilizerGains(gamma_frequency=phase_frequency)
-        return PBCStabilizer(config.nominal_params, tuple(config.action_limits), gains)
-    from baselines.pbc_tracker import PBCTracker
 
-    return PBCTracker(config.nominal_params, tuple(config.action_limits))
-
-
-class FormationParallelEnv(ControllerModel, ParallelEnv):
+class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
     """Leader–follower formation (stabilize or track) of differential-drive robots; see the module docstring.
+
+    Every robot runs the task of the mode (:class:`~pbc_envs.robot_tasks.StabilizeTask` or
+    :class:`~pbc_envs.robot_tasks.TrackTask`, the single-robot envs' task objects): the same plant, limits,
+    reward equations and perturbations, with the followers' targets shifted to the leader's pose plus r_i.
 
     Args (all keyword-only; an unknown one raises ``TypeError``):
         mode: ``"stabilize"`` (leader to the origin, Fig. 3) or ``"track"`` (leader on ``reference``, Figs. 7–8).
         n_followers: Number of followers (default: ``len(offsets)``, 2 with the paper offsets).
         offsets: Relative poses r_i, rows ``(r_x, r_y[, 0])`` in m (default: :data:`PAPER_OFFSETS` [mode]).
-        dt: Control period (s), default 0.05. substeps: RK4 steps per period, default 1.
-        max_cycles: Steps per episode (default ``round(60 / dt)``: 60 s).
-        params: Plant parameters (default: the paper's). nominal_params: what controllers assume (default ``params``).
-        damping: Unmodelled viscous damping diag(R22) (N·s/m, N·m·s/rad), default 0.
-        action_limits: u at action ±1 (N, N·m), default (100, 50).
-        arena_size: Half-width of the square arena (m), default 10. velocity_limits: |v|, |ω| bounds, default (10, 10).
+        max_cycles: Steps per episode (default: ``episode_seconds`` / dt, 60 s).
         phase_frequency: w of the stabilization time phase (rad/s), default 1.
         reference: ``"circle"`` (default), ``"line"`` or a :class:`~pbc_envs.references.Reference` (track mode).
         init_position_range, init_heading_range, init_velocity_range: Random start spread (m, rad, m/s & rad/s);
             defaults (2, π, 0) in stabilize mode and (1, π/4, 0) in track mode, as the single-robot envs.
-        heading_weight, effort_weight, cost_bound: Reward weights and the per-step cost bound (1, 0.01, 10).
-        scripted_leader: ``False`` (the leader is an agent), ``True`` (driven by its paper PBC) or a callable
-            mapping the leader's observation (float32 array) to its normalized action.
+        scripted_leader: ``False`` (the leader is an agent), a policy with SB3's ``predict`` (e.g.
+            ``baselines.PBCTracker()``; its deterministic action drives the leader) or a callable mapping the
+            leader's observation (float32 array) to its normalized action.
         render_mode: ``None``, ``"rgb_array"`` (headless) or ``"human"``.
+        **config: Every argument of the single-robot envs, with their meaning
+            (:class:`~pbc_envs.robot_tasks.RobotTaskConfig`): ``dt``, ``substeps``, ``params``, ``nominal_params``,
+            ``damping``, ``action_limits``, ``arena_size``, ``velocity_limits``, the reward weights and
+            ``cost_bound``, ``episode_seconds``, and the perturbations ``observation_noise`` (std per entry of a
+            robot's own task block, drawn per robot from the env's generator; the leader block is communicated
+            and exact), ``control_delay`` (per robot) and ``randomization`` (one plant per robot per episode,
+            drawn after the initial states).
 
     Input checks: every argument, ``reset`` option and action dict is checked before anything changes (a wrong
     type raises ``TypeError``, a bad value ``ValueError``, naming the argument, e.g. ``actions['leader']`` or
@@ -244,8 +243,8 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
 
     SuperSuit: with the leader as an agent (the default) the leader's observation space differs from the
     followers' (8 or 20 entries against 16 or 28), so wrappers that need one space for all agents (e.g.
-    ``supersuit.pettingzoo_env_to_vec_env_v1`` for SB3) need ``supersuit.pad_observations_v0(env)`` first, or
-    ``scripted_leader=True`` (only followers act, all with the same spaces). Subprocess workers (SB3
+    ``supersuit.pettingzoo_env_to_vec_env_v1`` for SB3) need ``supersuit.pad_observations_v0(env)`` first, or a
+    ``scripted_leader`` (only followers act, all with the same spaces). Subprocess workers (SB3
     ``SubprocVecEnv``) must ``import pbc_envs`` (or ``from pbc_envs import formation_v0``) before building it.
     """
 
@@ -262,43 +261,34 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         mode: str = "stabilize",
         n_followers: int | None = None,
         offsets: ArrayLike | None = None,
-        dt: float = 0.05,
-        substeps: int = 1,
         max_cycles: int | None = None,
-        params: RobotParams | None = None,
-        nominal_params: RobotParams | None = None,
-        damping: ArrayLike = 0.0,
-        action_limits: ArrayLike = (100.0, 50.0),
-        arena_size: float = 10.0,
-        velocity_limits: ArrayLike = (10.0, 10.0),
         phase_frequency: float = 1.0,
         reference: str | Reference = "circle",
         init_position_range: float | None = None,
         init_heading_range: float | None = None,
         init_velocity_range: float = 0.0,
-        heading_weight: float = 1.0,
-        effort_weight: float = 0.01,
-        cost_bound: float = COST_BOUND,
-        scripted_leader: bool | Callable[[NDArray[np.float32]], ArrayLike] = False,
+        scripted_leader: Any = False,
         render_mode: str | None = None,
+        **config: Any,
     ) -> None:
         if not isinstance(mode, str) or mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.mode = mode
-        self.config = RobotTaskConfig(
-            dt,
-            substeps,
-            params,
-            nominal_params,
-            damping,
-            action_limits,
-            arena_size,
-            velocity_limits,
-            heading_weight,
-            effort_weight,
-            cost_bound,
+        self.phase_frequency = validation.check_positive(
+            phase_frequency, "phase_frequency", "rad/s", maximum=validation.MAX_PHASE_FREQUENCY
         )
-        cfg = self.config
+        starts = {"init_position_range": init_position_range, "init_heading_range": init_heading_range}
+        starts = {name: value for name, value in starts.items() if value is not None}  # else the task's defaults
+        starts["init_velocity_range"] = init_velocity_range
+        if mode == "stabilize":
+            self.task: StabilizeTask | TrackTask = StabilizeTask(phase_frequency=phase_frequency, **starts, **config)
+        else:
+            self.task = TrackTask(reference=reference, **starts, **config)
+        self.config = cfg = self.task.config
+        self.reference = self.task.reference if mode == "track" else None
+        self.init_position_range = self.task.init_position_range
+        self.init_heading_range = self.task.init_heading_range
+        self.init_velocity_range = self.task.init_velocity_range
         if offsets is None:
             if n_followers is not None and n_followers != len(PAPER_OFFSETS[mode]):
                 raise ValueError(
@@ -316,32 +306,11 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
             )
         self.n_followers = len(self.offsets)
         if max_cycles is None:
-            max_cycles = round(EPISODE_SECONDS / cfg.dt)
+            max_cycles = cfg.episode_steps
         self.max_cycles = validation.check_integer(max_cycles, "max_cycles", 1, validation.MAX_EPISODE_STEPS, "steps")
-        self.phase_frequency = check_positive(
-            phase_frequency, "phase_frequency", "rad/s", maximum=validation.MAX_PHASE_FREQUENCY
-        )
-        self.reference = make_reference(reference, cfg.nominal_params.d) if mode == "track" else None
-        defaults = (2.0, math.pi) if mode == "stabilize" else (1.0, math.pi / 4)
-        self.init_position_range, self.init_heading_range, self.init_velocity_range = cfg.initial_ranges(
-            defaults[0] if init_position_range is None else init_position_range,
-            defaults[1] if init_heading_range is None else init_heading_range,
-            init_velocity_range,
-        )
         check_render_mode(render_mode, self.metadata["render_modes"])
         self.render_mode = render_mode
-
-        if scripted_leader is True:
-            self._leader_controller = _leader_policy(mode, cfg, self.phase_frequency)
-            self._leader_act = lambda obs: self._leader_controller.predict(obs)[0]
-        elif scripted_leader is False:
-            self._leader_act = None
-        elif callable(scripted_leader):
-            self._leader_act = scripted_leader
-        else:
-            raise ValueError(
-                f"scripted_leader must be True, False or a callable obs -> action, got {scripted_leader!r}"
-            )
+        self._leader_act = _leader_actor(scripted_leader)
         self.scripted_leader = self._leader_act is not None
 
         self.followers = follower_names(self.n_followers)
@@ -351,7 +320,7 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         self._robot_index = {name: index for index, name in enumerate(self.robots)}
 
         action_space = spaces.Box(-1.0, 1.0, (dynamics.ACTION_DIM,), np.float32)
-        self._leader_low, self._leader_high = self._leader_bounds()
+        self._leader_low, self._leader_high = self.task.observation_low, self.task.observation_high
         self._follower_low, self._follower_high = self._follower_bounds()
         self._observation_spaces = {
             LEADER: spaces.Box(self._leader_low, self._leader_high, dtype=np.float32),
@@ -371,21 +340,19 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         self.states = np.zeros((len(self.robots), dynamics.STATE_DIM))
         self.time = 0.0
         self._steps = 0
+        #: Each robot's plant coefficients for the episode (None: the configured plant for all).
+        self._coefficients: NDArray[np.float64] | None = None
+        self._action_delay = perturbations.ActionDelay(cfg.control_delay, (len(self.robots), dynamics.ACTION_DIM))
         # The drawn paths, kept only with a render_mode (grown in chunks by PathBuffer).
         self._paths = PathBuffer(len(self.robots)) if render_mode is not None else None
         self._renderer = None
-        # The reference at the control instants, evaluated chunk by chunk as the episode reaches them.
-        self._grid = ReferenceGrid(self.reference, cfg.dt, cfg.arena_size) if mode == "track" else None
         self._targets_buffer = np.empty((len(self.robots), 3))
         self._velocity_buffer = np.empty((len(self.robots), 2))
         self._acceleration_buffer = np.empty((len(self.robots), 2))
         self._agent_rows = np.array([self._robot_index[name] for name in self.possible_agents])
         self._block_low = self._follower_low[-LEADER_BLOCK_DIM:].astype(np.float64)
         self._block_high = self._follower_high[-LEADER_BLOCK_DIM:].astype(np.float64)
-
-    @property
-    def _times_buffer(self) -> NDArray[np.float64]:
-        return np.full(len(self.robots), self.time)
+        self._unbounded = np.full(self._leader_low.shape, np.inf, dtype=np.float32)
 
     # --- spaces -----------------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -394,25 +361,16 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
     def action_space(self, agent: str) -> spaces.Box:
         return self._action_spaces[agent]
 
-    def _leader_bounds(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        cfg = self.config
-        if self.mode == "track":
-            return tasks.track_observation_bounds(cfg.arena_size, cfg.velocity_limits, cfg.dt)
-        low, high = cfg.robot_observation_bounds()
-        extra = np.ones(2, np.float32)
-        return np.concatenate([low, -extra]), np.concatenate([high, extra])
-
     def _follower_bounds(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        low, high = self._leader_bounds()
         size = self.config.arena_size
         v_max, omega_max = self.config.velocity_limits
         block = np.array([2 * size, 2 * size, 1.0, 1.0, v_max, omega_max, size, size], np.float32)
-        return np.concatenate([low, -block]), np.concatenate([high, block])
+        return np.concatenate([self._leader_low, -block]), np.concatenate([self._leader_high, block])
 
     # --- task quantities ---------------------------------------------------------------------------
     def _reference_sample(self, step: int) -> tuple[NDArray, NDArray, NDArray]:
-        """q_d, ν_d, ν̇_d at ``t = step·dt``, from the env's chunked :class:`~pbc_envs.envs.track.ReferenceGrid`."""
-        pose, velocity, acceleration, _ = self._grid.rows(np.array([step]))
+        """q_d, ν_d, ν̇_d at ``t = step·dt``, from the track task's chunked reference grid."""
+        pose, velocity, acceleration, _ = self.task.reference_rows(np.array([step]))
         return pose[0], velocity[0], acceleration[0]
 
     def leader_target(self, step: int | None = None) -> NDArray[np.float64]:
@@ -431,11 +389,13 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         states = self.states if states is None else states
         return np.hypot(*(states[1:, :2] - states[0, :2] - self.offsets[:, :2]).T)
 
-    def _observations(self) -> dict[str, NDArray[np.float32]]:
-        states = self.states
-        own_low, own_high = self._leader_low, self._leader_high
+    def _own_observations(self) -> NDArray[np.float32]:
+        """Every robot's task block (n_robots, obs_dim): the mode's observation against its own target, with the
+        task's sensor noise (drawn robot by robot from the env's generator) and box."""
+        states, task = self.states, self.task
+        low, high = (-self._unbounded, self._unbounded) if task.noisy else (self._leader_low, self._leader_high)
         if self.mode == "stabilize":
-            own = tasks.observe_stabilize(states, self._times_buffer, self.phase_frequency, own_low, own_high)
+            own = task.observe(states, np.full(len(self.robots), self._steps), low, high)
         else:
             pose, velocity, acceleration = self._reference_sample(self._steps)
             targets = self._targets_buffer
@@ -444,8 +404,12 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
             velocities, accelerations = self._velocity_buffer, self._acceleration_buffer
             velocities[:] = velocity
             accelerations[:] = acceleration
-            own = tasks.observe_track(states, targets, velocities, accelerations, own_low, own_high)
-        block = leader_block(states[1:], states[0], self.offsets)
+            own = task.observe_against(states, targets, velocities, accelerations, low, high)
+        return task.perturb(own, [self._rng] * len(self.robots)) if task.noisy else own
+
+    def _observations(self) -> dict[str, NDArray[np.float32]]:
+        own = self._own_observations()
+        block = leader_block(self.states[1:], self.states[0], self.offsets)
         block = np.minimum(np.maximum(block, self._block_low, out=block), self._block_high, out=block)
         block = block.astype(np.float32)
         follower_obs = np.concatenate([own[1:], block], axis=1)
@@ -460,7 +424,8 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         states = self.states.copy()  # infos get views of this copy, never of the env's arrays
         errors = np.hypot(states[:, 0] - targets[:, 0], states[:, 1] - targets[:, 1])
         heading_errors = tasks.wrap_angle(states[:, 2] - targets[:, 2]).tolist()
-        energies = dynamics.hamiltonian(states, self.config.params) if energies is None else energies
+        if energies is None:
+            energies = self.task.energies(states, self._plant_rows(slice(None)))
         energies = energies.tolist()
         flag_rows = [[False] * 3] * len(self.robots) if flags is None else flags[:, 1:].tolist()
         max_error = float(errors[1:].max())
@@ -493,6 +458,10 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         targets[1:] = self.formation_targets()
         return targets
 
+    def _plant_rows(self, rows: slice) -> NDArray[np.float64]:
+        """The coefficient rows of robots ``rows`` (the configured plant's row when nothing is randomized)."""
+        return self.config.transition_coefficients if self._coefficients is None else self._coefficients[rows]
+
     # --- PettingZoo API ----------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
         # Everything is checked before anything changes (the generator included): a refused reset leaves the env
@@ -504,24 +473,20 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         self.agents = list(self.possible_agents)
         self.time = 0.0
         self._steps = 0
-        states = np.empty((len(self.robots), dynamics.STATE_DIM))
-        spread = np.array(
-            [
-                self.init_position_range,
-                self.init_position_range,
-                self.init_heading_range,
-                self.init_velocity_range,
-                self.init_velocity_range,
-            ]
-        )
-        for index, name in enumerate(self.robots):
-            noise = self._rng.uniform(-1.0, 1.0, size=dynamics.STATE_DIM) * spread
-            if name in given:
-                states[index] = given[name]
-                continue
-            center = self.leader_target(0) if index == 0 else states[0, :3] + self.offsets[index - 1]
-            states[index] = np.concatenate([center, np.zeros(2)]) + noise
+        # Drawn from the env's generator in this order: the leader's start, each follower's around q_L(0) + r_i
+        # (a given state replaces its draw), then each robot's plant and control delay.
+        rng, task, n_robots = self._rng, self.task, len(self.robots)
+        spread = (task.init_position_range, task.init_heading_range, task.init_velocity_range)
+        states = np.empty((n_robots, dynamics.STATE_DIM))
+        states[0] = sample_pose_states((rng,), self.leader_target(0), *spread)[0]
+        states[0] = given.get(LEADER, states[0])
+        states[1:] = sample_pose_states((rng,) * self.n_followers, states[0, :3] + self.offsets, *spread)
+        for index, name in enumerate(self.followers, start=1):
+            states[index] = given.get(name, states[index])
         self.states = states
+        _, self._coefficients = task.sample_plants((rng,) * n_robots)
+        self._action_delay.reset()
+        self._action_delay.set_delays(task.sample_delays((rng,) * n_robots))
         if self._paths is not None:
             self._paths.reset(states[:, :2])
         observations = self._observations()
@@ -569,26 +534,26 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
             if type(action) is np.ndarray and action.shape == (dynamics.ACTION_DIM,) and action.dtype.kind == "f":
                 joint[row] = action  # the common case, checked for finiteness below
             else:
-                joint[row] = tasks.validate_action(action, name=f"actions[{name!r}]")
+                joint[row] = validation.validate_action(action, name=f"actions[{name!r}]")
         if not np.isfinite(joint).all():
             for name in self.agents:
-                tasks.validate_action(actions[name], name=f"actions[{name!r}]")  # raises for the non-finite one
-        np.clip(joint, -1.0, 1.0, out=joint)
+                validation.validate_action(actions[name], name=f"actions[{name!r}]")  # raises for the non-finite one
         if self.scripted_leader:
-            joint[0] = tasks.validate_action(
+            joint[0] = validation.validate_action(
                 self._leader_act(self._leader_observation), name="the scripted leader's action"
             )
+        applied = self._action_delay.push(joint)
 
-        # The shared fused kernel (RK4 of pbc_envs.dynamics, failure flags, energy, reward): the leader first, then
+        # The task's fused step (RK4, failure flags, energy, reward; actions clipped there): the leader first, then
         # the followers, whose reward targets q_L + r_i need the leader's new pose.
         cfg = self.config
         self._steps += 1
         self.time = self._steps * cfg.dt
         targets = np.empty((len(self.robots), 3))
         targets[0] = self.leader_target()
-        lead = cfg.transition(self.states[:1], joint[:1], joint[:1], targets[:1])
+        lead = cfg.transition(self.states[:1], applied[:1], joint[:1], targets[:1], self._plant_rows(slice(0, 1)))
         targets[1:] = lead[0][0, :3] + self.offsets
-        rest = cfg.transition(self.states[1:], joint[1:], joint[1:], targets[1:])
+        rest = cfg.transition(self.states[1:], applied[1:], joint[1:], targets[1:], self._plant_rows(slice(1, None)))
         states, rewards_all, flags, energies = (np.concatenate(pair) for pair in zip(lead, rest, strict=True))
         self.states = states
         if self._paths is not None:
@@ -618,35 +583,15 @@ class FormationParallelEnv(ControllerModel, ParallelEnv):
         return observations, rewards, terminations, truncations, infos
 
     def render(self) -> NDArray[np.uint8] | None:
-        if self.render_mode is None:
-            import gymnasium as gym
-
-            gym.logger.warn("render() called without render_mode; pass render_mode='rgb_array' or 'human'")
-            return None
-        from pbc_envs.rendering import Renderer
-
-        if self._renderer is None:
-            self._renderer = Renderer(self.render_mode, extent=self._render_extent(), fps=self.metadata["render_fps"])
-        reference_path = None
-        if self.mode == "track":
-            times = np.linspace(max(0.0, self.time - 2 * np.pi), self.time + 2 * np.pi, 200)
-            reference_path = self.reference(times).pose[:, :2]
-        return self._renderer.draw(
+        reach = float(np.max(np.abs(self.offsets[:, :2]))) + 2.5
+        return self._draw(
+            min(self.config.arena_size, max(4.0, reach)),
             poses=self.states[:, :3],
-            paths=self._paths.paths(),
+            paths=self._paths.paths() if self._paths is not None else [],
             targets=self._reward_targets(),
-            reference_path=reference_path,
+            reference_path=self.task.reference_path(self.time),
             time=self.time,
         )
-
-    def _render_extent(self) -> float:
-        reach = float(np.max(np.abs(self.offsets[:, :2]))) + 2.5
-        return min(self.config.arena_size, max(4.0, reach))
-
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
 
     def state(self) -> NDArray[np.float32]:
         """Global state: all robot states ``[x, y, θ, v, ω]`` stacked (leader first), float32 (n_robots·5,)."""

@@ -3,7 +3,7 @@
 Each check raises ``TypeError`` for a value of the wrong kind (a string, a bool, a complex number, ``None``, an
 object array) and ``ValueError`` for a value of the right kind outside its range or shape; the message always
 names the argument and states what is allowed. The range limits below are the physical bounds the envs accept
-(see :class:`pbc_envs.envs.base.RobotTaskConfig`): they keep every observation, reward and ``info`` entry finite
+(see :class:`pbc_envs.robot_tasks.RobotTaskConfig`): they keep every observation, reward and ``info`` entry finite
 and every call's work bounded.
 """
 
@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 #: Control period dt (s): 0.1 ms up to 1 s.
 DT_RANGE = (1e-4, 1.0)
@@ -168,3 +168,56 @@ def check_seed(seed: Any, name: str = "seed") -> int | None:
     if seed < 0:
         raise ValueError(f"{name} must be an integer >= 0 or None, got {seed!r}")
     return int(seed)
+
+
+def validate_action(action: ArrayLike, batch_shape: tuple[int, ...] = (), name: str = "action") -> NDArray[np.float64]:
+    """Check an action (or a batch) is real, finite, with shape ``batch_shape + (2,)``; clip it to [−1, 1].
+
+    ``TypeError`` for strings, bools, complex numbers or objects; ``ValueError`` for a wrong shape or NaN/inf.
+    """
+    expected = batch_shape + (2,)
+    array = real_array(action, name, f"shape {expected}")
+    if array.shape != expected:
+        raise ValueError(f"{name} must have shape {expected}, got shape {array.shape}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} must be finite (no NaN or inf), got {array!r}")
+    return np.minimum(np.maximum(array, -1.0), 1.0)  # = np.clip on finite values, with less call overhead
+
+
+def validate_state(
+    state: ArrayLike,
+    name: str = "state",
+    arena_size: float = math.inf,
+    velocity_limits: Sequence[float] | None = None,
+    max_heading: float = math.inf,
+) -> NDArray[np.float64]:
+    """Check a user-given initial state ``[x, y, θ, v, ω]``: shape (5,), real, finite, inside the arena,
+    ``|θ| <= max_heading`` and, with ``velocity_limits``, ``|v| <= v_max`` and ``|ω| <= ω_max``."""
+    array = real_array(state, name, "shape (5,) = [x, y, theta, v, omega]")
+    if array.shape != (5,):
+        raise ValueError(f"{name} must have shape (5,) = [x, y, theta, v, omega], got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite, got {array!r}")
+    if np.max(np.abs(array[:2])) > arena_size:
+        raise ValueError(f"{name} position must lie in the arena |x|, |y| <= {arena_size}, got {array[:2]!r}")
+    if abs(array[2]) > max_heading:
+        raise ValueError(f"{name} heading must satisfy |theta| <= {max_heading:g} rad, got {array[2]!r}")
+    if velocity_limits is not None and (abs(array[3]) > velocity_limits[0] or abs(array[4]) > velocity_limits[1]):
+        raise ValueError(
+            f"{name} velocities must satisfy |v| <= {velocity_limits[0]:g} m/s and |omega| <= "
+            f"{velocity_limits[1]:g} rad/s (velocity_limits), got {array[3:]!r}"
+        )
+    return array
+
+
+def positive_pair(value: ArrayLike, name: str, unit: str, maximum: float | None = None) -> tuple[float, float]:
+    """Validate a pair of finite positive numbers (a scalar applies to both), each at most ``maximum``, and return
+    it as floats."""
+    array = real_array(value, name, f"a number or two numbers > 0 ({unit})")
+    if array.shape not in ((), (2,)):
+        raise ValueError(f"{name} must be a number or two numbers > 0 ({unit}), got shape {array.shape}")
+    array = np.broadcast_to(array, (2,))
+    bound = "> 0" if maximum is None else f"in (0, {maximum:g}]"
+    if not np.all(np.isfinite(array)) or np.any(array <= 0.0) or (maximum is not None and np.any(array > maximum)):
+        raise ValueError(f"{name} must be two finite numbers {bound} ({unit}), got {value!r}")
+    return float(array[0]), float(array[1])

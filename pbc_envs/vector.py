@@ -1,10 +1,10 @@
 """Native vector versions of the single-robot envs: N robots in one (N, 5) array, one compiled step.
 
 ``gym.make_vec("pbc_envs/DiffDriveTrack-v1", num_envs=N, vectorization_mode="vector_entry_point")`` builds a
-:class:`DiffDriveVectorEnv` around one instance of the single env class, built from the *same* keyword
-arguments: that instance is the task definition (observation, target, initial-state distribution, info,
-perturbations) and its batched hooks are called here with N robots, so any argument the single env accepts
-works here and no equation exists twice.
+:class:`DiffDriveVectorEnv` around one task object of :mod:`pbc_envs.robot_tasks`, built from the *same*
+keyword arguments as the single env's: the task defines observation, target, initial-state distribution, info
+and perturbations, and its batched methods are called here with N robots, so any argument the single env
+accepts works here and no equation exists twice.
 
 Semantics, equal to ``SyncVectorEnv`` over single envs wrapped in ``TimeLimit``:
 
@@ -29,10 +29,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from pbc_envs import dynamics, perturbations, tasks, validation
-from pbc_envs.envs.base import DiffDriveEnv
-from pbc_envs.envs.stabilize import DiffDriveStabilizeEnv
-from pbc_envs.envs.track import DiffDriveTrackEnv
+from pbc_envs import dynamics, perturbations, validation
+from pbc_envs.robot_tasks import RobotTask, StabilizeTask, TrackTask
 
 __all__ = ["DiffDriveVectorEnv", "DiffDriveStabilizeVectorEnv", "DiffDriveTrackVectorEnv"]
 
@@ -41,19 +39,19 @@ class DiffDriveVectorEnv(VectorEnv):
     """N independent robots of one single-robot task, stepped together.
 
     Args:
-        env_class: The single env class (the task).
+        task_class: The task (:class:`~pbc_envs.robot_tasks.StabilizeTask` or :class:`~pbc_envs.robot_tasks.TrackTask`).
         num_envs: Number of robots N ≥ 1.
         max_episode_steps: Steps after which an episode is truncated (≥ 1; default: the task's ``episode_seconds``).
-        **kwargs: Keyword arguments of ``env_class`` (``render_mode`` is not supported).
+        **kwargs: Keyword arguments of the task, i.e. of the single env (``render_mode`` is not supported).
 
     Attributes:
-        task: The single env instance whose batched hooks define the task.
+        task: The task object whose batched methods the env calls.
         states: (N, 5) robot states. steps: (N,) steps since each env's reset.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, env_class: type[DiffDriveEnv], num_envs: int, max_episode_steps: int | None = None, **kwargs):
+    def __init__(self, task_class: type[RobotTask], num_envs: int, max_episode_steps: int | None = None, **kwargs):
         if (
             isinstance(num_envs, (bool, np.bool_))
             or not isinstance(num_envs, (int, np.integer))
@@ -69,13 +67,15 @@ class DiffDriveVectorEnv(VectorEnv):
                 f"max_episode_steps must be None or an integer in [1, {validation.MAX_EPISODE_STEPS}], "
                 f"got {max_episode_steps!r}"
             )
-        if kwargs.get("render_mode") is not None:
+        if kwargs.pop("render_mode", None) is not None:
             raise ValueError("render_mode must be None for the native vector env (render a single env instead)")
-        self.task = env_class(**kwargs)
+        self.task = task_class(**kwargs)
         self.num_envs = int(num_envs)
         self.max_episode_steps = self.task.config.episode_steps if max_episode_steps is None else int(max_episode_steps)
-        self.single_observation_space = self.task.observation_space
-        self.single_action_space = self.task.action_space
+        self.single_observation_space = gym.spaces.Box(
+            self.task.observation_low, self.task.observation_high, dtype=np.float32
+        )
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (dynamics.ACTION_DIM,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.render_mode = None
@@ -130,13 +130,13 @@ class DiffDriveVectorEnv(VectorEnv):
         if rows.size == 0:
             return
         rngs = [self.env_generators[row] for row in rows]
-        new_states, _, coefficients = self.task._reset_robots(rngs, states)
+        new_states, _, coefficients, delays = self.task.start(rngs, states)
         self.states[rows] = new_states
         if coefficients is not None:
             self.coefficients[rows] = coefficients
         mask = self._row_mask(rows)
         self._action_delay.reset(mask)
-        self._action_delay.set_delays(self.task._sample_delays(rngs), mask)
+        self._action_delay.set_delays(delays, mask)
         self.steps[rows] = 0
 
     def _row_mask(self, rows: NDArray[np.intp]) -> NDArray[np.bool_]:
@@ -145,8 +145,7 @@ class DiffDriveVectorEnv(VectorEnv):
         return mask
 
     def _energies(self, rows: NDArray | slice) -> NDArray[np.float64]:
-        states, coefficients = self.states[rows], self.coefficients[rows]
-        return dynamics.kinetic_energy(states[:, 3], states[:, 4], coefficients[:, 3], coefficients[:, 4])
+        return self.task.energies(self.states[rows], self.coefficients[rows])
 
     def _finish(self, observations: NDArray, info: dict) -> tuple[NDArray, dict]:
         for key in list(info):
@@ -186,24 +185,24 @@ class DiffDriveVectorEnv(VectorEnv):
         self._was_reset = True
         rngs = self.env_generators
         if rows.size == self.num_envs or self._observations is None:
-            self._observations = self.task._batch_observation(self.states, self.steps, rngs)
+            self._observations = self.task.observation(self.states, self.steps, rngs)
         else:  # a partial reset leaves the other envs' observations (and their generators) untouched
             self._observations = self._observations.copy()
-            self._observations[rows] = self.task._batch_observation(
+            self._observations[rows] = self.task.observation(
                 self.states[rows], self.steps[rows], [rngs[row] for row in rows]
             )
         observations = self._observations
-        info = self.task._batch_info(self.states, self.steps, self._energies(slice(None)), None)
+        info = self.task.step_info(self.states, self.steps, self._energies(slice(None)), None)
         return self._finish(observations, info)
 
     def step(self, actions):
         """Step every env; envs that ended on the previous step are reset instead (their action is ignored)."""
         if not self._was_reset:
             raise gym.error.ResetNeeded("Cannot call step() before reset()")
-        commanded = tasks.validate_action(actions, (self.num_envs,))
+        commanded = validation.validate_action(actions, (self.num_envs,))
         applied = self._action_delay.push(commanded)
         next_steps = self.steps + 1
-        states, rewards, flags, energies, task_truncated = self.task._batch_step(
+        states, rewards, flags, energies, task_truncated = self.task.step(
             self.states, applied, commanded, next_steps, self._step_coefficients
         )
         self.states, self.steps = states, next_steps
@@ -220,24 +219,20 @@ class DiffDriveVectorEnv(VectorEnv):
             truncated[reset_rows] = False
             energies[reset_rows] = self._energies(reset_rows)
         self._autoreset = terminated | truncated
-        observations = self._observations = self.task._batch_observation(self.states, self.steps, self.env_generators)
-        info = self.task._batch_info(self.states, self.steps, energies, flags)
+        observations = self._observations = self.task.observation(self.states, self.steps, self.env_generators)
+        info = self.task.step_info(self.states, self.steps, energies, flags)
         observations, info = self._finish(observations, info)
         return observations, rewards, terminated, truncated, info
-
-    def close_extras(self, **kwargs: Any) -> None:
-        self.task.close()
-
 
 class DiffDriveStabilizeVectorEnv(DiffDriveVectorEnv):
     """Native vector :class:`~pbc_envs.envs.stabilize.DiffDriveStabilizeEnv` (same keyword arguments)."""
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, **kwargs: Any) -> None:
-        super().__init__(DiffDriveStabilizeEnv, num_envs, max_episode_steps, **kwargs)
+        super().__init__(StabilizeTask, num_envs, max_episode_steps, **kwargs)
 
 
 class DiffDriveTrackVectorEnv(DiffDriveVectorEnv):
     """Native vector :class:`~pbc_envs.envs.track.DiffDriveTrackEnv` (same keyword arguments)."""
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, **kwargs: Any) -> None:
-        super().__init__(DiffDriveTrackEnv, num_envs, max_episode_steps, **kwargs)
+        super().__init__(TrackTask, num_envs, max_episode_steps, **kwargs)

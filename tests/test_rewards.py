@@ -7,7 +7,7 @@ import pytest
 import pbc_envs
 from baselines import PBCStabilizer, PBCTracker
 from pbc_envs import tasks
-from pbc_envs.envs.base import COST_BOUND
+from pbc_envs.robot_tasks import COST_BOUND
 
 TRACK, STABILIZE = "pbc_envs/DiffDriveTrack-v1", "pbc_envs/DiffDriveStabilize-v1"
 PAPER_STARTS = {TRACK: [0.0, 0.0, 0.0, 0.0, 0.0], STABILIZE: [1.0, 1.0, np.pi / 4, 0.0, 0.0]}

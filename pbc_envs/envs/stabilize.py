@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Any
 
-from pbc_envs import tasks, validation
-from pbc_envs.dynamics import RobotParams
-from pbc_envs.envs.base import COST_BOUND, EPISODE_SECONDS, DiffDriveEnv, RobotTaskConfig, check_positive
-
-ORIGIN = np.zeros(3)
+from pbc_envs.envs.base import DiffDriveEnv
+from pbc_envs.robot_tasks import StabilizeTask
 
 
 class DiffDriveStabilizeEnv(DiffDriveEnv):
@@ -128,87 +125,7 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     * v0: initial release.
     """
 
-    def __init__(
-        self,
-        *,
-        dt: float = 0.05,
-        substeps: int = 1,
-        params: RobotParams | None = None,
-        nominal_params: RobotParams | None = None,
-        damping=0.0,
-        action_limits=(100.0, 50.0),
-        arena_size: float = 10.0,
-        velocity_limits=(10.0, 10.0),
-        phase_frequency: float = 1.0,
-        init_position_range: float = 2.0,
-        init_heading_range: float = np.pi,
-        init_velocity_range: float = 0.0,
-        heading_weight: float = 1.0,
-        effort_weight: float = 0.01,
-        cost_bound: float = COST_BOUND,
-        episode_seconds: float = EPISODE_SECONDS,
-        observation_noise=0.0,
-        control_delay: int = 0,
-        randomization=None,
-        render_mode: str | None = None,
-    ) -> None:
-        self.phase_frequency = check_positive(
-            phase_frequency, "phase_frequency", "rad/s", maximum=validation.MAX_PHASE_FREQUENCY
-        )
-        config = RobotTaskConfig(
-            dt,
-            substeps,
-            params,
-            nominal_params,
-            damping,
-            action_limits,
-            arena_size,
-            velocity_limits,
-            heading_weight,
-            effort_weight,
-            cost_bound,
-            observation_noise,
-            control_delay,
-            randomization,
-            episode_seconds,
-        )
-        super().__init__(config, init_position_range, init_heading_range, init_velocity_range, render_mode)
-
-    def _observation_bounds(self):
-        low, high = self.config.robot_observation_bounds()
-        return np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
-
-    def _observe(self, states, steps, low, high):
-        return tasks.observe_stabilize(states, steps * self.config.dt, self.phase_frequency, low, high)
-
-    def _targets(self, steps):
-        return np.zeros((steps.shape[0], 3))
-
-    def _sample_initial_states(self, rngs):
-        return sample_pose_states(
-            rngs, ORIGIN, self.init_position_range, self.init_heading_range, self.init_velocity_range
-        )
-
-    def _task_info(self, states, steps):
-        return {
-            "pose_error": np.hypot(states[:, 0], states[:, 1]),
-            "heading_error": tasks.wrap_angle(states[:, 2]),
-        }
-
-
-def sample_pose_state(
-    rng: np.random.Generator, center_pose, position_range: float, heading_range: float, velocity_range: float
-) -> np.ndarray:
-    """A state uniformly spread around ``center_pose`` (x, y, θ) with uniform body velocities."""
-    return sample_pose_states((rng,), center_pose, position_range, heading_range, velocity_range)[0]
-
-
-def sample_pose_states(
-    rngs, center_pose, position_range: float, heading_range: float, velocity_range: float
-) -> np.ndarray:
-    """:func:`sample_pose_state` for N generators at once: states (N, 5), row i drawn from ``rngs[i]``."""
-    offsets = np.empty((len(rngs), 5))
-    for row, rng in enumerate(rngs):
-        offsets[row] = rng.uniform(-1.0, 1.0, size=5)
-    scales = np.array([position_range, position_range, heading_range, velocity_range, velocity_range])
-    return np.concatenate([np.asarray(center_pose, dtype=np.float64), np.zeros(2)]) + offsets * scales
+    def __init__(self, *, render_mode: str | None = None, **kwargs: Any) -> None:
+        # The arguments (table above) are the task's: :class:`pbc_envs.robot_tasks.StabilizeTask` validates them.
+        super().__init__(StabilizeTask(**kwargs), render_mode)
+        self.phase_frequency = self.task.phase_frequency

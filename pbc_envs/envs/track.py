@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Any
 
-from pbc_envs import tasks
-from pbc_envs.dynamics import RobotParams
-from pbc_envs.envs.base import COST_BOUND, EPISODE_SECONDS, DiffDriveEnv, RobotTaskConfig
-from pbc_envs.envs.stabilize import sample_pose_states
-from pbc_envs.references import Reference, make_reference
+from pbc_envs.envs.base import DiffDriveEnv
+from pbc_envs.robot_tasks import TrackTask
 
 
 class DiffDriveTrackEnv(DiffDriveEnv):
@@ -93,155 +90,7 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     * v0: initial release.
     """
 
-    def __init__(
-        self,
-        *,
-        dt: float = 0.05,
-        substeps: int = 1,
-        params: RobotParams | None = None,
-        nominal_params: RobotParams | None = None,
-        damping=0.0,
-        action_limits=(100.0, 50.0),
-        arena_size: float = 10.0,
-        velocity_limits=(10.0, 10.0),
-        reference: str | Reference = "circle",
-        init_position_range: float = 1.0,
-        init_heading_range: float = np.pi / 4,
-        init_velocity_range: float = 0.0,
-        heading_weight: float = 1.0,
-        effort_weight: float = 0.01,
-        cost_bound: float = COST_BOUND,
-        episode_seconds: float = EPISODE_SECONDS,
-        observation_noise=0.0,
-        control_delay: int = 0,
-        randomization=None,
-        render_mode: str | None = None,
-    ) -> None:
-        config = RobotTaskConfig(
-            dt,
-            substeps,
-            params,
-            nominal_params,
-            damping,
-            action_limits,
-            arena_size,
-            velocity_limits,
-            heading_weight,
-            effort_weight,
-            cost_bound,
-            observation_noise,
-            control_delay,
-            randomization,
-            episode_seconds,
-        )
-        self.reference = make_reference(reference, config.nominal_params.d)
-        self._grid = ReferenceGrid(self.reference, config.dt, config.arena_size)
-        super().__init__(config, init_position_range, init_heading_range, init_velocity_range, render_mode)
-
-    def _observation_bounds(self):
-        return tasks.track_observation_bounds(self.config.arena_size, self.config.velocity_limits, self.config.dt)
-
-    def _observe(self, states, steps, low, high):
-        pose, velocity, acceleration, _ = self._grid.rows(steps)
-        return tasks.observe_track(states, pose, velocity, acceleration, low, high)
-
-    def _targets(self, steps):
-        return self._grid.rows(steps)[0]
-
-    def _sample_initial_states(self, rngs):
-        return sample_pose_states(
-            rngs,
-            self._grid.rows(np.zeros(1, dtype=np.int64))[0][0],
-            self.init_position_range,
-            self.init_heading_range,
-            self.init_velocity_range,
-        )
-
-    def _task_info(self, states, steps):
-        pose, velocity, _, out_of_arena = self._grid.rows(steps)
-        return {
-            "reference": pose.copy(),  # the grid may hand the same rows out again
-            "reference_velocity": velocity.copy(),
-            "tracking_error": np.hypot(states[:, 0] - pose[:, 0], states[:, 1] - pose[:, 1]),
-            "heading_error": tasks.wrap_angle(states[:, 2] - pose[:, 2]),
-            "reference_out_of_arena": out_of_arena,
-        }
-
-    def _task_truncated(self, steps):
-        return self._grid.rows(steps)[3]
-
-    def _render_reference(self):
-        times = np.linspace(max(0.0, self.time - 2 * np.pi), self.time + 2 * np.pi, 200)
-        return self.reference(times).pose[:, :2], self._targets(np.array([self._steps]))[0]
-
-
-class ReferenceGrid:
-    """The reference sampled at the control instants ``k * dt``, evaluated chunk by chunk and cached.
-
-    The envs only ask for the reference at whole steps, so a per-step scipy dense-output call is replaced by
-    an array lookup. Values are the reference's own (``reference(k * dt)`` on a chunk of ``k``).
-
-    Args:
-        reference: The reference trajectory.
-        dt: Control period (s).
-        arena_size: Half-width of the arena (m), for the ``out_of_arena`` column.
-        chunk: Number of instants evaluated at a time (default: 2048, and at most ``CHUNK_SECONDS / dt``, so
-            that one chunk never asks the reference for more than 400 s of heading integration: a large ``dt``
-            does not make the first reset slow; for dt <= 0.195 s the default is 2048).
-    """
-
-    #: Longest stretch of simulated time (s) one chunk evaluates (the references' initial integration horizon).
-    CHUNK_SECONDS = 400.0
-
-    def __init__(self, reference: Reference, dt: float, arena_size: float, chunk: int | None = None) -> None:
-        if chunk is None:
-            chunk = max(1, min(2048, int(self.CHUNK_SECONDS // dt)))
-        self.reference, self.dt, self.arena_size, self.chunk = reference, dt, arena_size, chunk
-        #: One row per instant: ``[x_d, y_d, θ_d, v_d, ω_d, v̇_d, ω̇_d, out_of_arena]`` (the flag as 0/1), so a
-        #: lookup is one gather.
-        self.table = np.empty((0, 8))
-        self._last_step, self._last_rows = -1, ()
-
-    @property
-    def pose(self) -> np.ndarray:
-        return self.table[:, 0:3]
-
-    @property
-    def velocity(self) -> np.ndarray:
-        return self.table[:, 3:5]
-
-    @property
-    def acceleration(self) -> np.ndarray:
-        return self.table[:, 5:7]
-
-    @property
-    def out_of_arena(self) -> np.ndarray:
-        return self.table[:, 7] != 0.0
-
-    def _extend(self, last_step: int) -> None:
-        size = self.table.shape[0]
-        new_size = (last_step // self.chunk + 1) * self.chunk
-        sample = self.reference(np.arange(size, new_size) * self.dt)
-        outside = np.max(np.abs(sample.pose[:, :2]), axis=-1) > self.arena_size
-        chunk = np.concatenate([sample.pose, sample.velocity, sample.acceleration, outside[:, None]], axis=1)
-        self.table = np.concatenate([self.table, chunk])
-
-    def rows(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(pose (N, 3), velocity (N, 2), acceleration (N, 2), out_of_arena (N,))`` at step counts (N,).
-
-        The first three are views of one (N, 8) gather, fresh for N > 1; for N = 1 the last one is reused while
-        the step is the same, so callers must not write into them.
-        """
-        if steps.shape[0] == 1:  # the single env asks up to four times per step for the same instant
-            step = int(steps[0])
-            if step != self._last_step:
-                if step >= self.table.shape[0]:
-                    self._extend(step)
-                block = self.table[step : step + 1].copy()
-                self._last_rows = block[:, 0:3], block[:, 3:5], block[:, 5:7], block[:, 7] != 0.0
-                self._last_step = step
-            return self._last_rows
-        if steps.shape[0] and steps.max() >= self.table.shape[0]:
-            self._extend(int(steps.max()))
-        block = self.table.take(steps, axis=0)
-        return block[:, 0:3], block[:, 3:5], block[:, 5:7], block[:, 7] != 0.0
+    def __init__(self, *, render_mode: str | None = None, **kwargs: Any) -> None:
+        # The arguments (table above) are the task's: :class:`pbc_envs.robot_tasks.TrackTask` validates them.
+        super().__init__(TrackTask(**kwargs), render_mode)
+        self.reference = self.task.reference

@@ -1,0 +1,405 @@
+"""The envs' hot path: one fused, numba-compiled step per robot row (private; the equations live elsewhere).
+
+The equations are written once, as element-wise functions on arrays *or* scalars: the plant in
+:mod:`pbc_envs.dynamics` (:func:`~pbc_envs.dynamics.rk4_components`), the task's observation, reward and failure
+in :mod:`pbc_envs.tasks`. This module compiles row loops that call those same functions when numba is importable
+(the ``fast`` extra; ``PBC_ENVS_NUMBA=0`` forces the NumPy path) and falls back to calling them on NumPy arrays
+otherwise. Both paths agree to rounding (tested).
+
+A robot's plant and task constants travel as one float row, ``coefficients[..., FIELD]``, in the layout
+:data:`COEFFICIENT_FIELDS`; the field constants below name the columns (numba reads them as compile-time
+constants). Only this module and the task layer (:mod:`pbc_envs.robot_tasks`, through :func:`coefficient_row`)
+know that layout.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pbc_envs import tasks
+from pbc_envs.dynamics import STATE_DIM, RobotParams, kinetic_energy, rk4_components, state_derivative
+from pbc_envs.tasks import (
+    STABILIZE_OBS_DIM,
+    TRACK_OBS_DIM,
+    failure_components,
+    pose_cost_components,
+    reward_components,
+    stabilize_features,
+    track_features,
+)
+
+try:  # numba is the optional `fast` extra
+    if os.environ.get("PBC_ENVS_NUMBA", "1") == "0":
+        raise ImportError("disabled by PBC_ENVS_NUMBA=0")
+    import numba
+    from numba.extending import overload, register_jitable
+except ImportError:  # pragma: no cover - exercised with PBC_ENVS_NUMBA=0
+    numba = None
+
+#: True when the row kernels are compiled with numba; False means the pure-NumPy path.
+NUMBA_ENABLED = numba is not None
+
+#: Columns of a coefficient row: action limits (N, N·m), the plant (m, m̃ kg, Ĩ kg·m², m·d kg·m, R22), the task's
+#: failure bounds and reward weights.
+COEFFICIENT_FIELDS = (
+    "u1_max",
+    "u2_max",
+    "d",
+    "mass_tilde",
+    "inertia_tilde",
+    "md",
+    "b_v",
+    "b_omega",
+    "arena_size",
+    "v_max",
+    "omega_max",
+    "heading_weight",
+    "effort_weight",
+    "cost_bound",
+)
+(
+    U1_MAX,
+    U2_MAX,
+    D,
+    MASS_TILDE,
+    INERTIA_TILDE,
+    MD,
+    B_V,
+    B_OMEGA,
+    ARENA_SIZE,
+    V_MAX,
+    OMEGA_MAX,
+    HEADING_WEIGHT,
+    EFFORT_WEIGHT,
+    COST_BOUND,
+) = range(len(COEFFICIENT_FIELDS))
+
+
+def coefficient_row(
+    params: RobotParams,
+    damping: NDArray[np.float64],
+    action_limits: Sequence[float],
+    arena_size: float,
+    velocity_limits: Sequence[float],
+    heading_weight: float,
+    effort_weight: float,
+    cost_bound: float,
+) -> NDArray[np.float64]:
+    """One robot's coefficient row (:data:`COEFFICIENT_FIELDS`) for a plant with scalar ``params`` and
+    ``damping`` = diag(R22), shape (2,)."""
+    return np.array(
+        [
+            action_limits[0],
+            action_limits[1],
+            params.d,
+            params.mass_tilde,
+            params.inertia_tilde,
+            params.m * params.d,
+            damping[0],
+            damping[1],
+            arena_size,
+            velocity_limits[0],
+            velocity_limits[1],
+            heading_weight,
+            effort_weight,
+            cost_bound,
+        ],
+        dtype=np.float64,
+    )
+
+
+def energies(states: NDArray[np.float64], coefficients: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The plant energy H of (N, 5) states, coefficients (14,) or (N, 14)."""
+    return kinetic_energy(
+        states[:, 3], states[:, 4], coefficients[..., MASS_TILDE], coefficients[..., INERTIA_TILDE]
+    )
+
+
+def _maybe_njit(function: Callable) -> Callable:
+    return numba.njit(cache=True)(function) if NUMBA_ENABLED else function
+
+
+def select(condition: Any, if_true: Any, if_false: Any) -> Any:
+    """Element-wise ``if_true if condition else if_false``: ``np.where`` on arrays, an ``if`` under numba."""
+    return np.where(condition, if_true, if_false)
+
+
+if NUMBA_ENABLED:
+    # The element-wise equations become callable from compiled code; they stay plain Python functions otherwise.
+    for _function in (
+        state_derivative,
+        rk4_components,
+        kinetic_energy,
+        stabilize_features,
+        track_features,
+        pose_cost_components,
+        reward_components,
+        failure_components,
+    ):
+        register_jitable(_function)
+
+    @overload(select)
+    def _select_scalar(condition, if_true, if_false):
+        def implementation(condition, if_true, if_false):
+            return if_true if condition else if_false
+
+        return implementation
+
+
+def _clip_unit(value: Any) -> Any:
+    return np.minimum(np.maximum(value, -1.0), 1.0)
+
+
+if NUMBA_ENABLED:
+    register_jitable(_clip_unit)
+
+
+def transition_components(
+    x: Any,
+    y: Any,
+    theta: Any,
+    v: Any,
+    omega: Any,
+    a0: Any,
+    a1: Any,
+    commanded0: Any,
+    commanded1: Any,
+    target_x: Any,
+    target_y: Any,
+    target_theta: Any,
+    c: Any,
+    h: float,
+    substeps: int,
+) -> tuple:
+    """One control period of a robot task, element-wise: physics, failure flags, reward.
+
+    The applied normalized action ``a`` is clipped to [−1, 1] and scaled by the action limits (the commanded one,
+    which differs under a control delay, enters the effort term, also clipped); the plant is integrated with RK4
+    (:func:`pbc_envs.dynamics.rk4_components`); a diverged (non-finite) state is replaced by the last finite one;
+    the bounded reward (:func:`pbc_envs.tasks.reward_components`) is evaluated at the new state against the
+    target pose. ``c`` is the coefficient row (or, on the NumPy path, its columns as rows).
+
+    Returns:
+        ``(x, y, θ, v, ω, reward, terminated, diverged, out_of_arena, speed_limit, energy)``.
+    """
+    a0, a1 = _clip_unit(a0), _clip_unit(a1)
+    commanded0, commanded1 = _clip_unit(commanded0), _clip_unit(commanded1)
+    nx, ny, ntheta, nv, nomega = rk4_components(
+        x,
+        y,
+        theta,
+        v,
+        omega,
+        a0 * c[U1_MAX],
+        a1 * c[U2_MAX],
+        c[D],
+        c[MASS_TILDE],
+        c[INERTIA_TILDE],
+        c[MD],
+        c[B_V],
+        c[B_OMEGA],
+        h,
+        substeps,
+    )
+    diverged, out_of_arena, speed_limit = failure_components(
+        nx, ny, ntheta, nv, nomega, c[ARENA_SIZE], c[V_MAX], c[OMEGA_MAX]
+    )
+    # A diverged state is never shown: the episode ends on the last finite state.
+    nx = select(diverged, x, nx)
+    ny = select(diverged, y, ny)
+    ntheta = select(diverged, theta, ntheta)
+    nv = select(diverged, v, nv)
+    nomega = select(diverged, omega, nomega)
+    terminated = diverged | out_of_arena | speed_limit
+    reward = reward_components(
+        nx,
+        ny,
+        ntheta,
+        target_x,
+        target_y,
+        target_theta,
+        commanded0,
+        commanded1,
+        c[HEADING_WEIGHT],
+        c[EFFORT_WEIGHT],
+        c[COST_BOUND],
+    )
+    energy = kinetic_energy(nv, nomega, c[MASS_TILDE], c[INERTIA_TILDE])
+    return nx, ny, ntheta, nv, nomega, reward, terminated, diverged, out_of_arena, speed_limit, energy
+
+
+if NUMBA_ENABLED:
+    register_jitable(transition_components)
+
+
+def transition(
+    states: NDArray[np.float64],
+    actions: ArrayLike,
+    commanded_actions: ArrayLike,
+    targets: NDArray[np.float64],
+    coefficients: NDArray[np.float64],
+    h: float,
+    substeps: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+    """Batched :func:`transition_components` (the envs' step): one compiled row loop when numba is available.
+
+    Args:
+        states: (N, 5) float64. actions: (N, 2) finite normalized actions applied to the plant (clipped here).
+        commanded_actions: (N, 2) the actions the agent commanded, for the effort term (= ``actions`` without
+            a control delay).
+        targets: (N, 3) target poses at the new time.
+        coefficients: (14,) or per-robot (N, 14) rows (:func:`coefficient_row`).
+        h: RK4 step (s). substeps: RK4 steps per control period.
+
+    Returns:
+        ``(new_states (N, 5), rewards (N,), flags (N, 4) bool, energies (N,))`` with flag columns
+        ``[terminated, diverged, out_of_arena, speed_limit]`` and energies the plant H at the new states.
+    """
+    n = states.shape[0]
+    if coefficients.ndim == 1:  # one plant for every robot (cheaper than broadcast_to at N = 1)
+        coefficients = coefficients[None]
+    if NUMBA_ENABLED:
+        new_states = np.empty((n, STATE_DIM))
+        rewards = np.empty(n)
+        flags = np.empty((n, 4), dtype=np.bool_)
+        energies_out = np.empty(n)
+        _transition_rows(
+            states,
+            actions,
+            commanded_actions,
+            targets,
+            coefficients,
+            h,
+            substeps,
+            new_states,
+            rewards,
+            flags,
+            energies_out,
+        )
+        return new_states, rewards, flags, energies_out
+    actions = np.asarray(actions, dtype=np.float64)
+    commanded_actions = np.asarray(commanded_actions, dtype=np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        out = transition_components(
+            states[:, 0],
+            states[:, 1],
+            states[:, 2],
+            states[:, 3],
+            states[:, 4],
+            actions[:, 0],
+            actions[:, 1],
+            commanded_actions[:, 0],
+            commanded_actions[:, 1],
+            targets[:, 0],
+            targets[:, 1],
+            targets[:, 2],
+            coefficients.T,
+            h,
+            substeps,
+        )
+    return np.stack(out[:5], axis=-1), out[5], np.stack(out[6:10], axis=-1), out[10]
+
+
+@_maybe_njit
+def _transition_rows(
+    states, actions, commanded, targets, coefficients, h, substeps, new_states, rewards, flags, energies_out
+):  # pragma: no cover - compiled
+    # One plant for every robot: its coefficient row is taken once (an array view per robot costs reference
+    # counting, about as much as the physics).
+    shared = coefficients.shape[0] == 1
+    plant = coefficients[0]
+    for row in range(states.shape[0]):
+        if not shared:
+            plant = coefficients[row]
+        out = transition_components(
+            states[row, 0],
+            states[row, 1],
+            states[row, 2],
+            states[row, 3],
+            states[row, 4],
+            np.float64(actions[row, 0]),
+            np.float64(actions[row, 1]),
+            np.float64(commanded[row, 0]),
+            np.float64(commanded[row, 1]),
+            targets[row, 0],
+            targets[row, 1],
+            targets[row, 2],
+            plant,
+            h,
+            substeps,
+        )
+        new_states[row, 0] = out[0]
+        new_states[row, 1] = out[1]
+        new_states[row, 2] = out[2]
+        new_states[row, 3] = out[3]
+        new_states[row, 4] = out[4]
+        rewards[row] = out[5]
+        flags[row, 0] = out[6]
+        flags[row, 1] = out[7]
+        flags[row, 2] = out[8]
+        flags[row, 3] = out[9]
+        energies_out[row] = out[10]
+
+
+def observe_stabilize(
+    states: NDArray[np.float64], times: NDArray[np.float64], phase_frequency: float, low: NDArray, high: NDArray
+) -> NDArray[np.float32]:
+    """:func:`pbc_envs.tasks.stabilize_observation` of (N, 5) states at times (N,), clipped to ``[low, high]``."""
+    if NUMBA_ENABLED:
+        out = np.empty((states.shape[0], STABILIZE_OBS_DIM), dtype=np.float32)
+        _stabilize_observation_rows(states, times, phase_frequency, low, high, out)
+        return out
+    return np.clip(tasks.stabilize_observation(states, times, phase_frequency), low, high)
+
+
+def observe_track(
+    states: NDArray[np.float64],
+    reference_pose: NDArray[np.float64],
+    reference_velocity: NDArray[np.float64],
+    reference_acceleration: NDArray[np.float64],
+    low: NDArray,
+    high: NDArray,
+) -> NDArray[np.float32]:
+    """:func:`pbc_envs.tasks.track_observation` of (N, 5) states against (N, ·) reference rows, clipped."""
+    if NUMBA_ENABLED:
+        out = np.empty((states.shape[0], TRACK_OBS_DIM), dtype=np.float32)
+        _track_observation_rows(states, reference_pose, reference_velocity, reference_acceleration, low, high, out)
+        return out
+    observation = tasks.track_observation(states, reference_pose, reference_velocity, reference_acceleration)
+    return np.clip(observation, low, high)
+
+
+@_maybe_njit
+def _stabilize_observation_rows(states, times, phase_frequency, low, high, out):  # pragma: no cover - compiled
+    for row in range(states.shape[0]):
+        features = stabilize_features(
+            states[row, 0], states[row, 1], states[row, 2], states[row, 3], states[row, 4], phase_frequency * times[row]
+        )
+        for column in range(STABILIZE_OBS_DIM):
+            out[row, column] = min(max(np.float32(features[column]), low[column]), high[column])
+
+
+@_maybe_njit
+def _track_observation_rows(states, pose, velocity, acceleration, low, high, out):  # pragma: no cover - compiled
+    for row in range(states.shape[0]):
+        features = track_features(
+            states[row, 0],
+            states[row, 1],
+            states[row, 2],
+            states[row, 3],
+            states[row, 4],
+            pose[row, 0],
+            pose[row, 1],
+            pose[row, 2],
+            velocity[row, 0],
+            velocity[row, 1],
+            acceleration[row, 0],
+            acceleration[row, 1],
+        )
+        for column in range(TRACK_OBS_DIM):
+            out[row, column] = min(max(np.float32(features[column]), low[column]), high[column])
