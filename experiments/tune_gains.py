@@ -6,7 +6,8 @@ evaluation starts of ``pbc-train``. Every candidate is a valid Theorem 1 law (K 
 function stays non-increasing in continuous time whatever the search picks; the objective only ranks them:
 
 * tracker: mean position RMSE over 60 s (m) of the nominal plant;
-* stabilizer: mean position RMSE plus mean final position error (m);
+* stabilizer: mean position RMSE plus mean final position error (m) plus mean final heading error (rad): a
+  pose has a heading, and a position-only objective picked a law that parks about 1 rad off;
 * formation_stabilizer (the followers' law in stabilize mode, the leader on the tuned stabilizer): the
   followers' mean formation-error RMSE plus mean final formation error (m); the tracking followers run the
   tracker's loop on a shifted reference and use the tracker preset;
@@ -60,8 +61,10 @@ def _gain(trial: optuna.Trial, name: str, low: float = 0.2, high: float = 100.0)
     return round(trial.suggest_float(name, low, high, log=True), 3)
 
 
-def _score(metrics: dict[str, np.ndarray], with_final: bool) -> float:
+def _score(metrics: dict[str, np.ndarray], with_final: bool, with_heading: bool = False) -> float:
     error = metrics["rmse_position"].mean() + (metrics["final_position_error"].mean() if with_final else 0.0)
+    if with_heading:
+        error += metrics["final_heading_error"].mean()
     saturation = float(np.mean(metrics["saturation_fraction"]))
     return float(error + 10.0 * metrics["failed"].sum() + 10.0 * max(0.0, saturation - 0.01))
 
@@ -89,7 +92,8 @@ def _suggest_stabilizer_gains(trial: optuna.Trial) -> StabilizerGains:
 
 def stabilizer_objective(trial: optuna.Trial, seeds: list[int]) -> float:
     gains = _suggest_stabilizer_gains(trial)
-    return _score(evaluate_batch(lambda env: PBCStabilizer.for_env(env, gains), "stabilize", seeds), with_final=True)
+    metrics = evaluate_batch(lambda env: PBCStabilizer.for_env(env, gains), "stabilize", seeds)
+    return _score(metrics, with_final=True, with_heading=True)
 
 
 def formation_rollout(follower_gains: StabilizerGains, seeds: list[int]) -> dict[str, np.ndarray]:
