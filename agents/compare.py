@@ -14,7 +14,7 @@ The protocol, top to bottom:
    evaluation starts (``pbc-train --eval-seed 1000``), disjoint from the test starts below.
 3. **Test**: every selected model, the two PBC presets and the classical law (Kanayama / polar) run from the
    ``--test-starts`` seeded starts of ``--test-seed`` (0, the ``pbc-eval`` starts) under every ``--scenarios``
-   entry, batched (:func:`baselines.evaluation.evaluate_batch`). Agents: mean ± std over training seeds of the
+   entry, batched (:func:`pbc_eval.harness.evaluate_batch`). Agents: mean ± std over training seeds of the
    per-agent mean over starts.
 4. **Sample efficiency**: on the learning curves (evaluation RMSE vs env steps), the target is halfway between
    the tuned PBC (the untrained ``residual-tuned`` agent, step 0) and the best final RMSE of ``residual-tuned``
@@ -72,7 +72,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
 }  # fmt: skip
 #: Env steps per run (``--timesteps`` scales them): the tracking residuals were still improving at 1 M.
 TIMESTEPS = {"residual-tuned": 1.5, "residual-paper": 1.0, "pure": 1.5, "residual-tuned-sac": 0.2}
-#: The PBC presets and the classical law of each task (built-in names of :func:`baselines.evaluation.make_policy`).
+#: The PBC presets and the classical law of each task (built-in names of :func:`pbc_eval.harness.make_policy`).
 BASELINES = {"track": ["pbc", "pbc-tuned", "kanayama"], "stabilize": ["pbc", "pbc-tuned", "polar"]}
 TRAINING_SCENARIO = "randomized"
 
@@ -172,8 +172,8 @@ def steps_to_target(steps: np.ndarray, rmse: np.ndarray, target: float) -> float
 
 def scenario_scores(policy: Any, task: str, scenario: str, args: Args) -> dict[str, float]:
     """Means over the test starts of one policy under one scenario."""
-    from baselines.evaluation import evaluate_batch, scenario_set
     from pbc_envs.scenarios import scenario_kwargs
+    from pbc_eval.harness import evaluate_batch, scenario_set
 
     seeds = [s.seed for s in scenario_set(task, args.test_starts, seed=args.test_seed, include_paper=False)]
     metrics = evaluate_batch(policy, task, seeds, scenario_kwargs(task, scenario))

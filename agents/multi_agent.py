@@ -1,6 +1,6 @@
 r"""Multi-agent residual RL on the formation env: the followers share one residual policy (parameter sharing).
 
-The leader is scripted (``formation_v0.parallel_env(scripted_leader=True)``, its paper PBC); every follower i
+The leader is scripted (``formation_v0.parallel_env(scripted_leader=<its paper PBC>)``); every follower i
 executes
 
 .. math::
@@ -35,7 +35,7 @@ class FollowerResidualVecEnv(VecEnv):
         include_base_action: Append the follower PBC action to each follower's observation.
         seed: Seed of the first copy (copy k uses ``seed + k``).
         env_kwargs: Keyword arguments of ``formation_v0.parallel_env`` (``mode``, ``params``, ``damping``, …);
-            ``scripted_leader`` is forced to ``True``.
+            the leader is scripted with its paper PBC.
     """
 
     def __init__(
@@ -53,7 +53,10 @@ class FollowerResidualVecEnv(VecEnv):
 
         if isinstance(n_copies, bool) or int(n_copies) != n_copies or n_copies < 1:
             raise ValueError(f"n_copies must be an integer >= 1, got {n_copies!r}")
-        self.copies = [formation_v0.parallel_env(**{**env_kwargs, "scripted_leader": True}) for _ in range(n_copies)]
+        # The leader is driven by its PBC, built for the env's nominal model and passed in (pbc_envs does not import
+        # the controllers).
+        leader = PBCFormation.for_env(formation_v0.parallel_env(**env_kwargs)).leader
+        self.copies = [formation_v0.parallel_env(**env_kwargs, scripted_leader=leader) for _ in range(n_copies)]
         self.base_policy = PBCFormation.for_env(self.copies[0])
         self.scale = float(scale)
         self.include_base_action = bool(include_base_action)

@@ -84,14 +84,9 @@ def base_controller_for(env: gym.Env, gains: str = "paper"):
     """The PBC for an env with the gains preset ``gains`` (``"paper"`` or ``"tuned"``):
     :class:`~baselines.PBCStabilizer` or :class:`~baselines.PBCTracker` (single robot, or a vector env of one),
     :class:`~baselines.pbc_formation.PBCFormation` (formation env; its ``predict`` is the follower law)."""
-    from baselines import PBCStabilizer, PBCTracker
+    from baselines import pbc_for_env
 
-    if hasattr(env, "possible_agents"):
-        from baselines.pbc_formation import PBCFormation
-
-        return PBCFormation.for_env(env, gains=gains)
-    law = PBCStabilizer if hasattr(env.unwrapped, "phase_frequency") else PBCTracker
-    return law.for_env(env, gains)
+    return pbc_for_env(env, gains)
 
 
 def _check_scale(scale: float) -> float:
@@ -631,7 +626,7 @@ class ResidualAgent:
     ``predict(obs)`` = ``combine(a_PBC(obs), learner.predict(o'), scale, passivity_guard, …)`` (by default
     ``clip(a_PBC(obs) + scale · learner.predict(o'), −1, 1)``) with ``o'`` =
     :func:`learner_observation` (``[obs, a_PBC(obs)]`` by default) for one observation or a batch: the SB3
-    protocol, so :func:`baselines.evaluation.evaluate` runs it like the PBC. With a :class:`ZeroPolicy` base,
+    protocol, so :func:`pbc_eval.harness.evaluate` runs it like the PBC. With a :class:`ZeroPolicy` base,
     ``scale=1`` and no base action in the input it is a pure-RL agent on the same features.
 
     Args:
@@ -681,6 +676,16 @@ class ResidualAgent:
         base, scale, include = wrapper.base_policy, wrapper.scale, wrapper.include_base_action
         guard, history = wrapper.passivity_guard, wrapper.history
         return cls(model, base, scale, include, metadata, wrapper.features, normalizer, guard, history)
+
+    @property
+    def env_observation_dim(self) -> int | None:
+        """Length of the env observation the agent acts on (its learner also sees the base action, the extra
+        features and the memory); None if the learner has no observation space."""
+        space = getattr(self.model, "observation_space", None)
+        if space is None or not space.shape:
+            return None
+        extra = 2 * self.include_base_action + FEATURES[self.features] + (4 * self.history + 3 if self.history else 0)
+        return int(space.shape[0]) - extra
 
     def predict(
         self, observation: ArrayLike, state: Any = None, episode_start: Any = None, deterministic: bool = False
@@ -754,6 +759,16 @@ def write_metadata(path: str | Path, metadata: dict[str, Any]) -> None:
         if METADATA_NAME in archive.namelist():
             raise ValueError(f"{path} already holds {METADATA_NAME}")
         archive.writestr(METADATA_NAME, json.dumps(metadata, indent=2, sort_keys=True))
+
+
+def load_if_agent(path: Path):
+    """The ``pbc_eval.policy_loaders`` entry point: :func:`load_agent` for a zip with agent metadata, else None
+    (a plain SB3 zip is left to the evaluation package's own loader)."""
+    try:
+        metadata = read_metadata(path)
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+        return None
+    return load_agent(path) if metadata else None
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:

@@ -303,10 +303,10 @@ EVALUATION_COLUMNS = ("mean_return", "std_return", "rmse_position", "final_posit
 
 def evaluate_agent(agent: Any, args: Args) -> dict[str, float]:
     """Deterministic evaluation on the training scenario from ``--eval-episodes`` seeded starts (``--eval-seed``,
-    never the test starts), batched (:func:`baselines.evaluation.evaluate_batch`): mean/std return, mean position
+    never the test starts), batched (:func:`pbc_eval.harness.evaluate_batch`): mean/std return, mean position
     RMSE and final position error, failures."""
-    from baselines.evaluation import evaluate_batch, scenario_set
     from pbc_envs.scenarios import scenario_kwargs
+    from pbc_eval.harness import evaluate_batch, scenario_set
 
     starts = scenario_set(args.task, args.eval_episodes, seed=args.eval_seed, include_paper=False)
     metrics = evaluate_batch(agent, args.task, [s.seed for s in starts], scenario_kwargs(args.task, args.scenario))

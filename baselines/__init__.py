@@ -1,8 +1,34 @@
-"""Reference controllers for the pbc-envs tasks, all with stable-baselines3's ``predict`` protocol."""
+"""Reference controllers for the pbc-envs tasks, all with stable-baselines3's ``predict`` protocol.
 
-from baselines.pbc_formation import PBCFormation as PBCFormation
+One module per law (``pbc_stabilizer``, ``pbc_tracker``, ``pbc_formation``, ``kanayama``, ``polar``), the shared
+Theorem 1 input (``theorem1``), the classical velocity loop and the gain presets (``policy``). The package
+depends on ``pbc_envs`` only.
+"""
+
+from typing import Any
+
+from baselines.pbc_formation import PBCFormation
 from baselines.pbc_stabilizer import PBCStabilizer, StabilizerGains
 from baselines.pbc_tracker import PBCTracker, TrackerGains
 from baselines.policy import ObservationPolicy
 
-__all__ = ["PBCStabilizer", "PBCTracker", "StabilizerGains", "TrackerGains", "ObservationPolicy"]
+__all__ = [
+    "PBCStabilizer",
+    "PBCTracker",
+    "PBCFormation",
+    "StabilizerGains",
+    "TrackerGains",
+    "ObservationPolicy",
+    "pbc_for_env",
+]
+
+
+def pbc_for_env(env: Any, gains: Any = "paper") -> PBCStabilizer | PBCTracker | PBCFormation:
+    """The paper's PBC for any pbc-envs env, with gains ``gains`` (``"paper"``, ``"tuned"`` or a gains object):
+    :class:`PBCFormation` for the formation env (its ``predict`` is the follower law), :class:`PBCStabilizer`
+    or :class:`PBCTracker` for a single-robot env or a vector env (told apart by the stabilizer's
+    ``phase_frequency``)."""
+    if hasattr(env, "possible_agents"):
+        return PBCFormation.for_env(env, gains=gains)
+    law = PBCStabilizer if hasattr(env.unwrapped, "phase_frequency") else PBCTracker
+    return law.for_env(env, gains)

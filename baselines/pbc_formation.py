@@ -5,7 +5,7 @@ r"""Passivity-based formation control of a leader and followers (paper Sections 
 :math:`\dot{\hat H}_L = -\bar y_L^\top C \bar y_L` in continuous time.
 
 **Followers, stabilization.** Follower i uses the stabilizer's :math:`\gamma` and :math:`\Psi` (eqs. (25)–(26))
-with the potential of (28), sign corrected (MODEL-NOTES erratum 4):
+with the potential of (28), sign corrected (docs/errata.md, erratum 4):
 
 .. math::
 
@@ -60,7 +60,6 @@ policy over follower observation batches (:meth:`PBCFormation.predict`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -71,8 +70,9 @@ from baselines.pbc_tracker import PBCTracker, TrackerGains, tracker_input, track
 from baselines.policy import ObservationPolicy, preset_gains
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import formation_v0, tasks
-from pbc_envs.dynamics import RobotParams, kinematic_matrix
+from pbc_envs.dynamics import RobotParams, inertia_sqrt, kinematic_matrix
 from pbc_envs.formation_v0 import LEADER, FormationParallelEnv
+from pbc_envs.robot_tasks import ACTION_LIMITS
 
 __all__ = [
     "formation_target",
@@ -85,8 +85,6 @@ __all__ = [
     "FollowerStabilizer",
     "FollowerTracker",
     "PBCFormation",
-    "FormationResult",
-    "run_formation_scenario",
 ]
 
 
@@ -183,8 +181,7 @@ def formation_target_rate(
     target = leader_q if slot_centred else formation_target(leader_q, offsets)
     leader_nu = np.broadcast_to(np.asarray(leader_nu, dtype=np.float64), target.shape[:-1] + (2,))
     gamma, _, _, jacobian = stabilizer_terms(target, leader_nu, sin_wt, cos_wt, gains, params)
-    sqrt_inertia = np.array([np.sqrt(params.mass_tilde), np.sqrt(params.inertia_tilde)])
-    velocity = kinematic_matrix(target[..., 2], params.d) @ (leader_nu + gamma / sqrt_inertia)[..., None]
+    velocity = kinematic_matrix(target[..., 2], params.d) @ (leader_nu + gamma / inertia_sqrt(params))[..., None]
     return (jacobian @ velocity)[..., 0]
 
 
@@ -202,7 +199,7 @@ class _FollowerPolicy(ObservationPolicy):
     def __init__(
         self,
         params: RobotParams | None = None,
-        action_limits: tuple[float, float] = (100.0, 50.0),
+        action_limits: tuple[float, float] = ACTION_LIMITS,
         gains: StabilizerGains | TrackerGains | None = None,
         nominal_damping: ArrayLike = 0.0,
         slot_centred: bool = True,
@@ -314,7 +311,7 @@ class PBCFormation:
         self,
         mode: str = "stabilize",
         params: RobotParams | None = None,
-        action_limits: tuple[float, float] = (100.0, 50.0),
+        action_limits: tuple[float, float] = ACTION_LIMITS,
         stabilizer_gains: StabilizerGains | None = None,
         tracker_gains: TrackerGains | None = None,
         nominal_damping: ArrayLike = 0.0,
@@ -408,105 +405,3 @@ class PBCFormation:
             policy = self.leader if name == LEADER else self.follower
             out[name] = float(policy.storage_function(obs))
         return out
-
-
-@dataclass
-class FormationResult:
-    """Time series of a closed-loop formation run (all arrays float64; robot axis: leader first).
-
-    Attributes:
-        mode: ``"stabilize"`` or ``"track"``. robots: ``["leader", "follower_0", …]``. dt: control period (s).
-        offsets: r_i, (n_followers, 3).
-        times: (T + 1,) s. states: (T + 1, n_robots, 5) ``[x, y, θ, v, ω]``.
-        targets: (T + 1, n_robots, 3): the leader's goal (origin or q_d(t)) and q_L + r_i for followers.
-        formation_errors: (T + 1, n_followers) |p_i − p_L − r_i| (m).
-        storages: (T + 1, n_robots) closed-loop Ĥ of each agent's law (J).
-        actions: (T, n_robots, 2) normalized actions. reference: (T + 1, 3) q_d(t) (track) or zeros.
-    """
-
-    mode: str
-    robots: list[str]
-    dt: float
-    offsets: NDArray[np.float64]
-    times: NDArray[np.float64]
-    states: NDArray[np.float64]
-    targets: NDArray[np.float64]
-    formation_errors: NDArray[np.float64]
-    storages: NDArray[np.float64]
-    actions: NDArray[np.float64]
-    reference: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
-
-    def error_at(self, seconds: float) -> NDArray[np.float64]:
-        """Formation errors of every follower at the sample closest to ``seconds``."""
-        return self.formation_errors[int(np.argmin(np.abs(self.times - seconds)))]
-
-
-def run_formation_scenario(
-    mode: str = "track",
-    seconds: float = 60.0,
-    dt: float = 0.01,
-    initial_states: dict[str, ArrayLike] | None = None,
-    stabilizer_gains: StabilizerGains | None = None,
-    tracker_gains: TrackerGains | None = None,
-    slot_centred: bool = True,
-    **env_kwargs: Any,
-) -> FormationResult:
-    """Run the paper's formation scenario (Fig. 3 for ``"stabilize"``, Figs. 7–8 for ``"track"``) with the PBC.
-
-    Args:
-        mode: ``"stabilize"`` or ``"track"``.
-        seconds: Simulated time (s). dt: Control period (s).
-        initial_states: Starting states per robot (default :data:`pbc_envs.formation_v0.PAPER_INITIAL_STATES`,
-            which only covers the paper's two followers; give all robots for other formations).
-        stabilizer_gains, tracker_gains: Controller gains (paper defaults).
-        slot_centred: Follower coordinates (:class:`PBCFormation`).
-        **env_kwargs: Further :class:`~pbc_envs.formation_v0.FormationParallelEnv` arguments (offsets, params, …).
-
-    Returns:
-        A :class:`FormationResult`; the episode may end early if a robot fails (then the series are shorter).
-    """
-    steps = round(seconds / dt)
-    par_env = formation_v0.parallel_env(mode=mode, dt=dt, max_cycles=max(steps, 1), **env_kwargs)
-    if initial_states is None:
-        initial_states = {
-            name: state for name, state in formation_v0.PAPER_INITIAL_STATES[mode].items() if name in par_env.robots
-        }
-    policy = PBCFormation.for_env(par_env, stabilizer_gains, tracker_gains, slot_centred)
-    obs, _ = par_env.reset(seed=0, options={"states": initial_states})
-    n = len(par_env.robots)
-    states, targets, errors, storages, actions, times, reference = [], [], [], [], [], [], []
-
-    def record(observations):
-        states.append(par_env.states.copy())
-        target = np.empty((n, 3))
-        target[0] = par_env.leader_target()
-        target[1:] = par_env.formation_targets()
-        targets.append(target)
-        errors.append(par_env.formation_errors())
-        values = policy.storage(observations)
-        storages.append([values.get(name, np.nan) for name in par_env.robots])
-        times.append(par_env.time)
-        reference.append(target[0])
-
-    record(obs)
-    for _ in range(steps):
-        action = policy.act(obs)
-        obs, _, terminations, truncations, _ = par_env.step(action)
-        actions.append([action.get(name, np.full(2, np.nan)) for name in par_env.robots])
-        record(obs)
-        if any(terminations.values()):
-            break
-    par_env.close()
-    return FormationResult(
-        mode=mode,
-        robots=list(par_env.robots),
-        dt=dt,
-        offsets=par_env.offsets.copy(),
-        times=np.asarray(times),
-        states=np.asarray(states),
-        targets=np.asarray(targets),
-        formation_errors=np.asarray(errors),
-        storages=np.asarray(storages, dtype=np.float64),
-        actions=np.asarray(actions, dtype=np.float64).reshape(-1, n, 2),
-        reference=np.asarray(reference),
-    )

@@ -1,4 +1,4 @@
-r"""Passivity-based trajectory tracking of one robot (paper Section IV.C, Theorem 1, MODEL-NOTES erratum 3).
+r"""Passivity-based trajectory tracking of one robot (paper Section IV.C, Theorem 1, docs/errata.md, erratum 3).
 
 Kinetic-energy shaping with :math:`\gamma = -M^{1/2}\nu_d(t)` (independent of q), so PDE (14) asks Ψ(·, t)
 to be constant along the reference flow :math:`\dot q = J_{12}(q)\nu_d(t)`. That flow is left-invariant on
@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from baselines.policy import ObservationPolicy, as_gain_matrix
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import tasks
-from pbc_envs.dynamics import RobotParams
+from pbc_envs.dynamics import RobotParams, inertia_sqrt
 from pbc_envs.tasks import split_track_observation
 
 __all__ = ["TrackerGains", "tracking_coordinates", "tracker_input", "tracker_storage", "tracker_output", "PBCTracker"]
@@ -92,10 +92,6 @@ def tracking_coordinates(q: NDArray, reference_pose: NDArray) -> tuple[NDArray, 
 _PSI_AT_REFERENCE = np.array([0.0, 0.0, 1.0, 0.0])
 
 
-def _sqrt_inertia(params: RobotParams) -> NDArray[np.float64]:
-    return np.array([np.sqrt(params.mass_tilde), np.sqrt(params.inertia_tilde)])
-
-
 def tracker_input(
     q,
     nu,
@@ -107,7 +103,7 @@ def tracker_input(
     nominal_damping: ArrayLike = 0.0,
 ) -> NDArray[np.float64]:
     """The tracking input u = [u1, u2] (N, N·m), shape (N, 2)."""
-    sqrt_inertia = _sqrt_inertia(params)
+    sqrt_inertia = inertia_sqrt(params)
     psi, jacobian = tracking_coordinates(q, reference_pose)
     gradient = gains.potential_weights * (psi - _PSI_AT_REFERENCE)
     return passivity_based_input(
@@ -129,12 +125,12 @@ def tracker_storage(
     """Ĥ = ½(ν − ν_d)ᵀM(ν − ν_d) + W, shape (N,)."""
     psi, _ = tracking_coordinates(q, reference_pose)
     potential = 0.5 * np.sum(gains.potential_weights * (psi - _PSI_AT_REFERENCE) ** 2, axis=-1)
-    return storage_function(nu, -_sqrt_inertia(params) * reference_velocity, potential, params)
+    return storage_function(nu, -inertia_sqrt(params) * reference_velocity, potential, params)
 
 
 def tracker_output(nu, reference_velocity, params: RobotParams) -> NDArray[np.float64]:
     """Passive output ȳ = ν + M^{-1/2}γ = ν − ν_d of :func:`tracker_storage` (γ = −M^{1/2}ν_d), shape (N, 2)."""
-    return passive_output(nu, -_sqrt_inertia(params) * reference_velocity, params)
+    return passive_output(nu, -inertia_sqrt(params) * reference_velocity, params)
 
 
 class PBCTracker(ObservationPolicy):

@@ -16,7 +16,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pbc_envs.dynamics import RobotParams, validate_damping
-from pbc_envs.tasks import positive_pair
+from pbc_envs.robot_tasks import ACTION_LIMITS
+from pbc_envs.validation import positive_pair
 
 __all__ = ["ObservationPolicy", "as_gain_matrix", "PRESETS_FILE", "PRESET_NAMES", "load_presets", "preset_gains"]
 
@@ -80,7 +81,7 @@ class ObservationPolicy(abc.ABC):
     def __init__(
         self,
         params: RobotParams | None = None,
-        action_limits: ArrayLike = (100.0, 50.0),
+        action_limits: ArrayLike = ACTION_LIMITS,
         gains: Any = None,
         nominal_damping: ArrayLike = 0.0,
     ) -> None:

@@ -8,7 +8,7 @@ solving PDE (14) and a potential :math:`W(\bar q, t)`, the closed-loop storage f
     \hat H = \tfrac12 |\bar p|^2 + W(\bar q, t), \qquad \bar p = M^{1/2}\nu + \gamma, \qquad
     \bar y = M^{-1/2}\bar p = \nu + M^{-1/2}\gamma .
 
-Differentiating along the plant :math:`M\dot\nu = (J_{22} - R_{22})\nu + u` (MODEL-NOTES, errata 1–2) and
+Differentiating along the plant :math:`M\dot\nu = (J_{22} - R_{22})\nu + u` (docs/errata.md, errata 1–2) and
 choosing
 
 .. math::
@@ -33,23 +33,19 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from pbc_envs.dynamics import RobotParams
+from pbc_envs.dynamics import RobotParams, inertia_sqrt, interconnection_product
 
 __all__ = ["shaped_momentum", "passive_output", "passivity_based_input", "storage_function"]
 
 
-def _sqrt_inertia(params: RobotParams) -> NDArray[np.float64]:
-    return np.stack(np.broadcast_arrays(np.sqrt(params.mass_tilde), np.sqrt(params.inertia_tilde)), axis=-1)
-
-
 def shaped_momentum(nu: NDArray[np.float64], gamma: NDArray[np.float64], params: RobotParams) -> NDArray[np.float64]:
     """p̄ = M^{1/2} ν + γ, shape (N, 2)."""
-    return _sqrt_inertia(params) * nu + gamma
+    return inertia_sqrt(params) * nu + gamma
 
 
 def passive_output(nu: NDArray[np.float64], gamma: NDArray[np.float64], params: RobotParams) -> NDArray[np.float64]:
     """ȳ = M^{-1/2} p̄ = ν + M^{-1/2} γ, the passive output of the shaped storage, shape (N, 2)."""
-    return nu + gamma / _sqrt_inertia(params)
+    return nu + gamma / inertia_sqrt(params)
 
 
 def storage_function(
@@ -80,18 +76,10 @@ def passivity_based_input(
         damping_gain: C, (2, 2) or (N, 2, 2), symmetric positive definite.
         params: Nominal robot parameters. nominal_damping: the R22 diagonal the controller assumes.
     """
-    sqrt_inertia = _sqrt_inertia(params)
+    sqrt_inertia = inertia_sqrt(params)
     scaled_gamma = gamma / sqrt_inertia  # M^{-1/2} γ
-    coupling = params.m * params.d * nu[..., 1]
-    damping = np.broadcast_to(np.asarray(nominal_damping, dtype=np.float64), (2,))
     # (J22 − R22) M^{-1/2} γ with J22 = [[0, m d ω], [−m d ω, 0]]
-    interconnection_term = np.stack(
-        [
-            coupling * scaled_gamma[..., 1] - damping[0] * scaled_gamma[..., 0],
-            -coupling * scaled_gamma[..., 0] - damping[1] * scaled_gamma[..., 1],
-        ],
-        axis=-1,
-    )
+    interconnection_term = interconnection_product(nu[..., 1], scaled_gamma, params, nominal_damping)
     # (∂Ψ/∂q J12)ᵀ ∇W = J12ᵀ (∂Ψ/∂qᵀ ∇W), with J12ᵀ written out (no (N, 3, 2) matrices)
     pose_force = np.einsum("...kj,...k->...j", psi_jacobian, potential_gradient)
     cos, sin = np.cos(q[..., 2]), np.sin(q[..., 2])

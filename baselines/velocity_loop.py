@@ -1,7 +1,7 @@
 r"""Shared pieces of the classical baselines: the axle point and a computed-torque velocity loop.
 
 **Axle point.** The paper's pose q = (x, y, θ) is the *mass centre*, a distance d ahead of the wheel axle, so its
-lateral body velocity is d·ω (MODEL-NOTES, erratum 5) and the classical unicycle laws do not apply to it directly.
+lateral body velocity is d·ω (docs/errata.md, erratum 5) and the classical unicycle laws do not apply to it directly.
 The axle midpoint
 
 .. math::
@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pbc_envs.dynamics import RobotParams
+from pbc_envs.dynamics import RobotParams, interconnection_product
 
 __all__ = ["axle_pose", "computed_torque", "positive_gain"]
 
@@ -61,9 +61,6 @@ def computed_torque(
     nominal_damping: ArrayLike = 0.0,
 ) -> NDArray[np.float64]:
     """u = M(ν̇_c + K_v(ν_c − ν)) − (J22(ν) − R22)ν, shape (N, 2) (formula in the module docstring)."""
-    v, omega = nu[..., 0], nu[..., 1]
-    damping = np.broadcast_to(np.asarray(nominal_damping, dtype=np.float64), (2,))
-    md = params.m * params.d
     inertia = np.array([params.mass_tilde, params.inertia_tilde])
-    drift = np.stack([md * omega * omega - damping[0] * v, -md * omega * v - damping[1] * omega], axis=-1)
+    drift = interconnection_product(nu[..., 1], nu, params, nominal_damping)  # (J22(ν) − R22) ν
     return inertia * (nu_command_rate + velocity_gain * (nu_command - nu)) - drift

@@ -32,9 +32,9 @@ import optuna
 import tyro
 
 from baselines import PBCFormation, PBCStabilizer, PBCTracker, StabilizerGains, TrackerGains
-from baselines.evaluation import evaluate_batch, scenario_set
 from baselines.policy import PRESETS_FILE
 from pbc_envs import formation_v0
+from pbc_eval.harness import evaluate_batch, scenario_set
 
 #: Seed of the selection starts (the test starts of ``pbc-eval`` use seed 0, ``pbc-train``'s evaluations 1000).
 SELECTION_SEED = 2000

@@ -50,6 +50,8 @@ __all__ = [
     "vector_field",
     "rk4_step",
     "hamiltonian",
+    "inertia_sqrt",
+    "interconnection_product",
     "wheel_torques_to_inputs",
     "inputs_to_wheel_torques",
     "validate_damping",
@@ -253,6 +255,25 @@ def hamiltonian(state: ArrayLike, params: RobotParams) -> NDArray[np.float64]:
 def kinetic_energy(v: Any, omega: Any, mass_tilde: Any, inertia_tilde: Any) -> Any:
     """½(m̃ v² + Ĩ ω²), element-wise on arrays or scalars."""
     return 0.5 * (mass_tilde * v * v + inertia_tilde * omega * omega)
+
+
+def inertia_sqrt(params: RobotParams) -> NDArray[np.float64]:
+    """The diagonal of M^{1/2}, ``[√m̃, √Ĩ]``, shape (2,) (or (..., 2) for array-valued parameters)."""
+    return np.stack(np.broadcast_arrays(np.sqrt(params.mass_tilde), np.sqrt(params.inertia_tilde)), axis=-1)
+
+
+def interconnection_product(
+    omega: ArrayLike, vector: ArrayLike, params: RobotParams, damping: ArrayLike = 0.0
+) -> NDArray[np.float64]:
+    """``(J22(ω) − R22) x = [m d ω x₂ − b_v x₁, −m d ω x₁ − b_ω x₂]`` for x = ``vector`` (..., 2), with J22 at
+    the yaw rate ``omega`` (...) and R22 = diag(``damping``); x = ν gives the plant's drift in ``M ν̇``."""
+    vector = np.asarray(vector, dtype=np.float64)
+    coupling = params.m * params.d * np.asarray(omega, dtype=np.float64)
+    b_v, b_omega = np.broadcast_to(np.asarray(damping, dtype=np.float64), (2,))
+    return np.stack(
+        [coupling * vector[..., 1] - b_v * vector[..., 0], -coupling * vector[..., 0] - b_omega * vector[..., 1]],
+        axis=-1,
+    )
 
 
 def vector_field(

@@ -3,7 +3,7 @@ r"""Leader–follower formation of differential-drive robots as a PettingZoo par
 One leader and ``n_followers`` followers share one plant model (:mod:`pbc_envs.dynamics`); all robots are
 integrated together in one ``(n_robots, 5)`` array by the task layer's fused step (:mod:`pbc_envs.robot_tasks`)
 (the RK4 of :func:`pbc_envs.dynamics.rk4_step`, also used by the single-robot envs). The formation
-objective (paper (27)/(30) with the sign erratum of MODEL-NOTES.md) is
+objective (paper (27)/(30) with the sign erratum 4 of docs/errata.md) is
 
 .. math::
 

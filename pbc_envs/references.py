@@ -1,7 +1,7 @@
 r"""Feasible reference trajectories for the tracking task (paper Section IV.C).
 
 A reference is given by a smooth planar path :math:`(x_d(t), y_d(t))`; its heading follows from the
-nonholonomic constraint (29), corrected as in MODEL-NOTES.md (the lateral velocity of the mass centre is
+nonholonomic constraint (29), corrected as in docs/errata.md (erratum 5) (the lateral velocity of the mass centre is
 :math:`d\,\omega`):
 
 .. math::

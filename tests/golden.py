@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 import pbc_envs  # noqa: F401  (registers the envs)
-from baselines import PBCFormation, PBCStabilizer, PBCTracker
+from baselines import PBCFormation, pbc_for_env
 from pbc_envs import formation_v0
 from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
 
@@ -27,7 +27,7 @@ SCENARIOS = ("nominal", "combined", "randomized")
 
 def _single(task: str, scenario: str, seed: int, policy: str) -> dict[str, np.ndarray]:
     env = gym.make(TASK_IDS[task], **scenario_kwargs(task, scenario))
-    law = (PBCStabilizer if task == "stabilize" else PBCTracker).for_env(env)
+    law = pbc_for_env(env)
     rng = np.random.default_rng(seed)
     obs, info = env.reset(seed=seed)
     record = {"obs": [obs], "state": [info["state"]], "reward": [], "done": []}

@@ -68,7 +68,7 @@ def test_rk4_matches_solve_ivp_over_10_seconds(inputs_at, substeps):
         state = dynamics.rk4_step(state, u, PARAMS, dt, substeps=substeps)
         reference = reference_zoh(reference, lambda _t, u=u: u, dt, 1)
         worst = max(worst, float(np.max(np.abs(state - reference))))
-    assert worst <= 1e-6
+    assert worst <= 1e-8
 
 
 def test_straight_line_analytic():

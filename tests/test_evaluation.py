@@ -14,8 +14,12 @@ import pytest
 
 import pbc_envs  # noqa: F401
 from baselines import PBCStabilizer
-from baselines.cli import main
-from baselines.evaluation import (
+from baselines.kanayama import KanayamaGains, KanayamaTracker, kanayama_command
+from baselines.polar import PolarGains, PolarStabilizer, polar_command
+from baselines.velocity_loop import axle_pose
+from pbc_envs.dynamics import RobotParams, kinematic_matrix, vector_field
+from pbc_eval.cli import main
+from pbc_eval.harness import (
     EpisodeRecord,
     aggregate,
     control_effort,
@@ -27,10 +31,6 @@ from baselines.evaluation import (
     settling_time,
     storage_rises,
 )
-from baselines.kanayama import KanayamaGains, KanayamaTracker, kanayama_command
-from baselines.polar import PolarGains, PolarStabilizer, polar_command
-from baselines.velocity_loop import axle_pose
-from pbc_envs.dynamics import RobotParams, kinematic_matrix, vector_field
 
 # ---------------------------------------------------------------------------------------------------------------
 # Metric functions on synthetic signals with known answers
@@ -332,7 +332,7 @@ def test_pbc_eval_bad_input_exits_nonzero_with_one_line(argv, reason, tmp_path, 
 
 def test_pbc_eval_module_entry_point_exit_status(tmp_path):
     done = subprocess.run(
-        [sys.executable, "-m", "baselines.cli", "--episodes", "0", "--out", str(tmp_path)],
+        [sys.executable, "-m", "pbc_eval.cli", "--episodes", "0", "--out", str(tmp_path)],
         capture_output=True,
         text=True,
         check=False,

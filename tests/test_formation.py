@@ -9,19 +9,19 @@ from pettingzoo.test import api_test, parallel_api_test
 from scipy.integrate import solve_ivp
 
 import pbc_envs  # noqa: F401 - registers the single-robot envs
-from baselines import PBCFormation, PBCTracker
+from baselines import PBCFormation, PBCStabilizer, PBCTracker
 from baselines.pbc_formation import (
     FollowerTracker,
     follower_potential_gradient,
     follower_stabilizer_input,
     follower_stabilizer_storage,
     formation_target_rate,
-    run_formation_scenario,
 )
 from baselines.pbc_stabilizer import StabilizerGains, stabilizer_input, stabilizer_storage, stabilizer_terms
 from baselines.pbc_tracker import TrackerGains, tracker_input, tracker_storage
 from pbc_envs import dynamics, formation_v0, tasks
 from pbc_envs.references import CircleReference, ShiftedReference
+from pbc_eval.formation import run_formation_scenario
 
 PARAMS = dynamics.RobotParams()
 STAB = StabilizerGains()
@@ -37,12 +37,17 @@ def _no_warnings(record):
 # --- PettingZoo API --------------------------------------------------------------------------------------
 
 
+#: The leader's paper PBC of each mode, passed in as the scripted leader (the env does not import baselines).
+LEADERS = {"stabilize": PBCStabilizer(), "track": PBCTracker()}
+
+
 @pytest.mark.parametrize("mode", formation_v0.MODES)
-@pytest.mark.parametrize("scripted_leader", [False, True])
-def test_parallel_api(mode, scripted_leader):
+@pytest.mark.parametrize("scripted", [False, True])
+def test_parallel_api(mode, scripted):
+    leader = LEADERS[mode] if scripted else False
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
-        parallel_api_test(formation_v0.parallel_env(mode=mode, scripted_leader=scripted_leader), num_cycles=300)
+        parallel_api_test(formation_v0.parallel_env(mode=mode, scripted_leader=leader), num_cycles=300)
     assert _no_warnings(record) == []
 
 
@@ -52,7 +57,7 @@ def test_aec_api_with_scripted_leader(mode):
     # different observation size than the followers (by design); with followers only it is silent.
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
-        api_test(formation_v0.env(mode=mode, scripted_leader=True), num_cycles=100)
+        api_test(formation_v0.env(mode=mode, scripted_leader=LEADERS[mode]), num_cycles=100)
     assert _no_warnings(record) == []
     assert formation_v0.raw_env(mode=mode).possible_agents == ["leader", "follower_0", "follower_1"]
 
@@ -219,6 +224,8 @@ def test_bad_arguments():
         formation_v0.parallel_env(render_mode="ascii")
     with pytest.raises(ValueError, match="scripted_leader"):
         formation_v0.parallel_env(scripted_leader="yes")
+    with pytest.raises(ValueError, match="True is not accepted"):  # the env does not import the controllers
+        formation_v0.parallel_env(scripted_leader=True)
     with pytest.raises(ValueError, match="action_limits"):
         formation_v0.parallel_env(action_limits=(0.0, 1.0))
     with pytest.raises(ValueError, match="damping"):
@@ -243,7 +250,7 @@ def test_five_followers_with_custom_offsets_track_the_formation():
 
 
 def test_scripted_leader_matches_the_leader_as_agent():
-    scripted = formation_v0.parallel_env(mode="stabilize", dt=0.01, scripted_leader=True)
+    scripted = formation_v0.parallel_env(mode="stabilize", dt=0.01, scripted_leader=PBCStabilizer())
     full = formation_v0.parallel_env(mode="stabilize", dt=0.01)
     obs_s, _ = scripted.reset(seed=5)
     obs_f, _ = full.reset(seed=5)
@@ -461,7 +468,7 @@ def scenarios():
 
 @pytest.mark.slow
 def test_scenario_series_shapes(scenarios, tmp_path):
-    from baselines.formation_figures import plot_formation
+    from pbc_eval.formation_figures import plot_formation
 
     result = scenarios["track"]
     assert result.states.shape == (30001, 3, 5) and result.targets.shape == (30001, 3, 3)
@@ -490,13 +497,10 @@ def test_leader_tracks_as_in_the_single_robot_env(scenarios):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured with the paper gains from PAPER_INITIAL_STATES: formation errors at 60 s are 0.13 m and "
-    "0.75 m (follower_1 above 0.5 m); they reach 0.002 m and 0.005 m by 300 s",
-)
-def test_tracking_formation_within_half_a_metre_by_60_s(scenarios):
-    assert np.all(scenarios["track"].error_at(60.0) <= 0.5)
+def test_tracking_formation_errors_at_60_s_as_measured(scenarios):
+    # The paper gains from PAPER_INITIAL_STATES: follower_1 is still 0.75 m off at 60 s (not within 0.5 m); both
+    # reach a few millimetres by 300 s (test below).
+    np.testing.assert_allclose(scenarios["track"].error_at(60.0), [0.1318, 0.7533], atol=5e-4)
 
 
 @pytest.mark.slow
@@ -508,14 +512,12 @@ def test_tracking_formation_converges(scenarios):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured with the paper gains: formation errors 1.80/1.80 m at 0 s, 2.09/0.21 m at 60 s (follower_0 "
-    "not halved), 1.63/0.29 m at 300 s; the time-periodic stabilizer is slow (paper IV.A)",
-)
-def test_stabilization_formation_error_halves_by_60_s(scenarios):
+def test_stabilization_formation_errors_as_measured(scenarios):
+    # The paper gains: 1.80/1.80 m at 0 s, 1.25/0.08 m at 60 s (follower_0's error not halved), 1.38/0.20 m at
+    # 300 s: the time-periodic stabilizer is slow (paper IV.A).
     result = scenarios["stabilize"]
-    assert np.all(result.error_at(60.0) <= 0.5 * result.error_at(0.0))
+    np.testing.assert_allclose(result.error_at(60.0), [1.2456, 0.0828], atol=5e-4)
+    np.testing.assert_allclose(result.error_at(300.0), [1.3791, 0.2046], atol=5e-4)
 
 
 @pytest.mark.slow

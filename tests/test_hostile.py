@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import state_test
 
+from baselines import PBCStabilizer, PBCTracker
 from pbc_envs import formation_v0
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.envs.stabilize import DiffDriveStabilizeEnv
@@ -55,8 +56,9 @@ def test_copy_and_pickle_after_render(make):
 
 
 @pytest.mark.parametrize("mode", formation_v0.MODES)
-@pytest.mark.parametrize("scripted_leader", [False, True])
-def test_formation_state_test(mode, scripted_leader):
+@pytest.mark.parametrize("scripted", [False, True])
+def test_formation_state_test(mode, scripted):
+    scripted_leader = {"stabilize": PBCStabilizer(), "track": PBCTracker()}[mode] if scripted else False
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
         state_test(
@@ -162,10 +164,11 @@ def test_vector_reset_with_a_wrong_state_shape_names_the_option():
         env.reset(seed=0, options={"state": np.zeros(4)})
 
 
-def test_track_large_dt_resets_fast_and_formation_reference_is_chunked():
-    started = time.perf_counter()
-    DiffDriveTrackEnv(dt=1.0).reset(seed=0)
+def test_track_large_dt_and_long_formation_episodes_evaluate_the_reference_in_chunks():
+    # A reset evaluates one chunk of the reference, at most 400 s of it (not the whole episode).
+    env = DiffDriveTrackEnv(dt=1.0)
+    env.reset(seed=0)
+    assert env.task._grid.table.shape[0] == 400
     formation = formation_v0.parallel_env(mode="track", max_cycles=10**5)
     formation.reset(seed=0)
-    assert formation._grid.table.shape[0] <= 2048 and formation._paths is None
-    assert time.perf_counter() - started < 20.0
+    assert formation.task._grid.table.shape[0] == 2048 and formation._paths is None

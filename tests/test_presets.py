@@ -10,10 +10,10 @@ import pytest
 
 import pbc_envs  # noqa: F401 - registers the envs
 from baselines import PBCFormation, PBCStabilizer, PBCTracker, StabilizerGains, TrackerGains
-from baselines.evaluation import evaluate, evaluate_batch, scenario_set
 from baselines.policy import PRESETS_FILE, load_presets
 from pbc_envs import formation_v0
 from pbc_envs.scenarios import scenario_kwargs
+from pbc_eval.harness import evaluate, evaluate_batch, scenario_set
 
 TEST_SEEDS = [s.seed for s in scenario_set("track", 8, seed=0, include_paper=False)]
 

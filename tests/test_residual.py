@@ -116,8 +116,8 @@ def test_untrained_shared_follower_residual_reproduces_the_formation_pbc():
 
     vec = FollowerResidualVecEnv(n_copies=1, mode="track")
     agent = formation_residual_agent(untrained("ppo", vec), vec)
-    env_pbc = formation_v0.parallel_env(mode="track", scripted_leader=True)
-    env_agent = formation_v0.parallel_env(mode="track", scripted_leader=True)
+    env_pbc = formation_v0.parallel_env(mode="track", scripted_leader=PBCTracker())
+    env_agent = formation_v0.parallel_env(mode="track", scripted_leader=PBCTracker())
     pbc = PBCFormation.for_env(env_pbc)
     obs_pbc, _ = env_pbc.reset(seed=5)
     obs_agent, _ = env_agent.reset(seed=5)

@@ -12,7 +12,8 @@ from gymnasium.vector import AutoresetMode
 
 import pbc_envs  # noqa: F401 - registers the envs
 from baselines import PBCStabilizer, PBCTracker
-from pbc_envs import dynamics, tasks
+from pbc_envs import _kernels, dynamics
+from pbc_envs.robot_tasks import RobotTaskConfig
 from pbc_envs.vector import DiffDriveVectorEnv
 
 TASKS = [("pbc_envs/DiffDriveStabilize-v1", PBCStabilizer), ("pbc_envs/DiffDriveTrack-v1", PBCTracker)]
@@ -161,18 +162,24 @@ def test_numba_and_numpy_paths_agree(env_id, policy_class, monkeypatch):
         return np.concatenate(trajectory)
 
     compiled = rollout()
-    monkeypatch.setattr(tasks, "NUMBA_ENABLED", False)
-    monkeypatch.setattr(dynamics, "NUMBA_ENABLED", False)
-    np.testing.assert_allclose(rollout(), compiled, rtol=1e-6, atol=1e-6)
+    monkeypatch.setattr(_kernels, "NUMBA_ENABLED", False)
+    numpy_path = rollout()
+    # float32 observations differ by at most one rounding of the float64 features (measured 0 here)
+    np.testing.assert_allclose(numpy_path, compiled, rtol=1e-6, atol=1e-7)
 
 
-def test_rk4_step_paths_agree(monkeypatch):
+def test_fused_step_paths_agree_with_rk4_step(monkeypatch):
+    # The fused kernel (compiled row loop and NumPy path) integrates exactly what dynamics.rk4_step does.
     rng = np.random.default_rng(0)
-    states, inputs = rng.normal(size=(64, 5)), rng.normal(0, 20, size=(64, 2))
-    compiled = dynamics.rk4_step(states, inputs, dynamics.RobotParams(), 0.05, 3, (0.2, 0.4))
-    monkeypatch.setattr(dynamics, "NUMBA_ENABLED", False)
-    numpy_path = dynamics.rk4_step(states, inputs, dynamics.RobotParams(), 0.05, 3, (0.2, 0.4))
-    np.testing.assert_allclose(compiled, numpy_path, rtol=1e-13, atol=1e-13)
+    states, actions = rng.normal(size=(64, 5)), rng.uniform(-1, 1, size=(64, 2))
+    config = RobotTaskConfig(substeps=3, damping=(0.2, 0.4))
+    expected = dynamics.rk4_step(states, actions * config.action_limits, config.params, 0.05, 3, config.damping)
+    compiled = config.transition(states, actions, actions, np.zeros((64, 3)))
+    monkeypatch.setattr(_kernels, "NUMBA_ENABLED", False)
+    numpy_path = config.transition(states, actions, actions, np.zeros((64, 3)))
+    for a, b in zip(compiled, numpy_path, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(compiled[0], expected, rtol=1e-14, atol=1e-14)
 
 
 def test_sb3_bridge_with_vec_normalize_and_vec_monitor():

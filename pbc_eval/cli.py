@@ -5,7 +5,7 @@ Examples::
     pbc-eval                                   # every task, the PBC and the classical baselines
     pbc-eval --task track --policy pbc --policy kanayama --episodes 10 --out results/track
     pbc-eval --task stabilize --policy runs/sac/model.zip     # a saved SB3 model (algorithm detected)
-    python -m baselines.cli --task all --video
+    python -m pbc_eval.cli --task all --video
 
 Writes ``OUT/summary.csv``, ``OUT/summary.md``, ``OUT/episodes.csv``, ``OUT/episodes.json``, ``OUT/figures/*.png``
 (and ``OUT/videos/*.gif`` with ``--video``) and prints the Markdown table. Bad input exits with status 2 and a
@@ -24,7 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from baselines import evaluation
+from pbc_eval import harness
+from pbc_eval.models import load_saved_policy, policy_observation_dim
 
 __all__ = ["EvalArgs", "parse_args", "run", "main", "DEFAULT_EPISODES", "markdown_table"]
 
@@ -104,12 +105,12 @@ def _parser() -> argparse.ArgumentParser:
 
 def available_tasks() -> list[str]:
     """Task names the command accepts (formation tasks appear when the formation env is installed)."""
-    return list(evaluation.TASKS) + list(_formation_tasks())
+    return list(harness.TASKS) + list(_formation_tasks())
 
 
 def _formation_tasks() -> dict[str, Any]:
     try:
-        from baselines import formation_eval
+        from pbc_eval import formation as formation_eval
     except ImportError:
         return {}
     return formation_eval.TASKS
@@ -152,9 +153,9 @@ def parse_args(argv: list[str] | None = None) -> EvalArgs:
     if args.condition not in scenario_names():
         raise UsageError(f"unknown --condition {args.condition!r}; choose from {', '.join(scenario_names())}")
     for policy in args.policy:
-        if policy not in evaluation.BUILTIN_POLICIES and not _looks_like_path(policy):
+        if policy not in harness.BUILTIN_POLICIES and not _looks_like_path(policy):
             raise UsageError(
-                f"unknown policy {policy!r}; choose from {', '.join(evaluation.BUILTIN_POLICIES)} or a model .zip path"
+                f"unknown policy {policy!r}; choose from {', '.join(harness.BUILTIN_POLICIES)} or a model .zip path"
             )
     return args
 
@@ -186,9 +187,9 @@ def _plan(args: EvalArgs, tasks: list[str]) -> tuple[list[_Job], list[str]]:
     jobs, notes = [], []
     models = {}
     for spec in args.policy:
-        if spec not in evaluation.BUILTIN_POLICIES:
+        if spec not in harness.BUILTIN_POLICIES:
             try:
-                models[spec] = evaluation.load_saved_policy(spec)
+                models[spec] = load_saved_policy(spec)
             except ValueError as error:
                 raise UsageError(str(error)) from None
     for task in tasks:
@@ -201,16 +202,16 @@ def _plan(args: EvalArgs, tasks: list[str]) -> tuple[list[_Job], list[str]]:
                 jobs.append(_Job(task, "pbc", "pbc"))
             continue
         requested = args.policy or list(DEFAULT_POLICIES.get(task, ("pbc",)))
-        env = gym.make(evaluation.TASKS[task].env_id) if models else None
+        env = gym.make(harness.TASKS[task].env_id) if models else None
         for spec in requested:
-            if spec in evaluation.BUILTIN_POLICIES:
-                if task in evaluation.BUILTIN_POLICIES[spec][1]:
+            if spec in harness.BUILTIN_POLICIES:
+                if task in harness.BUILTIN_POLICIES[spec][1]:
                     jobs.append(_Job(task, spec, spec))
                 else:
                     notes.append(f"{spec} does not apply to {task} (it is a {_kind(spec)} law); skipped")
             else:
                 model = models[spec]
-                expected = evaluation.policy_observation_dim(model)
+                expected = policy_observation_dim(model)
                 if expected in (None, env.observation_space.shape[0]):
                     jobs.append(_Job(task, Path(spec.split(":")[-1]).stem, model))
                 else:
@@ -244,7 +245,7 @@ def _shared_env_kwargs(args: EvalArgs, task: str) -> dict[str, Any]:
     import gymnasium as gym
 
     kwargs = _env_kwargs(args, task)
-    env = gym.make(evaluation.TASKS[task].env_id, **kwargs)
+    env = gym.make(harness.TASKS[task].env_id, **kwargs)
     reference = getattr(env.unwrapped, "reference", None)
     env.close()
     if reference is not None:
@@ -270,7 +271,7 @@ def run(args: EvalArgs) -> list[dict[str, Any]]:
     out.mkdir(parents=True, exist_ok=True)
     records, trajectories, summary = [], [], []
     formation_results = []
-    env_kwargs = {task: _shared_env_kwargs(args, task) for task in tasks if task in evaluation.TASKS}
+    env_kwargs = {task: _shared_env_kwargs(args, task) for task in tasks if task in harness.TASKS}
     bar = _progress_bar(args, jobs)
     try:
         for job in jobs:
@@ -280,7 +281,7 @@ def run(args: EvalArgs) -> list[dict[str, Any]]:
                 summary += result.summary
                 records += result.records
                 continue
-            result = evaluation.evaluate(
+            result = harness.evaluate(
                 job.policy,
                 job.task,
                 episodes=args.episodes,
@@ -300,7 +301,7 @@ def run(args: EvalArgs) -> list[dict[str, Any]]:
     table = markdown_table(summary, args)
     _write_outputs(out, summary, records, table)
     if args.figures:
-        from baselines.figures import write_figures
+        from pbc_eval.figures import write_figures
 
         write_figures(trajectories, out / "figures")
         for result in formation_results:
@@ -310,7 +311,7 @@ def run(args: EvalArgs) -> list[dict[str, Any]]:
                 print(f"note: formation figures skipped ({error})", file=sys.stderr)
     if args.video:
         for job in jobs:
-            if job.task in evaluation.TASKS:
+            if job.task in harness.TASKS:
                 write_video(job, args, out / "videos" / f"{job.task}_{job.name}.gif")
     print(table)
     return summary
@@ -414,9 +415,9 @@ def write_video(job: _Job, args: EvalArgs, path: Path, frame_stride: int = 10) -
     import imageio.v3 as iio
     import numpy as np
 
-    spec = evaluation.TASKS[job.task]
+    spec = harness.TASKS[job.task]
     env = gym.make(spec.env_id, render_mode="rgb_array", **_env_kwargs(args, job.task))
-    policy = evaluation.make_policy(job.policy, env, job.task)
+    policy = harness.make_policy(job.policy, env, job.task)
     obs, _ = env.reset(seed=args.seed, options={"state": list(spec.paper_state)})
     frames = [env.render()]
     done, step, state = False, 0, None

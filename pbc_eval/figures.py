@@ -1,6 +1,6 @@
 """Headless (matplotlib Agg) figures of evaluation trajectories: the paper's Figs. 2, 5, 6, Ĥ(t), comparisons.
 
-Every function takes :class:`baselines.evaluation.Trajectory` objects and writes one PNG; :func:`write_figures`
+Every function takes :class:`pbc_eval.harness.Trajectory` objects and writes one PNG; :func:`write_figures`
 writes the whole set for the paper scenarios of an evaluation and returns the paths.
 """
 
@@ -15,8 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from baselines.evaluation import Trajectory  # noqa: E402
 from pbc_envs.tasks import wrap_angle  # noqa: E402
+from pbc_eval.harness import Trajectory  # noqa: E402
 
 __all__ = [
     "plot_stabilization_pose",

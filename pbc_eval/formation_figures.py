@@ -1,7 +1,7 @@
 """Figures of the formation scenarios: paper Fig. 3 (stabilization), Fig. 7 (tracking poses) and Fig. 8 (paths).
 
-Input is a :class:`baselines.pbc_formation.FormationResult` from
-:func:`baselines.pbc_formation.run_formation_scenario`; matplotlib runs headless (Agg).
+Input is a :class:`pbc_eval.formation.FormationResult` from
+:func:`pbc_eval.formation.run_formation_scenario`; matplotlib runs headless (Agg).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from baselines.pbc_formation import FormationResult  # noqa: E402
+from pbc_eval.formation import FormationResult  # noqa: E402
 
 __all__ = ["plot_formation", "plot_formation_poses", "plot_formation_paths"]
 

@@ -34,7 +34,6 @@ import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -42,6 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 import pbc_envs  # noqa: F401  (registers the envs)
+from baselines import pbc_for_env
 from pbc_envs.tasks import wrap_angle
 
 __all__ = [
@@ -64,10 +64,6 @@ __all__ = [
     "storage_rises",
     "aggregate",
     "METRIC_UNITS",
-    "detect_sb3_algorithm",
-    "load_sb3_model",
-    "load_saved_policy",
-    "policy_observation_dim",
 ]
 
 # --------------------------------------------------------------------------------------------------------------
@@ -167,15 +163,8 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 
-def _pbc_for_env(env: gym.Env, gains: str = "paper"):
-    from baselines import PBCStabilizer, PBCTracker
-
-    law = PBCStabilizer if hasattr(env.unwrapped, "phase_frequency") else PBCTracker
-    return law.for_env(env, gains)
-
-
 def _tuned_pbc_for_env(env: gym.Env):
-    return _pbc_for_env(env, "tuned")
+    return pbc_for_env(env, "tuned")
 
 
 def _kanayama_for_env(env: gym.Env):
@@ -192,7 +181,7 @@ def _polar_for_env(env: gym.Env):
 
 #: name -> (factory env -> policy, tasks it applies to).
 BUILTIN_POLICIES: dict[str, tuple[Callable[[gym.Env], Any], tuple[str, ...]]] = {
-    "pbc": (_pbc_for_env, ("stabilize", "track")),
+    "pbc": (pbc_for_env, ("stabilize", "track")),
     "pbc-tuned": (_tuned_pbc_for_env, ("stabilize", "track")),
     "kanayama": (_kanayama_for_env, ("track",)),
     "polar": (_polar_for_env, ("stabilize",)),
@@ -640,106 +629,3 @@ def _record(spec, name, scenario, log, trajectory: Trajectory, dt, tolerances, s
         storage_rises=float(rises),
         wall_time_s=wall,
     )
-
-
-# --------------------------------------------------------------------------------------------------------------
-# Saved stable-baselines3 models
-# --------------------------------------------------------------------------------------------------------------
-
-
-def detect_sb3_algorithm(path: str | Path) -> str:
-    """Name of the SB3 (or sb3-contrib) algorithm class that saved the model zip at ``path``, e.g. ``"SAC"``.
-
-    Read from the zip's ``data`` entry: the policy class module (``stable_baselines3.<algo>.policies``) names
-    the algorithm; the shared on-policy ``ActorCriticPolicy`` is PPO if ``clip_range`` is saved, else A2C.
-
-    Raises:
-        ValueError: The file is not an SB3 model zip or its algorithm cannot be told.
-    """
-    import json
-    import zipfile
-
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as error:
-        raise ValueError(f"{path} is not a stable-baselines3 model zip ({error})") from error
-    module = str(data.get("policy_class", {}).get("__module__", ""))
-    parts = module.split(".")
-    if len(parts) >= 3 and parts[0] in ("stable_baselines3", "sb3_contrib") and parts[1] != "common":
-        return parts[1]
-    if module.startswith("stable_baselines3.common") or module.startswith("sb3_contrib.common"):
-        return "ppo" if "clip_range" in data else "a2c"
-    raise ValueError(f"cannot tell the algorithm of {path} (policy module {module!r}); pass it as ALGO:PATH")
-
-
-def load_saved_policy(spec: str | Path):
-    """Load a saved agent: a ``pbc-train`` / residual agent zip (``agents.residual.load_agent``, when its metadata
-    is present) or a plain SB3 model (:func:`load_sb3_model`). ``spec`` is ``PATH`` or ``ALGO:PATH``.
-
-    Raises:
-        ValueError: Missing file, not a model, or an unknown algorithm.
-    """
-    path = Path(str(spec))
-    if path.is_file():
-        try:
-            from agents.residual import load_agent, read_metadata
-        except ImportError:
-            load_agent = read_metadata = None
-        if read_metadata is not None:
-            try:
-                metadata = read_metadata(path)
-            except (OSError, ValueError, KeyError):
-                metadata = {}
-            if metadata:
-                return load_agent(path)
-    return load_sb3_model(spec)
-
-
-def policy_observation_dim(policy: Any) -> int | None:
-    """Length of the env observation a loaded policy expects (a residual agent's learner also sees the base
-    action and its extra features, which are removed here); None if unknown."""
-    space = getattr(policy, "observation_space", None)
-    if space is not None and space.shape:
-        return int(space.shape[0])
-    learner = getattr(policy, "model", None)
-    space = getattr(learner, "observation_space", None)
-    if space is None or not space.shape:
-        return None
-    extra = 2 if getattr(policy, "include_base_action", False) else 0
-    features = getattr(policy, "features", "none")
-    if features != "none":
-        from agents.residual import FEATURES
-
-        extra += FEATURES[features]
-    return int(space.shape[0]) - extra
-
-
-def load_sb3_model(spec: str | Path):
-    """Load a saved SB3 model from ``PATH`` or ``ALGO:PATH`` (e.g. ``sac:runs/model.zip``) on the CPU.
-
-    Raises:
-        ValueError: Missing file, not a model, or an unknown algorithm (the message says which).
-    """
-    text = str(spec)
-    algorithm = None
-    if ":" in text and not Path(text).exists():
-        algorithm, text = text.split(":", 1)
-    path = Path(text)
-    if not path.is_file():
-        raise ValueError(f"model file not found: {path}")
-    algorithm = (algorithm or detect_sb3_algorithm(path)).lower()
-    import stable_baselines3
-
-    modules = [stable_baselines3]
-    try:
-        import sb3_contrib
-
-        modules.append(sb3_contrib)
-    except ImportError:
-        pass
-    for module in modules:
-        for name in getattr(module, "__all__", dir(module)):
-            if name.lower() == algorithm:
-                return getattr(module, name).load(path, device="cpu")
-    raise ValueError(f"unknown stable-baselines3 algorithm {algorithm!r} for {path}")

@@ -1,0 +1,120 @@
+"""Loading saved agents for evaluation: plain stable-baselines3 zips, and richer agents through loaders that the
+packages defining them register (the evaluation package does not import them).
+
+A loader is a callable ``path -> policy or None`` (None: not its kind of file). ``agents`` registers the one of
+``pbc-train``'s residual agents through the ``pbc_eval.policy_loaders`` entry point (``pyproject.toml``), so
+:func:`load_saved_policy` finds it whenever that package is installed, and :func:`register_loader` adds one at
+run time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register_loader", "load_saved_policy", "load_sb3_model", "detect_sb3_algorithm", "policy_observation_dim"]
+
+#: Entry-point group of the saved-agent loaders.
+LOADER_GROUP = "pbc_eval.policy_loaders"
+_LOADERS: list[Callable[[Path], Any]] = []
+
+
+def register_loader(loader: Callable[[Path], Any]) -> None:
+    """Add a loader ``path -> policy or None``, tried before the plain SB3 one (once per callable)."""
+    if loader not in _LOADERS:
+        _LOADERS.append(loader)
+
+
+def _loaders() -> list[Callable[[Path], Any]]:
+    for entry in entry_points(group=LOADER_GROUP):
+        try:
+            register_loader(entry.load())
+        except ImportError:  # the providing package's own dependencies are missing: not a loader here
+            continue
+    return _LOADERS
+
+
+def load_saved_policy(spec: str | Path):
+    """Load a saved agent: whatever a registered loader recognizes (``pbc-train`` agents), else a plain SB3 model
+    (:func:`load_sb3_model`). ``spec`` is ``PATH`` or ``ALGO:PATH``.
+
+    Raises:
+        ValueError: Missing file, not a model, or an unknown algorithm.
+    """
+    path = Path(str(spec))
+    if path.is_file():
+        for loader in _loaders():
+            policy = loader(path)
+            if policy is not None:
+                return policy
+    return load_sb3_model(spec)
+
+
+def policy_observation_dim(policy: Any) -> int | None:
+    """Length of the env observation a loaded policy expects: its ``env_observation_dim`` if it states one (a
+    residual agent's learner also sees the base action and its extra features), else its observation space's."""
+    stated = getattr(policy, "env_observation_dim", None)
+    if stated is not None:
+        return int(stated)
+    space = getattr(policy, "observation_space", None)
+    if space is not None and space.shape:
+        return int(space.shape[0])
+    return None
+
+
+def detect_sb3_algorithm(path: str | Path) -> str:
+    """Name of the SB3 (or sb3-contrib) algorithm class that saved the model zip at ``path``, e.g. ``"SAC"``.
+
+    Read from the zip's ``data`` entry: the policy class module (``stable_baselines3.<algo>.policies``) names
+    the algorithm; the shared on-policy ``ActorCriticPolicy`` is PPO if ``clip_range`` is saved, else A2C.
+
+    Raises:
+        ValueError: The file is not an SB3 model zip or its algorithm cannot be told.
+    """
+    import json
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as error:
+        raise ValueError(f"{path} is not a stable-baselines3 model zip ({error})") from error
+    module = str(data.get("policy_class", {}).get("__module__", ""))
+    parts = module.split(".")
+    if len(parts) >= 3 and parts[0] in ("stable_baselines3", "sb3_contrib") and parts[1] != "common":
+        return parts[1]
+    if module.startswith("stable_baselines3.common") or module.startswith("sb3_contrib.common"):
+        return "ppo" if "clip_range" in data else "a2c"
+    raise ValueError(f"cannot tell the algorithm of {path} (policy module {module!r}); pass it as ALGO:PATH")
+
+
+def load_sb3_model(spec: str | Path):
+    """Load a saved SB3 model from ``PATH`` or ``ALGO:PATH`` (e.g. ``sac:runs/model.zip``) on the CPU.
+
+    Raises:
+        ValueError: Missing file, not a model, or an unknown algorithm (the message says which).
+    """
+    text = str(spec)
+    algorithm = None
+    if ":" in text and not Path(text).exists():
+        algorithm, text = text.split(":", 1)
+    path = Path(text)
+    if not path.is_file():
+        raise ValueError(f"model file not found: {path}")
+    algorithm = (algorithm or detect_sb3_algorithm(path)).lower()
+    import stable_baselines3
+
+    modules = [stable_baselines3]
+    try:
+        import sb3_contrib
+
+        modules.append(sb3_contrib)
+    except ImportError:
+        pass
+    for module in modules:
+        for name in getattr(module, "__all__", dir(module)):
+            if name.lower() == algorithm:
+                return getattr(module, name).load(path, device="cpu")
+    raise ValueError(f"unknown stable-baselines3 algorithm {algorithm!r} for {path}")
