@@ -23,7 +23,6 @@ from pbc_eval.harness import (
     EpisodeRecord,
     aggregate,
     control_effort,
-    detect_sb3_algorithm,
     evaluate,
     rmse,
     saturation_fraction,
@@ -31,6 +30,7 @@ from pbc_eval.harness import (
     settling_time,
     storage_rises,
 )
+from pbc_eval.models import detect_sb3_algorithm
 
 # ---------------------------------------------------------------------------------------------------------------
 # Metric functions on synthetic signals with known answers

@@ -1,0 +1,95 @@
+"""The task layer (pbc_envs.robot_tasks) by value, and the formation env's perturbations through it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_rewards import documented_reward
+
+from baselines import PBCFormation
+from pbc_envs import formation_v0
+from pbc_envs.robot_tasks import StabilizeTask, TrackTask
+
+WEIGHTS = {"heading_weight": 2.5, "effort_weight": 0.3, "cost_bound": 4.0, "arena_size": 3.0}
+TASKS = {"stabilize": StabilizeTask, "track": TrackTask}
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_reward_and_terminal_are_the_documented_formulas(name):
+    task = TASKS[name](velocity_limits=(2.0, 3.0), **WEIGHTS)
+    rng = np.random.default_rng(0)
+    states = rng.uniform(-4, 4, (200, 5))
+    targets, actions = rng.uniform(-2, 2, (200, 3)), rng.uniform(-1, 1, (200, 2))
+    expected = [documented_reward(s, t, a, 2.5, 0.3, 4.0) for s, t, a in zip(states, targets, actions, strict=True)]
+    np.testing.assert_allclose(task.reward(states, targets, actions), expected, rtol=1e-13)
+    outside = np.max(np.abs(states[:, :2]), axis=1) > 3.0
+    too_fast = (np.abs(states[:, 3]) > 2.0) | (np.abs(states[:, 4]) > 3.0)
+    np.testing.assert_array_equal(task.terminal(states), outside | too_fast)
+    states[0, 2] = np.nan
+    assert task.terminal(states)[0]
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_fused_step_evaluates_the_same_reward_and_terminal(name):
+    task = TASKS[name](**WEIGHTS)
+    rng = np.random.default_rng(1)
+    states = np.concatenate([rng.uniform(-2.99, 2.99, (64, 3)), rng.uniform(-3, 3, (64, 2))], axis=1)
+    commanded = rng.uniform(-1.2, 1.2, (64, 2))
+    applied = rng.uniform(-1, 1, (64, 2))  # as under a control delay: the plant gets another action
+    steps = np.full(64, 7)
+    new_states, rewards, flags, energies, truncated = task.step(
+        states, applied, commanded, steps, task.config.transition_coefficients
+    )
+    terminal = task.terminal(new_states)
+    np.testing.assert_array_equal(flags[:, 0], terminal)
+    charge = np.where(terminal, 4.0 * (1200 - 7), 0.0)
+    expected = task.reward(new_states, task.targets(steps), np.clip(commanded, -1, 1)) - charge
+    np.testing.assert_allclose(rewards, expected, rtol=1e-13, atol=1e-12)
+    assert terminal.any() and not terminal.all() and not truncated.any()
+    np.testing.assert_allclose(energies, 0.5 * (33.0 * new_states[:, 3] ** 2 + 24.68 * new_states[:, 4] ** 2))
+
+
+def test_a_typo_in_any_task_argument_is_refused():
+    for factory in (StabilizeTask, TrackTask, formation_v0.parallel_env):
+        with pytest.raises(TypeError, match="observation_nosie"):
+            factory(observation_nosie=0.1)
+
+
+def _rollout(**kwargs):
+    env = formation_v0.parallel_env(mode="track", **kwargs)
+    policy = PBCFormation.for_env(env)
+    observations, _ = env.reset(seed=3)
+    record = [np.concatenate(list(observations.values()))]
+    states = [env.states.copy()]
+    for _ in range(30):
+        observations, *_ = env.step(policy.act(observations))
+        record.append(np.concatenate(list(observations.values())))
+        states.append(env.states.copy())
+    return np.array(record), np.array(states), env
+
+
+def test_formation_observation_noise_has_the_single_env_meaning():
+    clean, clean_states, _ = _rollout()
+    noisy, noisy_states, env = _rollout(observation_noise=0.05)
+    again, _, _ = _rollout(observation_noise=0.05)
+    np.testing.assert_array_equal(noisy, again)  # seeded
+    np.testing.assert_array_equal(noisy_states[0], clean_states[0])  # noise is drawn after the starts
+    own = env.task.obs_dim
+    difference = noisy[0] - clean[0]
+    leader, followers = difference[:own], difference[own:].reshape(2, -1)
+    assert 0.02 < np.std(leader) < 0.08 and np.all(followers[:, own:] == 0.0)  # the leader block is exact
+    assert not np.array_equal(noisy_states[-1], clean_states[-1])  # the controllers act on the noisy readings
+
+
+def test_formation_control_delay_and_randomization():
+    _, clean_states, clean_env = _rollout()
+    _, delayed_states, _ = _rollout(control_delay=3)
+    np.testing.assert_array_equal(delayed_states[0], clean_states[0])
+    # the first three steps apply zeros: the robots start at rest and coast
+    np.testing.assert_allclose(delayed_states[1:4, :, 3:], 0.0, atol=0.0)
+    assert not np.allclose(delayed_states[4], clean_states[4])
+    _, random_states, env = _rollout(randomization={"m": (0.5, 2.0)})
+    assert env._coefficients.shape == (3, 14) and len(set(env._coefficients[:, 3])) == 3  # one m̃ per robot
+    np.testing.assert_array_equal(random_states[0], clean_states[0])  # plants are drawn after the starts
+    assert not np.allclose(random_states[-1], clean_states[-1])
+    assert clean_env._coefficients is None
