@@ -322,16 +322,16 @@ class PBCFormation:
             raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
         self.mode = mode
         if mode == "stabilize":
-            gains = stabilizer_gains if stabilizer_gains is not None else StabilizerGains()
-            follower = follower_gains if follower_gains is not None else gains
-            self.leader: ObservationPolicy = PBCStabilizer(params, action_limits, gains, nominal_damping)
+            stabilizer = stabilizer_gains if stabilizer_gains is not None else StabilizerGains()
+            follower = follower_gains if follower_gains is not None else stabilizer
+            self.leader: ObservationPolicy = PBCStabilizer(params, action_limits, stabilizer, nominal_damping)
             self.follower: ObservationPolicy = FollowerStabilizer(
                 params, action_limits, follower, nominal_damping, slot_centred
             )
         else:
-            gains = tracker_gains if tracker_gains is not None else TrackerGains()
-            follower = follower_gains if follower_gains is not None else gains
-            self.leader = PBCTracker(params, action_limits, gains, nominal_damping)
+            tracker = tracker_gains if tracker_gains is not None else TrackerGains()
+            follower = follower_gains if follower_gains is not None else tracker
+            self.leader = PBCTracker(params, action_limits, tracker, nominal_damping)
             self.follower = FollowerTracker(params, action_limits, follower, nominal_damping, slot_centred)
 
     @classmethod

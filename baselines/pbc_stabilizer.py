@@ -32,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -178,14 +179,13 @@ class PBCStabilizer(ObservationPolicy):
     preset_key = "stabilizer"
 
     @classmethod
-    def for_env(cls, env, gains: StabilizerGains | str | None = None) -> PBCStabilizer:
+    def for_env(cls, env: Any, gains: StabilizerGains | str | None = None, **options: Any) -> PBCStabilizer:
         """Build from an env: nominal parameters, action limits and the env's phase frequency.
 
         ``gains``: :class:`StabilizerGains`, ``"paper"`` (default) or ``"tuned"`` (:meth:`preset`).
         """
-        if isinstance(gains, str):
-            gains = cls.preset(gains)
-        return super().for_env(env, matched_phase_gains(gains, env.unwrapped.phase_frequency))
+        chosen = cls.preset(gains) if isinstance(gains, str) else gains
+        return super().for_env(env, matched_phase_gains(chosen, env.unwrapped.phase_frequency), **options)
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)

@@ -31,7 +31,7 @@ J_{12} M^{-1/2}\bar p`. This is the paper's :math:`\hat u = -C\bar y` of (16)–
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from pbc_envs.dynamics import RobotParams, inertia_sqrt, interconnection_product
 
@@ -65,7 +65,7 @@ def passivity_based_input(
     potential_gradient: NDArray[np.float64],
     damping_gain: NDArray[np.float64],
     params: RobotParams,
-    nominal_damping: NDArray[np.float64] | float = 0.0,
+    nominal_damping: ArrayLike = 0.0,
 ) -> NDArray[np.float64]:
     """Generalized force/torque u (N, 2) of the Theorem 1 law (formula in the module docstring).
 

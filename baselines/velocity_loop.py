@@ -45,7 +45,7 @@ def positive_gain(value: float, name: str) -> float:
     return number
 
 
-def axle_pose(pose: NDArray[np.float64], d: float | ArrayLike) -> NDArray[np.float64]:
+def axle_pose(pose: NDArray[np.float64], d: float | NDArray[np.float64]) -> NDArray[np.float64]:
     """Axle-midpoint pose (x − d cos θ, y − d sin θ, θ) of mass-centre poses, shape (..., 3)."""
     pose = np.asarray(pose, dtype=np.float64)
     theta = pose[..., 2]

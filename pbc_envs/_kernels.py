@@ -15,7 +15,7 @@ know that layout.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -39,7 +39,7 @@ try:  # numba is the optional `fast` extra
     import numba
     from numba.extending import overload, register_jitable
 except ImportError:  # pragma: no cover - exercised with PBC_ENVS_NUMBA=0
-    numba = None
+    numba = None  # type: ignore[assignment]
 
 #: True when the row kernels are compiled with numba; False means the pure-NumPy path.
 NUMBA_ENABLED = numba is not None
@@ -83,15 +83,17 @@ COEFFICIENT_FIELDS = (
 def coefficient_row(
     params: RobotParams,
     damping: NDArray[np.float64],
-    action_limits: Sequence[float],
+    action_limits: ArrayLike,
     arena_size: float,
-    velocity_limits: Sequence[float],
+    velocity_limits: ArrayLike,
     heading_weight: float,
     effort_weight: float,
     cost_bound: float,
 ) -> NDArray[np.float64]:
     """One robot's coefficient row (:data:`COEFFICIENT_FIELDS`) for a plant with scalar ``params`` and
     ``damping`` = diag(R22), shape (2,)."""
+    action_limits = np.asarray(action_limits, dtype=np.float64)
+    velocity_limits = np.asarray(velocity_limits, dtype=np.float64)
     return np.array(
         [
             action_limits[0],

@@ -277,7 +277,7 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         self.phase_frequency = validation.check_positive(
             phase_frequency, "phase_frequency", "rad/s", maximum=validation.MAX_PHASE_FREQUENCY
         )
-        starts = {"init_position_range": init_position_range, "init_heading_range": init_heading_range}
+        starts: dict[str, Any] = {"init_position_range": init_position_range, "init_heading_range": init_heading_range}
         starts = {name: value for name, value in starts.items() if value is not None}  # else the task's defaults
         starts["init_velocity_range"] = init_velocity_range
         if mode == "stabilize":
@@ -285,7 +285,7 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         else:
             self.task = TrackTask(reference=reference, **starts, **config)
         self.config = cfg = self.task.config
-        self.reference = self.task.reference if mode == "track" else None
+        self.reference = self.task.reference if isinstance(self.task, TrackTask) else None
         self.init_position_range = self.task.init_position_range
         self.init_heading_range = self.task.init_heading_range
         self.init_velocity_range = self.task.init_velocity_range
@@ -370,6 +370,7 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
     # --- task quantities ---------------------------------------------------------------------------
     def _reference_sample(self, step: int) -> tuple[NDArray, NDArray, NDArray]:
         """q_d, ν_d, ν̇_d at ``t = step·dt``, from the track task's chunked reference grid."""
+        assert isinstance(self.task, TrackTask)
         pose, velocity, acceleration, _ = self.task.reference_rows(np.array([step]))
         return pose[0], velocity[0], acceleration[0]
 
@@ -394,7 +395,7 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         task's sensor noise (drawn robot by robot from the env's generator) and box."""
         states, task = self.states, self.task
         low, high = (-self._unbounded, self._unbounded) if task.noisy else (self._leader_low, self._leader_high)
-        if self.mode == "stabilize":
+        if not isinstance(task, TrackTask):
             own = task.observe(states, np.full(len(self.robots), self._steps), low, high)
         else:
             pose, velocity, acceleration = self._reference_sample(self._steps)
@@ -538,7 +539,7 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         if not np.isfinite(joint).all():
             for name in self.agents:
                 validation.validate_action(actions[name], name=f"actions[{name!r}]")  # raises for the non-finite one
-        if self.scripted_leader:
+        if self._leader_act is not None:
             joint[0] = validation.validate_action(
                 self._leader_act(self._leader_observation), name="the scripted leader's action"
             )

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import abc
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -68,7 +69,7 @@ class Reference(abc.ABC):
         self.d = float(d)
         self.theta0 = float(theta0)
         self._horizon = 0.0
-        self._solution = None
+        self._solution: Any = None
         self._integrate(float(horizon))
 
     @abc.abstractmethod

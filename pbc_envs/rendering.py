@@ -6,10 +6,11 @@ Works headless for ``render_mode="rgb_array"`` (no display is opened); ``"human"
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import numpy as np
 from gymnasium.error import DependencyNotInstalled
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 SCREEN_SIZE = 500
 ROBOT_COLORS = [
@@ -37,10 +38,10 @@ class Renderer:
         self.render_mode = render_mode
         self.extent = extent
         self.fps = fps
-        self.pygame = None
-        self.window = None
-        self.clock = None
-        self.surface = None
+        self.pygame: Any = None
+        self.window: Any = None
+        self.clock: Any = None
+        self.surface: Any = None
         self._start()
 
     def _start(self) -> None:
@@ -65,7 +66,7 @@ class Renderer:
             state[name] = None
         return state
 
-    def _to_pixels(self, points: NDArray) -> NDArray:
+    def _to_pixels(self, points: ArrayLike) -> NDArray:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         scale = SCREEN_SIZE / (2.0 * self.extent)
         pixels = np.empty_like(points)

@@ -313,7 +313,7 @@ class RobotTask(ControllerModel):
         Robot i draws from ``rngs[i]`` in this order: its initial state (unless ``states`` gives them, already
         validated with ``config.validate_state``), its randomized plant, its control delay.
         """
-        states = self.sample_initial(rngs) if states is None else np.stack(states).astype(np.float64)
+        states = self.sample_initial(rngs) if states is None else np.array(states, dtype=np.float64)
         plants, coefficients = self.sample_plants(rngs)
         return states, plants, coefficients, self.sample_delays(rngs)
 
@@ -483,7 +483,8 @@ class ReferenceGrid:
         #: One row per instant: ``[x_d, y_d, θ_d, v_d, ω_d, v̇_d, ω̇_d, out_of_arena]`` (the flag as 0/1), so a
         #: lookup is one gather.
         self.table = np.empty((0, 8))
-        self._last_step, self._last_rows = -1, ()
+        self._last_step = -1
+        self._last_rows: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def pose(self) -> np.ndarray:
@@ -523,6 +524,7 @@ class ReferenceGrid:
                 block = self.table[step : step + 1].copy()
                 self._last_rows = block[:, 0:3], block[:, 3:5], block[:, 5:7], block[:, 7] != 0.0
                 self._last_step = step
+            assert self._last_rows is not None
             return self._last_rows
         if steps.shape[0] and steps.max() >= self.table.shape[0]:
             self._extend(int(steps.max()))

@@ -106,6 +106,7 @@ class DiffDriveVectorEnv(VectorEnv):
         """The per-env generators (env ``i`` draws its initial states, plants and sensor noise from entry ``i``)."""
         if self._rngs is None:
             self._seed(None)
+        assert self._rngs is not None
         return self._rngs
 
     def _check_seed(self, seed: Any) -> int | list[int | None] | None:

@@ -127,5 +127,6 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
 
     def __init__(self, *, render_mode: str | None = None, **kwargs: Any) -> None:
         # The arguments (table above) are the task's: :class:`pbc_envs.robot_tasks.StabilizeTask` validates them.
-        super().__init__(StabilizeTask(**kwargs), render_mode)
-        self.phase_frequency = self.task.phase_frequency
+        task = StabilizeTask(**kwargs)
+        super().__init__(task, render_mode)
+        self.phase_frequency = task.phase_frequency

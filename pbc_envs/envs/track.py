@@ -92,5 +92,6 @@ class DiffDriveTrackEnv(DiffDriveEnv):
 
     def __init__(self, *, render_mode: str | None = None, **kwargs: Any) -> None:
         # The arguments (table above) are the task's: :class:`pbc_envs.robot_tasks.TrackTask` validates them.
-        super().__init__(TrackTask(**kwargs), render_mode)
-        self.reference = self.task.reference
+        task = TrackTask(**kwargs)
+        super().__init__(task, render_mode)
+        self.reference = task.reference
