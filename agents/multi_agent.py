@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents.residual import ResidualAgent, augment_observation, combine
+from agents.residual import ObservationNormalizer, ResidualAgent, augment_observation, combine
 
 __all__ = ["FollowerResidualVecEnv", "formation_residual_agent", "act_formation"]
 
@@ -34,6 +34,7 @@ class FollowerResidualVecEnv(VecEnv):
         scale: Residual share s of the normalized action range.
         include_base_action: Append the follower PBC action to each follower's observation.
         seed: Seed of the first copy (copy k uses ``seed + k``).
+        gains: Gains preset of the formation PBC (``"paper"`` or ``"tuned"``), the residual's base.
         env_kwargs: Keyword arguments of ``formation_v0.parallel_env`` (``mode``, ``params``, ``damping``, …);
             the leader is scripted with its paper PBC.
     """
@@ -44,6 +45,7 @@ class FollowerResidualVecEnv(VecEnv):
         scale: float = 0.3,
         include_base_action: bool = True,
         seed: int = 0,
+        gains: str = "paper",
         **env_kwargs: Any,
     ) -> None:
         import gymnasium as gym
@@ -55,9 +57,9 @@ class FollowerResidualVecEnv(VecEnv):
             raise ValueError(f"n_copies must be an integer >= 1, got {n_copies!r}")
         # The leader is driven by its PBC, built for the env's nominal model and passed in (pbc_envs does not import
         # the controllers).
-        leader = PBCFormation.for_env(formation_v0.parallel_env(**env_kwargs)).leader
+        leader = PBCFormation.for_env(formation_v0.parallel_env(**env_kwargs), gains=gains).leader
         self.copies = [formation_v0.parallel_env(**env_kwargs, scripted_leader=leader) for _ in range(n_copies)]
-        self.base_policy = PBCFormation.for_env(self.copies[0])
+        self.base_policy = PBCFormation.for_env(self.copies[0], gains=gains)
         self.scale = float(scale)
         self.include_base_action = bool(include_base_action)
         self.followers = list(self.copies[0].possible_agents)
@@ -157,10 +159,18 @@ class FollowerResidualVecEnv(VecEnv):
         return [indices] if isinstance(indices, int) else list(indices)
 
 
-def formation_residual_agent(model: Any, vec_env: FollowerResidualVecEnv, **metadata: Any) -> ResidualAgent:
-    """The shared follower policy as a :class:`ResidualAgent` on raw follower observations (batched)."""
+def formation_residual_agent(
+    model: Any, vec_env: FollowerResidualVecEnv, normalizer: ObservationNormalizer | None = None, **metadata: Any
+) -> ResidualAgent:
+    """The shared follower policy as a :class:`ResidualAgent` on raw follower observations (batched);
+    ``normalizer``: the frozen input statistics it was trained with (SB3 ``VecNormalize``)."""
     return ResidualAgent(
-        model, vec_env.base_policy, vec_env.scale, vec_env.include_base_action, {"formation": True, **metadata}
+        model,
+        vec_env.base_policy,
+        vec_env.scale,
+        vec_env.include_base_action,
+        {"formation": True, **metadata},
+        normalizer=normalizer,
     )
 
 

@@ -292,29 +292,20 @@ def vector_field(
     """
     state = np.asarray(state, dtype=np.float64)
     inputs = np.asarray(inputs, dtype=np.float64)
-    b_v, b_omega = _damping_components(damping)
     out = np.empty(np.broadcast_shapes(state.shape, inputs.shape[:-1] + (5,)))
     derivative = state_derivative(
-        state[..., 2],
-        state[..., 3],
-        state[..., 4],
-        inputs[..., 0],
-        inputs[..., 1],
-        params.d,
-        params.mass_tilde,
-        params.inertia_tilde,
-        params.m * params.d,
-        b_v,
-        b_omega,
+        state[..., 2], state[..., 3], state[..., 4], inputs[..., 0], inputs[..., 1], *_plant(params, damping)
     )
     for index, component in enumerate(derivative):
         out[..., index] = component
     return out
 
 
-def _damping_components(damping: ArrayLike) -> tuple[Any, Any]:
+def _plant(params: RobotParams, damping: ArrayLike) -> tuple[Any, ...]:
+    """The plant arguments of :func:`state_derivative` / :func:`rk4_components`: ``(d, m̃, Ĩ, m d, b_v, b_ω)``."""
     damping = np.asarray(damping, dtype=np.float64)
-    return (damping[..., 0], damping[..., 1]) if damping.ndim else (damping, damping)
+    b_v, b_omega = (damping[..., 0], damping[..., 1]) if damping.ndim else (damping, damping)
+    return params.d, params.mass_tilde, params.inertia_tilde, params.m * params.d, b_v, b_omega
 
 
 def rk4_step(
@@ -336,21 +327,11 @@ def rk4_step(
     state = np.asarray(state, dtype=np.float64)
     inputs = np.asarray(inputs, dtype=np.float64)
     h = dt / substeps
-    b_v, b_omega = _damping_components(damping)
     components = rk4_components(
-        state[..., 0],
-        state[..., 1],
-        state[..., 2],
-        state[..., 3],
-        state[..., 4],
+        *(state[..., column] for column in range(STATE_DIM)),
         inputs[..., 0],
         inputs[..., 1],
-        params.d,
-        params.mass_tilde,
-        params.inertia_tilde,
-        params.m * params.d,
-        b_v,
-        b_omega,
+        *_plant(params, damping),
         h,
         int(substeps),
     )
