@@ -8,8 +8,8 @@ Examples::
     python -m baselines.cli --task all --video
 
 Writes ``OUT/summary.csv``, ``OUT/summary.md``, ``OUT/episodes.csv``, ``OUT/episodes.json``, ``OUT/figures/*.png``
-(and ``OUT/videos/*.gif`` with ``--video``) and prints the Markdown table. Bad input exits with status 2 and a
-one-line reason on stderr.
+(and ``OUT/videos/*.gif`` + ``*.mp4`` with ``--video``) and prints the Markdown table. Bad input exits with status 2
+and a one-line reason on stderr.
 """
 
 from __future__ import annotations
@@ -87,7 +87,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenario set (same seed, same numbers)")
     parser.add_argument("--out", type=Path, default=Path("results/eval"), help="output folder")
-    parser.add_argument("--video", action="store_true", help="also write a GIF of each paper-scenario rollout")
+    parser.add_argument(
+        "--video",
+        action="store_true",
+        help="also write a GIF and an MP4 of each paper-scenario rollout (MP4 needs imageio-ffmpeg)",
+    )
     parser.add_argument("--dt", type=float, default=None, help="control period (s) (default: the env's, 0.05)")
     parser.add_argument("--seconds", type=float, default=60.0, help="episode length in simulated seconds")
     parser.add_argument(
@@ -408,8 +412,10 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
             writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
 
 
-def write_video(job: _Job, args: EvalArgs, path: Path, frame_stride: int = 10) -> Path:
-    """GIF of the paper-scenario rollout of ``job`` from the env's ``rgb_array`` frames (every ``frame_stride``-th)."""
+def write_video(job: _Job, args: EvalArgs, path: Path, frame_stride: int = 10) -> list[Path]:
+    """GIF and MP4 of the paper-scenario rollout of ``job`` from the env's ``rgb_array`` frames (every
+    ``frame_stride``-th), played at twice real time. ``path`` is the GIF; the MP4 goes beside it (same stem) when an
+    MP4 writer (imageio-ffmpeg) is installed, else it is skipped with a one-line warning. Returns the files written."""
     import gymnasium as gym
     import imageio.v3 as iio
     import numpy as np
@@ -430,7 +436,30 @@ def write_video(job: _Job, args: EvalArgs, path: Path, frame_stride: int = 10) -
     env.close()
     path.parent.mkdir(parents=True, exist_ok=True)
     seconds_per_frame = frame_stride * env.unwrapped.dt
-    iio.imwrite(path, np.stack(frames), extension=".gif", duration=int(1000 * seconds_per_frame / 2), loop=0)
+    stack = np.stack(frames)
+    iio.imwrite(path, stack, extension=".gif", duration=int(1000 * seconds_per_frame / 2), loop=0)
+    written = [path]
+    mp4 = _write_mp4(stack, path.with_suffix(".mp4"), fps=2.0 / seconds_per_frame)
+    if mp4 is not None:
+        written.append(mp4)
+    return written
+
+
+def _write_mp4(frames, path: Path, fps: float) -> Path | None:
+    """H.264 MP4 of ``frames`` (N, H, W, 3) via imageio's FFMPEG plugin; None and a one-line warning without it."""
+    import imageio.v3 as iio
+
+    try:
+        # even frame sizes suffice for yuv420p; macro_block_size=1 keeps the env's 500 x 500 frames unscaled
+        iio.imwrite(path, frames, plugin="FFMPEG", fps=fps, macro_block_size=1)
+    except (ImportError, OSError, RuntimeError) as error:
+        path.unlink(missing_ok=True)
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        print(
+            f"pbc-eval: warning: {path.name} skipped, no MP4 writer ({reason}); pip install imageio-ffmpeg",
+            file=sys.stderr,
+        )
+        return None
     return path
 
 

@@ -1,7 +1,9 @@
 """Figures of the formation scenarios: paper Fig. 3 (stabilization), Fig. 7 (tracking poses) and Fig. 8 (paths).
 
 Input is a :class:`baselines.pbc_formation.FormationResult` from
-:func:`baselines.pbc_formation.run_formation_scenario`; matplotlib runs headless (Agg).
+:func:`baselines.pbc_formation.run_formation_scenario`; matplotlib runs headless (Agg). Robots are named as in the
+env's API (``leader``, ``follower_0``, …); titles give the duration and dt; paths are coloured by time (colour bar
+"t (s)", the helpers of :mod:`baselines.figures`) with start (o) and end (□) markers.
 """
 
 from __future__ import annotations
@@ -13,17 +15,16 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.colors import Normalize  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 
+from baselines.figures import faint_reference, path_legend_handles, time_coloured_path, timing  # noqa: E402
 from baselines.pbc_formation import FormationResult  # noqa: E402
 
 __all__ = ["plot_formation", "plot_formation_poses", "plot_formation_paths"]
 
 _POSE_LABELS = ("x (m)", "y (m)", "θ (rad)")
 _COLORS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-
-
-def _label(robot: str) -> str:
-    return "L" if robot == "leader" else str(int(robot.rsplit("_", 1)[1]) + 1)
 
 
 def plot_formation_poses(result: FormationResult, path: str | Path) -> Path:
@@ -34,23 +35,22 @@ def plot_formation_poses(result: FormationResult, path: str | Path) -> Path:
     for index, robot in enumerate(result.robots):
         color = _COLORS[index % len(_COLORS)]
         for k, axis in enumerate(axes[:3]):
-            axis.plot(result.times, result.states[:, index, k], color=color, label=f"q_{_label(robot)}")
+            axis.plot(result.times, result.states[:, index, k], color=color, label=robot)
             axis.plot(result.times, result.targets[:, index, k], color=color, linestyle="--", linewidth=0.9)
     for k, axis in enumerate(axes[:3]):
         axis.set_ylabel(_POSE_LABELS[k])
         axis.grid(True, alpha=0.3)
-    for index in range(result.formation_errors.shape[1]):
+    for index, robot in enumerate(result.robots[1:]):
         color = _COLORS[(index + 1) % len(_COLORS)]
-        axes[3].plot(
-            result.times, result.formation_errors[:, index], color=color, label=f"|p_{index + 1} − p_L − r_{index + 1}|"
-        )
-    axes[3].set_ylabel("formation error (m)")
+        axes[3].plot(result.times, result.formation_errors[:, index], color=color, label=robot)
+    axes[3].set_ylabel("|p_i − p_L − r_i| (m)")
     axes[3].set_xlabel("time t (s)")
     axes[3].grid(True, alpha=0.3)
     axes[3].legend(loc="upper right", fontsize=8)
     axes[0].legend(loc="upper right", fontsize=8, ncol=len(result.robots))
     name = "Fig. 3: coordinated stabilization" if result.mode == "stabilize" else "Fig. 7: coordinated tracking"
-    axes[0].set_title(f"{name} (solid: robot, dashed: target q* / q_L + r_i)")
+    axes[0].set_title(f"{name}, {timing(result.times)}\n(solid: robot, dashed: its target, q* or q_L + r_i)")
+    axes[3].set_title("formation error of each follower", fontsize=9)
     figure.tight_layout()
     figure.savefig(path, dpi=120)
     plt.close(figure)
@@ -58,28 +58,41 @@ def plot_formation_poses(result: FormationResult, path: str | Path) -> Path:
 
 
 def plot_formation_paths(result: FormationResult, path: str | Path) -> Path:
-    """Paths of all robots in the plane with start (o) and end (x) markers and the reference: Fig. 8."""
+    """Paths of all robots in the plane, coloured by time (colour bar "t (s)"), with start (o) and end (□) markers,
+    each robot named at its start, the reference q_d faint with its start and end (tracking) and the final formation
+    (black): Fig. 8."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    figure, axis = plt.subplots(figsize=(6.5, 6.5))
-    if result.mode == "track":
-        axis.plot(result.reference[:, 0], result.reference[:, 1], color="0.6", linestyle="--", label="reference q_d")
+    figure, axis = plt.subplots(figsize=(7.4, 6.8), layout="constrained")
+    track = result.mode == "track" and len(result.reference)
+    if track:
+        faint_reference(axis, result.reference[:, :2])
+    norm = Normalize(0.0, float(result.times[-1]))
     for index, robot in enumerate(result.robots):
-        color = _COLORS[index % len(_COLORS)]
         xy = result.states[:, index, :2]
-        axis.plot(xy[:, 0], xy[:, 1], color=color, label=f"robot {_label(robot)}")
-        axis.plot(*xy[0], marker="o", color=color)
-        axis.plot(*xy[-1], marker="x", color=color, markersize=9)
+        line = time_coloured_path(axis, xy, result.times, norm, lw=1.1)
+        axis.annotate(
+            robot,
+            xy[0],
+            xytext=(6, 6),
+            textcoords="offset points",
+            fontsize=9,
+            fontweight="bold",
+            bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "0.6", "alpha": 0.85},
+            zorder=6,
+        )
     final = result.states[-1, :, :2]
-    axis.plot(np.append(final[:, 0], final[0, 0]), np.append(final[:, 1], final[0, 1]), color="k", linewidth=0.6)
+    axis.plot(np.append(final[:, 0], final[0, 0]), np.append(final[:, 1], final[0, 1]), color="k", linewidth=0.7)
+    figure.colorbar(line, ax=axis, label="t (s)", shrink=0.85)
     axis.set_xlabel("x (m)")
     axis.set_ylabel("y (m)")
     axis.set_aspect("equal", adjustable="datalim")
     axis.grid(True, alpha=0.3)
-    axis.legend(loc="best", fontsize=8)
+    handles = path_legend_handles(reference=bool(track))
+    handles.append(Line2D([], [], color="k", linewidth=0.7, label="final formation"))
+    axis.legend(handles=handles, loc="best", fontsize=8)
     title = "Fig. 8: paths of the network" if result.mode == "track" else "Paths, coordinated stabilization"
-    axis.set_title(f"{title} (o start, x end, black: final formation)")
-    figure.tight_layout()
+    axis.set_title(f"{title}, coloured by time — {timing(result.times)}")
     figure.savefig(path, dpi=120)
     plt.close(figure)
     return path

@@ -286,11 +286,43 @@ def test_pbc_eval_smoke_writes_every_file_and_is_reproducible(tmp_path, capsys):
     assert _numbers(third / "summary.csv")[1] != random_track[0]
 
 
-def test_pbc_eval_video(tmp_path):
+def test_pbc_eval_video_writes_gif_and_mp4(tmp_path, capsys):
+    import imageio.v3 as iio
+
     out = tmp_path / "v"
     assert main(["--task", "stabilize", "--policy", "polar", "--video", "--no-figures", "--out", str(out), *TINY]) == 0
     gif = out / "videos" / "stabilize_polar.gif"
     assert gif.stat().st_size > 1000
+    mp4 = gif.with_suffix(".mp4")
+    try:
+        import imageio_ffmpeg  # noqa: F401 - in the eval extra; without it the MP4 is skipped with a warning
+    except ImportError:
+        assert not mp4.exists() and "stabilize_polar.mp4 skipped" in capsys.readouterr().err
+        return
+    frames = iio.imread(mp4, plugin="FFMPEG", index=None)
+    assert frames.shape == iio.imread(gif, index=None).shape  # same frames, same 500 x 500 size
+
+
+def test_pbc_eval_video_without_an_mp4_writer_warns_in_one_line(tmp_path, capsys, monkeypatch):
+    import imageio.v3 as iio
+
+    imwrite = iio.imwrite
+
+    def no_ffmpeg(uri, image, *, plugin=None, **kwargs):
+        if plugin == "FFMPEG":
+            raise ImportError("The `FFMPEG` plugin is not installed. Use `pip install imageio[ffmpeg]` to install it.")
+        return imwrite(uri, image, plugin=plugin, **kwargs)
+
+    monkeypatch.setattr(iio, "imwrite", no_ffmpeg)
+    out = tmp_path / "v"
+    assert main(["--task", "stabilize", "--policy", "polar", "--video", "--no-figures", "--out", str(out), *TINY]) == 0
+    assert (out / "videos" / "stabilize_polar.gif").stat().st_size > 1000
+    assert not (out / "videos" / "stabilize_polar.mp4").exists()
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert warnings == [
+        "pbc-eval: warning: stabilize_polar.mp4 skipped, no MP4 writer (The `FFMPEG` plugin is not installed. Use "
+        "`pip install imageio[ffmpeg]` to install it.); pip install imageio-ffmpeg"
+    ]
 
 
 def test_pbc_eval_loads_a_saved_sb3_model(tmp_path, capsys):
