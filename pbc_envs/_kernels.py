@@ -117,9 +117,7 @@ def coefficient_row(
 
 def energies(states: NDArray[np.float64], coefficients: NDArray[np.float64]) -> NDArray[np.float64]:
     """The plant energy H of (N, 5) states, coefficients (14,) or (N, 14)."""
-    return kinetic_energy(
-        states[:, 3], states[:, 4], coefficients[..., MASS_TILDE], coefficients[..., INERTIA_TILDE]
-    )
+    return kinetic_energy(states[:, 3], states[:, 4], coefficients[..., MASS_TILDE], coefficients[..., INERTIA_TILDE])
 
 
 def _maybe_njit(function: Callable) -> Callable:

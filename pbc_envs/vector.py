@@ -225,6 +225,7 @@ class DiffDriveVectorEnv(VectorEnv):
         observations, info = self._finish(observations, info)
         return observations, rewards, terminated, truncated, info
 
+
 class DiffDriveStabilizeVectorEnv(DiffDriveVectorEnv):
     """Native vector :class:`~pbc_envs.envs.stabilize.DiffDriveStabilizeEnv` (same keyword arguments)."""
 

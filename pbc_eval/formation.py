@@ -125,6 +125,7 @@ def run_formation_scenario(
         reference=np.asarray(reference),
     )
 
+
 __all__ = ["FormationEvaluation", "evaluate_formation", "formation_row", "TASKS"]
 
 
