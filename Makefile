@@ -26,6 +26,8 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	# static types of the public API (envs and control laws), as SB3 does
+	$(BIN)/mypy pbc_envs baselines
 	MPLBACKEND=Agg SDL_VIDEODRIVER=dummy $(BIN)/python -m pytest -q
 
 bench: $(STAMP)

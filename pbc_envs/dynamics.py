@@ -301,7 +301,7 @@ def vector_field(
     return out
 
 
-def _plant(params: RobotParams, damping: ArrayLike) -> tuple[Any, ...]:
+def _plant(params: RobotParams, damping: ArrayLike) -> tuple[Any, Any, Any, Any, Any, Any]:
     """The plant arguments of :func:`state_derivative` / :func:`rk4_components`: ``(d, m̃, Ĩ, m d, b_v, b_ω)``."""
     damping = np.asarray(damping, dtype=np.float64)
     b_v, b_omega = (damping[..., 0], damping[..., 1]) if damping.ndim else (damping, damping)
@@ -328,7 +328,11 @@ def rk4_step(
     inputs = np.asarray(inputs, dtype=np.float64)
     h = dt / substeps
     components = rk4_components(
-        *(state[..., column] for column in range(STATE_DIM)),
+        state[..., 0],
+        state[..., 1],
+        state[..., 2],
+        state[..., 3],
+        state[..., 4],
         inputs[..., 0],
         inputs[..., 1],
         *_plant(params, damping),
