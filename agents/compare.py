@@ -2,6 +2,8 @@
 
     python -m agents.compare --jobs 2                        # train the missing runs of the grid, then evaluate
     python -m agents.compare --no-train --runs models/residual   # re-evaluate the shipped agents (README tables)
+    python -m agents.compare --backend ray --num-cpus 8      # the same grid on a local Ray (pbc-envs[sweep])
+    python -m agents.compare --backend ray --address auto    # ... on a running Ray cluster (agents.sweep)
 
 The protocol, top to bottom:
 
@@ -33,11 +35,11 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
-__all__ = ["Args", "AGENTS", "PPO_SETTINGS", "compare", "main"]
+__all__ = ["Args", "AGENTS", "PPO_SETTINGS", "EvalJob", "check_args", "compare", "main"]
 
 #: The learner shared by the PPO agents (``pbc-train`` arguments): 64 robots of the native vector env, normalized
 #: input and reward, model kept on the evaluation RMSE, and the learner memory ``--history 1`` (the last executed
@@ -109,11 +111,24 @@ class Args:
     """extra pbc-train arguments for every run"""
     readme: Path | None = None
     """also write the tables into this file, between the ``comparison:<tasks>`` markers (README.md)"""
+    backend: Literal["serial", "ray"] = "serial"
+    """serial: ``--jobs`` training processes, then the tests one after the other in this process; ray: every
+    training run and every (policy, scenario) test is a Ray task (:mod:`agents.sweep`, ``pbc-envs[sweep]``), same
+    numbers"""
+    address: str | None = None
+    """backend ray: join this cluster (auto, ray://<head>:10001) instead of starting a local Ray"""
+    num_cpus: int | None = None
+    """backend ray, local Ray: CPUs it may use, one per task (None: all of the machine's)"""
 
 
 def run_name(task: str, agent: str, seed: int) -> str:
     """The run's folder: ``<task>-<training scenario>-<agent>-s<seed>``."""
     return f"{task}-{TRAINING_SCENARIO}-{agent}-s{seed}"
+
+
+def log_path(runs: Path, command: list[str]) -> Path:
+    """Where the output of a training command goes: ``<runs>/<run name>.log``."""
+    return runs / f"{command[command.index('--run-name') + 1]}.log"
 
 
 def training_command(args: Args, task: str, agent: str, seed: int) -> list[str]:
@@ -131,7 +146,8 @@ def training_command(args: Args, task: str, agent: str, seed: int) -> list[str]:
 
 
 def train_missing(args: Args) -> float:
-    """Train every missing run in ``args.jobs`` parallel processes; returns the wall time (s)."""
+    """Train every missing run in ``args.jobs`` parallel processes (``--backend ray``: Ray tasks,
+    :func:`agents.sweep.ray_train`); returns the wall time (s)."""
     commands = [
         training_command(args, task, agent, seed)
         for task in args.tasks
@@ -142,10 +158,15 @@ def train_missing(args: Args) -> float:
     start = time.perf_counter()
     running: list[tuple[subprocess.Popen, Any]] = []
     args.runs.mkdir(parents=True, exist_ok=True)
+    if args.backend == "ray":
+        from agents.sweep import ray_train
+
+        ray_train(commands, args.runs)
+        return time.perf_counter() - start
     while commands or running:
         while commands and len(running) < args.jobs:
             command = commands.pop(0)
-            log = (args.runs / f"{command[command.index('--run-name') + 1]}.log").open("w")
+            log = log_path(args.runs, command).open("w")
             running.append((subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT), log))
         time.sleep(2)
         for process, log in list(running):
@@ -210,15 +231,77 @@ def guarded(agent: Any) -> Any:
     )
 
 
+@dataclass(frozen=True)
+class EvalJob:
+    """One test of the grid: a policy of one task under one scenario (:func:`scenario_scores`)."""
+
+    task: str
+    scenario: str
+    policy: str
+    """a baseline name (:data:`BASELINES`) or the path of a saved agent (``model.zip``)"""
+    guard: bool = False
+    """the saved agent behind the passivity guard (:func:`guarded`)"""
+
+    @property
+    def saved(self) -> bool:
+        """Whether the policy is a saved agent (else a baseline)."""
+        return self.policy not in BASELINES[self.task]
+
+
+def load_policy(path: str | Path, guard: bool = False) -> Any:
+    """The saved agent at ``path`` (:func:`agents.residual.load_agent`), :func:`guarded` if ``guard``."""
+    from agents.residual import load_agent
+
+    agent = load_agent(path)
+    return guarded(agent) if guard else agent
+
+
+def table_rows(task: str, runs: dict[str, list[Path]]) -> dict[str, list[tuple[str, bool]]]:
+    """Table row -> its policies ``(baseline name or model.zip, guard)``: the baselines of ``task``, each agent's
+    training seeds in ``runs``, and residual-tuned's again behind the passivity guard."""
+    rows = {name: [(name, False)] for name in BASELINES[task]}
+    rows.update({agent: [(str(directory / "model.zip"), False) for directory in dirs] for agent, dirs in runs.items()})
+    if "residual-tuned" in runs:  # the same learners behind the passivity guard, switched on at test time
+        rows["residual-tuned+guard"] = [(path, True) for path, _ in rows["residual-tuned"]]
+    return rows
+
+
+def evaluate_jobs(jobs: list[EvalJob], args: Args) -> list[dict[str, float]]:
+    """:func:`scenario_scores` of every job, in order: here, each saved agent loaded once (``--backend ray``: one
+    Ray task per job, :func:`agents.sweep.ray_evaluate`)."""
+    if args.backend == "ray":
+        from agents.sweep import ray_evaluate
+
+        return ray_evaluate(jobs, args)
+    loaded: dict[tuple[str, bool], Any] = {}
+    scores = []
+    for job in jobs:
+        policy: Any = job.policy
+        if job.saved:
+            if (job.policy, job.guard) not in loaded:
+                loaded[job.policy, job.guard] = load_policy(job.policy, job.guard)
+            policy = loaded[job.policy, job.guard]
+        scores.append(scenario_scores(policy, job.task, job.scenario, args))
+    return scores
+
+
 def mean_std(values: list[float]) -> dict[str, float]:
     array = np.asarray(values, dtype=np.float64)
     return {"mean": float(array.mean()), "std": float(array.std()), "n": int(array.size)}
 
 
 def compare(args: Args) -> dict[str, Any]:
-    """Train what is missing (if ``args.train``), test, and write the tables and figures."""
-    from agents.residual import load_agent
+    """Train what is missing (if ``args.train``), test, and write the tables and figures; ``--backend ray``: in a
+    Ray session (:func:`agents.sweep.ray_session`, shut down at the end)."""
+    if args.backend == "ray":
+        from agents.sweep import ray_session
 
+        with ray_session(args.address, args.num_cpus):
+            return _compare(args)
+    return _compare(args)
+
+
+def _compare(args: Args) -> dict[str, Any]:
     results: dict[str, Any] = {
         "settings": {
             "ppo": PPO_SETTINGS,
@@ -235,15 +318,25 @@ def compare(args: Args) -> dict[str, Any]:
     if args.train:
         results["training_wall_s"] = round(train_missing(args), 1)
     args.out.mkdir(parents=True, exist_ok=True)
-    for task in args.tasks:
-        runs = {  # an agent enters the tables with the seeds it has (SAC: fewer)
+    runs_of = {
+        task: {  # an agent enters the tables with the seeds it has (SAC: fewer)
             agent: dirs
             for agent in args.agents
             if (dirs := [d for s in args.seeds if ((d := args.runs / run_name(task, agent, s)) / "model.zip").exists()])
         }
-        models = {agent: [load_agent(directory / "model.zip") for directory in dirs] for agent, dirs in runs.items()}
-        if "residual-tuned" in models:  # the same learners behind the passivity guard, switched on at test time
-            models["residual-tuned+guard"] = [guarded(agent) for agent in models["residual-tuned"]]
+        for task in args.tasks
+    }
+    rows_of = {task: table_rows(task, runs) for task, runs in runs_of.items()}
+    jobs = [
+        EvalJob(task, scenario, policy, guard)
+        for task in args.tasks
+        for scenario in args.scenarios
+        for policies in rows_of[task].values()
+        for policy, guard in policies
+    ]
+    scores_of = dict(zip(jobs, evaluate_jobs(jobs, args), strict=True))
+    for task in args.tasks:
+        runs = runs_of[task]
         entry: dict[str, Any] = {"scenarios": {}, "training": {}}
         for agent, dirs in runs.items():
             summaries = [json.loads((directory / "summary.json").read_text()) for directory in dirs]
@@ -253,9 +346,11 @@ def compare(args: Args) -> dict[str, Any]:
                 "selected_step": [s.get("selected_step") for s in summaries],
             }
         for scenario in args.scenarios:
-            rows: dict[str, Any] = {name: scenario_scores(name, task, scenario, args) for name in BASELINES[task]}
-            for agent, agents in models.items():
-                scores = [scenario_scores(model, task, scenario, args) for model in agents]
+            rows: dict[str, Any] = {name: scores_of[EvalJob(task, scenario, name)] for name in BASELINES[task]}
+            for agent, policies in rows_of[task].items():
+                if agent in BASELINES[task]:
+                    continue
+                scores = [scores_of[EvalJob(task, scenario, policy, guard)] for policy, guard in policies]
                 rows[agent] = {
                     "rmse_position": mean_std([s["rmse_position"] for s in scores]),
                     "final_position_error": mean_std([s["final_position_error"] for s in scores]),
@@ -390,13 +485,70 @@ def write_readme_block(path: Path, tasks: tuple[str, ...], table: str) -> None:
     path.write_text(f"{head}{begin}\n{table}{end}{tail}")
 
 
-def main(argv: list[str] | None = None) -> None:
-    import tyro
+def check_args(args: Args) -> None:
+    """Reject bad arguments before anything is created or trained: :class:`agents.arguments.UsageError` naming the
+    first one and what it must be. ``--extra`` is checked by ``pbc-train``'s own rules, on one command per task and
+    agent."""
+    from agents.arguments import Rule, UsageError, check
+    from pbc_envs.scenarios import scenario_names
 
-    args = tyro.cli(Args, args=argv)
-    unknown = set(args.agents) - set(AGENTS)
-    if unknown:
-        raise SystemExit(f"--agents must be among {sorted(AGENTS)}, got {sorted(unknown)}")
+    check(
+        args,
+        {
+            "tasks": Rule.one_of(list(BASELINES)),
+            "agents": Rule.one_of(list(AGENTS)),
+            "seeds": Rule.seed(),
+            "timesteps": Rule.above(0),
+            "eval_every": Rule.at_least(0),
+            "scenarios": Rule.one_of(scenario_names()),
+            "test_starts": Rule.at_least(1),
+            "test_seed": Rule.seed(),
+            "runs": Rule.folder(),
+            "out": Rule.folder(),
+            "jobs": Rule.at_least(1),
+            "num_cpus": Rule(lambda v: v is None or v >= 1, ">= 1"),
+        },
+    )
+    for agent in args.agents:
+        if round(args.timesteps * TIMESTEPS[agent]) < 1:
+            minimum = math.floor(0.5 / TIMESTEPS[agent]) + 1  # rounds to >= 1 env step
+            raise UsageError(f"--timesteps must be >= {minimum} for {agent} (got {args.timesteps})")
+    if args.readme is not None:
+        begin, end = readme_markers(args.tasks)
+        if not args.readme.is_file() or begin not in (text := args.readme.read_text()) or end not in text:
+            raise UsageError(f"--readme must be a file with the lines {begin} … {end} (got {str(args.readme)!r})")
+    if args.backend == "serial" and (args.address is not None or args.num_cpus is not None):
+        raise UsageError("--address and --num-cpus need --backend ray")
+    if args.address is not None and args.num_cpus is not None:
+        raise UsageError("--num-cpus is for a local Ray; a cluster (--address) has its own CPUs")
+    if args.backend == "ray":
+        from agents.sweep import import_ray
+
+        try:
+            import_ray()
+        except ModuleNotFoundError as error:
+            raise UsageError(str(error)) from None
+    if args.extra:
+        from agents.train import parse_args
+
+        for task in args.tasks:
+            for agent in args.agents:
+                try:
+                    parse_args(training_command(args, task, agent, args.seeds[0])[3:])
+                except UsageError as error:
+                    raise UsageError(f"--extra: {error}") from None
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m agents.compare``; bad arguments exit with status 2 and a one-line reason on stderr."""
+    from agents.arguments import UsageError, exit_usage, parse, plain
+
+    prog = "python -m agents.compare"
+    try:
+        args = parse(Args, argv, prog=prog, description=plain(__doc__.split("\n\n")[0]))
+        check_args(args)
+    except UsageError as error:
+        exit_usage(prog, error)
     compare(args)
     table = (args.out / "comparison.md").read_text()
     if args.readme is not None:

@@ -24,6 +24,8 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +35,17 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-__all__ = ["Args", "make_training_env", "make_vector_training_env", "build_model", "evaluate_agent", "train", "main"]
+__all__ = [
+    "Args",
+    "check_args",
+    "parse_args",
+    "make_training_env",
+    "make_vector_training_env",
+    "build_model",
+    "evaluate_agent",
+    "train",
+    "main",
+]
 
 
 @dataclass
@@ -344,6 +356,7 @@ def train(args: Args) -> dict[str, Any]:
 
     from agents.residual import ActorBurnIn
 
+    check_args(args)
     torch.set_num_threads(args.torch_threads)
     run_dir = Path(args.out) / (args.run_name or default_run_name(args))
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
@@ -432,11 +445,84 @@ def train(args: Args) -> dict[str, Any]:
     return summary
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Console entry point ``pbc-train``."""
-    import tyro
+def check_args(args: Args) -> None:
+    """Reject bad arguments before anything is created: :class:`agents.arguments.UsageError` naming the first one
+    and what it must be."""
+    from agents.arguments import Rule, UsageError, check, flag
+    from pbc_envs.scenarios import scenario_names
 
-    args = tyro.cli(Args, args=argv)
+    devices = r"cpu|auto|mps|(cuda|xpu)(:\d+)?"
+    check(
+        args,
+        {
+            "scenario": Rule.one_of(scenario_names()),
+            "timesteps": Rule.above(0),
+            "seed": Rule.seed(),
+            "out": Rule.folder(),
+            "run_name": Rule(lambda v: v is None or (v not in ("", ".", "..") and "/" not in v), "a folder name"),
+            "residual_scale": Rule.above(0),
+            "residual_penalty": Rule.at_least(0),
+            "burn_in": Rule.at_least(0),
+            "net_arch": Rule(lambda v: v >= 1, ">= 1 (units per hidden layer)", empty_ok=True),
+            "learning_rate": Rule.above(0),
+            "gamma": Rule.between(0, 1),
+            "learning_starts": Rule.at_least(0),
+            "reward_scale": Rule.above(0),
+            "ent_coef": Rule(_valid_ent_coef, "auto, auto_<initial value > 0> or a number >= 0"),
+            "initial_log_std": Rule.finite(),
+            "clip_range": Rule.above(0),
+            "n_envs": Rule.at_least(1),
+            "history": Rule.at_least(0),
+            "n_steps": Rule.at_least(0),
+            "batch_size": Rule.at_least(1),
+            "n_epochs": Rule.at_least(1),
+            "eval_every": Rule.at_least(0),
+            "eval_episodes": Rule.at_least(1),
+            "eval_seed": Rule.seed(),
+            "checkpoint_every": Rule.at_least(0),
+            "device": Rule(lambda v: re.fullmatch(devices, v) is not None, "cpu, cuda, cuda:<index>, mps or auto"),
+            "torch_threads": Rule.at_least(1),
+        },
+    )
+    if args.passivity_guard and args.mode != "residual":
+        raise UsageError("--passivity-guard needs --mode residual (it guards the residual on top of the PBC)")
+    if args.residual_penalty and args.vector_env:
+        raise UsageError("--residual-penalty is not supported with --vector-env (use the single-env path)")
+    for name in ("normalize_observation", "normalize_reward"):
+        if getattr(args, name) and not args.vector_env:
+            raise UsageError(f"{flag(name)} needs --vector-env")
+
+
+def _valid_ent_coef(value: str) -> bool:
+    """SB3's ``ent_coef``: ``auto``, ``auto_<initial value > 0>`` or a fixed coefficient ≥ 0."""
+    if value == "auto":
+        return True
+    auto = value.startswith("auto_")
+    try:
+        number = float(value[len("auto_") :] if auto else value)
+    except ValueError:
+        return False
+    return math.isfinite(number) and (number > 0 if auto else number >= 0)
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """``pbc-train``'s arguments from ``argv`` (default ``sys.argv[1:]``), checked (:func:`check_args`); raises
+    :class:`agents.arguments.UsageError` with a one-line reason."""
+    from agents.arguments import parse, plain
+
+    args = parse(Args, argv, prog="pbc-train", description=plain(__doc__.split("\n\n")[0]))
+    check_args(args)
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console entry point ``pbc-train``; bad arguments exit with status 2 and a one-line reason on stderr."""
+    from agents.arguments import UsageError, exit_usage
+
+    try:
+        args = parse_args(argv)
+    except UsageError as error:
+        exit_usage("pbc-train", error)
     summary = train(args)
     print(json.dumps(summary, indent=2))
 

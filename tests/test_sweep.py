@@ -1,0 +1,133 @@
+"""The comparison grid on Ray (``agents.sweep``) gives the serial run's numbers, and leaves nothing running."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from agents.compare import Args, compare, run_name
+
+#: One task, one agent (and its guarded twin), two seeds, one scenario, two test starts; ~100 env steps per run.
+TINY = {
+    "tasks": ("track",),
+    "agents": ("residual-tuned",),
+    "seeds": (0, 1),
+    "timesteps": 64,
+    "eval_every": 0,
+    "scenarios": ("combined",),
+    "test_starts": 2,
+    "jobs": 2,
+    "extra": ["--n-envs", "4", "--n-steps", "16", "--batch-size", "32", "--n-epochs", "1", "--eval-episodes", "1"],
+}
+
+
+def _without_timings(results: dict) -> dict:
+    results = json.loads(json.dumps(results, default=float))
+    results.pop("training_wall_s")
+    for key, entry in results.items():
+        if key != "settings":
+            for info in entry["training"].values():
+                info.pop("train_seconds")
+    return results
+
+
+def _rows(path: Path, drop: str | None = None) -> list[dict[str, str]]:
+    with path.open() as f:
+        return [{k: v for k, v in row.items() if k != drop} for row in csv.DictReader(f)]
+
+
+def _processes_naming(text: str) -> list[str]:
+    """Command lines of the running processes that mention ``text`` (Linux /proc)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            command = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if entry.name.isdigit() and text in command:
+            found.append(command)
+    return found
+
+
+@pytest.fixture
+def ray_tmpdir(monkeypatch):
+    """A short private RAY_TMPDIR (Ray's socket paths must stay under 108 bytes), removed afterwards."""
+    folder = tempfile.mkdtemp(prefix="ray-")
+    monkeypatch.setenv("RAY_TMPDIR", folder)
+    yield folder
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.mark.slow
+def test_ray_grid_gives_the_serial_numbers(tmp_path, ray_tmpdir):
+    ray = pytest.importorskip("ray")
+    import torch
+
+    token = Path.home() / ".ray" / "auth_token"
+    had_token = token.exists()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the Ray workers' setting (OMP_NUM_THREADS=1); same numbers, 5x faster on 2 cores
+    try:
+        serial = compare(Args(**TINY, runs=tmp_path / "serial" / "runs", out=tmp_path / "serial" / "out"))
+    finally:
+        torch.set_num_threads(threads)
+    runs = tmp_path / "ray" / "runs"
+    on_ray = compare(Args(**TINY, runs=runs, out=tmp_path / "ray" / "out", backend="ray", num_cpus=2))
+
+    assert _without_timings(on_ray) == _without_timings(serial)  # bit for bit
+    row = on_ray["track"]["scenarios"]["combined"]
+    assert row["residual-tuned"]["rmse_position"]["n"] == 2 and "residual-tuned+guard" in row
+    tables = {  # the rows of comparison.md (its training table has the timings)
+        backend: [line for line in (tmp_path / backend / "out" / "comparison.md").open() if "| combined |" in line]
+        for backend in ("serial", "ray")
+    }
+    assert tables["ray"] == tables["serial"] and len(tables["ray"]) == 5
+    for seed in TINY["seeds"]:  # the run folders too: same learning curve, episodes, weights; paths as if local
+        name = run_name("track", "residual-tuned", seed)
+        here, there = tmp_path / "serial" / "runs" / name, runs / name
+        assert _rows(there / "evaluations.csv", drop="wall_s") == _rows(here / "evaluations.csv", drop="wall_s")
+        assert (there / "monitor.csv").read_bytes() == (here / "monitor.csv").read_bytes()
+        with zipfile.ZipFile(here / "model.zip") as a, zipfile.ZipFile(there / "model.zip") as b:
+            assert a.read("policy.pth") == b.read("policy.pth")
+        summary = json.loads((there / "summary.json").read_text())
+        assert summary["run_dir"] == str(there) and summary["model"] == str(there / "model.zip")
+        assert json.loads((there / "args.json").read_text())["out"] == str(runs)
+        assert (runs / f"{name}.log").exists()
+
+    assert not ray.is_initialized()
+    assert _processes_naming(ray_tmpdir) == []  # raylet, GCS, workers: all gone
+    assert token.exists() == had_token  # no authentication token written to the home folder
+
+
+def test_ray_is_imported_only_when_used():
+    code = "import sys, agents.compare, agents.sweep; sys.exit('ray' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1]).returncode == 0
+
+
+def test_ray_is_optional(monkeypatch, capsys):
+    """Without Ray, --backend ray is one line naming the extra, exit status 2, before anything is created."""
+    import builtins
+
+    from agents.compare import main
+
+    real_import = builtins.__import__
+
+    def no_ray(name, *args, **kwargs):
+        if name == "ray" or name.startswith("ray."):
+            raise ModuleNotFoundError(f"No module named {name!r}")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    with pytest.raises(SystemExit) as exit:
+        main(["--backend", "ray", "--runs", "/nonexistent/runs", "--out", "/nonexistent/out"])
+    assert exit.value.code == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "pbc-envs[sweep]" in error
