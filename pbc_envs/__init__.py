@@ -3,6 +3,13 @@
 Importing the package registers the Gymnasium envs ``pbc_envs/DiffDriveStabilize-v1`` and
 ``pbc_envs/DiffDriveTrack-v1`` (with their native vector versions for ``gym.make_vec``). The envs end their
 episodes themselves after ``episode_seconds`` (60 s at any ``dt``), so no ``TimeLimit`` is registered.
+
+The house: :mod:`pbc_envs.dynamics` (the plant, readable NumPy) and :mod:`pbc_envs.tasks` (observation, reward
+and failure equations) are pure functions; :mod:`pbc_envs.robot_tasks` puts them together as one object per task
+(``StabilizeTask``, ``TrackTask``: bounds, observe, reward, terminal, initial states, perturbations, one batched
+step through the private compiled kernel ``pbc_envs._kernels``); the single envs (:mod:`pbc_envs.envs`), the
+native vector envs (:mod:`pbc_envs.vector`) and the formation env (:mod:`pbc_envs.formation_v0`) are thin
+shells over those objects. Nothing here imports the controllers (``baselines``) or the agents.
 """
 
 from __future__ import annotations
