@@ -26,6 +26,7 @@ import dataclasses
 import json
 import math
 import re
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +34,13 @@ from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.vec_env import VecEnvWrapper
+
+try:  # the training dependencies are the `train` extra; without them the command says so in one line
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+except ImportError as missing:  # pragma: no cover - exercised by the plain-install check
+    if __name__ == "__main__" or "pbc-train" in sys.argv[0]:
+        raise SystemExit(f"pbc-train needs the training extra: pip install 'pbc-envs[train]' ({missing})") from None
+    raise
 
 __all__ = [
     "Args",

@@ -1,0 +1,138 @@
+"""The README's numbers: every results table in it is the markdown file one command writes, pasted between markers.
+
+A block reads, in ``README.md``::
+
+    <!-- generated:NAME begin: COMMAND -->
+    ...the contents of the block's output file...
+    <!-- generated:NAME end -->
+
+:data:`BLOCKS` says which command writes which file. ``make results`` runs them all and pastes the files in;
+``tests/test_readme.py`` checks that every block equals its file (a number changed by hand fails) and re-runs the
+cheap part of one command to check the files against the code.
+
+    python -m pbc_eval.readme --write README.md                 # paste the current files into the README
+    python -m pbc_eval.readme --run --write README.md           # re-run every command first (make results)
+    python -m pbc_eval.readme --run --only mismatch-delayed     # one block
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["Block", "BLOCKS", "markers", "replace_block", "render", "main"]
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class Block:
+    """One generated README block: ``command`` (run from the repository root) writes ``output`` (markdown)."""
+
+    name: str
+    command: tuple[str, ...]
+    output: str
+
+
+_SINGLE = ("--task", "stabilize", "--task", "track")
+_CONDITIONS = ("heavy", "damped", "noisy", "delayed", "combined")
+
+#: The README's generated blocks, in the order ``make results`` runs them.
+BLOCKS: tuple[Block, ...] = (
+    Block("eval", ("pbc-eval", "--no-progress", "--out", "docs/results/eval"), "docs/results/eval/summary.md"),
+    Block(
+        "pbc-300s",
+        (
+            "pbc-eval", *_SINGLE, "--task", "formation-stabilize", "--task", "formation-track", "--policy", "pbc",
+            "--episodes", "0", "--dt", "0.01", "--seconds", "300", "--no-progress", "--out", "docs/results/pbc-300s",
+        ),
+        "docs/results/pbc-300s/summary.md",
+    ),
+    *(
+        Block(
+            f"mismatch-{condition}",
+            (
+                "pbc-eval", *_SINGLE, "--condition", condition, "--no-figures", "--no-progress",
+                "--out", f"docs/results/mismatch-{condition}",
+            ),
+            f"docs/results/mismatch-{condition}/summary.md",
+        )
+        for condition in _CONDITIONS
+    ),
+    Block(
+        "residual",
+        (
+            "python", "-m", "agents.compare", "--no-train", "--runs", "models/residual", "--out", "models/residual",
+            "--agents", "residual-tuned", "residual-paper", "pure", "residual-tuned-sac",
+        ),
+        "models/residual/comparison.md",
+    ),
+    Block(
+        "formation-residual",
+        ("python", "experiments/formation_residual.py", "--timesteps", "300000", "--out", "models/formation"),
+        "models/formation/formation_residual.md",
+    ),
+)  # fmt: skip
+
+
+def markers(block: Block) -> tuple[str, str]:
+    """The comment lines around ``block`` in the README (the begin line names the command)."""
+    return f"<!-- generated:{block.name} begin: {shlex.join(block.command)} -->", f"<!-- generated:{block.name} end -->"
+
+
+def replace_block(text: str, block: Block, content: str) -> str:
+    """``text`` with the lines between ``block``'s markers replaced by ``content``."""
+    begin, end = markers(block)
+    start = text.find(f"<!-- generated:{block.name} begin")
+    stop = text.find(end)
+    if start < 0 or stop < start:
+        raise ValueError(f"the README has no block {begin} … {end}")
+    return f"{text[:start]}{begin}\n{content.strip()}\n{text[stop:]}"
+
+
+def block_content(text: str, block: Block) -> str:
+    """What stands between ``block``'s markers in ``text``."""
+    begin, end = markers(block)
+    if begin not in text or end not in text:
+        raise ValueError(f"the README has no block {begin} … {end}")
+    return text.split(begin, 1)[1].split(end, 1)[0].strip()
+
+
+def render(text: str, root: Path = ROOT) -> str:
+    """``text`` with every block present in it replaced by its output file."""
+    for block in BLOCKS:
+        if f"<!-- generated:{block.name} begin" in text:
+            text = replace_block(text, block, (root / block.output).read_text())
+    return text
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m pbc_eval.readme", description=__doc__.splitlines()[0])
+    parser.add_argument("--run", action="store_true", help="run the blocks' commands first")
+    parser.add_argument("--only", action="append", default=None, help="block name (repeatable; default: all)")
+    parser.add_argument("--write", type=Path, default=None, help="the README to paste the files into")
+    args = parser.parse_args(argv)
+    names = {block.name for block in BLOCKS}
+    unknown = sorted(set(args.only or ()) - names)
+    if unknown:
+        parser.error(f"--only must be among {sorted(names)}, got {unknown}")
+    chosen = [block for block in BLOCKS if args.only is None or block.name in args.only]
+    for block in chosen if args.run else ():
+        print(f"[{block.name}] {shlex.join(block.command)}", flush=True)
+        command = list(block.command)
+        if command[0] == "python":
+            command[0] = sys.executable
+        elif command[0] == "pbc-eval":
+            command = [sys.executable, "-m", "pbc_eval.cli", *command[1:]]
+        subprocess.run(command, cwd=ROOT, check=True)
+    if args.write is not None:
+        args.write.write_text(render(args.write.read_text()))
+        print(f"wrote the generated blocks of {args.write}")
+
+
+if __name__ == "__main__":
+    main()
