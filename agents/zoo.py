@@ -14,8 +14,8 @@ entries to ``learn``. This module holds what those files point at:
 * :class:`ZeroInitResidual` — the Zoo ``callback`` that zeroes the last actor layer before the first update
   (:func:`~agents.residual.zero_init_residual`): the untrained residual agent is its PBC bit for bit.
 * :func:`load` — a Zoo run folder as a :class:`~agents.residual.ResidualAgent` acting on raw env observations (its
-  frozen ``VecNormalize`` statistics included), for :func:`baselines.evaluation.evaluate_batch`; :func:`export`
-  saves it as a project agent zip, which :func:`agents.residual.load_agent` reads:
+  frozen ``VecNormalize`` statistics included), for :func:`pbc_eval.harness.evaluate_batch`; :func:`export`
+  saves it as a project agent zip, which :func:`agents.residual.load_agent` and ``pbc-eval --policy`` read:
 
       python -m agents.zoo logs/ppo/pbc_envs-DiffDriveTrack-v1_1 models/zoo-track-residual.zip
 """
@@ -179,7 +179,7 @@ def load(run: str | Path, best: bool = False, device: str = "cpu"):
 
 
 def export(run: str | Path, out: str | Path, best: bool = False) -> Path:
-    """Save a Zoo run (:func:`load`) as one project agent zip (:func:`agents.residual.load_agent`); returns its path."""
+    """Save a Zoo run (:func:`load`) as one project agent zip (``load_agent``, ``pbc-eval --policy``); its path."""
     from agents.residual import ResidualAgent, write_metadata
 
     agent = load(run, best)
@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> None:
         prog="python -m agents.zoo", description="Export a Zoo run as a project agent zip."
     )
     parser.add_argument("run", type=Path, help="Zoo run folder: <log folder>/<algo>/<env name>_<id>")
-    parser.add_argument("out", type=Path, help="agent zip to write (agents.residual.load_agent)")
+    parser.add_argument("out", type=Path, help="agent zip to write (pbc-eval --policy OUT)")
     parser.add_argument("--best", action="store_true", help="export best_model.zip instead of the final model")
     args = parser.parse_args(argv)
     print(export(args.run, args.out, args.best))

@@ -311,8 +311,14 @@ def test_zoo_agent_acts_as_the_zoo_env_stack(zoo_runs, key):
 def test_zoo_run_exports_to_a_project_agent(zoo_runs, tmp_path):
     """agents.zoo.export: a project agent zip (load_agent, pbc-eval's loader) that acts as the Zoo run's agent, bit
     for bit: the base gains, nominal model, normalization and memory survive the round trip."""
+    from agents.residual import load_if_agent
+    from pbc_eval.models import load_saved_policy, policy_observation_dim, register_loader
+
     run = zoo_runs["residual-ppo"]
-    exported, direct = load_agent(zoo.export(run, tmp_path / "agent")), zoo.load(run)
+    path = zoo.export(run, tmp_path / "agent")
+    exported, direct = load_agent(path), zoo.load(run)
+    register_loader(load_if_agent)  # what the entry point does in an up-to-date install
+    assert policy_observation_dim(load_saved_policy(path)) == tasks.TRACK_OBS_DIM  # pbc-eval --policy runs it
     assert exported.metadata["source"] == "rl_zoo3" and exported.metadata["task"] == "track"
     assert type(exported.base_policy) is PBCTracker and exported.base_policy.gains == PBCTracker.preset("tuned")
     env = gym.make(TASK_IDS["track"])
