@@ -1,29 +1,47 @@
 # Two commands do everything on a fresh clone:
 #   make demo   creates .venv if missing, installs, runs the baseline evaluation, writes figures and tables
-#   make test   creates .venv if missing, installs, runs lint and the test suite
+#   make test   creates .venv if missing, installs, checks the plain install, runs lint, types and the test suite
+# and one more rewrites every table of the README from the commands that produce it:
+#   make results
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+PLAIN := .venv-plain
+PIP := python -m pip install --progress-bar on -c constraints.txt
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test results plain-install lint bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --progress-bar on --upgrade pip
 	# torch first, from the pinned CPU wheel, so nothing pulls a CUDA build
-	$(BIN)/python -m pip install --quiet -c constraints.txt torch==2.13.0
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev]"
+	$(BIN)/$(PIP) torch==2.13.0
+	$(BIN)/$(PIP) -e ".[dev]"
 	touch $(STAMP)
 
 demo: $(STAMP)
-	# every task, PBC + classical laws, paper scenarios + 20 seeded random starts, 60 s (table + figures)
-	MPLBACKEND=Agg $(BIN)/pbc-eval --out results/eval
-	# the paper's PBC over 300 s at dt = 0.01 s: how slow the time-periodic stabilizer is
-	MPLBACKEND=Agg $(BIN)/pbc-eval --task stabilize --task track --policy pbc --episodes 1 --dt 0.01 \
-		--seconds 300 --out results/pbc-300s
+	# pbc-eval --out results/eval (every task, PBC presets + classical laws, paper scenario + 20 seeded starts,
+	# 60 s), then the paper's PBC over 300 s at dt = 0.01 s; tables printed, figures in results/*/figures
+	MPLBACKEND=Agg $(BIN)/python -m pbc_eval.readme --run --only eval --only pbc-300s --into results
 
-test: $(STAMP)
+results: $(STAMP)
+	# every generated README block: run its command (pbc_eval/readme.py lists them), paste its table in
+	MPLBACKEND=Agg $(BIN)/python -m pbc_eval.readme --run --write README.md
+
+plain-install:
+	# the README's plain install line in a fresh venv: its Quickstart and pbc-eval run there, and pbc-train
+	# names the extra it needs
+	rm -rf $(PLAIN)
+	$(PYTHON) -m venv $(PLAIN)
+	$(PLAIN)/bin/$(PIP) -e .
+	MPLBACKEND=Agg $(PLAIN)/bin/python tests/readme_snippets.py Quickstart
+	MPLBACKEND=Agg $(PLAIN)/bin/pbc-eval --task track --policy pbc --episodes 1 --no-figures --out $(PLAIN)/eval
+	! $(PLAIN)/bin/pbc-train 2> $(PLAIN)/pbc-train.err
+	grep -q "pip install 'pbc-envs\[train\]'" $(PLAIN)/pbc-train.err
+	rm -rf $(PLAIN)
+
+test: $(STAMP) plain-install
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	# static types of the public API (envs and control laws), as SB3 does
@@ -34,4 +52,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/run_benchmarks.py
 
 clean:
-	rm -rf $(VENV) results
+	rm -rf $(VENV) $(PLAIN) results

@@ -39,6 +39,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from pbc_eval.readme import BLOCKS, Block, markers, replace_block
+
 __all__ = ["Args", "AGENTS", "PPO_SETTINGS", "EvalJob", "check_args", "compare", "main"]
 
 #: The learner shared by the PPO agents (``pbc-train`` arguments): 64 robots of the native vector env, normalized
@@ -468,21 +470,9 @@ def markdown(results: dict[str, Any], args: Args) -> str:
     return "\n".join(lines) + "\n"
 
 
-def readme_markers(tasks: tuple[str, ...]) -> tuple[str, str]:
-    """The comment lines around the generated tables of ``tasks`` in the README."""
-    key = "+".join(tasks)
-    return f"<!-- comparison:{key}:begin (python -m agents.compare, do not edit) -->", f"<!-- comparison:{key}:end -->"
-
-
-def write_readme_block(path: Path, tasks: tuple[str, ...], table: str) -> None:
-    """Replace the text between the markers of ``tasks`` in ``path`` by ``table``."""
-    begin, end = readme_markers(tasks)
-    text = path.read_text()
-    if begin not in text or end not in text:
-        raise SystemExit(f"{path} has no block {begin} … {end}")
-    head, rest = text.split(begin, 1)
-    _, tail = rest.split(end, 1)
-    path.write_text(f"{head}{begin}\n{table}{end}{tail}")
+def readme_block() -> Block:
+    """The README block the comparison tables go into (:mod:`pbc_eval.readme`)."""
+    return next(block for block in BLOCKS if block.name == "residual")
 
 
 def check_args(args: Args) -> None:
@@ -514,7 +504,7 @@ def check_args(args: Args) -> None:
             minimum = math.floor(0.5 / TIMESTEPS[agent]) + 1  # rounds to >= 1 env step
             raise UsageError(f"--timesteps must be >= {minimum} for {agent} (got {args.timesteps})")
     if args.readme is not None:
-        begin, end = readme_markers(args.tasks)
+        begin, end = markers(readme_block())
         if not args.readme.is_file() or begin not in (text := args.readme.read_text()) or end not in text:
             raise UsageError(f"--readme must be a file with the lines {begin} … {end} (got {str(args.readme)!r})")
     if args.backend == "serial" and (args.address is not None or args.num_cpus is not None):
@@ -552,7 +542,7 @@ def main(argv: list[str] | None = None) -> None:
     compare(args)
     table = (args.out / "comparison.md").read_text()
     if args.readme is not None:
-        write_readme_block(args.readme, args.tasks, table)
+        args.readme.write_text(replace_block(args.readme.read_text(), readme_block(), table))
     print(table)
 
 

@@ -55,7 +55,7 @@ def main() -> None:
 
     from mpe2 import simple_spread_v3
 
-    from pbc_envs import dynamics, formation_v0
+    from pbc_envs import _kernels, formation_v0
 
     envs = {
         "mpe2 simple_spread_v3 (N=3, continuous)": simple_spread_v3.parallel_env(N=3, continuous_actions=True),
@@ -67,7 +67,7 @@ def main() -> None:
         envs[f"pbc_envs formation_v0 ({mode}, 3 robots)"] = formation_v0.parallel_env(mode=mode)
     rates = compare(envs, args.steps, args.repeats)
     print(
-        f"numba kernels: {dynamics.NUMBA_ENABLED}; {args.steps} joint steps, best of {args.repeats} interleaved rounds"
+        f"numba kernels: {_kernels.NUMBA_ENABLED}; {args.steps} joint steps, best of {args.repeats} interleaved rounds"
     )
     baseline = next(iter(rates.values()))
     for name, rate in rates.items():

@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import pbc_envs  # noqa: E402,F401 - registers the envs
 from baselines import PBCStabilizer, PBCTracker  # noqa: E402
-from pbc_envs import dynamics  # noqa: E402
+from pbc_envs import _kernels  # noqa: E402
 
 SINGLE = ["pbc_envs/DiffDriveStabilize-v1", "pbc_envs/DiffDriveTrack-v1"]
 VECTOR_SIZES = [1, 64, 1024, 4096]
@@ -132,7 +132,7 @@ def main() -> None:
     goals: list[str] = []
     print(
         f"python {platform.python_version()}, numpy {np.__version__}, gymnasium {gym.__version__}, "
-        f"numba kernels: {dynamics.NUMBA_ENABLED}, cpus: {os.cpu_count()}, "
+        f"numba kernels: {_kernels.NUMBA_ENABLED}, cpus: {os.cpu_count()}, "
         f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '')!r}"
     )
 

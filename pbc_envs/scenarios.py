@@ -12,8 +12,9 @@ controllers are built with ``for_env`` and so always use the paper's parameters 
 | ``delayed`` | one-step (50 ms) control delay |
 | ``combined`` | ``heavy`` + ``damped`` + ``noisy`` + ``delayed`` + per-episode ±10 % m, I, J and ±20 % damping |
 | ``randomized`` | the training distribution of the shipped agents: per episode m, I, J × U(0.7, 1.8), damping |
-|                | R₂₂ = diag(10, 5) × U(0.01, 1.5), delay k ∈ {0, 1, 2}, and the ``noisy`` sensors: it covers the |
-|                | nominal plant and every mismatch above (and more), so agents are trained for robustness |
+|                | R₂₂ = diag(10, 5) × U(0.01, 1.5), delay k ∈ {0, 1, 2}, clean sensors: it covers the nominal |
+|                | plant and every plant mismatch above (and more), so agents are trained for robustness; the |
+|                | ``noisy`` test scenario then measures what sensor noise costs them |
 
 Example:
     >>> from pbc_envs.scenarios import make_env, scenario_kwargs

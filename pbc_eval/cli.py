@@ -156,6 +156,12 @@ def parse_args(argv: list[str] | None = None) -> EvalArgs:
 
     if args.condition not in scenario_names():
         raise UsageError(f"unknown --condition {args.condition!r}; choose from {', '.join(scenario_names())}")
+    if args.video:
+        import importlib.util
+
+        missing = [name for name in ("imageio", "pygame") if importlib.util.find_spec(name) is None]
+        if missing:
+            raise UsageError(f"--video needs {' and '.join(missing)}: pip install 'pbc-envs[video]'")
     for policy in args.policy:
         if policy not in harness.BUILTIN_POLICIES and not _looks_like_path(policy):
             raise UsageError(

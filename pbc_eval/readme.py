@@ -13,6 +13,7 @@ cheap part of one command to check the files against the code.
     python -m pbc_eval.readme --write README.md                 # paste the current files into the README
     python -m pbc_eval.readme --run --write README.md           # re-run every command first (make results)
     python -m pbc_eval.readme --run --only mismatch-delayed     # one block
+    python -m pbc_eval.readme --run --only eval --only pbc-300s --into results   # make demo: the same, elsewhere
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ BLOCKS: tuple[Block, ...] = (
         "pbc-300s",
         (
             "pbc-eval", *_SINGLE, "--task", "formation-stabilize", "--task", "formation-track", "--policy", "pbc",
-            "--episodes", "0", "--dt", "0.01", "--seconds", "300", "--no-progress", "--out", "docs/results/pbc-300s",
+            "--episodes", "1", "--dt", "0.01", "--seconds", "300", "--no-progress", "--out", "docs/results/pbc-300s",
         ),
         "docs/results/pbc-300s/summary.md",
     ),
@@ -115,6 +116,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--run", action="store_true", help="run the blocks' commands first")
     parser.add_argument("--only", action="append", default=None, help="block name (repeatable; default: all)")
     parser.add_argument("--write", type=Path, default=None, help="the README to paste the files into")
+    parser.add_argument(
+        "--into", default=None, help="run the commands with their docs/results/ outputs in this folder instead"
+    )
     args = parser.parse_args(argv)
     names = {block.name for block in BLOCKS}
     unknown = sorted(set(args.only or ()) - names)
@@ -124,6 +128,8 @@ def main(argv: list[str] | None = None) -> None:
     for block in chosen if args.run else ():
         print(f"[{block.name}] {shlex.join(block.command)}", flush=True)
         command = list(block.command)
+        if args.into is not None:
+            command = [part.replace("docs/results", args.into, 1) for part in command]
         if command[0] == "python":
             command[0] = sys.executable
         elif command[0] == "pbc-eval":

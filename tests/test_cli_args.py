@@ -69,7 +69,7 @@ COMPARE_BAD = [
     (["--address", "auto"], "--address", "--backend ray"),
     (["--backend", "ray", "--num-cpus", "0"], "--num-cpus", ">= 1"),
     (["--backend", "ray", "--address", "auto", "--num-cpus", "2"], "--num-cpus", "local Ray"),
-    (["--readme", "no-such-README.md"], "--readme", "comparison:track+stabilize:begin"),
+    (["--readme", "no-such-README.md"], "--readme", "generated:residual begin"),
     (["--extra=--n-envs=0"], "--extra", "--n-envs must be >= 1"),
     (["--extra=--scenario=nope"], "--extra", "--scenario"),
 ]

@@ -5,8 +5,9 @@ from pathlib import Path
 
 import pytest
 
-from agents.compare import Args, markdown, readme_markers, run_name, scenario_scores
+from agents.compare import Args, markdown, readme_block, run_name, scenario_scores
 from agents.residual import load_agent
+from pbc_eval.readme import block_content
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "models" / "residual"
@@ -17,9 +18,7 @@ def _results() -> dict:
 
 
 def test_readme_block_is_the_comparison_table():
-    readme = (ROOT / "README.md").read_text()
-    begin, end = readme_markers(("track", "stabilize"))
-    block = readme.split(begin, 1)[1].split(end, 1)[0]
+    block = block_content((ROOT / "README.md").read_text(), readme_block())
     assert block.strip() == (SHIPPED / "comparison.md").read_text().strip()
     results = _results()
     assert markdown(results, Args(tasks=("track", "stabilize"))).strip() == block.strip()
