@@ -1,11 +1,19 @@
-"""Every Python snippet of the README runs as written (the plain-install check runs the Quickstart's too)."""
+"""The README: every Python snippet runs as written (the plain-install check runs the Quickstart's too), every
+generated table is its command's file, and the prose states no results."""
 
 from __future__ import annotations
 
+import csv
 import os
+import re
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 from readme_snippets import run, snippets
+
+from pbc_eval.readme import BLOCKS, ROOT, block_content
 
 SNIPPETS = snippets()
 
@@ -19,3 +27,42 @@ def test_snippet_runs(index, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # a snippet that writes files writes them here
     os.environ.setdefault("MPLBACKEND", "Agg")
     run(SNIPPETS[index][1])
+
+
+# --- the README's numbers ----------------------------------------------------------------------------------
+
+README_TEXT = (ROOT / "README.md").read_text()
+#: Decimal numbers and percentages the README's prose may state: inputs (env defaults, scenario definitions, the
+#: discount of the reward test, the Python version), never results; results live in the generated blocks.
+PROSE_INPUTS = {"0.01", "0.02", "0.05", "0.7", "0.99", "1.5", "1.8", "3.10", "10 %", "20 %", "50 %"}
+
+
+@pytest.mark.parametrize("block", BLOCKS, ids=[block.name for block in BLOCKS])
+def test_every_generated_block_is_its_file(block):
+    assert block_content(README_TEXT, block) == (ROOT / block.output).read_text().strip()
+
+
+def test_the_prose_states_no_results():
+    prose = re.sub(r"<!-- generated:(\S+) begin.*?<!-- generated:\1 end -->", "", README_TEXT, flags=re.S)
+    prose = re.sub(r"```.*?```", "", prose, flags=re.S)
+    prose = re.sub(r"`[^`]*`|<[^>]*>", "", prose)
+    numbers = set(re.findall(r"(?<![\w.])\d+\.\d+(?![\w.])|(?<![\w.])\d+ ?%", prose))
+    assert numbers <= PROSE_INPUTS, sorted(numbers - PROSE_INPUTS)
+
+
+def _rows(path: Path, scenario: str) -> dict[tuple[str, str], dict[str, str]]:
+    with path.open() as handle:
+        return {(row["task"], row["policy"]): row for row in csv.DictReader(handle) if row["scenarios"] == scenario}
+
+
+@pytest.mark.slow
+def test_the_eval_table_reproduces_from_its_command(tmp_path):
+    # The paper-scenario rows do not depend on the number of random starts: re-run them cheaply.
+    command = [sys.executable, "-m", "pbc_eval.cli", "--task", "stabilize", "--task", "track", "--episodes", "1"]
+    subprocess.run([*command, "--no-figures", "--no-progress", "--out", str(tmp_path)], check=True, cwd=ROOT)
+    fresh, saved = _rows(tmp_path / "summary.csv", "paper"), _rows(ROOT / "docs/results/eval/summary.csv", "paper")
+    assert fresh.keys() == saved.keys() and len(fresh) == 6
+    for key, row in fresh.items():
+        for column, value in row.items():
+            if column not in ("wall_time_s", "episodes"):
+                assert value == saved[key][column], (key, column)
