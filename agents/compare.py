@@ -433,9 +433,9 @@ def markdown(results: dict[str, Any], args: Args) -> str:
     """The tables of ``comparison.md`` (what the README includes)."""
     settings = results["settings"]
     lines = [
-        f"Test: {settings['test_starts']} seeded starts (seed {settings['test_seed']}), 60 s each. Agents: PPO, "
-        f"{settings['timesteps']} env steps on `{TRAINING_SCENARIO}`, mean ± std over seeds {settings['seeds']}; "
-        "Δ = RMSE change vs the agent's own PBC base.",
+        f"Test: {settings['test_starts']} seeded starts (seed {settings['test_seed']}), 60 s each. Agents trained "
+        f"on `{TRAINING_SCENARIO}` (env steps per run in the training table), mean ± std over seeds "
+        f"{settings['seeds']}; Δ = RMSE change vs the agent's own PBC base.",
     ]
     for task in args.tasks:
         if task not in results:
@@ -454,11 +454,15 @@ def markdown(results: dict[str, Any], args: Args) -> str:
         if training:
             lines += [
                 "",
-                "| agent | train time per seed (s, 2 cores shared) | selected step per seed |",
-                "|---|---|---|",
+                "| agent | env steps per run | train time per seed (s, 2 cores shared) | selected step per seed |",
+                "|---|---|---|---|",
             ]
             for agent, info in training.items():
-                lines.append(f"| {agent} | {_fmt(info['train_seconds'], 0)} | {info['selected_step']} |")
+                steps = sorted(set(info["timesteps"]))
+                lines.append(
+                    f"| {agent} | {', '.join(map(str, steps))} | {_fmt(info['train_seconds'], 0)} "
+                    f"| {info['selected_step']} |"
+                )
         if "sample_efficiency" in entry:
             eff = entry["sample_efficiency"]
             lines += [

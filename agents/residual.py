@@ -48,6 +48,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
+from pbc_envs.tasks import TRACK_OBS_DIM
 
 __all__ = [
     "base_controller_for",
@@ -210,25 +211,22 @@ def _check_features(features: str) -> str:
 
 
 def tracking_error_features(observation: ArrayLike) -> NDArray[np.float32]:
-    r"""The tracking error in the reference frame from a ``DiffDriveTrack-v1`` observation (14 columns):
+    r"""The tracking error in the reference frame, read from a ``DiffDriveTrack-v1`` observation (columns 14–17,
+    :func:`pbc_envs.tasks.track_features`):
 
     .. math::
 
-        \begin{bmatrix} e_x \\ e_y \end{bmatrix} = R(\theta_d)^\top (p - p_d), \qquad
-        \phi = [e_x,\ e_y,\ \sin e_\theta,\ \cos e_\theta - 1], \qquad e_\theta = \theta - \theta_d,
+        \phi = [e_x,\ e_y,\ \sin e_\theta,\ \cos e_\theta - 1], \qquad
+        \begin{bmatrix} e_x \\ e_y \end{bmatrix} = R(\theta_d)^\top (p - p_d), \quad e_\theta = \theta - \theta_d,
 
-    with sin/cos of e_θ from the observed cos/sin of θ and θ_d (no angle wrapping). Shape (…, 4), float32.
+    (zero on the reference). Shape (…, 4), float32.
     """
-    obs = np.asarray(observation, dtype=np.float64)
-    if obs.shape[-1] < 14:
-        raise ValueError(f"tracking_error features need a track observation (14 columns), got {obs.shape[-1]}")
-    dx, dy = obs[..., 0] - obs[..., 6], obs[..., 1] - obs[..., 7]
-    cos, sin, cos_d, sin_d = obs[..., 2], obs[..., 3], obs[..., 8], obs[..., 9]
-    error_x = cos_d * dx + sin_d * dy
-    error_y = -sin_d * dx + cos_d * dy
-    sin_error = sin * cos_d - cos * sin_d
-    cos_error = cos * cos_d + sin * sin_d
-    return np.stack([error_x, error_y, sin_error, cos_error - 1.0], axis=-1).astype(np.float32)
+    obs = np.asarray(observation, dtype=np.float32)
+    if obs.shape[-1] < TRACK_OBS_DIM:
+        raise ValueError(
+            f"tracking_error features need a track observation ({TRACK_OBS_DIM} columns), got {obs.shape[-1]}"
+        )
+    return obs[..., 14:18] - np.array([0.0, 0.0, 0.0, 1.0], dtype=np.float32)
 
 
 class ObservationNormalizer:

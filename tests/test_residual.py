@@ -234,12 +234,13 @@ def test_vector_agent_with_features_and_normalizer_save_load(tmp_path):
 def test_tracking_error_features_in_the_reference_frame():
     from agents.residual import tracking_error_features
 
+    from pbc_envs.tasks import track_observation
+
     theta_d, theta = 0.5, 0.5 + 0.3
-    obs = np.zeros(14, np.float32)
-    obs[[0, 1, 2, 3]] = [1.0 + np.cos(theta_d) * 0.2, 2.0 + np.sin(theta_d) * 0.2, np.cos(theta), np.sin(theta)]
-    obs[[6, 7, 8, 9]] = [1.0, 2.0, np.cos(theta_d), np.sin(theta_d)]
+    state = [1.0 + np.cos(theta_d) * 0.2, 2.0 + np.sin(theta_d) * 0.2, theta, 0.0, 0.0]
+    obs = track_observation(np.array([state]), [1.0, 2.0, theta_d], [0.0, 0.0], [0.0, 0.0])[0]
     np.testing.assert_allclose(tracking_error_features(obs), [0.2, 0.0, np.sin(0.3), np.cos(0.3) - 1], atol=1e-6)
-    with pytest.raises(ValueError, match="14 columns"):
+    with pytest.raises(ValueError, match="20 columns"):
         tracking_error_features(np.zeros(8))
 
 
