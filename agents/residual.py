@@ -49,6 +49,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.tasks import TRACK_OBS_DIM
+from pbc_eval.models import AGENT_METADATA
 
 __all__ = [
     "base_controller_for",
@@ -69,7 +70,7 @@ __all__ = [
 ]
 
 #: Metadata file stored inside the SB3 zip.
-METADATA_NAME = "pbc_agent.json"
+METADATA_NAME = AGENT_METADATA  # the entry pbc_eval.models recognizes
 
 
 def _algorithms() -> dict[str, type]:

@@ -2,9 +2,9 @@
 
 The equations are written once, as element-wise functions on arrays *or* scalars: the plant in
 :mod:`pbc_envs.dynamics` (:func:`~pbc_envs.dynamics.rk4_components`), the task's observation, reward and failure
-in :mod:`pbc_envs.tasks`. This module compiles row loops that call those same functions when numba is importable
-(the ``fast`` extra; ``PBC_ENVS_NUMBA=0`` forces the NumPy path) and falls back to calling them on NumPy arrays
-otherwise. Both paths agree to rounding (tested).
+in :mod:`pbc_envs.tasks`. This module compiles row loops that call those same functions with numba (a core
+dependency) and otherwise (``PBC_ENVS_NUMBA=0``, or numba missing) calls them on NumPy arrays. Both paths
+agree to rounding (tested).
 
 A robot's plant and task constants travel as one float row, ``coefficients[..., FIELD]``, in the layout
 :data:`COEFFICIENT_FIELDS`; the field constants below name the columns (numba reads them as compile-time
@@ -33,7 +33,7 @@ from pbc_envs.tasks import (
     track_features,
 )
 
-try:  # numba is the optional `fast` extra
+try:  # numba is a core dependency; PBC_ENVS_NUMBA=0 (or an install without it) selects the NumPy path
     if os.environ.get("PBC_ENVS_NUMBA", "1") == "0":
         raise ImportError("disabled by PBC_ENVS_NUMBA=0")
     import numba

@@ -25,8 +25,8 @@ which is how per-robot parameter randomization is expressed.
 
 Speed: the equations are written once, in element-wise helpers (:func:`state_derivative`,
 :func:`rk4_components`, :func:`kinetic_energy`) that work on NumPy arrays *and* on scalars. The public
-functions here call them on arrays; the envs' compiled step (the private ``pbc_envs._kernels``, numba when the
-``fast`` extra is installed) calls the very same helpers row by row.
+functions here call them on arrays; the envs' compiled step (the private ``pbc_envs._kernels``, compiled with numba)
+calls the very same helpers row by row.
 """
 
 from __future__ import annotations

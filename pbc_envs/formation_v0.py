@@ -19,8 +19,9 @@ Usage::
     env = formation_v0.parallel_env(mode="track", dt=0.01)   # PettingZoo ParallelEnv
     aec = formation_v0.env(mode="track")                      # AEC, through PettingZoo's parallel_to_aec
 
-Agents: ``"leader"``, ``"follower_0"``, …, ``"follower_{n-1}"`` (with ``scripted_leader=True`` the leader is
-driven by its paper PBC inside the env and only the followers are agents). Every agent acts with
+Agents: ``"leader"``, ``"follower_0"``, …, ``"follower_{n-1}"`` (with ``scripted_leader=<policy>``, e.g. the
+leader law ``PBCFormation.for_env(env).leader`` of ``baselines``, the leader is driven inside the env and only the
+followers are agents; the env does not import the controllers). Every agent acts with
 ``Box(-1, 1, (2,), float32)``, scaled to ``u = a ⊙ action_limits`` (N, N·m) as in the single-robot envs.
 
 ## Observations (float32, finite bounds, clipped to them)
@@ -56,15 +57,19 @@ Every reward is ``−b tanh(c / b)`` of a step cost c (b = ``cost_bound``, 10), 
 
 All agents terminate together when any robot's state is non-finite (the last finite state is kept), leaves
 the arena or exceeds a speed bound (``info["diverged"|"out_of_arena"|"speed_limit"]`` of that robot). All are
-truncated after ``max_cycles`` steps (default: 60 s of simulated time, ``round(60 / dt)``) or when a target
-(``q_d(t) + r_i``) leaves the arena (``info["target_out_of_arena"]``).
+truncated after ``max_cycles`` steps (default: ``episode_seconds`` / dt, 60 s) or, in track mode, when a reward
+target (the leader's q_d(t), a follower's q_L + r_i) leaves the arena (``info["target_out_of_arena"]``). As in
+PettingZoo, an agent is never both terminated and truncated; a failure is charged ``b`` per step left to
+``max_cycles``.
 
 ## Starting state
 
 ``reset(seed, options={"states": {agent: [x, y, θ, v, ω], ...}})`` sets the given robots exactly (the scripted
 leader may be given too); the others are sampled: the leader uniformly around its target at t = 0 (position
 ± ``init_position_range``, heading ± ``init_heading_range``, velocities ± ``init_velocity_range``), each
-follower the same way around ``q_L(0) + r_i``. Any other ``options`` key raises ``ValueError``, except
+follower the same way around ``q_L(0) + r_i``. All robots draw from the env's one generator: every robot's start
+(a given state still takes its draw, so the other robots start the same with or without it), then every robot's
+plant, then every robot's control delay. Any other ``options`` key raises ``ValueError``, except
 ``"options"``, which PettingZoo's API test passes. :data:`PAPER_INITIAL_STATES` are the documented starts of
 the paper scenarios (the paper does not state them).
 
@@ -190,12 +195,22 @@ def split_leader_block(observation: ArrayLike):
     return relative, obs[..., 4:6], offsets
 
 
+class _PolicyActor:
+    """A policy's deterministic ``predict`` as an obs -> action map (a class, so the env stays picklable)."""
+
+    def __init__(self, policy: Any) -> None:
+        self.policy = policy
+
+    def __call__(self, observation: NDArray[np.float32]) -> ArrayLike:
+        return self.policy.predict(observation, deterministic=True)[0]
+
+
 def _leader_actor(scripted_leader: Any) -> Callable[[NDArray[np.float32]], ArrayLike] | None:
     """The scripted leader's obs -> action map: a policy's deterministic ``predict`` or the callable itself."""
     if scripted_leader is False:
         return None
     if hasattr(scripted_leader, "predict"):
-        return lambda observation: scripted_leader.predict(observation, deterministic=True)[0]
+        return _PolicyActor(scripted_leader)
     if callable(scripted_leader) and scripted_leader is not True:
         return scripted_leader
     raise ValueError(

@@ -1,7 +1,7 @@
 r"""Model mismatch and measurement imperfections of the robot envs, as small pure pieces.
 
 The envs (single-robot, vector and formation) take these as keyword arguments through
-:class:`pbc_envs.envs.base.RobotTaskConfig`; the controllers never see them (they use ``nominal_params`` and
+:class:`pbc_envs.robot_tasks.RobotTaskConfig`; the controllers never see them (they use ``nominal_params`` and
 assume no damping), so each one is a mismatch between the plant and the model a controller was designed on.
 
 * **Parameter error** — ``params`` (the plant) differ from ``nominal_params`` (what a controller assumes).

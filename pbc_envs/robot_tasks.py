@@ -310,8 +310,9 @@ class RobotTask(ControllerModel):
     def start(self, rngs, states: NDArray | None = None):
         """Episode starts of N robots: ``(states (N, 5), plants, coefficients (N, 14) or None, delays (N,))``.
 
-        Robot i draws from ``rngs[i]`` in this order: its initial state (unless ``states`` gives them, already
-        validated with ``config.validate_state``), its randomized plant, its control delay.
+        Draws in this order: every robot's initial state (row i from ``rngs[i]``; none when ``states`` gives them,
+        already validated with ``config.validate_state``), then every robot's plant, then every delay; with one
+        generator per robot (the single and vector envs) that is state, plant, delay per robot.
         """
         states = self.sample_initial(rngs) if states is None else np.array(states, dtype=np.float64)
         plants, coefficients = self.sample_plants(rngs)

@@ -15,7 +15,7 @@ task). Example::
     env = VecNormalize(VecMonitor(SB3VecEnvAdapter(venv)))
     PPO("MlpPolicy", env).learn(100_000)
 
-Requires the ``rl`` extra (stable-baselines3).
+Requires the ``train`` extra (stable-baselines3).
 """
 
 from __future__ import annotations
@@ -95,10 +95,10 @@ class SB3VecEnvAdapter(VecEnv):
         return [value for _ in self._indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        setattr(self.env.unwrapped.task, attr_name, value)
+        setattr(self.env.unwrapped, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list:
-        result = getattr(self.env.unwrapped.task, method_name)(*method_args, **method_kwargs)
+        result = getattr(self.env.unwrapped, method_name)(*method_args, **method_kwargs)
         return [result for _ in self._indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:

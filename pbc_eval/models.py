@@ -18,6 +18,8 @@ __all__ = ["register_loader", "load_saved_policy", "load_sb3_model", "detect_sb3
 
 #: Entry-point group of the saved-agent loaders.
 LOADER_GROUP = "pbc_eval.policy_loaders"
+#: The zip entry that marks a ``pbc-train`` agent (its base controller, scale, input features, normalizer).
+AGENT_METADATA = "pbc_agent.json"
 _LOADERS: list[Callable[[Path], Any]] = []
 
 
@@ -104,7 +106,17 @@ def load_sb3_model(spec: str | Path):
     if not path.is_file():
         raise ValueError(f"model file not found: {path}")
     algorithm = (algorithm or detect_sb3_algorithm(path)).lower()
-    import stable_baselines3
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        if AGENT_METADATA in archive.namelist():  # loaded bare, it would lose its base controller and input
+            raise ValueError(
+                f"{path} is a pbc-train agent, but no loader for it is installed: pip install 'pbc-envs[train]'"
+            )
+    try:
+        import stable_baselines3
+    except ImportError:
+        raise ValueError(f"loading {path} needs stable-baselines3: pip install 'pbc-envs[train]'") from None
 
     modules = [stable_baselines3]
     try:

@@ -1,6 +1,6 @@
 """The README's Python snippets, extracted by section, so tests (and the plain-install check) run them as written.
 
-    python tests/readme_snippets.py Quickstart      # run the snippets of one README section (exit 1 on failure)
+python tests/readme_snippets.py Quickstart      # run the snippets of one README section (exit 1 on failure)
 """
 
 from __future__ import annotations

@@ -295,7 +295,7 @@ def test_pbc_eval_video_writes_gif_and_mp4(tmp_path, capsys):
     assert gif.stat().st_size > 1000
     mp4 = gif.with_suffix(".mp4")
     try:
-        import imageio_ffmpeg  # noqa: F401 - in the eval extra; without it the MP4 is skipped with a warning
+        import imageio_ffmpeg  # noqa: F401 - in the video extra; without it the MP4 is skipped with a warning
     except ImportError:
         assert not mp4.exists() and "stabilize_polar.mp4 skipped" in capsys.readouterr().err
         return

@@ -233,7 +233,6 @@ def test_vector_agent_with_features_and_normalizer_save_load(tmp_path):
 
 def test_tracking_error_features_in_the_reference_frame():
     from agents.residual import tracking_error_features
-
     from pbc_envs.tasks import track_observation
 
     theta_d, theta = 0.5, 0.5 + 0.3

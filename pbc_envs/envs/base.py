@@ -2,8 +2,9 @@
 
 ``reset`` seeds ``np_random`` and asks the task for the episode start; ``step`` validates the action, applies
 the control delay and calls the task's batched step; observations (with sensor noise), rewards, termination
-and ``info`` all come from the task, so the native vector env and the formation env, which call the same task
-methods, cannot differ from it.
+and ``info`` all come from the task, so the native vector env, which calls the same task methods with N robots,
+cannot differ from it (the formation env shares the task's equations and perturbations; its episode rules are
+PettingZoo's, see :mod:`pbc_envs.formation_v0`).
 """
 
 from __future__ import annotations
