@@ -365,11 +365,16 @@ def learner_observation(
     return augmented if normalizer is None else normalizer(augmented)
 
 
+def _unbounded_extra(features: str, history: int) -> int:
+    """Learner inputs after the observation and the base action: the features and the memory (unbounded)."""
+    return FEATURES[features] + (4 * history + 3 if history else 0)
+
+
 def _learner_space(space: gym.spaces.Box, include_base_action: bool, features: str, history: int = 0) -> gym.spaces.Box:
     low, high = space.low, space.high
     if include_base_action:
         low, high = np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
-    extra = np.full(FEATURES[features] + (4 * history + 3 if history else 0), np.inf, np.float32)
+    extra = np.full(_unbounded_extra(features, history), np.inf, np.float32)
     if extra.size:
         low, high = np.concatenate([low, -extra]), np.concatenate([high, extra])
     return gym.spaces.Box(low, high, dtype=np.float32)
@@ -683,8 +688,7 @@ class ResidualAgent:
         space = getattr(self.model, "observation_space", None)
         if space is None or not space.shape:
             return None
-        extra = 2 * self.include_base_action + FEATURES[self.features] + (4 * self.history + 3 if self.history else 0)
-        return int(space.shape[0]) - extra
+        return int(space.shape[0]) - 2 * self.include_base_action - _unbounded_extra(self.features, self.history)
 
     def predict(
         self, observation: ArrayLike, state: Any = None, episode_start: Any = None, deterministic: bool = False

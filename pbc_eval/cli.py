@@ -108,15 +108,13 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def available_tasks() -> list[str]:
-    """Task names the command accepts (formation tasks appear when the formation env is installed)."""
+    """Task names the command accepts: the single-robot tasks and the formation ones."""
     return list(harness.TASKS) + list(_formation_tasks())
 
 
 def _formation_tasks() -> dict[str, Any]:
-    try:
-        from pbc_eval import formation as formation_eval
-    except ImportError:
-        return {}
+    from pbc_eval import formation as formation_eval
+
     return formation_eval.TASKS
 
 

@@ -322,11 +322,7 @@ KWARGS = {
     "nominal_params": st.one_of(weird_scalars, st.just(RobotParams())),
 }
 FORMATION_KWARGS = {
-    **{
-        key: value
-        for key, value in KWARGS.items()
-        if key not in ("observation_noise", "control_delay", "randomization", "episode_seconds")
-    },
+    **KWARGS,  # the formation env takes every single-env argument, perturbations included
     "max_cycles": st.one_of(st.integers(0, 50), st.sampled_from([10**7, 10**7 + 1, 10**12, 1e300]), weird_scalars),
     "n_followers": st.one_of(st.none(), st.integers(0, 3), weird_scalars),
     "offsets": st.one_of(st.none(), st.lists(hostile_vectors(2, valid_actions), max_size=3)),
