@@ -23,6 +23,15 @@ from baselines.pbc_tracker import TrackerGains
 from pbc_envs import formation_v0
 from pbc_eval.harness import control_effort, rmse, saturation_fraction, settling_time, storage_rises
 
+__all__ = [
+    "FormationResult",
+    "run_formation_scenario",
+    "FormationEvaluation",
+    "evaluate_formation",
+    "formation_row",
+    "TASKS",
+]
+
 
 @dataclass
 class FormationResult:
@@ -124,9 +133,6 @@ def run_formation_scenario(
         actions=np.asarray(actions, dtype=np.float64).reshape(-1, n, 2),
         reference=np.asarray(reference),
     )
-
-
-__all__ = ["FormationEvaluation", "evaluate_formation", "formation_row", "TASKS"]
 
 
 @dataclass
