@@ -72,6 +72,8 @@ class Args:
     """test scenarios"""
     out: Path = Path("results/formation-residual")
     """where the models, tables and figure go"""
+    no_train: bool = False
+    """only rewrite the tables and figure from ``<out>/formation_residual.json``"""
 
 
 def env_kwargs(mode: str, scenario: str) -> dict[str, Any]:
@@ -171,6 +173,9 @@ def mean_std(values: list[float]) -> dict[str, float]:
 def main() -> None:
     args = tyro.cli(Args)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.no_train:  # the tables and figure again, from the saved results
+        write_tables(json.loads((args.out / "formation_residual.json").read_text()), args.out)
+        return
     test_seeds = list(range(TEST_SEED, TEST_SEED + args.test_starts))
     runs = {seed: train(args, seed) for seed in args.seeds}
     table: dict[str, Any] = {}
@@ -193,10 +198,18 @@ def main() -> None:
         "wall_time_s": {seed: round(run["wall_time_s"], 1) for seed, run in runs.items()},
     }
     (args.out / "formation_residual.json").write_text(json.dumps(results, indent=1) + "\n")
+    write_tables(results, args.out)
+
+
+def write_tables(results: dict[str, Any], out: Path) -> None:
+    """``formation_residual.md`` (what the README includes) and ``learning_curves.png`` from the results."""
+    args, table, curves = results["args"], results["table"], results["curves"]
+    seeds = list(curves)
+    selected = [min(curve, key=lambda point: point[1])[0] for curve in curves.values()]
     lines = [
-        f"Formation followers ({args.mode}), shared residual on the {args.base} PBC: formation-error RMSE (m), "
-        f"{args.test_starts} test starts, mean ± std over {len(args.seeds)} training seed"
-        f"{'s' if len(args.seeds) != 1 else ''} ({args.timesteps} follower steps each).",
+        f"Formation followers ({args['mode']}), shared residual on the {args['base']} PBC: formation-error RMSE (m), "
+        f"{args['test_starts']} test starts, mean ± std over {len(seeds)} training seed"
+        f"{'s' if len(seeds) != 1 else ''} ({args['timesteps']} follower steps each).",
         "",
         "| scenario | PBC | residual | change | failures (PBC / residual) |",
         "|---|---|---|---|---|",
@@ -206,7 +219,13 @@ def main() -> None:
             f"| {scenario} | {row['pbc']['rmse']:.3f} | {row['residual']['mean']:.3f} ± {row['residual']['std']:.3f} "
             f"| {row['change_percent']:+.1f} % | {row['pbc']['failures']} / {row['residual_failures']} |"
         )
-    (args.out / "formation_residual.md").write_text("\n".join(lines) + "\n")
+    walls = ", ".join(f"{seconds:.0f}" for seconds in results["wall_time_s"].values())
+    lines += [
+        "",
+        f"Selected step per seed (lowest selection RMSE; 32 = the untrained agent): {selected}; "
+        f"training wall time per seed (s, 2 cores shared): {walls}.",
+    ]
+    (out / "formation_residual.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     import matplotlib
 
@@ -214,13 +233,13 @@ def main() -> None:
     import matplotlib.pyplot as plt
 
     figure, axes = plt.subplots(figsize=(6, 3.5))
-    for seed, run in runs.items():
-        steps, scores = zip(*run["curve"], strict=True)
+    for seed, curve in curves.items():
+        steps, scores = zip(*curve, strict=True)
         axes.plot(steps, scores, marker="o", label=f"seed {seed}")
     axes.set(xlabel="follower env steps", ylabel="formation-error RMSE (m)", title="Selection starts (seed 1000)")
     axes.legend()
     figure.tight_layout()
-    figure.savefig(args.out / "learning_curves.png", dpi=120)
+    figure.savefig(out / "learning_curves.png", dpi=120)
 
 
 if __name__ == "__main__":
