@@ -14,8 +14,10 @@ know that layout.
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,6 +45,33 @@ except ImportError:  # pragma: no cover - exercised with PBC_ENVS_NUMBA=0
 
 #: True when the row kernels are compiled with numba; False means the pure-NumPy path.
 NUMBA_ENABLED = numba is not None
+
+
+def _drop_stale_compilations() -> None:
+    """Delete this module's numba cache when the equations it compiles have changed.
+
+    numba's on-disk cache (``cache=True``) is keyed on this file alone, not on the functions of
+    :mod:`pbc_envs.dynamics` and :mod:`pbc_envs.tasks` that the kernels call, so an edited equation would keep
+    running its old compiled code. A hash of the three sources, stored beside the cache, decides.
+    """
+    here = Path(__file__)
+    sources = (here, here.with_name("dynamics.py"), here.with_name("tasks.py"))
+    stamp = hashlib.sha256(b"".join(source.read_bytes() for source in sources)).hexdigest()
+    cache = here.parent / "__pycache__"
+    marker = cache / "_kernels.equations"
+    try:
+        if marker.exists() and marker.read_text() == stamp:
+            return
+        for stale in cache.glob("_kernels.*.nb[ic]"):
+            stale.unlink()
+        cache.mkdir(exist_ok=True)
+        marker.write_text(stamp)
+    except OSError:  # a read-only install: numba then compiles in memory or uses its own cache dir
+        pass
+
+
+if NUMBA_ENABLED:
+    _drop_stale_compilations()
 
 #: Columns of a coefficient row: action limits (N, N·m), the plant (m, m̃ kg, Ĩ kg·m², m·d kg·m, R22), the task's
 #: failure bounds and reward weights.
