@@ -26,7 +26,8 @@ demo: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/python -m pbc_eval.readme --run --only eval --only pbc-300s --into results
 
 results: $(STAMP)
-	# every generated README block: run its command (pbc_eval/readme.py lists them), paste its table in
+	# every generated README block: run its command (pbc_eval/readme.py lists them), paste its table in; this
+	# re-tests the shipped agents and retrains the formation followers' residual (about an hour on 2 cores)
 	MPLBACKEND=Agg $(BIN)/python -m pbc_eval.readme --run --write README.md
 
 plain-install:

@@ -61,6 +61,7 @@ def test_the_eval_table_reproduces_from_its_command(tmp_path):
     command = [sys.executable, "-m", "pbc_eval.cli", "--task", "stabilize", "--task", "track", "--episodes", "1"]
     subprocess.run([*command, "--no-figures", "--no-progress", "--out", str(tmp_path)], check=True, cwd=ROOT)
     fresh, saved = _rows(tmp_path / "summary.csv", "paper"), _rows(ROOT / "docs/results/eval/summary.csv", "paper")
+    saved = {key: row for key, row in saved.items() if key[0] in ("stabilize", "track")}
     assert fresh.keys() == saved.keys() and len(fresh) == 6
     for key, row in fresh.items():
         for column, value in row.items():

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import yaml
 from rl_zoo3.exp_manager import ExperimentManager
+from rl_zoo3.gym_patches import PatchedTimeLimit
 from rl_zoo3.utils import ALGOS, create_test_env, get_saved_hyperparams
 
 import pbc_envs  # noqa: F401 - registers the env ids
@@ -24,6 +25,21 @@ from agents.residual import ResidualWrapper, ZeroPolicy, load_agent
 from baselines import PBCStabilizer, PBCTracker
 from pbc_envs import tasks
 from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
+
+# Importing rl_zoo3 replaces Gymnasium's TimeLimit in the whole process (rl_zoo3.gym_patches); other test files check
+# Gymnasium's own semantics in this same process, so the original comes back here and the Zoo's patch applies only
+# around the tests of this file (fixture below).
+_ZOO_PATCHED = (gym.wrappers, gym.wrappers.common, gym.envs.registration)
+for _module in _ZOO_PATCHED:
+    _module.TimeLimit = PatchedTimeLimit.__mro__[1]
+
+
+@pytest.fixture(autouse=True)
+def zoo_time_limit(monkeypatch):
+    """The Zoo's patched TimeLimit, as in a Zoo process, for the tests of this file only."""
+    for module in _ZOO_PATCHED:
+        monkeypatch.setattr(module, "TimeLimit", PatchedTimeLimit)
+
 
 ROOT = Path(__file__).resolve().parents[1]
 HYPERPARAMS = ROOT / "hyperparams"
