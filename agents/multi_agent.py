@@ -23,7 +23,20 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents.residual import ObservationNormalizer, ResidualAgent, augment_observation, combine
 
-__all__ = ["FollowerResidualVecEnv", "formation_residual_agent", "act_formation"]
+__all__ = ["FollowerResidualVecEnv", "scripted_formation_env", "formation_residual_agent", "act_formation"]
+
+
+def scripted_formation_env(gains: str = "paper", **env_kwargs: Any):
+    """A formation env (``formation_v0.parallel_env(**env_kwargs)``) whose leader is driven by its PBC, and that
+    formation PBC (gains preset ``gains``), built for the env's nominal model: ``(env, pbc)``, followers as agents.
+
+    The leader's law is passed in as ``scripted_leader`` (``pbc_envs`` does not import the controllers).
+    """
+    from baselines.pbc_formation import PBCFormation
+    from pbc_envs import formation_v0
+
+    pbc = PBCFormation.for_env(formation_v0.parallel_env(**env_kwargs), gains=gains)
+    return formation_v0.parallel_env(**env_kwargs, scripted_leader=pbc.leader), pbc
 
 
 class FollowerResidualVecEnv(VecEnv):
@@ -50,16 +63,15 @@ class FollowerResidualVecEnv(VecEnv):
     ) -> None:
         import gymnasium as gym
 
-        from baselines.pbc_formation import PBCFormation
         from pbc_envs import formation_v0
 
         if isinstance(n_copies, bool) or int(n_copies) != n_copies or n_copies < 1:
             raise ValueError(f"n_copies must be an integer >= 1, got {n_copies!r}")
-        # The leader is driven by its PBC, built for the env's nominal model and passed in (pbc_envs does not import
-        # the controllers).
-        leader = PBCFormation.for_env(formation_v0.parallel_env(**env_kwargs), gains=gains).leader
-        self.copies = [formation_v0.parallel_env(**env_kwargs, scripted_leader=leader) for _ in range(n_copies)]
-        self.base_policy = PBCFormation.for_env(self.copies[0], gains=gains)
+        first, self.base_policy = scripted_formation_env(gains, **env_kwargs)
+        leader = self.base_policy.leader
+        self.copies = [first] + [
+            formation_v0.parallel_env(**env_kwargs, scripted_leader=leader) for _ in range(1, n_copies)
+        ]
         self.scale = float(scale)
         self.include_base_action = bool(include_base_action)
         self.followers = list(self.copies[0].possible_agents)

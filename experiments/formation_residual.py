@@ -34,10 +34,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-from agents.multi_agent import FollowerResidualVecEnv, act_formation, formation_residual_agent
+from agents.multi_agent import FollowerResidualVecEnv, act_formation, formation_residual_agent, scripted_formation_env
 from agents.residual import ObservationNormalizer
-from baselines import PBCFormation
-from pbc_envs import formation_v0
 from pbc_envs.scenarios import scenario_kwargs
 
 #: Seeds of the selection starts (training-time evaluations) and of the test starts.
@@ -84,9 +82,7 @@ def env_kwargs(mode: str, scenario: str) -> dict[str, Any]:
 def formation_rmse(policy: Any, kwargs: dict[str, Any], seeds: list[int], gains: str) -> dict[str, float]:
     """Mean followers' formation-error RMSE (m) and failures from each seeded start; ``policy`` None runs the base
     PBC, else a residual agent acting for the followers (the leader is its PBC either way)."""
-    probe = formation_v0.parallel_env(**kwargs)
-    pbc = PBCFormation.for_env(probe, gains=gains)
-    env = formation_v0.parallel_env(**kwargs, scripted_leader=pbc.leader)
+    env, pbc = scripted_formation_env(gains, **kwargs)
     rmses, failures = [], 0
     for seed in seeds:
         observations, _ = env.reset(seed=seed)

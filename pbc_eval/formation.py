@@ -21,6 +21,7 @@ from baselines.pbc_formation import PBCFormation
 from baselines.pbc_stabilizer import StabilizerGains
 from baselines.pbc_tracker import TrackerGains
 from pbc_envs import formation_v0
+from pbc_envs.robot_tasks import ACTION_LIMITS, DT
 from pbc_eval.harness import control_effort, rmse, saturation_fraction, settling_time, storage_rises
 
 __all__ = [
@@ -188,9 +189,7 @@ def evaluate_formation(
     start = time.perf_counter()
     result = run_formation_scenario(mode, seconds=seconds, dt=dt)
     wall = time.perf_counter() - start
-    env = formation_v0.parallel_env(mode=mode, dt=dt)
-    limits = np.asarray(env.action_limits, dtype=np.float64)
-    env.close()
+    limits = np.asarray(ACTION_LIMITS, dtype=np.float64)  # the paper scenarios run the env's default limits
     row = formation_row(f"formation-{mode}", result, limits, tolerance, wall, round(seconds / dt))
     record = {**row, "scenario": "paper", "kind": "paper", "duration_s": float(result.times[-1])}
     record.pop("scenarios")
@@ -200,7 +199,7 @@ def evaluate_formation(
 
 def _runner(mode: str) -> Callable[..., FormationEvaluation]:
     def run(args: Any, progress: Callable[[int], None] | None = None) -> FormationEvaluation:
-        dt = args.dt or 0.05
+        dt = args.dt or DT
         evaluation = evaluate_formation(mode, args.seconds, dt, args.position_tolerance)
         if progress is not None:
             progress((args.episodes + 1) * max(1, round(args.seconds / dt)))
