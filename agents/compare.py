@@ -51,31 +51,46 @@ __all__ = ["Args", "AGENTS", "PPO_SETTINGS", "EvalJob", "check_args", "compare",
 PPO_SETTINGS = [
     "--algo", "ppo", "--vector-env", "--n-envs", "64", "--n-steps", "64", "--batch-size", "512", "--n-epochs", "10",
     "--learning-rate", "3e-4", "--gamma", "0.99", "--normalize-observation", "--normalize-reward",
-    "--keep-best", "--select-on", "rmse", "--history", "1",
+    "--keep-best", "--history", "1",
 ]  # fmt: skip
 #: SAC (off-policy, ~20× fewer env steps per second here): 16 vector robots, same input and selection.
 SAC_SETTINGS = [
     "--algo", "sac", "--vector-env", "--n-envs", "16", "--learning-rate", "3e-4", "--gamma", "0.99",
-    "--normalize-observation", "--keep-best", "--select-on", "rmse", "--history", "1", "--initial-log-std", "-1.0",
+    "--normalize-observation", "--keep-best", "--history", "1", "--initial-log-std", "-1.0",
 ]  # fmt: skip
+#: Do no harm: a residual run keeps the model of its best :func:`agents.train.no_harm_score` on the training
+#: scenario and the nominal plant (the untrained agent, i.e. its PBC base, is a candidate), so a residual that
+#: is worse than its base on either validation suite is never selected.
+NO_HARM = ["--select-on", "no-harm", "--validation-scenarios", "nominal"]
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     "residual-tuned": ("ppo", {
-        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", "--initial-log-std", "-0.5"],
-        "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", "--initial-log-std", "-1"],
+        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", "--initial-log-std", "-0.5",
+                  *NO_HARM],
+        "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", "--initial-log-std", "-1",
+                      *NO_HARM],
     }),
     "residual-paper": ("ppo", {
-        "track": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.3", "--initial-log-std", "-0.5"],
-        "stabilize": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.05", "--initial-log-std", "-1"],
+        "track": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.3", "--initial-log-std", "-0.5",
+                  *NO_HARM],
+        "stabilize": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.05", "--initial-log-std", "-1",
+                      *NO_HARM],
     }),
-    "pure": ("ppo", {task: ["--mode", "pure", "--initial-log-std", "-0.5"] for task in ("track", "stabilize")}),
+    "pure": ("ppo", {task: ["--mode", "pure", "--initial-log-std", "-0.5", "--select-on", "rmse"]
+                     for task in ("track", "stabilize")}),
     "residual-tuned-sac": ("sac", {
-        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3"],
-        "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05"],
+        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *NO_HARM],
+        "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *NO_HARM],
     }),
 }  # fmt: skip
-#: Env steps per run (``--timesteps`` scales them): the tracking residuals were still improving at 1 M.
-TIMESTEPS = {"residual-tuned": 1.5, "residual-paper": 1.0, "pure": 1.5, "residual-tuned-sac": 0.2}
+#: Env steps per run (``--timesteps`` scales them), per agent and task: the tracking residuals were still
+#: improving at 1 M steps, the stabilizing ones reach their best within 0.25 M.
+TIMESTEPS = {
+    "residual-tuned": {"track": 1.5, "stabilize": 0.75},
+    "residual-paper": {"track": 1.0, "stabilize": 0.75},
+    "pure": {"track": 1.5, "stabilize": 1.0},
+    "residual-tuned-sac": {"track": 0.2, "stabilize": 0.2},
+}
 #: The PBC presets and the classical law of each task (built-in names of :func:`pbc_eval.harness.make_policy`).
 BASELINES = {"track": ["pbc", "pbc-tuned", "kanayama"], "stabilize": ["pbc", "pbc-tuned", "polar"]}
 TRAINING_SCENARIO = "randomized"
@@ -87,17 +102,17 @@ class Args:
 
     tasks: tuple[str, ...] = ("track", "stabilize")
     """tasks to compare on"""
-    agents: tuple[str, ...] = ("residual-tuned", "residual-paper", "pure")
+    agents: tuple[str, ...] = ("residual-tuned", "pure")
     """agents to train and test (keys of AGENTS)"""
-    seeds: tuple[int, ...] = (0, 1, 2)
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     """training seeds"""
-    timesteps: int = 1_000_000
+    timesteps: int = 800_000
     """env steps per training run, times the agent's TIMESTEPS factor"""
     eval_every: int = 50_000
     """training-time evaluation period (selection, learning curves)"""
     scenarios: tuple[str, ...] = ("nominal", "combined", "heavy", "damped", "noisy", "delayed")
     """test scenarios (pbc_envs.scenarios)"""
-    test_starts: int = 20
+    test_starts: int = 100
     """seeded random test starts"""
     test_seed: int = 0
     """seed of the test starts (the pbc-eval starts; training selects on seed 1000, gain tuning on 2000)"""
@@ -136,7 +151,7 @@ def log_path(runs: Path, command: list[str]) -> Path:
 def training_command(args: Args, task: str, agent: str, seed: int) -> list[str]:
     """The ``pbc-train`` command of one run."""
     algo, settings = AGENTS[agent]
-    timesteps = round(args.timesteps * TIMESTEPS[agent])
+    timesteps = round(args.timesteps * TIMESTEPS[agent][task])
     return (
         [sys.executable, "-m", "agents.train", "--task", task, "--scenario", TRAINING_SCENARIO, "--seed", str(seed)]
         + ["--timesteps", str(timesteps), "--eval-every", str(args.eval_every), "--out", str(args.runs)]
@@ -504,8 +519,9 @@ def check_args(args: Args) -> None:
         },
     )
     for agent in args.agents:
-        if round(args.timesteps * TIMESTEPS[agent]) < 1:
-            minimum = math.floor(0.5 / TIMESTEPS[agent]) + 1  # rounds to >= 1 env step
+        factor = min(TIMESTEPS[agent][task] for task in args.tasks)
+        if round(args.timesteps * factor) < 1:
+            minimum = math.floor(0.5 / factor) + 1  # rounds to >= 1 env step
             raise UsageError(f"--timesteps must be >= {minimum} for {agent} (got {args.timesteps})")
     if args.readme is not None:
         begin, end = markers(readme_block())

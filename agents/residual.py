@@ -212,7 +212,7 @@ def _check_features(features: str) -> str:
 
 
 def tracking_error_features(observation: ArrayLike) -> NDArray[np.float32]:
-    r"""The tracking error in the reference frame, read from a ``DiffDriveTrack-v1`` observation (columns 14–17,
+    r"""The tracking error in the reference frame, read from a ``DiffDriveTrack-v2`` observation (columns 14–17,
     :func:`pbc_envs.tasks.track_features`):
 
     .. math::
@@ -384,7 +384,7 @@ class ResidualWrapper(gym.Wrapper):
     """The env seen by a residual learner: its action is the correction added to the base controller's.
 
     Args:
-        env: A single-robot env (``DiffDriveStabilize-v1`` / ``DiffDriveTrack-v1``, wrappers allowed).
+        env: A single-robot env (``DiffDriveStabilize-v2`` / ``DiffDriveTrack-v2``, wrappers allowed).
         base_policy: Object with SB3 ``predict`` on the env's observation (default: the paper PBC for ``env``).
         scale: s > 0, the residual's share of the normalized action range.
         include_base_action: Append the base action to the observation.
@@ -754,6 +754,24 @@ def _gains_dict(policy: Any) -> dict[str, Any] | None:
 
 def _params_dict(params: RobotParams) -> dict[str, float]:
     return {name: float(getattr(params, name)) for name in ("d", "l", "r", "m", "I", "J")}
+
+
+#: Version of the single-robot envs' reward and episode rules the agents are trained on (``DiffDrive*-v2``).
+ENV_VERSION = 2
+
+
+def env_record(task: str) -> dict[str, Any]:
+    """What a saved agent records of the env it was trained on: ``env_id``, ``env_version``, ``package_version``
+    and ``observation_layout`` (the env observation's columns, before the learner's own inputs)."""
+    from pbc_envs import __version__
+    from pbc_envs.scenarios import TASK_IDS
+
+    return {
+        "env_id": TASK_IDS[task],
+        "env_version": ENV_VERSION,
+        "package_version": __version__,
+        "observation_layout": list(tasks.OBSERVATION_LAYOUT[task]),
+    }
 
 
 def write_metadata(path: str | Path, metadata: dict[str, Any]) -> None:

@@ -131,11 +131,17 @@ class Args:
     keep_best: bool = False
     """model.zip is the agent of the best periodic evaluation (training-time evaluation seeds, never the final
     test seeds); the last one is final.zip"""
-    select_on: Literal["return", "rmse"] = "return"
-    """with keep_best: best = highest mean return, or lowest mean position RMSE, of the periodic evaluation"""
+    select_on: Literal["return", "rmse", "no-harm"] = "return"
+    """with keep_best: best = highest mean return, or lowest mean position RMSE, of the periodic evaluation;
+    no-harm (mode residual): lowest :func:`no_harm_score` over the training scenario and
+    ``--validation-scenarios``, each RMSE relative to the untrained agent's (the PBC base, step 0), a rise above
+    the base on any of them charged 10 times, so an agent that is worse than its base somewhere is not kept"""
+    validation_scenarios: tuple[str, ...] = ()
+    """extra scenarios of every periodic evaluation (same starts), e.g. nominal; their position RMSE is written to
+    evaluations.csv as ``rmse_position@<scenario>`` and enters ``--select-on no-harm``"""
     eval_every: int = 5000
     """evaluate every this many env steps (0: only at the start and the end)"""
-    eval_episodes: int = 16
+    eval_episodes: int = 32
     """seeded random starts of the training-time evaluations (model selection, learning curves)"""
     eval_seed: int = 1000
     """seed of those starts (disjoint from the test starts, seed 0, and the gain-tuning starts, seed 2000)"""
@@ -305,8 +311,12 @@ def as_agent(args: Args, model: Any, env: Any):
 
 
 def metadata(args: Args) -> dict[str, Any]:
-    """What :func:`agents.residual.load_agent` needs, plus the training settings."""
+    """What :func:`agents.residual.load_agent` needs, plus the training settings and the env it was trained on
+    (:func:`agents.residual.env_record`: id, version, package version, observation layout)."""
+    from agents.residual import env_record
+
     return {
+        **env_record(args.task),
         "algo": args.algo,
         "mode": args.mode,
         "task": args.task,
@@ -320,15 +330,16 @@ def metadata(args: Args) -> dict[str, Any]:
 EVALUATION_COLUMNS = ("mean_return", "std_return", "rmse_position", "final_position_error", "failures")
 
 
-def evaluate_agent(agent: Any, args: Args) -> dict[str, float]:
-    """Deterministic evaluation on the training scenario from ``--eval-episodes`` seeded starts (``--eval-seed``,
-    never the test starts), batched (:func:`pbc_eval.harness.evaluate_batch`): mean/std return, mean position
-    RMSE and final position error, failures."""
+def evaluate_agent(agent: Any, args: Args, scenario: str | None = None) -> dict[str, float]:
+    """Deterministic evaluation on ``scenario`` (default: the training scenario) from ``--eval-episodes`` seeded
+    starts (``--eval-seed``, never the test starts), batched (:func:`pbc_eval.harness.evaluate_batch`): mean/std
+    return, mean position RMSE and final position error, failures."""
     from pbc_envs.scenarios import scenario_kwargs
     from pbc_eval.harness import evaluate_batch, scenario_set
 
     starts = scenario_set(args.task, args.eval_episodes, seed=args.eval_seed, include_paper=False)
-    metrics = evaluate_batch(agent, args.task, [s.seed for s in starts], scenario_kwargs(args.task, args.scenario))
+    kwargs = scenario_kwargs(args.task, scenario or args.scenario)
+    metrics = evaluate_batch(agent, args.task, [s.seed for s in starts], kwargs)
     return {
         "mean_return": float(metrics["episode_return"].mean()),
         "std_return": float(metrics["episode_return"].std()),
@@ -336,6 +347,18 @@ def evaluate_agent(agent: Any, args: Args) -> dict[str, float]:
         "final_position_error": float(metrics["final_position_error"].mean()),
         "failures": int(metrics["failed"].sum()),
     }
+
+
+#: Weight of a rise above the base in :func:`no_harm_score`.
+NO_HARM_WEIGHT = 10.0
+
+
+def no_harm_score(rmse: dict[str, float], base_rmse: dict[str, float]) -> float:
+    """``mean_s ρ_s + 10 Σ_s max(0, ρ_s − 1)`` with ``ρ_s = RMSE_s / RMSE_s(base)`` over the validation scenarios
+    s (lower is better; the base itself scores 1): gains on average count, a loss on any scenario counts ten
+    times, so selection keeps the base rather than an agent that is worse than it somewhere it was checked."""
+    ratios = np.array([rmse[name] / max(base_rmse[name], 1e-12) for name in base_rmse])
+    return float(ratios.mean() + NO_HARM_WEIGHT * np.maximum(ratios - 1.0, 0.0).sum())
 
 
 def save_agent(args: Args, model: Any, env: Any, path: Path) -> Path:
@@ -384,23 +407,36 @@ def train(args: Args) -> dict[str, Any]:
     model = build_model(args, env, tensorboard_log=str(run_dir / "tb"))
     best: dict[str, Any] = {"score": -np.inf, "step": 0}
 
+    validation = [name for name in args.validation_scenarios if name != args.scenario]
     evaluations = run_dir / "evaluations.csv"
     episodes_csv = run_dir / "monitor.csv"
     with evaluations.open("w", newline="") as f:
-        csv.writer(f).writerow(["step", "wall_s", *EVALUATION_COLUMNS])
+        csv.writer(f).writerow(["step", "wall_s", *EVALUATION_COLUMNS, *(f"rmse_position@{n}" for n in validation)])
     with episodes_csv.open("w", newline="") as f:
         csv.writer(f).writerow(["step", "episode_return", "episode_length"])
     start = time.perf_counter()
 
+    base_rmse: dict[str, float] = {}
+
     def log_evaluation(step: int) -> dict[str, float]:
-        scores = evaluate_agent(as_agent(args, model, first_env), args)
+        agent = as_agent(args, model, first_env)
+        scores = evaluate_agent(agent, args)
+        rmse = {args.scenario: scores["rmse_position"]}
+        rmse.update({name: evaluate_agent(agent, args, name)["rmse_position"] for name in validation})
+        if step == 0:
+            base_rmse.update(rmse)
         with evaluations.open("a", newline="") as f:
             row = [step, round(time.perf_counter() - start, 2)]
-            csv.writer(f).writerow(row + [scores[k] for k in EVALUATION_COLUMNS])
+            csv.writer(f).writerow(row + [scores[k] for k in EVALUATION_COLUMNS] + [rmse[k] for k in validation])
         if step > 0:  # SB3 creates its logger in learn()
             model.logger.record("eval/mean_return", scores["mean_return"])
             model.logger.record("eval/rmse_position", scores["rmse_position"])
-        score = scores["mean_return"] if args.select_on == "return" else -scores["rmse_position"]
+        if args.select_on == "return":
+            score = scores["mean_return"]
+        elif args.select_on == "rmse":
+            score = -scores["rmse_position"]
+        else:
+            score = -no_harm_score(rmse, base_rmse)
         if args.keep_best and score > best["score"]:
             best.update(score=score, step=step, scores=scores)
             save_agent(args, model, first_env, run_dir / "best.zip")
@@ -486,6 +522,9 @@ def check_args(args: Args) -> None:
             "eval_every": Rule.at_least(0),
             "eval_episodes": Rule.at_least(1),
             "eval_seed": Rule.seed(),
+            "validation_scenarios": Rule(
+                lambda v: v in scenario_names(), "one of " + ", ".join(scenario_names()), empty_ok=True
+            ),
             "checkpoint_every": Rule.at_least(0),
             "device": Rule(lambda v: re.fullmatch(devices, v) is not None, "cpu, cuda, cuda:<index>, mps or auto"),
             "torch_threads": Rule.at_least(1),
@@ -493,6 +532,8 @@ def check_args(args: Args) -> None:
     )
     if args.passivity_guard and args.mode != "residual":
         raise UsageError("--passivity-guard needs --mode residual (it guards the residual on top of the PBC)")
+    if args.select_on == "no-harm" and args.mode != "residual":
+        raise UsageError("--select-on no-harm needs --mode residual (it compares with the PBC base, step 0)")
     if args.residual_penalty and args.vector_env:
         raise UsageError("--residual-penalty is not supported with --vector-env (use the single-env path)")
     for name in ("normalize_observation", "normalize_reward"):

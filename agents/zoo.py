@@ -17,7 +17,7 @@ entries to ``learn``. This module holds what those files point at:
   frozen ``VecNormalize`` statistics included), for :func:`pbc_eval.harness.evaluate_batch`; :func:`export`
   saves it as a project agent zip, which :func:`agents.residual.load_agent` and ``pbc-eval --policy`` read:
 
-      python -m agents.zoo logs/ppo/pbc_envs-DiffDriveTrack-v1_1 models/zoo-track-residual.zip
+      python -m agents.zoo logs/ppo/pbc_envs-DiffDriveTrack-v2_1 models/zoo-track-residual.zip
 """
 
 from __future__ import annotations

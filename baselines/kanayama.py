@@ -109,7 +109,7 @@ def kanayama_command(
 
 
 class KanayamaTracker(ObservationPolicy):
-    """Kanayama tracking law + computed-torque velocity loop on ``DiffDriveTrack-v1`` observations.
+    """Kanayama tracking law + computed-torque velocity loop on ``DiffDriveTrack-v2`` observations.
 
     Args:
         params: Nominal robot parameters the law assumes.
@@ -119,7 +119,7 @@ class KanayamaTracker(ObservationPolicy):
 
     Example:
         >>> import gymnasium as gym, pbc_envs
-        >>> env = gym.make("pbc_envs/DiffDriveTrack-v1")
+        >>> env = gym.make("pbc_envs/DiffDriveTrack-v2")
         >>> policy = KanayamaTracker.for_env(env)
         >>> obs, _ = env.reset(seed=0)
         >>> action, _ = policy.predict(obs, deterministic=True)

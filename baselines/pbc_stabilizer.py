@@ -157,7 +157,7 @@ def stabilizer_output(q, nu, sin_wt, cos_wt, gains: StabilizerGains, params: Rob
 
 
 class PBCStabilizer(ObservationPolicy):
-    """The paper's stabilizer as a policy on ``DiffDriveStabilize-v1`` observations (SB3 ``predict`` protocol).
+    """The paper's stabilizer as a policy on ``DiffDriveStabilize-v2`` observations (SB3 ``predict`` protocol).
 
     Args:
         params: Nominal robot parameters the law assumes.
@@ -167,7 +167,7 @@ class PBCStabilizer(ObservationPolicy):
 
     Example:
         >>> import gymnasium as gym, pbc_envs
-        >>> env = gym.make("pbc_envs/DiffDriveStabilize-v1")
+        >>> env = gym.make("pbc_envs/DiffDriveStabilize-v2")
         >>> policy = PBCStabilizer.for_env(env)
         >>> obs, _ = env.reset(seed=0)
         >>> action, _ = policy.predict(obs, deterministic=True)

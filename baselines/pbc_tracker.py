@@ -134,7 +134,7 @@ def tracker_output(nu, reference_velocity, params: RobotParams) -> NDArray[np.fl
 
 
 class PBCTracker(ObservationPolicy):
-    """The paper's tracker as a policy on ``DiffDriveTrack-v1`` observations (SB3 ``predict`` protocol).
+    """The paper's tracker as a policy on ``DiffDriveTrack-v2`` observations (SB3 ``predict`` protocol).
 
     Args:
         params: Nominal robot parameters the law assumes.

@@ -123,7 +123,7 @@ def polar_command(
 
 
 class PolarStabilizer(ObservationPolicy):
-    """Aicardi et al. polar stabilizer + computed-torque velocity loop on ``DiffDriveStabilize-v1`` observations.
+    """Aicardi et al. polar stabilizer + computed-torque velocity loop on ``DiffDriveStabilize-v2`` observations.
 
     Args:
         params: Nominal robot parameters the law assumes.
@@ -133,7 +133,7 @@ class PolarStabilizer(ObservationPolicy):
 
     Example:
         >>> import gymnasium as gym, pbc_envs
-        >>> env = gym.make("pbc_envs/DiffDriveStabilize-v1")
+        >>> env = gym.make("pbc_envs/DiffDriveStabilize-v2")
         >>> policy = PolarStabilizer.for_env(env)
         >>> obs, _ = env.reset(seed=0)
         >>> action, _ = policy.predict(obs, deterministic=True)

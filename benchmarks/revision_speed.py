@@ -55,10 +55,10 @@ def vector(env_id, n, steps):
 
 steps = int(sys.argv[1])
 print(json.dumps({
-    "stabilize steps/s": single("pbc_envs/DiffDriveStabilize-v1", steps),
-    "track steps/s": single("pbc_envs/DiffDriveTrack-v1", steps),
-    "stabilize 4096-env step (ms)": 1e3 * vector("pbc_envs/DiffDriveStabilize-v1", 4096, 100),
-    "track 4096-env step (ms)": 1e3 * vector("pbc_envs/DiffDriveTrack-v1", 4096, 100),
+    "stabilize steps/s": single("pbc_envs/DiffDriveStabilize-v2", steps),
+    "track steps/s": single("pbc_envs/DiffDriveTrack-v2", steps),
+    "stabilize 4096-env step (ms)": 1e3 * vector("pbc_envs/DiffDriveStabilize-v2", 4096, 100),
+    "track 4096-env step (ms)": 1e3 * vector("pbc_envs/DiffDriveTrack-v2", 4096, 100),
 }))
 """
 

@@ -35,7 +35,7 @@ import pbc_envs  # noqa: E402,F401 - registers the envs
 from baselines import PBCStabilizer, PBCTracker  # noqa: E402
 from pbc_envs import _kernels  # noqa: E402
 
-SINGLE = ["pbc_envs/DiffDriveStabilize-v1", "pbc_envs/DiffDriveTrack-v1"]
+SINGLE = ["pbc_envs/DiffDriveStabilize-v2", "pbc_envs/DiffDriveTrack-v2"]
 VECTOR_SIZES = [1, 64, 1024, 4096]
 
 

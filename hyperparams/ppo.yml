@@ -1,5 +1,5 @@
 # RL Baselines3 Zoo hyperparameters: pure PPO (the learner gives the whole action). docs/zoo.md has the commands:
-#   python -m rl_zoo3.train --algo ppo --env pbc_envs/DiffDriveTrack-v1 --gym-packages pbc_envs \
+#   python -m rl_zoo3.train --algo ppo --env pbc_envs/DiffDriveTrack-v2 --gym-packages pbc_envs \
 #       --conf-file hyperparams/ppo.yml --seed 0 -f logs/pure
 # The settings of the project's comparison (agents/compare.py: PPO_SETTINGS, AGENTS["pure"], TIMESTEPS): 64 envs,
 # 64 steps each per rollout, minibatch 512, 10 epochs, lr 3e-4, gamma 0.99, normalized input and reward, the
@@ -7,7 +7,7 @@
 # in the Zoo's DummyVecEnv, not pbc-train's native vector env: same samples, slower.
 # tests/test_zoo.py checks these values against agents/compare.py and pbc_envs/scenarios.py.
 
-pbc_envs/DiffDriveTrack-v1: &pure-ppo
+pbc_envs/DiffDriveTrack-v2: &pure-ppo
   n_timesteps: !!float 1.5e6
   policy: MlpPolicy
   n_envs: 64
@@ -27,5 +27,5 @@ pbc_envs/DiffDriveTrack-v1: &pure-ppo
     control_delay: [0, 2]
     randomization: {m: [0.7, 1.8], I: [0.7, 1.8], J: [0.7, 1.8], damping: [0.01, 1.5]}
 
-pbc_envs/DiffDriveStabilize-v1:
+pbc_envs/DiffDriveStabilize-v2:
   <<: *pure-ppo

@@ -1,12 +1,12 @@
 # RL Baselines3 Zoo hyperparameters: residual PPO on the tuned PBC (a = clip(a_PBC + s·a_RL, −1, 1)).
-#   python -m rl_zoo3.train --algo ppo --env pbc_envs/DiffDriveTrack-v1 --gym-packages pbc_envs \
+#   python -m rl_zoo3.train --algo ppo --env pbc_envs/DiffDriveTrack-v2 --gym-packages pbc_envs \
 #       --conf-file hyperparams/ppo_residual.yml --seed 0 -f logs/residual
 # agents/compare.py's "residual-tuned" agent: PPO_SETTINGS as in ppo.yml, the tuned base, residual scale 0.3
 # (track) / 0.05 (stabilize), initial log-std −0.5 / −1, the learner's last actor layer zeroed before the first
 # update (agents.zoo.ZeroInitResidual: the untrained agent is the PBC), trained on the `randomized` scenario.
 # For the paper's gains set `base: paper`; the passivity guard is `passivity_guard: true`.
 
-pbc_envs/DiffDriveTrack-v1:
+pbc_envs/DiffDriveTrack-v2:
   n_timesteps: !!float 1.5e6
   policy: MlpPolicy
   n_envs: 64
@@ -31,7 +31,7 @@ pbc_envs/DiffDriveTrack-v1:
     control_delay: [0, 2]
     randomization: {m: [0.7, 1.8], I: [0.7, 1.8], J: [0.7, 1.8], damping: [0.01, 1.5]}
 
-pbc_envs/DiffDriveStabilize-v1:
+pbc_envs/DiffDriveStabilize-v2:
   n_timesteps: !!float 1.5e6
   policy: MlpPolicy
   n_envs: 64

@@ -1,11 +1,11 @@
 # RL Baselines3 Zoo hyperparameters: residual SAC on the tuned PBC (a = clip(a_PBC + s·a_RL, −1, 1)).
-#   python -m rl_zoo3.train --algo sac --env pbc_envs/DiffDriveTrack-v1 --gym-packages pbc_envs \
+#   python -m rl_zoo3.train --algo sac --env pbc_envs/DiffDriveTrack-v2 --gym-packages pbc_envs \
 #       --conf-file hyperparams/sac_residual.yml --seed 0 -f logs/residual
 # agents/compare.py's "residual-tuned-sac" agent: the learner of sac.yml, the tuned base, residual scale 0.3
 # (track) / 0.05 (stabilize), the last actor layer zeroed and its log-std bias set to −1 before the first update
 # (agents.zoo.ZeroInitResidual), trained on the `randomized` scenario.
 
-pbc_envs/DiffDriveTrack-v1:
+pbc_envs/DiffDriveTrack-v2:
   n_timesteps: !!float 2e5
   policy: MlpPolicy
   n_envs: 16
@@ -32,7 +32,7 @@ pbc_envs/DiffDriveTrack-v1:
     control_delay: [0, 2]
     randomization: {m: [0.7, 1.8], I: [0.7, 1.8], J: [0.7, 1.8], damping: [0.01, 1.5]}
 
-pbc_envs/DiffDriveStabilize-v1:
+pbc_envs/DiffDriveStabilize-v2:
   n_timesteps: !!float 2e5
   policy: MlpPolicy
   n_envs: 16

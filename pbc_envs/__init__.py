@@ -1,7 +1,7 @@
 """pbc-envs: port-Hamiltonian differential-drive robot environments and passivity-based control baselines.
 
-Importing the package registers the Gymnasium envs ``pbc_envs/DiffDriveStabilize-v1`` and
-``pbc_envs/DiffDriveTrack-v1`` (with their native vector versions for ``gym.make_vec``). The envs end their
+Importing the package registers the Gymnasium envs ``pbc_envs/DiffDriveStabilize-v2`` and
+``pbc_envs/DiffDriveTrack-v2`` (with their native vector versions for ``gym.make_vec``). The envs end their
 episodes themselves after ``episode_seconds`` (60 s at any ``dt``), so no ``TimeLimit`` is registered.
 
 The house: :mod:`pbc_envs.dynamics` (the plant, readable NumPy) and :mod:`pbc_envs.tasks` (observation, reward
@@ -34,13 +34,13 @@ __all__ = [
 __version__ = "0.1.0"
 
 _ENVS = {
-    "pbc_envs/DiffDriveStabilize-v1": "pbc_envs.envs.stabilize:DiffDriveStabilizeEnv",
-    "pbc_envs/DiffDriveTrack-v1": "pbc_envs.envs.track:DiffDriveTrackEnv",
+    "pbc_envs/DiffDriveStabilize-v2": "pbc_envs.envs.stabilize:DiffDriveStabilizeEnv",
+    "pbc_envs/DiffDriveTrack-v2": "pbc_envs.envs.track:DiffDriveTrackEnv",
 }
 # Native vector envs (pbc_envs.vector) for gym.make_vec(..., vectorization_mode="vector_entry_point").
 _VECTOR_ENVS = {
-    "pbc_envs/DiffDriveStabilize-v1": "pbc_envs.vector:DiffDriveStabilizeVectorEnv",
-    "pbc_envs/DiffDriveTrack-v1": "pbc_envs.vector:DiffDriveTrackVectorEnv",
+    "pbc_envs/DiffDriveStabilize-v2": "pbc_envs.vector:DiffDriveStabilizeVectorEnv",
+    "pbc_envs/DiffDriveTrack-v2": "pbc_envs.vector:DiffDriveTrackVectorEnv",
 }
 
 for _env_id, _entry_point in _ENVS.items():

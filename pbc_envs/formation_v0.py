@@ -36,7 +36,7 @@ Follower i: its own task block followed by a leader block:
 | own block | ``[x, y, cos θ, sin θ, v, ω, sin wt, cos wt]`` (0–7) | the track observation (0–19) against the |
 |           |                                                      | leader's reference shifted by r_i,       |
 |           |                                                      | ``q_d + r_i`` with ν_d, ν̇_d and the      |
-|           |                                                      | errors to it (``DiffDriveTrack-v1``)     |
+|           |                                                      | errors to it (``DiffDriveTrack-v2``)     |
 | leader block | ``[Δx, Δy, cos Δθ, sin Δθ, v_L, ω_L, r_x, r_y]`` (8–15) | same (20–27) |
 
 with ``Δ = q_L − q_i`` in the world frame (so the follower's target is ``q_i + Δ + r_i``). Bounds: positions
@@ -45,13 +45,15 @@ with ``Δ = q_L − q_i`` in the world frame (so the follower's target is ``q_i 
 
 ## Rewards (per agent, per step)
 
-Every reward is ``−b tanh(c / b)`` of a step cost c (b = ``cost_bound``, 10), as in the single-robot envs:
+Every reward is ``1 − tanh(c / b)`` of a step cost c (b = ``cost_bound``, 10), as in the single-robot envs
+(reward v2): one unit for being alive minus the saturated cost, so ``0 ≤ r ≤ 1`` in every step:
 
 * leader: ``c = |p_L − p*|² + 2 w_θ (1 − cos(θ_L − θ*)) + w_u |a_L|²`` with ``q* = 0`` (stabilize) or
   ``q* = q_d(t)`` (track) — the single-robot reward;
 * follower i: ``c = |p_i − p_L − r_i|² + 2 w_θ (1 − cos(θ_i − θ_L)) + w_u |a_i|²`` — formation error plus effort;
-* a failure of any robot ends the episode for all, and every agent is charged ``b · (max_cycles − k)`` at that
-  step k (:func:`pbc_envs.tasks.failure_charge`): no agent earns more by ending the episode than by surviving.
+* a failure of any robot ends the episode for all: every agent's reward of that step is 0 and it forfeits the
+  ``max_cycles − k`` steps left (:func:`pbc_envs.tasks.forfeit_on_failure`): no agent earns more by ending the
+  episode than by surviving, and no step is worth more than 1.
 
 ## Episode end
 
@@ -59,7 +61,7 @@ All agents terminate together when any robot's state is non-finite (the last fin
 the arena or exceeds a speed bound (``info["diverged"|"out_of_arena"|"speed_limit"]`` of that robot). All are
 truncated after ``max_cycles`` steps (default: ``episode_seconds`` / dt, 60 s) or, in track mode, when a reward
 target (the leader's q_d(t), a follower's q_L + r_i) leaves the arena (``info["target_out_of_arena"]``). As in
-PettingZoo, an agent is never both terminated and truncated; a failure is charged ``b`` per step left to
+PettingZoo, an agent is never both terminated and truncated; a failure forfeits the steps left to
 ``max_cycles``.
 
 ## Starting state
@@ -79,6 +81,15 @@ Per agent: ``"state"`` (float64 (5,), θ not wrapped), ``"time"`` (s), ``"energy
 (the pose q* it is rewarded for, (3,)), ``"pose_error"`` (|p − p*|, m), ``"heading_error"`` (wrapped, rad) and
 the failure flags; followers also carry ``"formation_error"`` (= pose_error, |p_i − p_L − r_i|, m) and the
 leader ``"max_formation_error"`` (m).
+
+## Version history
+
+The module keeps PettingZoo's ``_v0`` name (other code imports ``formation_v0``); changes of the reward are
+versioned in ``metadata["reward_version"]``.
+
+* reward v2: ``1 − tanh(c / b)`` per agent and step, a failure forfeits the steps left (the single-robot envs'
+  v2); before, ``−b tanh(c / b)`` with every agent charged ``b · (max_cycles − k)`` in the failing step.
+* reward v1: initial release.
 """
 
 from __future__ import annotations
@@ -266,6 +277,7 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
     metadata = {
         "render_modes": ["human", "rgb_array"],
         "name": "formation_v0",
+        "reward_version": 2,
         "is_parallelizable": True,
         "render_fps": 20,
     }
@@ -576,8 +588,8 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
             self._paths.append(states[:, :2])
         failed = flags[:, 0]
         terminated = bool(failed.any())
-        if terminated:  # the episode ends for every robot: each is charged the steps it will not live
-            rewards_all -= tasks.failure_charge(np.ones_like(failed), self._steps, self.max_cycles, cfg.cost_bound)
+        if terminated:  # the episode ends for every robot: each earns 0 now and forfeits the steps it will not live
+            rewards_all = tasks.forfeit_on_failure(rewards_all, np.ones_like(failed))
         truncated = self._steps >= self.max_cycles
         if self.mode == "track":
             target_out = bool(abs(targets[:, :2]).max() > cfg.arena_size)

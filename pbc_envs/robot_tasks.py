@@ -45,7 +45,7 @@ __all__ = [
 
 #: Default episode length in simulated seconds (1200 steps at the default dt = 0.05 s).
 EPISODE_SECONDS = 60.0
-#: Default bound b of the per-step cost: the reward is −b tanh(c / b) (:func:`pbc_envs.tasks.reward_components`).
+#: Default saturation b of the per-step cost: the reward is 1 − tanh(c / b) (:func:`pbc_envs.tasks.reward_components`).
 COST_BOUND = 10.0
 #: Default control period (s).
 DT = 0.05
@@ -123,7 +123,7 @@ class RobotTaskConfig:
             f"s; at most {validation.MAX_EPISODE_STEPS:g} steps of dt = {self.dt:g} s, i.e. {max_seconds:g} s",
             maximum=max_seconds,
         )
-        #: Steps of a full episode: the env truncates there, and a failure is charged the steps left to it.
+        #: Steps of a full episode: the env truncates there (a failure forfeits the steps left to it).
         self.episode_steps = max(1, round(self.episode_seconds / self.dt))
         #: RK4 step length (s).
         self.h = self.dt / self.substeps
@@ -274,7 +274,7 @@ class RobotTask(ControllerModel):
 
     # --- the documented formulas -------------------------------------------------------------------------
     def reward(self, states: NDArray, targets: NDArray, actions: NDArray) -> NDArray[np.float64]:
-        """The per-step reward ``−b tanh(c / b)`` (:func:`pbc_envs.tasks.task_reward`) of states against targets."""
+        """The per-step reward ``1 − tanh(c / b)`` (:func:`pbc_envs.tasks.task_reward`) of states against targets."""
         config = self.config
         return tasks.task_reward(
             states, targets, actions, config.heading_weight, config.effort_weight, config.cost_bound
@@ -334,14 +334,15 @@ class RobotTask(ControllerModel):
         """Advance N robots one period; ``steps`` are the step counts *after* the step.
 
         ``applied`` actions drive the plant, ``commanded`` ones enter the effort term (they differ under a
-        control delay). A terminating failure is charged ``b · (H − k)`` (:func:`pbc_envs.tasks.failure_charge`).
+        control delay). A terminating failure's step earns 0 and the episode ends: it forfeits the rest
+        (:func:`pbc_envs.tasks.forfeit_on_failure`).
         Returns ``(new_states, rewards, flags, energies, truncated)``, flags as :meth:`RobotTaskConfig.transition`.
         """
         config = self.config
         new_states, rewards, flags, energies = config.transition(
             states, applied, commanded, self.targets(steps), coefficients
         )
-        rewards -= tasks.failure_charge(flags[:, 0], steps, config.episode_steps, config.cost_bound)
+        rewards = tasks.forfeit_on_failure(rewards, flags[:, 0])
         truncated = steps >= config.episode_steps
         by_task = self.truncated(steps)
         return new_states, rewards, flags, energies, truncated if by_task is None else truncated | by_task

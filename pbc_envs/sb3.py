@@ -11,7 +11,7 @@ task). Example::
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
     from pbc_envs.sb3 import SB3VecEnvAdapter
 
-    venv = gym.make_vec("pbc_envs/DiffDriveTrack-v1", num_envs=64, vectorization_mode="vector_entry_point")
+    venv = gym.make_vec("pbc_envs/DiffDriveTrack-v2", num_envs=64, vectorization_mode="vector_entry_point")
     env = VecNormalize(VecMonitor(SB3VecEnvAdapter(venv)))
     PPO("MlpPolicy", env).learn(100_000)
 

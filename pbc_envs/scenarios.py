@@ -36,7 +36,7 @@ from pbc_envs.tasks import STABILIZE_OBS_DIM, TRACK_OBS_DIM
 __all__ = ["TASK_IDS", "SCENARIOS", "scenario_names", "scenario_kwargs", "make_env"]
 
 #: Gymnasium ids of the single-robot tasks.
-TASK_IDS = {"stabilize": "pbc_envs/DiffDriveStabilize-v1", "track": "pbc_envs/DiffDriveTrack-v1"}
+TASK_IDS = {"stabilize": "pbc_envs/DiffDriveStabilize-v2", "track": "pbc_envs/DiffDriveTrack-v2"}
 _OBS_DIM = {"stabilize": STABILIZE_OBS_DIM, "track": TRACK_OBS_DIM}
 
 PAPER_PARAMS = RobotParams()

@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "STABILIZE_OBS_DIM",
     "TRACK_OBS_DIM",
+    "OBSERVATION_LAYOUT",
     "DIVERGENCE_BOUND",
     "stabilize_observation",
     "track_observation",
@@ -31,7 +32,8 @@ __all__ = [
     "pose_cost",
     "task_reward",
     "failure_flags",
-    "failure_charge",
+    "forfeit_on_failure",
+    "REWARD_BOUND",
     "pose_cost_components",
     "reward_components",
     "failure_components",
@@ -41,6 +43,14 @@ __all__ = [
 
 STABILIZE_OBS_DIM = 8
 TRACK_OBS_DIM = 20
+#: Column names of each task's observation (what a saved agent records of the env it was trained on).
+OBSERVATION_LAYOUT = {
+    "stabilize": ("x", "y", "cos θ", "sin θ", "v", "ω", "sin wt", "cos wt"),
+    "track": (
+        "x", "y", "cos θ", "sin θ", "v", "ω", "x_d", "y_d", "cos θ_d", "sin θ_d", "v_d", "ω_d", "v̇_d", "ω̇_d",
+        "e_x", "e_y", "sin e_θ", "cos e_θ", "v − v_d", "ω − ω_d",
+    ),
+}  # fmt: skip
 
 
 def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
@@ -147,7 +157,7 @@ def stabilize_observation_bounds(
     arena_size: float, velocity_limits: Sequence[float]
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     """``(low, high)`` of the 8 stabilization observation entries: positions ± arena, unit-circle entries ± 1,
-    velocities ± velocity limits (the spaces table of ``DiffDriveStabilize-v1``)."""
+    velocities ± velocity limits (the spaces table of ``DiffDriveStabilize-v2``)."""
     v_max, omega_max = velocity_limits
     high = np.array([arena_size, arena_size, 1.0, 1.0, v_max, omega_max, 1.0, 1.0], dtype=np.float32)
     return -high, high
@@ -156,7 +166,7 @@ def stabilize_observation_bounds(
 def track_observation_bounds(
     arena_size: float, velocity_limits: Sequence[float], dt: float
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """``(low, high)`` of the 20 tracking observation entries (the spaces table of ``DiffDriveTrack-v1``).
+    """``(low, high)`` of the 20 tracking observation entries (the spaces table of ``DiffDriveTrack-v2``).
 
     Positions ± arena, reference accelerations ± velocity limits / dt, the reference-frame position error
     ± 3 arena (two points of the arena are at most 2√2 arena apart), the velocity error ± 2 velocity limits.
@@ -202,8 +212,9 @@ def task_reward(
     effort_weight: float,
     cost_bound: float,
 ) -> NDArray[np.float64]:
-    """``r = −b tanh(c / b)``, ``c = |p − p_d|² + 2 w_θ(1 − cos e_θ) + w_u |a|²`` with ``a`` the normalized action in
-    [−1, 1]² and ``b = cost_bound``: the step cost c, saturated smoothly at b (≈ c for c ≪ b, never below −b)."""
+    """``r = 1 − tanh(c / b)``, ``c = |p − p_d|² + 2 w_θ(1 − cos e_θ) + w_u |a|²`` with ``a`` the normalized action
+    in [−1, 1]² and ``b = cost_bound``: one unit for being alive minus the step cost saturated smoothly at b
+    (≈ 1 − c / b for c ≪ b), so 0 < r ≤ 1 always (reward v2; :func:`forfeit_on_failure` for the failing step)."""
     state = np.asarray(state, dtype=np.float64)
     target = np.asarray(target_pose, dtype=np.float64)
     action = np.asarray(action, dtype=np.float64)
@@ -238,25 +249,30 @@ def reward_components(
     """The task reward of :func:`task_reward`, element-wise."""
     cost = pose_cost_components(x - target_x, y - target_y, theta - target_theta, heading_weight)
     cost = cost + effort_weight * (a0 * a0 + a1 * a1)
-    return -cost_bound * np.tanh(cost / cost_bound)
+    return 1.0 - np.tanh(cost / cost_bound)
 
 
-def failure_charge(terminated: ArrayLike, steps: ArrayLike, horizon: int, cost_bound: float) -> NDArray[np.float64]:
-    """What a terminating failure costs on top of its step: ``b · (horizon − k)`` for a failure at step ``k``.
+#: Largest reward of one step (reward v2): every step's reward lies in [0, REWARD_BOUND].
+REWARD_BOUND = 1.0
 
-    Every step a surviving robot could still have lived costs at most ``b`` (the reward's bound), so charging
-    the remaining ``horizon − k`` steps at ``b`` makes a failure never worth more than surviving to the end,
-    undiscounted and at any discount γ ≤ 1 (the lump sum ``γᵏ b (H − k)`` bounds ``Σ_{j>k} γʲ b``).
+
+def forfeit_on_failure(rewards: ArrayLike, terminated: ArrayLike) -> NDArray[np.float64]:
+    """The rewards with every terminating failure's step set to 0 (reward v2).
+
+    Every step a robot lives earns ``r ∈ (0, 1]`` (:func:`task_reward`), so a failure at step ``k`` forfeits the
+    ``H − k`` steps it would have earned, as Gymnasium's MuJoCo envs do with their alive bonus: failing never
+    pays more than surviving, at any discount γ ≤ 1, and no single step is worth more than the per-step bound
+    :data:`REWARD_BOUND` (reward v1 charged ``b · (H − k)`` in the failing step: one step of up to −11,480 against
+    a per-step bound of −10, which set the scale of every normalized update).
 
     Args:
+        rewards: (N,) per-step rewards (a diverged robot's may be NaN).
         terminated: (N,) bool, the robots whose failure ended the episode at this step.
-        steps: (N,) step counts *after* the step. horizon: steps of a full episode. cost_bound: b > 0.
 
     Returns:
-        (N,) float64, the charge (≥ 0) to subtract from the step's reward.
+        (N,) float64 rewards, 0 where ``terminated``.
     """
-    remaining = np.maximum(horizon - np.asarray(steps), 0)
-    return np.where(terminated, cost_bound * remaining, 0.0)
+    return np.where(np.asarray(terminated), 0.0, np.asarray(rewards, dtype=np.float64))
 
 
 #: Largest state component magnitude that is not ``diverged`` (squares and products of such stay finite).

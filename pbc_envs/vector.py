@@ -1,6 +1,6 @@
 """Native vector versions of the single-robot envs: N robots in one (N, 5) array, one compiled step.
 
-``gym.make_vec("pbc_envs/DiffDriveTrack-v1", num_envs=N, vectorization_mode="vector_entry_point")`` builds a
+``gym.make_vec("pbc_envs/DiffDriveTrack-v2", num_envs=N, vectorization_mode="vector_entry_point")`` builds a
 :class:`DiffDriveVectorEnv` around one task object of :mod:`pbc_envs.robot_tasks`, built from the *same*
 keyword arguments as the single env's: the task defines observation, target, initial-state distribution, info
 and perturbations, and its batched methods are called here with N robots, so any argument the single env

@@ -155,10 +155,10 @@ class TaskSpec:
 
 TASKS: dict[str, TaskSpec] = {
     "stabilize": TaskSpec(
-        "stabilize", "pbc_envs/DiffDriveStabilize-v1", (1.0, 1.0, math.pi / 4, 0.0, 0.0), "Fig. 2", "pose_error"
+        "stabilize", "pbc_envs/DiffDriveStabilize-v2", (1.0, 1.0, math.pi / 4, 0.0, 0.0), "Fig. 2", "pose_error"
     ),
     "track": TaskSpec(
-        "track", "pbc_envs/DiffDriveTrack-v1", (0.0, 0.0, 0.0, 0.0, 0.0), "Figs. 5-6", "tracking_error", "reference"
+        "track", "pbc_envs/DiffDriveTrack-v2", (0.0, 0.0, 0.0, 0.0, 0.0), "Figs. 5-6", "tracking_error", "reference"
     ),
 }
 

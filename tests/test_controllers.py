@@ -174,7 +174,7 @@ def rollout_storage(env_id, state, dt, seconds, policy_class):
 
 def test_stabilizer_storage_never_rises_in_env_at_dt_001():
     storage, info, saturated = rollout_storage(
-        "pbc_envs/DiffDriveStabilize-v1", [1.0, 1.0, np.pi / 4, 0, 0], 0.01, 60.0, PBCStabilizer
+        "pbc_envs/DiffDriveStabilize-v2", [1.0, 1.0, np.pi / 4, 0, 0], 0.01, 60.0, PBCStabilizer
     )
     assert np.max(np.diff(storage)) <= 1e-5
     assert saturated == 0
@@ -185,9 +185,9 @@ def test_stabilizer_storage_never_rises_in_env_at_dt_001():
 def test_tracker_storage_in_env_is_a_sampled_data_effect():
     # Under zero-order hold the tracker's Ĥ can rise per step by O(dt^3): ≈4e-4 at dt = 0.01 (the feedforward
     # M ν̇_d changes within a step), ≈4e-6 at dt = 0.0025. The continuous-time loop dissipates exactly (above).
-    coarse, _, _ = rollout_storage("pbc_envs/DiffDriveTrack-v1", [0.0, 0.0, 0.0, 0, 0], 0.01, 20.0, PBCTracker)
+    coarse, _, _ = rollout_storage("pbc_envs/DiffDriveTrack-v2", [0.0, 0.0, 0.0, 0, 0], 0.01, 20.0, PBCTracker)
     fine, info, saturated = rollout_storage(
-        "pbc_envs/DiffDriveTrack-v1", [0.0, 0.0, 0.0, 0, 0], 0.0025, 20.0, PBCTracker
+        "pbc_envs/DiffDriveTrack-v2", [0.0, 0.0, 0.0, 0, 0], 0.0025, 20.0, PBCTracker
     )
     assert np.max(np.diff(fine)) <= 1e-5
     assert np.max(np.diff(coarse)) > 10 * np.max(np.diff(fine))
@@ -197,7 +197,7 @@ def test_tracker_storage_in_env_is_a_sampled_data_effect():
 
 def test_tracker_reaches_the_circle_in_the_paper_scenario():
     storage, info, saturated = rollout_storage(
-        "pbc_envs/DiffDriveTrack-v1", [0.0, 0.0, 0.0, 0, 0], 0.05, 60.0, PBCTracker
+        "pbc_envs/DiffDriveTrack-v2", [0.0, 0.0, 0.0, 0, 0], 0.05, 60.0, PBCTracker
     )
     assert saturated == 0
     # Measured: 1.0 m → 0.18 m position error at 60 s with the paper's gains.
@@ -207,7 +207,7 @@ def test_tracker_reaches_the_circle_in_the_paper_scenario():
 
 @pytest.mark.parametrize(
     ("env_id", "policy_class"),
-    [("pbc_envs/DiffDriveStabilize-v1", PBCStabilizer), ("pbc_envs/DiffDriveTrack-v1", PBCTracker)],
+    [("pbc_envs/DiffDriveStabilize-v2", PBCStabilizer), ("pbc_envs/DiffDriveTrack-v2", PBCTracker)],
 )
 def test_policy_protocol_and_batches(env_id, policy_class):
     env = gym.make(env_id)
@@ -225,7 +225,7 @@ def test_policy_protocol_and_batches(env_id, policy_class):
 def test_for_env_reads_nominal_params_and_limits():
     nominal = RobotParams(m=2.0)
     env = gym.make(
-        "pbc_envs/DiffDriveStabilize-v1", nominal_params=nominal, action_limits=(40.0, 20.0), phase_frequency=0.5
+        "pbc_envs/DiffDriveStabilize-v2", nominal_params=nominal, action_limits=(40.0, 20.0), phase_frequency=0.5
     )
     policy = PBCStabilizer.for_env(env)
     assert policy.params is nominal
@@ -243,16 +243,16 @@ def test_invalid_gains():
 
 
 def test_policy_rejects_observations_of_another_task():
-    stabilizer = PBCStabilizer.for_env(gym.make("pbc_envs/DiffDriveStabilize-v1"))
-    track_obs, _ = gym.make("pbc_envs/DiffDriveTrack-v1").reset(seed=0)
+    stabilizer = PBCStabilizer.for_env(gym.make("pbc_envs/DiffDriveStabilize-v2"))
+    track_obs, _ = gym.make("pbc_envs/DiffDriveTrack-v2").reset(seed=0)
     with pytest.raises(ValueError, match=r"expects observations of shape \(8,\)"):
         stabilizer.predict(track_obs)
     with pytest.raises(ValueError, match=r"\(N, 20\)"):
-        PBCTracker.for_env(gym.make("pbc_envs/DiffDriveTrack-v1")).storage_function(np.zeros((3, 8)))
+        PBCTracker.for_env(gym.make("pbc_envs/DiffDriveTrack-v2")).storage_function(np.zeros((3, 8)))
 
 
 def test_for_env_refuses_a_phase_frequency_the_env_does_not_observe():
-    env = gym.make("pbc_envs/DiffDriveStabilize-v1", phase_frequency=0.5)
+    env = gym.make("pbc_envs/DiffDriveStabilize-v2", phase_frequency=0.5)
     assert PBCStabilizer.for_env(env, StabilizerGains(gamma_amplitude=2.0)).gains.gamma_frequency == 0.5
     with pytest.raises(ValueError, match="phase_frequency"):
         PBCStabilizer.for_env(env, StabilizerGains(gamma_frequency=3.0))

@@ -11,7 +11,7 @@ import pbc_envs  # noqa: F401 - registers the envs
 from baselines import PBCStabilizer
 from pbc_envs.dynamics import RobotParams
 
-ENV_IDS = ["pbc_envs/DiffDriveStabilize-v1", "pbc_envs/DiffDriveTrack-v1"]
+ENV_IDS = ["pbc_envs/DiffDriveStabilize-v2", "pbc_envs/DiffDriveTrack-v2"]
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -73,7 +73,7 @@ def test_reset_state_option_and_info(env_id):
 
 
 def test_track_info_has_reference_and_errors():
-    env = gym.make("pbc_envs/DiffDriveTrack-v1")
+    env = gym.make("pbc_envs/DiffDriveTrack-v2")
     _, info = env.reset(seed=0, options={"state": [0.0, 0.0, 0.0, 0.0, 0.0]})
     np.testing.assert_allclose(info["reference"], [1.0, 0.0, 0.0])
     assert info["tracking_error"] == pytest.approx(1.0)
@@ -120,13 +120,13 @@ def test_invalid_arguments_name_the_field(kwargs, field):
 
 def test_invalid_params_name_the_field():
     with pytest.raises(ValueError, match="RobotParams.m must be > 0"):
-        gym.make("pbc_envs/DiffDriveStabilize-v1", params=RobotParams(m=0.0))
+        gym.make("pbc_envs/DiffDriveStabilize-v2", params=RobotParams(m=0.0))
     with pytest.raises(TypeError, match="nominal_params"):
-        gym.make("pbc_envs/DiffDriveTrack-v1", nominal_params={"m": 1.0})
+        gym.make("pbc_envs/DiffDriveTrack-v2", nominal_params={"m": 1.0})
 
 
 def test_leaving_the_arena_terminates_with_flag():
-    env = gym.make("pbc_envs/DiffDriveStabilize-v1", arena_size=1.0)
+    env = gym.make("pbc_envs/DiffDriveStabilize-v2", arena_size=1.0)
     env.reset(seed=0, options={"state": [0.95, 0.0, 0.0, 2.0, 0.0]})
     _, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
     assert terminated and not truncated and info["out_of_arena"] and not info["diverged"]
@@ -135,7 +135,7 @@ def test_leaving_the_arena_terminates_with_flag():
 
 def test_non_finite_state_terminates_with_flag_and_finite_observation():
     # Absurd actuator limits overflow the RK4 step to inf/NaN (the step is one compiled kernel, not patchable).
-    env = gym.make("pbc_envs/DiffDriveStabilize-v1", action_limits=(1e308, 1e308))
+    env = gym.make("pbc_envs/DiffDriveStabilize-v2", action_limits=(1e308, 1e308))
     env.reset(seed=0, options={"state": [0.5, 0.5, 0.0, 0.0, 0.0]})
     obs, reward, terminated, _, info = env.step(np.ones(2, np.float32))
     assert terminated and info["diverged"]
@@ -145,7 +145,7 @@ def test_non_finite_state_terminates_with_flag_and_finite_observation():
 
 @pytest.mark.parametrize("dt", [0.05, 0.2])
 def test_episodes_end_after_60_seconds_at_any_dt(dt):
-    env = gym.make("pbc_envs/DiffDriveStabilize-v1", dt=dt)
+    env = gym.make("pbc_envs/DiffDriveStabilize-v2", dt=dt)
     env.reset(seed=0)
     steps = 0
     while True:
@@ -158,8 +158,8 @@ def test_episodes_end_after_60_seconds_at_any_dt(dt):
 
 
 def test_out_of_range_actions_are_clipped():
-    first = gym.make("pbc_envs/DiffDriveStabilize-v1")
-    second = gym.make("pbc_envs/DiffDriveStabilize-v1")
+    first = gym.make("pbc_envs/DiffDriveStabilize-v2")
+    second = gym.make("pbc_envs/DiffDriveStabilize-v2")
     first.reset(seed=1)
     second.reset(seed=1)
     np.testing.assert_array_equal(first.step(np.array([5.0, -3.0]))[0], second.step(np.array([1.0, -1.0]))[0])
@@ -177,7 +177,7 @@ def test_rgb_array_render_is_headless(env_id):
 
 
 def test_contract_example():
-    env = gym.make("pbc_envs/DiffDriveStabilize-v1", dt=0.01)
+    env = gym.make("pbc_envs/DiffDriveStabilize-v2", dt=0.01)
     obs, info = env.reset(seed=0, options={"state": [1.0, 1.0, 0.785398, 0.0, 0.0]})
     policy = PBCStabilizer.for_env(env)
     action, _ = policy.predict(obs, deterministic=True)

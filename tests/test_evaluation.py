@@ -220,7 +220,7 @@ def test_polar_converges_on_the_stabilization_task():
 
 
 def test_evaluate_accepts_names_factories_and_objects_and_records_storage():
-    env = gym.make("pbc_envs/DiffDriveStabilize-v1")
+    env = gym.make("pbc_envs/DiffDriveStabilize-v2")
     by_name = evaluate("pbc", "stabilize", episodes=1, max_steps=40)
     by_factory = evaluate(PBCStabilizer.for_env, "stabilize", episodes=1, max_steps=40)
     by_object = evaluate(PBCStabilizer.for_env(env), "stabilize", episodes=1, max_steps=40, policy_name="mine")
@@ -328,7 +328,7 @@ def test_pbc_eval_video_without_an_mp4_writer_warns_in_one_line(tmp_path, capsys
 def test_pbc_eval_loads_a_saved_sb3_model(tmp_path, capsys):
     from stable_baselines3 import PPO
 
-    env = gym.make("pbc_envs/DiffDriveTrack-v1")
+    env = gym.make("pbc_envs/DiffDriveTrack-v2")
     model = PPO("MlpPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0, device="cpu")
     model.learn(32)
     path = tmp_path / "tiny_ppo.zip"

@@ -295,7 +295,7 @@ def test_contract_and_predict():
     aec = formation_v0.env(mode="track")
     assert PBCFormation.for_env(aec).mode == "track"
     with pytest.raises(TypeError, match="formation"):
-        PBCFormation.for_env(gym.make("pbc_envs/DiffDriveTrack-v1"))
+        PBCFormation.for_env(gym.make("pbc_envs/DiffDriveTrack-v2"))
 
 
 def test_follower_law_is_the_single_robot_law_in_slot_coordinates():
@@ -486,7 +486,7 @@ def test_scenario_series_shapes(scenarios, tmp_path):
 @pytest.mark.slow
 def test_leader_tracks_as_in_the_single_robot_env(scenarios):
     result = scenarios["track"]
-    env = gym.make("pbc_envs/DiffDriveTrack-v1", dt=0.01, max_episode_steps=6000)
+    env = gym.make("pbc_envs/DiffDriveTrack-v2", dt=0.01, max_episode_steps=6000)
     obs, _ = env.reset(seed=0, options={"state": list(formation_v0.PAPER_INITIAL_STATES["track"]["leader"])})
     policy = PBCTracker.for_env(env)
     single = [env.unwrapped.state.copy()]

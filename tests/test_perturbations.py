@@ -11,7 +11,7 @@ from pbc_envs import perturbations
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.scenarios import make_env, scenario_kwargs, scenario_names
 
-TRACK = "pbc_envs/DiffDriveTrack-v1"
+TRACK = "pbc_envs/DiffDriveTrack-v2"
 
 
 def rollout(env, actions, seed=0):

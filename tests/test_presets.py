@@ -19,12 +19,12 @@ TEST_SEEDS = [s.seed for s in scenario_set("track", 8, seed=0, include_paper=Fal
 
 
 def test_paper_preset_is_the_default_and_tuned_reads_the_presets_file():
-    env = gym.make("pbc_envs/DiffDriveTrack-v1")
+    env = gym.make("pbc_envs/DiffDriveTrack-v2")
     assert PBCTracker.for_env(env).gains == PBCTracker.for_env(env, "paper").gains == TrackerGains()
     stored = load_presets()["tracker"]["gains"]
     tuned = PBCTracker.for_env(env, "tuned").gains
     assert tuned.position_weight == stored["position_weight"] and tuned.damping_gain == tuple(stored["damping_gain"])
-    stabilize = gym.make("pbc_envs/DiffDriveStabilize-v1")
+    stabilize = gym.make("pbc_envs/DiffDriveStabilize-v2")
     assert PBCStabilizer.for_env(stabilize, "tuned").gains == StabilizerGains(
         **{k: tuple(v) if isinstance(v, list) else v for k, v in load_presets()["stabilizer"]["gains"].items()}
     )

@@ -267,7 +267,7 @@ def test_history_agent_matches_the_vec_env_across_episodes_and_survives_save_loa
     from pbc_envs.sb3 import SB3VecEnvAdapter
 
     native = gym.make_vec(
-        "pbc_envs/DiffDriveTrack-v1",
+        "pbc_envs/DiffDriveTrack-v2",
         num_envs=3,
         vectorization_mode="vector_entry_point",
         control_delay=(0, 2),

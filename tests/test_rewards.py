@@ -1,4 +1,4 @@
-"""Reward, failure charge and observation of the v1 envs, by value against their documented formulas."""
+"""Reward (v2), failure forfeit and observation of the envs, by value against their documented formulas."""
 
 import gymnasium as gym
 import numpy as np
@@ -9,16 +9,16 @@ from baselines import PBCStabilizer, PBCTracker
 from pbc_envs import tasks
 from pbc_envs.robot_tasks import COST_BOUND
 
-TRACK, STABILIZE = "pbc_envs/DiffDriveTrack-v1", "pbc_envs/DiffDriveStabilize-v1"
+TRACK, STABILIZE = "pbc_envs/DiffDriveTrack-v2", "pbc_envs/DiffDriveStabilize-v2"
 PAPER_STARTS = {TRACK: [0.0, 0.0, 0.0, 0.0, 0.0], STABILIZE: [1.0, 1.0, np.pi / 4, 0.0, 0.0]}
 POLICIES = {TRACK: PBCTracker, STABILIZE: PBCStabilizer}
 
 
 def documented_reward(state, target, action, heading_weight=1.0, effort_weight=0.01, bound=10.0):
-    """r = −b tanh(c / b), c = |p − p_d|² + 2 w_θ (1 − cos(θ − θ_d)) + w_u |a|² (the class docstrings)."""
+    """r = 1 − tanh(c / b), c = |p − p_d|² + 2 w_θ (1 − cos(θ − θ_d)) + w_u |a|² (the class docstrings)."""
     cost = (state[0] - target[0]) ** 2 + (state[1] - target[1]) ** 2
     cost += 2.0 * heading_weight * (1.0 - np.cos(state[2] - target[2])) + effort_weight * np.sum(np.square(action))
-    return -bound * np.tanh(cost / bound)
+    return 1.0 - np.tanh(cost / bound)
 
 
 def test_defaults_are_the_documented_ones():
@@ -52,30 +52,53 @@ def test_step_reward_matches_the_formula(env_id, weights):
         assert reward == pytest.approx(expected, rel=1e-12, abs=1e-12)
 
 
-def test_reward_is_bounded_and_nearly_the_cost_near_the_target():
+def test_reward_is_bounded_and_nearly_one_minus_the_scaled_cost_near_the_target():
     bound = 10.0
     costs = np.array([1e-4, 0.1, 5.0, 100.0, 1e6])
     rewards = tasks.reward_components(np.sqrt(costs), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.01, bound)
-    assert np.all(rewards >= -bound) and np.all(np.diff(rewards[:4]) < 0)
-    np.testing.assert_allclose(rewards[:2], -costs[:2], rtol=1e-4)  # −b tanh(c/b) = −c + O(c³/b²)
-    assert rewards[-1] == pytest.approx(-bound)
+    assert np.all(rewards >= 0.0) and np.all(rewards <= tasks.REWARD_BOUND) and np.all(np.diff(rewards[:4]) < 0)
+    np.testing.assert_allclose(1.0 - rewards[:2], costs[:2] / bound, rtol=1e-4)  # tanh(c/b) = c/b + O((c/b)³)
+    assert rewards[-1] == pytest.approx(0.0, abs=1e-12)
 
 
-def test_failure_is_charged_the_remaining_steps_at_the_bound():
+def test_failure_earns_nothing_and_forfeits_the_remaining_steps():
     env = gym.make(STABILIZE)
     env.reset(seed=0, options={"state": [9.9, 0.0, 0.0, 5.0, 0.0]})
-    steps = 0
+    rewards = []
     while True:
-        steps += 1
         _, reward, terminated, truncated, info = env.step(np.array([1.0, 0.0], np.float32))
+        rewards.append(reward)
         if terminated or truncated:
             break
     assert terminated and info["out_of_arena"] and not truncated
-    step_reward = documented_reward(info["state"], np.zeros(3), np.array([1.0, 0.0]))
-    assert reward == pytest.approx(step_reward - COST_BOUND * (1200 - steps), rel=1e-12)
+    assert rewards[-1] == 0.0 and len(rewards) < 1200
     np.testing.assert_array_equal(
-        tasks.failure_charge(np.array([True, False, True]), np.array([10, 10, 1300]), 1200, 2.0), [2380.0, 0.0, 0.0]
+        tasks.forfeit_on_failure(np.array([0.5, 0.25, np.nan]), np.array([True, False, True])), [0.0, 0.25, 0.0]
     )
+
+
+@pytest.mark.parametrize("env_id", [TRACK, STABILIZE])
+def test_no_step_is_worth_more_than_the_per_step_bound(env_id):
+    """Random, full-throttle and diverging episodes, single and vector env: every reward in [0, 1]."""
+    rng = np.random.default_rng(0)
+    env = gym.make(env_id)
+    seen = []
+    for episode in range(6):
+        env.reset(seed=episode)
+        for _ in range(400):
+            action = rng.uniform(-1, 1, 2).astype(np.float32) if episode % 2 else np.array([1.0, 1.0], np.float32)
+            _, reward, terminated, truncated, _ = env.step(action)
+            seen.append(reward)
+            if terminated or truncated:
+                break
+    envs = gym.make_vec(env_id, num_envs=32, vectorization_mode="vector_entry_point")
+    envs.reset(seed=0)
+    for _ in range(300):
+        _, rewards, _, _, _ = envs.step(rng.uniform(-1, 1, (32, 2)).astype(np.float32))
+        seen.extend(rewards.tolist())
+    seen = np.asarray(seen)
+    assert np.isfinite(seen).all() and seen.min() >= 0.0 and seen.max() <= tasks.REWARD_BOUND
+    assert np.abs(np.diff(seen)).max() <= tasks.REWARD_BOUND  # no spike: a failing step only drops to 0
 
 
 def _episode_return(env_id, act, gamma):

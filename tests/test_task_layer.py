@@ -42,8 +42,8 @@ def test_fused_step_evaluates_the_same_reward_and_terminal(name):
     )
     terminal = task.terminal(new_states)
     np.testing.assert_array_equal(flags[:, 0], terminal)
-    charge = np.where(terminal, 4.0 * (1200 - 7), 0.0)
-    expected = task.reward(new_states, task.targets(steps), np.clip(commanded, -1, 1)) - charge
+    expected = task.reward(new_states, task.targets(steps), np.clip(commanded, -1, 1))
+    expected[terminal] = 0.0  # a failing step earns nothing (reward v2)
     np.testing.assert_allclose(rewards, expected, rtol=1e-13, atol=1e-12)
     assert terminal.any() and not terminal.all() and not truncated.any()
     np.testing.assert_allclose(energies, 0.5 * (33.0 * new_states[:, 3] ** 2 + 24.68 * new_states[:, 4] ** 2))

@@ -16,7 +16,7 @@ from pbc_envs import _kernels, dynamics
 from pbc_envs.robot_tasks import RobotTaskConfig
 from pbc_envs.vector import DiffDriveVectorEnv
 
-TASKS = [("pbc_envs/DiffDriveStabilize-v1", PBCStabilizer), ("pbc_envs/DiffDriveTrack-v1", PBCTracker)]
+TASKS = [("pbc_envs/DiffDriveStabilize-v2", PBCStabilizer), ("pbc_envs/DiffDriveTrack-v2", PBCTracker)]
 PERTURBED = {"observation_noise": 0.01, "control_delay": 2, "randomization": {"m": (0.8, 1.2), "damping": (0.5, 1.5)}}
 
 
@@ -104,9 +104,9 @@ def test_vector_env_is_deterministic_per_seed(env_id, _):
 
 
 def test_vector_env_api_checks():
-    env = make_vec("pbc_envs/DiffDriveTrack-v1", 3)
+    env = make_vec("pbc_envs/DiffDriveTrack-v2", 3)
     assert isinstance(env.unwrapped, DiffDriveVectorEnv) and env.num_envs == 3
-    assert env.spec.id == "pbc_envs/DiffDriveTrack-v1" and env.unwrapped.max_episode_steps == 1200
+    assert env.spec.id == "pbc_envs/DiffDriveTrack-v2" and env.unwrapped.max_episode_steps == 1200
     with pytest.raises(gym.error.ResetNeeded):
         env.step(np.zeros((3, 2), np.float32))
     obs, info = env.reset(seed=0, options={"state": [0.0, 0.0, 0.0, 0.0, 0.0]})
@@ -123,13 +123,13 @@ def test_vector_env_api_checks():
     with pytest.raises(ValueError, match="finite"):
         env.step(np.full((3, 2), np.nan))
     with pytest.raises(ValueError, match="num_envs"):
-        make_vec("pbc_envs/DiffDriveTrack-v1", 0)
+        make_vec("pbc_envs/DiffDriveTrack-v2", 0)
     with pytest.raises(TypeError):
-        make_vec("pbc_envs/DiffDriveTrack-v1", 2, not_an_argument=1)
+        make_vec("pbc_envs/DiffDriveTrack-v2", 2, not_an_argument=1)
     with pytest.raises(ValueError, match="arena_size"):
-        make_vec("pbc_envs/DiffDriveTrack-v1", 2, arena_size=-1.0)
+        make_vec("pbc_envs/DiffDriveTrack-v2", 2, arena_size=-1.0)
     # The vector-env wrappers of Gymnasium work on it.
-    wrapped = gym.wrappers.vector.RecordEpisodeStatistics(make_vec("pbc_envs/DiffDriveStabilize-v1", 2))
+    wrapped = gym.wrappers.vector.RecordEpisodeStatistics(make_vec("pbc_envs/DiffDriveStabilize-v2", 2))
     wrapped.reset(seed=0)
     for _ in range(1200):
         _, _, _, truncated, info = wrapped.step(np.zeros((2, 2), np.float32))
@@ -188,7 +188,7 @@ def test_sb3_bridge_with_vec_normalize_and_vec_monitor():
 
     from pbc_envs.sb3 import SB3VecEnvAdapter
 
-    adapter = SB3VecEnvAdapter(make_vec("pbc_envs/DiffDriveTrack-v1", 8, max_episode_steps=25), info_keys=("time",))
+    adapter = SB3VecEnvAdapter(make_vec("pbc_envs/DiffDriveTrack-v2", 8, max_episode_steps=25), info_keys=("time",))
     env = VecNormalize(VecMonitor(adapter), gamma=0.99)
     env.seed(0)
     obs = env.reset()
@@ -222,7 +222,7 @@ def test_ppo_trains_a_few_thousand_steps_on_64_envs():
 
     from pbc_envs.sb3 import SB3VecEnvAdapter
 
-    env = VecNormalize(VecMonitor(SB3VecEnvAdapter(make_vec("pbc_envs/DiffDriveStabilize-v1", 64))))
+    env = VecNormalize(VecMonitor(SB3VecEnvAdapter(make_vec("pbc_envs/DiffDriveStabilize-v2", 64))))
     model = PPO("MlpPolicy", env, n_steps=32, batch_size=512, n_epochs=2, seed=0, device="cpu", verbose=0)
     model.learn(total_timesteps=4096)
     assert model.num_timesteps >= 4096
@@ -234,7 +234,7 @@ def test_sb3_adapter_passes_reset_options_on():
     from pbc_envs.sb3 import SB3VecEnvAdapter
 
     adapter = SB3VecEnvAdapter(
-        gym.make_vec("pbc_envs/DiffDriveStabilize-v1", num_envs=2, vectorization_mode="vector_entry_point")
+        gym.make_vec("pbc_envs/DiffDriveStabilize-v2", num_envs=2, vectorization_mode="vector_entry_point")
     )
     adapter.set_options({"state": [1.0, -1.0, 0.0, 0.0, 0.0]})
     np.testing.assert_allclose(adapter.reset()[:, :2], [[1.0, -1.0], [1.0, -1.0]])

@@ -257,9 +257,9 @@ def zoo_runs(tmp_path_factory):
               "-params", "n_envs:1", "learning_starts:200"),
     )  # fmt: skip
     return {
-        "residual-ppo": log / "residual-ppo" / "ppo" / "pbc_envs-DiffDriveTrack-v1_1",
-        "pure-ppo": log / "pure-ppo" / "ppo" / "pbc_envs-DiffDriveStabilize-v1_1",
-        "residual-sac": log / "residual-sac" / "sac" / "pbc_envs-DiffDriveStabilize-v1_1",
+        "residual-ppo": log / "residual-ppo" / "ppo" / "pbc_envs-DiffDriveTrack-v2_1",
+        "pure-ppo": log / "pure-ppo" / "ppo" / "pbc_envs-DiffDriveStabilize-v2_1",
+        "residual-sac": log / "residual-sac" / "sac" / "pbc_envs-DiffDriveStabilize-v2_1",
     }
 
 
@@ -366,7 +366,7 @@ def test_zoo_optimize_runs_two_trials(tmp_path):
                                  "--no-optim-plots", "--seed", "0", "-params", "n_envs:1", "learning_starts:250",
                                  "-f", str(tmp_path)))  # fmt: skip
     assert "Number of finished trials:  2" in out, out[-3000:]
-    reports = list((tmp_path / "sac").glob("report_pbc_envs-DiffDriveStabilize-v1_2-trials-300-*.csv"))
+    reports = list((tmp_path / "sac").glob("report_pbc_envs-DiffDriveStabilize-v2_2-trials-300-*.csv"))
     assert len(reports) == 1
     lines = reports[0].read_text().splitlines()
     assert len(lines) == 3 and all("COMPLETE" in line for line in lines[1:])

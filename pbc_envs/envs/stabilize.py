@@ -44,11 +44,12 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     ``w = phase_frequency`` (rad/s), ``t`` the time since reset.
 
     ## Rewards
-    ``r = −b tanh(c / b)`` per step with the step cost ``c = x² + y² + 2 w_θ (1 − cos θ) + w_u |a|²``,
-    ``w_θ = heading_weight`` (1), ``w_u = effort_weight`` (0.01), ``b = cost_bound`` (10): r ≈ −c near the target,
-    −b ≤ r ≤ 0 always. A terminating failure at step k is charged ``b · (H − k)`` on top, with H =
-    ``round(episode_seconds / dt)`` the episode's steps: each step it did not live is paid at the bound, so a
-    failure never earns more than surviving, undiscounted or discounted (:func:`pbc_envs.tasks.failure_charge`).
+    ``r = 1 − tanh(c / b)`` per step with the step cost ``c = x² + y² + 2 w_θ (1 − cos θ) + w_u |a|²``,
+    ``w_θ = heading_weight`` (1), ``w_u = effort_weight`` (0.01), ``b = cost_bound`` (10): one unit for being alive
+    minus the saturated cost, r ≈ 1 − c / b near the target and 0 < r ≤ 1 always. A terminating failure's step
+    earns 0 and the episode ends, so it forfeits the ``H − k`` steps left (H = ``round(episode_seconds / dt)``):
+    failing never earns more than surviving, undiscounted or discounted, and no single step is worth more than 1
+    (:func:`pbc_envs.tasks.forfeit_on_failure`).
 
     ## Starting State
     Without ``options``: x, y ~ U(±``init_position_range``) (2 m), θ ~ U(±``init_heading_range``) (π rad),
@@ -66,7 +67,7 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     ``pose_error`` (m, position), ``heading_error`` (rad, wrapped) and the three failure flags.
 
     ## Arguments
-    ``gym.make("pbc_envs/DiffDriveStabilize-v1", **kwargs)``; every argument is keyword-only and an unknown one
+    ``gym.make("pbc_envs/DiffDriveStabilize-v2", **kwargs)``; every argument is keyword-only and an unknown one
     raises ``TypeError``.
 
     | Argument | Default | Meaning |
@@ -82,7 +83,7 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     | phase_frequency | 1 | w of the time phase (rad/s) |
     | init_position_range, init_heading_range, init_velocity_range | 2, π, 0 | starting distribution |
     | heading_weight, effort_weight, cost_bound | 1, 0.01, 10 | reward |
-    | episode_seconds | 60 | episode length (s); a failure is charged the steps left to it |
+    | episode_seconds | 60 | episode length (s); a failure forfeits the steps left to it |
     | observation_noise | 0 | sensor-noise std, scalar or one per observation component |
     | control_delay | 0 | steps between commanding and applying an action, or a range (k_min, k_max) per episode |
     | randomization | None | per-episode multiplicative ranges, e.g. ``{"m": (0.8, 1.2), "damping": (0.5, 1.5)}`` |
@@ -105,12 +106,12 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     The ids are registered by ``import pbc_envs``. A worker started with the ``spawn``/``forkserver`` start method
     is a fresh interpreter that has not imported the package, so either ``import pbc_envs`` in the function that
     builds the env in the worker, or use the module-qualified id, which imports it:
-    ``gym.make("pbc_envs:pbc_envs/DiffDriveStabilize-v1")``.
+    ``gym.make("pbc_envs:pbc_envs/DiffDriveStabilize-v2")``.
 
     ## Example
     >>> import gymnasium as gym, pbc_envs
     >>> from baselines import PBCStabilizer
-    >>> env = gym.make("pbc_envs/DiffDriveStabilize-v1")
+    >>> env = gym.make("pbc_envs/DiffDriveStabilize-v2")
     >>> obs, info = env.reset(seed=0, options={"state": [1.0, 1.0, 0.785398, 0.0, 0.0]})
     >>> policy = PBCStabilizer.for_env(env)
     >>> for _ in range(10):
@@ -120,6 +121,9 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     0.5
 
     ## Version History
+    * v2: reward ``1 − tanh(c / b)`` in [0, 1] per step; a failure forfeits the steps left instead of being
+      charged ``b · (H − k)`` in one step (up to −11,480 against a per-step bound of −10, which set the scale of
+      every normalized RL update). Dynamics, observations, spaces and episode ends are those of v1.
     * v1: bounded reward ``−b tanh(c / b)``; a failure charged ``b`` per remaining step instead of a fixed
       ``failure_penalty`` (removed; driving off paid under v0); truncation at ``episode_seconds`` for any ``dt``.
     * v0: initial release.

@@ -40,11 +40,11 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     circle (in world coordinates v_d changes sign half the time), for learners.
 
     ## Rewards
-    ``r = −b tanh(c / b)`` with the step cost ``c = |p − p_d|² + 2 w_θ (1 − cos(θ − θ_d)) + w_u |a|²``, defaults
-    w_θ = ``heading_weight`` = 1, w_u = ``effort_weight`` = 0.01, b = ``cost_bound`` = 10: r ≈ −c near the
-    reference and −b ≤ r ≤ 0 always. A terminating failure at step k is charged ``b · (H − k)`` on top, H =
-    ``round(episode_seconds / dt)``: every step it did not live is paid at the bound, so failing never earns more
-    than surviving (:func:`pbc_envs.tasks.failure_charge`).
+    ``r = 1 − tanh(c / b)`` with the step cost ``c = |p − p_d|² + 2 w_θ (1 − cos(θ − θ_d)) + w_u |a|²``, defaults
+    w_θ = ``heading_weight`` = 1, w_u = ``effort_weight`` = 0.01, b = ``cost_bound`` = 10: one unit for being
+    alive minus the saturated cost, r ≈ 1 − c / b near the reference and 0 < r ≤ 1 always. A terminating
+    failure's step earns 0 and the episode ends: it forfeits the ``H − k`` steps left, so failing never earns more
+    than surviving and no step is worth more than 1 (:func:`pbc_envs.tasks.forfeit_on_failure`).
 
     ## Starting State
     Without ``options``: the reference pose q_d(0) plus x, y offsets ~ U(±``init_position_range``) (1 m),
@@ -71,19 +71,21 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     ## Input checks, subprocess vector envs
     As the stabilization env: every input is checked before anything changes (``TypeError``/``ValueError`` naming
     the argument, ranges in :mod:`pbc_envs.validation`), and a ``SubprocVecEnv``/``AsyncVectorEnv`` worker needs
-    ``import pbc_envs`` or the id ``"pbc_envs:pbc_envs/DiffDriveTrack-v1"``. ``reference`` must be a name or a
+    ``import pbc_envs`` or the id ``"pbc_envs:pbc_envs/DiffDriveTrack-v2"``. ``reference`` must be a name or a
     :class:`~pbc_envs.references.Reference`.
 
     ## Example
     >>> import gymnasium as gym, pbc_envs
     >>> from baselines import PBCTracker
-    >>> env = gym.make("pbc_envs/DiffDriveTrack-v1")
+    >>> env = gym.make("pbc_envs/DiffDriveTrack-v2")
     >>> obs, info = env.reset(seed=0, options={"state": [0.0, 0.0, 0.0, 0.0, 0.0]})
     >>> policy = PBCTracker.for_env(env)
     >>> action, _ = policy.predict(obs, deterministic=True)
     >>> obs, reward, terminated, truncated, info = env.step(action)
 
     ## Version History
+    * v2: reward ``1 − tanh(c / b)`` in [0, 1] per step; a failure forfeits the steps left instead of being
+      charged ``b · (H − k)`` in one step. Dynamics, observations, spaces and episode ends are those of v1.
     * v1: bounded reward ``−b tanh(c / b)``; a failure charged ``b`` per remaining step instead of a fixed
       ``failure_penalty`` (removed; leaving the arena paid under v0); truncation at ``episode_seconds`` for any
       ``dt``; observation columns 14–19 (reference-frame and velocity errors).
