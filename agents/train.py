@@ -108,6 +108,10 @@ class Args:
     """PPO clip range"""
     n_envs: int = 1
     """parallel training envs (PPO)"""
+    nominal_share: float = 0.0
+    """vector env only: share of the ``n_envs`` robots that run the nominal plant beside the training scenario's
+    (:class:`agents.mixture.ConcatVecEnv`), so a correction that only pays on mismatched plants is charged what it
+    costs the nominal one"""
     vector_env: bool = False
     """train on the native vector env (``n_envs`` robots in one batched env, through
     :class:`pbc_envs.sb3.SB3VecEnvAdapter` and :class:`agents.residual.ResidualVecEnv`) instead of ``n_envs``
@@ -237,13 +241,19 @@ def make_vector_training_env(args: Args):
     if args.residual_penalty:
         raise ValueError("residual_penalty is not supported with vector_env (use the single-env path)")
     _check_passivity_guard(args)
-    native = gym.make_vec(
-        TASK_IDS[args.task],
-        num_envs=args.n_envs,
-        vectorization_mode="vector_entry_point",
-        **scenario_kwargs(args.task, args.scenario),
-    )
-    env = VecRewardScale(SB3VecEnvAdapter(native), args.reward_scale)
+    nominal_rows = round(args.nominal_share * args.n_envs)
+
+    def native_env(scenario: str, rows: int):
+        kwargs = scenario_kwargs(args.task, scenario)
+        return gym.make_vec(TASK_IDS[args.task], num_envs=rows, vectorization_mode="vector_entry_point", **kwargs)
+
+    native = native_env(args.scenario, args.n_envs - nominal_rows)
+    adapter: Any = SB3VecEnvAdapter(native)
+    if nominal_rows:
+        from agents.mixture import ConcatVecEnv
+
+        adapter = ConcatVecEnv([adapter, SB3VecEnvAdapter(native_env("nominal", nominal_rows))])
+    env = VecRewardScale(adapter, args.reward_scale)
     if args.mode == "residual":
         base = base_controller_for(native, args.base)
         env = ResidualVecEnv(
@@ -515,6 +525,7 @@ def check_args(args: Args) -> None:
             "initial_log_std": Rule.finite(),
             "clip_range": Rule.above(0),
             "n_envs": Rule.at_least(1),
+            "nominal_share": Rule.between(0, 1, include_low=True, include_high=False),
             "history": Rule.at_least(0),
             "n_steps": Rule.at_least(0),
             "batch_size": Rule.at_least(1),
@@ -536,6 +547,10 @@ def check_args(args: Args) -> None:
         raise UsageError("--select-on no-harm needs --mode residual (it compares with the PBC base, step 0)")
     if args.residual_penalty and args.vector_env:
         raise UsageError("--residual-penalty is not supported with --vector-env (use the single-env path)")
+    if args.nominal_share and not args.vector_env:
+        raise UsageError("--nominal-share needs --vector-env")
+    if args.nominal_share and not 1 <= round(args.nominal_share * args.n_envs) < args.n_envs:
+        raise UsageError(f"--nominal-share must leave both parts at least one of the {args.n_envs} robots")
     for name in ("normalize_observation", "normalize_reward"):
         if getattr(args, name) and not args.vector_env:
             raise UsageError(f"{flag(name)} needs --vector-env")

@@ -130,7 +130,7 @@ def test_leaving_the_arena_terminates_with_flag():
     env.reset(seed=0, options={"state": [0.95, 0.0, 0.0, 2.0, 0.0]})
     _, reward, terminated, truncated, info = env.step(np.zeros(2, np.float32))
     assert terminated and not truncated and info["out_of_arena"] and not info["diverged"]
-    assert reward < -100.0
+    assert reward == 0.0  # a failing step earns nothing and forfeits the rest (reward v2)
 
 
 def test_non_finite_state_terminates_with_flag_and_finite_observation():

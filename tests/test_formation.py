@@ -173,10 +173,8 @@ def test_episode_ends_together_and_step_after_end_raises():
     env.reset(seed=0, options={"states": {"follower_0": [9.99, 0, 0, 5.0, 0]}})
     _, rewards, terms, _, infos = env.step({"leader": [0, 0], "follower_0": [1, 0], "follower_1": [0, 0]})
     assert all(terms.values()) and infos["follower_0"]["out_of_arena"] and not infos["leader"]["out_of_arena"]
-    # The episode ends for all: each agent's bounded step reward (−b ≤ r ≤ 0) plus b per step left (3 − 1).
-    bound = env.config.cost_bound
-    for reward in rewards.values():
-        assert -bound * 3 <= reward <= -bound * 2
+    # The episode ends for all: every agent's failing step earns 0 and forfeits the steps left (reward v2).
+    assert rewards == {"leader": 0.0, "follower_0": 0.0, "follower_1": 0.0}
 
 
 def test_bad_actions():
