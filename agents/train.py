@@ -99,6 +99,10 @@ class Args:
     """SAC/TD3: random-action steps before learning"""
     reward_scale: float = 0.1
     """training-only reward multiplier (keeps value targets O(10); evaluations use the env's reward)"""
+    reward_offset: float = 0.0
+    """vector env only, training only: add this to every step's reward before the scale (−1 removes the v2
+    alive unit, so the learner's values are the cost alone, as in the residual's own signal; a failure then
+    forfeits negative rewards, so use it only where the base never fails: residual mode)"""
     ent_coef: str = "auto_0.01"
     """SAC entropy coefficient ("auto_<initial>" adapts it; the initial value must stay well below the per-step
     reward, or the entropy bonus dominates the objective)"""
@@ -213,18 +217,21 @@ def make_training_env(args: Args, seed: int | None = None):
 
 
 class VecRewardScale(VecEnvWrapper):
-    """Training-only: ``reward_scale`` × the env's reward, for every row of an SB3 ``VecEnv``."""
+    """Training-only: ``reward_scale`` × (the env's reward + ``reward_offset``), for every row of an SB3
+    ``VecEnv``."""
 
-    def __init__(self, venv: Any, reward_scale: float):
+    def __init__(self, venv: Any, reward_scale: float, reward_offset: float = 0.0):
         super().__init__(venv)
         self.reward_scale = float(reward_scale)
+        self.reward_offset = float(reward_offset)
 
     def reset(self):
         return self.venv.reset()
 
     def step_wait(self):
         observations, rewards, dones, infos = self.venv.step_wait()
-        scaled = (self.reward_scale * np.asarray(rewards, dtype=np.float64)).astype(np.float32)
+        shifted = np.asarray(rewards, dtype=np.float64) + self.reward_offset
+        scaled = (self.reward_scale * shifted).astype(np.float32)
         return observations, scaled, dones, infos
 
 
@@ -253,7 +260,7 @@ def make_vector_training_env(args: Args):
         from agents.mixture import ConcatVecEnv
 
         adapter = ConcatVecEnv([adapter, SB3VecEnvAdapter(native_env("nominal", nominal_rows))])
-    env = VecRewardScale(adapter, args.reward_scale)
+    env = VecRewardScale(adapter, args.reward_scale, args.reward_offset)
     if args.mode == "residual":
         base = base_controller_for(native, args.base)
         env = ResidualVecEnv(
@@ -521,6 +528,7 @@ def check_args(args: Args) -> None:
             "gamma": Rule.between(0, 1),
             "learning_starts": Rule.at_least(0),
             "reward_scale": Rule.above(0),
+            "reward_offset": Rule.finite(),
             "ent_coef": Rule(_valid_ent_coef, "auto, auto_<initial value > 0> or a number >= 0"),
             "initial_log_std": Rule.finite(),
             "clip_range": Rule.above(0),
@@ -547,6 +555,8 @@ def check_args(args: Args) -> None:
         raise UsageError("--select-on no-harm needs --mode residual (it compares with the PBC base, step 0)")
     if args.residual_penalty and args.vector_env:
         raise UsageError("--residual-penalty is not supported with --vector-env (use the single-env path)")
+    if args.reward_offset and (not args.vector_env or args.mode != "residual"):
+        raise UsageError("--reward-offset needs --vector-env and --mode residual (a failure would pay otherwise)")
     if args.nominal_share and not args.vector_env:
         raise UsageError("--nominal-share needs --vector-env")
     if args.nominal_share and not 1 <= round(args.nominal_share * args.n_envs) < args.n_envs:
