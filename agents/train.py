@@ -235,6 +235,28 @@ class VecRewardScale(VecEnvWrapper):
         return observations, scaled, dones, infos
 
 
+class VecResidualPenalty(VecEnvWrapper):
+    """Training-only, every row: reward − weight · |a_RL|² of the residual the learner chose (in [−1, 1]²), as
+    :class:`ResidualPenalty` for one env."""
+
+    def __init__(self, venv: Any, weight: float):
+        super().__init__(venv)
+        self.weight = float(weight)
+        self._penalty = np.zeros(venv.num_envs)
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_async(self, actions):
+        residual = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+        self._penalty = self.weight * np.sum(residual * residual, axis=1)
+        self.venv.step_async(actions)
+
+    def step_wait(self):
+        observations, rewards, dones, infos = self.venv.step_wait()
+        return observations, (np.asarray(rewards) - self._penalty).astype(np.float32), dones, infos
+
+
 def make_vector_training_env(args: Args):
     """The vector path: native vector env → SB3 adapter → training reward → :class:`ResidualVecEnv` (PBC + residual,
     or :class:`~agents.residual.ZeroPolicy` + the whole action in pure mode) → VecMonitor → VecNormalize (optional,
@@ -245,8 +267,6 @@ def make_vector_training_env(args: Args):
     from pbc_envs.sb3 import SB3VecEnvAdapter
     from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
 
-    if args.residual_penalty:
-        raise ValueError("residual_penalty is not supported with vector_env (use the single-env path)")
     _check_passivity_guard(args)
     nominal_rows = round(args.nominal_share * args.n_envs)
 
@@ -266,6 +286,8 @@ def make_vector_training_env(args: Args):
         env = ResidualVecEnv(
             env, base, args.residual_scale, args.include_base_action, args.features, args.passivity_guard, args.history
         )
+        if args.residual_penalty:
+            env = VecResidualPenalty(env, args.residual_penalty * args.reward_scale)
     else:
         env = ResidualVecEnv(env, ZeroPolicy(), 1.0, False, args.features, history=args.history)
     env = VecMonitor(env)
@@ -553,8 +575,6 @@ def check_args(args: Args) -> None:
         raise UsageError("--passivity-guard needs --mode residual (it guards the residual on top of the PBC)")
     if args.select_on == "no-harm" and args.mode != "residual":
         raise UsageError("--select-on no-harm needs --mode residual (it compares with the PBC base, step 0)")
-    if args.residual_penalty and args.vector_env:
-        raise UsageError("--residual-penalty is not supported with --vector-env (use the single-env path)")
     if args.reward_offset and (not args.vector_env or args.mode != "residual"):
         raise UsageError("--reward-offset needs --vector-env and --mode residual (a failure would pay otherwise)")
     if args.nominal_share and not args.vector_env:

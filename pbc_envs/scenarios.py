@@ -15,6 +15,13 @@ controllers are built with ``for_env`` and so always use the paper's parameters 
 |                | R₂₂ = diag(10, 5) × U(0.01, 1.5), delay k ∈ {0, 1, 2}, clean sensors: it covers the nominal |
 |                | plant and every plant mismatch above (and more), so agents are trained for robustness; the |
 |                | ``noisy`` test scenario then measures what sensor noise costs them |
+| ``ood-light`` | out of the training distribution: m, I, J × 0.5 (below ``randomized``'s 0.7) and the mass |
+|                | centre closer to the axle, d × 0.7 (never randomized); no damping, no delay |
+| ``ood-sluggish`` | out of the training distribution: m, I, J × 2.2 (above 1.8), damping R₂₂ = diag(10, 5) × 2.5 |
+|                | (above 1.5) and a 3-step (150 ms) control delay (above 2) |
+
+The two ``ood-*`` scenarios (:data:`OUT_OF_DISTRIBUTION`) lie outside every range of ``randomized`` and are never
+used for training, selection or tuning: they test what an agent does on plants it has not met.
 
 Example:
     >>> from pbc_envs.scenarios import make_env, scenario_kwargs
@@ -33,7 +40,7 @@ from pbc_envs.dynamics import RobotParams
 from pbc_envs.perturbations import robot_sensor_noise
 from pbc_envs.tasks import STABILIZE_OBS_DIM, TRACK_OBS_DIM
 
-__all__ = ["TASK_IDS", "SCENARIOS", "scenario_names", "scenario_kwargs", "make_env"]
+__all__ = ["TASK_IDS", "SCENARIOS", "OUT_OF_DISTRIBUTION", "scenario_names", "scenario_kwargs", "make_env"]
 
 #: Gymnasium ids of the single-robot tasks.
 TASK_IDS = {"stabilize": "pbc_envs/DiffDriveStabilize-v2", "track": "pbc_envs/DiffDriveTrack-v2"}
@@ -47,6 +54,12 @@ RANDOMIZATION = {"m": (0.9, 1.1), "I": (0.9, 1.1), "J": (0.9, 1.1), "damping": (
 #: The ``randomized`` scenario's ranges (factors of the paper's parameters and of :data:`DAMPING`).
 TRAINING_RANDOMIZATION = {"m": (0.7, 1.8), "I": (0.7, 1.8), "J": (0.7, 1.8), "damping": (0.01, 1.5)}
 TRAINING_DELAY = (0, 2)
+LIGHT_PARAMS = PAPER_PARAMS.scaled(m=0.5, I=0.5, J=0.5, d=0.7)
+SLUGGISH_PARAMS = PAPER_PARAMS.scaled(m=2.2, I=2.2, J=2.2)
+SLUGGISH_DAMPING_FACTOR = 2.5
+SLUGGISH_DELAY = 3
+#: Test scenarios outside the training distribution (``randomized``'s ranges).
+OUT_OF_DISTRIBUTION = ("ood-light", "ood-sluggish")
 
 
 def _heavy(task: str) -> dict[str, Any]:
@@ -73,6 +86,16 @@ def _randomized(task: str) -> dict[str, Any]:
     return {**_damped(task), "control_delay": TRAINING_DELAY, "randomization": dict(TRAINING_RANDOMIZATION)}
 
 
+def _ood_light(task: str) -> dict[str, Any]:
+    return {"params": LIGHT_PARAMS, "nominal_params": PAPER_PARAMS}
+
+
+def _ood_sluggish(task: str) -> dict[str, Any]:
+    damping = tuple(SLUGGISH_DAMPING_FACTOR * value for value in DAMPING)
+    return {"params": SLUGGISH_PARAMS, "nominal_params": PAPER_PARAMS, "damping": damping,
+            "control_delay": SLUGGISH_DELAY}  # fmt: skip
+
+
 SCENARIOS = {
     "nominal": lambda task: {},
     "heavy": _heavy,
@@ -81,6 +104,8 @@ SCENARIOS = {
     "delayed": _delayed,
     "combined": _combined,
     "randomized": _randomized,
+    "ood-light": _ood_light,
+    "ood-sluggish": _ood_sluggish,
 }
 
 

@@ -1,0 +1,91 @@
+"""Aggregate statistics of the comparison, computed with ``rliable`` (Agarwal et al., NeurIPS 2021).
+
+Scores are position RMSEs (m, lower is better) in a ``(runs, starts)`` matrix: one row per training seed of an
+agent (a deterministic baseline is one run), one column per test start. Following rliable's convention the
+starts play the role of tasks:
+
+* :func:`iqm_interval` — interquartile mean over all runs × starts with a 95 % stratified-bootstrap interval
+  (``task_bootstrap=True``: runs *and* starts are resampled, so a baseline's interval reflects its starts);
+* :func:`change_interval` — ``IQM(agent) / IQM(base) − 1`` with a 95 % interval from rliable's independent
+  stratified bootstrap of the two matrices;
+* :func:`improvement_probability` — rliable's probability of improvement ``P(agent's RMSE < base's RMSE)`` on a
+  start (Mann–Whitney per start, averaged), with its interval;
+* :func:`worst_seed_change` — the largest per-seed change of the mean RMSE against the base (no statistics: the
+  worst training seed as it is).
+
+rliable draws its bootstrap indices from NumPy's global generator; every function seeds it (``seed``) so the
+tables are reproducible.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["BOOTSTRAP_REPS", "iqm_interval", "change_interval", "improvement_probability", "worst_seed_change"]
+
+#: Bootstrap resamples per interval.
+BOOTSTRAP_REPS = 2000
+
+
+def _library():
+    from rliable import library, metrics
+
+    return library, metrics
+
+
+def _matrix(scores: ArrayLike, name: str) -> NDArray[np.float64]:
+    array = np.asarray(scores, dtype=np.float64)
+    if array.ndim == 1:
+        array = array[None]
+    if array.ndim != 2 or array.size == 0 or not np.isfinite(array).all():
+        raise ValueError(f"{name} must be a finite (runs, starts) matrix, got shape {np.shape(scores)}")
+    return array
+
+
+def _estimate(data: Any, func, seed: int, task_bootstrap: bool) -> tuple[float, float, float]:
+    library, _ = _library()
+    np.random.seed(seed)  # rliable's StratifiedBootstrap draws its indices from np.random
+    point, interval = library.get_interval_estimates(
+        {"x": data}, func, reps=BOOTSTRAP_REPS, task_bootstrap=task_bootstrap
+    )
+    low, high = np.asarray(interval["x"]).reshape(2)
+    return float(np.asarray(point["x"]).reshape(())), float(low), float(high)
+
+
+def iqm_interval(scores: ArrayLike, seed: int = 0) -> dict[str, float]:
+    """``{"iqm", "low", "high"}``: the interquartile mean of a (runs, starts) matrix and its 95 % interval."""
+    _, metrics = _library()
+    matrix = _matrix(scores, "scores")
+    iqm, low, high = _estimate(matrix, lambda x: np.array([metrics.aggregate_iqm(x)]), seed, task_bootstrap=True)
+    return {"iqm": iqm, "low": low, "high": high}
+
+
+def change_interval(agent: ArrayLike, base: ArrayLike, seed: int = 0) -> dict[str, float]:
+    """``{"change", "low", "high"}``: ``IQM(agent) / IQM(base) − 1`` (negative: the agent's RMSE is lower) with a
+    95 % interval from rliable's independent stratified bootstrap of the agent's and the base's matrices."""
+    _, metrics = _library()
+    pair = (_matrix(agent, "agent"), _matrix(base, "base"))
+
+    def change(a: NDArray, b: NDArray) -> NDArray:
+        return np.array([metrics.aggregate_iqm(a) / max(metrics.aggregate_iqm(b), 1e-12) - 1.0])
+
+    value, low, high = _estimate(pair, change, seed, task_bootstrap=False)
+    return {"change": value, "low": low, "high": high}
+
+
+def improvement_probability(agent: ArrayLike, base: ArrayLike, seed: int = 0) -> dict[str, float]:
+    """``{"p", "low", "high"}``: rliable's probability that the agent's RMSE on a start is below the base's
+    (ties count one half), averaged over the starts, with its 95 % interval."""
+    _, metrics = _library()
+    pair = (-_matrix(agent, "agent"), -_matrix(base, "base"))  # rliable: higher is better
+    p, low, high = _estimate(pair, metrics.probability_of_improvement, seed, task_bootstrap=False)
+    return {"p": p, "low": low, "high": high}
+
+
+def worst_seed_change(agent: ArrayLike, base: ArrayLike) -> float:
+    """The largest ``mean_starts(agent seed) / mean_starts(base) − 1`` over the agent's training seeds."""
+    agent_matrix, base_matrix = _matrix(agent, "agent"), _matrix(base, "base")
+    return float(agent_matrix.mean(axis=1).max() / base_matrix.mean() - 1.0)
