@@ -39,6 +39,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from agents.grid import BASELINES, TRAINING_SCENARIO, EvalJob, load_policy, log_path, run_name, scenario_scores
 from pbc_eval.readme import BLOCKS, Block, markers, replace_block
 
 __all__ = ["Args", "AGENTS", "PPO_SETTINGS", "EvalJob", "check_args", "compare", "main"]
@@ -62,38 +63,49 @@ SAC_SETTINGS = [
 #: scenario and the nominal plant (the untrained agent, i.e. its PBC base, is a candidate), so a residual that
 #: is worse than its base on either validation suite is never selected.
 NO_HARM = ["--select-on", "no-harm", "--validation-scenarios", "nominal"]
+#: The residuals train on the v2 reward minus its alive unit (``--reward-offset -1``: the cost alone, as the
+#: v1 reward without its failure charge): measured on the tracking residual (seed 1, 1.05 M steps), the
+#: selection RMSE on ``randomized`` fell 16 % with it and 6 % without (the unit dominates VecNormalize's
+#: return scale and drowns the cost signal). Their PBC base does not fail, so the offset cannot make failing pay.
+RESIDUAL = [*NO_HARM, "--reward-offset", "-1"]
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     "residual-tuned": ("ppo", {
         "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", "--initial-log-std", "-0.5",
-                  *NO_HARM],
+                  *RESIDUAL],
         "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", "--initial-log-std", "-1",
-                      *NO_HARM],
+                      *RESIDUAL],
     }),
     "residual-paper": ("ppo", {
         "track": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.3", "--initial-log-std", "-0.5",
-                  *NO_HARM],
+                  *RESIDUAL],
         "stabilize": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.05", "--initial-log-std", "-1",
-                      *NO_HARM],
+                      *RESIDUAL],
     }),
-    "pure": ("ppo", {task: ["--mode", "pure", "--initial-log-std", "-0.5", "--select-on", "rmse"]
-                     for task in ("track", "stabilize")}),
+    # Optuna's best trial per task (experiments/tune_pure_rl.py; models/pure_tuning/<task>/best.json, tested)
+    "pure": ("ppo", {
+        "track": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.000984246411440149",
+                  "--gamma", "0.99", "--n-steps", "64", "--batch-size", "2048", "--n-epochs", "20",
+                  "--clip-range", "0.3", "--initial-log-std", "-0.06318108147944895", "--net-arch", "128", "128",
+                  "--history", "0"],
+        "stabilize": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.0009478968677765566",
+                      "--gamma", "0.99", "--n-steps", "128", "--batch-size", "1024", "--n-epochs", "5",
+                      "--clip-range", "0.3", "--initial-log-std", "-0.10605570363567884", "--net-arch", "128", "128",
+                      "--history", "1"],
+    }),
     "residual-tuned-sac": ("sac", {
-        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *NO_HARM],
-        "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *NO_HARM],
+        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL],
+        "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *RESIDUAL],
     }),
 }  # fmt: skip
 #: Env steps per run (``--timesteps`` scales them), per agent and task: the tracking residuals were still
 #: improving at 1 M steps, the stabilizing ones reach their best within 0.25 M.
 TIMESTEPS = {
-    "residual-tuned": {"track": 1.5, "stabilize": 0.75},
+    "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
-    "pure": {"track": 1.5, "stabilize": 1.0},
+    "pure": {"track": 2.5, "stabilize": 1.25},
     "residual-tuned-sac": {"track": 0.2, "stabilize": 0.2},
 }
-#: The PBC presets and the classical law of each task (built-in names of :func:`pbc_eval.harness.make_policy`).
-BASELINES = {"track": ["pbc", "pbc-tuned", "kanayama"], "stabilize": ["pbc", "pbc-tuned", "polar"]}
-TRAINING_SCENARIO = "randomized"
 
 
 @dataclass
@@ -110,7 +122,9 @@ class Args:
     """env steps per training run, times the agent's TIMESTEPS factor"""
     eval_every: int = 50_000
     """training-time evaluation period (selection, learning curves)"""
-    scenarios: tuple[str, ...] = ("nominal", "combined", "heavy", "damped", "noisy", "delayed")
+    scenarios: tuple[str, ...] = (
+        "nominal", "combined", "heavy", "damped", "noisy", "delayed", "ood-light", "ood-sluggish",
+    )  # fmt: skip
     """test scenarios (pbc_envs.scenarios)"""
     test_starts: int = 100
     """seeded random test starts"""
@@ -138,16 +152,6 @@ class Args:
     """backend ray, local Ray: CPUs it may use, one per task (None: all of the machine's)"""
 
 
-def run_name(task: str, agent: str, seed: int) -> str:
-    """The run's folder: ``<task>-<training scenario>-<agent>-s<seed>``."""
-    return f"{task}-{TRAINING_SCENARIO}-{agent}-s{seed}"
-
-
-def log_path(runs: Path, command: list[str]) -> Path:
-    """Where the output of a training command goes: ``<runs>/<run name>.log``."""
-    return runs / f"{command[command.index('--run-name') + 1]}.log"
-
-
 def training_command(args: Args, task: str, agent: str, seed: int) -> list[str]:
     """The ``pbc-train`` command of one run."""
     algo, settings = AGENTS[agent]
@@ -162,15 +166,23 @@ def training_command(args: Args, task: str, agent: str, seed: int) -> list[str]:
     )
 
 
+def resumable(command: list[str], run_dir: Path) -> list[str]:
+    """The run's command, or ``pbc-train --resume RUN`` where a killed run left its folder (its ``args.json``
+    holds the same arguments)."""
+    if (run_dir / "args.json").is_file():
+        return [*command[:3], "--resume", str(run_dir), "--run-name", run_dir.name, "--no-progress"]
+    return command
+
+
 def train_missing(args: Args) -> float:
     """Train every missing run in ``args.jobs`` parallel processes (``--backend ray``: Ray tasks,
     :func:`agents.sweep.ray_train`); returns the wall time (s)."""
     commands = [
-        training_command(args, task, agent, seed)
+        resumable(training_command(args, task, agent, seed), args.runs / run_name(task, agent, seed))
         for task in args.tasks
         for agent in args.agents
         for seed in args.seeds
-        if not (args.runs / run_name(task, agent, seed) / "model.zip").exists()
+        if not (args.runs / run_name(task, agent, seed) / "summary.json").exists()  # done = has its summary
     ]
     start = time.perf_counter()
     running: list[tuple[subprocess.Popen, Any]] = []
@@ -183,7 +195,7 @@ def train_missing(args: Args) -> float:
     while commands or running:
         while commands and len(running) < args.jobs:
             command = commands.pop(0)
-            log = log_path(args.runs, command).open("w")
+            log = log_path(args.runs, command).open("a")
             running.append((subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT), log))
         time.sleep(2)
         for process, log in list(running):
@@ -208,69 +220,14 @@ def steps_to_target(steps: np.ndarray, rmse: np.ndarray, target: float) -> float
     return float(steps[reached[0]]) if reached.size else math.inf
 
 
-def scenario_scores(policy: Any, task: str, scenario: str, args: Args) -> dict[str, float]:
-    """Means over the test starts of one policy under one scenario."""
-    from pbc_envs.scenarios import scenario_kwargs
-    from pbc_eval.harness import evaluate_batch, scenario_set
-
-    seeds = [s.seed for s in scenario_set(task, args.test_starts, seed=args.test_seed, include_paper=False)]
-    metrics = evaluate_batch(policy, task, seeds, scenario_kwargs(task, scenario))
-    return {
-        "rmse_position": float(metrics["rmse_position"].mean()),
-        "final_position_error": float(metrics["final_position_error"].mean()),
-        "failures": int(metrics["failed"].sum()),
-    }
-
-
-#: Residual agent -> the baseline row of its PBC base.
+#: Agent row -> the baseline row it is compared with: a residual's own PBC base; pure RL against the tuned PBC.
 BASE_OF = {
+    "pure": "pbc-tuned",
     "residual-tuned": "pbc-tuned",
     "residual-tuned+guard": "pbc-tuned",
     "residual-paper": "pbc",
     "residual-tuned-sac": "pbc-tuned",
 }
-
-
-def guarded(agent: Any) -> Any:
-    """The agent with :func:`agents.residual.guard_residual` on: its residual never injects energy into Ĥ."""
-    from agents.residual import ResidualAgent
-
-    return ResidualAgent(
-        agent.model,
-        agent.base_policy,
-        agent.scale,
-        agent.include_base_action,
-        agent.metadata,
-        agent.features,
-        agent.normalizer,
-        passivity_guard=True,
-        history=agent.history,
-    )
-
-
-@dataclass(frozen=True)
-class EvalJob:
-    """One test of the grid: a policy of one task under one scenario (:func:`scenario_scores`)."""
-
-    task: str
-    scenario: str
-    policy: str
-    """a baseline name (:data:`BASELINES`) or the path of a saved agent (``model.zip``)"""
-    guard: bool = False
-    """the saved agent behind the passivity guard (:func:`guarded`)"""
-
-    @property
-    def saved(self) -> bool:
-        """Whether the policy is a saved agent (else a baseline)."""
-        return self.policy not in BASELINES[self.task]
-
-
-def load_policy(path: str | Path, guard: bool = False) -> Any:
-    """The saved agent at ``path`` (:func:`agents.residual.load_agent`), :func:`guarded` if ``guard``."""
-    from agents.residual import load_agent
-
-    agent = load_agent(path)
-    return guarded(agent) if guard else agent
 
 
 def table_rows(task: str, runs: dict[str, list[Path]]) -> dict[str, list[tuple[str, bool]]]:
@@ -298,8 +255,32 @@ def evaluate_jobs(jobs: list[EvalJob], args: Args) -> list[dict[str, float]]:
             if (job.policy, job.guard) not in loaded:
                 loaded[job.policy, job.guard] = load_policy(job.policy, job.guard)
             policy = loaded[job.policy, job.guard]
-        scores.append(scenario_scores(policy, job.task, job.scenario, args))
+        scores.append(scenario_scores(policy, job.task, job.scenario, args.test_starts, args.test_seed))
     return scores
+
+
+def row_statistics(scores: list[dict[str, Any]], base: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One table row from its policies' :func:`agents.grid.scenario_scores` (one per training seed; a baseline
+    has one): the rliable IQM of the (seeds, starts) RMSE matrix with its interval, means, failures, and against
+    ``base`` (the base row's scores) the IQM change, the probability of improvement and the worst seed
+    (:mod:`agents.statistics`)."""
+    from agents import statistics
+
+    matrix = np.array([s["per_start_rmse"] for s in scores])
+    row: dict[str, Any] = {
+        "iqm_rmse": statistics.iqm_interval(matrix),
+        "rmse_position": mean_std([s["rmse_position"] for s in scores]),
+        "final_position_error": mean_std([s["final_position_error"] for s in scores]),
+        "failures": int(sum(s["failures"] for s in scores)),
+        "per_seed_rmse": [s["rmse_position"] for s in scores],
+        "per_start_rmse": [[round(v, 6) for v in s["per_start_rmse"]] for s in scores],
+    }
+    if base is not None:
+        base_matrix = np.array([base["per_start_rmse"]])
+        row["change_vs_base"] = statistics.change_interval(matrix, base_matrix)
+        row["improvement_probability"] = statistics.improvement_probability(matrix, base_matrix)
+        row["worst_seed_change"] = statistics.worst_seed_change(matrix, base_matrix)
+    return row
 
 
 def mean_std(values: list[float]) -> dict[str, float]:
@@ -363,22 +344,14 @@ def _compare(args: Args) -> dict[str, Any]:
                 "selected_step": [s.get("selected_step") for s in summaries],
             }
         for scenario in args.scenarios:
-            rows: dict[str, Any] = {name: scores_of[EvalJob(task, scenario, name)] for name in BASELINES[task]}
-            for agent, policies in rows_of[task].items():
-                if agent in BASELINES[task]:
-                    continue
-                scores = [scores_of[EvalJob(task, scenario, policy, guard)] for policy, guard in policies]
-                rows[agent] = {
-                    "rmse_position": mean_std([s["rmse_position"] for s in scores]),
-                    "final_position_error": mean_std([s["final_position_error"] for s in scores]),
-                    "failures": int(sum(s["failures"] for s in scores)),
-                    "per_seed_rmse": [s["rmse_position"] for s in scores],
-                }
-            for agent, base in BASE_OF.items():
-                if agent in rows:
-                    rows[agent]["rmse_change_vs_base"] = (
-                        rows[agent]["rmse_position"]["mean"] / rows[base]["rmse_position"] - 1.0
-                    )
+            scores = {
+                row: [scores_of[EvalJob(task, scenario, policy, guard)] for policy, guard in policies]
+                for row, policies in rows_of[task].items()
+            }
+            rows = {
+                row: row_statistics(seeds, scores[BASE_OF[row]][0] if row in BASE_OF else None)
+                for row, seeds in scores.items()
+            }
             entry["scenarios"][scenario] = rows
         curves = {
             agent: [read_curve(directory / "evaluations.csv") for directory in dirs] for agent, dirs in runs.items()
@@ -444,26 +417,46 @@ def _fmt(stat: dict[str, float] | float, digits: int = 3) -> str:
     return f"{stat:.{digits}f}"
 
 
+def _interval(stat: dict[str, float], key: str, percent: bool = False) -> str:
+    if percent:
+        return f"{100 * stat[key]:+.1f} % [{100 * stat['low']:+.1f}, {100 * stat['high']:+.1f}]"
+    return f"{stat[key]:.3f} [{stat['low']:.3f}, {stat['high']:.3f}]"
+
+
 def markdown(results: dict[str, Any], args: Args) -> str:
     """The tables of ``comparison.md`` (what the README includes)."""
+    from pbc_envs.scenarios import OUT_OF_DISTRIBUTION
+
     settings = results["settings"]
     lines = [
-        f"Test: {settings['test_starts']} seeded starts (seed {settings['test_seed']}), 60 s each. Agents trained "
-        f"on `{TRAINING_SCENARIO}` (env steps per run in the training table), mean ± std over seeds "
-        f"{settings['seeds']}; Δ = RMSE change vs the agent's own PBC base.",
+        f"Test: {settings['test_starts']} seeded starts (seed {settings['test_seed']}, disjoint from the selection "
+        f"starts, seed 1000, and the tuning starts, seeds 2000 and 3000), 60 s each; agents trained on "
+        f"`{TRAINING_SCENARIO}` with seeds {settings['seeds']} (env steps and wall time in the training table). "
+        "IQM: interquartile mean of the position RMSE over seeds × starts, 95 % stratified-bootstrap interval "
+        "(rliable); Δ: IQM change against the row's base (a residual's own PBC; pure RL against the tuned PBC) "
+        "with its interval; P: probability that the agent's RMSE on a start is below the base's; worst seed: the "
+        "largest per-seed change of the mean RMSE. Scenarios marked OOD lie outside the training distribution.",
     ]
     for task in args.tasks:
         if task not in results:
             continue
         entry = results[task]
-        lines += ["", f"**{task}**", "", "| scenario | policy | position RMSE (m) | final error (m) | failures | Δ |"]
-        lines.append("|---|---|---|---|---|---|")
+        lines += ["", f"**{task}**", ""]
+        lines.append(
+            "| scenario | policy | IQM RMSE (m) [95 % CI] | final error (m) | failures | Δ vs base [95 % CI] "
+            "| P(better) | worst seed Δ |"
+        )
+        lines.append("|---|---|---|---|---|---|---|---|")
         for scenario, rows in entry["scenarios"].items():
+            shown = f"{scenario} (OOD)" if scenario in OUT_OF_DISTRIBUTION else scenario
             for name, row in rows.items():
-                change = f"{100 * row['rmse_change_vs_base']:+.1f} %" if "rmse_change_vs_base" in row else ""
+                change = _interval(row["change_vs_base"], "change", percent=True) if "change_vs_base" in row else ""
+                prob = f"{row['improvement_probability']['p']:.2f}" if "improvement_probability" in row else ""
+                worst = f"{100 * row['worst_seed_change']:+.1f} %" if "worst_seed_change" in row else ""
                 lines.append(
-                    f"| {scenario} | {name} | {_fmt(row['rmse_position'])} | {_fmt(row['final_position_error'])} "
-                    f"| {row['failures']} | {change} |"
+                    f"| {shown} | {name} | {_interval(row['iqm_rmse'], 'iqm')} "
+                    f"| {row['final_position_error']['mean']:.3f} | {row['failures']} | {change} "
+                    f"| {prob} | {worst} |"
                 )
         training = entry["training"]
         if training:

@@ -24,10 +24,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["BOOTSTRAP_REPS", "iqm_interval", "change_interval", "improvement_probability", "worst_seed_change"]
+__all__ = [
+    "BOOTSTRAP_REPS",
+    "IMPROVEMENT_REPS",
+    "iqm_interval",
+    "change_interval",
+    "improvement_probability",
+    "worst_seed_change",
+]
 
-#: Bootstrap resamples per interval.
+#: Bootstrap resamples per interval (IQM and change).
 BOOTSTRAP_REPS = 2000
+#: Resamples of the probability-of-improvement interval: rliable runs one Mann–Whitney test per start and
+#: resample (about 0.1 s per resample at 100 starts), so fewer.
+IMPROVEMENT_REPS = 200
 
 
 def _library():
@@ -45,12 +55,10 @@ def _matrix(scores: ArrayLike, name: str) -> NDArray[np.float64]:
     return array
 
 
-def _estimate(data: Any, func, seed: int, task_bootstrap: bool) -> tuple[float, float, float]:
+def _estimate(data: Any, func, seed: int, task_bootstrap: bool, reps: int = BOOTSTRAP_REPS) -> tuple[float, ...]:
     library, _ = _library()
-    np.random.seed(seed)  # rliable's StratifiedBootstrap draws its indices from np.random
-    point, interval = library.get_interval_estimates(
-        {"x": data}, func, reps=BOOTSTRAP_REPS, task_bootstrap=task_bootstrap
-    )
+    np.random.seed(seed)  # noqa: NPY002 - rliable's StratifiedBootstrap draws its indices from np.random
+    point, interval = library.get_interval_estimates({"x": data}, func, reps=reps, task_bootstrap=task_bootstrap)
     low, high = np.asarray(interval["x"]).reshape(2)
     return float(np.asarray(point["x"]).reshape(())), float(low), float(high)
 
@@ -81,7 +89,7 @@ def improvement_probability(agent: ArrayLike, base: ArrayLike, seed: int = 0) ->
     (ties count one half), averaged over the starts, with its 95 % interval."""
     _, metrics = _library()
     pair = (-_matrix(agent, "agent"), -_matrix(base, "base"))  # rliable: higher is better
-    p, low, high = _estimate(pair, metrics.probability_of_improvement, seed, task_bootstrap=False)
+    p, low, high = _estimate(pair, metrics.probability_of_improvement, seed, False, IMPROVEMENT_REPS)
     return {"p": p, "low": low, "high": high}
 
 

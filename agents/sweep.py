@@ -10,7 +10,7 @@ The protocol is :mod:`agents.compare`'s; this module only changes where its piec
   driver and are written where the serial backend writes them (``<runs>/<run name>/``, ``<runs>/<run name>.log``,
   paths in the JSON files and the log rewritten to those), so the nodes need no shared file system;
 * every (policy, scenario) test (:class:`agents.compare.EvalJob`) is a Ray task calling
-  :func:`agents.compare.scenario_scores`; a saved agent goes to the object store once, as its ``model.zip`` bytes.
+  :func:`agents.grid.scenario_scores`; a saved agent goes to the object store once, as its ``model.zip`` bytes.
 
 Results are gathered in submission order and the tables are built by the serial code, so a Ray run gives the
 serial run's numbers for the same seeds (``tests/test_sweep.py``: equal bit for bit, timings aside). Ray is the
@@ -106,7 +106,7 @@ def _train_run(arguments: list[str]) -> tuple[int, bytes, dict[str, bytes], str]
 def ray_train(commands: list[list[str]], runs: Path) -> None:
     """Run the ``pbc-train`` commands of :func:`agents.compare.train_missing` as Ray tasks; write each run folder
     and log under ``runs`` as it finishes (paths as if trained there), report failures like the serial backend."""
-    from agents.compare import log_path
+    from agents.grid import log_path
 
     ray = import_ray()
     task = ray.remote(num_cpus=1)(_train_run)
@@ -130,21 +130,21 @@ def ray_train(commands: list[list[str]], runs: Path) -> None:
 
 
 def _evaluate(job: Any, model: bytes | None, args: Any) -> dict[str, float]:
-    """Ray task: :func:`agents.compare.scenario_scores` of one :class:`~agents.compare.EvalJob`, the saved agent
+    """Ray task: :func:`agents.grid.scenario_scores` of one :class:`~agents.grid.EvalJob`, the saved agent
     (if any) loaded from its ``model.zip`` bytes."""
-    from agents.compare import load_policy, scenario_scores
+    from agents.grid import load_policy, scenario_scores
 
     if model is None:
-        return scenario_scores(job.policy, job.task, job.scenario, args)
+        return scenario_scores(job.policy, job.task, job.scenario, args.test_starts, args.test_seed)
     with tempfile.TemporaryDirectory(prefix="pbc-sweep-") as folder:
         path = Path(folder) / "model.zip"
         path.write_bytes(model)
         policy = load_policy(path, job.guard)
-    return scenario_scores(policy, job.task, job.scenario, args)
+    return scenario_scores(policy, job.task, job.scenario, args.test_starts, args.test_seed)
 
 
 def ray_evaluate(jobs: list[Any], args: Any) -> list[dict[str, float]]:
-    """:func:`agents.compare.scenario_scores` of every :class:`~agents.compare.EvalJob`, one Ray task each; the
+    """:func:`agents.grid.scenario_scores` of every :class:`~agents.grid.EvalJob`, one Ray task each; the
     scores in the order of ``jobs``."""
     ray = import_ray()
     task = ray.remote(num_cpus=1)(_evaluate)

@@ -26,6 +26,7 @@ import dataclasses
 import json
 import math
 import re
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -153,8 +154,13 @@ class Args:
     """seeded random starts of the training-time evaluations (model selection, learning curves)"""
     eval_seed: int = 1000
     """seed of those starts (disjoint from the test starts, seed 0, and the gain-tuning starts, seed 2000)"""
-    checkpoint_every: int = 0
-    """save a checkpoint every this many env steps (0: none)"""
+    checkpoint_every: int = 50_000
+    """every this many env steps: an agent checkpoint (``checkpoints/step_<n>.zip``) and a training state to
+    resume from (``checkpoints/state_<n>.pkl``, the newest two kept; 0: none, and no resume)"""
+    resume: Path | None = None
+    """continue this run folder from its newest training state (its ``args.json`` gives every other argument)"""
+    overwrite: bool = False
+    """replace an existing run folder (without it, an existing folder is refused)"""
     progress: bool = True
     """show a progress bar"""
     device: str = "cpu"
@@ -401,15 +407,19 @@ def no_harm_score(rmse: dict[str, float], base_rmse: dict[str, float]) -> float:
 
 
 def save_agent(args: Args, model: Any, env: Any, path: Path) -> Path:
-    """Save the model as one zip with the metadata :func:`agents.residual.load_agent` reads."""
+    """Save the model as one zip with the metadata :func:`agents.residual.load_agent` reads, atomically (a
+    temporary zip beside it, then a rename)."""
     from agents.residual import write_metadata
 
+    path = Path(path)
+    temporary = path.with_name(f".{path.stem}.partial.zip")
     agent = as_agent(args, model, env)
     if agent is not model:
-        return agent.save(path)
-    model.save(path)
-    write_metadata(path, metadata(args))
-    return path
+        agent.save(temporary)
+    else:
+        model.save(temporary)
+        write_metadata(temporary, metadata(args))
+    return temporary.replace(path)
 
 
 def default_run_name(args: Args) -> str:
@@ -418,44 +428,66 @@ def default_run_name(args: Args) -> str:
     return f"{args.task}-{args.scenario}-{mode}-{args.algo}-s{args.seed}"
 
 
+def run_folder(args: Args) -> Path:
+    """The run's folder: ``--resume RUN``, else ``<out>/<run name>``."""
+    return Path(args.resume) if args.resume is not None else Path(args.out) / (args.run_name or default_run_name(args))
+
+
 def train(args: Args) -> dict[str, Any]:
-    """Train, evaluate periodically, checkpoint and save; returns the summary written to ``summary.json``."""
+    """Train, evaluate periodically, checkpoint and save; returns the summary written to ``summary.json``.
+
+    A fresh run refuses an existing folder unless ``--overwrite``; ``--resume`` continues a run from its newest
+    training state (:mod:`agents.checkpoint`): the logs are cut back to that step and appended to, and the
+    finished run is the one an uninterrupted run would have given. A finished run (``summary.json``) is not
+    trained again.
+    """
     import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
+    from agents import checkpoint
     from agents.residual import ActorBurnIn
 
     check_args(args)
     torch.set_num_threads(args.torch_threads)
-    run_dir = Path(args.out) / (args.run_name or default_run_name(args))
-    (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-    (run_dir / "args.json").write_text(json.dumps(dataclasses.asdict(args), default=str, indent=2))
-
-    if args.vector_env:
-        env = make_vector_training_env(args)
-        first_env = env
-    else:
-        env = make_training_env(args, seed=args.seed)
-        if args.algo == "ppo" and args.n_envs > 1:
-            from stable_baselines3.common.vec_env import DummyVecEnv
-
-            env = DummyVecEnv(
-                [lambda i=i: make_training_env(args, seed=args.seed + 7919 * i) for i in range(args.n_envs)]
-            )
-        first_env = env.envs[0] if hasattr(env, "envs") else env
-    model = build_model(args, env, tensorboard_log=str(run_dir / "tb"))
-    best: dict[str, Any] = {"score": -np.inf, "step": 0}
-
-    validation = [name for name in args.validation_scenarios if name != args.scenario]
+    run_dir = run_folder(args)
     evaluations = run_dir / "evaluations.csv"
     episodes_csv = run_dir / "monitor.csv"
-    with evaluations.open("w", newline="") as f:
-        csv.writer(f).writerow(["step", "wall_s", *EVALUATION_COLUMNS, *(f"rmse_position@{n}" for n in validation)])
-    with episodes_csv.open("w", newline="") as f:
-        csv.writer(f).writerow(["step", "episode_return", "episode_length"])
-    start = time.perf_counter()
+    validation = [name for name in args.validation_scenarios if name != args.scenario]
+    if args.resume is not None and (run_dir / "summary.json").exists():
+        print(f"pbc-train: {run_dir} is finished (summary.json); nothing to do", file=sys.stderr)
+        return json.loads((run_dir / "summary.json").read_text())
 
-    base_rmse: dict[str, float] = {}
+    if args.resume is not None:
+        model, progress, state = checkpoint.resume_point(run_dir)
+        env = model.get_env()
+        resumed_at = int(model.num_timesteps)
+        checkpoint.truncate_csv(evaluations, resumed_at)
+        checkpoint.truncate_csv(episodes_csv, resumed_at)
+        checkpoint.truncate_tensorboard(run_dir / "tb", resumed_at)
+        print(f"pbc-train: resuming {run_dir} at step {resumed_at} ({state.name})", file=sys.stderr)
+    else:
+        if args.overwrite and run_dir.exists():
+            shutil.rmtree(run_dir)
+        (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        checkpoint.atomic_write_text(run_dir / "args.json", json.dumps(dataclasses.asdict(args), default=str, indent=2))
+        if args.vector_env:
+            env = make_vector_training_env(args)
+        else:
+            env = make_training_env(args, seed=args.seed)
+            if args.algo == "ppo" and args.n_envs > 1:
+                from stable_baselines3.common.vec_env import DummyVecEnv
+
+                env = DummyVecEnv(
+                    [lambda i=i: make_training_env(args, seed=args.seed + 7919 * i) for i in range(args.n_envs)]
+                )
+        model = build_model(args, env, tensorboard_log=str(run_dir / "tb"))
+        progress = {"best": {"score": -np.inf, "step": 0}, "base_rmse": {}, "elapsed": 0.0, "initial": None}
+        header = ["step", "wall_s", *EVALUATION_COLUMNS, *(f"rmse_position@{n}" for n in validation)]
+        checkpoint.atomic_write_text(evaluations, ",".join(header) + "\n")
+        checkpoint.atomic_write_text(episodes_csv, "step,episode_return,episode_length\n")
+    first_env = env.envs[0] if hasattr(env, "envs") else env
+    best, base_rmse = progress["best"], progress["base_rmse"]
+    start = time.perf_counter() - progress["elapsed"]
 
     def log_evaluation(step: int) -> dict[str, float]:
         agent = as_agent(args, model, first_env)
@@ -482,7 +514,8 @@ def train(args: Args) -> dict[str, Any]:
         return scores
 
     class Periodic(BaseCallback):
-        """Evaluation, checkpoints and the training-episode log, on env-step boundaries."""
+        """Evaluation, agent checkpoints and the training-episode log on env-step boundaries; training states
+        (resume points) at rollout boundaries."""
 
         def _on_step(self) -> bool:
             step = self.num_timesteps
@@ -497,11 +530,25 @@ def train(args: Args) -> dict[str, Any]:
                 save_agent(args, model, first_env, run_dir / "checkpoints" / f"step_{step}.zip")
             return True
 
-    initial = log_evaluation(0)
+        def _on_rollout_start(self) -> None:
+            step = self.num_timesteps
+            due = args.checkpoint_every and step // args.checkpoint_every > progress.get("saved_period", 0)
+            if due and step < args.timesteps:
+                progress.update(elapsed=time.perf_counter() - start, saved_period=step // args.checkpoint_every)
+                checkpoint.save_state(run_dir, model, progress)
+
+    if args.resume is None:
+        progress["initial"] = log_evaluation(0)
     callbacks = [Periodic()]
     if args.mode == "residual" and args.burn_in:
         callbacks.append(ActorBurnIn(args.burn_in))
-    model.learn(args.timesteps, callback=CallbackList(callbacks), progress_bar=args.progress, tb_log_name="run")
+    model.learn(
+        args.timesteps - model.num_timesteps,
+        callback=CallbackList(callbacks),
+        progress_bar=args.progress,
+        tb_log_name="run",
+        reset_num_timesteps=args.resume is None,
+    )
     train_seconds = time.perf_counter() - start
     final = log_evaluation(model.num_timesteps) if not args.eval_every or args.timesteps % args.eval_every else None
     if final is None:
@@ -518,12 +565,12 @@ def train(args: Args) -> dict[str, Any]:
         "model": str(path),
         "timesteps": int(model.num_timesteps),
         "train_seconds": round(train_seconds, 1),
-        "initial": initial,
+        "initial": progress["initial"],
         "final": final,
     }
     if args.keep_best:
         summary.update(selected_step=best["step"], selected=best["scores"])
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    checkpoint.atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
     return summary
 
 
@@ -584,6 +631,31 @@ def check_args(args: Args) -> None:
     for name in ("normalize_observation", "normalize_reward"):
         if getattr(args, name) and not args.vector_env:
             raise UsageError(f"{flag(name)} needs --vector-env")
+    if args.resume is not None and args.overwrite:
+        raise UsageError("--resume and --overwrite exclude each other (continue the run, or replace it)")
+    if args.resume is not None and not (Path(args.resume) / "args.json").is_file():
+        raise UsageError(f"--resume must be a run folder with args.json (got {str(args.resume)!r})")
+    folder = run_folder(args)
+    if args.resume is None and not args.overwrite and folder.exists() and any(folder.iterdir()):
+        raise UsageError(f"run folder {str(folder)!r} exists: --resume {folder} continues it, --overwrite replaces it")
+
+
+def stored_args(run_dir: Path, **overrides: Any) -> Args:
+    """The :class:`Args` of a run folder's ``args.json`` (lists back to tuples, paths to paths), updated by
+    ``overrides``."""
+    stored = json.loads((Path(run_dir) / "args.json").read_text())
+    fields = {f.name: f for f in dataclasses.fields(Args)}
+    values: dict[str, Any] = {}
+    for name, value in stored.items():
+        if name not in fields:
+            continue
+        default = getattr(Args(), name)
+        if isinstance(value, list) or isinstance(default, tuple):
+            value = tuple(value)
+        elif name in ("out", "resume") and value is not None:
+            value = Path(value)
+        values[name] = value
+    return Args(**{**values, **overrides})
 
 
 def _valid_ent_coef(value: str) -> bool:
@@ -604,6 +676,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
     from agents.arguments import parse, plain
 
     args = parse(Args, argv, prog="pbc-train", description=plain(__doc__.split("\n\n")[0]))
+    if args.resume is not None and (Path(args.resume) / "args.json").is_file():
+        args = stored_args(args.resume, resume=Path(args.resume), progress=args.progress, overwrite=args.overwrite)
     check_args(args)
     return args
 
