@@ -89,12 +89,20 @@ def save_state(run_dir: Path, model: Any, progress: dict[str, Any]) -> Path:
     :data:`KEEP_STATES` states. The model's logger (open files) is left out; SB3 makes a new one on resume."""
     import cloudpickle
     import torch
+    from stable_baselines3.common.vec_env import VecNormalize
 
+    # VecNormalize pickles without the env it wraps (and resets its return accumulator in set_venv): keep both
+    normalizers, wrapper = [], model.get_env()
+    while wrapper is not None:
+        if isinstance(wrapper, VecNormalize):
+            normalizers.append((wrapper.venv, wrapper.returns.copy()))
+        wrapper = getattr(wrapper, "venv", None)
     logger, model._logger = model._logger, None
     try:
         payload = {
             "format": _FORMAT,
             "model": model,
+            "normalizers": normalizers,
             "progress": progress,
             "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},  # noqa: NPY002
         }
@@ -118,6 +126,13 @@ def load_state(path: Path, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
         if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
             raise ValueError("not a pbc-train training state")
         model, progress, rng = payload["model"], payload["progress"], payload["rng"]
+        wrapper, normalizers = model.get_env(), list(payload["normalizers"])
+        while normalizers:
+            if "venv" not in vars(wrapper):  # a VecNormalize, unpickled without its env
+                venv, returns = normalizers.pop(0)
+                wrapper.set_venv(venv)
+                wrapper.returns = returns
+            wrapper = wrapper.venv
     except Exception as error:  # any unpickling failure means the file is unusable
         raise CorruptCheckpoint(f"{path}: unreadable training state ({type(error).__name__}: {error})") from None
     torch.set_rng_state(rng["torch"])

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents.residual import ObservationNormalizer, ResidualAgent, augment_observation, combine
+from agents.residual import ActionHistory, ObservationNormalizer, ResidualAgent, augment_observation, combine
 
 __all__ = ["FollowerResidualVecEnv", "scripted_formation_env", "formation_residual_agent", "act_formation"]
 
@@ -48,6 +48,8 @@ class FollowerResidualVecEnv(VecEnv):
         include_base_action: Append the follower PBC action to each follower's observation.
         seed: Seed of the first copy (copy k uses ``seed + k``).
         gains: Gains preset of the formation PBC (``"paper"`` or ``"tuned"``), the residual's base.
+        history: The learner memory (:class:`agents.residual.ActionHistory`), per follower: its last ``history``
+            executed actions and velocities and a leaky integral of its formation error (0: none).
         env_kwargs: Keyword arguments of ``formation_v0.parallel_env`` (``mode``, ``params``, ``damping``, …);
             the leader is scripted with its paper PBC.
     """
@@ -59,6 +61,7 @@ class FollowerResidualVecEnv(VecEnv):
         include_base_action: bool = True,
         seed: int = 0,
         gains: str = "paper",
+        history: int = 0,
         **env_kwargs: Any,
     ) -> None:
         import gymnasium as gym
@@ -80,6 +83,10 @@ class FollowerResidualVecEnv(VecEnv):
         low, high = space.low, space.high
         if self.include_base_action:
             low, high = np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
+        self.history = int(history)
+        if self.history:
+            extra = np.full(4 * self.history + 3, np.inf, np.float32)
+            low, high = np.concatenate([low, -extra]), np.concatenate([high, extra])
         observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.render_mode = None
@@ -91,6 +98,7 @@ class FollowerResidualVecEnv(VecEnv):
         self._returns = np.zeros(self.num_envs)
         self._lengths = np.zeros(self.num_envs, dtype=int)
         self._actions: NDArray[np.float32] | None = None
+        self._memory = ActionHistory(self.history, self.num_envs) if self.history else None
 
     def _rows(self, copy: int) -> slice:
         return slice(copy * self.n_followers, (copy + 1) * self.n_followers)
@@ -102,11 +110,16 @@ class FollowerResidualVecEnv(VecEnv):
 
     def _augmented(self, rows: slice | None = None) -> NDArray[np.float32]:
         rows = slice(None) if rows is None else rows
-        return augment_observation(self._raw[rows], self._base[rows], self.include_base_action)
+        history = None if self._memory is None else self._memory.features()[rows]
+        return augment_observation(self._raw[rows], self._base[rows], self.include_base_action, history=history)
 
     def _reset_copy(self, copy: int, seed: int | None = None) -> None:
         observations, _ = self.copies[copy].reset(seed=seed)
         self._store(copy, observations)
+        if self._memory is not None:
+            rows = np.zeros(self.num_envs, dtype=bool)
+            rows[self._rows(copy)] = True
+            self._memory.reset(self._raw, rows)
 
     def reset(self) -> NDArray[np.float32]:
         """Reset every copy; the first call seeds copy k with ``seed + k``, later ones continue its RNG."""
@@ -125,6 +138,8 @@ class FollowerResidualVecEnv(VecEnv):
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         executed = combine(self._base, self._actions, self.scale)
+        if self._memory is not None:
+            self._memory.push(executed, self._raw)
         for copy, env in enumerate(self.copies):
             rows = self._rows(copy)
             actions = dict(zip(self.followers, executed[rows], strict=True))
@@ -183,11 +198,15 @@ def formation_residual_agent(
         vec_env.include_base_action,
         {"formation": True, **metadata},
         normalizer=normalizer,
+        history=vec_env.history,
     )
 
 
-def act_formation(agent: ResidualAgent, observations: dict[str, NDArray]) -> dict[str, NDArray[np.float32]]:
-    """Actions of all followers (one batched, deterministic call of the shared policy)."""
+def act_formation(
+    agent: ResidualAgent, observations: dict[str, NDArray], state: Any = None
+) -> tuple[dict[str, NDArray[np.float32]], Any]:
+    """Actions of all followers (one batched, deterministic call of the shared policy) and the agent's state
+    (its memory, to pass back at the next step; None starts afresh)."""
     names = list(observations)
-    batch, _ = agent.predict(np.stack([observations[name] for name in names]), deterministic=True)
-    return dict(zip(names, batch, strict=True))
+    batch, state = agent.predict(np.stack([observations[name] for name in names]), state=state, deterministic=True)
+    return dict(zip(names, batch, strict=True)), state

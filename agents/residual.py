@@ -268,7 +268,14 @@ class ZeroPolicy:
 
 #: Observation columns that vanish at the target, per task (by observation width): stabilize x, y, sin θ; track
 #: e_x, e_y, sin e_θ (the reference-frame errors).
-ERROR_COLUMNS = {tasks.STABILIZE_OBS_DIM: (0, 1, 3), tasks.TRACK_OBS_DIM: (14, 15, 16)}
+ERROR_COLUMNS = {
+    tasks.STABILIZE_OBS_DIM: (0, 1, 3),
+    tasks.TRACK_OBS_DIM: (14, 15, 16),
+    # formation followers (pbc_envs.formation_v0): a tracking follower's own block is the track observation
+    # against its slot reference; a stabilizing follower integrates the leader's relative pose (Δx, Δy, sin Δθ)
+    tasks.TRACK_OBS_DIM + 8: (14, 15, 16),
+    tasks.STABILIZE_OBS_DIM + 8: (8, 9, 11),
+}
 #: Time constant of the learner memory's leaky error integral, in control steps (10 s at dt = 0.05 s).
 INTEGRAL_STEPS = 200.0
 
@@ -819,6 +826,35 @@ def _base_from_metadata(metadata: dict[str, Any]):
     return law(RobotParams(**metadata["nominal_params"]), tuple(metadata["action_limits"]), gains)
 
 
+def check_env_version(metadata: dict[str, Any], path: str | Path) -> None:
+    """Compare the env a saved agent records (:func:`env_record`) with this package's: the same version passes;
+    another version loads with a warning saying so where the observation layout is unchanged (the action space
+    is the same in every version), and is refused with a ``ValueError`` naming both versions where it is not.
+    Agents saved before the record were trained on version 1 (same observation layout as version 2)."""
+    import warnings
+
+    task = metadata.get("task")
+    if task not in tasks.OBSERVATION_LAYOUT or metadata.get("formation"):
+        return
+    current = env_record(task)
+    version = int(metadata.get("env_version", 1))
+    if version == current["env_version"]:
+        return
+    trained_on = metadata.get("env_id", current["env_id"].replace(f"-v{current['env_version']}", f"-v{version}"))
+    layout = list(metadata.get("observation_layout", current["observation_layout"]))
+    if layout != current["observation_layout"]:
+        raise ValueError(
+            f"{path}: trained on {trained_on} (env version {version}), this package runs {current['env_id']} "
+            f"(version {current['env_version']}) and their observation layouts differ: retrain the agent"
+        )
+    warnings.warn(
+        f"{path}: trained on {trained_on} (env version {version}), running on {current['env_id']} (version "
+        f"{current['env_version']}): the observation and action spaces are unchanged, so it loads (the reward "
+        "and episode rules may differ)",
+        stacklevel=3,
+    )
+
+
 def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"):
     """Load a model saved by ``pbc-train`` or :meth:`ResidualAgent.save`.
 
@@ -831,6 +867,7 @@ def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"
     if not path.exists() and path.with_suffix(path.suffix + ".zip").exists():
         path = path.with_suffix(path.suffix + ".zip")
     metadata = read_metadata(path)
+    check_env_version(metadata, path)
     algo = metadata.get("algo")
     algorithms = _algorithms()
     if algo not in algorithms:

@@ -38,6 +38,8 @@ from typing import Any
 
 __all__ = ["import_ray", "ray_session", "ray_train", "ray_evaluate"]
 
+#: Ray's own retries of a task whose worker process died (``max_retries``): training and test tasks alike.
+TASK_RETRIES = 3
 #: Environment variables of Ray's token authentication; a local session sets the token unless one of them is set.
 AUTH_VARIABLES = ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH")
 _local_token: list[str] = []  # one token per process: Ray caches the first it reads
@@ -109,7 +111,9 @@ def ray_train(commands: list[list[str]], runs: Path) -> None:
     from agents.grid import log_path
 
     ray = import_ray()
-    task = ray.remote(num_cpus=1)(_train_run)
+    # A task whose worker dies (a preempted node, an OOM kill) is run again by Ray from scratch, in a fresh
+    # temporary folder: the run is deterministic, so the retry gives the serial numbers.
+    task = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_train_run)
     pending = {task.remote(command[3:]): command for command in commands}  # after "python -m agents.train"
     while pending:
         (done,), _ = ray.wait(list(pending), num_returns=1)
@@ -147,7 +151,7 @@ def ray_evaluate(jobs: list[Any], args: Any) -> list[dict[str, float]]:
     """:func:`agents.grid.scenario_scores` of every :class:`~agents.grid.EvalJob`, one Ray task each; the
     scores in the order of ``jobs``."""
     ray = import_ray()
-    task = ray.remote(num_cpus=1)(_evaluate)
+    task = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_evaluate)
     models = {job.policy: ray.put(Path(job.policy).read_bytes()) for job in jobs if job.saved}
     shared = ray.put(args)
     return ray.get([task.remote(job, models.get(job.policy), shared) for job in jobs])

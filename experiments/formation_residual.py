@@ -1,26 +1,31 @@
 """The formation followers' shared residual on the formation PBC, against that PBC, nominal and under mismatch.
 
 One PPO policy is shared by every follower (parameter sharing, :class:`agents.multi_agent.FollowerResidualVecEnv`):
-follower i executes ``clip(a_PBC(o_i) + s π([o_i, a_PBC(o_i)]), −1, 1)`` with the formation PBC of the chosen
-gains preset as the base and the leader scripted with its PBC. The protocol is the single-robot one of
-``agents/compare.py``:
+follower i executes ``clip(a_PBC(o_i) + s π([o_i, a_PBC(o_i), h_i]), −1, 1)`` with the formation PBC of the
+chosen gains preset as the base, the leader scripted with its PBC and ``h_i`` the follower's learner memory
+(:class:`agents.residual.ActionHistory`). The protocol is the single-robot one of ``agents/compare.py``:
 
-1. **Training** on the ``randomized`` scenario (every robot gets its own plant per episode, delays 0–2 steps,
-   sensor noise on each robot's own block), never on a test scenario.
-2. **Selection**: every ``eval_every`` steps the shared policy runs from ``eval_starts`` seeded starts of seed
-   1000 (the training distribution); the model with the lowest followers' formation-error RMSE is kept.
+1. **Training** on the ``randomized`` scenario (every robot gets its own plant per episode, delays 0–2 steps),
+   never on a test scenario; the last actor layer starts at zero (the untrained agent is the PBC), the reward is
+   the env's v2 reward minus its alive unit (the cost alone; the base does not fail).
+2. **Selection** (do no harm): every ``eval_every`` steps the shared policy runs from ``eval_starts`` seeded
+   starts of seed 1000 under the training scenario and the nominal plant; the model with the lowest
+   :func:`agents.train.no_harm_score` is kept (the untrained agent, i.e. the PBC, is a candidate).
 3. **Test**: the kept model and the base PBC from ``test_starts`` starts of seed 0 under each ``scenarios``
-   entry (:mod:`pbc_envs.scenarios`: the single-robot scenario kwargs apply to every robot). Metric: the mean over
-   followers and starts of the formation-error RMSE |p_i − p_L − r_i| over the episode; mean ± std over seeds.
+   entry (:mod:`pbc_envs.scenarios`: the single-robot scenario kwargs apply to every robot), all starts of a
+   policy in one batch (:func:`formation_scores`). Metric: per start, the mean over followers of the
+   formation-error RMSE |p_i − p_L − r_i| over the episode; IQM over seeds × starts with rliable intervals
+   (:mod:`agents.statistics`).
 
-    python experiments/formation_residual.py                      # 3 seeds, track mode (about 25 min, 2 cores)
-    python experiments/formation_residual.py --seeds 0 --timesteps 20000 --out /tmp/formation   # smoke
+    python experiments/formation_residual.py                      # 5 seeds, track mode
+    python experiments/formation_residual.py --seeds 0 --timesteps 20000 --test-starts 4 --out /tmp/formation
 
 Writes ``<out>/formation_residual.json``, ``<out>/formation_residual.md`` and ``<out>/learning_curves.png``.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -34,9 +39,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-from agents.multi_agent import FollowerResidualVecEnv, act_formation, formation_residual_agent, scripted_formation_env
-from agents.residual import ObservationNormalizer
-from pbc_envs.scenarios import scenario_kwargs
+from agents import statistics
+from agents.checkpoint import atomic_write_text
+from agents.multi_agent import FollowerResidualVecEnv, formation_residual_agent, scripted_formation_env
+from agents.residual import ObservationNormalizer, zero_init_residual
+from agents.train import VecRewardScale, no_harm_score
+from pbc_envs.scenarios import OUT_OF_DISTRIBUTION, scenario_kwargs
 
 #: Seeds of the selection starts (training-time evaluations) and of the test starts.
 SELECTION_SEED, TEST_SEED = 1000, 0
@@ -50,9 +58,9 @@ class Args:
     """formation mode (coordinated tracking or coordinated stabilization)"""
     base: Literal["paper", "tuned"] = "tuned"
     """gains preset of the formation PBC the residual corrects"""
-    seeds: tuple[int, ...] = (0, 1, 2)
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     """training seeds"""
-    timesteps: int = 400_000
+    timesteps: int = 300_000
     """follower transitions per training run (all followers of all copies count)"""
     n_copies: int = 16
     """formation envs stepped together (each with 2 followers)"""
@@ -60,13 +68,15 @@ class Args:
     """residual share of the normalized action range"""
     eval_every: int = 50_000
     """training-time evaluation period (selection, learning curves)"""
-    eval_starts: int = 6
-    """selection starts (seed 1000, training scenario)"""
-    test_starts: int = 20
+    eval_starts: int = 16
+    """selection starts (seed 1000; training scenario and nominal plant)"""
+    test_starts: int = 100
     """test starts (seed 0)"""
+    history: int = 1
+    """learner memory: the last k executed actions and velocities and a leaky formation-error integral"""
     train_scenario: str = "randomized"
     """scenario of the training plants"""
-    scenarios: tuple[str, ...] = ("nominal", "combined")
+    scenarios: tuple[str, ...] = ("nominal", "combined", "ood-light", "ood-sluggish")
     """test scenarios"""
     out: Path = Path("results/formation-residual")
     """where the models, tables and figure go"""
@@ -79,44 +89,64 @@ def env_kwargs(mode: str, scenario: str) -> dict[str, Any]:
     return {"mode": mode, **scenario_kwargs(mode, scenario)}
 
 
-def formation_rmse(policy: Any, kwargs: dict[str, Any], seeds: list[int], gains: str) -> dict[str, float]:
-    """Mean followers' formation-error RMSE (m) and failures from each seeded start; ``policy`` None runs the base
-    PBC, else a residual agent acting for the followers (the leader is its PBC either way)."""
+def formation_scores(policy: Any, kwargs: dict[str, Any], seeds: list[int], gains: str) -> dict[str, Any]:
+    """Per-start followers' formation-error RMSE (m) and failures from each seeded start, every start its own
+    copy of the env and all followers of all copies in one batched ``predict`` per step; ``policy`` None runs
+    the base PBC, else a residual agent acting for the followers (the leader is its PBC either way)."""
     env, pbc = scripted_formation_env(gains, **kwargs)
-    rmses, failures = [], 0
-    for seed in seeds:
-        observations, _ = env.reset(seed=seed)
-        errors, failed = [env.formation_errors()], False
-        while env.agents:
-            actions = pbc.act(observations) if policy is None else act_formation(policy, observations)
-            observations, _, terminations, _, _ = env.step(actions)
-            errors.append(env.formation_errors())
-            failed = failed or any(terminations.values())
-        rmses.append(float(np.sqrt(np.mean(np.square(errors), axis=0)).mean()))
-        failures += failed
-    return {"rmse": float(np.mean(rmses)), "failures": failures}
+    envs = [copy.deepcopy(env) for _ in seeds]
+    observations = [e.reset(seed=seed)[0] for e, seed in zip(envs, seeds, strict=True)]
+    followers = list(observations[0])
+    errors = [[e.formation_errors()] for e in envs]
+    alive, failed = np.ones(len(envs), dtype=bool), np.zeros(len(envs), dtype=bool)
+    state, episode_start = None, None
+    while alive.any():
+        batch = np.stack([o[name] for o in observations for name in followers])
+        if policy is None:
+            actions = pbc.predict(batch, deterministic=True)[0]
+        else:
+            actions, state = policy.predict(batch, state=state, episode_start=episode_start, deterministic=True)
+        for i in np.flatnonzero(alive):
+            step = {name: actions[i * len(followers) + k] for k, name in enumerate(followers)}
+            new, _, terminations, _, _ = envs[i].step(step)
+            errors[i].append(envs[i].formation_errors())
+            failed[i] |= any(terminations.values())
+            if envs[i].agents:
+                observations[i] = new
+            else:
+                alive[i] = False
+    rmse = [float(np.sqrt(np.mean(np.square(e), axis=0)).mean()) for e in errors]
+    return {"per_start_rmse": rmse, "rmse": float(np.mean(rmse)), "failures": int(failed.sum())}
 
 
 class Selection(BaseCallback):
-    """Evaluate the shared policy every ``every`` steps on the selection starts; keep the best model by RMSE."""
+    """Evaluate the shared policy every ``every`` steps on the selection starts under the training scenario and
+    the nominal plant; keep the model of the lowest :func:`agents.train.no_harm_score` (step 0: the PBC)."""
 
     def __init__(self, vec: FollowerResidualVecEnv, normalize: VecNormalize, args: Args, run: Path) -> None:
         super().__init__()
         self.vec, self.normalize, self.args, self.run = vec, normalize, args, run
         self.seeds = list(range(SELECTION_SEED, SELECTION_SEED + args.eval_starts))
-        self.kwargs = env_kwargs(args.mode, args.train_scenario)
-        self.curve: list[tuple[int, float]] = []
+        self.suites = {name: env_kwargs(args.mode, name) for name in dict.fromkeys([args.train_scenario, "nominal"])}
+        self.curve: list[tuple[int, float, float]] = []
+        self.base: dict[str, float] = {}
         self.best = np.inf
+        self.selected_step = 0
         self.next = 0
 
     def evaluate(self) -> None:
         agent = formation_residual_agent(
             self.model, self.vec, ObservationNormalizer.from_vec_normalize(self.normalize), mode=self.args.mode
         )
-        score = formation_rmse(agent, self.kwargs, self.seeds, self.args.base)["rmse"]
-        self.curve.append((self.num_timesteps, score))
+        rmse = {
+            name: formation_scores(agent, kw, self.seeds, self.args.base)["rmse"] for name, kw in self.suites.items()
+        }
+        if not self.base:
+            self.base.update(rmse)
+        score = no_harm_score(rmse, self.base)
+        self.curve.append((self.num_timesteps, rmse[self.args.train_scenario], rmse["nominal"]))
         if score < self.best:
-            self.best = score
+            self.best, self.selected_step = score, self.num_timesteps
             self.model.save(self.run / "model.zip")
             np.savez(self.run / "normalizer.npz", mean=self.normalize.obs_rms.mean, var=self.normalize.obs_rms.var)
 
@@ -135,8 +165,10 @@ def train(args: Args, seed: int) -> dict[str, Any]:
     run = args.out / f"{args.mode}-{args.train_scenario}-residual-{args.base}-s{seed}"
     run.mkdir(parents=True, exist_ok=True)
     kwargs = env_kwargs(args.mode, args.train_scenario)
-    vec = FollowerResidualVecEnv(args.n_copies, args.scale, seed=100 * seed, gains=args.base, **kwargs)
-    normalize = VecNormalize(VecMonitor(vec), gamma=0.99)
+    vec = FollowerResidualVecEnv(
+        args.n_copies, args.scale, seed=100 * seed, gains=args.base, history=args.history, **kwargs
+    )
+    normalize = VecNormalize(VecMonitor(VecRewardScale(vec, 1.0, -1.0)), gamma=0.99)
     model = PPO(
         "MlpPolicy",
         normalize,
@@ -149,6 +181,7 @@ def train(args: Args, seed: int) -> dict[str, Any]:
         seed=seed,
         device="cpu",
     )
+    zero_init_residual(model, -0.5)
     selection = Selection(vec, normalize, args, run)
     started = time.perf_counter()
     model.learn(args.timesteps, callback=selection, progress_bar=True)
@@ -159,11 +192,7 @@ def train(args: Args, seed: int) -> dict[str, Any]:
     agent = formation_residual_agent(
         best, vec, ObservationNormalizer(statistics["mean"], statistics["var"]), mode=args.mode
     )
-    return {"curve": selection.curve, "wall_time_s": wall, "agent": agent}
-
-
-def mean_std(values: list[float]) -> dict[str, float]:
-    return {"mean": float(np.mean(values)), "std": float(np.std(values))}
+    return {"curve": selection.curve, "wall_time_s": wall, "agent": agent, "selected_step": selection.selected_step}
 
 
 def main() -> None:
@@ -177,23 +206,30 @@ def main() -> None:
     table: dict[str, Any] = {}
     for scenario in args.scenarios:
         kwargs = env_kwargs(args.mode, scenario)
-        base = formation_rmse(None, kwargs, test_seeds, args.base)
-        agents = [formation_rmse(run["agent"], kwargs, test_seeds, args.base) for run in runs.values()]
-        residual = mean_std([a["rmse"] for a in agents])
+        base = formation_scores(None, kwargs, test_seeds, args.base)
+        agents = [formation_scores(run["agent"], kwargs, test_seeds, args.base) for run in runs.values()]
+        matrix, base_matrix = np.array([a["per_start_rmse"] for a in agents]), np.array([base["per_start_rmse"]])
         table[scenario] = {
-            "pbc": base,
-            "residual": residual,
-            "residual_failures": sum(a["failures"] for a in agents),
-            "change_percent": 100.0 * (residual["mean"] / base["rmse"] - 1.0),
+            "pbc": {**base, "iqm": statistics.iqm_interval(base_matrix)},
+            "residual": {
+                "iqm": statistics.iqm_interval(matrix),
+                "per_seed_rmse": [a["rmse"] for a in agents],
+                "per_start_rmse": [a["per_start_rmse"] for a in agents],
+                "failures": sum(a["failures"] for a in agents),
+                "change": statistics.change_interval(matrix, base_matrix),
+                "improvement_probability": statistics.improvement_probability(matrix, base_matrix),
+                "worst_seed_change": statistics.worst_seed_change(matrix, base_matrix),
+            },
         }
-        print(scenario, json.dumps(table[scenario]))
+        print(scenario, table[scenario]["pbc"]["iqm"], table[scenario]["residual"]["change"])
     results = {
         "args": {key: str(value) if isinstance(value, Path) else value for key, value in asdict(args).items()},
         "table": table,
         "curves": {seed: run["curve"] for seed, run in runs.items()},
+        "selected_step": {seed: run["selected_step"] for seed, run in runs.items()},
         "wall_time_s": {seed: round(run["wall_time_s"], 1) for seed, run in runs.items()},
     }
-    (args.out / "formation_residual.json").write_text(json.dumps(results, indent=1) + "\n")
+    atomic_write_text(args.out / "formation_residual.json", json.dumps(results, indent=1) + "\n")
     write_tables(results, args.out)
 
 
@@ -201,27 +237,35 @@ def write_tables(results: dict[str, Any], out: Path) -> None:
     """``formation_residual.md`` (what the README includes) and ``learning_curves.png`` from the results."""
     args, table, curves = results["args"], results["table"], results["curves"]
     seeds = list(curves)
-    selected = [min(curve, key=lambda point: point[1])[0] for curve in curves.values()]
+    selected = list(results["selected_step"].values())
     lines = [
-        f"Formation followers ({args['mode']}), shared residual on the {args['base']} PBC: formation-error RMSE (m), "
-        f"{args['test_starts']} test starts, mean ± std over {len(seeds)} training seed"
-        f"{'s' if len(seeds) != 1 else ''} ({args['timesteps']} follower steps each).",
+        f"Formation followers ({args['mode']}), shared residual on the {args['base']} PBC: formation-error RMSE (m) "
+        f"from {args['test_starts']} test starts (seed 0), IQM over {len(seeds)} training seeds × starts with its "
+        f"95 % stratified-bootstrap interval (rliable); Δ: IQM change against the PBC; P: probability that the "
+        f"residual's RMSE on a start is below the PBC's ({args['timesteps']} follower steps per seed).",
         "",
-        "| scenario | PBC | residual | change | failures (PBC / residual) |",
-        "|---|---|---|---|---|",
+        "| scenario | PBC IQM [95 % CI] | residual IQM [95 % CI] | Δ [95 % CI] | P(better) | worst seed Δ "
+        "| failures (PBC / residual) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for scenario, row in table.items():
+        base, residual = row["pbc"], row["residual"]
+        change = residual["change"]
+        shown = f"{scenario} (OOD)" if scenario in OUT_OF_DISTRIBUTION else scenario
         lines.append(
-            f"| {scenario} | {row['pbc']['rmse']:.3f} | {row['residual']['mean']:.3f} ± {row['residual']['std']:.3f} "
-            f"| {row['change_percent']:+.1f} % | {row['pbc']['failures']} / {row['residual_failures']} |"
+            f"| {shown} | {base['iqm']['iqm']:.3f} [{base['iqm']['low']:.3f}, {base['iqm']['high']:.3f}] "
+            f"| {residual['iqm']['iqm']:.3f} [{residual['iqm']['low']:.3f}, {residual['iqm']['high']:.3f}] "
+            f"| {100 * change['change']:+.1f} % [{100 * change['low']:+.1f}, {100 * change['high']:+.1f}] "
+            f"| {residual['improvement_probability']['p']:.2f} | {100 * residual['worst_seed_change']:+.1f} % "
+            f"| {base['failures']} / {residual['failures']} |"
         )
     walls = ", ".join(f"{seconds:.0f}" for seconds in results["wall_time_s"].values())
     lines += [
         "",
-        f"Selected step per seed (lowest selection RMSE; 32 = the untrained agent): {selected}; "
-        f"training wall time per seed (s, 2 cores shared): {walls}.",
+        f"Selected step per seed (no-harm score on the selection starts; 0 = the untrained agent, i.e. the PBC): "
+        f"{selected}; training wall time per seed (s, 2 cores shared): {walls}.",
     ]
-    (out / "formation_residual.md").write_text("\n".join(lines) + "\n")
+    atomic_write_text(out / "formation_residual.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     import matplotlib
 
@@ -230,8 +274,9 @@ def write_tables(results: dict[str, Any], out: Path) -> None:
 
     figure, axes = plt.subplots(figsize=(6, 3.5))
     for seed, curve in curves.items():
-        steps, scores = zip(*curve, strict=True)
-        axes.plot(steps, scores, marker="o", label=f"seed {seed}")
+        steps, training, nominal = zip(*curve, strict=True)
+        (line,) = axes.plot(steps, training, marker="o", label=f"seed {seed} ({args['train_scenario']})")
+        axes.plot(steps, nominal, marker=".", linestyle="--", color=line.get_color(), label=f"seed {seed} (nominal)")
     axes.set(xlabel="follower env steps", ylabel="formation-error RMSE (m)", title="Selection starts (seed 1000)")
     axes.legend()
     figure.tight_layout()
