@@ -16,6 +16,7 @@ resumed run appends to them without duplicated or missing steps.
 from __future__ import annotations
 
 import csv
+import inspect
 import io
 import os
 import pickle
@@ -84,10 +85,37 @@ def _states(run_dir: Path) -> list[tuple[int, Path]]:
     return sorted(found, reverse=True)
 
 
+def _rebuild_wrapper(cls: type, state: dict[str, Any]) -> Any:
+    wrapper = cls.__new__(cls)
+    wrapper.__dict__.update(state)
+    wrapper.class_attributes = dict(inspect.getmembers(cls))
+    return wrapper
+
+
+def _state_pickler():
+    import cloudpickle
+    from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
+
+    class StatePickler(cloudpickle.Pickler):
+        """cloudpickle, with SB3's env wrappers rebuilt from their state: their cached class members
+        (``class_attributes``: ABC internals) do not pickle, and their ``__getattr__`` recurses on an instance
+        that pickle has created but not filled yet."""
+
+        def reducer_override(self, obj: Any) -> Any:
+            if isinstance(obj, VecEnvWrapper) and not isinstance(obj, VecNormalize):
+                return _rebuild_wrapper, (type(obj), {k: v for k, v in vars(obj).items() if k != "class_attributes"})
+            return super().reducer_override(obj)
+
+    return StatePickler
+
+
+def _StatePickler(buffer: io.BytesIO) -> Any:
+    return _state_pickler()(buffer)
+
+
 def save_state(run_dir: Path, model: Any, progress: dict[str, Any]) -> Path:
     """Write the training state of ``model`` at its current step (atomically) and drop all but the newest
     :data:`KEEP_STATES` states. The model's logger (open files) is left out; SB3 makes a new one on resume."""
-    import cloudpickle
     import torch
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -106,7 +134,9 @@ def save_state(run_dir: Path, model: Any, progress: dict[str, Any]) -> Path:
             "progress": progress,
             "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},  # noqa: NPY002
         }
-        data = cloudpickle.dumps(payload)
+        buffer = io.BytesIO()
+        _StatePickler(buffer).dump(payload)
+        data = buffer.getvalue()
     finally:
         model._logger = logger
     path = atomic_write_bytes(state_path(run_dir, model.num_timesteps), data)
@@ -127,12 +157,12 @@ def load_state(path: Path, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
             raise ValueError("not a pbc-train training state")
         model, progress, rng = payload["model"], payload["progress"], payload["rng"]
         wrapper, normalizers = model.get_env(), list(payload["normalizers"])
-        while normalizers:
-            if "venv" not in vars(wrapper):  # a VecNormalize, unpickled without its env
+        while wrapper is not None:
+            if vars(wrapper).get("venv") is None and normalizers:  # a VecNormalize, unpickled without its env
                 venv, returns = normalizers.pop(0)
                 wrapper.set_venv(venv)
                 wrapper.returns = returns
-            wrapper = wrapper.venv
+            wrapper = vars(wrapper).get("venv")
     except Exception as error:  # any unpickling failure means the file is unusable
         raise CorruptCheckpoint(f"{path}: unreadable training state ({type(error).__name__}: {error})") from None
     torch.set_rng_state(rng["torch"])
