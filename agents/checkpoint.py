@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from pbc_eval.files import atomic_write_bytes, atomic_write_text
+
 __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
@@ -51,28 +53,6 @@ _FORMAT = 1
 
 class CorruptCheckpoint(RuntimeError):
     """A training state that cannot be read back."""
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename (atomic on POSIX)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """:func:`atomic_write_bytes` of UTF-8 text."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def state_path(run_dir: Path, step: int) -> Path:

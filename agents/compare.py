@@ -40,6 +40,7 @@ from typing import Any, Literal
 import numpy as np
 
 from agents.grid import BASELINES, TRAINING_SCENARIO, EvalJob, load_policy, log_path, run_name, scenario_scores
+from pbc_eval.files import atomic_write_text
 from pbc_eval.readme import BLOCKS, Block, markers, replace_block
 
 __all__ = ["Args", "AGENTS", "PPO_SETTINGS", "EvalJob", "check_args", "compare", "main"]
@@ -360,8 +361,8 @@ def _compare(args: Args) -> dict[str, Any]:
             entry["sample_efficiency"] = sample_efficiency(curves)
             plot_curves(curves, entry["sample_efficiency"], args.out / f"learning_curves_{task}.png", task)
         results[task] = entry
-    (args.out / "comparison.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
-    (args.out / "comparison.md").write_text(markdown(results, args))
+    atomic_write_text(args.out / "comparison.json", json.dumps(results, indent=2, default=float) + "\n")
+    atomic_write_text(args.out / "comparison.md", markdown(results, args))
     return results
 
 
@@ -555,7 +556,7 @@ def main(argv: list[str] | None = None) -> None:
     compare(args)
     table = (args.out / "comparison.md").read_text()
     if args.readme is not None:
-        args.readme.write_text(replace_block(args.readme.read_text(), readme_block(), table))
+        atomic_write_text(args.readme, replace_block(args.readme.read_text(), readme_block(), table))
     print(table)
 
 

@@ -40,11 +40,11 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from agents import statistics
-from agents.checkpoint import atomic_write_text
 from agents.multi_agent import FollowerResidualVecEnv, formation_residual_agent, scripted_formation_env
 from agents.residual import ObservationNormalizer, zero_init_residual
 from agents.train import VecRewardScale, no_harm_score
 from pbc_envs.scenarios import OUT_OF_DISTRIBUTION, scenario_kwargs
+from pbc_eval.files import atomic_write_text
 
 #: Seeds of the selection starts (training-time evaluations) and of the test starts.
 SELECTION_SEED, TEST_SEED = 1000, 0
@@ -82,6 +82,8 @@ class Args:
     """where the models, tables and figure go"""
     no_train: bool = False
     """only rewrite the tables and figure from ``<out>/formation_residual.json``"""
+    train_only: bool = False
+    """train the seeds' runs (those without ``summary.json``) and stop; a later run without it tests them"""
 
 
 def env_kwargs(mode: str, scenario: str) -> dict[str, Any]:
@@ -163,11 +165,13 @@ def train(args: Args, seed: int) -> dict[str, Any]:
     # 100·seed + k by the vec env, the evaluation starts by their own seeds.
     set_random_seed(seed)
     run = args.out / f"{args.mode}-{args.train_scenario}-residual-{args.base}-s{seed}"
-    run.mkdir(parents=True, exist_ok=True)
     kwargs = env_kwargs(args.mode, args.train_scenario)
     vec = FollowerResidualVecEnv(
         args.n_copies, args.scale, seed=100 * seed, gains=args.base, history=args.history, **kwargs
     )
+    if (run / "summary.json").exists():  # a finished run (a killed one, without its summary, is trained again)
+        return {**json.loads((run / "summary.json").read_text()), "agent": load_run(run, vec, args)}
+    run.mkdir(parents=True, exist_ok=True)
     normalize = VecNormalize(VecMonitor(VecRewardScale(vec, 1.0, -1.0)), gamma=0.99)
     model = PPO(
         "MlpPolicy",
@@ -187,12 +191,18 @@ def train(args: Args, seed: int) -> dict[str, Any]:
     model.learn(args.timesteps, callback=selection, progress_bar=True)
     selection.evaluate()
     wall = time.perf_counter() - started
+    summary = {"curve": selection.curve, "wall_time_s": wall, "selected_step": selection.selected_step}
+    atomic_write_text(run / "summary.json", json.dumps(summary) + "\n")
+    return {**summary, "agent": load_run(run, vec, args)}
+
+
+def load_run(run: Path, vec: FollowerResidualVecEnv, args: Args):
+    """The selected agent of a finished run folder (its ``model.zip`` and input statistics)."""
     best = PPO.load(run / "model.zip", device="cpu")
-    statistics = np.load(run / "normalizer.npz")
-    agent = formation_residual_agent(
-        best, vec, ObservationNormalizer(statistics["mean"], statistics["var"]), mode=args.mode
+    normalizer = np.load(run / "normalizer.npz")
+    return formation_residual_agent(
+        best, vec, ObservationNormalizer(normalizer["mean"], normalizer["var"]), mode=args.mode
     )
-    return {"curve": selection.curve, "wall_time_s": wall, "agent": agent, "selected_step": selection.selected_step}
 
 
 def main() -> None:
@@ -203,6 +213,8 @@ def main() -> None:
         return
     test_seeds = list(range(TEST_SEED, TEST_SEED + args.test_starts))
     runs = {seed: train(args, seed) for seed in args.seeds}
+    if args.train_only:
+        return
     table: dict[str, Any] = {}
     for scenario in args.scenarios:
         kwargs = env_kwargs(args.mode, scenario)

@@ -34,6 +34,7 @@ import tyro
 from baselines import PBCFormation, PBCStabilizer, PBCTracker, StabilizerGains, TrackerGains
 from baselines.policy import PRESETS_FILE
 from pbc_envs import formation_v0
+from pbc_eval.files import atomic_write_text
 from pbc_eval.harness import evaluate_batch, scenario_set
 
 #: Seed of the selection starts (the test starts of ``pbc-eval`` use seed 0, ``pbc-train``'s evaluations 1000).
@@ -55,6 +56,9 @@ class Args:
     """seed of the TPE sampler"""
     out: Path = PRESETS_FILE
     """presets file to update (only the searched laws are replaced)"""
+    storage: Path = Path("results/tune_gains/optuna.db")
+    """SQLite file of the studies: a killed search resumes there (finished trials kept; the study continues to
+    ``--trials``); delete it to search afresh"""
 
 
 def _gain(trial: optuna.Trial, name: str, low: float = 0.2, high: float = 100.0) -> float:
@@ -140,10 +144,21 @@ def tune(law: Law, args: Args) -> dict:
     test_seeds = {s.seed for s in scenario_set(task, 100, seed=0)}
     assert not test_seeds & set(seeds), "selection starts overlap the test starts"
     sampler = optuna.samplers.TPESampler(seed=args.seed)
-    study = optuna.create_study(direction="minimize", sampler=sampler, study_name=f"pbc-{law}")
-    study.enqueue_trial(_paper_trial(law))  # the paper's gains are trial 0: the tuned preset is never worse
+    args.storage.parent.mkdir(parents=True, exist_ok=True)
+    name = f"pbc-{law}-seed{args.seed}-starts{args.starts}"
+    study = optuna.create_study(
+        direction="minimize", sampler=sampler, study_name=name, storage=f"sqlite:///{args.storage}", load_if_exists=True
+    )
+    if not study.trials:
+        study.enqueue_trial(_paper_trial(law))  # the paper's gains are trial 0: the tuned preset is never worse
+    for trial in study.trials:  # a trial that was running when the search was killed runs again
+        if trial.state == optuna.trial.TrialState.RUNNING:
+            study.enqueue_trial(trial.params, skip_if_exists=False)
+    finished = sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
     start = time.perf_counter()
-    study.optimize(lambda trial: objective(trial, seeds), n_trials=args.trials, show_progress_bar=True)
+    study.optimize(
+        lambda trial: objective(trial, seeds), n_trials=max(0, args.trials - finished), show_progress_bar=True
+    )
     best = study.best_trial
     return {
         "gains": best.user_attrs["gains"],
@@ -174,7 +189,7 @@ def main() -> None:
     for law in args.laws:
         presets[law] = tune(law, args)
         print(law, json.dumps(presets[law], indent=1))
-        args.out.write_text(json.dumps(presets, indent=2, sort_keys=True) + "\n")
+        atomic_write_text(args.out, json.dumps(presets, indent=2, sort_keys=True) + "\n")
 
 
 if __name__ == "__main__":

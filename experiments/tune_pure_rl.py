@@ -19,6 +19,7 @@ best trial's ``pbc-train`` arguments, what ``agents.compare.AGENTS["pure"]`` use
 from __future__ import annotations
 
 import csv
+import io
 import json
 import shutil
 import time
@@ -31,6 +32,7 @@ import tyro
 
 from agents.train import Args as TrainArgs
 from agents.train import train
+from pbc_eval.files import atomic_write_text
 
 #: Seed of the tuning starts (tests use 0, pbc-train's selection 1000, the gain tuning 2000).
 TUNING_SEED = 3000
@@ -114,15 +116,16 @@ def write_tables(study: optuna.Study, args: Args) -> dict:
     folder = args.out / args.task
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     columns = sorted({name for t in done for name in t.params})
-    with (folder / "trials.csv").open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["trial", "score", *columns, "failures", "selected_step", "wall_s"])
-        for t in done:
-            attrs = t.user_attrs
-            writer.writerow(
-                [t.number, t.value, *(t.params.get(c) for c in columns)]
-                + [attrs.get("failures"), attrs.get("selected_step"), attrs.get("wall_s")]
-            )
+    table = io.StringIO(newline="")
+    writer = csv.writer(table)
+    writer.writerow(["trial", "score", *columns, "failures", "selected_step", "wall_s"])
+    for t in done:
+        attrs = t.user_attrs
+        writer.writerow(
+            [t.number, t.value, *(t.params.get(c) for c in columns)]
+            + [attrs.get("failures"), attrs.get("selected_step"), attrs.get("wall_s")]
+        )
+    atomic_write_text(folder / "trials.csv", table.getvalue())
     best = study.best_trial
     result = {
         "task": args.task,
@@ -139,7 +142,7 @@ def write_tables(study: optuna.Study, args: Args) -> dict:
         },
         "library": f"optuna {optuna.__version__}",
     }
-    (folder / "best.json").write_text(json.dumps(result, indent=2) + "\n")
+    atomic_write_text(folder / "best.json", json.dumps(result, indent=2) + "\n")
     return result
 
 

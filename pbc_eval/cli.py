@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import math
 import sys
@@ -25,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from pbc_eval import harness
+from pbc_eval.files import atomic_write_text
 from pbc_eval.models import load_saved_policy, policy_observation_dim
 
 __all__ = ["EvalArgs", "parse_args", "run", "main", "DEFAULT_EPISODES", "markdown_table"]
@@ -389,13 +391,13 @@ def markdown_table(summary: list[dict[str, Any]], args: EvalArgs | None = None) 
 
 def _write_outputs(out: Path, summary, records, table: str) -> None:
     _write_csv(out / "summary.csv", summary)
-    (out / "summary.md").write_text(table + "\n", encoding="utf-8")
+    atomic_write_text(out / "summary.md", table + "\n")
     rows = [r.as_dict() if hasattr(r, "as_dict") else dict(r) for r in records]
     for row in rows:
         row["initial_state"] = json.dumps(row.get("initial_state"))
     _write_csv(out / "episodes.csv", rows)
     json_rows = [r.as_dict() if hasattr(r, "as_dict") else dict(r) for r in records]
-    (out / "episodes.json").write_text(json.dumps(_json_safe(json_rows), indent=1), encoding="utf-8")
+    atomic_write_text(out / "episodes.json", json.dumps(_json_safe(json_rows), indent=1))
 
 
 def _json_safe(value):
@@ -410,11 +412,12 @@ def _json_safe(value):
 
 def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     fields = list(dict.fromkeys(key for row in rows for key in row))
-    with open(path, "w", newline="", encoding="utf-8") as handle:
-        writer = csv.DictWriter(handle, fieldnames=fields)
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+    handle = io.StringIO(newline="")
+    writer = csv.DictWriter(handle, fieldnames=fields)
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+    atomic_write_text(path, handle.getvalue())
 
 
 def write_video(job: _Job, args: EvalArgs, path: Path, frame_stride: int = 10) -> list[Path]:

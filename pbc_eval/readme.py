@@ -25,6 +25,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from pbc_eval.files import atomic_write_text
+
 __all__ = ["Block", "BLOCKS", "markers", "replace_block", "render", "main"]
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -136,7 +138,7 @@ def main(argv: list[str] | None = None) -> None:
             command = [sys.executable, "-m", "pbc_eval.cli", *command[1:]]
         subprocess.run(command, cwd=ROOT, check=True)
     if args.write is not None:
-        args.write.write_text(render(args.write.read_text()))
+        atomic_write_text(args.write, render(args.write.read_text()))
         print(f"wrote the generated blocks of {args.write}")
 
 

@@ -1,0 +1,112 @@
+"""The RL comparison's protocol pieces: rliable statistics, out-of-distribution scenarios, the nominal share of
+training robots, no-harm selection, the tuned pure-RL settings and the formation followers' memory."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+pytest.importorskip("stable_baselines3")
+pytest.importorskip("rliable")
+
+from agents import statistics  # noqa: E402
+from agents.train import NO_HARM_WEIGHT, no_harm_score  # noqa: E402
+from pbc_envs import scenarios  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_iqm_is_the_interquartile_mean_and_its_interval_contains_it():
+    rng = np.random.default_rng(0)
+    scores = rng.lognormal(-1.5, 0.4, size=(5, 100))
+    result = statistics.iqm_interval(scores)
+    assert result["iqm"] == pytest.approx(stats.trim_mean(scores.ravel(), 0.25))
+    assert result["low"] < result["iqm"] < result["high"]
+    assert statistics.iqm_interval(scores) == result  # seeded: reproducible tables
+
+
+def test_change_probability_and_worst_seed_against_a_known_improvement():
+    rng = np.random.default_rng(1)
+    base = rng.uniform(0.1, 0.3, size=(1, 100))
+    agent = base * np.linspace(0.6, 0.8, 5)[:, None]  # every seed better on every start, worst seed −20 %
+    change = statistics.change_interval(agent, base)
+    assert change["high"] < 0 and change["low"] < change["change"] < change["high"]
+    assert change["change"] == pytest.approx(
+        stats.trim_mean(agent.ravel(), 0.25) / stats.trim_mean(base.ravel(), 0.25) - 1
+    )
+    assert statistics.improvement_probability(agent, base)["p"] == pytest.approx(1.0)
+    assert statistics.improvement_probability(base, base)["p"] == pytest.approx(0.5)
+    assert statistics.worst_seed_change(agent, base) == pytest.approx(-0.2)
+    with pytest.raises(ValueError, match="finite"):
+        statistics.iqm_interval(np.array([[np.nan, 1.0]]))
+
+
+def test_no_harm_score_keeps_the_base_unless_no_validation_suite_gets_worse():
+    base = {"randomized": 0.2, "nominal": 0.1}
+    assert no_harm_score(base, base) == pytest.approx(1.0)
+    better_everywhere = {"randomized": 0.16, "nominal": 0.099}
+    assert no_harm_score(better_everywhere, base) < 1.0
+    worse_at_nominal = {"randomized": 0.12, "nominal": 0.105}  # −40 % and +5 %: the base wins
+    assert no_harm_score(worse_at_nominal, base) == pytest.approx((0.6 + 1.05) / 2 + NO_HARM_WEIGHT * 0.05)
+    assert no_harm_score(worse_at_nominal, base) > 1.0
+
+
+@pytest.mark.parametrize("name", scenarios.OUT_OF_DISTRIBUTION)
+def test_out_of_distribution_scenarios_lie_outside_the_training_ranges(name):
+    training = scenarios.TRAINING_RANDOMIZATION
+    for task in ("track", "stabilize"):
+        kwargs = scenarios.scenario_kwargs(task, name)
+        params, nominal = kwargs["params"], kwargs["nominal_params"]
+        factors = {field: getattr(params, field) / getattr(nominal, field) for field in ("m", "I", "J", "d")}
+        outside = [f for f in ("m", "I", "J") if not training[f][0] <= factors[f] <= training[f][1]]
+        outside += ["d"] if factors["d"] != 1.0 else []  # d is never randomized
+        damping = np.asarray(kwargs.get("damping", 0.0)) / np.asarray(scenarios.DAMPING)
+        outside += ["damping"] if np.any(damping > training["damping"][1]) else []
+        outside += ["delay"] if kwargs.get("control_delay", 0) > scenarios.TRAINING_DELAY[1] else []
+        assert outside, (name, factors)
+        scenarios.make_env(task, name).reset(seed=0)
+
+
+def test_nominal_share_puts_nominal_robots_beside_the_training_scenarios():
+    from agents.train import Args, make_vector_training_env
+
+    args = Args(task="track", mode="pure", scenario="randomized", vector_env=True, n_envs=8, nominal_share=0.25)
+    env = make_vector_training_env(args)
+    concat = env
+    while not hasattr(concat, "parts"):
+        concat = concat.venv
+    first, second = concat.parts
+    assert (first.num_envs, second.num_envs) == (6, 2)
+    assert first.env.unwrapped.task.config.randomization and not second.env.unwrapped.task.config.randomization
+    observations = env.reset()
+    assert observations.shape == (8, 20)
+    observations, rewards, dones, infos = env.step(np.zeros((8, 2), np.float32))
+    assert observations.shape == (8, 20) and rewards.shape == (8,) and len(infos) == 8
+
+
+def test_the_pure_agents_settings_are_the_optuna_searchs_best_trial():
+    from agents.compare import AGENTS
+    from agents.train import parse_args
+
+    for task in ("track", "stabilize"):
+        best = json.loads((ROOT / "models" / "pure_tuning" / task / "best.json").read_text())
+        arguments = [*AGENTS["pure"][1][task], "--task", task, "--out", "/nonexistent-folder"]
+        args = parse_args(arguments)
+        for name, value in best["pbc_train"].items():
+            assert getattr(args, name) == (tuple(value) if isinstance(value, list) else value), (task, name)
+
+
+def test_formation_followers_get_the_learner_memory():
+    from agents.multi_agent import FollowerResidualVecEnv
+
+    env = FollowerResidualVecEnv(n_copies=2, scale=0.3, seed=0, gains="tuned", history=1, mode="track")
+    observations = env.reset()
+    assert observations.shape == (4, 28 + 2 + 7)
+    np.testing.assert_array_equal(observations[:, 30:32], 0.0)  # no action executed yet
+    env.step_async(np.ones((4, 2), np.float32))
+    observations, _, _, _ = env.step_wait()
+    assert np.all(observations[:, 30:32] != 0.0)  # the executed actions are remembered
