@@ -104,7 +104,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
 TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
-    "pure": {"track": 2.5, "stabilize": 1.25},
+    "pure": {"track": 1.25, "stabilize": 0.75},
     "residual-tuned-sac": {"track": 0.2, "stabilize": 0.2},
 }
 

@@ -70,13 +70,12 @@ BLOCKS: tuple[Block, ...] = (
         "residual",
         (
             "python", "-m", "agents.compare", "--no-train", "--runs", "models/residual", "--out", "models/residual",
-            "--agents", "residual-tuned", "residual-paper", "pure", "residual-tuned-sac",
         ),
         "models/residual/comparison.md",
     ),
     Block(
         "formation-residual",
-        ("python", "experiments/formation_residual.py", "--timesteps", "300000", "--out", "models/formation"),
+        ("python", "experiments/formation_residual.py", "--out", "models/formation"),
         "models/formation/formation_residual.md",
     ),
 )  # fmt: skip

@@ -27,11 +27,27 @@ def test_readme_block_is_the_comparison_table():
 @pytest.mark.parametrize("task", ["track", "stabilize"])
 def test_a_shipped_agent_reproduces_its_table_entry(task):
     results = _results()
-    args = Args(test_starts=results["settings"]["test_starts"], test_seed=results["settings"]["test_seed"])
+    starts, seed = results["settings"]["test_starts"], results["settings"]["test_seed"]
     agent = load_agent(SHIPPED / run_name(task, "residual-tuned", 0) / "model.zip")
     row = results[task]["scenarios"]["combined"]["residual-tuned"]
-    assert scenario_scores(agent, task, "combined", args)["rmse_position"] == pytest.approx(
-        row["per_seed_rmse"][0], rel=1e-9
+    scores = scenario_scores(agent, task, "combined", starts, seed)
+    assert scores["rmse_position"] == pytest.approx(row["per_seed_rmse"][0], rel=1e-9)
+    assert scores["per_start_rmse"] == pytest.approx(row["per_start_rmse"][0], abs=1e-6)
+    base = results[task]["scenarios"]["combined"]["pbc-tuned"]["rmse_position"]["mean"]
+    assert scenario_scores("pbc-tuned", task, "combined", starts, seed)["rmse_position"] == pytest.approx(
+        base, rel=1e-9
     )
-    base = results[task]["scenarios"]["combined"]["pbc-tuned"]["rmse_position"]
-    assert scenario_scores("pbc-tuned", task, "combined", args)["rmse_position"] == pytest.approx(base, rel=1e-9)
+
+
+def test_every_table_row_has_its_rliable_statistics():
+    results = _results()
+    for task in ("track", "stabilize"):
+        for scenario, rows in results[task]["scenarios"].items():
+            for name, row in rows.items():
+                iqm = row["iqm_rmse"]
+                assert iqm["low"] <= iqm["iqm"] <= iqm["high"], (task, scenario, name)
+                if name.startswith("residual") or name == "pure":
+                    assert len(row["per_start_rmse"]) == 5 and len(row["per_start_rmse"][0]) == 100
+                    change = row["change_vs_base"]
+                    assert change["low"] <= change["change"] <= change["high"]
+                    assert 0.0 <= row["improvement_probability"]["p"] <= 1.0

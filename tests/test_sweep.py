@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -131,3 +132,89 @@ def test_ray_is_optional(monkeypatch, capsys):
     assert exit.value.code == 2
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "pbc-envs[sweep]" in error
+
+
+#: TINY, longer and one run at a time, with a training state every rollout (4 robots × 16 steps), so it can be
+#: killed in the middle of its second run.
+RESUMABLE = {**TINY, "timesteps": 600, "jobs": 1, "extra": [*TINY["extra"], "--checkpoint-every", "64"]}
+
+
+def _grid_command(runs: Path, out: Path) -> list[str]:
+    """``compare(Args(**RESUMABLE, runs=runs, out=out))`` in a fresh interpreter."""
+    code = (
+        "from pathlib import Path; from agents.compare import Args, compare; "
+        f"compare(Args(**{RESUMABLE!r}, runs=Path({str(runs)!r}), out=Path({str(out)!r})))"
+    )
+    return [sys.executable, "-c", code]
+
+
+@pytest.mark.slow
+def test_a_grid_killed_mid_way_and_rerun_gives_the_same_tables_without_retraining(tmp_path):
+    import signal
+    import time
+
+    root = Path(__file__).resolve().parents[1]
+    full = subprocess.run(_grid_command(tmp_path / "full", tmp_path / "full-out"), cwd=root, capture_output=True)
+    assert full.returncode == 0, full.stderr[-2000:]
+    runs = tmp_path / "killed"
+    first, second = (runs / run_name("track", "residual-tuned", seed) for seed in (0, 1))
+    process = subprocess.Popen(_grid_command(runs, tmp_path / "killed-out"), cwd=root, start_new_session=True)
+    while not list((second / "checkpoints").glob("state_*.pkl")):
+        assert process.poll() is None, "the grid ended before the kill point"
+        time.sleep(0.02)
+    os.killpg(process.pid, signal.SIGKILL)  # the grid and its pbc-train child
+    process.wait()
+    assert (first / "summary.json").exists() and not (second / "summary.json").exists()
+    finished = (first / "summary.json").stat().st_mtime_ns, (first / "model.zip").read_bytes()
+    rerun = subprocess.run(_grid_command(runs, tmp_path / "killed-out"), cwd=root, capture_output=True)
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    assert ((first / "summary.json").stat().st_mtime_ns, (first / "model.zip").read_bytes()) == finished
+    assert "resuming" in (runs / f"{second.name}.log").read_text()
+    expected = json.loads((tmp_path / "full-out" / "comparison.json").read_text())
+    resumed = json.loads((tmp_path / "killed-out" / "comparison.json").read_text())
+    assert _without_timings(resumed)["track"] == _without_timings(expected)["track"]
+    for seed in RESUMABLE["seeds"]:
+        name = run_name("track", "residual-tuned", seed)
+        with (
+            zipfile.ZipFile(tmp_path / "full" / name / "model.zip") as a,
+            zipfile.ZipFile(runs / name / "model.zip") as b,
+        ):
+            assert a.read("policy.pth") == b.read("policy.pth")
+
+
+@pytest.mark.slow
+def test_a_ray_grid_whose_worker_is_killed_completes_with_the_serial_numbers(tmp_path, ray_tmpdir):
+    """Ray retries the task of a worker killed mid-training (``max_retries``); the grid's numbers are the serial
+    run's."""
+    import signal
+    import threading
+    import time
+
+    serial = compare(Args(**TINY, runs=tmp_path / "serial" / "runs", out=tmp_path / "serial" / "out"))
+    killed: list[int] = []
+
+    def kill_one_worker() -> None:  # the Ray worker that runs the first pbc-train child it sees
+        deadline = time.monotonic() + 300
+        while not killed and time.monotonic() < deadline:
+            for entry in Path("/proc").iterdir():
+                if not entry.name.isdigit():
+                    continue
+                try:
+                    command = (entry / "cmdline").read_bytes()
+                    parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+                except (OSError, ValueError, IndexError):
+                    continue
+                if b"agents.train" in command and b"pbc-sweep-" in command:
+                    os.kill(parent, signal.SIGKILL)
+                    killed.append(parent)
+                    return
+            time.sleep(0.01)
+
+    watcher = threading.Thread(target=kill_one_worker, daemon=True)
+    watcher.start()
+    on_ray = compare(
+        Args(**TINY, runs=tmp_path / "ray" / "runs", out=tmp_path / "ray" / "out", backend="ray", num_cpus=2)
+    )
+    watcher.join(timeout=5)
+    assert killed, "no worker was killed"
+    assert _without_timings(on_ray) == _without_timings(serial)
