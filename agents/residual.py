@@ -71,7 +71,13 @@ from agents.residual_features import (  # noqa: F401
 )
 from agents.residual_guard import _check_guard, _check_scale, base_terms, combine, guard_residual  # noqa: F401
 from agents.residual_memory import ERROR_COLUMNS, INTEGRAL_STEPS, ActionHistory, _check_history  # noqa: F401
-from agents.residual_training import ALGORITHMS, ActorBurnIn, _actor_parameters, _algorithms, zero_init_residual  # noqa: F401
+from agents.residual_training import (  # noqa: F401
+    ALGORITHMS,
+    ActorBurnIn,
+    _actor_parameters,
+    _algorithms,
+    zero_init_residual,
+)
 
 __all__ = [
     "base_controller_for",

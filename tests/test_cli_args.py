@@ -47,7 +47,11 @@ TRAIN_BAD = [  # (arguments, the flag the error names, a piece of what it must b
     (["--device", "gpu"], "--device", "cuda:<index>"),
     (["--run-name", "a/b"], "--run-name", "a folder name"),
     (["--mode", "pure", "--passivity-guard"], "--passivity-guard", "--mode residual"),
-    (["--vector-env", "--residual-penalty", "0.1"], "--residual-penalty", "--vector-env"),
+    (["--reward-offset", "-1"], "--reward-offset", "--vector-env and --mode residual"),
+    (["--nominal-share", "0.5"], "--nominal-share", "--vector-env"),
+    (["--resume", "/nonexistent-run"], "--resume", "a run folder with args.json"),
+    (["--validation-scenarios", "nope"], "--validation-scenarios", "one of"),
+    (["--select-on", "no-harm", "--mode", "pure"], "--select-on no-harm", "--mode residual"),
     (["--normalize-observation"], "--normalize-observation", "--vector-env"),
     (["--bogus", "1"], "--bogus", ""),
 ]

@@ -121,8 +121,9 @@ def test_untrained_shared_follower_residual_reproduces_the_formation_pbc():
     pbc = PBCFormation.for_env(env_pbc)
     obs_pbc, _ = env_pbc.reset(seed=5)
     obs_agent, _ = env_agent.reset(seed=5)
+    state = None
     for _ in range(200):
-        actions_pbc, actions_agent = pbc.act(obs_pbc), act_formation(agent, obs_agent)
+        actions_pbc, (actions_agent, state) = pbc.act(obs_pbc), act_formation(agent, obs_agent, state)
         for name, action in actions_pbc.items():
             np.testing.assert_array_equal(actions_agent[name], action)
         obs_pbc, *_ = env_pbc.step(actions_pbc)
