@@ -148,7 +148,11 @@ class ResidualAgent:
         path = path if path.suffix == ".zip" else path.with_suffix(path.suffix + ".zip")
         self.model.save(path)
         pure = isinstance(self.base_policy, ZeroPolicy)
+        record = {}  # an agent of a single-robot task saved now runs on this package's env version
+        if self.metadata.get("task") in tasks.OBSERVATION_LAYOUT and not self.metadata.get("formation"):
+            record = env_record(self.metadata["task"])
         metadata = {
+            **record,
             **self.metadata,
             "mode": "pure" if pure else "residual",
             "scale": self.scale,
