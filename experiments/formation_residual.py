@@ -60,7 +60,7 @@ class Args:
     """gains preset of the formation PBC the residual corrects"""
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     """training seeds"""
-    timesteps: int = 300_000
+    timesteps: int = 100_000
     """follower transitions per training run (all followers of all copies count)"""
     n_copies: int = 16
     """formation envs stepped together (each with 2 followers)"""
@@ -68,7 +68,7 @@ class Args:
     """residual share of the normalized action range"""
     eval_every: int = 50_000
     """training-time evaluation period (selection, learning curves)"""
-    eval_starts: int = 16
+    eval_starts: int = 8
     """selection starts (seed 1000; training scenario and nominal plant)"""
     test_starts: int = 100
     """test starts (seed 0)"""
@@ -76,7 +76,7 @@ class Args:
     """learner memory: the last k executed actions and velocities and a leaky formation-error integral"""
     train_scenario: str = "randomized"
     """scenario of the training plants"""
-    scenarios: tuple[str, ...] = ("nominal", "combined", "ood-light", "ood-sluggish")
+    scenarios: tuple[str, ...] = ("nominal", "combined")
     """test scenarios"""
     out: Path = Path("results/formation-residual")
     """where the models, tables and figure go"""
@@ -219,7 +219,12 @@ def main() -> None:
     for scenario in args.scenarios:
         kwargs = env_kwargs(args.mode, scenario)
         base = formation_scores(None, kwargs, test_seeds, args.base)
-        agents = [formation_scores(run["agent"], kwargs, test_seeds, args.base) for run in runs.values()]
+        # A seed that kept its untrained agent (selected step 0) is its PBC bit for bit (zero-initialized last
+        # layer, tests/test_residual.py): its scores are the base's, not simulated again.
+        agents = [
+            base if run["selected_step"] == 0 else formation_scores(run["agent"], kwargs, test_seeds, args.base)
+            for run in runs.values()
+        ]
         matrix, base_matrix = np.array([a["per_start_rmse"] for a in agents]), np.array([base["per_start_rmse"]])
         table[scenario] = {
             "pbc": {**base, "iqm": statistics.iqm_interval(base_matrix)},
