@@ -37,7 +37,7 @@ __all__ = [
 BOOTSTRAP_REPS = 2000
 #: Resamples of the probability-of-improvement interval: rliable runs one Mann–Whitney test per start and
 #: resample (about 0.1 s per resample at 100 starts), so fewer.
-IMPROVEMENT_REPS = 100
+IMPROVEMENT_REPS = 50
 
 
 def _library():
