@@ -196,6 +196,11 @@ def train(args: Args, seed: int) -> dict[str, Any]:
     return {**summary, "agent": load_run(run, vec, args)}
 
 
+def untrained(run: dict[str, Any]) -> bool:
+    """Whether a run kept the agent of its first evaluation (at the first env step, before any PPO update)."""
+    return run["selected_step"] == run["curve"][0][0]
+
+
 def load_run(run: Path, vec: FollowerResidualVecEnv, args: Args):
     """The selected agent of a finished run folder (its ``model.zip`` and input statistics)."""
     best = PPO.load(run / "model.zip", device="cpu")
@@ -219,10 +224,10 @@ def main() -> None:
     for scenario in args.scenarios:
         kwargs = env_kwargs(args.mode, scenario)
         base = formation_scores(None, kwargs, test_seeds, args.base)
-        # A seed that kept its untrained agent (selected step 0) is its PBC bit for bit (zero-initialized last
-        # layer, tests/test_residual.py): its scores are the base's, not simulated again.
+        # A seed that kept its untrained agent (the first evaluation, before any update) is its PBC bit for bit
+        # (zero-initialized last layer, tests/test_residual.py): its scores are the base's, not simulated again.
         agents = [
-            base if run["selected_step"] == 0 else formation_scores(run["agent"], kwargs, test_seeds, args.base)
+            base if untrained(run) else formation_scores(run["agent"], kwargs, test_seeds, args.base)
             for run in runs.values()
         ]
         matrix, base_matrix = np.array([a["per_start_rmse"] for a in agents]), np.array([base["per_start_rmse"]])
@@ -279,7 +284,8 @@ def write_tables(results: dict[str, Any], out: Path) -> None:
     walls = ", ".join(f"{seconds:.0f}" for seconds in results["wall_time_s"].values())
     lines += [
         "",
-        f"Selected step per seed (no-harm score on the selection starts; 0 = the untrained agent, i.e. the PBC): "
+        f"Selected step per seed (no-harm score on the selection starts; the first one, {curves[seeds[0]][0][0]}, is "
+        "the untrained agent, i.e. the PBC): "
         f"{selected}; training wall time per seed (s, 2 cores shared): {walls}.",
     ]
     atomic_write_text(out / "formation_residual.md", "\n".join(lines) + "\n")
