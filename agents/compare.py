@@ -105,7 +105,7 @@ TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
     "pure": {"track": 1.25, "stabilize": 0.75},
-    "residual-tuned-sac": {"track": 0.2, "stabilize": 0.2},
+    "residual-tuned-sac": {"track": 0.25, "stabilize": 0.25},
 }
 
 

@@ -42,16 +42,19 @@ def residual(
     features: str = "none",
     passivity_guard: bool = False,
     history: int = 0,
-) -> ResidualWrapper:
+    reward_offset: float = 0.0,
+) -> gym.Env:
     """Zoo ``env_wrapper``: the residual learner's env, on the PBC of ``env`` with the gains preset ``base``.
 
-    The arguments are :class:`~agents.residual.ResidualWrapper`'s (``scale`` = ``pbc-train --residual-scale``).
+    The arguments are :class:`~agents.residual.ResidualWrapper`'s (``scale`` = ``pbc-train --residual-scale``);
+    ``reward_offset`` (training only, ``pbc-train --reward-offset``) is added to every step's reward.
     """
     if base not in ("paper", "tuned"):
         raise ValueError(f"base must be 'paper' or 'tuned' (the PBC gains preset), got {base!r}")
-    return ResidualWrapper(
+    wrapper = ResidualWrapper(
         env, base_controller_for(env, base), scale, include_base_action, features, passivity_guard, history
     )
+    return ScaleReward(wrapper, 1.0, reward_offset) if reward_offset else wrapper
 
 
 def pure(env: gym.Env, features: str = "none", history: int = 0) -> ResidualWrapper:
@@ -60,14 +63,16 @@ def pure(env: gym.Env, features: str = "none", history: int = 0) -> ResidualWrap
 
 
 class ScaleReward(gym.RewardWrapper):
-    """Training-only: ``scale`` × the env's reward (``pbc-train --reward-scale``)."""
+    """Training-only: ``scale`` × (the env's reward + ``offset``) (``pbc-train --reward-scale``,
+    ``--reward-offset``)."""
 
-    def __init__(self, env: gym.Env, scale: float = 0.1) -> None:
+    def __init__(self, env: gym.Env, scale: float = 0.1, offset: float = 0.0) -> None:
         super().__init__(env)
         self.scale = float(scale)
+        self.offset = float(offset)
 
     def reward(self, reward: float) -> float:
-        return self.scale * float(reward)
+        return self.scale * (float(reward) + self.offset)
 
 
 class ZeroInitResidual(BaseCallback):

@@ -3,7 +3,9 @@
 #       --conf-file hyperparams/ppo_residual.yml --seed 0 -f logs/residual
 # agents/compare.py's "residual-tuned" agent: PPO_SETTINGS as in ppo.yml, the tuned base, residual scale 0.3
 # (track) / 0.05 (stabilize), initial log-std −0.5 / −1, the learner's last actor layer zeroed before the first
-# update (agents.zoo.ZeroInitResidual: the untrained agent is the PBC), trained on the `randomized` scenario.
+# update (agents.zoo.ZeroInitResidual: the untrained agent is the PBC), trained on the `randomized` scenario with
+# the v2 reward minus its alive unit (reward_offset: -1). The Zoo keeps the best model by return; pbc-train's
+# no-harm selection (randomized + nominal starts against the PBC) has no Zoo counterpart.
 # For the paper's gains set `base: paper`; the passivity guard is `passivity_guard: true`.
 
 pbc_envs/DiffDriveTrack-v2:
@@ -23,6 +25,7 @@ pbc_envs/DiffDriveTrack-v2:
         base: tuned
         scale: 0.3
         history: 1
+        reward_offset: -1.0
   callback:
     - agents.zoo.ZeroInitResidual:
         initial_log_std: -0.5
@@ -32,7 +35,7 @@ pbc_envs/DiffDriveTrack-v2:
     randomization: {m: [0.7, 1.8], I: [0.7, 1.8], J: [0.7, 1.8], damping: [0.01, 1.5]}
 
 pbc_envs/DiffDriveStabilize-v2:
-  n_timesteps: !!float 1.5e6
+  n_timesteps: !!float 6e5
   policy: MlpPolicy
   n_envs: 64
   n_steps: 64
@@ -48,6 +51,7 @@ pbc_envs/DiffDriveStabilize-v2:
         base: tuned
         scale: 0.05
         history: 1
+        reward_offset: -1.0
   callback:
     - agents.zoo.ZeroInitResidual:
         initial_log_std: -1.0

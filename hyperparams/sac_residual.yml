@@ -3,7 +3,7 @@
 #       --conf-file hyperparams/sac_residual.yml --seed 0 -f logs/residual
 # agents/compare.py's "residual-tuned-sac" agent: the learner of sac.yml, the tuned base, residual scale 0.3
 # (track) / 0.05 (stabilize), the last actor layer zeroed and its log-std bias set to −1 before the first update
-# (agents.zoo.ZeroInitResidual), trained on the `randomized` scenario.
+# (agents.zoo.ZeroInitResidual), trained on the `randomized` scenario with the v2 reward minus its alive unit.
 
 pbc_envs/DiffDriveTrack-v2:
   n_timesteps: !!float 2e5
@@ -22,6 +22,7 @@ pbc_envs/DiffDriveTrack-v2:
         base: tuned
         scale: 0.3
         history: 1
+        reward_offset: -1.0
     - agents.zoo.ScaleReward:
         scale: 0.1
   callback:
@@ -49,6 +50,7 @@ pbc_envs/DiffDriveStabilize-v2:
         base: tuned
         scale: 0.05
         history: 1
+        reward_offset: -1.0
     - agents.zoo.ScaleReward:
         scale: 0.1
   callback:

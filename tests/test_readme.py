@@ -34,7 +34,20 @@ def test_snippet_runs(index, tmp_path, monkeypatch):
 README_TEXT = (ROOT / "README.md").read_text()
 #: Decimal numbers and percentages the README's prose may state: inputs (env defaults, scenario definitions, the
 #: discount of the reward test, the Python version), never results; results live in the generated blocks.
-PROSE_INPUTS = {"0.01", "0.02", "0.05", "0.7", "0.99", "1.5", "1.8", "3.10", "10 %", "20 %", "50 %", "95 %"}  # 95 %: the intervals
+PROSE_INPUTS = {
+    "0.01",
+    "0.02",
+    "0.05",
+    "0.7",
+    "0.99",
+    "1.5",
+    "1.8",
+    "3.10",
+    "10 %",
+    "20 %",
+    "50 %",
+    "95 %",
+}  # 95 %: the intervals
 
 
 @pytest.mark.parametrize("block", BLOCKS, ids=[block.name for block in BLOCKS])

@@ -21,6 +21,7 @@ from rl_zoo3.utils import ALGOS, create_test_env, get_saved_hyperparams
 import pbc_envs  # noqa: F401 - registers the env ids
 from agents import zoo
 from agents.compare import AGENTS, PPO_SETTINGS, SAC_SETTINGS, TIMESTEPS, TRAINING_SCENARIO
+from agents.compare import Args as CompareArgs
 from agents.residual import ResidualWrapper, ZeroPolicy, load_agent
 from baselines import PBCStabilizer, PBCTracker
 from pbc_envs import tasks
@@ -59,12 +60,16 @@ def read(name: str) -> dict:
 
 
 def settings(flags: list[str]) -> dict[str, str | bool]:
-    """``pbc-train`` flags as a dict (``--flag`` alone: True)."""
+    """``pbc-train`` flags as a dict (``--flag`` alone: True; several values joined by spaces; a later flag wins)."""
     out: dict[str, str | bool] = {}
     for i, flag in enumerate(flags):
         if flag.startswith("--"):
-            value = flags[i + 1] if i + 1 < len(flags) and not flags[i + 1].startswith("--") else True
-            out[flag[2:]] = value
+            values = []
+            for value in flags[i + 1 :]:
+                if value.startswith("--"):
+                    break
+                values.append(value)
+            out[flag[2:]] = " ".join(values) if values else True
     return out
 
 
@@ -140,10 +145,10 @@ def test_files_hold_the_comparison_settings(name, env_id):
     task = TASK_OF[env_id]
     algo, agent = AGENT_OF[name]
     entry = read(name)[env_id]
-    learner = settings(PPO_SETTINGS if algo == "ppo" else SAC_SETTINGS)
+    learner = settings([*(PPO_SETTINGS if algo == "ppo" else SAC_SETTINGS), *AGENTS[agent][1][task]])
     flags = settings(AGENTS[agent][1][task])
     assert AGENTS[agent][0] == algo
-    assert entry["n_timesteps"] == 1_000_000 * TIMESTEPS[agent]
+    assert entry["n_timesteps"] == CompareArgs().timesteps * TIMESTEPS[agent][task]
     assert entry["n_envs"] == int(learner["n-envs"])
     assert entry["learning_rate"] == float(learner["learning-rate"]) and entry["gamma"] == float(learner["gamma"])
     if algo == "ppo":
@@ -152,6 +157,9 @@ def test_files_hold_the_comparison_settings(name, env_id):
         assert entry["normalize"] is True and learner["normalize-observation"] and learner["normalize-reward"]
         log_std = float(flags["initial-log-std"])
         assert f"log_std_init={log_std}" in entry["policy_kwargs"]
+        assert entry["clip_range"] == float(learner.get("clip-range", 0.2))
+        width = learner.get("net-arch", "64 64").split()
+        assert f"net_arch=[{', '.join(width)}]" in entry["policy_kwargs"]
     else:
         assert entry["normalize"] == "dict(norm_obs=True, norm_reward=False)" and "normalize-reward" not in learner
         log_std = float(learner["initial-log-std"])
@@ -160,6 +168,7 @@ def test_files_hold_the_comparison_settings(name, env_id):
     if flags["mode"] == "residual":
         assert wrapper == "agents.zoo.residual"
         assert kwargs["base"] == flags["base"] and kwargs["scale"] == float(flags["residual-scale"])
+        assert kwargs.get("reward_offset", 0.0) == float(flags.get("reward-offset", 0.0))
         assert entry["callback"] == [{"agents.zoo.ZeroInitResidual": {"initial_log_std": log_std}}]
     else:
         assert wrapper == "agents.zoo.pure" and "callback" not in entry
@@ -191,7 +200,10 @@ def test_learner_wrappers_check_their_arguments():
     plain.reset(seed=0), scaled.reset(seed=0)
     for _ in range(3):
         reward = plain.step(np.full(2, 0.5, np.float32))[1]
-        assert reward < 0 and scaled.step(np.full(2, 0.5, np.float32))[1] == pytest.approx(0.1 * reward)
+        assert 0 < reward <= 1 and scaled.step(np.full(2, 0.5, np.float32))[1] == pytest.approx(0.1 * reward)
+    shifted = zoo.residual(gym.make(TASK_IDS["stabilize"]), base="paper", scale=0.05, reward_offset=-1.0)
+    shifted.reset(seed=0)
+    assert -1 <= shifted.step(np.zeros(2, np.float32))[1] < 0
 
 
 def test_zero_init_callback_leaves_a_trained_model():
