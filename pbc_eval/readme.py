@@ -75,7 +75,7 @@ BLOCKS: tuple[Block, ...] = (
     ),
     Block(
         "formation-residual",
-        ("python", "experiments/formation_residual.py", "--out", "models/formation"),
+        ("python", "experiments/formation_residual.py", "--seeds", "0", "1", "2", "--out", "models/formation"),
         "models/formation/formation_residual.md",
     ),
 )  # fmt: skip
