@@ -178,6 +178,8 @@ def load(run: str | Path, best: bool = False, device: str = "cpu"):
     kind, kwargs = learner[0] if learner else ("pure", {})
     env = gym.make(env_id, **env_kwargs)
     wrapper = residual(env, **kwargs) if kind == "residual" else pure(env, **kwargs)
+    while not isinstance(wrapper, ResidualWrapper):  # under the training-only reward offset
+        wrapper = wrapper.env
     task = {task_id: task for task, task_id in TASK_IDS.items()}.get(env_id)
     metadata = {"algo": algo, "task": task, "source": "rl_zoo3", "zoo_run": str(run), "zoo_model": files["model"].name}
     return ResidualAgent.from_wrapper(model, wrapper, metadata=metadata, normalizer=normalizer)
