@@ -7,19 +7,20 @@
 
 The protocol, top to bottom:
 
-1. **Training** (``pbc-train``, ``--jobs`` processes): for every task × agent × seed, one run on the ``randomized``
-   scenario (:mod:`pbc_envs.scenarios`: plants from well below to well above every named mismatch, the nominal
-   one included, delays 0–2 steps, sensor noise), never on a named test scenario. Agents: ``residual-tuned`` and
-   ``residual-paper`` (a correction on the PBC with that gains preset) and ``pure`` (the whole action), all PPO
-   with :data:`PPO_SETTINGS`.
-2. **Selection**: each run keeps the model of its best periodic evaluation by position RMSE on its own
-   evaluation starts (``pbc-train --eval-seed 1000``), disjoint from the test starts below.
-3. **Test**: every selected model, the two PBC presets and the classical law (Kanayama / polar) run from the
-   ``--test-starts`` seeded starts of ``--test-seed`` (0, the ``pbc-eval`` starts) under every ``--scenarios``
-   entry, batched (:func:`pbc_eval.harness.evaluate_batch`). Agents: mean ± std over training seeds of the
-   per-agent mean over starts.
+1. **Training** (``pbc-train``, ``--jobs`` processes; a killed run is resumed, a run is done when its
+   ``summary.json`` exists): for every task × agent × seed (5 seeds), one run on the ``randomized`` scenario
+   (:mod:`pbc_envs.scenarios`), never on a test scenario. Agents: ``residual-tuned`` (a correction on the tuned PBC,
+   trained on the v2 reward minus its alive unit) and ``pure`` (the whole action, the Optuna search's settings),
+   PPO on :data:`PPO_SETTINGS`.
+2. **Selection**: a pure run keeps its best periodic evaluation by position RMSE on its own evaluation starts (seed
+   1000); a residual run keeps its best no-harm score (:data:`NO_HARM`: the training scenario and the nominal plant,
+   relative to its untrained agent, i.e. its PBC).
+3. **Test**: every selected model, the two PBC presets and the classical law (Kanayama / polar) from the
+   ``--test-starts`` (100) seeded starts of ``--test-seed`` (0) under every ``--scenarios`` entry, the two
+   out-of-distribution ones included, batched (:func:`agents.grid.scenario_scores`); rows aggregated with rliable
+   (:func:`row_statistics`, :mod:`agents.statistics`).
 4. **Sample efficiency**: on the learning curves (evaluation RMSE vs env steps), the target is halfway between
-   the tuned PBC (the untrained ``residual-tuned`` agent, step 0) and the best final RMSE of ``residual-tuned``
+   the tuned PBC (the untrained ``residual-tuned`` agent, step 0) and the best RMSE of ``residual-tuned``
    and ``pure``; steps to reach it per seed (``inf`` if never).
 
 Writes ``<out>/comparison.json``, ``<out>/comparison.md`` and ``<out>/learning_curves_<task>.png``.
