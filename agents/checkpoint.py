@@ -89,10 +89,6 @@ def _state_pickler():
     return StatePickler
 
 
-def _StatePickler(buffer: io.BytesIO) -> Any:
-    return _state_pickler()(buffer)
-
-
 def save_state(run_dir: Path, model: Any, progress: dict[str, Any]) -> Path:
     """Write the training state of ``model`` at its current step (atomically) and drop all but the newest
     :data:`KEEP_STATES` states. The model's logger (open files) is left out; SB3 makes a new one on resume."""
@@ -115,7 +111,7 @@ def save_state(run_dir: Path, model: Any, progress: dict[str, Any]) -> Path:
             "rng": {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()},  # noqa: NPY002
         }
         buffer = io.BytesIO()
-        _StatePickler(buffer).dump(payload)
+        _state_pickler()(buffer).dump(payload)
         data = buffer.getvalue()
     finally:
         model._logger = logger
