@@ -180,3 +180,41 @@ def test_a_grid_killed_mid_way_and_rerun_gives_the_same_tables_without_retrainin
             zipfile.ZipFile(runs / name / "model.zip") as b,
         ):
             assert a.read("policy.pth") == b.read("policy.pth")
+
+
+@pytest.mark.slow
+def test_a_ray_grid_whose_worker_is_killed_completes_with_the_serial_numbers(tmp_path, ray_tmpdir):
+    """Ray retries the task of a worker killed mid-training (``max_retries``); the grid's numbers are the serial
+    run's."""
+    import signal
+    import threading
+    import time
+
+    serial = compare(Args(**TINY, runs=tmp_path / "serial" / "runs", out=tmp_path / "serial" / "out"))
+    killed: list[int] = []
+
+    def kill_one_worker() -> None:  # the Ray worker that runs the first pbc-train child it sees
+        deadline = time.monotonic() + 300
+        while not killed and time.monotonic() < deadline:
+            for entry in Path("/proc").iterdir():
+                if not entry.name.isdigit():
+                    continue
+                try:
+                    command = (entry / "cmdline").read_bytes()
+                    parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+                except (OSError, ValueError, IndexError):
+                    continue
+                if b"agents.train" in command and b"pbc-sweep-" in command:
+                    os.kill(parent, signal.SIGKILL)
+                    killed.append(parent)
+                    return
+            time.sleep(0.01)
+
+    watcher = threading.Thread(target=kill_one_worker, daemon=True)
+    watcher.start()
+    on_ray = compare(
+        Args(**TINY, runs=tmp_path / "ray" / "runs", out=tmp_path / "ray" / "out", backend="ray", num_cpus=2)
+    )
+    watcher.join(timeout=5)
+    assert killed, "no worker was killed"
+    assert _without_timings(on_ray) == _without_timings(serial)
