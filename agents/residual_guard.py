@@ -12,7 +12,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["guard_residual", "combine", "base_terms"]
+__all__ = ["guard_residual", "combine", "base_terms", "SampledDataTerms"]
+
+
+class SampledDataTerms:
+    """What the discrete passivity guard needs in place of ȳ when the base PBC is sampled-data
+    (``for_env(env, sampled_data=True)``): the base policy and the observation batch
+    (:func:`baselines.sampled_data.discrete_guard`)."""
+
+    def __init__(self, base_policy: Any, observation: NDArray) -> None:
+        self.base_policy = base_policy
+        self.observation = np.atleast_2d(np.asarray(observation, dtype=np.float64))
 
 
 def _check_scale(scale: float) -> float:
@@ -80,14 +90,15 @@ def combine(
     residual_action: NDArray,
     scale: float,
     passivity_guard: bool = False,
-    output: NDArray | None = None,
+    output: NDArray | SampledDataTerms | None = None,
     action_limits: ArrayLike | None = None,
 ) -> NDArray[np.float32]:
     """The executed action, float32: ``clip(base + scale · residual, −1, 1)`` (base + scale · 0 is base, bit for bit).
 
     With ``passivity_guard``: ``clip(base + guard_residual(base, scale · residual, output, action_limits), −1, 1)``
     (:func:`guard_residual`; the clip only absorbs float32 rounding), which needs ``output`` (ȳ) and
-    ``action_limits``.
+    ``action_limits``; with a sampled-data base (``output`` a :class:`SampledDataTerms`), its discrete form
+    :func:`baselines.sampled_data.discrete_guard`: the next sample's storage never exceeds the base action's.
     """
     base_action = np.asarray(base_action, dtype=np.float32)
     residual = np.asarray(residual_action, dtype=np.float32)
@@ -95,7 +106,19 @@ def combine(
         return np.clip(base_action + np.float32(scale) * residual, -1.0, 1.0).astype(np.float32)
     if output is None or action_limits is None:
         raise ValueError("combine with passivity_guard=True needs the passive output and the action limits")
-    delta = guard_residual(base_action, np.float32(scale) * residual, output, action_limits)
+    if isinstance(output, SampledDataTerms):
+        from baselines.sampled_data import discrete_guard
+
+        single = base_action.ndim == 1
+        delta = discrete_guard(
+            output.base_policy,
+            output.observation,
+            np.atleast_2d(base_action),
+            np.atleast_2d(np.float32(scale) * residual),
+        )
+        delta = delta[0] if single else delta
+    else:
+        delta = guard_residual(base_action, np.float32(scale) * residual, output, action_limits)
     return np.clip(base_action + delta, -1.0, 1.0).astype(np.float32)
 
 
@@ -121,5 +144,7 @@ def base_terms(base_policy: Any, observation: NDArray, passivity_guard: bool = F
     or a batch (ȳ only with ``passivity_guard``). The wrapper, the vec-env and the agent all call this."""
     base_action, _ = base_policy.predict(observation, deterministic=True)
     base_action = np.asarray(base_action, dtype=np.float32)
+    if passivity_guard and getattr(base_policy, "sampled_data", False):
+        return base_action, SampledDataTerms(base_policy, observation)
     output = np.asarray(base_policy.passive_output(observation), dtype=np.float64) if passivity_guard else None
     return base_action, output

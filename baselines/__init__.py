@@ -23,12 +23,15 @@ __all__ = [
 ]
 
 
-def pbc_for_env(env: Any, gains: Any = "paper") -> PBCStabilizer | PBCTracker | PBCFormation:
-    """The paper's PBC for any pbc-envs env, with gains ``gains`` (``"paper"``, ``"tuned"`` or a gains object):
+def pbc_for_env(
+    env: Any, gains: Any = "paper", sampled_data: bool = False
+) -> PBCStabilizer | PBCTracker | PBCFormation:
+    """The paper's PBC for any pbc-envs env, with gains ``gains`` (``"paper"``, ``"tuned"`` or a gains object) and
+    optionally in its sampled-data form (:mod:`baselines.sampled_data`):
     :class:`PBCFormation` for the formation env (its ``predict`` is the follower law), :class:`PBCStabilizer`
     or :class:`PBCTracker` for a single-robot env or a vector env (told apart by the stabilizer's
     ``phase_frequency``)."""
     if hasattr(env, "possible_agents"):
-        return PBCFormation.for_env(env, gains=gains)
+        return PBCFormation.for_env(env, gains=gains, sampled_data=sampled_data)
     law = PBCStabilizer if hasattr(env.unwrapped, "phase_frequency") else PBCTracker
-    return law.for_env(env, gains)
+    return law.for_env(env, gains, sampled_data=sampled_data)

@@ -49,6 +49,39 @@ above holds for both with :math:`q_T = q_L` or :math:`q_L + r_i`. Measured (pape
 2.09, 0.21 m / 1.63, 0.29 m (slot) versus 2.28, 1.43 m / 3.29, 0.83 m (world); tracking 0.13, 0.75 m /
 0.002, 0.005 m (slot) versus 3.86, 2.46 m / 2.91, 2.51 m (world: heading errors are amplified by |p_d + r_i|).
 
+**Followers, stabilization with a convergence guarantee** (``follower_law="leader-tracking"``). A translation of
+a feasible trajectory is feasible under (29): with :math:`r_i` of zero heading, :math:`q_T(t) = q_L(t) + r_i` obeys
+:math:`\dot q_T = J_{12}(\theta_L)\nu_L` with :math:`\theta_T = \theta_L`, the kinematics of a robot with body
+velocity :math:`\nu_L`. So follower i may run the tracking PBC (:mod:`baselines.pbc_tracker`) on the leader's
+*actual* trajectory shifted by :math:`r_i`, with the leader's velocity and acceleration as the feed-forward
+:math:`\nu_d = \nu_L`, :math:`\dot\nu_d = \dot\nu_L`:
+
+.. math::
+
+    \hat H_i = \tfrac12(\nu_i - \nu_L)^\top M(\nu_i - \nu_L) + \tfrac{k_p}{2}|p_i - r_i - R(e_\theta)p_L|^2
+      + k_\theta(1 - \cos e_\theta), \qquad e_\theta = \theta_i - \theta_L,
+
+    u_i = -(J_{22}(p_i) - R_{22})\nu_L + M\dot\nu_L - (\Psi_q J_{12})^\top K(\bar q_i - \bar q_d)
+      - C(\nu_i - \nu_L).
+
+The tracker's derivation (Theorem 1 with :math:`\gamma = -M^{1/2}\nu_L`, Ψ constant along the flow of the shifted
+leader, :math:`\partial W/\partial t = 0`) goes through unchanged with the reference replaced by
+:math:`q_T`, because it only uses :math:`\dot q_T = J_{12}(\theta_T)\nu_d`:
+
+.. math::
+
+    \frac{d\hat H_i}{dt} = -(\nu_i - \nu_L)^\top C(\nu_i - \nu_L) \le 0
+
+for *every* leader motion — the cascade term :math:`(\bar q_i - s_i)^\top K\dot s_i` of the paper's law is gone, so
+the formation error is bounded by its start, :math:`\tfrac{k_p}{2}|p_i - p_L - r_i|^2 \le \hat H_i(0)` up to the
+heading term, and decreases while the leader moves (the tracker's convergence argument). What the guarantee does not
+give: once the leader is at rest (:math:`\nu_L = 0`) the law is a smooth time-invariant feedback, which by Brockett
+cannot make an error across the follower's wheel axis vanish; the measured errors (``pbc-eval --task
+formation-stabilize``) show how close the followers get while the leader is still moving. It needs the leader's
+acceleration, which the env communicates with ``formation_v0.parallel_env(..., follower_observation="leader_state")``
+(the plant equation at the leader's state under its last input: one control period old in the env, exact in the
+continuous-time tests).
+
 **Followers, tracking.** Follower i runs the tracking law on the leader's reference shifted by
 :math:`r_i` (:class:`pbc_envs.references.ShiftedReference`, feasible because the relative heading is 0), so its
 loop does not depend on the leader's state: :math:`\dot{\hat H}_i = -\bar y_i^\top C\bar y_i` exactly, and
@@ -65,13 +98,28 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from baselines.pbc_stabilizer import PBCStabilizer, StabilizerGains, matched_phase_gains, stabilizer_terms
-from baselines.pbc_tracker import PBCTracker, TrackerGains, tracker_input, tracker_output, tracker_storage
+from baselines.pbc_stabilizer import (
+    PBCStabilizer,
+    StabilizerGains,
+    advance_phase,
+    matched_phase_gains,
+    stabilizer_terms,
+)
+from baselines.pbc_tracker import (
+    PBCTracker,
+    TrackerGains,
+    advance_track_observation,
+    tracker_input,
+    tracker_output,
+    tracker_storage,
+)
 from baselines.policy import ObservationPolicy, preset_gains
+from baselines.sampled_data import advance_moving_frame, advance_robot, pose_rows
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import formation_v0, tasks
 from pbc_envs.dynamics import RobotParams, inertia_sqrt, kinematic_matrix
-from pbc_envs.formation_v0 import LEADER, FormationParallelEnv
+from pbc_envs.formation_v0 import LEADER, FormationParallelEnv, leader_acceleration
+from pbc_envs.references import Reference
 from pbc_envs.robot_tasks import ACTION_LIMITS
 
 __all__ = [
@@ -84,8 +132,14 @@ __all__ = [
     "formation_target_rate",
     "FollowerStabilizer",
     "FollowerTracker",
+    "LeaderTrackingFollower",
+    "FOLLOWER_LAWS",
     "PBCFormation",
 ]
+
+#: The follower laws of :class:`PBCFormation`: the paper's (28) / shifted-reference tracker, or the tracker on the
+#: leader's actual trajectory (module docstring).
+FOLLOWER_LAWS = ("paper", "leader-tracking")
 
 
 def formation_target(leader_q: NDArray, offsets: NDArray) -> NDArray[np.float64]:
@@ -194,7 +248,8 @@ def _split_follower_stabilize(observation: NDArray):
 
 
 class _FollowerPolicy(ObservationPolicy):
-    """A follower law: the observation policy plus the choice of coordinates for Ψ."""
+    """A follower law: the observation policy plus the choice of coordinates for Ψ and what the env's follower
+    observation holds (``follower_observation``: ``"leader_state"`` adds the leader's acceleration)."""
 
     def __init__(
         self,
@@ -203,9 +258,17 @@ class _FollowerPolicy(ObservationPolicy):
         gains: StabilizerGains | TrackerGains | None = None,
         nominal_damping: ArrayLike = 0.0,
         slot_centred: bool = True,
+        follower_observation: str = "relative_pose",
     ) -> None:
         super().__init__(params, action_limits, gains, nominal_damping)
         self.slot_centred = bool(slot_centred)
+        if follower_observation not in formation_v0.FOLLOWER_OBSERVATIONS:
+            raise ValueError(
+                f"follower_observation must be one of {formation_v0.FOLLOWER_OBSERVATIONS}, got {follower_observation!r}"
+            )
+        self.follower_observation = follower_observation
+        if follower_observation == "leader_state":
+            self.observation_dim = type(self).observation_dim + formation_v0.LEADER_ACCELERATION_DIM
 
 
 class FollowerStabilizer(_FollowerPolicy):
@@ -240,6 +303,14 @@ class FollowerStabilizer(_FollowerPolicy):
             q, nu, leader_q, offsets, sin_wt, cos_wt, self.gains, self.params, self.slot_centred
         )
 
+    def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
+        """The next observation under the nominal model: the follower by the env's RK4, the phase by w·dt, the
+        leader as a frame with its observed velocity (and acceleration, with ``"leader_state"``; else 0)."""
+        q, nu, sin_wt, cos_wt, _, _, _ = _split_follower_stabilize(observation)
+        q1, nu1 = advance_robot(q, nu, inputs, self)
+        own = np.concatenate([pose_rows(q1, nu1), advance_phase(sin_wt, cos_wt, self)], axis=-1)
+        return _with_moved_leader(observation, own, q, q1, self)
+
 
 class FollowerTracker(_FollowerPolicy):
     """The follower's formation-tracking PBC: the tracker on the shifted reference in obs[0:14] (22 entries).
@@ -270,6 +341,103 @@ class FollowerTracker(_FollowerPolicy):
         _, nu, _, nu_d, _ = self._split(observation)
         return tracker_output(nu, nu_d, self.params)
 
+    #: The leader's reference path (``PBCFormation.for_env`` sets the env's); followers track it shifted by r_i.
+    reference: Reference | None = None
+
+    def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
+        """The next observation under the nominal model: the own block as :meth:`PBCTracker.advance` on the
+        leader's reference shifted by r_i; the leader block (only its offsets enter Ĥ_i) kept."""
+        _, _, offsets = formation_v0.split_leader_block(observation)
+        own = advance_track_observation(observation[..., : tasks.TRACK_OBS_DIM], inputs, self, self.reference, offsets)
+        return np.concatenate([own, observation[..., tasks.TRACK_OBS_DIM :]], axis=-1)
+
+
+class LeaderTrackingFollower(_FollowerPolicy):
+    """Follower i runs the tracker on the leader's actual trajectory shifted by r_i (``follower_law=
+    "leader-tracking"``, module docstring): dĤ_i/dt = −(ν_i − ν_L)ᵀC(ν_i − ν_L) for every leader motion.
+
+    Reads ``follower_observation="leader_state"`` observations of either mode (18 or 30 entries): the follower's
+    pose and velocity (entries 0–5), the leader's acceleration and the leader block.
+
+    Args:
+        mode: The env's mode (``"stabilize"`` or ``"track"``; sets the width of the own block).
+        params, action_limits, nominal_damping: As :class:`FollowerTracker`.
+        gains: :class:`~baselines.pbc_tracker.TrackerGains` (paper defaults).
+        slot_centred: Ψ at ``(q_i − r_i; q_L)`` (default) or ``(q_i; q_L + r_i)``.
+    """
+
+    gains_class = TrackerGains
+    observation_dim = tasks.STABILIZE_OBS_DIM + formation_v0.LEADER_BLOCK_DIM
+
+    def __init__(
+        self,
+        mode: str = "stabilize",
+        params: RobotParams | None = None,
+        action_limits: tuple[float, float] = ACTION_LIMITS,
+        gains: TrackerGains | None = None,
+        nominal_damping: ArrayLike = 0.0,
+        slot_centred: bool = True,
+    ) -> None:
+        super().__init__(params, action_limits, gains, nominal_damping, slot_centred, "leader_state")
+        if mode not in formation_v0.MODES:
+            raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
+        own = tasks.STABILIZE_OBS_DIM if mode == "stabilize" else tasks.TRACK_OBS_DIM
+        self.observation_dim = own + formation_v0.LEADER_ACCELERATION_DIM + formation_v0.LEADER_BLOCK_DIM
+
+    def _split(self, observation: NDArray):
+        """``(q, ν, q_d, ν_d, ν̇_d)`` of the tracker: the follower against q_L + r_i with ν_L, ν̇_L."""
+        obs = np.asarray(observation, dtype=np.float64)
+        q = np.stack([obs[..., 0], obs[..., 1], np.arctan2(obs[..., 3], obs[..., 2])], axis=-1)
+        relative, leader_nu, offsets = formation_v0.split_leader_block(obs)
+        leader_q = q + relative
+        leader_q[..., 2] = tasks.wrap_angle(leader_q[..., 2])
+        if self.slot_centred:
+            q, target = q - offsets, leader_q
+        else:
+            target = formation_target(leader_q, offsets)
+        return q, obs[..., 4:6], target, leader_nu, leader_acceleration(obs)
+
+    def control(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, q_d, nu_d, nu_dot_d = self._split(observation)
+        return tracker_input(q, nu, q_d, nu_d, nu_dot_d, self.gains, self.params, self.nominal_damping)
+
+    def storage(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, q_d, nu_d, _ = self._split(observation)
+        return tracker_storage(q, nu, q_d, nu_d, self.gains, self.params)
+
+    def output(self, observation: NDArray) -> NDArray[np.float64]:
+        _, nu, _, nu_d, _ = self._split(observation)
+        return tracker_output(nu, nu_d, self.params)
+
+    def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
+        """The next observation under the nominal model: the follower by the env's RK4, the leader as a frame with
+        its communicated velocity and acceleration (exact if its input is held over the period)."""
+        obs = np.asarray(observation, dtype=np.float64)
+        q = np.stack([obs[..., 0], obs[..., 1], np.arctan2(obs[..., 3], obs[..., 2])], axis=-1)
+        q1, nu1 = advance_robot(q, obs[..., 4:6], inputs, self)
+        own = obs[..., : self.observation_dim - formation_v0.LEADER_BLOCK_DIM - formation_v0.LEADER_ACCELERATION_DIM]
+        own = np.concatenate([pose_rows(q1, nu1), own[..., 6:]], axis=-1)
+        return _with_moved_leader(obs, own, q, q1, self)
+
+
+def _with_moved_leader(observation: NDArray, own: NDArray, q: NDArray, q1: NDArray, policy: Any) -> NDArray:
+    """``[own, (ν̇_L), leader block]`` with the leader moved over one period as a frame with its observed velocity
+    and acceleration (0 without ``"leader_state"``), relative to the follower's new pose ``q1``."""
+    obs = np.asarray(observation, dtype=np.float64)
+    relative, leader_nu, offsets = formation_v0.split_leader_block(obs)
+    communicated = policy.follower_observation == "leader_state"
+    acceleration = leader_acceleration(obs) if communicated else np.zeros_like(leader_nu)
+    leader_q = q + relative
+    leader_q1, leader_nu1 = advance_moving_frame(
+        leader_q, leader_nu, acceleration, policy.params, policy.dt, policy.substeps
+    )
+    delta = leader_q1 - q1
+    block = np.concatenate(
+        [delta[..., :2], np.cos(delta[..., 2:3]), np.sin(delta[..., 2:3]), leader_nu1, offsets[..., :2]], axis=-1
+    )
+    parts = [own, acceleration, block] if communicated else [own, block]
+    return np.concatenate(parts, axis=-1)
+
 
 def _formation_base(env: Any) -> FormationParallelEnv:
     """The :class:`FormationParallelEnv` inside ``env`` (parallel env, AEC conversion or wrappers)."""
@@ -297,7 +465,11 @@ class PBCFormation:
         slot_centred: Followers evaluate Ψ centred on their slot (default) or on the world origin
             (:func:`follower_coordinates`).
         follower_gains: Gains of the followers' law (default: the leader's ``stabilizer_gains`` /
-            ``tracker_gains``).
+            ``tracker_gains``; :class:`TrackerGains` for ``"leader-tracking"``).
+        follower_law: ``"paper"`` (default: (28) in stabilize mode, the tracker on the shifted reference in track
+            mode) or ``"leader-tracking"`` (the tracker on the leader's actual trajectory shifted by r_i, both
+            modes; needs ``follower_observation="leader_state"``).
+        follower_observation: What the env's follower observations hold (the env argument of that name).
 
     Example:
         >>> from pbc_envs import formation_v0
@@ -317,22 +489,41 @@ class PBCFormation:
         nominal_damping: ArrayLike = 0.0,
         slot_centred: bool = True,
         follower_gains: StabilizerGains | TrackerGains | None = None,
+        follower_law: str = "paper",
+        follower_observation: str = "relative_pose",
     ) -> None:
         if mode not in formation_v0.MODES:
             raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
+        if follower_law not in FOLLOWER_LAWS:
+            raise ValueError(f"follower_law must be one of {FOLLOWER_LAWS}, got {follower_law!r}")
+        if follower_law == "leader-tracking" and follower_observation != "leader_state":
+            raise ValueError(
+                "follower_law='leader-tracking' needs the leader's acceleration in the follower observations: build "
+                "the env with formation_v0.parallel_env(..., follower_observation='leader_state') (this one has "
+                f"follower_observation={follower_observation!r})"
+            )
         self.mode = mode
+        self.follower_law = follower_law
+        self.follower_observation = follower_observation
         if mode == "stabilize":
             stabilizer = stabilizer_gains if stabilizer_gains is not None else StabilizerGains()
             follower = follower_gains if follower_gains is not None else stabilizer
             self.leader: ObservationPolicy = PBCStabilizer(params, action_limits, stabilizer, nominal_damping)
-            self.follower: ObservationPolicy = FollowerStabilizer(
-                params, action_limits, follower, nominal_damping, slot_centred
-            )
+            if follower_law == "paper":
+                self.follower: ObservationPolicy = FollowerStabilizer(
+                    params, action_limits, follower, nominal_damping, slot_centred, follower_observation
+                )
         else:
             tracker = tracker_gains if tracker_gains is not None else TrackerGains()
             follower = follower_gains if follower_gains is not None else tracker
             self.leader = PBCTracker(params, action_limits, tracker, nominal_damping)
-            self.follower = FollowerTracker(params, action_limits, follower, nominal_damping, slot_centred)
+            if follower_law == "paper":
+                self.follower = FollowerTracker(
+                    params, action_limits, follower, nominal_damping, slot_centred, follower_observation
+                )
+        if follower_law == "leader-tracking":
+            follower = follower_gains if isinstance(follower_gains, TrackerGains) else tracker_gains
+            self.follower = LeaderTrackingFollower(mode, params, action_limits, follower, nominal_damping, slot_centred)
 
     @classmethod
     def for_env(
@@ -343,25 +534,32 @@ class PBCFormation:
         slot_centred: bool = True,
         gains: str | None = None,
         follower_gains: StabilizerGains | TrackerGains | None = None,
+        follower_law: str = "paper",
+        sampled_data: bool = False,
     ) -> PBCFormation:
-        """Build from a formation env: its mode, nominal parameters, action limits and phase frequency.
+        """Build from a formation env: its mode, nominal parameters, action limits, phase frequency and follower
+        observations (``follower_law="leader-tracking"`` refuses an env without ``follower_observation=
+        "leader_state"``, naming that argument). ``sampled_data=True``: every law in its sampled-data form
+        (:mod:`baselines.sampled_data`) at the env's dt and substeps, the trackers following the env's reference.
 
         ``gains="paper"`` or ``"tuned"`` picks a preset for every law at once (it overrides the other gains): the
         leader runs the single-robot preset (:meth:`PBCStabilizer.preset`, :meth:`PBCTracker.preset`); the
         stabilizing followers run the ``"formation_stabilizer"`` preset (searched on the formation, with the
         leader on the tuned stabilizer), the tracking followers the tracker's (their loop is the tracker's on a
-        shifted reference).
+        shifted reference), the leader-tracking followers the tracker's preset too.
         """
         base = _formation_base(env)
         if gains is not None:
             stabilizer_gains, tracker_gains = PBCStabilizer.preset(gains), PBCTracker.preset(gains)
             follower_gains = (
-                preset_gains(StabilizerGains, "formation_stabilizer", gains) if base.mode == "stabilize" else None
+                preset_gains(StabilizerGains, "formation_stabilizer", gains)
+                if base.mode == "stabilize" and follower_law == "paper"
+                else None
             )
         stabilizer_gains = matched_phase_gains(stabilizer_gains, base.phase_frequency)
         if isinstance(follower_gains, StabilizerGains):
             follower_gains = matched_phase_gains(follower_gains, base.phase_frequency)
-        return cls(
+        policy = cls(
             base.mode,
             base.nominal_params,
             tuple(base.action_limits),
@@ -370,7 +568,15 @@ class PBCFormation:
             base.nominal_damping,
             slot_centred=slot_centred,
             follower_gains=follower_gains,
+            follower_law=follower_law,
+            follower_observation=base.follower_observation,
         )
+        if sampled_data:
+            for law in (policy.leader, policy.follower):
+                law.sampled_data, law.dt, law.substeps = True, base.config.dt, base.config.substeps
+                if isinstance(law, PBCTracker | FollowerTracker):
+                    law.reference = base.reference
+        return policy
 
     def act(self, observations: dict[str, ArrayLike]) -> dict[str, NDArray[np.float32]]:
         """Normalized actions for every agent in ``observations`` (dict agent -> float32 (2,))."""

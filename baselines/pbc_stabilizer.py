@@ -38,12 +38,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from baselines.policy import ObservationPolicy, as_gain_matrix
+from baselines.sampled_data import advance_robot, pose_rows
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.tasks import split_stabilize_observation
 
 __all__ = [
+    "advance_phase",
     "StabilizerGains",
     "matched_phase_gains",
     "stabilizer_terms",
@@ -156,6 +158,12 @@ def stabilizer_output(q, nu, sin_wt, cos_wt, gains: StabilizerGains, params: Rob
     return passive_output(nu, gamma, params)
 
 
+def advance_phase(sin_wt: NDArray, cos_wt: NDArray, policy: Any) -> NDArray[np.float64]:
+    """``[sin w(t + dt), cos w(t + dt)]`` (N, 2) from ``sin wt, cos wt`` (w: the gains' ``gamma_frequency``)."""
+    step = policy.gains.gamma_frequency * policy.dt
+    return np.stack([sin_wt * np.cos(step) + cos_wt * np.sin(step), cos_wt * np.cos(step) - sin_wt * np.sin(step)], -1)
+
+
 class PBCStabilizer(ObservationPolicy):
     """The paper's stabilizer as a policy on ``DiffDriveStabilize-v2`` observations (SB3 ``predict`` protocol).
 
@@ -198,3 +206,8 @@ class PBCStabilizer(ObservationPolicy):
     def output(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)
         return stabilizer_output(q, nu, sin_wt, cos_wt, self.gains, self.params)
+
+    def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
+        """The next observation under the nominal model: the robot by the env's RK4, the phase by w·dt."""
+        q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)
+        return np.concatenate([pose_rows(*advance_robot(q, nu, inputs, self)), advance_phase(sin_wt, cos_wt, self)], -1)

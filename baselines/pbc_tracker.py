@@ -28,14 +28,17 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from baselines.policy import ObservationPolicy, as_gain_matrix
+from baselines.sampled_data import advance_moving_frame, advance_robot
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import tasks
 from pbc_envs.dynamics import RobotParams, inertia_sqrt
+from pbc_envs.references import Reference
 from pbc_envs.tasks import split_track_observation
 
 __all__ = ["TrackerGains", "tracking_coordinates", "tracker_input", "tracker_storage", "tracker_output", "PBCTracker"]
@@ -133,6 +136,24 @@ def tracker_output(nu, reference_velocity, params: RobotParams) -> NDArray[np.fl
     return passive_output(nu, -inertia_sqrt(params) * reference_velocity, params)
 
 
+def advance_track_observation(
+    observation: NDArray, inputs: NDArray, policy: Any, reference: Reference | None = None, shift: Any = 0.0
+) -> NDArray[np.float64]:
+    """The 20 tracking entries one period later (float64; :meth:`PBCTracker.advance`): the reference from
+    ``reference`` (translated by ``shift``) where its path says where it goes (:meth:`Reference.advance`), else
+    as a frame with the observed ν_d and constant ν̇_d."""
+    q, nu, q_d, nu_d, nu_dot_d = split_track_observation(observation)
+    q1, nu1 = advance_robot(q, nu, inputs, policy)
+    shift = np.zeros(3) + np.asarray(shift)
+    sample = None if reference is None else reference.advance(q_d - shift, policy.dt, policy.substeps)
+    if sample is None:
+        q_d1, nu_d1 = advance_moving_frame(q_d, nu_d, nu_dot_d, policy.params, policy.dt, policy.substeps)
+    else:
+        q_d1, nu_d1, nu_dot_d = sample.pose + shift, sample.velocity, sample.acceleration
+    columns = (*q1.T, *nu1.T, *q_d1.T, *nu_d1.T, *np.asarray(nu_dot_d).T)
+    return np.stack(tasks.track_features(*columns), axis=-1)
+
+
 class PBCTracker(ObservationPolicy):
     """The paper's tracker as a policy on ``DiffDriveTrack-v2`` observations (SB3 ``predict`` protocol).
 
@@ -146,6 +167,8 @@ class PBCTracker(ObservationPolicy):
     gains_class = TrackerGains
     preset_key = "tracker"
     observation_dim = tasks.TRACK_OBS_DIM
+    #: The reference path the sampled-data prediction follows (``for_env`` sets the env's).
+    reference: Reference | None = None
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, q_d, nu_d, nu_dot_d = split_track_observation(observation)
@@ -158,3 +181,17 @@ class PBCTracker(ObservationPolicy):
     def output(self, observation: NDArray) -> NDArray[np.float64]:
         _, nu, _, nu_d, _ = split_track_observation(observation)
         return tracker_output(nu, nu_d, self.params)
+
+    def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
+        """The next observation under the nominal model: the robot by the env's RK4, the reference as a frame
+        moving with the observed ν_d and constant ν̇_d (:func:`baselines.sampled_data.advance_moving_frame`), or,
+        built by ``for_env``, the env's reference (:meth:`~pbc_envs.references.Reference.advance`: the controller
+        knows its own reference path)."""
+        return advance_track_observation(observation, inputs, self, self.reference)
+
+    @classmethod
+    def for_env(cls, env: Any, gains: Any = None, **options: Any) -> PBCTracker:
+        """As :meth:`ObservationPolicy.for_env`; the sampled-data form also takes the env's reference path."""
+        policy = super().for_env(env, gains, **options)
+        policy.reference = getattr(env.unwrapped, "reference", None)
+        return policy

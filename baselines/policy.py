@@ -15,6 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from baselines.sampled_data import sampled_data_input
 from pbc_envs.dynamics import RobotParams, validate_damping
 from pbc_envs.robot_tasks import ACTION_LIMITS
 from pbc_envs.validation import positive_pair
@@ -70,13 +71,17 @@ class ObservationPolicy(abc.ABC):
         action_limits: Generalized force/torque (N, N·m) that action ±1 means in the env.
         gains: An instance of ``gains_class`` (default: its defaults).
         nominal_damping: R22 diagonal the law compensates (default 0).
+        sampled_data: Correct the law where the next sample's storage would rise (:mod:`baselines.sampled_data`);
+            needs ``dt`` (``for_env`` passes the env's) and a law with :meth:`advance`.
+        dt: Control period (s) of the sampled-data prediction. substeps: RK4 steps per period (the env's).
     """
 
     gains_class: ClassVar[type]
     #: Key of the law's entry in :data:`PRESETS_FILE`.
     preset_key: ClassVar[str]
-    #: Width of the observations the law reads (checked by ``predict`` and ``storage_function``).
-    observation_dim: ClassVar[int]
+    #: Width of the observations the law reads (checked by ``predict`` and ``storage_function``; a class constant,
+    #: or set per instance where the env's arguments change it).
+    observation_dim: int
 
     def __init__(
         self,
@@ -84,6 +89,10 @@ class ObservationPolicy(abc.ABC):
         action_limits: ArrayLike = ACTION_LIMITS,
         gains: Any = None,
         nominal_damping: ArrayLike = 0.0,
+        *,
+        sampled_data: bool = False,
+        dt: float | None = None,
+        substeps: int = 1,
     ) -> None:
         self.params = params if params is not None else RobotParams()
         if not isinstance(self.params, RobotParams):
@@ -93,6 +102,23 @@ class ObservationPolicy(abc.ABC):
         self.gains = gains if gains is not None else self.gains_class()
         if not isinstance(self.gains, self.gains_class):
             raise TypeError(f"gains must be a {self.gains_class.__name__}, got {type(self.gains).__name__}")
+        self.sampled_data = bool(sampled_data)
+        if self.sampled_data:
+            if type(self).advance is ObservationPolicy.advance:
+                raise ValueError(
+                    f"sampled_data=True needs a law with a storage prediction; {type(self).__name__} has none"
+                )
+            if dt is None or not (np.isfinite(dt) and dt > 0):
+                raise ValueError(
+                    f"sampled_data=True needs the control period dt > 0 (s), got {dt!r}; for_env(env, sampled_data=True) "
+                    "passes the env's"
+                )
+            if int(substeps) != substeps or substeps < 1:
+                raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        self.dt = None if dt is None else float(dt)
+        self.substeps = int(substeps)
+        #: Rows of the last sampled-data call where no candidate kept the next storage from rising.
+        self.last_infeasible: NDArray[np.bool_] | None = None
 
     @classmethod
     def preset(cls, name: str) -> Any:
@@ -104,10 +130,14 @@ class ObservationPolicy(abc.ABC):
         """Build from an env: its nominal parameters, action limits and assumed damping.
 
         ``gains``: a ``gains_class`` instance, a preset name (``"paper"``, the default, or ``"tuned"``) or None.
+        ``sampled_data=True``: the sampled-data form of the law at the env's ``dt`` and ``substeps``.
         """
         base = env.unwrapped
         if isinstance(gains, str):
             gains = cls.preset(gains)
+        if options.get("sampled_data"):
+            options.setdefault("dt", base.dt)
+            options.setdefault("substeps", getattr(base, "substeps", 1))
         return cls(base.nominal_params, base.action_limits, gains, base.nominal_damping, **options)
 
     @abc.abstractmethod
@@ -124,6 +154,11 @@ class ObservationPolicy(abc.ABC):
         The law's input makes dĤ/dt = −ȳᵀCȳ + ȳᵀΔu for any extra input Δu (continuous time, nominal model).
         """
         raise NotImplementedError(f"{type(self).__name__} has no passive output")
+
+    def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
+        """The next observation batch (float64) predicted under the nominal model with ``inputs`` u (N, 2) held for
+        ``dt`` (:mod:`baselines.sampled_data`); laws with a storage implement it."""
+        raise NotImplementedError(f"{type(self).__name__} has no storage prediction")
 
     def _as_batch(self, observation: ArrayLike) -> tuple[NDArray[np.float64], bool]:
         obs = np.asarray(observation, dtype=np.float64)
@@ -142,9 +177,11 @@ class ObservationPolicy(abc.ABC):
         episode_start: Any = None,
         deterministic: bool = False,
     ) -> tuple[NDArray[np.float32], Any]:
-        """Normalized action clip(u / action_limits, −1, 1) (float32); the law is deterministic either way."""
+        """Normalized action clip(u / action_limits, −1, 1) (float32); the law is deterministic either way (with
+        ``sampled_data``, u is :func:`baselines.sampled_data.sampled_data_input`)."""
         obs, single = self._as_batch(observation)
-        action = np.clip(self.control(obs) / self.action_limits, -1.0, 1.0).astype(np.float32)
+        inputs = sampled_data_input(self, obs) if self.sampled_data else self.control(obs)
+        action = np.clip(inputs / self.action_limits, -1.0, 1.0).astype(np.float32)
         return (action[0] if single else action), state
 
     def storage_function(self, observation: ArrayLike) -> float | NDArray[np.float64]:

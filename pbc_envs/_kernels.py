@@ -149,6 +149,29 @@ def energies(states: NDArray[np.float64], coefficients: NDArray[np.float64]) -> 
     return kinetic_energy(states[:, 3], states[:, 4], coefficients[..., MASS_TILDE], coefficients[..., INERTIA_TILDE])
 
 
+def body_accelerations(
+    states: NDArray[np.float64], actions: NDArray[np.float64], coefficients: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """ν̇ = [v̇, ω̇] of (N, 5) states under normalized actions (N, 2) (clipped to [−1, 1]), coefficients (14,) or
+    (N, 14): the plant equation :func:`pbc_envs.dynamics.state_derivative` at these states."""
+    c = coefficients if coefficients.ndim == 2 else coefficients[None]
+    actions = _clip_unit(actions)
+    _, _, _, v_dot, omega_dot = state_derivative(
+        states[:, 2],
+        states[:, 3],
+        states[:, 4],
+        actions[:, 0] * c[:, U1_MAX],
+        actions[:, 1] * c[:, U2_MAX],
+        c[:, D],
+        c[:, MASS_TILDE],
+        c[:, INERTIA_TILDE],
+        c[:, MD],
+        c[:, B_V],
+        c[:, B_OMEGA],
+    )
+    return np.stack([v_dot, omega_dot], axis=-1)
+
+
 def _maybe_njit(function: Callable) -> Callable:
     return numba.njit(cache=True)(function) if NUMBA_ENABLED else function
 

@@ -43,6 +43,17 @@ with ``Δ = q_L − q_i`` in the world frame (so the follower's target is ``q_i 
 ± ``arena_size``, relative positions ± 2 ``arena_size``, offsets ± ``arena_size``, velocities
 ± ``velocity_limits``, reference accelerations ± ``velocity_limits / dt``, unit-circle entries ± 1.
 
+What a follower observes of the leader is the argument ``follower_observation``:
+
+* ``"relative_pose"`` (default, the paper's information): the leader block above (relative pose, the leader's
+  velocity, the follower's offset) — 16 / 28 entries;
+* ``"leader_state"``: as if the leader communicated its motion, the block is preceded by the leader's body
+  acceleration ``[v̇_L, ω̇_L]`` (m/s², rad/s², bounds ± ``velocity_limits / dt``): the plant equation at the
+  leader's current state under the input it applied in the last control period (0 at reset) — 18 / 30 entries,
+  ``[own block, v̇_L, ω̇_L, leader block]`` (the leader block stays last). The follower law
+  ``PBCFormation.for_env(env, follower_law="leader-tracking")`` needs it (the leader's velocity and
+  acceleration are its feed-forward).
+
 ## Rewards (per agent, per step)
 
 Every reward is ``1 − tanh(c / b)`` of a step cost c (b = ``cost_bound``, 10), as in the single-robot envs
@@ -104,7 +115,7 @@ from numpy.typing import ArrayLike, NDArray
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
-from pbc_envs import dynamics, perturbations, tasks, validation
+from pbc_envs import _kernels, dynamics, perturbations, tasks, validation
 from pbc_envs.envs.base import RenderMixin, check_render_mode
 from pbc_envs.references import Reference
 from pbc_envs.rendering import PathBuffer
@@ -124,6 +135,9 @@ __all__ = [
     "validate_offsets",
     "leader_block",
     "split_leader_block",
+    "FOLLOWER_OBSERVATIONS",
+    "LEADER_ACCELERATION_DIM",
+    "leader_acceleration",
 ]
 
 LEADER = "leader"
@@ -131,6 +145,10 @@ _FLOAT32_MAX = float(np.finfo(np.float32).max)
 MODES = ("stabilize", "track")
 #: Entries of the leader block at the end of every follower observation.
 LEADER_BLOCK_DIM = 8
+#: What a follower observes of the leader (argument ``follower_observation``; see the module docstring).
+FOLLOWER_OBSERVATIONS = ("relative_pose", "leader_state")
+#: Entries of the leader's acceleration ``[v̇_L, ω̇_L]`` before the leader block (``"leader_state"`` only).
+LEADER_ACCELERATION_DIM = 2
 
 #: The paper's relative poses r_i (Section IV.B: Fig. 3; Section IV.D: Figs. 7–8).
 PAPER_OFFSETS: dict[str, tuple[tuple[float, float, float], ...]] = {
@@ -206,6 +224,14 @@ def split_leader_block(observation: ArrayLike):
     return relative, obs[..., 4:6], offsets
 
 
+def leader_acceleration(observation: ArrayLike) -> NDArray[np.float64]:
+    """``[v̇_L, ω̇_L]`` of a ``follower_observation="leader_state"`` follower observation (the 2 entries before the
+    leader block), float64 (..., 2)."""
+    obs = np.asarray(observation, dtype=np.float64)
+    end = obs.shape[-1] - LEADER_BLOCK_DIM
+    return obs[..., end - LEADER_ACCELERATION_DIM : end]
+
+
 class _PolicyActor:
     """A policy's deterministic ``predict`` as an obs -> action map (a class, so the env stays picklable)."""
 
@@ -249,6 +275,8 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         scripted_leader: ``False`` (the leader is an agent), a policy with SB3's ``predict`` (e.g.
             ``baselines.PBCTracker()``; its deterministic action drives the leader) or a callable mapping the
             leader's observation (float32 array) to its normalized action.
+        follower_observation: ``"relative_pose"`` (default) or ``"leader_state"`` (the leader's acceleration
+            too, as if communicated; see the module docstring).
         render_mode: ``None``, ``"rgb_array"`` (headless) or ``"human"``.
         **config: Every argument of the single-robot envs, with their meaning
             (:class:`~pbc_envs.robot_tasks.RobotTaskConfig`): ``dt``, ``substeps``, ``params``, ``nominal_params``,
@@ -295,12 +323,19 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         init_heading_range: float | None = None,
         init_velocity_range: float = 0.0,
         scripted_leader: Any = False,
+        follower_observation: str = "relative_pose",
         render_mode: str | None = None,
         **config: Any,
     ) -> None:
         if not isinstance(mode, str) or mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.mode = mode
+        if not isinstance(follower_observation, str) or follower_observation not in FOLLOWER_OBSERVATIONS:
+            raise ValueError(
+                f"follower_observation must be one of {FOLLOWER_OBSERVATIONS}, got {follower_observation!r}"
+            )
+        self.follower_observation = follower_observation
+        self._communicates_acceleration = follower_observation == "leader_state"
         self.phase_frequency = validation.check_positive(
             phase_frequency, "phase_frequency", "rad/s", maximum=validation.MAX_PHASE_FREQUENCY
         )
@@ -377,8 +412,11 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         self._velocity_buffer = np.empty((len(self.robots), 2))
         self._acceleration_buffer = np.empty((len(self.robots), 2))
         self._agent_rows = np.array([self._robot_index[name] for name in self.possible_agents])
-        self._block_low = self._follower_low[-LEADER_BLOCK_DIM:].astype(np.float64)
-        self._block_high = self._follower_high[-LEADER_BLOCK_DIM:].astype(np.float64)
+        extra = LEADER_BLOCK_DIM + (LEADER_ACCELERATION_DIM if self._communicates_acceleration else 0)
+        self._block_low = self._follower_low[-extra:].astype(np.float64)
+        self._block_high = self._follower_high[-extra:].astype(np.float64)
+        #: The leader's [v̇, ω̇] under the input it applied last (communicated with ``"leader_state"``).
+        self._leader_acceleration = np.zeros(dynamics.ACTION_DIM)
         self._unbounded = np.full(self._leader_low.shape, np.inf, dtype=np.float32)
 
     # --- spaces -----------------------------------------------------------------------------------
@@ -392,6 +430,9 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         size = self.config.arena_size
         v_max, omega_max = self.config.velocity_limits
         block = np.array([2 * size, 2 * size, 1.0, 1.0, v_max, omega_max, size, size], np.float32)
+        if self._communicates_acceleration:
+            dt = self.config.dt
+            block = np.concatenate([np.array([v_max / dt, omega_max / dt], np.float32), block])
         return np.concatenate([self._leader_low, -block]), np.concatenate([self._leader_high, block])
 
     # --- task quantities ---------------------------------------------------------------------------
@@ -438,6 +479,9 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
     def _observations(self) -> dict[str, NDArray[np.float32]]:
         own = self._own_observations()
         block = leader_block(self.states[1:], self.states[0], self.offsets)
+        if self._communicates_acceleration:
+            accelerations = np.broadcast_to(self._leader_acceleration, (self.n_followers, LEADER_ACCELERATION_DIM))
+            block = np.concatenate([accelerations, block], axis=1)
         block = np.minimum(np.maximum(block, self._block_low, out=block), self._block_high, out=block)
         block = block.astype(np.float32)
         follower_obs = np.concatenate([own[1:], block], axis=1)
@@ -515,6 +559,7 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         _, self._coefficients = task.sample_plants((rng,) * n_robots)
         self._action_delay.reset()
         self._action_delay.set_delays(task.sample_delays((rng,) * n_robots))
+        self._leader_acceleration = self._leader_acceleration_under(np.zeros(dynamics.ACTION_DIM))
         if self._paths is not None:
             self._paths.reset(states[:, :2])
         observations = self._observations()
@@ -584,6 +629,8 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         rest = cfg.transition(self.states[1:], applied[1:], joint[1:], targets[1:], self._plant_rows(slice(1, None)))
         states, rewards_all, flags, energies = (np.concatenate(pair) for pair in zip(lead, rest, strict=True))
         self.states = states
+        if self._communicates_acceleration:
+            self._leader_acceleration = self._leader_acceleration_under(applied[0])
         if self._paths is not None:
             self._paths.append(states[:, :2])
         failed = flags[:, 0]
@@ -609,6 +656,10 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos
+
+    def _leader_acceleration_under(self, action: NDArray) -> NDArray[np.float64]:
+        """The leader's [v̇, ω̇] at its current state under the normalized ``action`` (its own plant)."""
+        return _kernels.body_accelerations(self.states[:1], np.asarray(action)[None], self._plant_rows(slice(0, 1)))[0]
 
     def render(self) -> NDArray[np.uint8] | None:
         reach = float(np.max(np.abs(self.offsets[:, :2]))) + 2.5

@@ -108,7 +108,40 @@ class Reference(abc.ABC):
     def __call__(self, t: ArrayLike) -> ReferenceSample:
         """Evaluate q_d(t), ν_d(t) and ν̇_d(t); ``t`` may be a scalar or an array of times."""
         t = np.asarray(t, dtype=np.float64)
-        theta = self.heading(t)
+        return self._sample(t, self.heading(t))
+
+    def time_at(self, position: ArrayLike) -> NDArray[np.float64] | None:
+        """A time t whose path position is ``position`` (..., 2) and whose path velocity and acceleration are
+        those at every such time (the circle: the phase modulo one turn; the line: the distance), or None where
+        the path does not say (then :meth:`advance` is unavailable)."""
+        return None
+
+    def advance(self, pose: ArrayLike, dt: float, substeps: int = 1) -> ReferenceSample | None:
+        """The reference sample ``dt`` after the one at ``pose`` (..., 3), from the path alone: θ_d integrated by
+        RK4 (``substeps`` steps) along (29) from the given heading, so a controller that knows its reference
+        (not the clock) predicts it exactly up to RK4's error. None if :meth:`time_at` is None."""
+        pose = np.asarray(pose, dtype=np.float64)
+        start = self.time_at(pose[..., :2])
+        if start is None:
+            return None
+        h = dt / substeps
+        t, theta = start, pose[..., 2]
+
+        def rate(time, heading):
+            _, velocity, _ = self.path(time)
+            return (-np.sin(heading) * velocity[..., 0] + np.cos(heading) * velocity[..., 1]) / self.d
+
+        for _ in range(substeps):
+            k1 = rate(t, theta)
+            k2 = rate(t + 0.5 * h, theta + 0.5 * h * k1)
+            k3 = rate(t + 0.5 * h, theta + 0.5 * h * k2)
+            k4 = rate(t + h, theta + h * k3)
+            theta = theta + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            t = t + h
+        return self._sample(t, theta)
+
+    def _sample(self, t: NDArray[np.float64], theta: NDArray[np.float64]) -> ReferenceSample:
+        """q_d, ν_d, ν̇_d at times ``t`` with heading ``theta`` (the body quantities of the path)."""
         position, velocity, acceleration = self.path(t)
         cos, sin = np.cos(theta), np.sin(theta)
         xd_dot, yd_dot = velocity[..., 0], velocity[..., 1]
@@ -171,6 +204,11 @@ class CircleReference(Reference):
         acceleration = -self.radius * self.angular_rate**2 * unit
         return position, velocity, acceleration
 
+    def time_at(self, position: ArrayLike) -> NDArray[np.float64]:
+        offset = np.asarray(position, dtype=np.float64) - self.center
+        angle = np.arctan2(offset[..., 1], offset[..., 0]) - self.phase
+        return np.mod(angle, 2.0 * math.pi) / self.angular_rate
+
     def spec(self) -> dict:
         return super().spec() | {
             "radius": self.radius,
@@ -215,6 +253,10 @@ class LineReference(Reference):
         acceleration = np.zeros(t.shape + (2,))
         return position, velocity, acceleration
 
+    def time_at(self, position: ArrayLike) -> NDArray[np.float64]:
+        heading = np.array([math.cos(self.direction), math.sin(self.direction)])
+        return (np.asarray(position, dtype=np.float64) - self.start) @ heading / self.speed
+
     def spec(self) -> dict:
         return super().spec() | {"speed": self.speed, "direction": self.direction, "start": self.start.tolist()}
 
@@ -253,6 +295,9 @@ class ShiftedReference(Reference):
 
     def heading(self, t: ArrayLike) -> NDArray[np.float64]:
         return self.base.heading(t)
+
+    def time_at(self, position: ArrayLike) -> NDArray[np.float64] | None:
+        return self.base.time_at(np.asarray(position, dtype=np.float64) - self.offset)
 
     def spec(self) -> dict:
         return {"name": self.name, "base": self.base.spec(), "offset": self.offset.tolist()}

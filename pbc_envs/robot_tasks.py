@@ -214,6 +214,11 @@ class ControllerModel:
     def dt(self) -> float:
         return self.config.dt
 
+    @property
+    def substeps(self) -> int:
+        """RK4 steps per control period (a sampled-data controller predicts with the same integrator)."""
+        return self.config.substeps
+
 
 class RobotTask(ControllerModel):
     """A single-robot task, batched over N robots; subclasses say what is observed and where the target is.

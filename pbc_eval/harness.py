@@ -167,6 +167,14 @@ def _tuned_pbc_for_env(env: gym.Env):
     return pbc_for_env(env, "tuned")
 
 
+def _sampled_pbc_for_env(env: gym.Env):
+    return pbc_for_env(env, "paper", sampled_data=True)
+
+
+def _sampled_tuned_pbc_for_env(env: gym.Env):
+    return pbc_for_env(env, "tuned", sampled_data=True)
+
+
 def _kanayama_for_env(env: gym.Env):
     from baselines.kanayama import KanayamaTracker
 
@@ -183,6 +191,8 @@ def _polar_for_env(env: gym.Env):
 BUILTIN_POLICIES: dict[str, tuple[Callable[[gym.Env], Any], tuple[str, ...]]] = {
     "pbc": (pbc_for_env, ("stabilize", "track")),
     "pbc-tuned": (_tuned_pbc_for_env, ("stabilize", "track")),
+    "pbc-sd": (_sampled_pbc_for_env, ("stabilize", "track")),
+    "pbc-tuned-sd": (_sampled_tuned_pbc_for_env, ("stabilize", "track")),
     "kanayama": (_kanayama_for_env, ("track",)),
     "polar": (_polar_for_env, ("stabilize",)),
 }
