@@ -264,7 +264,8 @@ class _FollowerPolicy(ObservationPolicy):
         self.slot_centred = bool(slot_centred)
         if follower_observation not in formation_v0.FOLLOWER_OBSERVATIONS:
             raise ValueError(
-                f"follower_observation must be one of {formation_v0.FOLLOWER_OBSERVATIONS}, got {follower_observation!r}"
+                f"follower_observation must be one of {formation_v0.FOLLOWER_OBSERVATIONS}, "
+                f"got {follower_observation!r}"
             )
         self.follower_observation = follower_observation
         if follower_observation == "leader_state":
@@ -522,8 +523,8 @@ class PBCFormation:
                     params, action_limits, follower, nominal_damping, slot_centred, follower_observation
                 )
         if follower_law == "leader-tracking":
-            follower = follower_gains if isinstance(follower_gains, TrackerGains) else tracker_gains
-            self.follower = LeaderTrackingFollower(mode, params, action_limits, follower, nominal_damping, slot_centred)
+            tracking = follower_gains if isinstance(follower_gains, TrackerGains) else tracker_gains
+            self.follower = LeaderTrackingFollower(mode, params, action_limits, tracking, nominal_damping, slot_centred)
 
     @classmethod
     def for_env(

@@ -110,8 +110,8 @@ class ObservationPolicy(abc.ABC):
                 )
             if dt is None or not (np.isfinite(dt) and dt > 0):
                 raise ValueError(
-                    f"sampled_data=True needs the control period dt > 0 (s), got {dt!r}; for_env(env, sampled_data=True) "
-                    "passes the env's"
+                    f"sampled_data=True needs the control period dt > 0 (s), got {dt!r}; "
+                    "for_env(env, sampled_data=True) passes the env's"
                 )
             if int(substeps) != substeps or substeps < 1:
                 raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")

@@ -21,10 +21,12 @@ acceleration; a tracker built by ``for_env`` follows the env's reference path) �
 (gradient and Hessian :math:`\mathcal H` of :math:`\hat H^+` at :math:`a_c` by central differences) and the
 steepest-descent line, :math:`\mathcal T = \{2^{-14}, \dots, 2\}` (so :math:`a_k = a_c`, the continuous law,
 wherever it does not rise), and the margin
-:math:`\varepsilon_k = \rho\,\hat H(o_k)`, :math:`\rho = 10^{-6}`, which absorbs the float32 rounding of the
-observations the storage is evaluated on. A state where no candidate satisfies the inequality (the law saturates
-the box, or the storage is at a flat point the box cannot leave downhill) takes the candidate with the lowest
-:math:`\hat H^+` and is flagged in :attr:`last_infeasible` of the policy.
+:math:`\varepsilon_k = \max\bigl(\rho\,\hat H(o_k),\ 4\sum_j |\hat H(o_k + s_j e_j) - \hat H(o_k)|\bigr)`,
+:math:`\rho = 10^{-6}`, :math:`s_j` the float32 spacing at entry j: the storage is evaluated on float32
+observations, and both the start and the next sample are rounded.
+A state where no candidate satisfies the inequality (the law saturates the box, or the storage is at a point
+the held input cannot leave downhill) takes the candidate with the lowest :math:`\hat H^+` and is flagged in
+:attr:`last_infeasible` of the policy.
 
 **What is guaranteed.** Under the nominal model (the env's plant equals the controller's parameters, no damping it
 does not know, no sensor noise, no delay) and for references whose acceleration is constant over a period (the
@@ -54,12 +56,15 @@ __all__ = [
     "advance_moving_frame",
     "pose_rows",
     "predicted_storage",
+    "rounding_margin",
     "sampled_data_input",
     "discrete_guard",
 ]
 
-#: ρ of the margin ε = ρ Ĥ(o_k) (covers the float32 rounding of observations).
+#: ρ of the margin ε = max(ρ Ĥ(o_k), rounding margin): the relative part.
 MARGIN = 1e-6
+#: The rounding part of the margin: this many times Ĥ's first-order change over one float32 spacing per entry.
+ROUNDING_FACTOR = 4.0
 #: 𝒯: the steps along the descent direction, in units of the normalized action (0 first: the continuous law).
 STEP_SIZES = np.concatenate([[0.0], 2.0 ** np.arange(-14, 2)])
 #: Central-difference step of the gradient and Hessian of Ĥ⁺, in normalized action.
@@ -144,7 +149,19 @@ def _search(policy: Any, observation: NDArray, start: NDArray, bound: NDArray) -
     distance = np.where(feasible, np.linalg.norm(candidates - start[None], axis=-1), np.inf)
     found = feasible.any(axis=0)
     choice = np.where(found, distance.argmin(axis=0), values.argmin(axis=0))
-    return candidates[choice, np.arange(n)], ~found
+    return candidates[choice, np.arange(n)], np.logical_not(found)
+
+
+def rounding_margin(policy: Any, observation: NDArray) -> NDArray[np.float64]:
+    """How much the float32 rounding of an observation can move Ĥ: ``ROUNDING_FACTOR · Σ_j |Ĥ(o + s_j e_j) − Ĥ(o)|``
+    with s_j the float32 spacing at o_j (the start and the next sample are both rounded), shape (N,)."""
+    obs = np.asarray(observation, dtype=np.float64)
+    n, width = obs.shape
+    spacing = np.spacing(np.abs(obs).astype(np.float32)).astype(np.float64)
+    shifted = np.repeat(obs[None], width, axis=0)  # (width, N, width)
+    shifted[np.arange(width), :, np.arange(width)] += spacing.T
+    values = policy.storage(shifted.reshape(-1, width)).reshape(width, n)
+    return ROUNDING_FACTOR * np.sum(np.abs(values - policy.storage(obs)[None]), axis=0)
 
 
 def sampled_data_input(policy: Any, observation: NDArray) -> NDArray[np.float64]:
@@ -153,7 +170,7 @@ def sampled_data_input(policy: Any, observation: NDArray) -> NDArray[np.float64]
     limits = policy.action_limits
     action = np.clip(policy.control(observation) / limits, -1.0, 1.0)
     current = policy.storage(observation)
-    bound = current - MARGIN * np.abs(current)
+    bound = current - np.maximum(MARGIN * np.abs(current), rounding_margin(policy, observation))
     rises = predicted_storage(policy, observation, action) > bound
     infeasible = np.zeros(len(observation), dtype=bool)
     if rises.any():

@@ -103,7 +103,9 @@ def formation_episode(env, policy, seed: int | None) -> dict:
         actions = policy.act(obs)
         if sampled:
             flagged[formation_v0.LEADER].append(bool(policy.leader.last_infeasible[0]))
-            for name, value in zip([n for n in obs if n != formation_v0.LEADER], policy.follower.last_infeasible):
+            for name, value in zip(
+                [n for n in obs if n != formation_v0.LEADER], policy.follower.last_infeasible, strict=True
+            ):
                 flagged[name].append(bool(value))
         else:
             for name in flagged:
@@ -168,7 +170,8 @@ def coordinated_table(args: Args) -> list[dict]:
             row = {
                 "follower_law": law, "gains": gains, "paper_start": paper["errors"][0] if paper["errors"] else 0.0,
                 "paper_final": paper["final"], "seeded_median": float(np.median(finals)),
-                "seeded_worst": float(np.max(finals)), "failures": int(paper["failed"] + sum(e["failed"] for e in seeded)),
+                "seeded_worst": float(np.max(finals)),
+                "failures": int(paper["failed"] + sum(e["failed"] for e in seeded)),
                 "storage_rises": int(paper["rises"] + sum(e["rises"] for e in seeded)),
                 "wall_s": round(time.perf_counter() - began, 1), "paper_errors": paper["errors"],
             }  # fmt: skip

@@ -79,7 +79,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--policy",
         action="append",
-        help="policy, repeatable: pbc, pbc-tuned, pbc-sd, pbc-tuned-sd (sampled-data), kanayama, polar, or a saved agent PATH / ALGO:PATH (SB3 or "
+        help="policy, repeatable: pbc, pbc-tuned, pbc-sd, pbc-tuned-sd (sampled-data), kanayama, polar, or a saved "
+        "agent PATH / ALGO:PATH (SB3 or "
         "pbc-train zip) (default: both PBC presets and the classical law of each task)",
     )
     parser.add_argument(
