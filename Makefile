@@ -30,14 +30,20 @@ results: $(STAMP)
 	# re-tests the shipped agents and retrains the formation followers' residual (about an hour on 2 cores)
 	MPLBACKEND=Agg $(BIN)/python -m pbc_eval.readme --run --write README.md
 
-plain-install:
-	# the README's plain install line in a fresh venv: its Quickstart and pbc-eval run there, and pbc-train
-	# names the extra it needs
+plain-install: $(STAMP)
+	# the release artifacts: sdist and wheel built (python -m build, no network: the venv's setuptools), their
+	# metadata checked (twine check); the wheel installed into a fresh venv, which runs, from a folder outside the
+	# repository, the README's Quickstart, pbc-eval's default policies (tuned presets included), gains="tuned" for
+	# all three PBCs and --version; pbc-train names the extra it needs
 	rm -rf $(PLAIN)
+	$(BIN)/python -m build --no-isolation --sdist --wheel --outdir $(PLAIN)/dist .
+	$(BIN)/twine check --strict $(PLAIN)/dist/*
 	$(PYTHON) -m venv $(PLAIN)
-	$(PLAIN)/bin/$(PIP) -e .
-	MPLBACKEND=Agg $(PLAIN)/bin/python tests/readme_snippets.py Quickstart
-	MPLBACKEND=Agg $(PLAIN)/bin/pbc-eval --task track --policy pbc --episodes 1 --no-figures --out $(PLAIN)/eval
+	$(PLAIN)/bin/$(PIP) $(PLAIN)/dist/*.whl
+	mkdir -p $(PLAIN)/outside
+	cd $(PLAIN)/outside && MPLBACKEND=Agg ../bin/python $(CURDIR)/tests/readme_snippets.py Quickstart
+	cd $(PLAIN)/outside && MPLBACKEND=Agg ../bin/pbc-eval --episodes 1 --seconds 5 --no-figures --no-progress --out eval
+	cd $(PLAIN)/outside && ../bin/python $(CURDIR)/tests/installed_package.py
 	! $(PLAIN)/bin/pbc-train 2> $(PLAIN)/pbc-train.err
 	grep -q "pip install 'pbc-envs\[train\]'" $(PLAIN)/pbc-train.err
 	rm -rf $(PLAIN)

@@ -686,6 +686,11 @@ def main(argv: list[str] | None = None) -> None:
     """Console entry point ``pbc-train``; bad arguments exit with status 2 and a one-line reason on stderr."""
     from agents.arguments import UsageError, exit_usage
 
+    if (sys.argv[1:] if argv is None else argv) == ["--version"]:
+        import pbc_envs
+
+        print(f"pbc-train (pbc-envs {pbc_envs.__version__})")
+        return
     try:
         args = parse_args(argv)
     except UsageError as error:

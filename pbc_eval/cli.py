@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pbc_envs
 from pbc_eval import harness
 from pbc_eval.files import atomic_write_text
 from pbc_eval.models import load_saved_policy, policy_observation_dim
@@ -71,6 +72,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="pbc-eval",
         description="Evaluate the PBC, classical baselines and saved SB3 agents on the pbc-envs tasks.",
     )
+    parser.add_argument("--version", action="version", version=f"pbc-eval (pbc-envs {pbc_envs.__version__})")
     parser.add_argument(
         "--task",
         action="append",

@@ -139,3 +139,14 @@ def test_the_console_command_exits_2_without_a_traceback(tmp_path):
     assert process.returncode == 2
     assert process.stderr == "pbc-train: error: --timesteps must be > 0 (got -5)\n"
     assert not out.exists()
+
+
+@pytest.mark.parametrize("command", ["pbc-eval", "pbc-train"])
+def test_version_is_the_package_version(command):
+    import importlib.metadata
+
+    printed = subprocess.run([Path(sys.executable).with_name(command), "--version"], capture_output=True, text=True)
+    assert (
+        printed.returncode == 0
+        and printed.stdout.strip() == f"{command} (pbc-envs {importlib.metadata.version('pbc-envs')})"
+    )
