@@ -9,6 +9,9 @@ formation rows in interleaved rounds so that load from other jobs hits each env 
   ``CartPoleVectorEnv`` at the same sizes, in env-steps/s (goal at 4096: >= 0.25x);
 * memory per env of the vector env (its state arrays and one step's outputs, measured with tracemalloc);
 * PBC ``predict`` on 4096 observations vs one 4096-env vector step (goal: predict is cheaper);
+* start-up: constructing each env (``gym.make``; the formation env in track mode) in a fresh process — the first
+  construction (reference headings read from the disk cache, and with ``PBC_ENVS_CACHE=0``, solved) and the next
+  ones — vs ``gym.make("Pendulum-v1")`` the same way (goals: first <= 100 ms, later <= 20 ms);
 * formation_v0 vs MPE2 ``simple_spread_v3`` (from ``benchmarks/formation_vs_mpe2.py``) when available.
 
 Actions are fixed samples (their sampling is not timed); episode ends and autoresets are counted in.
@@ -115,6 +118,34 @@ def predict_vs_step(env_id: str, policy_class, repeats: int, num_envs: int = 409
     return predict, step
 
 
+_STARTUP = """
+import sys, time
+import gymnasium as gym
+import pbc_envs
+from pbc_envs import formation_v0
+if sys.argv[1] == "formation":
+    make = lambda: formation_v0.parallel_env(mode="track")
+else:
+    make = lambda: gym.make(sys.argv[1])
+times = []
+for _ in range(4):
+    start = time.perf_counter()
+    make()
+    times.append(time.perf_counter() - start)
+print(times[0], min(times[1:]))
+"""
+
+
+def startup_seconds(env_id: str, cached: bool = True) -> tuple[float, float]:
+    """(first, later) construction time of ``env_id`` (or ``"formation"``) in a fresh process, imports excluded."""
+    import subprocess
+
+    env = dict(os.environ) if cached else {**os.environ, "PBC_ENVS_CACHE": "0"}
+    out = subprocess.run([sys.executable, "-c", _STARTUP, env_id], capture_output=True, text=True, env=env, check=True)
+    first, later = map(float, out.stdout.split())
+    return first, later
+
+
 def verdict(met: bool) -> str:
     return "met" if met else "NOT met"
 
@@ -135,6 +166,23 @@ def main() -> None:
         f"numba kernels: {_kernels.NUMBA_ENABLED}, cpus: {os.cpu_count()}, "
         f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '')!r}"
     )
+
+    startup_seconds("pbc_envs/DiffDriveTrack-v2")  # fills the disk cache of the reference headings
+    pendulum_first, pendulum_later = startup_seconds("Pendulum-v1")
+    for env_id in [*SINGLE, "formation"]:
+        name = env_id.split("/")[-1]
+        for cached in (True, False):
+            first, later = startup_seconds(env_id, cached)
+            label = "" if cached else ", PBC_ENVS_CACHE=0"
+            reference = f"Pendulum-v1 {1e3 * pendulum_first:.1f} ms"
+            rows.append((f"start-up {name}, first{label}", f"{1e3 * first:.1f} ms", reference,
+                         f"{first / pendulum_first:.1f}x"))  # fmt: skip
+            if cached:
+                reference = f"Pendulum-v1 {1e3 * pendulum_later:.2f} ms"
+                rows.append((f"start-up {name}, later", f"{1e3 * later:.2f} ms", reference,
+                             f"{later / pendulum_later:.1f}x"))  # fmt: skip
+                goals.append(f"start-up {name}: first {1e3 * first:.1f} ms <= 100 ms {verdict(first <= 0.1)}, "
+                             f"later {1e3 * later:.2f} ms <= 20 ms {verdict(later <= 0.02)}")  # fmt: skip
 
     pendulum = single_env_rate("Pendulum-v1", single_steps, args.repeats)
     for env_id in SINGLE:

@@ -19,16 +19,62 @@ acceleration of the path at times ``t``).
 from __future__ import annotations
 
 import abc
+import hashlib
+import json
 import math
+import os
+import pickle
+import tempfile
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+import scipy
 from scipy.integrate import solve_ivp
 
 from pbc_envs import validation
 
 __all__ = ["Reference", "CircleReference", "LineReference", "ShiftedReference", "ReferenceSample", "make_reference"]
+
+
+#: Headings solved in this process, by reference description and horizon (the built-in references only).
+_SOLVED: dict[str, Any] = {}
+#: Bump when the integration changes, so no stale solution is read from disk.
+_CACHE_FORMAT = 1
+
+
+def cache_folder() -> Path | None:
+    """Where solved reference headings persist between processes: ``$PBC_ENVS_CACHE`` (``0`` turns the disk cache
+    off), else ``~/.cache/pbc_envs``."""
+    folder = os.environ.get("PBC_ENVS_CACHE")
+    if folder == "0":
+        return None
+    return Path(folder) if folder else Path.home() / ".cache" / "pbc_envs"
+
+
+def _load_solution(key: str) -> Any:
+    folder = cache_folder()
+    if folder is None:
+        return None
+    try:
+        with (folder / f"reference-{key}.pkl").open("rb") as file:
+            return pickle.load(file)
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+        return None  # missing or unreadable: solve again
+
+
+def _store_solution(key: str, solution: Any) -> None:
+    folder = cache_folder()
+    if folder is None:
+        return
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".reference-", delete=False) as file:
+            pickle.dump(solution, file, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(file.name, folder / f"reference-{key}.pkl")
+    except OSError:  # a read-only home: the in-process cache still serves
+        pass
 
 
 class ReferenceSample:
@@ -58,6 +104,10 @@ class Reference(abc.ABC):
     """
 
     name: str = "reference"
+    #: Whether :meth:`spec` names every parameter, so that solved headings may be shared by equal references
+    #: (in this process and, through :func:`cache_folder`, between processes). A class opts in by setting it in its
+    #: own body (a subclass of a cacheable reference is not cached unless it says so).
+    cacheable: bool = False
 
     def __init__(self, d: float = 1.2, theta0: float = 0.0, horizon: float = 400.0) -> None:
         if not (math.isfinite(d) and d > 0):
@@ -80,7 +130,30 @@ class Reference(abc.ABC):
         _, velocity, _ = self.path(np.asarray(t, dtype=np.float64))
         return (-np.sin(theta) * velocity[0] + np.cos(theta) * velocity[1]) / self.d
 
+    def _cache_key(self, horizon: float) -> str | None:
+        if not type(self).__dict__.get(
+            "cacheable", False
+        ):  # declared by the class itself: a subclass may change path()
+            return None
+        description = {"class": type(self).__qualname__, "spec": self.spec(), "horizon": horizon,
+                       "scipy": scipy.__version__, "format": _CACHE_FORMAT}  # fmt: skip
+        return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()[:32]
+
     def _integrate(self, horizon: float) -> None:
+        """θ_d on [0, horizon] (dense output); built-in references reuse an identical earlier solution (the same
+        solver run, so the values are bit for bit the same)."""
+        key = self._cache_key(horizon)
+        solution = None if key is None else (_SOLVED.get(key) or _load_solution(key))
+        if solution is None:
+            solution = self._solve(horizon)
+            if key is not None:
+                _store_solution(key, solution)
+        if key is not None:
+            _SOLVED[key] = solution
+        self._solution = solution
+        self._horizon = horizon
+
+    def _solve(self, horizon: float) -> Any:
         result = solve_ivp(
             self._heading_rate,
             (0.0, horizon),
@@ -92,8 +165,7 @@ class Reference(abc.ABC):
         )
         if not result.success:  # pragma: no cover - the ODE is smooth and bounded
             raise RuntimeError(f"reference heading integration failed: {result.message}")
-        self._solution = result.sol
-        self._horizon = horizon
+        return result.sol
 
     def heading(self, t: ArrayLike) -> NDArray[np.float64]:
         """θ_d(t) (rad, continuous, not wrapped)."""
@@ -176,6 +248,7 @@ class CircleReference(Reference):
     """
 
     name = "circle"
+    cacheable = True
 
     def __init__(
         self,
@@ -229,6 +302,7 @@ class LineReference(Reference):
     """
 
     name = "line"
+    cacheable = True
 
     def __init__(
         self,

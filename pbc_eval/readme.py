@@ -67,6 +67,11 @@ BLOCKS: tuple[Block, ...] = (
         for condition in _CONDITIONS
     ),
     Block(
+        "sampled-data",
+        ("python", "experiments/sampled_data.py", "--out", "docs/results/sampled-data"),
+        "docs/results/sampled-data/summary.md",
+    ),
+    Block(
         "residual",
         (
             "python", "-m", "agents.compare", "--no-train", "--runs", "models/residual", "--out", "models/residual",
