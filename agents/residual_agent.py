@@ -291,6 +291,12 @@ def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"
     model = algorithms[algo].load(path, device=device)
     if "base_policy" not in metadata:
         return model
+    if metadata.get("mode") == "damping":
+        from agents.certified import LearnedDampingAgent
+
+        stored = _base_from_metadata(metadata)
+        base = stored if env is None else type(stored).for_env(env, stored.gains)
+        return LearnedDampingAgent(model, base, metadata)
     if metadata["base_policy"] == "ZeroPolicy" or env is None:
         base = _base_from_metadata(metadata)
     elif metadata["base_policy"] in ("PBCStabilizer", "PBCTracker"):  # the env's nominal model, the stored gains

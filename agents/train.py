@@ -64,10 +64,11 @@ class Args:
     """single-robot task"""
     algo: Literal["sac", "td3", "ppo"] = "sac"
     """stable-baselines3 algorithm"""
-    mode: Literal["residual", "pure"] = "residual"
-    """residual: learn a correction on top of the PBC; pure: learn the whole action"""
+    mode: Literal["residual", "pure", "damping"] = "residual"
+    """residual: learn a correction on top of the PBC; pure: learn the whole action; damping: learn the PBC's
+    damping matrix C(o) ≻ 0 (certified: dĤ/dt = −ȳᵀC(o)ȳ for any policy, agents.certified; single-env path)"""
     base: Literal["paper", "tuned"] = "tuned"
-    """gains preset of the PBC the residual corrects (mode residual)"""
+    """gains preset of the PBC the residual corrects (mode residual) or whose damping is learned (mode damping)"""
     scenario: str = "nominal"
     """mismatch scenario (pbc_envs.scenarios): nominal, heavy, damped, noisy, delayed, combined, randomized"""
     timesteps: int = 20_000
@@ -198,7 +199,11 @@ def make_training_env(args: Args, seed: int | None = None):
     env = make_env(args.task, args.scenario)
     if args.reward_scale != 1.0:
         env = gym.wrappers.TransformReward(env, lambda reward: args.reward_scale * reward)
-    if args.mode == "residual":
+    if args.mode == "damping":
+        from agents.certified import LearnedDampingWrapper
+
+        env = LearnedDampingWrapper(env, base_controller_for(env, args.base))
+    elif args.mode == "residual":
         env = ResidualWrapper(
             env,
             base_controller_for(env, args.base),
@@ -334,7 +339,7 @@ def build_model(args: Args, env: Any, tensorboard_log: str | None = None):
         verbose=0,
         **kwargs,
     )
-    if args.mode == "residual":
+    if args.mode in ("residual", "damping"):  # the untrained learner is its base: zero residual, C(0) = C₀
         zero_init_residual(model, args.initial_log_std if args.algo != "td3" else None)
     return model
 
@@ -343,10 +348,13 @@ def as_agent(args: Args, model: Any, env: Any):
     """What acts on raw env observations: a :class:`ResidualAgent` (residual mode) or the model itself."""
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from agents.certified import LearnedDampingAgent, LearnedDampingWrapper
     from agents.residual import ObservationNormalizer, ResidualAgent, ResidualVecEnv, ResidualWrapper
 
     normalizer, wrapper = None, env
     while not isinstance(wrapper, (ResidualWrapper, ResidualVecEnv)):
+        if isinstance(wrapper, LearnedDampingWrapper):
+            return LearnedDampingAgent(model, wrapper.base_policy, metadata(args))
         if isinstance(wrapper, VecNormalize) and wrapper.norm_obs:
             normalizer = ObservationNormalizer.from_vec_normalize(wrapper)
         if not hasattr(wrapper, "env") and not hasattr(wrapper, "venv"):
@@ -424,7 +432,7 @@ def save_agent(args: Args, model: Any, env: Any, path: Path) -> Path:
 
 def default_run_name(args: Args) -> str:
     """``<task>-<scenario>-<mode>[-<base>]-<algo>-s<seed>`` (the base preset only in residual mode)."""
-    mode = f"residual-{args.base}" if args.mode == "residual" else "pure"
+    mode = f"{args.mode}-{args.base}" if args.mode in ("residual", "damping") else "pure"
     return f"{args.task}-{args.scenario}-{mode}-{args.algo}-s{args.seed}"
 
 
@@ -620,8 +628,10 @@ def check_args(args: Args) -> None:
     )
     if args.passivity_guard and args.mode != "residual":
         raise UsageError("--passivity-guard needs --mode residual (it guards the residual on top of the PBC)")
-    if args.select_on == "no-harm" and args.mode != "residual":
-        raise UsageError("--select-on no-harm needs --mode residual (it compares with the PBC base, step 0)")
+    if args.select_on == "no-harm" and args.mode == "pure":
+        raise UsageError("--select-on no-harm needs --mode residual or damping (it compares with the PBC base, step 0)")
+    if args.mode == "damping" and args.vector_env:
+        raise UsageError("--mode damping runs on the single-env path (agents.certified): drop --vector-env")
     if args.reward_offset and (not args.vector_env or args.mode != "residual"):
         raise UsageError("--reward-offset needs --vector-env and --mode residual (a failure would pay otherwise)")
     if args.nominal_share and not args.vector_env:

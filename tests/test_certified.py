@@ -1,0 +1,159 @@
+"""Issue 20, learned damping: every damping learner keeps Theorem 1's energy balance (random untrained networks
+along ``solve_ivp``), C(a) stays within its bounds, an untrained learner is its base, and ``pbc-train --mode
+damping`` trains, saves and loads an agent that ``pbc-eval`` runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.integrate import solve_ivp
+
+from agents.certified import LearnedDampingAgent, LearnedDampingWrapper
+from agents.residual import load_agent
+from agents.train import main as pbc_train
+from baselines import PBCStabilizer, PBCTracker
+from baselines.learned_damping import DampingParameterization, damping_input
+from pbc_envs import tasks
+from pbc_envs.dynamics import vector_field
+from pbc_envs.scenarios import make_env
+
+NETWORKS = 20
+
+
+@pytest.mark.parametrize("preset", [(1.0, 5.0), ((65.861, 3.0), (3.0, 71.305))])
+def test_damping_matrix_is_bounded_and_zero_gives_the_preset(preset):
+    preset = np.diag(preset) if np.ndim(preset) == 1 else np.asarray(preset)
+    parameterization = DampingParameterization.around(preset)
+    np.testing.assert_allclose(parameterization.matrix(np.zeros(3)), preset, rtol=1e-12)
+    actions = np.random.default_rng(0).uniform(-1.5, 1.5, (5000, 3))  # beyond the box: clipped
+    eigenvalues = np.linalg.eigvalsh(parameterization.matrix(actions))
+    assert eigenvalues.min() >= parameterization.minimum * (1 - 1e-12)
+    assert eigenvalues.max() <= parameterization.largest * (1 + 1e-12)
+    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * 3)).reshape(3, -1).T
+    assert np.linalg.eigvalsh(parameterization.matrix(corners)).max() > 2 * np.linalg.eigvalsh(preset).max()
+
+
+def test_the_parameterization_refuses_bad_bounds():
+    with pytest.raises(ValueError, match="symmetric positive definite"):
+        DampingParameterization.around([[1.0, 2.0], [2.0, 1.0]])
+    with pytest.raises(ValueError, match=r"minimum damping must be in \(0, 1\)"):
+        DampingParameterization.around(np.diag([1.0, 5.0]), minimum=1.0)
+
+
+def _random_agent(task: str, seed: int) -> LearnedDampingAgent:
+    """An untrained PPO damping learner with random (not zeroed) weights: an arbitrary state-dependent C(o)."""
+    from stable_baselines3 import PPO
+
+    env = make_env(task, "nominal")
+    base = (PBCStabilizer if task == "stabilize" else PBCTracker).for_env(env, gains="tuned")
+    model = PPO("MlpPolicy", LearnedDampingWrapper(env, base), seed=seed, n_steps=64, batch_size=64)
+    with torch.no_grad():
+        for parameter in model.policy.parameters():
+            parameter.normal_(0.0, 0.5)  # far from the zero-initialized learner: C(o) swings across its range
+    return LearnedDampingAgent(model, base)
+
+
+def _deterministic_actor(model):
+    """The PPO policy's deterministic action as a NumPy function (its own weights: tanh MLP, then action_net),
+    so that solve_ivp can call it thousands of times; checked against ``model.predict``."""
+    layers = [layer for layer in model.policy.mlp_extractor.policy_net if isinstance(layer, torch.nn.Linear)]
+    weights = [(layer.weight.detach().numpy().astype(np.float64), layer.bias.detach().numpy()) for layer in layers]
+    head = model.policy.action_net
+
+    def actor(observation):
+        hidden = observation
+        for weight, bias in weights:
+            hidden = np.tanh(hidden @ weight.T + bias)
+        return hidden @ head.weight.detach().numpy().T.astype(np.float64) + head.bias.detach().numpy()
+
+    return actor
+
+
+def _observation(task: str, state: np.ndarray, t: float, reference) -> np.ndarray:
+    if task == "stabilize":
+        x, y, theta, v, omega = state
+        return np.array([x, y, np.cos(theta), np.sin(theta), v, omega, np.sin(t), np.cos(t)])
+    sample = reference(np.array(t))
+    columns = (*state, *sample.pose, *sample.velocity, *sample.acceleration)
+    return np.array(tasks.track_features(*columns), dtype=np.float64)
+
+
+@pytest.mark.parametrize("task", ["stabilize", "track"])
+def test_any_damping_learner_keeps_the_storage_non_increasing_along_solve_ivp(task):
+    """20 random networks per task: along tight solve_ivp trajectories of the nominal plant (no saturation: the
+    input is not clipped) the base law's Ĥ never rises by more than 1e-9, and its rate is −ȳᵀC(o)ȳ."""
+    env = make_env(task, "nominal")
+    reference = getattr(env.unwrapped, "reference", None)
+    rises, decreases = [], []
+    for seed in range(NETWORKS):
+        agent = _random_agent(task, seed)
+        actor = _deterministic_actor(agent.model)
+        base, params = agent.base_policy, agent.base_policy.params
+        start = np.array([0.8, -0.6, 0.9, 0.3, -0.2]) * (1 + 0.05 * seed)
+        probe = _observation(task, start, 0.3, reference)[None]
+        predicted, _ = agent.model.predict(probe.astype(np.float32), deterministic=True)
+        np.testing.assert_allclose(np.clip(actor(probe), -1, 1), predicted, atol=1e-5)
+
+        def rhs(t, state, actor=actor, agent=agent, base=base, params=params):
+            obs = _observation(task, state, t, reference)[None]
+            u = damping_input(base, obs, agent.parameterization.matrix(actor(obs)))[0]
+            return vector_field(state, u, params)
+
+        times = np.linspace(0.0, 5.0, 251)
+        solution = solve_ivp(rhs, (0.0, 5.0), start, t_eval=times, rtol=1e-9, atol=1e-9, method="DOP853")
+        assert solution.success
+        storages = np.array(
+            [
+                base.storage(_observation(task, z, t, reference)[None])[0]
+                for t, z in zip(times, solution.y.T, strict=True)
+            ]
+        )
+        rises.append(np.max(np.diff(storages)))
+        decreases.append(storages[-1] < storages[0])
+    assert max(rises) <= 1e-9, max(rises)
+    assert all(decreases)
+
+
+def test_an_untrained_learner_is_its_base():
+    env = make_env("track", "nominal")
+    base = PBCTracker.for_env(env, gains="tuned")
+    observation = env.reset(seed=3)[0][None].astype(np.float64)
+    C0 = np.broadcast_to(base.gains.damping_matrix, (1, 2, 2))
+    np.testing.assert_allclose(damping_input(base, observation, C0), base.control(observation), rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_pbc_train_mode_damping_trains_saves_and_loads(tmp_path, capsys):
+    """A smoke training (PPO, 1024 steps): the saved zip loads as a LearnedDampingAgent that keeps its base's
+    storage and runs in the env; its first evaluation is the base's (zero-initialized learner)."""
+    import json
+
+    pbc_train(
+        ["--task", "stabilize", "--mode", "damping", "--algo", "ppo", "--n-envs", "2", "--n-steps", "64",
+         "--batch-size", "64", "--n-epochs", "1", "--timesteps", "512", "--eval-every", "256",
+         "--eval-episodes", "2", "--out", str(tmp_path)]
+    )  # fmt: skip
+    (run,) = tmp_path.iterdir()
+    assert run.name == "stabilize-nominal-damping-tuned-ppo-s0"
+    summary = json.loads((run / "summary.json").read_text())
+    env = make_env("stabilize", "nominal")
+    agent = load_agent(run / "model.zip", env)
+    assert isinstance(agent, LearnedDampingAgent)
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        action, _ = agent.predict(obs)
+        obs, *_ = env.step(action)
+    assert agent.storage_function(obs) == agent.base_policy.storage_function(obs)
+    base = PBCStabilizer.for_env(env, gains="tuned")
+    from agents.train import Args, evaluate_agent
+
+    base_scores = evaluate_agent(base, Args(task="stabilize", eval_episodes=2))
+    assert summary["initial"]["rmse_position"] == pytest.approx(base_scores["rmse_position"], rel=1e-6)
+
+
+def test_mode_damping_refuses_the_vector_path(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        pbc_train(["--mode", "damping", "--vector-env"])
+    assert exit_info.value.code == 2
+    assert "--mode damping runs on the single-env path" in capsys.readouterr().err
