@@ -6,7 +6,8 @@ and executed through the base PBC's Theorem 1 input with that C (:func:`baseline
 dĤ/dt = −ȳᵀC(a)ȳ ≤ 0 for any policy, trained or not, in continuous time under the nominal model.
 
 * :class:`LearnedDampingWrapper`: the env a learner trains on (Gymnasium wrapper; action Box(−1, 1, (3,)), the
-  env's observation); ``info["damping_matrix"]`` is the C it executed.
+  env's observation); ``info["damping_matrix"]`` is the C it executed. :class:`VecLearnedDamping`: the same over
+  an SB3 ``VecEnv`` (``pbc-train --vector-env``), one batched PBC call per step.
 * :class:`LearnedDampingAgent`: a trained SB3 model + its base PBC, with SB3's ``predict`` on raw env observations
   (what ``pbc-eval --policy PATH`` and :func:`agents.residual.load_agent` give for a ``--mode damping`` zip).
 """
@@ -19,10 +20,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from baselines.learned_damping import ACTION_DIM, DampingParameterization, damping_input
 
-__all__ = ["LearnedDampingWrapper", "LearnedDampingAgent", "damping_parameterization"]
+__all__ = ["LearnedDampingWrapper", "VecLearnedDamping", "LearnedDampingAgent", "damping_parameterization"]
 
 
 def damping_parameterization(base_policy: Any) -> DampingParameterization:
@@ -48,12 +50,7 @@ class LearnedDampingWrapper(gym.Wrapper):
 
     def __init__(self, env: gym.Env, base_policy: Any) -> None:
         super().__init__(env)
-        if not callable(getattr(base_policy, "output", None)) or not hasattr(base_policy, "gains"):
-            raise ValueError(
-                "--mode damping needs a Theorem 1 base law with a passive output; "
-                f"{type(base_policy).__name__} has none"
-            )
-        self.base_policy = base_policy
+        self.base_policy = _check_base(base_policy)
         self.parameterization = damping_parameterization(base_policy)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
         self._observation = np.zeros(env.observation_space.shape, np.float32)
@@ -73,6 +70,42 @@ class LearnedDampingWrapper(gym.Wrapper):
         return observation, reward, terminated, truncated, info
 
 
+def _check_base(base_policy: Any) -> Any:
+    if not callable(getattr(base_policy, "output", None)) or not hasattr(base_policy, "gains"):
+        raise ValueError(
+            f"--mode damping needs a Theorem 1 base law with a passive output; {type(base_policy).__name__} has none"
+        )
+    return base_policy
+
+
+class VecLearnedDamping(VecEnvWrapper):
+    """:class:`LearnedDampingWrapper` over an SB3 ``VecEnv`` of single-robot envs: action (N, 3) → C(a) → the base
+    law's input for all N rows at once."""
+
+    def __init__(self, venv: Any, base_policy: Any) -> None:
+        import gymnasium.spaces
+
+        super().__init__(venv, action_space=gymnasium.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32))
+        self.base_policy = _check_base(base_policy)
+        self.parameterization = damping_parameterization(base_policy)
+        self._observations = np.zeros((venv.num_envs, *venv.observation_space.shape), np.float32)
+
+    def reset(self):
+        self._observations = self.venv.reset()
+        return self._observations
+
+    def step_async(self, actions) -> None:
+        executed, _ = _execute(
+            self.base_policy, self.parameterization, np.asarray(self._observations, np.float64), actions
+        )
+        self.venv.step_async(executed)
+
+    def step_wait(self):
+        observations, rewards, dones, infos = self.venv.step_wait()
+        self._observations = observations  # after an episode end: the first observation of the next one
+        return observations, rewards, dones, infos
+
+
 class LearnedDampingAgent:
     """A damping learner (SB3 model) and its base PBC: ``predict`` on raw env observations executes
     the base law with C(model(o)).
@@ -81,13 +114,22 @@ class LearnedDampingAgent:
         model: The SB3 model (acts on the env observation, action in [−1, 1]³).
         base_policy: The base Theorem 1 law.
         metadata: What :meth:`save` stores besides the settings (task, algo, env record, …).
+        normalizer: Frozen ``VecNormalize`` statistics of the learner's input (None: raw observations).
     """
 
-    def __init__(self, model: Any, base_policy: Any, metadata: dict[str, Any] | None = None) -> None:
+    def __init__(
+        self, model: Any, base_policy: Any, metadata: dict[str, Any] | None = None, normalizer: Any = None
+    ) -> None:
         self.model = model
         self.base_policy = base_policy
         self.parameterization = damping_parameterization(base_policy)
         self.metadata = dict(metadata or {})
+        self.normalizer = normalizer
+
+    def _learner_action(self, observation: NDArray, deterministic: bool) -> NDArray:
+        learner_input = observation if self.normalizer is None else self.normalizer(observation)
+        action, _ = self.model.predict(np.asarray(learner_input, np.float32), deterministic=deterministic)
+        return action
 
     @property
     def env_observation_dim(self) -> int:
@@ -95,8 +137,7 @@ class LearnedDampingAgent:
 
     def damping(self, observation: ArrayLike, deterministic: bool = True) -> NDArray[np.float64]:
         """C(o) the agent executes at an observation (2, 2) or a batch (N, 2, 2)."""
-        action, _ = self.model.predict(np.asarray(observation, np.float32), deterministic=deterministic)
-        return self.parameterization.matrix(action)
+        return self.parameterization.matrix(self._learner_action(np.asarray(observation, np.float32), deterministic))
 
     def storage_function(self, observation: ArrayLike):
         """Ĥ at an observation: the base law's storage (C does not enter Ĥ; the learner only changes its rate)."""
@@ -105,7 +146,7 @@ class LearnedDampingAgent:
     def predict(self, observation: ArrayLike, state: Any = None, episode_start: Any = None, deterministic=True):
         obs = np.asarray(observation, dtype=np.float32)
         single = obs.ndim == 1
-        action, _ = self.model.predict(obs, deterministic=deterministic)
+        action = self._learner_action(obs, deterministic)
         executed, _ = _execute(self.base_policy, self.parameterization, np.atleast_2d(obs).astype(np.float64), action)
         return (executed[0] if single else executed), state
 
@@ -121,6 +162,7 @@ class LearnedDampingAgent:
             {
                 **self.metadata,
                 "mode": "damping",
+                "normalizer": None if self.normalizer is None else self.normalizer.as_dict(),
                 "base_policy": type(self.base_policy).__name__,
                 "base_gains": _gains_dict(self.base_policy),
                 "nominal_params": _params_dict(self.base_policy.params),

@@ -296,7 +296,8 @@ def load_agent(path: str | Path, env: gym.Env | None = None, device: str = "cpu"
 
         stored = _base_from_metadata(metadata)
         base = stored if env is None else type(stored).for_env(env, stored.gains)
-        return LearnedDampingAgent(model, base, metadata)
+        stats = metadata.get("normalizer")
+        return LearnedDampingAgent(model, base, metadata, None if stats is None else ObservationNormalizer(**stats))
     if metadata["base_policy"] == "ZeroPolicy" or env is None:
         base = _base_from_metadata(metadata)
     elif metadata["base_policy"] in ("PBCStabilizer", "PBCTracker"):  # the env's nominal model, the stored gains

@@ -292,7 +292,11 @@ def make_vector_training_env(args: Args):
 
         adapter = ConcatVecEnv([adapter, SB3VecEnvAdapter(native_env("nominal", nominal_rows))])
     env = VecRewardScale(adapter, args.reward_scale, args.reward_offset)
-    if args.mode == "residual":
+    if args.mode == "damping":
+        from agents.certified import VecLearnedDamping
+
+        env = VecLearnedDamping(env, base_controller_for(native, args.base))
+    elif args.mode == "residual":
         base = base_controller_for(native, args.base)
         env = ResidualVecEnv(
             env, base, args.residual_scale, args.include_base_action, args.features, args.passivity_guard, args.history
@@ -348,13 +352,13 @@ def as_agent(args: Args, model: Any, env: Any):
     """What acts on raw env observations: a :class:`ResidualAgent` (residual mode) or the model itself."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from agents.certified import LearnedDampingAgent, LearnedDampingWrapper
+    from agents.certified import LearnedDampingAgent, LearnedDampingWrapper, VecLearnedDamping
     from agents.residual import ObservationNormalizer, ResidualAgent, ResidualVecEnv, ResidualWrapper
 
     normalizer, wrapper = None, env
     while not isinstance(wrapper, (ResidualWrapper, ResidualVecEnv)):
-        if isinstance(wrapper, LearnedDampingWrapper):
-            return LearnedDampingAgent(model, wrapper.base_policy, metadata(args))
+        if isinstance(wrapper, (LearnedDampingWrapper, VecLearnedDamping)):
+            return LearnedDampingAgent(model, wrapper.base_policy, metadata(args), normalizer)
         if isinstance(wrapper, VecNormalize) and wrapper.norm_obs:
             normalizer = ObservationNormalizer.from_vec_normalize(wrapper)
         if not hasattr(wrapper, "env") and not hasattr(wrapper, "venv"):
@@ -630,8 +634,8 @@ def check_args(args: Args) -> None:
         raise UsageError("--passivity-guard needs --mode residual (it guards the residual on top of the PBC)")
     if args.select_on == "no-harm" and args.mode == "pure":
         raise UsageError("--select-on no-harm needs --mode residual or damping (it compares with the PBC base, step 0)")
-    if args.mode == "damping" and args.vector_env:
-        raise UsageError("--mode damping runs on the single-env path (agents.certified): drop --vector-env")
+    if args.mode == "damping" and (args.features != "none" or args.history):
+        raise UsageError("--mode damping acts on the env's observation: drop --features and --history")
     if args.reward_offset and (not args.vector_env or args.mode != "residual"):
         raise UsageError("--reward-offset needs --vector-env and --mode residual (a failure would pay otherwise)")
     if args.nominal_share and not args.vector_env:

@@ -152,8 +152,31 @@ def test_pbc_train_mode_damping_trains_saves_and_loads(tmp_path, capsys):
     assert summary["initial"]["rmse_position"] == pytest.approx(base_scores["rmse_position"], rel=1e-6)
 
 
-def test_mode_damping_refuses_the_vector_path(capsys):
+def test_mode_damping_refuses_learner_features(capsys):
     with pytest.raises(SystemExit) as exit_info:
-        pbc_train(["--mode", "damping", "--vector-env"])
+        pbc_train(["--mode", "damping", "--history", "1"])
     assert exit_info.value.code == 2
-    assert "--mode damping runs on the single-env path" in capsys.readouterr().err
+    assert "--mode damping acts on the env's observation" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_pbc_train_mode_damping_on_the_vector_path_with_normalization(tmp_path):
+    """The vector path (native vector env, VecNormalize): the saved agent carries the normalizer and, loaded,
+    acts as the trained learner did (the first evaluation is the base's)."""
+    import json
+
+    pbc_train(
+        ["--task", "track", "--mode", "damping", "--algo", "ppo", "--vector-env", "--n-envs", "8", "--n-steps", "32",
+         "--batch-size", "128", "--n-epochs", "1", "--timesteps", "512", "--eval-every", "256", "--eval-episodes", "2",
+         "--normalize-observation", "--normalize-reward", "--out", str(tmp_path)]
+    )  # fmt: skip
+    (run,) = tmp_path.iterdir()
+    agent = load_agent(run / "model.zip")
+    assert isinstance(agent, LearnedDampingAgent) and agent.normalizer is not None
+    summary = json.loads((run / "summary.json").read_text())
+    base = PBCTracker.for_env(make_env("track", "nominal"), gains="tuned")
+    from agents.train import Args, evaluate_agent
+
+    assert summary["initial"]["rmse_position"] == pytest.approx(
+        evaluate_agent(base, Args(task="track", eval_episodes=2))["rmse_position"], rel=1e-6
+    )
