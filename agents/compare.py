@@ -99,6 +99,13 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
         "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL],
         "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *RESIDUAL],
     }),
+    # certified (agents.certified): the learner picks the tuned law's damping matrix C(o) ≻ 0; no memory (its input
+    # is the env observation), the same selection and training reward as the residuals
+    "damping-tuned": ("ppo", {
+        "track": ["--mode", "damping", "--base", "tuned", "--history", "0", "--initial-log-std", "-1", *RESIDUAL],
+        "stabilize": ["--mode", "damping", "--base", "tuned", "--history", "0", "--initial-log-std", "-1",
+                      *RESIDUAL],
+    }),
 }  # fmt: skip
 #: Env steps per run (``--timesteps`` scales them), per agent and task: the tracking residuals were still
 #: improving at 1 M steps, the stabilizing ones reach their best within 0.25 M.
@@ -107,6 +114,7 @@ TIMESTEPS = {
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
     "pure": {"track": 1.25, "stabilize": 0.75},
     "residual-tuned-sac": {"track": 0.25, "stabilize": 0.25},
+    "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }
 
 
@@ -229,6 +237,7 @@ BASE_OF = {
     "residual-tuned+guard": "pbc-tuned",
     "residual-paper": "pbc",
     "residual-tuned-sac": "pbc-tuned",
+    "damping-tuned": "pbc-tuned",
 }
 
 

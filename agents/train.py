@@ -636,8 +636,10 @@ def check_args(args: Args) -> None:
         raise UsageError("--select-on no-harm needs --mode residual or damping (it compares with the PBC base, step 0)")
     if args.mode == "damping" and (args.features != "none" or args.history):
         raise UsageError("--mode damping acts on the env's observation: drop --features and --history")
-    if args.reward_offset and (not args.vector_env or args.mode != "residual"):
-        raise UsageError("--reward-offset needs --vector-env and --mode residual (a failure would pay otherwise)")
+    if args.reward_offset and (not args.vector_env or args.mode == "pure"):
+        raise UsageError(
+            "--reward-offset needs --vector-env and --mode residual or damping (a failure would pay otherwise)"
+        )
     if args.nominal_share and not args.vector_env:
         raise UsageError("--nominal-share needs --vector-env")
     if args.nominal_share and not 1 <= round(args.nominal_share * args.n_envs) < args.n_envs:
