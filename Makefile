@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 PLAIN := .venv-plain
 PIP := python -m pip install --progress-bar on -c constraints.txt
 
-.PHONY: demo test results plain-install lint bench clean
+.PHONY: demo test results plain-install lint bench docs clean
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -53,10 +53,15 @@ test: $(STAMP) plain-install
 	$(BIN)/ruff format --check .
 	# static types of the public API (envs and control laws), as SB3 does
 	$(BIN)/mypy pbc_envs baselines
+	$(MAKE) docs
 	MPLBACKEND=Agg SDL_VIDEODRIVER=dummy $(BIN)/python -m pytest -q
+
+docs: $(STAMP)
+	# the documentation site (Sphinx, warnings are errors): docs/_build/html/index.html
+	MPLBACKEND=Agg SDL_VIDEODRIVER=dummy $(BIN)/python -m sphinx -b html -W --keep-going -q docs docs/_build/html
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/run_benchmarks.py
 
 clean:
-	rm -rf $(VENV) $(PLAIN) results
+	rm -rf $(VENV) $(PLAIN) results docs/_build docs/_generated
