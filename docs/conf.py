@@ -68,7 +68,8 @@ def write_frames(app) -> None:
     for _ in range(40):
         observations, *_ = formation.step(policy.act(observations))
     plt.imsave(out / "formation.png", formation.render())
-    for name, source in (("stabilize", DiffDriveStabilizeEnv), ("track", DiffDriveTrackEnv), ("formation", formation_v0)):
+    manuals = {"stabilize": DiffDriveStabilizeEnv, "track": DiffDriveTrackEnv, "formation": formation_v0}
+    for name, source in manuals.items():
         (out / f"{name}_manual.md").write_text(as_myst(inspect.getdoc(source)) + "\n")
 
 
