@@ -76,7 +76,8 @@ class DampingParameterization:
     @property
     def base_factor(self) -> NDArray[np.float64]:
         """L₀, the lower Cholesky factor of C₀ − c_min I."""
-        return np.linalg.cholesky(np.asarray(self.preset) - self.minimum * np.eye(2))
+        shifted = np.asarray(self.preset, dtype=np.float64) - self.minimum * np.eye(2)
+        return np.linalg.cholesky(shifted).astype(np.float64)
 
     @property
     def largest(self) -> float:
