@@ -79,6 +79,14 @@ BLOCKS: tuple[Block, ...] = (
         "models/residual/comparison.md",
     ),
     Block(
+        "damping",
+        (
+            "python", "-m", "agents.compare", "--no-train", "--agents", "damping-tuned", "--runs", "models/damping",
+            "--out", "models/damping",
+        ),
+        "models/damping/comparison.md",
+    ),
+    Block(
         "formation-residual",
         ("python", "experiments/formation_residual.py", "--seeds", "0", "1", "2", "--out", "models/formation"),
         "models/formation/formation_residual.md",

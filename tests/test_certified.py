@@ -180,3 +180,41 @@ def test_pbc_train_mode_damping_on_the_vector_path_with_normalization(tmp_path):
     assert summary["initial"]["rmse_position"] == pytest.approx(
         evaluate_agent(base, Args(task="track", eval_episodes=2))["rmse_position"], rel=1e-6
     )
+
+
+SHIPPED = __import__("pathlib").Path(__file__).resolve().parents[1] / "models" / "damping"
+
+
+@pytest.mark.parametrize("task", ["stabilize", "track"])
+def test_the_shipped_damping_agents_keep_the_certificate_along_solve_ivp(task):
+    """Every shipped seed (its selected model, normalizer included): Ĥ never rises above 1e-9 along solve_ivp."""
+    env = make_env(task, "nominal")
+    reference = getattr(env.unwrapped, "reference", None)
+    for seed in range(5):
+        agent = load_agent(SHIPPED / f"{task}-randomized-damping-tuned-s{seed}" / "model.zip")
+        base, params = agent.base_policy, agent.base_policy.params
+
+        def rhs(t, state, agent=agent, base=base, params=params):
+            obs = _observation(task, state, t, reference)[None]
+            return vector_field(state, damping_input(base, obs, agent.damping(obs))[0], params)
+
+        times = np.linspace(0.0, 3.0, 151)
+        start = np.array([0.8, -0.6, 0.9, 0.3, -0.2])
+        solution = solve_ivp(rhs, (0.0, 3.0), start, t_eval=times, rtol=1e-9, atol=1e-9, method="DOP853")
+        storages = [
+            base.storage(_observation(task, z, t, reference)[None])[0] for t, z in zip(times, solution.y.T, strict=True)
+        ]
+        assert solution.success and np.max(np.diff(storages)) <= 1e-9
+
+
+def test_a_shipped_damping_agent_reproduces_its_table_entry():
+    import json
+
+    from agents.compare import scenario_scores
+
+    results = json.loads((SHIPPED / "comparison.json").read_text())
+    starts, seed = results["settings"]["test_starts"], results["settings"]["test_seed"]
+    agent = load_agent(SHIPPED / "track-randomized-damping-tuned-s3" / "model.zip")  # a seed that left its base
+    row = results["track"]["scenarios"]["combined"]["damping-tuned"]
+    scores = scenario_scores(agent, "track", "combined", starts, seed)
+    assert scores["rmse_position"] == pytest.approx(row["per_seed_rmse"][3], rel=1e-9)
