@@ -207,6 +207,12 @@ class PBCStabilizer(ObservationPolicy):
         q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)
         return stabilizer_output(q, nu, sin_wt, cos_wt, self.gains, self.params)
 
+    def potential_coordinates(self, observation: NDArray):
+        """``(q, q̄, ∂Ψ/∂q)`` with q̄ = Ψ(q, t), the argument of W (0 at the target): shapes (N, 3), (N, 4), (N, 4, 3)."""
+        q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)
+        _, _, psi, jacobian = stabilizer_terms(q, nu, sin_wt, cos_wt, self.gains, self.params)
+        return q, psi, jacobian
+
     def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
         """The next observation under the nominal model: the robot by the env's RK4, the phase by w·dt."""
         q, nu, sin_wt, cos_wt = split_stabilize_observation(observation)

@@ -182,6 +182,12 @@ class PBCTracker(ObservationPolicy):
         _, nu, _, nu_d, _ = split_track_observation(observation)
         return tracker_output(nu, nu_d, self.params)
 
+    def potential_coordinates(self, observation: NDArray):
+        """``(q, q̄ − q̄_d, ∂Ψ/∂q)``, the argument of W (0 on the reference): shapes (N, 3), (N, 4), (N, 4, 3)."""
+        q, _, q_d, _, _ = split_track_observation(observation)
+        psi, jacobian = tracking_coordinates(q, q_d)
+        return q, psi - _PSI_AT_REFERENCE, jacobian
+
     def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
         """The next observation under the nominal model: the robot by the env's RK4, the reference as a frame
         moving with the observed ν_d and constant ν̇_d (:func:`baselines.sampled_data.advance_moving_frame`), or,

@@ -35,7 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from pbc_envs.dynamics import RobotParams, inertia_sqrt, interconnection_product
 
-__all__ = ["shaped_momentum", "passive_output", "passivity_based_input", "storage_function"]
+__all__ = ["shaped_momentum", "passive_output", "passivity_based_input", "potential_force", "storage_function"]
 
 
 def shaped_momentum(nu: NDArray[np.float64], gamma: NDArray[np.float64], params: RobotParams) -> NDArray[np.float64]:
@@ -80,16 +80,26 @@ def passivity_based_input(
     scaled_gamma = gamma / sqrt_inertia  # M^{-1/2} γ
     # (J22 − R22) M^{-1/2} γ with J22 = [[0, m d ω], [−m d ω, 0]]
     interconnection_term = interconnection_product(nu[..., 1], scaled_gamma, params, nominal_damping)
-    # (∂Ψ/∂q J12)ᵀ ∇W = J12ᵀ (∂Ψ/∂qᵀ ∇W), with J12ᵀ written out (no (N, 3, 2) matrices)
+    output = passive_output(nu, gamma, params)  # ȳ
+    injection = output @ np.swapaxes(damping_gain, -1, -2)  # C ȳ
+    force = potential_force(q, psi_jacobian, potential_gradient, params)
+    return interconnection_term - sqrt_inertia * gamma_rate - force - injection
+
+
+def potential_force(
+    q: NDArray[np.float64],
+    psi_jacobian: NDArray[np.float64],
+    potential_gradient: NDArray[np.float64],
+    params: RobotParams,
+) -> NDArray[np.float64]:
+    """(∂Ψ/∂q J12)ᵀ ∇W (N, 2): the generalized force of the potential W(q̄) on the body velocities."""
+    # J12ᵀ (∂Ψ/∂qᵀ ∇W), with J12ᵀ written out (no (N, 3, 2) matrices)
     pose_force = np.einsum("...kj,...k->...j", psi_jacobian, potential_gradient)
     cos, sin = np.cos(q[..., 2]), np.sin(q[..., 2])
-    potential_force = np.stack(
+    return np.stack(
         [
             cos * pose_force[..., 0] + sin * pose_force[..., 1],
             params.d * (cos * pose_force[..., 1] - sin * pose_force[..., 0]) + pose_force[..., 2],
         ],
         axis=-1,
     )
-    output = passive_output(nu, gamma, params)  # ȳ
-    injection = output @ np.swapaxes(damping_gain, -1, -2)  # C ȳ
-    return interconnection_term - sqrt_inertia * gamma_rate - potential_force - injection

@@ -218,3 +218,51 @@ def test_a_shipped_damping_agent_reproduces_its_table_entry():
     row = results["track"]["scenarios"]["combined"]["damping-tuned"]
     scores = scenario_scores(agent, "track", "combined", starts, seed)
     assert scores["rmse_position"] == pytest.approx(row["per_seed_rmse"][3], rel=1e-9)
+
+
+# --- learned potential (energy shaping) ---
+
+
+@pytest.mark.parametrize("task", ["stabilize", "track"])
+def test_any_learned_potential_keeps_the_storage_non_increasing_along_solve_ivp(task):
+    """20 random shapes φ per task: w_φ ≥ 0 with w_φ(0) = 0 and ∇w_φ(0) = 0, and along solve_ivp the shaped
+    storage Ĥ_φ = Ĥ₀ + w_φ never rises above 1e-9 (dĤ_φ/dt = −ȳᵀCȳ)."""
+    from baselines.learned_potential import PotentialShape, ShapedPBC
+
+    env = make_env(task, "nominal")
+    reference = getattr(env.unwrapped, "reference", None)
+    law = (PBCStabilizer if task == "stabilize" else PBCTracker).for_env(env, gains="paper")
+    rng = np.random.default_rng(7)
+    for seed in range(NETWORKS):
+        shape = PotentialShape.from_vector(rng.normal(0.0, 1.0, PotentialShape.size()))
+        np.testing.assert_allclose(shape.value(np.zeros((1, 4))), 0.0, atol=1e-15)
+        np.testing.assert_allclose(shape.gradient(np.zeros((1, 4))), 0.0, atol=1e-15)
+        assert shape.value(rng.normal(size=(100, 4))).min() >= 0.0
+        policy = ShapedPBC(law, shape)
+
+        def rhs(t, state, policy=policy):
+            return vector_field(state, policy.control(_observation(task, state, t, reference)[None])[0], law.params)
+
+        times = np.linspace(0.0, 5.0, 251)
+        start = np.array([0.8, -0.6, 0.9, 0.3, -0.2]) * (1 + 0.05 * seed)
+        solution = solve_ivp(rhs, (0.0, 5.0), start, t_eval=times, rtol=1e-10, atol=1e-10, method="DOP853")
+        storages = np.array(
+            [
+                policy.storage(_observation(task, z, t, reference)[None])[0]
+                for t, z in zip(times, solution.y.T, strict=True)
+            ]
+        )
+        assert solution.success and np.max(np.diff(storages)) <= 1e-9 * (1 + storages[0]), seed
+
+
+def test_a_zero_shape_is_the_preset():
+    from baselines.learned_potential import PotentialShape, ShapedPBC
+
+    env = make_env("track", "nominal")
+    law = PBCTracker.for_env(env, gains="tuned")
+    theta = np.random.default_rng(0).normal(size=PotentialShape.size())
+    theta[-16:] = 0.0  # B = 0
+    obs = env.reset(seed=2)[0][None].astype(np.float64)
+    shaped = ShapedPBC(law, PotentialShape.from_vector(theta))
+    np.testing.assert_array_equal(shaped.control(obs), law.control(obs))
+    np.testing.assert_array_equal(shaped.storage(obs), law.storage(obs))

@@ -1,0 +1,194 @@
+"""Certified energy shaping: learn the extra potential w_φ of the tuned PBC by CMA-ES (one readable script).
+
+Every parameter vector φ gives a valid Theorem 1 law (:mod:`baselines.learned_potential`: w_φ ≥ 0, minimum and
+zero gradient at the target), so the search cannot break the energy balance; it only ranks laws. Why not SB3:
+the learned object is a potential whose *gradient* enters the input, a function of q̄ shared by every state, not
+an action per step; a Gaussian SB3 policy would explore by adding noise to the input (leaving the structure during
+training) and would need a custom policy class that differentiates W_φ inside the actor. A black-box policy search
+on the episode cost (CMA-ES, Optuna's ``CmaEsSampler``) searches φ directly.
+
+Protocol (the residual agents', :mod:`agents.compare`): training on ``randomized`` plants (starts of seed
+4000 + training seed), selection among {the preset (φ with B = 0), the search's best} by
+:func:`agents.train.no_harm_score` on the selection starts (seed 1000) of ``randomized`` and ``nominal``, test on
+the 100 starts of seed 0 under ``nominal``, ``combined`` and the out-of-distribution scenarios; rliable statistics
+(:mod:`agents.statistics`) against the tuned PBC.
+
+    python experiments/learned_potential.py --out models/potential        # about 15 min on 2 cores
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import optuna
+import tyro
+
+from agents.grid import scenario_scores
+from agents.statistics import change_interval, improvement_probability, iqm_interval, worst_seed_change
+from agents.train import no_harm_score
+from baselines import PBCStabilizer, PBCTracker
+from baselines.learned_potential import PotentialShape, ShapedPBC
+from pbc_envs.scenarios import make_env
+from pbc_eval.files import atomic_write_text
+
+LAWS = {"stabilize": PBCStabilizer, "track": PBCTracker}
+
+
+@dataclass
+class Args:
+    """Arguments of ``experiments/learned_potential.py``."""
+
+    out: Path = Path("results/potential")
+    """folder of the selected shapes, results.json, summary.md and the figure"""
+    tasks: tuple[str, ...] = ("track", "stabilize")
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    """training seeds (CMA-ES seed and training starts)"""
+    trials: int = 80
+    """CMA-ES candidates per seed"""
+    training_starts: int = 16
+    """randomized training episodes per candidate"""
+    selection_starts: int = 32
+    test_starts: int = 100
+    test_scenarios: tuple[str, ...] = ("nominal", "combined", "ood-light", "ood-sluggish")
+    hidden: int = 8
+    """hidden units of h_φ"""
+    bound: float = 3.0
+    """|φ_i| ≤ bound (the search box)"""
+    figures: bool = True
+
+
+def shaped_law(task: str, theta: np.ndarray, hidden: int) -> ShapedPBC:
+    base = LAWS[task].for_env(make_env(task, "nominal"), gains="tuned")
+    return ShapedPBC(base, PotentialShape.from_vector(theta, hidden=hidden))
+
+
+def train(task: str, seed: int, args: Args) -> dict:
+    """CMA-ES over φ on randomized plants; returns the best φ and the search's record."""
+    size = PotentialShape.size(args.hidden)
+    names = [f"phi_{i:02d}" for i in range(size)]
+    sampler = optuna.samplers.CmaEsSampler(x0=dict.fromkeys(names, 0.0), sigma0=0.5, seed=seed)
+    study = optuna.create_study(direction="minimize", sampler=sampler)
+
+    def objective(trial: optuna.Trial) -> float:
+        theta = np.array([trial.suggest_float(name, -args.bound, args.bound) for name in names])
+        scores = scenario_scores(shaped_law(task, theta, args.hidden), task, "randomized", args.training_starts,
+                                 4000 + seed)  # fmt: skip
+        return scores["rmse_position"] + 10.0 * scores["failures"]
+
+    began = time.perf_counter()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study.optimize(objective, n_trials=args.trials)
+    best = np.array([study.best_params[name] for name in names])
+    return {"theta": best.tolist(), "train_value": study.best_value, "train_seconds": time.perf_counter() - began,
+            "first_value": study.trials[0].value}  # fmt: skip
+
+
+def select(task: str, theta: np.ndarray, args: Args) -> tuple[np.ndarray, bool, float]:
+    """The preset (B = 0) or ``theta``, by the no-harm score on the selection starts; ``(φ, learned?, score)``."""
+    preset = np.zeros_like(theta)
+    rmse = {}
+    for name, candidate in (("preset", preset), ("learned", theta)):
+        law = shaped_law(task, candidate, args.hidden)
+        rmse[name] = {s: scenario_scores(law, task, s, args.selection_starts, 1000)["rmse_position"]
+                      for s in ("randomized", "nominal")}  # fmt: skip
+    score = no_harm_score(rmse["learned"], rmse["preset"])
+    return (theta, True, score) if score < 1.0 else (preset, False, score)
+
+
+def main(args: Args) -> None:
+    args.out.mkdir(parents=True, exist_ok=True)
+    results: dict = {"settings": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()}}
+    lines = [
+        f"CMA-ES over the learned potential of the tuned PBC: {args.trials} candidates × {args.training_starts} "
+        f"randomized episodes per seed, seeds {list(args.seeds)}; test: {args.test_starts} starts of seed 0, 60 s. "
+        "IQM of the position RMSE [95 % CI], Δ against the tuned PBC [95 % CI], P(better), worst seed (rliable).",
+        "",
+        "| task | scenario | policy | IQM RMSE (m) [95 % CI] | failures | Δ vs tuned PBC [95 % CI] | P(better) "
+        "| worst seed Δ |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for task in args.tasks:
+        runs = []
+        for seed in args.seeds:
+            record = train(task, seed, args)
+            theta, learned, score = select(task, np.array(record["theta"]), args)
+            record.update(selected="learned" if learned else "preset", no_harm_score=score)
+            shape = {**record, "theta": theta.tolist(), "hidden": args.hidden}
+            atomic_write_text(args.out / f"{task}-s{seed}.json", json.dumps(shape, indent=2))
+            print(json.dumps({"task": task, "seed": seed, **{k: v for k, v in record.items() if k != "theta"}}),
+                  flush=True)  # fmt: skip
+            runs.append((record, theta))
+        base = LAWS[task].for_env(make_env(task, "nominal"), gains="tuned")
+        results[task] = {"training": [{k: v for k, v in r.items() if k != "theta"} for r, _ in runs], "scenarios": {}}
+        for scenario in args.test_scenarios:
+            base_scores = scenario_scores(base, task, scenario, args.test_starts, 0)
+            agent = [scenario_scores(shaped_law(task, theta, args.hidden), task, scenario, args.test_starts, 0)
+                     for _, theta in runs]  # fmt: skip
+            agent_matrix = np.array([a["per_start_rmse"] for a in agent])
+            base_matrix = np.array([base_scores["per_start_rmse"]])
+            row = {
+                "base_iqm": iqm_interval(base_matrix), "iqm": iqm_interval(agent_matrix),
+                "change": change_interval(agent_matrix, base_matrix),
+                "p_better": improvement_probability(agent_matrix, base_matrix),
+                "worst_seed": worst_seed_change(agent_matrix, base_matrix),
+                "failures": int(sum(a["failures"] for a in agent)), "base_failures": base_scores["failures"],
+                "per_seed_rmse": [a["rmse_position"] for a in agent],
+            }  # fmt: skip
+            results[task]["scenarios"][scenario] = row
+            b, i, c, p = row["base_iqm"], row["iqm"], row["change"], row["p_better"]
+            lines.append(f"| {task} | {scenario} | pbc-tuned | {b['iqm']:.3f} [{b['low']:.3f}, {b['high']:.3f}] | "
+                         f"{row['base_failures']} |  |  |  |")  # fmt: skip
+            lines.append(
+                f"| {task} | {scenario} | shaping-tuned | {i['iqm']:.3f} [{i['low']:.3f}, {i['high']:.3f}] | "
+                f"{row['failures']} | {100 * c['change']:+.1f} % [{100 * c['low']:+.1f}, {100 * c['high']:+.1f}] | "
+                f"{p['p']:.2f} | {100 * row['worst_seed']:+.1f} % |"
+            )
+        selected = sum(r["selected"] == "learned" for r, _ in runs)
+        seconds = [r["train_seconds"] for r, _ in runs]
+        lines.append(f"| {task} | training | {selected} of {len(runs)} seeds kept the learned shape | "
+                     f"{np.mean(seconds):.0f} ± {np.std(seconds):.0f} s per seed |  |  |  |  |")  # fmt: skip
+    atomic_write_text(args.out / "results.json", json.dumps(results, indent=2, default=float))
+    atomic_write_text(args.out / "summary.md", "\n".join(lines) + "\n")
+    if args.figures:
+        figure(args)
+    print("\n".join(lines))
+
+
+def figure(args: Args) -> None:
+    """The learned W_φ beside the preset's on the slice (e_x, e_y) of the position error at zero heading error."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    grid = np.linspace(-1.5, 1.5, 121)
+    ex, ey = np.meshgrid(grid, grid)
+    z = np.stack([ex.ravel(), ey.ravel(), np.zeros(ex.size), np.zeros(ex.size)], axis=-1)
+    fig, axes = plt.subplots(len(args.tasks), 2, figsize=(9, 4 * len(args.tasks)), squeeze=False)
+    for row, task in enumerate(args.tasks):
+        shape = json.loads((args.out / f"{task}-s{args.seeds[0]}.json").read_text())
+        law = shaped_law(task, np.array(shape["theta"]), shape["hidden"])
+        weights = getattr(law.base.gains, "component_weights", None)
+        weights = law.base.gains.potential_weights if weights is None else weights
+        preset = 0.5 * np.sum(weights * z**2, axis=-1)
+        for column, (title, values) in enumerate(
+            (
+                ("preset W = ½ q̄ᵀKq̄", preset),
+                (f"learned W_φ (seed {args.seeds[0]}, {shape['selected']})", preset + law.shape.value(z)),
+            )  # fmt: skip
+        ):
+            axis = axes[row, column]
+            image = axis.contourf(ex, ey, values.reshape(ex.shape), levels=30)
+            fig.colorbar(image, ax=axis)
+            axis.set(title=f"{task}: {title}", xlabel="q̄₁ (m)", ylabel="q̄₂ (m)")
+    fig.tight_layout()
+    fig.savefig(args.out / "learned_potential.png", dpi=100)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
