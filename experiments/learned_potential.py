@@ -117,7 +117,7 @@ def main(args: Args) -> None:
             record = train(task, seed, args)
             theta, learned, score = select(task, np.array(record["theta"]), args)
             record.update(selected="learned" if learned else "preset", no_harm_score=score)
-            shape = {**record, "theta": theta.tolist(), "hidden": args.hidden}
+            shape = {**record, "searched_theta": record["theta"], "theta": theta.tolist(), "hidden": args.hidden}
             atomic_write_text(args.out / f"{task}-s{seed}.json", json.dumps(shape, indent=2))
             print(json.dumps({"task": task, "seed": seed, **{k: v for k, v in record.items() if k != "theta"}}),
                   flush=True)  # fmt: skip
@@ -159,7 +159,8 @@ def main(args: Args) -> None:
 
 
 def figure(args: Args) -> None:
-    """The learned W_φ beside the preset's on the slice (e_x, e_y) of the position error at zero heading error."""
+    """The learned W_φ beside the preset's on the slice (q̄₁, q̄₂) at zero heading error, for the first seed whose
+    learned shape passed the selection (else the preset, said in the title), and the learned term w_φ alone."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -168,19 +169,19 @@ def figure(args: Args) -> None:
     grid = np.linspace(-1.5, 1.5, 121)
     ex, ey = np.meshgrid(grid, grid)
     z = np.stack([ex.ravel(), ey.ravel(), np.zeros(ex.size), np.zeros(ex.size)], axis=-1)
-    fig, axes = plt.subplots(len(args.tasks), 2, figsize=(9, 4 * len(args.tasks)), squeeze=False)
+    fig, axes = plt.subplots(len(args.tasks), 3, figsize=(14, 4 * len(args.tasks)), squeeze=False)
     for row, task in enumerate(args.tasks):
-        shape = json.loads((args.out / f"{task}-s{args.seeds[0]}.json").read_text())
+        shapes = [json.loads((args.out / f"{task}-s{seed}.json").read_text()) for seed in args.seeds]
+        kept = [(seed, shape) for seed, shape in zip(args.seeds, shapes, strict=True) if shape["selected"] == "learned"]
+        seed, shape = kept[0] if kept else (args.seeds[0], shapes[0])
         law = shaped_law(task, np.array(shape["theta"]), shape["hidden"])
         weights = getattr(law.base.gains, "component_weights", None)
         weights = law.base.gains.potential_weights if weights is None else weights
         preset = 0.5 * np.sum(weights * z**2, axis=-1)
-        for column, (title, values) in enumerate(
-            (
-                ("preset W = ½ q̄ᵀKq̄", preset),
-                (f"learned W_φ (seed {args.seeds[0]}, {shape['selected']})", preset + law.shape.value(z)),
-            )  # fmt: skip
-        ):
+        learned = law.shape.value(z)
+        panels = (("preset W = ½ q̄ᵀKq̄", preset), (f"W_φ, seed {seed} ({shape['selected']})", preset + learned),
+                  ("learned term w_φ", learned))  # fmt: skip
+        for column, (title, values) in enumerate(panels):
             axis = axes[row, column]
             image = axis.contourf(ex, ey, values.reshape(ex.shape), levels=30)
             fig.colorbar(image, ax=axis)

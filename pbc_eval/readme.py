@@ -87,6 +87,11 @@ BLOCKS: tuple[Block, ...] = (
         "models/damping/comparison.md",
     ),
     Block(
+        "potential",
+        ("python", "experiments/learned_potential.py", "--out", "models/potential"),
+        "models/potential/summary.md",
+    ),
+    Block(
         "formation-residual",
         ("python", "experiments/formation_residual.py", "--seeds", "0", "1", "2", "--out", "models/formation"),
         "models/formation/formation_residual.md",

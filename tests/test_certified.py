@@ -266,3 +266,35 @@ def test_a_zero_shape_is_the_preset():
     shaped = ShapedPBC(law, PotentialShape.from_vector(theta))
     np.testing.assert_array_equal(shaped.control(obs), law.control(obs))
     np.testing.assert_array_equal(shaped.storage(obs), law.storage(obs))
+
+
+POTENTIALS = SHIPPED.parent / "potential"
+
+
+def test_the_shipped_potentials_keep_the_certificate_and_reproduce_their_table_entry():
+    import json
+
+    from agents.compare import scenario_scores
+    from baselines.learned_potential import PotentialShape, ShapedPBC
+
+    results = json.loads((POTENTIALS / "results.json").read_text())
+    record = json.loads((POTENTIALS / "track-s2.json").read_text())  # a seed whose learned shape was kept
+    assert record["selected"] == "learned"
+    law = PBCTracker.for_env(make_env("track", "nominal"), gains="tuned")
+    policy = ShapedPBC(law, PotentialShape.from_vector(np.array(record["theta"]), hidden=record["hidden"]))
+    scores = scenario_scores(policy, "track", "combined", results["settings"]["test_starts"], 0)
+    assert scores["rmse_position"] == pytest.approx(
+        results["track"]["scenarios"]["combined"]["per_seed_rmse"][2], rel=1e-9
+    )
+    reference = make_env("track", "nominal").unwrapped.reference
+
+    def rhs(t, state):
+        return vector_field(state, policy.control(_observation("track", state, t, reference)[None])[0], law.params)
+
+    times = np.linspace(0.0, 5.0, 251)
+    solution = solve_ivp(rhs, (0.0, 5.0), np.array([0.8, -0.6, 0.9, 0.3, -0.2]), t_eval=times, rtol=1e-10, atol=1e-10)
+    storages = [
+        policy.storage(_observation("track", z, t, reference)[None])[0]
+        for t, z in zip(times, solution.y.T, strict=True)
+    ]
+    assert solution.success and np.max(np.diff(storages)) <= 1e-9 * (1 + storages[0])
