@@ -313,22 +313,14 @@ class FollowerStabilizer(_FollowerPolicy):
         return _with_moved_leader(observation, own, q, q1, self)
 
 
-class FollowerTracker(_FollowerPolicy):
-    """The follower's formation-tracking PBC: the tracker on the shifted reference in obs[0:14] (22 entries).
-
-    With ``slot_centred`` (default) the tracker's Ψ is evaluated at ``(q_i − r_i; q_d)`` instead of
-    ``(q_i; q_d + r_i)`` — the same law in coordinates centred on the slot (see :func:`follower_coordinates`).
-    """
+class _TrackerOnTarget(_FollowerPolicy):
+    """A follower running the tracker against the target its ``_split`` reads from the observation
+    (``(q, ν, q_d, ν_d, ν̇_d)``)."""
 
     gains_class = TrackerGains
-    observation_dim = tasks.TRACK_OBS_DIM + formation_v0.LEADER_BLOCK_DIM
 
     def _split(self, observation: NDArray):
-        q, nu, q_d, nu_d, nu_dot_d = tasks.split_track_observation(observation[..., : tasks.TRACK_OBS_DIM])
-        if self.slot_centred:
-            _, _, offsets = formation_v0.split_leader_block(observation)
-            q, q_d = q - offsets, q_d - offsets
-        return q, nu, q_d, nu_d, nu_dot_d
+        raise NotImplementedError
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
         q, nu, q_d, nu_d, nu_dot_d = self._split(observation)
@@ -342,6 +334,23 @@ class FollowerTracker(_FollowerPolicy):
         _, nu, _, nu_d, _ = self._split(observation)
         return tracker_output(nu, nu_d, self.params)
 
+
+class FollowerTracker(_TrackerOnTarget):
+    """The follower's formation-tracking PBC: the tracker on the shifted reference in obs[0:14] (22 entries).
+
+    With ``slot_centred`` (default) the tracker's Ψ is evaluated at ``(q_i − r_i; q_d)`` instead of
+    ``(q_i; q_d + r_i)`` — the same law in coordinates centred on the slot (see :func:`follower_coordinates`).
+    """
+
+    observation_dim = tasks.TRACK_OBS_DIM + formation_v0.LEADER_BLOCK_DIM
+
+    def _split(self, observation: NDArray):
+        q, nu, q_d, nu_d, nu_dot_d = tasks.split_track_observation(observation[..., : tasks.TRACK_OBS_DIM])
+        if self.slot_centred:
+            _, _, offsets = formation_v0.split_leader_block(observation)
+            q, q_d = q - offsets, q_d - offsets
+        return q, nu, q_d, nu_d, nu_dot_d
+
     #: The leader's reference path (``PBCFormation.for_env`` sets the env's); followers track it shifted by r_i.
     reference: Reference | None = None
 
@@ -353,7 +362,7 @@ class FollowerTracker(_FollowerPolicy):
         return np.concatenate([own, observation[..., tasks.TRACK_OBS_DIM :]], axis=-1)
 
 
-class LeaderTrackingFollower(_FollowerPolicy):
+class LeaderTrackingFollower(_TrackerOnTarget):
     """Follower i runs the tracker on the leader's actual trajectory shifted by r_i (``follower_law=
     "leader-tracking"``, module docstring): dĤ_i/dt = −(ν_i − ν_L)ᵀC(ν_i − ν_L) for every leader motion.
 
@@ -367,7 +376,6 @@ class LeaderTrackingFollower(_FollowerPolicy):
         slot_centred: Ψ at ``(q_i − r_i; q_L)`` (default) or ``(q_i; q_L + r_i)``.
     """
 
-    gains_class = TrackerGains
     observation_dim = tasks.STABILIZE_OBS_DIM + formation_v0.LEADER_BLOCK_DIM
 
     def __init__(
@@ -397,18 +405,6 @@ class LeaderTrackingFollower(_FollowerPolicy):
         else:
             target = formation_target(leader_q, offsets)
         return q, obs[..., 4:6], target, leader_nu, leader_acceleration(obs)
-
-    def control(self, observation: NDArray) -> NDArray[np.float64]:
-        q, nu, q_d, nu_d, nu_dot_d = self._split(observation)
-        return tracker_input(q, nu, q_d, nu_d, nu_dot_d, self.gains, self.params, self.nominal_damping)
-
-    def storage(self, observation: NDArray) -> NDArray[np.float64]:
-        q, nu, q_d, nu_d, _ = self._split(observation)
-        return tracker_storage(q, nu, q_d, nu_d, self.gains, self.params)
-
-    def output(self, observation: NDArray) -> NDArray[np.float64]:
-        _, nu, _, nu_d, _ = self._split(observation)
-        return tracker_output(nu, nu_d, self.params)
 
     def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
         """The next observation under the nominal model: the follower by the env's RK4, the leader as a frame with
