@@ -132,7 +132,7 @@ def test_pbc_train_mode_damping_trains_saves_and_loads(tmp_path, capsys):
     pbc_train(
         ["--task", "stabilize", "--mode", "damping", "--algo", "ppo", "--n-envs", "2", "--n-steps", "64",
          "--batch-size", "64", "--n-epochs", "1", "--timesteps", "512", "--eval-every", "256",
-         "--eval-episodes", "2", "--out", str(tmp_path)]
+         "--eval-episodes", "2", "--no-progress", "--out", str(tmp_path)]
     )  # fmt: skip
     (run,) = tmp_path.iterdir()
     assert run.name == "stabilize-nominal-damping-tuned-ppo-s0"
@@ -168,7 +168,7 @@ def test_pbc_train_mode_damping_on_the_vector_path_with_normalization(tmp_path):
     pbc_train(
         ["--task", "track", "--mode", "damping", "--algo", "ppo", "--vector-env", "--n-envs", "8", "--n-steps", "32",
          "--batch-size", "128", "--n-epochs", "1", "--timesteps", "512", "--eval-every", "256", "--eval-episodes", "2",
-         "--normalize-observation", "--normalize-reward", "--out", str(tmp_path)]
+         "--normalize-observation", "--normalize-reward", "--no-progress", "--out", str(tmp_path)]
     )  # fmt: skip
     (run,) = tmp_path.iterdir()
     agent = load_agent(run / "model.zip")
