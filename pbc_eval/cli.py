@@ -81,8 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--policy",
         action="append",
-        help="policy, repeatable: pbc, pbc-tuned, pbc-sd, pbc-tuned-sd (sampled-data), kanayama, polar, or a saved "
-        "agent PATH / ALGO:PATH (SB3 or "
+        help="policy, repeatable: pbc, pbc-tuned, pbc-sd, pbc-tuned-sd (sampled-data), kanayama, polar, "
+        "pbc-leader-tracking (formation followers), or a saved agent PATH / ALGO:PATH (SB3 or "
         "pbc-train zip) (default: both PBC presets and the classical law of each task)",
     )
     parser.add_argument(
@@ -165,11 +165,12 @@ def parse_args(argv: list[str] | None = None) -> EvalArgs:
         missing = [name for name in ("imageio", "pygame") if importlib.util.find_spec(name) is None]
         if missing:
             raise UsageError(f"--video needs {' and '.join(missing)}: pip install 'pbc-envs[video]'")
+    from pbc_eval.formation import FORMATION_POLICIES
+
+    names = [*harness.BUILTIN_POLICIES, *(name for name in FORMATION_POLICIES if name not in harness.BUILTIN_POLICIES)]
     for policy in args.policy:
-        if policy not in harness.BUILTIN_POLICIES and not _looks_like_path(policy):
-            raise UsageError(
-                f"unknown policy {policy!r}; choose from {', '.join(harness.BUILTIN_POLICIES)} or a model .zip path"
-            )
+        if policy not in names and not _looks_like_path(policy):
+            raise UsageError(f"unknown policy {policy!r}; choose from {', '.join(names)} or a model .zip path")
     return args
 
 
@@ -199,25 +200,30 @@ def _plan(args: EvalArgs, tasks: list[str]) -> tuple[list[_Job], list[str]]:
     formation = _formation_tasks()
     jobs, notes = [], []
     models = {}
+    from pbc_eval.formation import FORMATION_POLICIES
+
     for spec in args.policy:
-        if spec not in harness.BUILTIN_POLICIES:
+        if spec not in harness.BUILTIN_POLICIES and spec not in FORMATION_POLICIES:
             try:
                 models[spec] = load_saved_policy(spec)
             except ValueError as error:
                 raise UsageError(str(error)) from None
     for task in tasks:
         if task in formation:
-            if args.policy and "pbc" not in args.policy:
-                notes.append(f"{task}: only the PBC formation controller is available; skipped")
+            chosen = [spec for spec in (args.policy or ["pbc"]) if spec in FORMATION_POLICIES]
+            if not chosen:
+                notes.append(f"{task}: only the formation PBCs ({', '.join(FORMATION_POLICIES)}) apply; skipped")
             elif args.condition != "nominal":
                 notes.append(f"{task}: runs only under the nominal condition; skipped")
             else:
-                jobs.append(_Job(task, "pbc", "pbc"))
+                jobs += [_Job(task, spec, spec) for spec in chosen]
             continue
         requested = args.policy or list(DEFAULT_POLICIES.get(task, ("pbc",)))
         env = gym.make(harness.TASKS[task].env_id) if models else None
         for spec in requested:
-            if spec in harness.BUILTIN_POLICIES:
+            if spec in FORMATION_POLICIES and spec not in harness.BUILTIN_POLICIES:
+                notes.append(f"{spec} applies to the formation tasks only; skipped for {task}")
+            elif spec in harness.BUILTIN_POLICIES:
                 if task in harness.BUILTIN_POLICIES[spec][1]:
                     jobs.append(_Job(task, spec, spec))
                 else:
@@ -289,7 +295,7 @@ def run(args: EvalArgs) -> list[dict[str, Any]]:
     try:
         for job in jobs:
             if job.task in _formation_tasks():
-                result = _formation_tasks()[job.task](args, progress=bar.update if bar else None)
+                result = _formation_tasks()[job.task](args, progress=bar.update if bar else None, policy=job.policy)
                 formation_results.append(result)
                 summary += result.summary
                 records += result.records

@@ -73,6 +73,8 @@ def run_formation_scenario(
     stabilizer_gains: StabilizerGains | None = None,
     tracker_gains: TrackerGains | None = None,
     slot_centred: bool = True,
+    follower_law: str = "paper",
+    sampled_data: bool = False,
     **env_kwargs: Any,
 ) -> FormationResult:
     """Run the paper's formation scenario (Fig. 3 for ``"stabilize"``, Figs. 7–8 for ``"track"``) with the PBC.
@@ -84,18 +86,24 @@ def run_formation_scenario(
             which only covers the paper's two followers; give all robots for other formations).
         stabilizer_gains, tracker_gains: Controller gains (paper defaults).
         slot_centred: Follower coordinates (:class:`PBCFormation`).
+        follower_law: ``"paper"`` or ``"leader-tracking"`` (the env then communicates the leader's acceleration,
+            ``follower_observation="leader_state"``). sampled_data: the laws' sampled-data form.
         **env_kwargs: Further :class:`~pbc_envs.formation_v0.FormationParallelEnv` arguments (offsets, params, …).
 
     Returns:
         A :class:`FormationResult`; the episode may end early if a robot fails (then the series are shorter).
     """
     steps = round(seconds / dt)
+    if follower_law == "leader-tracking":
+        env_kwargs.setdefault("follower_observation", "leader_state")
     par_env = formation_v0.parallel_env(mode=mode, dt=dt, max_cycles=max(steps, 1), **env_kwargs)
     if initial_states is None:
         initial_states = {
             name: state for name, state in formation_v0.PAPER_INITIAL_STATES[mode].items() if name in par_env.robots
         }
-    policy = PBCFormation.for_env(par_env, stabilizer_gains, tracker_gains, slot_centred)
+    policy = PBCFormation.for_env(
+        par_env, stabilizer_gains, tracker_gains, slot_centred, follower_law=follower_law, sampled_data=sampled_data
+    )
     obs, _ = par_env.reset(seed=0, options={"states": initial_states})
     n = len(par_env.robots)
     states, targets, errors, storages, actions, times, reference = [], [], [], [], [], [], []
@@ -143,17 +151,34 @@ class FormationEvaluation:
     summary: list[dict[str, Any]]
     records: list[dict[str, Any]]
     results: list[FormationResult] = field(default_factory=list)
+    policy: str = "pbc"
 
     def write_figures(self, out_dir: Path) -> list[Path]:
-        """Paper Figs. 3 / 7–8 via :func:`pbc_eval.formation_figures.plot_formation`."""
+        """Paper Figs. 3 / 7–8 via :func:`pbc_eval.formation_figures.plot_formation` (another policy than
+        ``"pbc"``: in ``out_dir/<policy>/``, so the paper law's figures stay beside it)."""
         from pbc_eval.formation_figures import plot_formation
 
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        return [p for result in self.results for p in plot_formation(result, out_dir)]
+        folder = Path(out_dir) if self.policy == "pbc" else Path(out_dir) / self.policy
+        folder.mkdir(parents=True, exist_ok=True)
+        return [p for result in self.results for p in plot_formation(result, folder)]
+
+
+#: ``pbc-eval`` policy names of the formation tasks -> :func:`run_formation_scenario` options.
+FORMATION_POLICIES: dict[str, dict[str, Any]] = {
+    "pbc": {},
+    "pbc-leader-tracking": {"follower_law": "leader-tracking"},
+    "pbc-sd": {"sampled_data": True},
+}
 
 
 def formation_row(
-    task: str, result: FormationResult, action_limits: np.ndarray, tolerance: float, wall: float, steps: int
+    task: str,
+    result: FormationResult,
+    action_limits: np.ndarray,
+    tolerance: float,
+    wall: float,
+    steps: int,
+    policy: str = "pbc",
 ) -> dict[str, Any]:
     """Metrics of one formation run; errors are over the followers (max of the per-follower values)."""
     errors = result.formation_errors  # (T + 1, n_followers)
@@ -164,7 +189,7 @@ def formation_row(
     taken = result.actions.shape[0]
     return {
         "task": task,
-        "policy": "pbc",
+        "policy": policy,
         "scenarios": "paper",
         "episodes": 1,
         "rmse_position": float(max(rmse(errors[:, i]) for i in range(errors.shape[1]))),
@@ -183,24 +208,25 @@ def formation_row(
 
 
 def evaluate_formation(
-    mode: str, seconds: float = 60.0, dt: float = 0.05, tolerance: float = 0.05
+    mode: str, seconds: float = 60.0, dt: float = 0.05, tolerance: float = 0.05, policy: str = "pbc"
 ) -> FormationEvaluation:
-    """Run the paper formation scenario of ``mode`` (``"stabilize"``/``"track"``) and compute its row."""
+    """Run the paper formation scenario of ``mode`` (``"stabilize"``/``"track"``) with a policy of
+    :data:`FORMATION_POLICIES` and compute its row."""
     start = time.perf_counter()
-    result = run_formation_scenario(mode, seconds=seconds, dt=dt)
+    result = run_formation_scenario(mode, seconds=seconds, dt=dt, **FORMATION_POLICIES[policy])
     wall = time.perf_counter() - start
     limits = np.asarray(ACTION_LIMITS, dtype=np.float64)  # the paper scenarios run the env's default limits
-    row = formation_row(f"formation-{mode}", result, limits, tolerance, wall, round(seconds / dt))
+    row = formation_row(f"formation-{mode}", result, limits, tolerance, wall, round(seconds / dt), policy)
     record = {**row, "scenario": "paper", "kind": "paper", "duration_s": float(result.times[-1])}
     record.pop("scenarios")
     record.pop("episodes")
-    return FormationEvaluation([row], [record], [result])
+    return FormationEvaluation([row], [record], [result], policy)
 
 
 def _runner(mode: str) -> Callable[..., FormationEvaluation]:
-    def run(args: Any, progress: Callable[[int], None] | None = None) -> FormationEvaluation:
+    def run(args: Any, progress: Callable[[int], None] | None = None, policy: str = "pbc") -> FormationEvaluation:
         dt = args.dt or DT
-        evaluation = evaluate_formation(mode, args.seconds, dt, args.position_tolerance)
+        evaluation = evaluate_formation(mode, args.seconds, dt, args.position_tolerance, policy)
         if progress is not None:
             progress((args.episodes + 1) * max(1, round(args.seconds / dt)))
         return evaluation

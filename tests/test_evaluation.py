@@ -387,3 +387,21 @@ def test_pbc_eval_loads_a_saved_residual_agent(tmp_path):
     assert main([*TINY, "--task", "all", "--policy", str(path), "--no-figures", "--out", str(out)]) == 0
     rows = _numbers(out / "summary.csv")
     assert {(r["task"], r["policy"]) for r in rows} == {("stabilize", "residual_sac")}
+
+
+def test_pbc_eval_runs_the_formation_policies_beside_each_other(tmp_path, capsys):
+    """``--policy pbc-leader-tracking`` / ``pbc-sd`` on the formation tasks: one row each beside the paper law,
+    their figures in their own folder; on a single-robot task they are skipped with a note."""
+    from pbc_eval.cli import main
+
+    out = tmp_path / "eval"
+    code = main(["--task", "formation-stabilize", "--task", "track", "--policy", "pbc", "--policy",
+                 "pbc-leader-tracking", "--policy", "pbc-sd", "--episodes", "1", "--seconds", "2", "--no-progress",
+                 "--out", str(out)])  # fmt: skip
+    assert code == 0
+    with (out / "summary.csv").open() as handle:
+        rows = {(row["task"], row["policy"]) for row in csv.DictReader(handle)}
+    assert {("formation-stabilize", name) for name in ("pbc", "pbc-leader-tracking", "pbc-sd")} <= rows
+    assert ("track", "pbc-leader-tracking") not in rows and ("track", "pbc-sd") in rows
+    assert (out / "figures" / "pbc-leader-tracking" / "fig3_formation_stabilize.png").exists()
+    assert "pbc-leader-tracking applies to the formation tasks only; skipped for track" in capsys.readouterr().err
