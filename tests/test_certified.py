@@ -298,3 +298,29 @@ def test_the_shipped_potentials_keep_the_certificate_and_reproduce_their_table_e
         for t, z in zip(times, solution.y.T, strict=True)
     ]
     assert solution.success and np.max(np.diff(storages)) <= 1e-9 * (1 + storages[0])
+
+
+@pytest.mark.slow
+def test_a_damping_run_resumed_from_its_last_training_state_ends_with_the_same_policy(tmp_path):
+    import shutil
+    import zipfile
+
+    arguments = ["--task", "track", "--mode", "damping", "--algo", "ppo", "--vector-env", "--n-envs", "8",
+                 "--n-steps", "32", "--batch-size", "128", "--n-epochs", "1", "--timesteps", "1024",
+                 "--eval-every", "512", "--eval-episodes", "2", "--normalize-observation", "--checkpoint-every", "256",
+                 "--no-progress"]  # fmt: skip
+    pbc_train([*arguments, "--out", str(tmp_path / "whole")])
+    (whole,) = (tmp_path / "whole").iterdir()
+    cut = tmp_path / "cut" / whole.name
+    shutil.copytree(whole, cut)
+    for name in ("summary.json", "model.zip"):
+        (cut / name).unlink()
+    shutil.rmtree(cut / "checkpoints")
+    shutil.copytree(
+        whole / "checkpoints",
+        cut / "checkpoints",
+        ignore=lambda _, names: [n for n in names if "768" not in n and "512" not in n],
+    )
+    pbc_train(["--resume", str(cut), "--no-progress"])
+    with zipfile.ZipFile(whole / "model.zip") as a, zipfile.ZipFile(cut / "model.zip") as b:
+        assert a.read("policy.pth") == b.read("policy.pth")
