@@ -23,6 +23,9 @@ ERROR_COLUMNS = {
     # against its slot reference; a stabilizing follower integrates the leader's relative pose (Δx, Δy, sin Δθ)
     tasks.TRACK_OBS_DIM + 8: (14, 15, 16),
     tasks.STABILIZE_OBS_DIM + 8: (8, 9, 11),
+    # the same with follower_observation="leader_state" (the leader's acceleration, 2 entries, before the block)
+    tasks.TRACK_OBS_DIM + 10: (14, 15, 16),
+    tasks.STABILIZE_OBS_DIM + 10: (10, 11, 13),
 }
 #: Time constant of the learner memory's leaky error integral, in control steps (10 s at dt = 0.05 s).
 INTEGRAL_STEPS = 200.0

@@ -66,7 +66,8 @@ class Args:
     """stable-baselines3 algorithm"""
     mode: Literal["residual", "pure", "damping"] = "residual"
     """residual: learn a correction on top of the PBC; pure: learn the whole action; damping: learn the PBC's
-    damping matrix C(o) ≻ 0 (certified: dĤ/dt = −ȳᵀC(o)ȳ for any policy, agents.certified; single-env path)"""
+    damping matrix C(o) ≻ 0 (certified: dĤ/dt = −ȳᵀC(o)ȳ for any policy, agents.certified; single-env and vector
+    paths)"""
     base: Literal["paper", "tuned"] = "tuned"
     """gains preset of the PBC the residual corrects (mode residual) or whose damping is learned (mode damping)"""
     scenario: str = "nominal"
@@ -435,7 +436,7 @@ def save_agent(args: Args, model: Any, env: Any, path: Path) -> Path:
 
 
 def default_run_name(args: Args) -> str:
-    """``<task>-<scenario>-<mode>[-<base>]-<algo>-s<seed>`` (the base preset only in residual mode)."""
+    """``<task>-<scenario>-<mode>[-<base>]-<algo>-s<seed>`` (the base preset in residual and damping mode)."""
     mode = f"{args.mode}-{args.base}" if args.mode in ("residual", "damping") else "pure"
     return f"{args.task}-{args.scenario}-{mode}-{args.algo}-s{args.seed}"
 

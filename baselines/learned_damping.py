@@ -19,12 +19,14 @@ A learner's action :math:`a \in [-1, 1]^3` picks C through a Cholesky factor aro
 so :math:`C(0) = C_0` (an untrained, zero-initialized learner is the preset), :math:`C(a) \succeq c_{\min} I`
 (bounded away from 0) and :math:`\lambda_{\max}(C(a)) \le c_{\min} + (|L_0|_2 + \sqrt3\,s)^2` (bounded above) for
 every action. Hence **every** policy that outputs a — trained or not — keeps the storage non-increasing in continuous
-time under the nominal model (the certificate; tested with random untrained networks along ``solve_ivp``
-trajectories). What it cannot do: move the equilibrium, reshape the potential, or push energy in; a plant
-mismatch enters as it does for the preset.
+time under the nominal model while the input stays inside the action box (the certificate; tested with random
+untrained networks along ``solve_ivp`` trajectories, input not clipped). The env clips the input to its box, and a
+larger C saturates sooner: a saturated step is outside the certificate, as for the preset. What it cannot do: move
+the equilibrium, reshape the potential, or push energy in; a plant mismatch enters as it does for the preset.
 
 Defaults: :math:`c_{\min} = 0.1\,\lambda_{\min}(C_0)`, :math:`s = \sqrt{\lambda_{\max}(C_0)}` (C can grow to
-about 4–5 × the preset's largest damping and shrink to a tenth of its smallest).
+about 5.5–6.5 × the preset's largest damping, as measured for the paper and tuned presets, and shrink to a tenth of
+its smallest).
 """
 
 from __future__ import annotations

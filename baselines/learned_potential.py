@@ -99,10 +99,12 @@ class ShapedPBC:
         self.observation_dim = base.observation_dim
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
+        observation, _ = self.base._as_batch(observation)  # the base law's width check
         q, z, jacobian = self.base.potential_coordinates(observation)
         return self.base.control(observation) - potential_force(q, jacobian, self.shape.gradient(z), self.base.params)
 
     def storage(self, observation: NDArray) -> NDArray[np.float64]:
+        observation, _ = self.base._as_batch(observation)
         _, z, _ = self.base.potential_coordinates(observation)
         return self.base.storage(observation) + self.shape.value(z)
 

@@ -519,7 +519,12 @@ class PBCFormation:
                     params, action_limits, follower, nominal_damping, slot_centred, follower_observation
                 )
         if follower_law == "leader-tracking":
-            tracking = follower_gains if isinstance(follower_gains, TrackerGains) else tracker_gains
+            if follower_gains is not None and not isinstance(follower_gains, TrackerGains):
+                raise TypeError(
+                    "follower_gains of follower_law='leader-tracking' must be TrackerGains (the followers run the "
+                    f"tracker), got {type(follower_gains).__name__}"
+                )
+            tracking = follower_gains if follower_gains is not None else tracker_gains
             self.follower = LeaderTrackingFollower(mode, params, action_limits, tracking, nominal_damping, slot_centred)
 
     @classmethod

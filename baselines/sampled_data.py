@@ -24,9 +24,10 @@ wherever it does not rise), and the margin
 :math:`\varepsilon_k = \max\bigl(\rho\,\hat H(o_k),\ 4\sum_j |\hat H(o_k + s_j e_j) - \hat H(o_k)|\bigr)`,
 :math:`\rho = 10^{-6}`, :math:`s_j` the float32 spacing at entry j: the storage is evaluated on float32
 observations, and both the start and the next sample are rounded.
-A state where no candidate satisfies the inequality (the law saturates the box, or the storage is at a point
-the held input cannot leave downhill) takes the candidate with the lowest :math:`\hat H^+` and is flagged in
-:attr:`last_infeasible` of the policy.
+A state where no candidate satisfies the inequality *with its margin* (the law saturates the box, the storage is at
+a point the held input cannot leave downhill, or near convergence the margin exceeds any decrease the box allows)
+takes the line candidate with the lowest :math:`\hat H^+` and is flagged in :attr:`last_infeasible` of the
+policy; a flagged step need not rise (its candidate may still lower Ĥ, by less than ε).
 
 **What is guaranteed.** Under the nominal model (the env's plant equals the controller's parameters, no damping it
 does not know, no sensor noise, no delay) and for references whose acceleration is constant over a period (the

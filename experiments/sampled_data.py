@@ -203,8 +203,8 @@ def markdown(sampled: list[dict], coordinated: list[dict], args: Args) -> str:
         f"worst follower's |p_i − p_L − r_i| at the end, from the paper scenario and over {args.episodes} seeded "
         "starts.",
         "",
-        "| follower law | gains | paper start (m) | paper scenario at end (m) | seeded median (m) | seeded worst (m) "
-        "| failures | follower storage rises |",
+        "| follower law | gains | paper scenario after one step (m) | paper scenario at end (m) | seeded median (m) "
+        "| seeded worst (m) | failures | storage rises (leader and followers) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in coordinated:

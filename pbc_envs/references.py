@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import scipy
 from numpy.typing import ArrayLike, NDArray
-from scipy.integrate import solve_ivp
+from scipy.integrate import OdeSolution, solve_ivp
 
 from pbc_envs import validation
 
@@ -46,7 +46,8 @@ _CACHE_FORMAT = 1
 
 def cache_folder() -> Path | None:
     """Where solved reference headings persist between processes: ``$PBC_ENVS_CACHE`` (``0`` turns the disk cache
-    off), else ``~/.cache/pbc_envs``."""
+    off), else ``~/.cache/pbc_envs``. The files are pickles (scipy's dense-output object): point it only at a folder
+    you alone write to."""
     folder = os.environ.get("PBC_ENVS_CACHE")
     if folder == "0":
         return None
@@ -59,9 +60,10 @@ def _load_solution(key: str) -> Any:
         return None
     try:
         with (folder / f"reference-{key}.pkl").open("rb") as file:
-            return pickle.load(file)
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ValueError):
-        return None  # missing or unreadable: solve again
+            solution = pickle.load(file)
+    except Exception:  # noqa: BLE001 - missing, truncated, foreign or stale: solve again
+        return None
+    return solution if isinstance(solution, OdeSolution) else None
 
 
 def _store_solution(key: str, solution: Any) -> None:
@@ -136,7 +138,7 @@ class Reference(abc.ABC):
         ):  # declared by the class itself: a subclass may change path()
             return None
         description = {"class": type(self).__qualname__, "spec": self.spec(), "horizon": horizon,
-                       "scipy": scipy.__version__, "format": _CACHE_FORMAT}  # fmt: skip
+                       "scipy": scipy.__version__, "numpy": np.__version__, "format": _CACHE_FORMAT}  # fmt: skip
         return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()[:32]
 
     def _integrate(self, horizon: float) -> None:

@@ -324,3 +324,17 @@ def test_a_damping_run_resumed_from_its_last_training_state_ends_with_the_same_p
     pbc_train(["--resume", str(cut), "--no-progress"])
     with zipfile.ZipFile(whole / "model.zip") as a, zipfile.ZipFile(cut / "model.zip") as b:
         assert a.read("policy.pth") == b.read("policy.pth")
+
+
+def test_shaped_and_leader_tracking_laws_check_their_inputs():
+    from baselines import PBCFormation, StabilizerGains
+    from baselines.learned_potential import PotentialShape, ShapedPBC
+    from pbc_envs import formation_v0
+
+    law = PBCStabilizer.for_env(make_env("stabilize", "nominal"))
+    shaped = ShapedPBC(law, PotentialShape.from_vector(np.zeros(PotentialShape.size())))
+    with pytest.raises(ValueError, match=r"expects observations of shape \(8,\)"):
+        shaped.predict(np.zeros(20, np.float32))
+    env = formation_v0.parallel_env(mode="stabilize", follower_observation="leader_state")
+    with pytest.raises(TypeError, match="must be TrackerGains"):
+        PBCFormation.for_env(env, follower_law="leader-tracking", follower_gains=StabilizerGains())
