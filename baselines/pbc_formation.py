@@ -239,12 +239,23 @@ def formation_target_rate(
     return (jacobian @ velocity)[..., 0]
 
 
-def _split_follower_stabilize(observation: NDArray):
-    q, nu, sin_wt, cos_wt = tasks.split_stabilize_observation(observation[..., : tasks.STABILIZE_OBS_DIM])
+def _leader_state(observation: NDArray, q: NDArray):
+    """``(q_L, ν_L, r)`` from a follower observation's leader block and the follower's pose ``q`` (θ_L wrapped)."""
     relative, leader_nu, offsets = formation_v0.split_leader_block(observation)
     leader_q = q + relative
     leader_q[..., 2] = tasks.wrap_angle(leader_q[..., 2])
-    return q, nu, sin_wt, cos_wt, leader_q, leader_nu, offsets
+    return leader_q, leader_nu, offsets
+
+
+def _pose_and_velocity(observation: NDArray):
+    """``(q, ν)`` from the first six entries ``[x, y, cos θ, sin θ, v, ω]`` of any follower observation."""
+    obs = np.asarray(observation, dtype=np.float64)
+    return np.stack([obs[..., 0], obs[..., 1], np.arctan2(obs[..., 3], obs[..., 2])], axis=-1), obs[..., 4:6]
+
+
+def _split_follower_stabilize(observation: NDArray):
+    q, nu, sin_wt, cos_wt = tasks.split_stabilize_observation(observation[..., : tasks.STABILIZE_OBS_DIM])
+    return (q, nu, sin_wt, cos_wt, *_leader_state(observation, q))
 
 
 class _FollowerPolicy(ObservationPolicy):
@@ -395,23 +406,20 @@ class LeaderTrackingFollower(_TrackerOnTarget):
 
     def _split(self, observation: NDArray):
         """``(q, ν, q_d, ν_d, ν̇_d)`` of the tracker: the follower against q_L + r_i with ν_L, ν̇_L."""
-        obs = np.asarray(observation, dtype=np.float64)
-        q = np.stack([obs[..., 0], obs[..., 1], np.arctan2(obs[..., 3], obs[..., 2])], axis=-1)
-        relative, leader_nu, offsets = formation_v0.split_leader_block(obs)
-        leader_q = q + relative
-        leader_q[..., 2] = tasks.wrap_angle(leader_q[..., 2])
+        q, nu = _pose_and_velocity(observation)
+        leader_q, leader_nu, offsets = _leader_state(observation, q)
         if self.slot_centred:
             q, target = q - offsets, leader_q
         else:
             target = formation_target(leader_q, offsets)
-        return q, obs[..., 4:6], target, leader_nu, leader_acceleration(obs)
+        return q, nu, target, leader_nu, leader_acceleration(observation)
 
     def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
         """The next observation under the nominal model: the follower by the env's RK4, the leader as a frame with
         its communicated velocity and acceleration (exact if its input is held over the period)."""
         obs = np.asarray(observation, dtype=np.float64)
-        q = np.stack([obs[..., 0], obs[..., 1], np.arctan2(obs[..., 3], obs[..., 2])], axis=-1)
-        q1, nu1 = advance_robot(q, obs[..., 4:6], inputs, self)
+        q, nu = _pose_and_velocity(obs)
+        q1, nu1 = advance_robot(q, nu, inputs, self)
         own = obs[..., : self.observation_dim - formation_v0.LEADER_BLOCK_DIM - formation_v0.LEADER_ACCELERATION_DIM]
         own = np.concatenate([pose_rows(q1, nu1), own[..., 6:]], axis=-1)
         return _with_moved_leader(obs, own, q, q1, self)
