@@ -106,6 +106,10 @@ class Args:
     """vector env only, training only: add this to every step's reward before the scale (−1 removes the v2
     alive unit, so the learner's values are the cost alone, as in the residual's own signal; a failure then
     forfeits negative rewards, so use it only where the base never fails: residual mode)"""
+    cost_bound: float = 0.0
+    """training only: the training envs' ``cost_bound`` b of the reward ``1 − tanh(c / b)`` (0: the env's default,
+    10). A smaller b makes the reward sharper near the goal (its slope in c is 1/b there), for learners that must be
+    precise; evaluations and model selection use the env's default reward and the position RMSE"""
     ent_coef: str = "auto_0.01"
     """SAC entropy coefficient ("auto_<initial>" adapts it; the initial value must stay well below the per-step
     reward, or the entropy bonus dominates the objective)"""
@@ -189,6 +193,11 @@ def _check_passivity_guard(args: Args) -> None:
         raise ValueError("passivity_guard needs mode residual (it guards the residual on top of the PBC)")
 
 
+def training_reward_kwargs(args: Args) -> dict[str, float]:
+    """The env arguments that shape the training reward only (``cost_bound``), empty for the env's default."""
+    return {"cost_bound": args.cost_bound} if args.cost_bound else {}
+
+
 def make_training_env(args: Args, seed: int | None = None):
     """The env the learner acts in: the scenario's env, wrapped in :class:`ResidualWrapper` in residual mode."""
     from stable_baselines3.common.monitor import Monitor
@@ -197,7 +206,7 @@ def make_training_env(args: Args, seed: int | None = None):
     from pbc_envs.scenarios import make_env
 
     _check_passivity_guard(args)
-    env = make_env(args.task, args.scenario)
+    env = make_env(args.task, args.scenario, **training_reward_kwargs(args))
     if args.reward_scale != 1.0:
         env = gym.wrappers.TransformReward(env, lambda reward: args.reward_scale * reward)
     if args.mode == "damping":
@@ -283,7 +292,7 @@ def make_vector_training_env(args: Args):
     nominal_rows = round(args.nominal_share * args.n_envs)
 
     def native_env(scenario: str, rows: int):
-        kwargs = scenario_kwargs(args.task, scenario)
+        kwargs = {**scenario_kwargs(args.task, scenario), **training_reward_kwargs(args)}
         return gym.make_vec(TASK_IDS[args.task], num_envs=rows, vectorization_mode="vector_entry_point", **kwargs)
 
     native = native_env(args.scenario, args.n_envs - nominal_rows)
@@ -611,6 +620,7 @@ def check_args(args: Args) -> None:
             "learning_starts": Rule.at_least(0),
             "reward_scale": Rule.above(0),
             "reward_offset": Rule.finite(),
+            "cost_bound": Rule.at_least(0),
             "ent_coef": Rule(_valid_ent_coef, "auto, auto_<initial value > 0> or a number >= 0"),
             "initial_log_std": Rule.finite(),
             "clip_range": Rule.above(0),
