@@ -49,7 +49,29 @@ above holds for both with :math:`q_T = q_L` or :math:`q_L + r_i`. Measured (pape
 2.09, 0.21 m / 1.63, 0.29 m (slot) versus 2.28, 1.43 m / 3.29, 0.83 m (world); tracking 0.13, 0.75 m /
 0.002, 0.005 m (slot) versus 3.86, 2.46 m / 2.91, 2.51 m (world: heading errors are amplified by |p_d + r_i|).
 
-**Followers, stabilization with a convergence guarantee** (``follower_law="leader-tracking"``). A translation of
+**Followers with a convergence guarantee** (``follower_law="leader-tracking"``, either mode). The formation
+error is a position error, :math:`e_i = p_i - p_L - r_i`, and the configuration point p sits d > 0 ahead of the
+axle, so :math:`\dot p = T(\theta)\nu` with T invertible: the position alone is fully actuated. Follower i tracks the
+point :math:`p^*_i(t) = p_L(t) + r_i` of the leader's actual trajectory with the leader's velocity and acceleration
+as feed-forward (:math:`\dot p^*_i = T(\theta_L)\nu_L`, :math:`\ddot p^*_i = T'(\theta_L)\omega_L\nu_L +
+T(\theta_L)\dot\nu_L`) by the law of :mod:`baselines.pbc_position_follower`:
+
+.. math::
+
+    \hat H_i = \tfrac12(\nu_i - \nu_i^*)^\top M(\nu_i - \nu_i^*) + \tfrac{k_p}{2}|e_i|^2, \qquad
+    \nu_i^* = T(\theta_i)^{-1}\bigl(\dot p^*_i - k_e\sigma(e_i)\bigr),
+
+    \frac{d\hat H_i}{dt} = -\bar y_i^\top (C + R_{22})\bar y_i - k_p k_e\frac{|e_i|^2}{\sqrt{1 + |e_i|^2/\rho^2}}
+    \le 0
+
+for *every* leader motion (derivation there), so :math:`e_i \to 0` by Barbalat's lemma whether the leader moves or
+rests — the cascade term of the paper's law is gone, and there is no Brockett obstruction because the follower's
+heading is not part of the formation. It needs the leader's acceleration, which the env communicates with
+``formation_v0.parallel_env(..., follower_observation="leader_state")`` (the plant equation at the leader's state
+under its last input: one control period old in the env, exact in the continuous-time tests).
+
+**Followers on the leader's shifted pose** (``follower_law="leader-pose-tracking"``, the first route tried). A
+translation of
 a feasible trajectory is feasible under (29): with :math:`r_i` of zero heading, :math:`q_T(t) = q_L(t) + r_i` obeys
 :math:`\dot q_T = J_{12}(\theta_L)\nu_L` with :math:`\theta_T = \theta_L`, the kinematics of a robot with body
 velocity :math:`\nu_L`. So follower i may run the tracking PBC (:mod:`baselines.pbc_tracker`) on the leader's
@@ -77,10 +99,8 @@ the formation error is bounded by its start, :math:`\tfrac{k_p}{2}|p_i - p_L - r
 heading term, and decreases while the leader moves (the tracker's convergence argument). What the guarantee does not
 give: once the leader is at rest (:math:`\nu_L = 0`) the law is a smooth time-invariant feedback, which by Brockett
 cannot make an error across the follower's wheel axis vanish; the measured errors (``pbc-eval --task
-formation-stabilize``) show how close the followers get while the leader is still moving. It needs the leader's
-acceleration, which the env communicates with ``formation_v0.parallel_env(..., follower_observation="leader_state")``
-(the plant equation at the leader's state under its last input: one control period old in the env, exact in the
-continuous-time tests).
+formation-stabilize --policy pbc-leader-pose-tracking``) show the followers stalling about 0.6 m off; the
+position law above has no such limit. It reads the same observations.
 
 **Followers, tracking.** Follower i runs the tracking law on the leader's reference shifted by
 :math:`r_i` (:class:`pbc_envs.references.ShiftedReference`, feasible because the relative heading is 0), so its
@@ -98,6 +118,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from baselines.pbc_position_follower import (
+    PositionTrackingGains,
+    point_acceleration,
+    point_velocity,
+    position_tracking_input,
+    position_tracking_output,
+    position_tracking_storage,
+)
 from baselines.pbc_stabilizer import (
     PBCStabilizer,
     StabilizerGains,
@@ -133,13 +161,14 @@ __all__ = [
     "FollowerStabilizer",
     "FollowerTracker",
     "LeaderTrackingFollower",
+    "LeaderPoseTrackingFollower",
     "FOLLOWER_LAWS",
     "PBCFormation",
 ]
 
-#: The follower laws of :class:`PBCFormation`: the paper's (28) / shifted-reference tracker, or the tracker on the
-#: leader's actual trajectory (module docstring).
-FOLLOWER_LAWS = ("paper", "leader-tracking")
+#: The follower laws of :class:`PBCFormation`: the paper's (28) / shifted-reference tracker, the position of the
+#: leader's actual trajectory shifted by r_i (converges), or its pose with the tracker (module docstring).
+FOLLOWER_LAWS = ("paper", "leader-tracking", "leader-pose-tracking")
 
 
 def formation_target(leader_q: NDArray, offsets: NDArray) -> NDArray[np.float64]:
@@ -373,18 +402,15 @@ class FollowerTracker(_TrackerOnTarget):
         return np.concatenate([own, observation[..., tasks.TRACK_OBS_DIM :]], axis=-1)
 
 
-class LeaderTrackingFollower(_TrackerOnTarget):
-    """Follower i runs the tracker on the leader's actual trajectory shifted by r_i (``follower_law=
-    "leader-tracking"``, module docstring): dĤ_i/dt = −(ν_i − ν_L)ᵀC(ν_i − ν_L) for every leader motion.
-
-    Reads ``follower_observation="leader_state"`` observations of either mode (18 or 30 entries): the follower's
-    pose and velocity (entries 0–5), the leader's acceleration and the leader block.
+class _LeaderStateFollower(_FollowerPolicy):
+    """A follower law that reads ``follower_observation="leader_state"`` observations of either mode (18 or 30
+    entries): the follower's pose and velocity (entries 0–5), the leader's acceleration and the leader block.
 
     Args:
         mode: The env's mode (``"stabilize"`` or ``"track"``; sets the width of the own block).
         params, action_limits, nominal_damping: As :class:`FollowerTracker`.
-        gains: :class:`~baselines.pbc_tracker.TrackerGains` (paper defaults).
-        slot_centred: Ψ at ``(q_i − r_i; q_L)`` (default) or ``(q_i; q_L + r_i)``.
+        gains: The law's gains (its ``gains_class``; defaults if None).
+        slot_centred: Coordinates centred on the slot (default) or the world origin (:func:`follower_coordinates`).
     """
 
     observation_dim = tasks.STABILIZE_OBS_DIM + formation_v0.LEADER_BLOCK_DIM
@@ -394,7 +420,7 @@ class LeaderTrackingFollower(_TrackerOnTarget):
         mode: str = "stabilize",
         params: RobotParams | None = None,
         action_limits: tuple[float, float] = ACTION_LIMITS,
-        gains: TrackerGains | None = None,
+        gains: Any = None,
         nominal_damping: ArrayLike = 0.0,
         slot_centred: bool = True,
     ) -> None:
@@ -403,16 +429,6 @@ class LeaderTrackingFollower(_TrackerOnTarget):
             raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
         own = tasks.STABILIZE_OBS_DIM if mode == "stabilize" else tasks.TRACK_OBS_DIM
         self.observation_dim = own + formation_v0.LEADER_ACCELERATION_DIM + formation_v0.LEADER_BLOCK_DIM
-
-    def _split(self, observation: NDArray):
-        """``(q, ν, q_d, ν_d, ν̇_d)`` of the tracker: the follower against q_L + r_i with ν_L, ν̇_L."""
-        q, nu = _pose_and_velocity(observation)
-        leader_q, leader_nu, offsets = _leader_state(observation, q)
-        if self.slot_centred:
-            q, target = q - offsets, leader_q
-        else:
-            target = formation_target(leader_q, offsets)
-        return q, nu, target, leader_nu, leader_acceleration(observation)
 
     def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
         """The next observation under the nominal model: the follower by the env's RK4, the leader as a frame with
@@ -423,6 +439,61 @@ class LeaderTrackingFollower(_TrackerOnTarget):
         own = obs[..., : self.observation_dim - formation_v0.LEADER_BLOCK_DIM - formation_v0.LEADER_ACCELERATION_DIM]
         own = np.concatenate([pose_rows(q1, nu1), own[..., 6:]], axis=-1)
         return _with_moved_leader(obs, own, q, q1, self)
+
+
+class LeaderTrackingFollower(_LeaderStateFollower):
+    """Follower i's position tracks the leader's actual trajectory shifted by r_i, p_L(t) + r_i, with the leader's
+    velocity and acceleration as feed-forward (``follower_law="leader-tracking"``, :mod:`baselines.
+    pbc_position_follower`): dĤ_i/dt = −ȳᵀ(C + R22)ȳ − k_p k_e|e|²/√(1 + |e|²/ρ²) for every leader motion, so the
+    formation error e = p_i − p_L − r_i converges to 0 (the heading is left free).
+
+    Args: as :class:`_LeaderStateFollower`, ``gains`` a :class:`~baselines.pbc_position_follower.
+    PositionTrackingGains` (the law is translation invariant: ``slot_centred`` changes nothing).
+    """
+
+    gains_class = PositionTrackingGains
+
+    def _split(self, observation: NDArray):
+        """``(q, ν, p*, ṗ*, p̈*)``: the follower against its slot of the leader, moving with the leader."""
+        q, nu = _pose_and_velocity(observation)
+        leader_q, leader_nu, offsets = _leader_state(observation, q)
+        d, theta_l = self.params.d, leader_q[..., 2]
+        target = leader_q[..., :2] + offsets[..., :2]
+        velocity = point_velocity(theta_l, leader_nu, d)
+        acceleration = point_acceleration(theta_l, leader_nu, leader_acceleration(observation), d)
+        return q, nu, target, velocity, acceleration
+
+    def control(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, target, velocity, acceleration = self._split(observation)
+        return position_tracking_input(
+            q, nu, target, velocity, acceleration, self.gains, self.params, self.nominal_damping
+        )
+
+    def storage(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, target, velocity, _ = self._split(observation)
+        return position_tracking_storage(q, nu, target, velocity, self.gains, self.params)
+
+    def output(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, target, velocity, _ = self._split(observation)
+        return position_tracking_output(q, nu, target, velocity, self.gains, self.params)
+
+
+class LeaderPoseTrackingFollower(_LeaderStateFollower, _TrackerOnTarget):
+    """Follower i runs the tracker on the leader's actual *pose* trajectory shifted by r_i (``follower_law=
+    "leader-pose-tracking"``, module docstring): dĤ_i/dt = −(ν_i − ν_L)ᵀC(ν_i − ν_L) for every leader motion, but
+    with the leader at rest it stalls (Brockett). ``gains``: :class:`~baselines.pbc_tracker.TrackerGains`;
+    ``slot_centred``: Ψ at ``(q_i − r_i; q_L)`` (default) or ``(q_i; q_L + r_i)``.
+    """
+
+    def _split(self, observation: NDArray):
+        """``(q, ν, q_d, ν_d, ν̇_d)`` of the tracker: the follower against q_L + r_i with ν_L, ν̇_L."""
+        q, nu = _pose_and_velocity(observation)
+        leader_q, leader_nu, offsets = _leader_state(observation, q)
+        if self.slot_centred:
+            q, target = q - offsets, leader_q
+        else:
+            target = formation_target(leader_q, offsets)
+        return q, nu, target, leader_nu, leader_acceleration(observation)
 
 
 def _with_moved_leader(observation: NDArray, own: NDArray, q: NDArray, q1: NDArray, policy: Any) -> NDArray:
@@ -457,6 +528,13 @@ def _formation_base(env: Any) -> FormationParallelEnv:
     raise TypeError(f"expected a pbc_envs.formation_v0 env, got {type(env).__name__}")
 
 
+#: The laws that need ``follower_observation="leader_state"``, with their followers' class.
+_LEADER_STATE_LAWS: dict[str, type[_LeaderStateFollower]] = {
+    "leader-tracking": LeaderTrackingFollower,
+    "leader-pose-tracking": LeaderPoseTrackingFollower,
+}
+
+
 class PBCFormation:
     """The paper's formation controller: the leader's stabilizer/tracker and the followers' laws.
 
@@ -470,10 +548,12 @@ class PBCFormation:
         slot_centred: Followers evaluate Ψ centred on their slot (default) or on the world origin
             (:func:`follower_coordinates`).
         follower_gains: Gains of the followers' law (default: the leader's ``stabilizer_gains`` /
-            ``tracker_gains``; :class:`TrackerGains` for ``"leader-tracking"``).
+            ``tracker_gains``; for ``"leader-tracking"`` :class:`PositionTrackingGains` (its defaults), for
+            ``"leader-pose-tracking"`` :class:`TrackerGains` (default ``tracker_gains``)).
         follower_law: ``"paper"`` (default: (28) in stabilize mode, the tracker on the shifted reference in track
-            mode) or ``"leader-tracking"`` (the tracker on the leader's actual trajectory shifted by r_i, both
-            modes; needs ``follower_observation="leader_state"``).
+            mode), ``"leader-tracking"`` (the follower's position tracks the leader's actual trajectory shifted by
+            r_i and converges to it, :mod:`baselines.pbc_position_follower`) or ``"leader-pose-tracking"`` (the
+            tracker on that shifted pose trajectory); both need ``follower_observation="leader_state"``.
         follower_observation: What the env's follower observations hold (the env argument of that name).
 
     Example:
@@ -501,9 +581,9 @@ class PBCFormation:
             raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
         if follower_law not in FOLLOWER_LAWS:
             raise ValueError(f"follower_law must be one of {FOLLOWER_LAWS}, got {follower_law!r}")
-        if follower_law == "leader-tracking" and follower_observation != "leader_state":
+        if follower_law in _LEADER_STATE_LAWS and follower_observation != "leader_state":
             raise ValueError(
-                "follower_law='leader-tracking' needs the leader's acceleration in the follower observations: build "
+                f"follower_law={follower_law!r} needs the leader's acceleration in the follower observations: build "
                 "the env with formation_v0.parallel_env(..., follower_observation='leader_state') (this one has "
                 f"follower_observation={follower_observation!r})"
             )
@@ -526,14 +606,16 @@ class PBCFormation:
                 self.follower = FollowerTracker(
                     params, action_limits, follower, nominal_damping, slot_centred, follower_observation
                 )
-        if follower_law == "leader-tracking":
-            if follower_gains is not None and not isinstance(follower_gains, TrackerGains):
+        if follower_law in _LEADER_STATE_LAWS:
+            law = _LEADER_STATE_LAWS[follower_law]
+            if follower_gains is not None and not isinstance(follower_gains, law.gains_class):
                 raise TypeError(
-                    "follower_gains of follower_law='leader-tracking' must be TrackerGains (the followers run the "
-                    f"tracker), got {type(follower_gains).__name__}"
+                    f"follower_gains of follower_law={follower_law!r} must be {law.gains_class.__name__}, "
+                    f"got {type(follower_gains).__name__}"
                 )
-            tracking = follower_gains if follower_gains is not None else tracker_gains
-            self.follower = LeaderTrackingFollower(mode, params, action_limits, tracking, nominal_damping, slot_centred)
+            if follower_gains is None and follower_law == "leader-pose-tracking":
+                follower_gains = tracker_gains
+            self.follower = law(mode, params, action_limits, follower_gains, nominal_damping, slot_centred)
 
     @classmethod
     def for_env(
@@ -548,7 +630,7 @@ class PBCFormation:
         sampled_data: bool = False,
     ) -> PBCFormation:
         """Build from a formation env: its mode, nominal parameters, action limits, phase frequency and follower
-        observations (``follower_law="leader-tracking"`` refuses an env without ``follower_observation=
+        observations (the ``"leader-*"`` laws refuse an env without ``follower_observation=
         "leader_state"``, naming that argument). ``sampled_data=True``: every law in its sampled-data form
         (:mod:`baselines.sampled_data`) at the env's dt and substeps, the trackers following the env's reference.
 
@@ -556,7 +638,8 @@ class PBCFormation:
         leader runs the single-robot preset (:meth:`PBCStabilizer.preset`, :meth:`PBCTracker.preset`); the
         stabilizing followers run the ``"formation_stabilizer"`` preset (searched on the formation, with the
         leader on the tuned stabilizer), the tracking followers the tracker's (their loop is the tracker's on a
-        shifted reference), the leader-tracking followers the tracker's preset too.
+        shifted reference), the leader-pose-tracking followers the tracker's preset too, the leader-tracking followers
+        their law's defaults (not a law of the paper: both presets use them).
         """
         base = _formation_base(env)
         if gains is not None:

@@ -7,10 +7,15 @@
    Counted per step and agent: storage rises above 1e-9 (``storage_function(obs)``), the steps the search flagged
    infeasible (no input in the box keeps the next storage from rising), rises at the other steps.
 2. **Coordinated stabilization** (``formation_v0`` mode ``"stabilize"``, dt = 0.01 s, 60 s): the paper's follower
-   law (28) beside ``follower_law="leader-tracking"``, worst follower's formation error |p_i − p_L − r_i| at 60 s
+   law (28) beside ``follower_law="leader-tracking"`` (the followers' positions track the leader's shifted
+   trajectory, :mod:`baselines.pbc_position_follower`) and ``"leader-pose-tracking"`` (the tracker on the leader's
+   shifted pose, the first route tried), worst follower's formation error |p_i − p_L − r_i| at 60 s
    from the paper scenario and over 20 seeded starts.
 
-    python experiments/sampled_data.py --out docs/results/sampled-data      # about 10 min on 2 cores
+    python experiments/sampled_data.py --out docs/results/sampled-data      # about 30 min on 1 core
+    python experiments/sampled_data.py --out docs/results/sampled-data --parts coordinated   # that table only
+
+``--parts coordinated`` recomputes the second table and keeps the first from the folder's ``summary.json``.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import tyro
@@ -47,6 +53,8 @@ class Args:
     """control period of the coordinated-stabilization table (s)"""
     figures: bool = True
     """write the figures"""
+    parts: tuple[Literal["sampled-data", "coordinated"], ...] = ("sampled-data", "coordinated")
+    """tables to compute; a table left out is read from ``<out>/summary.json`` (which must then exist)"""
 
 
 def _counts(storages: list[float], infeasible: list[bool]) -> dict[str, float]:
@@ -85,7 +93,7 @@ def formation_env(mode: str, scenario: str, law: str, seconds: float, dt: float 
     kwargs = dict(scenario_kwargs("track", scenario)) if scenario != "nominal" else {}
     if dt is not None:
         kwargs["dt"] = dt
-    observation = "leader_state" if law == "leader-tracking" else "relative_pose"
+    observation = "leader_state" if law.startswith("leader-") else "relative_pose"
     env = formation_v0.parallel_env(mode=mode, follower_observation=observation, **kwargs)
     env.max_cycles = int(round(seconds / env.config.dt))
     return env
@@ -157,7 +165,7 @@ def sampled_data_table(args: Args) -> list[dict]:
 
 def coordinated_table(args: Args) -> list[dict]:
     rows = []
-    for law in ("paper", "leader-tracking"):
+    for law in ("paper", "leader-tracking", "leader-pose-tracking"):
         for gains in ("paper", "tuned"):
             began = time.perf_counter()
             env = formation_env("stabilize", "nominal", law, args.seconds, args.formation_dt)
@@ -232,9 +240,9 @@ def figures(args: Args, coordinated: list[dict]) -> None:
     axes[0].set(xlabel="t (s)", ylabel="Ĥ (J)", title="Paper tracker at dt = 0.05 s, paper scenario")
     axes[0].legend()
     for row in coordinated:
-        if row["gains"] == "tuned":
+        if row["gains"] == "tuned" and "paper_errors" in row:
             times = np.arange(1, len(row["paper_errors"]) + 1) * args.formation_dt
-            axes[1].plot(times, row["paper_errors"], label=f"follower law {row['follower_law']}")
+            axes[1].semilogy(times, row["paper_errors"], label=f"follower law {row['follower_law']}")
     axes[1].set(xlabel="t (s)", ylabel="worst |p_i − p_L − r_i| (m)", title="Coordinated stabilization (Fig. 3), tuned")
     axes[1].legend()
     fig.tight_layout()
@@ -244,8 +252,14 @@ def figures(args: Args, coordinated: list[dict]) -> None:
 
 def main(args: Args) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
-    sampled = sampled_data_table(args)
-    coordinated = coordinated_table(args)
+    previous = {}
+    if set(args.parts) != {"sampled-data", "coordinated"}:
+        summary = args.out / "summary.json"
+        if not summary.is_file():
+            raise SystemExit(f"--parts {' '.join(args.parts)} keeps the other table from {summary}, which is missing")
+        previous = json.loads(summary.read_text())
+    sampled = sampled_data_table(args) if "sampled-data" in args.parts else previous["sampled_data"]
+    coordinated = coordinated_table(args) if "coordinated" in args.parts else previous["coordinated"]
     results = {"settings": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()},
                "sampled_data": sampled,
                "coordinated": [{k: v for k, v in r.items() if k != "paper_errors"} for r in coordinated]}  # fmt: skip

@@ -82,8 +82,8 @@ def _parser() -> argparse.ArgumentParser:
         "--policy",
         action="append",
         help="policy, repeatable: pbc, pbc-tuned, pbc-sd, pbc-tuned-sd (sampled-data), kanayama, polar, "
-        "pbc-leader-tracking (formation followers), or a saved agent PATH / ALGO:PATH (SB3 or "
-        "pbc-train zip) (default: both PBC presets and the classical law of each task)",
+        "pbc-leader-tracking, pbc-leader-pose-tracking (formation followers), or a saved agent PATH / "
+        "ALGO:PATH (SB3 or pbc-train zip) (default: both PBC presets and the classical law of each task)",
     )
     parser.add_argument(
         "--episodes",

@@ -86,15 +86,16 @@ def run_formation_scenario(
             which only covers the paper's two followers; give all robots for other formations).
         stabilizer_gains, tracker_gains: Controller gains (paper defaults).
         slot_centred: Follower coordinates (:class:`PBCFormation`).
-        follower_law: ``"paper"`` or ``"leader-tracking"`` (the env then communicates the leader's acceleration,
-            ``follower_observation="leader_state"``). sampled_data: the laws' sampled-data form.
+        follower_law: ``"paper"``, ``"leader-tracking"`` or ``"leader-pose-tracking"`` (:class:`PBCFormation`;
+            for the last two the env communicates the leader's acceleration, ``follower_observation="leader_state"``).
+            sampled_data: the laws' sampled-data form.
         **env_kwargs: Further :class:`~pbc_envs.formation_v0.FormationParallelEnv` arguments (offsets, params, …).
 
     Returns:
         A :class:`FormationResult`; the episode may end early if a robot fails (then the series are shorter).
     """
     steps = round(seconds / dt)
-    if follower_law == "leader-tracking":
+    if follower_law.startswith("leader-"):
         env_kwargs.setdefault("follower_observation", "leader_state")
     par_env = formation_v0.parallel_env(mode=mode, dt=dt, max_cycles=max(steps, 1), **env_kwargs)
     if initial_states is None:
@@ -167,6 +168,7 @@ class FormationEvaluation:
 FORMATION_POLICIES: dict[str, dict[str, Any]] = {
     "pbc": {},
     "pbc-leader-tracking": {"follower_law": "leader-tracking"},
+    "pbc-leader-pose-tracking": {"follower_law": "leader-pose-tracking"},
     "pbc-sd": {"sampled_data": True},
 }
 
