@@ -398,6 +398,61 @@ def _transition_rows(
         energies_out[row] = out[10]
 
 
+def transition_one(
+    state: NDArray[np.float64],
+    action: NDArray[np.float64],
+    commanded_action: NDArray[np.float64],
+    target: NDArray[np.float64],
+    coefficients: NDArray[np.float64],
+    h: float,
+    substeps: int,
+) -> tuple[NDArray[np.float64], float, bool, bool, bool, bool, float]:
+    """:func:`transition_components` of one robot (the single env's step, without N = 1 arrays).
+
+    Args: ``state`` (5,), ``action`` and ``commanded_action`` (2,) finite, ``target`` (3,), ``coefficients`` (14,),
+    as :func:`transition` for one row.
+
+    Returns:
+        ``(new_state (5,), reward, terminated, diverged, out_of_arena, speed_limit, energy)`` as Python scalars,
+        equal bit for bit to row 0 of :func:`transition` on the same inputs (tested).
+    """
+    if NUMBA_ENABLED:
+        return _transition_one(state, action, commanded_action, target, coefficients, h, substeps)
+    new_states, rewards, flags, energies_out = transition(
+        state[None], action[None], commanded_action[None], target[None], coefficients, h, substeps
+    )
+    terminated, diverged, out_of_arena, speed_limit = (bool(flag) for flag in flags[0])
+    return new_states[0], float(rewards[0]), terminated, diverged, out_of_arena, speed_limit, float(energies_out[0])
+
+
+@_maybe_njit
+def _transition_one(state, action, commanded, target, plant, h, substeps):  # pragma: no cover - compiled
+    out = transition_components(
+        state[0],
+        state[1],
+        state[2],
+        state[3],
+        state[4],
+        np.float64(action[0]),
+        np.float64(action[1]),
+        np.float64(commanded[0]),
+        np.float64(commanded[1]),
+        target[0],
+        target[1],
+        target[2],
+        plant,
+        h,
+        substeps,
+    )
+    new_state = np.empty(STATE_DIM)
+    new_state[0] = out[0]
+    new_state[1] = out[1]
+    new_state[2] = out[2]
+    new_state[3] = out[3]
+    new_state[4] = out[4]
+    return new_state, out[5], out[6], out[7], out[8], out[9], out[10]
+
+
 def observe_stabilize(
     states: NDArray[np.float64], times: NDArray[np.float64], phase_frequency: float, low: NDArray, high: NDArray
 ) -> NDArray[np.float32]:

@@ -367,6 +367,54 @@ class RobotTask(ControllerModel):
         info.update(self.info(states, steps))
         return info
 
+    # --- one robot: the single env's hot path (the same equations, no N = 1 arrays) ---------------------------
+    def step_one(self, state: NDArray, applied: NDArray, commanded: NDArray, step: int, coefficients: NDArray):
+        """:meth:`step` for one robot (state (5,), actions (2,), ``step`` the step count after the step).
+
+        Returns ``(new_state (5,), reward, terminated, truncated, flags, energy)`` with Python scalars and
+        ``flags = (diverged, out_of_arena, speed_limit)``; equal to row 0 of :meth:`step` (tested).
+        """
+        config = self.config
+        new_state, reward, terminated, diverged, out_of_arena, speed_limit, energy = _kernels.transition_one(
+            state, applied, commanded, self.target_one(step), coefficients, config.h, config.substeps
+        )
+        if terminated:  # a terminating failure's step earns 0 (tasks.forfeit_on_failure)
+            reward = 0.0
+        truncated = step >= config.episode_steps or self.truncated_one(step)
+        return new_state, reward, terminated, truncated, (diverged, out_of_arena, speed_limit), energy
+
+    def observation_one(self, state: NDArray, step: int, rng: np.random.Generator) -> NDArray[np.float32]:
+        """:meth:`observation` of one robot, (obs_dim,)."""
+        return self.observation(state[None], np.array([step]), (rng,))[0]
+
+    def step_info_one(self, state: NDArray, step: int, energy: float, flags: tuple | None) -> dict[str, Any]:
+        """:meth:`step_info` of one robot, with Python scalars (``flags`` None at reset)."""
+        diverged, out_of_arena, speed_limit = (False, False, False) if flags is None else flags
+        info = {
+            "state": state.copy(),
+            "time": step * self.config.dt,
+            "energy": energy,
+            "diverged": diverged,
+            "out_of_arena": out_of_arena,
+            "speed_limit": speed_limit,
+        }
+        info.update(self.info_one(state, step))
+        return info
+
+    def target_one(self, step: int) -> NDArray[np.float64]:
+        """The target pose (3,) at ``step · dt`` (do not write into it)."""
+        return self.targets(np.array([step]))[0]
+
+    def truncated_one(self, step: int) -> bool:
+        """:meth:`truncated` of one robot."""
+        truncated = self.truncated(np.array([step]))
+        return False if truncated is None else bool(truncated[0])
+
+    def info_one(self, state: NDArray, step: int) -> dict[str, Any]:
+        """:meth:`info` of one robot: each entry without its leading axis (Python scalars for scalar entries)."""
+        info = self.info(state[None], np.array([step]))
+        return {key: value[0].item() if value.ndim == 1 else value[0] for key, value in info.items()}
+
     @staticmethod
     def energies(states: NDArray, coefficients: NDArray) -> NDArray[np.float64]:
         """The plant energy H of (N, 5) states with their coefficient rows ((14,) or (N, 14))."""
@@ -403,10 +451,33 @@ class StabilizeTask(RobotTask):
         return np.zeros((steps.shape[0], 3))
 
     def info(self, states, steps):
-        return {
-            "pose_error": np.hypot(states[:, 0], states[:, 1]),
-            "heading_error": tasks.wrap_angle(states[:, 2]),
-        }
+        pose_error, heading_error = self._errors(states[:, 0], states[:, 1], states[:, 2])
+        return {"pose_error": pose_error, "heading_error": heading_error}
+
+    @staticmethod
+    def _errors(x, y, theta) -> tuple[Any, Any]:
+        """``(pose_error, heading_error)``, element-wise (arrays for :meth:`info`, floats for :meth:`info_one`)."""
+        return np.hypot(x, y), tasks.wrap_angle(theta)
+
+    #: The target pose of every step (read only).
+    _TARGET = np.zeros(3)
+
+    def target_one(self, step):
+        return self._TARGET
+
+    def truncated_one(self, step):
+        return False
+
+    def info_one(self, state, step):
+        pose_error, heading_error = self._errors(*state[:3].tolist())
+        return {"pose_error": float(pose_error), "heading_error": heading_error}
+
+    def observation_one(self, state, step, rng):
+        if self.noisy:
+            return super().observation_one(state, step, rng)
+        times = np.array([step * self.config.dt])
+        low, high = self.observation_low, self.observation_high
+        return _kernels.observe_stabilize(state[None], times, self.phase_frequency, low, high)[0]
 
 
 class TrackTask(RobotTask):
@@ -449,16 +520,47 @@ class TrackTask(RobotTask):
 
     def info(self, states, steps):
         pose, velocity, _, out_of_arena = self._grid.rows(steps)
+        tracking_error, heading_error = self._errors(*states[:, :3].T, *pose.T)
         return {
             "reference": pose.copy(),  # the grid may hand the same rows out again
             "reference_velocity": velocity.copy(),
-            "tracking_error": np.hypot(states[:, 0] - pose[:, 0], states[:, 1] - pose[:, 1]),
-            "heading_error": tasks.wrap_angle(states[:, 2] - pose[:, 2]),
+            "tracking_error": tracking_error,
+            "heading_error": heading_error,
             "reference_out_of_arena": out_of_arena,
         }
 
+    @staticmethod
+    def _errors(x, y, theta, x_d, y_d, theta_d) -> tuple[Any, Any]:
+        """``(tracking_error, heading_error)``, element-wise (arrays for :meth:`info`, floats for
+        :meth:`info_one`)."""
+        return np.hypot(x - x_d, y - y_d), tasks.wrap_angle(theta - theta_d)
+
     def truncated(self, steps):
         return self._grid.rows(steps)[3]
+
+    def target_one(self, step):
+        return self._grid.row(step)[0:3]
+
+    def truncated_one(self, step):
+        return bool(self._grid.row(step)[7])
+
+    def info_one(self, state, step):
+        row = self._grid.row(step)
+        tracking_error, heading_error = self._errors(*state[:3].tolist(), *row[:3].tolist())
+        return {
+            "reference": row[0:3].copy(),
+            "reference_velocity": row[3:5].copy(),
+            "tracking_error": float(tracking_error),
+            "heading_error": heading_error,
+            "reference_out_of_arena": bool(row[7]),
+        }
+
+    def observation_one(self, state, step, rng):
+        if self.noisy:
+            return super().observation_one(state, step, rng)
+        row = self._grid.row(step)[None]
+        low, high = self.observation_low, self.observation_high
+        return _kernels.observe_track(state[None], row[:, 0:3], row[:, 3:5], row[:, 5:7], low, high)[0]
 
     def reference_path(self, time):
         times = np.linspace(max(0.0, time - 2 * np.pi), time + 2 * np.pi, 200)
@@ -516,6 +618,12 @@ class ReferenceGrid:
         outside = np.max(np.abs(sample.pose[:, :2]), axis=-1) > self.arena_size
         chunk = np.concatenate([sample.pose, sample.velocity, sample.acceleration, outside[:, None]], axis=1)
         self.table = np.concatenate([self.table, chunk])
+
+    def row(self, step: int) -> np.ndarray:
+        """The table row (8,) at one step count (a view of the table: callers must not write into it)."""
+        if step >= self.table.shape[0]:
+            self._extend(step)
+        return self.table[step]
 
     def rows(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(pose (N, 3), velocity (N, 2), acceleration (N, 2), out_of_arena (N,))`` at step counts (N,).

@@ -11,6 +11,7 @@ together (observation bounds, initial states, perturbations, one step) are in :m
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -53,8 +54,11 @@ OBSERVATION_LAYOUT = {
 }  # fmt: skip
 
 
-def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
-    """Wrap angles to (−π, π]."""
+def wrap_angle(angle: ArrayLike) -> Any:
+    """Wrap angles to (−π, π]: an array for an array, a float for a Python float (the same bits: Python's ``%``
+    on floats is NumPy's ``mod``, tested)."""
+    if type(angle) is float:  # the single env's info: no array round trip
+        return math.pi - (math.pi - angle) % (2.0 * math.pi)
     angle = np.asarray(angle, dtype=np.float64)
     return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)  # = −(mod(−θ + π, 2π) − π) exactly, in three operations
 

@@ -170,11 +170,20 @@ def check_seed(seed: Any, name: str = "seed") -> int | None:
     return int(seed)
 
 
+#: Action dtypes of the fast path of :func:`validate_action` (every other input takes the general path).
+_FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+
+
 def validate_action(action: ArrayLike, batch_shape: tuple[int, ...] = (), name: str = "action") -> NDArray[np.float64]:
     """Check an action (or a batch) is real, finite, with shape ``batch_shape + (2,)``; clip it to [−1, 1].
 
     ``TypeError`` for strings, bools, complex numbers or objects; ``ValueError`` for a wrong shape or NaN/inf.
     """
+    if not batch_shape and type(action) is np.ndarray and action.shape == (2,) and action.dtype in _FLOAT_DTYPES:
+        # the single env's hot path: one float action, checked and clipped without array temporaries
+        first, second = float(action[0]), float(action[1])
+        if math.isfinite(first) and math.isfinite(second):
+            return np.array((min(max(first, -1.0), 1.0), min(max(second, -1.0), 1.0)))
     expected = batch_shape + (2,)
     array = real_array(action, name, f"shape {expected}")
     if array.shape != expected:

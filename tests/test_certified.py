@@ -336,5 +336,7 @@ def test_shaped_and_leader_tracking_laws_check_their_inputs():
     with pytest.raises(ValueError, match=r"expects observations of shape \(8,\)"):
         shaped.predict(np.zeros(20, np.float32))
     env = formation_v0.parallel_env(mode="stabilize", follower_observation="leader_state")
-    with pytest.raises(TypeError, match="must be TrackerGains"):
+    with pytest.raises(TypeError, match="must be PositionTrackingGains"):
         PBCFormation.for_env(env, follower_law="leader-tracking", follower_gains=StabilizerGains())
+    with pytest.raises(TypeError, match="must be TrackerGains"):
+        PBCFormation.for_env(env, follower_law="leader-pose-tracking", follower_gains=StabilizerGains())

@@ -1,5 +1,6 @@
-"""Issue 18: the leader-tracking follower law (energy balance along ``solve_ivp``), the follower observation that
-communicates the leader's acceleration, and the sampled-data PBC (no storage rise at the env's time step)."""
+"""Issue 18: the leader-state follower laws (energy balance along ``solve_ivp``; the position law converges in
+the env), the follower observation that communicates the leader's acceleration, and the sampled-data PBC (no
+storage rise at the env's time step)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from scipy.integrate import solve_ivp
 from agents.residual_guard import combine
 from baselines import PBCFormation, PBCStabilizer, PBCTracker, pbc_for_env
 from baselines.kanayama import KanayamaTracker
-from baselines.pbc_formation import LeaderTrackingFollower
+from baselines.pbc_formation import LeaderPoseTrackingFollower, LeaderTrackingFollower
+from baselines.pbc_position_follower import PositionTrackingGains
 from baselines.sampled_data import predicted_storage
 from pbc_envs import formation_v0, tasks
 from pbc_envs.dynamics import RobotParams, vector_field
@@ -64,7 +66,7 @@ def test_leader_tracking_refuses_an_env_without_the_leader_state():
         PBCFormation.for_env(env, follower_law="tracking")
 
 
-# --- the leader-tracking law: dĤ_i/dt = −ȳᵀCȳ for every leader motion ---
+# --- the leader-state laws: dĤ_i/dt ≤ 0 for every leader motion ---
 
 
 def _follower_observation(follower, leader, leader_acceleration, offset, phase):
@@ -74,13 +76,38 @@ def _follower_observation(follower, leader, leader_acceleration, offset, phase):
     return np.concatenate([own, leader_acceleration, block])
 
 
+def _position_law_rate(law, obs):
+    """−ȳᵀCȳ − k_p k_e |e|²/√(1 + |e|²/ρ²) (baselines.pbc_position_follower), from the observation."""
+    output = law.output(obs[None])[0]
+    q, _, target, _, _ = law._split(obs[None])
+    error = q[0, :2] - target[0]
+    g = law.gains
+    squared = error @ error
+    return -output @ g.damping_matrix @ output - g.position_weight * g.approach_rate * squared / np.sqrt(
+        1 + squared / g.approach_radius**2
+    )
+
+
+def _pose_law_rate(law, obs):
+    """−(ν_i − ν_L)ᵀC(ν_i − ν_L) (baselines.pbc_formation, leader-pose-tracking)."""
+    output = law.output(obs[None])[0]
+    return -output @ law.gains.damping_matrix @ output
+
+
+@pytest.mark.parametrize("law_name", ["leader-tracking", "leader-pose-tracking"])
 @pytest.mark.parametrize("gains", ["paper", "tuned"])
-def test_leader_tracking_storage_never_rises_along_solve_ivp(gains):
-    """Leader on the stabilizer, follower on the leader-tracking law, exact leader acceleration: the follower's Ĥ
-    decreases along a tight solve_ivp trajectory and its rate is −ȳᵀCȳ pointwise."""
+def test_leader_state_law_storage_never_rises_along_solve_ivp(law_name, gains):
+    """Leader on the stabilizer, follower on a leader-state law, exact leader acceleration: the follower's Ĥ
+    decreases along a tight solve_ivp trajectory and its rate is the law's balance pointwise (−ȳᵀCȳ for the pose
+    tracker; −ȳᵀCȳ − k_p k_e eᵀσ(e) for the position law, whose error also goes to 0)."""
     params = RobotParams()
     leader_law = PBCStabilizer(params, gains=PBCStabilizer.preset(gains))
-    follower_law = LeaderTrackingFollower("stabilize", params, gains=PBCTracker.preset(gains))
+    if law_name == "leader-tracking":
+        follower_law = LeaderTrackingFollower("stabilize", params, gains=PositionTrackingGains())
+        expected_rate = _position_law_rate
+    else:
+        follower_law = LeaderPoseTrackingFollower("stabilize", params, gains=PBCTracker.preset(gains))
+        expected_rate = _pose_law_rate
     offset = (-2.0, -2.0, 0.0)
     limits = np.inf
 
@@ -107,14 +134,41 @@ def test_leader_tracking_storage_never_rises_along_solve_ivp(gains):
     for t, z in zip(solution.t, solution.y.T, strict=True):
         _, follower_rate, obs = terms(t, z)
         storages.append(follower_law.storage(obs[None])[0])
-        output = follower_law.output(obs[None])[0]
-        rates.append(-output @ follower_law.gains.damping_matrix @ output)
+        rates.append(expected_rate(follower_law, obs))
     storages = np.asarray(storages)
     assert np.max(np.diff(storages)) <= RISE * (1 + storages[0])
     assert storages[-1] < 0.9 * storages[0]
+    if law_name == "leader-tracking":  # converges: Ĥ_i and the formation error go to 0 while the leader moves
+        follower, leader = solution.y[5:, -1], solution.y[:5, -1]
+        assert np.hypot(*(follower[:2] - leader[:2] - np.asarray(offset)[:2])) < 1e-3
+        assert storages[-1] < 1e-4 * storages[0]
     # dĤ/dt by finite differences of the dense trajectory equals −ȳᵀCȳ
     numeric = np.gradient(storages, times)
     np.testing.assert_allclose(numeric[5:-5], np.asarray(rates)[5:-5], atol=2e-3 * (1 + np.max(np.abs(rates))))
+
+
+@pytest.mark.parametrize("seed", [None, 1])
+def test_leader_tracking_formation_converges_in_the_env(seed):
+    """The issue's goal in the env (dt = 0.01, paper offsets): worst formation error ≤ 0.05 m at 60 s from the paper
+    scenario and from reset(seed=1) (1.35 m → 2.11 m with the paper's law), no failure; the paper's law beside it
+    from the same start ends far off."""
+    finals = {}
+    for law in ("leader-tracking", "paper"):
+        env = formation_v0.parallel_env(
+            mode="stabilize",
+            dt=0.01,
+            max_cycles=6000,
+            follower_observation=("leader_state" if law == "leader-tracking" else "relative_pose"),
+        )
+        policy = PBCFormation.for_env(env, follower_law=law)
+        options = {"states": formation_v0.PAPER_INITIAL_STATES["stabilize"]} if seed is None else None
+        obs, _ = env.reset(seed=0 if seed is None else seed, options=options)
+        while env.agents:
+            obs, _, terminations, _, _ = env.step(policy.act(obs))
+            assert not any(terminations.values())
+        finals[law] = float(env.formation_errors().max())
+    assert finals["leader-tracking"] <= 0.05
+    assert finals["paper"] > 0.5
 
 
 # --- the sampled-data option ---

@@ -49,6 +49,50 @@ def test_fused_step_evaluates_the_same_reward_and_terminal(name):
     np.testing.assert_allclose(energies, 0.5 * (33.0 * new_states[:, 3] ** 2 + 24.68 * new_states[:, 4] ** 2))
 
 
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_one_robot_step_is_row_for_row_the_batched_step(name):
+    """The single env's hot path (``step_one``, ``observation_one``, ``step_info_one``) equals the batched methods
+    bit for bit, diverged, failing, truncated and ordinary rows alike."""
+    task = TASKS[name](**WEIGHTS)
+    rng = np.random.default_rng(2)
+    states = np.concatenate([rng.uniform(-2.99, 2.99, (64, 3)), rng.uniform(-3, 3, (64, 2))], axis=1)
+    states[0, 3] = 1e300  # diverges
+    commanded, applied = rng.uniform(-1.2, 1.2, (64, 2)), rng.uniform(-1, 1, (64, 2))
+    coefficients = task.config.transition_coefficients
+    steps = np.concatenate([np.full(63, 7), [task.config.episode_steps]])
+    batched = task.step(states, applied, commanded, steps, coefficients)
+    infos = task.step_info(batched[0], steps, batched[3], batched[2])
+    observations = task.observation(batched[0], steps, [None] * 64)
+    for row in range(64):
+        state, reward, terminated, truncated, flags, energy = task.step_one(
+            states[row], applied[row], commanded[row], int(steps[row]), coefficients
+        )
+        np.testing.assert_array_equal(state, batched[0][row])
+        assert (reward, terminated, truncated, energy) == (
+            batched[1][row],
+            batched[2][row, 0],
+            batched[4][row],
+            batched[3][row],
+        )
+        assert flags == tuple(batched[2][row, 1:])
+        np.testing.assert_array_equal(task.observation_one(state, int(steps[row]), None), observations[row])
+        info = task.step_info_one(state, int(steps[row]), energy, flags)
+        assert set(info) == set(infos)
+        for key, value in info.items():
+            np.testing.assert_array_equal(value, infos[key][row], err_msg=key)
+    assert batched[2][0, 1] and batched[4][-1] and batched[2][:, 0].any()
+
+
+def test_wrap_angle_on_floats_is_the_array_form_bit_for_bit():
+    from pbc_envs.tasks import wrap_angle
+
+    angles = np.concatenate([np.random.default_rng(3).uniform(-30, 30, 20000), [np.pi, -np.pi, 0.0, -0.0, 7 * np.pi]])
+    floats = np.array([wrap_angle(float(a)) for a in angles])
+    assert all(type(wrap_angle(float(a))) is float for a in angles[:10])
+    np.testing.assert_array_equal(floats, wrap_angle(angles))
+    np.testing.assert_array_equal(np.signbit(floats), np.signbit(wrap_angle(angles)))
+
+
 def test_a_typo_in_any_task_argument_is_refused():
     for factory in (StabilizeTask, TrackTask, formation_v0.parallel_env):
         with pytest.raises(TypeError, match="observation_nosie"):

@@ -51,8 +51,10 @@ def test_one_env_reproduces_the_single_env_through_autoresets(env_id, policy_cla
         vobs, vreward, vterminated, vtruncated, vinfo = vector.step(action[None])
         np.testing.assert_array_equal(vobs[0], obs)
         assert (vreward[0], vterminated[0], vtruncated[0]) == (reward, terminated, truncated)
-        for key in ("state", "time", "energy", "diverged", "out_of_arena", "speed_limit", "heading_error"):
-            np.testing.assert_array_equal(vinfo[key][0], info[key], err_msg=key)
+        assert {key for key in vinfo if not key.startswith("_")} == set(info)
+        for key, value in info.items():  # every entry, as the single env's one-robot path builds it
+            np.testing.assert_array_equal(vinfo[key][0], value, err_msg=key)
+            assert isinstance(value, np.ndarray) or type(value) in (float, bool), (key, type(value))
         if terminated or truncated:
             episode_ends["terminated" if terminated else "truncated"] += 1
             obs, info = single.reset()

@@ -74,10 +74,6 @@ class DiffDriveEnv(RenderMixin, ControllerModel, gym.Env):
         self._steps = 0
         self._path: list[NDArray] = []
 
-    def _info(self, energies: NDArray, flags: NDArray | None) -> dict[str, Any]:
-        info = self.task.step_info(self.state[None], np.array([self._steps]), energies, flags)
-        return {key: (value.item() if value.ndim == 1 else value[0].copy()) for key, value in info.items()}
-
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         # Everything is checked before anything changes (the generator included): a refused reset leaves the env
         # exactly as it was.
@@ -98,27 +94,27 @@ class DiffDriveEnv(RenderMixin, ControllerModel, gym.Env):
         self._path = [self.state[:2].copy()]
         if self.render_mode == "human":
             self.render()
-        steps = np.zeros(1, dtype=np.int64)
-        observation = self.task.observation(states, steps, rngs)[0]
-        return observation, self._info(self.task.energies(states, self._coefficients), None)
+        observation = self.task.observation_one(self.state, 0, self.np_random)
+        energy = float(self.task.energies(states, self._coefficients)[0])
+        return observation, self.task.step_info_one(self.state, 0, energy, None)
 
     def step(self, action):
         commanded = validation.validate_action(action)
         applied = self._action_delay.push(commanded)
-        steps = np.array([self._steps + 1])
-        states, rewards, flags, energies, truncated = self.task.step(
-            self.state[None], applied[None], commanded[None], steps, self._coefficients
+        step = self._steps + 1
+        # the task's one-robot step: the equations of its batched step without N = 1 arrays (the hot path)
+        state, reward, terminated, truncated, flags, energy = self.task.step_one(
+            self.state, applied, commanded, step, self._coefficients
         )
-        self._steps += 1
-        self.time = self._steps * self.config.dt
-        self.state = states[0]
+        self._steps = step
+        self.time = step * self.config.dt
+        self.state = state
         if self.render_mode is not None:  # the drawn path; render() needs a render_mode
-            self._path.append(self.state[:2].copy())
+            self._path.append(state[:2].copy())
             if self.render_mode == "human":
                 self.render()
-        observation = self.task.observation(states, steps, (self.np_random,))[0]
-        info = self._info(energies, flags)
-        return observation, rewards.item(), bool(flags[0, 0]), bool(truncated[0]), info
+        observation = self.task.observation_one(state, step, self.np_random)
+        return observation, reward, terminated, truncated, self.task.step_info_one(state, step, energy, flags)
 
     def render(self):
         return self._draw(
