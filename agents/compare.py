@@ -70,6 +70,12 @@ NO_HARM = ["--select-on", "no-harm", "--validation-scenarios", "nominal"]
 #: selection RMSE on ``randomized`` fell 16 % with it and 6 % without (the unit dominates VecNormalize's
 #: return scale and drowns the cost signal). Their PBC base does not fail, so the offset cannot make failing pay.
 RESIDUAL = [*NO_HARM, "--reward-offset", "-1"]
+#: The pure agents' additions to their Optuna trial (two-seed pilots on the tracking task, selection RMSE on
+#: ``randomized``): a sharper training reward (``--cost-bound 1``: the reward's slope near the goal 10× the
+#: env's, which is what lets a pure learner be precise: 1 M steps, seeds 0/1, 0.45/0.55 m against 0.54/1.71 m at
+#: the env's b = 10) and a linearly decaying step size over a 3× longer run (3 M steps: seed 0 kept improving to
+#: 0.27 m at 2.2 M, seed 1 collapsed from 0.40 m at 1.6 M to 2.2 m at constant step size).
+PURE_PRECISION = ["--cost-bound", "1", "--learning-rate-decay", "linear"]
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     "residual-tuned": ("ppo", {
@@ -84,16 +90,17 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
         "stabilize": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.05", "--initial-log-std", "-1",
                       *RESIDUAL],
     }),
-    # Optuna's best trial per task (experiments/tune_pure_rl.py; models/pure_tuning/<task>/best.json, tested)
+    # Optuna's best trial per task (experiments/tune_pure_rl.py; models/pure_tuning/<task>/best.json, tested), plus
+    # two settings added by hand after the search (PURE_PRECISION)
     "pure": ("ppo", {
         "track": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.000984246411440149",
                   "--gamma", "0.99", "--n-steps", "64", "--batch-size", "2048", "--n-epochs", "20",
                   "--clip-range", "0.3", "--initial-log-std", "-0.06318108147944895", "--net-arch", "128", "128",
-                  "--history", "0"],
+                  "--history", "0", *PURE_PRECISION],
         "stabilize": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.0009478968677765566",
                       "--gamma", "0.99", "--n-steps", "128", "--batch-size", "1024", "--n-epochs", "5",
                       "--clip-range", "0.3", "--initial-log-std", "-0.10605570363567884", "--net-arch", "128", "128",
-                      "--history", "1"],
+                      "--history", "1", *PURE_PRECISION],
     }),
     "residual-tuned-sac": ("sac", {
         "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL],
@@ -112,7 +119,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
 TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
-    "pure": {"track": 1.25, "stabilize": 0.75},
+    "pure": {"track": 3.75, "stabilize": 1.875},
     "residual-tuned-sac": {"track": 0.25, "stabilize": 0.25},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }

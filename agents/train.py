@@ -96,6 +96,9 @@ class Args:
     """hidden layers of actor and critic"""
     learning_rate: float = 1e-3
     """optimizer step size"""
+    learning_rate_decay: Literal["constant", "linear"] = "constant"
+    """linear: the step size falls linearly from --learning-rate to 0 over --timesteps (the RL Zoo's ``lin_``
+    schedules), so a long PPO run does not lose a good policy to late large updates"""
     gamma: float = 0.98
     """discount factor"""
     learning_starts: int = 1000
@@ -324,13 +327,22 @@ def make_vector_training_env(args: Args):
     return env
 
 
+def learning_rate(args: Args) -> Any:
+    """SB3's ``learning_rate``: the constant, or a schedule of SB3's remaining progress (1 → 0)."""
+    if args.learning_rate_decay == "constant":
+        return args.learning_rate
+    from stable_baselines3.common.utils import LinearSchedule
+
+    return LinearSchedule(args.learning_rate, 0.0, 1.0)
+
+
 def build_model(args: Args, env: Any, tensorboard_log: str | None = None):
     """The SB3 model for ``args`` (zero-initialized last actor layer in residual mode)."""
     from agents.residual import _algorithms, zero_init_residual
 
     algorithm = _algorithms()[args.algo]
     policy_kwargs: dict[str, Any] = {"net_arch": list(args.net_arch)}
-    kwargs: dict[str, Any] = {"learning_rate": args.learning_rate, "gamma": args.gamma}
+    kwargs: dict[str, Any] = {"learning_rate": learning_rate(args), "gamma": args.gamma}
     if args.algo in ("sac", "td3"):
         kwargs.update(learning_starts=args.learning_starts, batch_size=256, buffer_size=max(args.timesteps, 1000))
     if args.algo == "sac":
