@@ -4,10 +4,11 @@ Rows (steps per second, best of ``--repeats``, after a warm-up that includes num
 formation rows in interleaved rounds so that load from other jobs hits each env alike; all single-threaded):
 
 * single env through ``gym.make`` (default wrappers: PassiveEnvChecker, OrderEnforcing, TimeLimit) vs
-  ``Pendulum-v1`` (goal >= 0.6x);
+  ``Pendulum-v1`` (goal >= 0.8x);
 * native vector env (``vectorization_mode="vector_entry_point"``) at 1, 64, 1024, 4096 envs vs Gymnasium's
-  ``CartPoleVectorEnv`` at the same sizes, in env-steps/s (goal at 4096: >= 0.25x);
-* memory per env of the vector env (its state arrays and one step's outputs, measured with tracemalloc);
+  ``CartPoleVectorEnv`` at the same sizes, in env-steps/s (goal at 4096: >= 0.3x);
+* memory per env of the vector env at 4096 envs (everything building, resetting and stepping it leaves allocated,
+  its spaces and one step's outputs included, measured with tracemalloc) vs ``CartPoleVectorEnv``'s (goal <= 4x);
 * PBC ``predict`` on 4096 observations vs one 4096-env vector step (goal: predict is cheaper);
 * start-up: constructing each env (``gym.make``; the formation env in track mode) in a fresh process — the first
   construction (reference headings read from the disk cache, and with ``PBC_ENVS_CACHE=0``, solved) and the next
@@ -196,7 +197,7 @@ def main() -> None:
                 f"{ours / pendulum:.2f}x",
             )
         )
-        goals.append(f"single {name} >= 0.6x Pendulum-v1: {ours / pendulum:.2f}x {verdict(ours / pendulum >= 0.6)}")
+        goals.append(f"single {name} >= 0.8x Pendulum-v1: {ours / pendulum:.2f}x {verdict(ours / pendulum >= 0.8)}")
 
     for num_envs in VECTOR_SIZES:
         cartpole, *ours_rates = vector_env_rates(
@@ -214,7 +215,7 @@ def main() -> None:
             )
             if num_envs == 4096:
                 ratio = ours / cartpole
-                goals.append(f"vector {name} @4096 >= 0.25x CartPoleVectorEnv: {ratio:.2f}x {verdict(ratio >= 0.25)}")
+                goals.append(f"vector {name} @4096 >= 0.3x CartPoleVectorEnv: {ratio:.2f}x {verdict(ratio >= 0.3)}")
 
     cartpole_memory = memory_per_env("CartPole-v1")
     for env_id in SINGLE:
@@ -227,6 +228,9 @@ def main() -> None:
                 f"{ours / cartpole_memory:.2f}x",
             )
         )
+        ratio = ours / cartpole_memory
+        name = env_id.split("/")[1]
+        goals.append(f"memory per env {name} <= 4x CartPoleVectorEnv: {ratio:.2f}x {verdict(ratio <= 4)}")
 
     for env_id, policy_class in zip(SINGLE, (PBCStabilizer, PBCTracker), strict=True):
         predict, step = predict_vs_step(env_id, policy_class, args.repeats)

@@ -20,6 +20,8 @@ Semantics, equal to ``SyncVectorEnv`` over single envs wrapped in ``TimeLimit``:
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -32,7 +34,91 @@ from numpy.typing import NDArray
 from pbc_envs import dynamics, perturbations, validation
 from pbc_envs.robot_tasks import RobotTask, StabilizeTask, TrackTask
 
-__all__ = ["DiffDriveVectorEnv", "DiffDriveStabilizeVectorEnv", "DiffDriveTrackVectorEnv"]
+__all__ = ["DiffDriveVectorEnv", "DiffDriveStabilizeVectorEnv", "DiffDriveTrackVectorEnv", "RowGenerators"]
+
+_WORD = (1 << 64) - 1
+
+
+def broadcast_batch_space(space: gym.spaces.Box, n: int) -> gym.spaces.Box:
+    """Gymnasium's ``batch_space(space, n)`` whose bound arrays are read-only broadcasts of the single space's
+    (equal values, no n copies: at 4096 envs the copies were 200 B per env, more than a robot's whole state)."""
+    batched = batch_space(space, n)
+    for name in ("low", "high", "bounded_below", "bounded_above"):
+        setattr(batched, name, np.broadcast_to(getattr(space, name), batched.shape))
+    return batched
+
+
+class RowGenerators:
+    """Env i's generator ``np_random(seeds[i])`` for every env, kept as PCG64 states, 37 B per env, instead of
+    ``Generator`` objects (about 830 B each with their bit generator and its lock: most of a 4096-env vector env's
+    memory). :meth:`lease` hands out generators for some rows and keeps the states they end in, so every row draws
+    exactly the numbers its own generator would.
+
+    Args:
+        seeds: One seed (int or None) per env, as for ``gymnasium.utils.seeding.np_random``.
+        persistent: Keep the ``Generator`` objects instead (for envs that draw from every row at every step,
+            i.e. with sensor noise, where re-creating them each step would cost more than their memory).
+    """
+
+    #: Scratch generators kept between leases (a larger lease builds the rest and drops them after).
+    POOL = 64
+
+    def __init__(self, seeds: Sequence[int | None], persistent: bool = False) -> None:
+        generators = [seeding.np_random(seed)[0] for seed in seeds]
+        self.persistent = bool(persistent)
+        self._generators = generators if self.persistent else None
+        #: Per env: [state >> 64, state & mask, inc >> 64, inc & mask] of the PCG64 state, and its buffered 32 bits.
+        self._words = np.empty((len(seeds), 4), dtype=np.uint64)
+        self._has_uint32 = np.zeros(len(seeds), dtype=np.uint8)
+        self._uinteger = np.zeros(len(seeds), dtype=np.uint32)
+        self._pool: list[np.random.Generator] = []
+        if not self.persistent:
+            for row, generator in enumerate(generators):
+                self._store(row, generator)
+
+    def __len__(self) -> int:
+        return self._words.shape[0]
+
+    def _store(self, row: int, generator: np.random.Generator) -> None:
+        state = generator.bit_generator.state
+        value, increment = state["state"]["state"], state["state"]["inc"]
+        self._words[row] = (value >> 64, value & _WORD, increment >> 64, increment & _WORD)
+        self._has_uint32[row], self._uinteger[row] = state["has_uint32"], state["uinteger"]
+
+    def _load(self, row: int, generator: np.random.Generator) -> np.random.Generator:
+        high, low, increment_high, increment_low = (int(word) for word in self._words[row])
+        generator.bit_generator.state = {
+            "bit_generator": "PCG64",
+            "state": {"state": (high << 64) | low, "inc": (increment_high << 64) | increment_low},
+            "has_uint32": int(self._has_uint32[row]),
+            "uinteger": int(self._uinteger[row]),
+        }
+        return generator
+
+    @contextlib.contextmanager
+    def lease(self, rows: Sequence[int] | NDArray[np.intp]) -> Iterator[list[np.random.Generator]]:
+        """The generators of ``rows`` (in that order); on exit the rows keep the states the draws left."""
+        if self._generators is not None:
+            yield [self._generators[row] for row in rows]
+            return
+        rows = [int(row) for row in rows]
+        while len(self._pool) < min(len(rows), self.POOL):
+            self._pool.append(np.random.Generator(np.random.PCG64()))
+        scratch = self._pool + [np.random.Generator(np.random.PCG64()) for _ in range(len(rows) - len(self._pool))]
+        generators = [self._load(row, generator) for row, generator in zip(rows, scratch[: len(rows)], strict=True)]
+        try:
+            yield generators
+        finally:
+            for row, generator in zip(rows, generators, strict=True):
+                self._store(row, generator)
+
+    def generator(self, row: int) -> np.random.Generator:
+        """A copy of env ``row``'s generator in its current state (draws from it do not advance the env's)."""
+        if self._generators is not None:
+            copy = np.random.Generator(np.random.PCG64())
+            copy.bit_generator.state = self._generators[row].bit_generator.state
+            return copy
+        return self._load(row, np.random.Generator(np.random.PCG64()))
 
 
 class DiffDriveVectorEnv(VectorEnv):
@@ -76,17 +162,23 @@ class DiffDriveVectorEnv(VectorEnv):
             self.task.observation_low, self.task.observation_high, dtype=np.float32
         )
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (dynamics.ACTION_DIM,), np.float32)
-        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = broadcast_batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = broadcast_batch_space(self.single_action_space, self.num_envs)
         self.render_mode = None
         config = self.task.config
         self.states = np.zeros((self.num_envs, dynamics.STATE_DIM))
         self.steps = np.zeros(self.num_envs, dtype=np.int64)
-        self.coefficients = np.tile(config.transition_coefficients, (self.num_envs, 1))
-        # Without randomization every env has the nominal plant: the kernel gets its one (14,) row.
-        self._step_coefficients = self.coefficients if config.randomization else config.transition_coefficients
+        # Without randomization every env has the nominal plant: one (14,) row serves all (a read-only broadcast, no
+        # per-env copy), and the kernel gets that row.
+        shared = config.transition_coefficients
+        self.coefficients = (
+            np.tile(shared, (self.num_envs, 1))
+            if config.randomization
+            else np.broadcast_to(shared, (self.num_envs, shared.shape[0]))
+        )
+        self._step_coefficients = self.coefficients if config.randomization else shared
         self._action_delay = perturbations.ActionDelay(config.control_delay, (self.num_envs, dynamics.ACTION_DIM))
-        self._rngs: list[np.random.Generator] | None = None
+        self._rngs: RowGenerators | None = None
         self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
         self._was_reset = False
         self._observations: NDArray[np.float32] | None = None
@@ -102,8 +194,9 @@ class DiffDriveVectorEnv(VectorEnv):
         return getattr(self.task, name)
 
     @property
-    def env_generators(self) -> list[np.random.Generator]:
-        """The per-env generators (env ``i`` draws its initial states, plants and sensor noise from entry ``i``)."""
+    def env_generators(self) -> RowGenerators:
+        """The per-env generators (env ``i`` draws its initial states, plants and sensor noise from row ``i``;
+        :meth:`RowGenerators.lease` hands them out)."""
         if self._rngs is None:
             self._seed(None)
         assert self._rngs is not None
@@ -124,14 +217,14 @@ class DiffDriveVectorEnv(VectorEnv):
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed must be an int, None or a list of {self.num_envs} seeds, got {len(seeds)}")
-        self._rngs = [seeding.np_random(s)[0] for s in seeds]
+        self._rngs = RowGenerators(seeds, persistent=self.task.noisy)
         self._np_random, self._np_random_seed = seeding.np_random(seeds[0])
 
     def _reset_rows(self, rows: NDArray[np.intp], states: NDArray | None) -> None:
         if rows.size == 0:
             return
-        rngs = [self.env_generators[row] for row in rows]
-        new_states, _, coefficients, delays = self.task.start(rngs, states)
+        with self.env_generators.lease(rows) as rngs:
+            new_states, _, coefficients, delays = self.task.start(rngs, states)
         self.states[rows] = new_states
         if coefficients is not None:
             self.coefficients[rows] = coefficients
@@ -139,6 +232,15 @@ class DiffDriveVectorEnv(VectorEnv):
         self._action_delay.reset(mask)
         self._action_delay.set_delays(delays, mask)
         self.steps[rows] = 0
+
+    def _observe(self, rows: NDArray[np.intp]) -> NDArray[np.float32]:
+        """Observations of ``rows``; only a noisy task draws (from the rows' generators)."""
+        if not self.task.noisy:
+            if rows.size == self.num_envs:
+                return self.task.observation(self.states, self.steps, ())
+            return self.task.observation(self.states[rows], self.steps[rows], ())
+        with self.env_generators.lease(rows) as rngs:
+            return self.task.observation(self.states[rows], self.steps[rows], rngs)
 
     def _row_mask(self, rows: NDArray[np.intp]) -> NDArray[np.bool_]:
         mask = np.zeros(self.num_envs, dtype=np.bool_)
@@ -184,14 +286,11 @@ class DiffDriveVectorEnv(VectorEnv):
         self._reset_rows(rows, states)
         self._autoreset[rows] = False
         self._was_reset = True
-        rngs = self.env_generators
         if rows.size == self.num_envs or self._observations is None:
-            self._observations = self.task.observation(self.states, self.steps, rngs)
+            self._observations = self._observe(np.arange(self.num_envs))
         else:  # a partial reset leaves the other envs' observations (and their generators) untouched
             self._observations = self._observations.copy()
-            self._observations[rows] = self.task.observation(
-                self.states[rows], self.steps[rows], [rngs[row] for row in rows]
-            )
+            self._observations[rows] = self._observe(rows)
         observations = self._observations
         info = self.task.step_info(self.states, self.steps, self._energies(slice(None)), None)
         return self._finish(observations, info)
@@ -220,7 +319,7 @@ class DiffDriveVectorEnv(VectorEnv):
             truncated[reset_rows] = False
             energies[reset_rows] = self._energies(reset_rows)
         self._autoreset = terminated | truncated
-        observations = self._observations = self.task.observation(self.states, self.steps, self.env_generators)
+        observations = self._observations = self._observe(np.arange(self.num_envs))
         info = self.task.step_info(self.states, self.steps, energies, flags)
         observations, info = self._finish(observations, info)
         return observations, rewards, terminated, truncated, info

@@ -150,7 +150,9 @@ def test_files_hold_the_comparison_settings(name, env_id):
     assert AGENTS[agent][0] == algo
     assert entry["n_timesteps"] == CompareArgs().timesteps * TIMESTEPS[agent][task]
     assert entry["n_envs"] == int(learner["n-envs"])
-    assert entry["learning_rate"] == float(learner["learning-rate"]) and entry["gamma"] == float(learner["gamma"])
+    rate = float(learner["learning-rate"])
+    assert entry["learning_rate"] == (f"lin_{rate}" if learner.get("learning-rate-decay") == "linear" else rate)
+    assert entry["gamma"] == float(learner["gamma"])
     if algo == "ppo":
         assert entry["n_steps"] == int(learner["n-steps"]) and entry["batch_size"] == int(learner["batch-size"])
         assert entry["n_epochs"] == int(learner["n-epochs"])
@@ -172,7 +174,8 @@ def test_files_hold_the_comparison_settings(name, env_id):
         assert entry["callback"] == [{"agents.zoo.ZeroInitResidual": {"initial_log_std": log_std}}]
     else:
         assert wrapper == "agents.zoo.pure" and "callback" not in entry
-    assert entry["env_kwargs"] == listed(scenario_kwargs(task, TRAINING_SCENARIO))
+    reward = {"cost_bound": float(flags["cost-bound"])} if "cost-bound" in flags else {}
+    assert entry["env_kwargs"] == listed({**scenario_kwargs(task, TRAINING_SCENARIO), **reward})
 
 
 def test_sac_pure_is_the_residual_learner_without_the_base():
