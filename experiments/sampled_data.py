@@ -188,6 +188,11 @@ def coordinated_table(args: Args) -> list[dict]:
     return rows
 
 
+def _metres(value: float) -> str:
+    """A distance for the tables: three decimals, or two significant digits below 1 cm."""
+    return f"{value:.3f}" if value >= 0.01 else f"{value:.1e}"
+
+
 def markdown(sampled: list[dict], coordinated: list[dict], args: Args) -> str:
     lines = [
         f"Storage at dt = 0.05 s, {args.seconds:g} s, paper scenario + {args.episodes} seeded starts per task "
@@ -217,8 +222,8 @@ def markdown(sampled: list[dict], coordinated: list[dict], args: Args) -> str:
     ]
     for r in coordinated:
         lines.append(
-            f"| {r['follower_law']} | {r['gains']} | {r['paper_start']:.3f} | {r['paper_final']:.3f} | "
-            f"{r['seeded_median']:.3f} | {r['seeded_worst']:.3f} | {r['failures']} | {r['storage_rises']} |"
+            f"| {r['follower_law']} | {r['gains']} | {_metres(r['paper_start'])} | {_metres(r['paper_final'])} | "
+            f"{_metres(r['seeded_median'])} | {_metres(r['seeded_worst'])} | {r['failures']} | {r['storage_rises']} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -250,6 +255,24 @@ def figures(args: Args, coordinated: list[dict]) -> None:
     plt.close(fig)
 
 
+def fig3_figures(args: Args) -> list[Path]:
+    """Fig. 3 (poses against their targets, 60 s from the paper scenario, dt = formation_dt) for the paper's follower
+    law and for ``"leader-tracking"``, side by side in ``<out>/fig3_<law>.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from pbc_eval.formation import run_formation_scenario
+    from pbc_eval.formation_figures import plot_formation_poses
+
+    return [
+        plot_formation_poses(
+            run_formation_scenario("stabilize", args.seconds, args.formation_dt, follower_law=law),
+            args.out / f"fig3_{law}.png",
+        )
+        for law in ("paper", "leader-tracking")
+    ]
+
+
 def main(args: Args) -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     previous = {}
@@ -267,6 +290,7 @@ def main(args: Args) -> None:
     atomic_write_text(args.out / "summary.md", markdown(sampled, coordinated, args))
     if args.figures:
         figures(args, coordinated)
+        fig3_figures(args)
     print(markdown(sampled, coordinated, args))
 
 

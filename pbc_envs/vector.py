@@ -112,14 +112,6 @@ class RowGenerators:
             for row, generator in zip(rows, generators, strict=True):
                 self._store(row, generator)
 
-    def generator(self, row: int) -> np.random.Generator:
-        """A copy of env ``row``'s generator in its current state (draws from it do not advance the env's)."""
-        if self._generators is not None:
-            copy = np.random.Generator(np.random.PCG64())
-            copy.bit_generator.state = self._generators[row].bit_generator.state
-            return copy
-        return self._load(row, np.random.Generator(np.random.PCG64()))
-
 
 class DiffDriveVectorEnv(VectorEnv):
     """N independent robots of one single-robot task, stepped together.
