@@ -73,8 +73,9 @@ RESIDUAL = [*NO_HARM, "--reward-offset", "-1"]
 #: The pure agents' additions to their Optuna trial (two-seed pilots on the tracking task, selection RMSE on
 #: ``randomized``): a sharper training reward (``--cost-bound 1``: the reward's slope near the goal 10× the
 #: env's, which is what lets a pure learner be precise: 1 M steps, seeds 0/1, 0.45/0.55 m against 0.54/1.71 m at
-#: the env's b = 10) and a linearly decaying step size over a 3× longer run (3 M steps: seed 0 kept improving to
-#: 0.27 m at 2.2 M, seed 1 collapsed from 0.40 m at 1.6 M to 2.2 m at constant step size).
+#: the env's b = 10) and a linearly decaying step size (at a constant one, seed 1 of a 3 M-step pilot collapsed
+#: from 0.40 m at 1.6 M steps to 2.2 m; with the decay over 3 M steps seeds 0/1 reached 0.26/0.22 m by 0.6 M and
+#: then drifted up or collapsed, hence 1.2 M steps).
 PURE_PRECISION = ["--cost-bound", "1", "--learning-rate-decay", "linear"]
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
@@ -119,7 +120,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
 TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
-    "pure": {"track": 3.75, "stabilize": 1.875},
+    "pure": {"track": 1.5, "stabilize": 1.875},
     "residual-tuned-sac": {"track": 0.25, "stabilize": 0.25},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }
