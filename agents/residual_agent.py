@@ -206,8 +206,13 @@ def write_metadata(path: str | Path, metadata: dict[str, Any]) -> None:
 
 
 def load_if_agent(path: Path):
-    """The ``pbc_eval.policy_loaders`` entry point: :func:`load_agent` for a zip with agent metadata, else None
-    (a plain SB3 zip is left to the evaluation package's own loader)."""
+    """The ``pbc_eval.policy_loaders`` entry point: :func:`load_agent` for a zip with agent metadata, the law of a
+    ``pbc-train --mode shaping`` ``shape.json``, else None (a plain SB3 zip is left to the evaluation package's own
+    loader)."""
+    if Path(path).suffix == ".json":  # a learned potential of ``pbc-train --mode shaping``
+        from agents.shaping import load_if_shape
+
+        return load_if_shape(Path(path))
     try:
         metadata = read_metadata(path)
     except (OSError, ValueError, KeyError, zipfile.BadZipFile):

@@ -64,10 +64,12 @@ class Args:
     """single-robot task"""
     algo: Literal["sac", "td3", "ppo"] = "sac"
     """stable-baselines3 algorithm"""
-    mode: Literal["residual", "pure", "damping"] = "residual"
+    mode: Literal["residual", "pure", "damping", "shaping"] = "residual"
     """residual: learn a correction on top of the PBC; pure: learn the whole action; damping: learn the PBC's
     damping matrix C(o) ≻ 0 (certified: dĤ/dt = −ȳᵀC(o)ȳ for any policy, agents.certified; single-env and vector
-    paths)"""
+    paths); shaping: learn an extra potential w_φ ≥ 0 of the PBC by CMA-ES (certified for any φ, agents.shaping:
+    --timesteps is the budget of candidates × their episodes, --eval-episodes the selection starts; writes
+    shape.json)"""
     base: Literal["paper", "tuned"] = "tuned"
     """gains preset of the PBC the residual corrects (mode residual) or whose damping is learned (mode damping)"""
     scenario: str = "nominal"
@@ -457,7 +459,10 @@ def save_agent(args: Args, model: Any, env: Any, path: Path) -> Path:
 
 
 def default_run_name(args: Args) -> str:
-    """``<task>-<scenario>-<mode>[-<base>]-<algo>-s<seed>`` (the base preset in residual and damping mode)."""
+    """``<task>-<scenario>-<mode>[-<base>]-<algo>-s<seed>`` (the base preset in residual, damping and shaping mode;
+    no algorithm in shaping mode: CMA-ES)."""
+    if args.mode == "shaping":
+        return f"{args.task}-{args.scenario}-shaping-{args.base}-s{args.seed}"
     mode = f"{args.mode}-{args.base}" if args.mode in ("residual", "damping") else "pure"
     return f"{args.task}-{args.scenario}-{mode}-{args.algo}-s{args.seed}"
 
@@ -491,6 +496,12 @@ def train(args: Args) -> dict[str, Any]:
         print(f"pbc-train: {run_dir} is finished (summary.json); nothing to do", file=sys.stderr)
         return json.loads((run_dir / "summary.json").read_text())
 
+    if args.mode == "shaping":
+        from agents.shaping import train_run
+
+        if args.overwrite and run_dir.exists():
+            shutil.rmtree(run_dir)
+        return train_run(args, run_dir)
     if args.resume is not None:
         model, progress, state = checkpoint.resume_point(run_dir)
         env = model.get_env()
@@ -657,6 +668,13 @@ def check_args(args: Args) -> None:
         raise UsageError("--passivity-guard needs --mode residual (it guards the residual on top of the PBC)")
     if args.select_on == "no-harm" and args.mode == "pure":
         raise UsageError("--select-on no-harm needs --mode residual or damping (it compares with the PBC base, step 0)")
+    if args.mode == "shaping":
+        learner_flags = ("vector_env", "normalize_observation", "normalize_reward", "passivity_guard", "keep_best")
+        if any(getattr(args, name) for name in learner_flags) or args.history or args.features != "none":
+            raise UsageError(
+                "--mode shaping searches the PBC's potential with CMA-ES: drop --vector-env, --normalize-*, "
+                "--passivity-guard, --keep-best, --history and --features"
+            )
     if args.mode == "damping" and (args.features != "none" or args.history):
         raise UsageError("--mode damping acts on the env's observation: drop --features and --history")
     if args.reward_offset and (not args.vector_env or args.mode == "pure"):

@@ -1,11 +1,8 @@
 """Certified energy shaping: learn the extra potential w_φ of the tuned PBC by CMA-ES (one readable script).
 
-Every parameter vector φ gives a valid Theorem 1 law (:mod:`baselines.learned_potential`: w_φ ≥ 0, minimum and
-zero gradient at the target), so the search cannot break the energy balance; it only ranks laws. Why not SB3:
-the learned object is a potential whose *gradient* enters the input, a function of q̄ shared by every state, not
-an action per step; a Gaussian SB3 policy would explore by adding noise to the input (leaving the structure during
-training) and would need a custom policy class that differentiates W_φ inside the actor. A black-box policy search
-on the episode cost (CMA-ES, Optuna's ``CmaEsSampler``) searches φ directly.
+The learner is :mod:`agents.shaping` (also ``pbc-train --mode shaping`` for one run): every parameter vector φ
+gives a valid Theorem 1 law, so the search cannot break the energy balance; it only ranks laws (why CMA-ES and
+not SB3: there).
 
 Protocol (the residual agents', :mod:`agents.compare`): training on ``randomized`` plants (starts of seed
 4000 + training seed), selection among {the preset (φ with B = 0), the search's best} by
@@ -19,23 +16,17 @@ the 100 starts of seed 0 under ``nominal``, ``combined`` and the out-of-distribu
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import optuna
 import tyro
 
 from agents.grid import scenario_scores
+from agents.shaping import LAWS, search, select, shaped_law
 from agents.statistics import change_interval, improvement_probability, iqm_interval, worst_seed_change
-from agents.train import no_harm_score
-from baselines import PBCStabilizer, PBCTracker
-from baselines.learned_potential import PotentialShape, ShapedPBC
 from pbc_envs.scenarios import make_env
 from pbc_eval.files import atomic_write_text
-
-LAWS = {"stabilize": PBCStabilizer, "track": PBCTracker}
 
 
 @dataclass
@@ -61,42 +52,9 @@ class Args:
     figures: bool = True
 
 
-def shaped_law(task: str, theta: np.ndarray, hidden: int) -> ShapedPBC:
-    base = LAWS[task].for_env(make_env(task, "nominal"), gains="tuned")
-    return ShapedPBC(base, PotentialShape.from_vector(theta, hidden=hidden))
-
-
 def train(task: str, seed: int, args: Args) -> dict:
-    """CMA-ES over φ on randomized plants; returns the best φ and the search's record."""
-    size = PotentialShape.size(args.hidden)
-    names = [f"phi_{i:02d}" for i in range(size)]
-    sampler = optuna.samplers.CmaEsSampler(x0=dict.fromkeys(names, 0.0), sigma0=0.5, seed=seed)
-    study = optuna.create_study(direction="minimize", sampler=sampler)
-
-    def objective(trial: optuna.Trial) -> float:
-        theta = np.array([trial.suggest_float(name, -args.bound, args.bound) for name in names])
-        scores = scenario_scores(shaped_law(task, theta, args.hidden), task, "randomized", args.training_starts,
-                                 4000 + seed)  # fmt: skip
-        return scores["rmse_position"] + 10.0 * scores["failures"]
-
-    began = time.perf_counter()
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study.optimize(objective, n_trials=args.trials)
-    best = np.array([study.best_params[name] for name in names])
-    return {"theta": best.tolist(), "train_value": study.best_value, "train_seconds": time.perf_counter() - began,
-            "first_value": study.trials[0].value}  # fmt: skip
-
-
-def select(task: str, theta: np.ndarray, args: Args) -> tuple[np.ndarray, bool, float]:
-    """The preset (B = 0) or ``theta``, by the no-harm score on the selection starts; ``(φ, learned?, score)``."""
-    preset = np.zeros_like(theta)
-    rmse = {}
-    for name, candidate in (("preset", preset), ("learned", theta)):
-        law = shaped_law(task, candidate, args.hidden)
-        rmse[name] = {s: scenario_scores(law, task, s, args.selection_starts, 1000)["rmse_position"]
-                      for s in ("randomized", "nominal")}  # fmt: skip
-    score = no_harm_score(rmse["learned"], rmse["preset"])
-    return (theta, True, score) if score < 1.0 else (preset, False, score)
+    """CMA-ES over φ on randomized plants (:func:`agents.shaping.search`)."""
+    return search(task, seed, args.trials, "randomized", args.training_starts, args.hidden, args.bound)
 
 
 def main(args: Args) -> None:
@@ -115,7 +73,7 @@ def main(args: Args) -> None:
         runs = []
         for seed in args.seeds:
             record = train(task, seed, args)
-            theta, learned, score = select(task, np.array(record["theta"]), args)
+            theta, learned, score = select(task, np.array(record["theta"]), args.selection_starts, hidden=args.hidden)
             record.update(selected="learned" if learned else "preset", no_harm_score=score)
             shape = {**record, "searched_theta": record["theta"], "theta": theta.tolist(), "hidden": args.hidden}
             atomic_write_text(args.out / f"{task}-s{seed}.json", json.dumps(shape, indent=2))

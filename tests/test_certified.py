@@ -152,6 +152,43 @@ def test_pbc_train_mode_damping_trains_saves_and_loads(tmp_path, capsys):
     assert summary["initial"]["rmse_position"] == pytest.approx(base_scores["rmse_position"], rel=1e-6)
 
 
+def test_pbc_train_mode_shaping_searches_resumes_and_loads(tmp_path, capsys):
+    """A smoke search (2 CMA-ES candidates × 16 episodes): the run folder, a resumed run that adds the missing
+    candidates to the same study, and shape.json loading as a ShapedPBC through pbc-eval's loaders."""
+    import json
+
+    from baselines.learned_potential import ShapedPBC
+    from pbc_eval.models import load_saved_policy
+
+    per_candidate = 16 * 1200
+    pbc_train(["--task", "track", "--mode", "shaping", "--timesteps", str(per_candidate), "--eval-episodes", "2",
+               "--no-progress", "--out", str(tmp_path)])  # fmt: skip
+    (run,) = tmp_path.iterdir()
+    assert run.name == "track-nominal-shaping-tuned-s0"
+    assert {"args.json", "evaluations.csv", "study.db", "shape.json", "summary.json"} <= {p.name for p in run.iterdir()}
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["candidates"] == 1 and summary["timesteps"] == per_candidate
+    # a longer budget on the same folder continues the study: one more candidate, the first one kept
+    (run / "summary.json").unlink()
+    args = json.loads((run / "args.json").read_text())
+    args["timesteps"] = 2 * per_candidate
+    (run / "args.json").write_text(json.dumps(args))
+    pbc_train(["--resume", str(run), "--no-progress"])
+    rows = (run / "evaluations.csv").read_text().splitlines()
+    assert rows[0] == "step,wall_s,training_cost"
+    assert [r.split(",")[0] for r in rows[1:]] == [str(per_candidate), str(2 * per_candidate)]
+    assert json.loads((run / "summary.json").read_text())["candidates"] == 2
+    policy = load_saved_policy(run / "shape.json")
+    assert isinstance(policy, ShapedPBC)
+    env = make_env("track", "nominal")
+    obs, _ = env.reset(seed=0)
+    action, _ = policy.predict(obs)
+    assert action.shape == (2,) and np.all(np.abs(action) <= 1)
+    with pytest.raises(SystemExit):
+        pbc_train(["--mode", "shaping", "--vector-env"])
+    assert "--mode shaping searches the PBC's potential with CMA-ES" in capsys.readouterr().err
+
+
 def test_mode_damping_refuses_learner_features(capsys):
     with pytest.raises(SystemExit) as exit_info:
         pbc_train(["--mode", "damping", "--history", "1"])
