@@ -453,6 +453,25 @@ def _transition_one(state, action, commanded, target, plant, h, substeps):  # pr
     return new_state, out[5], out[6], out[7], out[8], out[9], out[10]
 
 
+def pose_errors(states: NDArray[np.float64], targets: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    """``(|p − p_d|, wrap(θ − θ_d))`` of (N, 5) states against (N, 3) target poses (the envs' info entries): one
+    compiled pass when numba is available, the same values as :func:`numpy.hypot` and
+    :func:`pbc_envs.tasks.wrap_angle` (tested)."""
+    if NUMBA_ENABLED:
+        distance, heading = np.empty(states.shape[0]), np.empty(states.shape[0])
+        _pose_error_rows(states, targets, distance, heading)
+        return distance, heading
+    difference = states[:, :3] - targets
+    return np.hypot(difference[:, 0], difference[:, 1]), tasks.wrap_angle(difference[:, 2])
+
+
+@_maybe_njit
+def _pose_error_rows(states, targets, distance, heading):  # pragma: no cover - compiled
+    for row in range(states.shape[0]):
+        distance[row] = np.hypot(states[row, 0] - targets[row, 0], states[row, 1] - targets[row, 1])
+        heading[row] = np.pi - np.mod(np.pi - (states[row, 2] - targets[row, 2]), 2.0 * np.pi)  # tasks.wrap_angle
+
+
 def observe_stabilize(
     states: NDArray[np.float64], times: NDArray[np.float64], phase_frequency: float, low: NDArray, high: NDArray
 ) -> NDArray[np.float32]:

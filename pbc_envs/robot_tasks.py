@@ -451,13 +451,8 @@ class StabilizeTask(RobotTask):
         return np.zeros((steps.shape[0], 3))
 
     def info(self, states, steps):
-        pose_error, heading_error = self._errors(states[:, 0], states[:, 1], states[:, 2])
+        pose_error, heading_error = _kernels.pose_errors(states, self.targets(steps))
         return {"pose_error": pose_error, "heading_error": heading_error}
-
-    @staticmethod
-    def _errors(x, y, theta) -> tuple[Any, Any]:
-        """``(pose_error, heading_error)``, element-wise (arrays for :meth:`info`, floats for :meth:`info_one`)."""
-        return np.hypot(x, y), tasks.wrap_angle(theta)
 
     #: The target pose of every step (read only).
     _TARGET = np.zeros(3)
@@ -469,8 +464,8 @@ class StabilizeTask(RobotTask):
         return False
 
     def info_one(self, state, step):
-        pose_error, heading_error = self._errors(*state[:3].tolist())
-        return {"pose_error": float(pose_error), "heading_error": heading_error}
+        x, y, theta = state[:3].tolist()
+        return {"pose_error": float(np.hypot(x - 0.0, y - 0.0)), "heading_error": tasks.wrap_angle(theta - 0.0)}
 
     def observation_one(self, state, step, rng):
         if self.noisy:
@@ -520,7 +515,7 @@ class TrackTask(RobotTask):
 
     def info(self, states, steps):
         pose, velocity, _, out_of_arena = self._grid.rows(steps)
-        tracking_error, heading_error = self._errors(*states[:, :3].T, *pose.T)
+        tracking_error, heading_error = _kernels.pose_errors(states, pose)
         return {
             "reference": pose.copy(),  # the grid may hand the same rows out again
             "reference_velocity": velocity.copy(),
@@ -528,12 +523,6 @@ class TrackTask(RobotTask):
             "heading_error": heading_error,
             "reference_out_of_arena": out_of_arena,
         }
-
-    @staticmethod
-    def _errors(x, y, theta, x_d, y_d, theta_d) -> tuple[Any, Any]:
-        """``(tracking_error, heading_error)``, element-wise (arrays for :meth:`info`, floats for
-        :meth:`info_one`)."""
-        return np.hypot(x - x_d, y - y_d), tasks.wrap_angle(theta - theta_d)
 
     def truncated(self, steps):
         return self._grid.rows(steps)[3]
@@ -546,7 +535,9 @@ class TrackTask(RobotTask):
 
     def info_one(self, state, step):
         row = self._grid.row(step)
-        tracking_error, heading_error = self._errors(*state[:3].tolist(), *row[:3].tolist())
+        (x, y, theta), (x_d, y_d, theta_d) = state[:3].tolist(), row[:3].tolist()
+        # the scalar form of _kernels.pose_errors (the same bits, tested)
+        tracking_error, heading_error = np.hypot(x - x_d, y - y_d), tasks.wrap_angle(theta - theta_d)
         return {
             "reference": row[0:3].copy(),
             "reference_velocity": row[3:5].copy(),

@@ -36,8 +36,6 @@ from pbc_envs.robot_tasks import RobotTask, StabilizeTask, TrackTask
 
 __all__ = ["DiffDriveVectorEnv", "DiffDriveStabilizeVectorEnv", "DiffDriveTrackVectorEnv", "RowGenerators"]
 
-_WORD = (1 << 64) - 1
-
 
 def broadcast_batch_space(space: gym.spaces.Box, n: int) -> gym.spaces.Box:
     """Gymnasium's ``batch_space(space, n)`` whose bound arrays are read-only broadcasts of the single space's
@@ -49,10 +47,10 @@ def broadcast_batch_space(space: gym.spaces.Box, n: int) -> gym.spaces.Box:
 
 
 class RowGenerators:
-    """Env i's generator ``np_random(seeds[i])`` for every env, kept as PCG64 states, 37 B per env, instead of
-    ``Generator`` objects (about 830 B each with their bit generator and its lock: most of a 4096-env vector env's
-    memory). :meth:`lease` hands out generators for some rows and keeps the states they end in, so every row draws
-    exactly the numbers its own generator would.
+    """Env i's generator ``np_random(seeds[i])`` for every env, kept as its PCG64 state (two 128-bit integers,
+    about 100 B per env) instead of a ``Generator`` object (about 830 B with its bit generator and its lock: most of
+    a 4096-env vector env's memory). :meth:`lease` hands out generators for some rows and keeps the states they end
+    in, so every row draws exactly the numbers its own generator would.
 
     Args:
         seeds: One seed (int or None) per env, as for ``gymnasium.utils.seeding.np_random``.
@@ -67,31 +65,31 @@ class RowGenerators:
         generators = [seeding.np_random(seed)[0] for seed in seeds]
         self.persistent = bool(persistent)
         self._generators = generators if self.persistent else None
-        #: Per env: [state >> 64, state & mask, inc >> 64, inc & mask] of the PCG64 state, and its buffered 32 bits.
-        self._words = np.empty((len(seeds), 4), dtype=np.uint64)
-        self._has_uint32 = np.zeros(len(seeds), dtype=np.uint8)
-        self._uinteger = np.zeros(len(seeds), dtype=np.uint32)
+        #: Per env: the PCG64 state and increment, and its buffered 32 bits (``has_uint32``, ``uinteger``).
+        self._states: list[int] = [0] * len(seeds)
+        self._increments: list[int] = [0] * len(seeds)
+        self._buffered: list[tuple[int, int]] = [(0, 0)] * len(seeds)
         self._pool: list[np.random.Generator] = []
         if not self.persistent:
             for row, generator in enumerate(generators):
                 self._store(row, generator)
 
     def __len__(self) -> int:
-        return self._words.shape[0]
+        return len(self._states)
 
     def _store(self, row: int, generator: np.random.Generator) -> None:
         state = generator.bit_generator.state
-        value, increment = state["state"]["state"], state["state"]["inc"]
-        self._words[row] = (value >> 64, value & _WORD, increment >> 64, increment & _WORD)
-        self._has_uint32[row], self._uinteger[row] = state["has_uint32"], state["uinteger"]
+        self._states[row], self._increments[row] = state["state"]["state"], state["state"]["inc"]
+        buffered = (state["has_uint32"], state["uinteger"])
+        self._buffered[row] = (0, 0) if buffered == (0, 0) else buffered  # one shared tuple for the common case
 
     def _load(self, row: int, generator: np.random.Generator) -> np.random.Generator:
-        high, low, increment_high, increment_low = (int(word) for word in self._words[row])
+        has_uint32, uinteger = self._buffered[row]
         generator.bit_generator.state = {
             "bit_generator": "PCG64",
-            "state": {"state": (high << 64) | low, "inc": (increment_high << 64) | increment_low},
-            "has_uint32": int(self._has_uint32[row]),
-            "uinteger": int(self._uinteger[row]),
+            "state": {"state": self._states[row], "inc": self._increments[row]},
+            "has_uint32": has_uint32,
+            "uinteger": uinteger,
         }
         return generator
 

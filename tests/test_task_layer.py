@@ -93,6 +93,22 @@ def test_wrap_angle_on_floats_is_the_array_form_bit_for_bit():
     np.testing.assert_array_equal(np.signbit(floats), np.signbit(wrap_angle(angles)))
 
 
+def test_pose_errors_are_numpys_hypot_and_wrap_angle_bit_for_bit():
+    from pbc_envs._kernels import pose_errors
+    from pbc_envs.tasks import wrap_angle
+
+    rng = np.random.default_rng(4)
+    states = rng.normal(size=(20000, 5)) * [3.0, 3.0, 10.0, 1.0, 1.0]
+    targets = rng.normal(size=(20000, 3)) * [3.0, 3.0, 10.0]
+    targets[:5] = states[:5, :3]  # zero errors
+    states[5, 2], targets[5, 2] = np.pi, 0.0
+    distance, heading = pose_errors(states, targets)
+    np.testing.assert_array_equal(distance, np.hypot(states[:, 0] - targets[:, 0], states[:, 1] - targets[:, 1]))
+    expected = wrap_angle(states[:, 2] - targets[:, 2])
+    np.testing.assert_array_equal(heading, expected)
+    np.testing.assert_array_equal(np.signbit(heading), np.signbit(expected))
+
+
 def test_a_typo_in_any_task_argument_is_refused():
     for factory in (StabilizeTask, TrackTask, formation_v0.parallel_env):
         with pytest.raises(TypeError, match="observation_nosie"):
