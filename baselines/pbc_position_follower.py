@@ -197,8 +197,7 @@ def position_tracking_storage(
     params: RobotParams,
 ) -> NDArray[np.float64]:
     """Ĥ = ½(ν − ν*)ᵀM(ν − ν*) + ½k_p|e|², shape (N,)."""
-    zeros = np.zeros_like(target_velocity)
-    gamma, _, error, _ = position_tracking_terms(q, nu, target, target_velocity, zeros, gains, params)
+    gamma, error = _shaping_and_error(q, nu, target, target_velocity, gains, params)
     return storage_function(nu, gamma, 0.5 * gains.position_weight * np.sum(error * error, axis=-1), params)
 
 
@@ -211,6 +210,12 @@ def position_tracking_output(
     params: RobotParams,
 ) -> NDArray[np.float64]:
     """The passive output ȳ = ν − ν*, shape (N, 2)."""
-    zeros = np.zeros_like(target_velocity)
-    gamma, _, _, _ = position_tracking_terms(q, nu, target, target_velocity, zeros, gains, params)
+    gamma, _ = _shaping_and_error(q, nu, target, target_velocity, gains, params)
     return passive_output(nu, gamma, params)
+
+
+def _shaping_and_error(q, nu, target, target_velocity, gains, params):
+    """γ and e (what Ĥ and ȳ need: not the target's acceleration, which only enters γ̇)."""
+    zeros = np.zeros_like(target_velocity)
+    gamma, _, error, _ = position_tracking_terms(q, nu, target, target_velocity, zeros, gains, params)
+    return gamma, error
