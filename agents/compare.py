@@ -75,7 +75,10 @@ RESIDUAL = [*NO_HARM, "--reward-offset", "-1"]
 #: env's, which is what lets a pure learner be precise: 1 M steps, seeds 0/1, 0.45/0.55 m against 0.54/1.71 m at
 #: the env's b = 10) and a linearly decaying step size (at a constant one, seed 1 of a 3 M-step pilot collapsed
 #: from 0.40 m at 1.6 M steps to 2.2 m; with the decay over 3 M steps seeds 0/1 reached 0.26/0.22 m by 0.6 M and
-#: then drifted up or collapsed, hence 1.2 M steps).
+#: then drifted up or collapsed, hence 1.2 M steps). Tracking only: on the stabilizing task (starts up to 2 m and
+#: π off) b = 1 saturates the reward to 0 far from the goal, the value of a failure, so surviving stops paying:
+#: two seeds with it drifted into failures (10 and 7 of 32 selection episodes at 1.5 M steps; best 1.10 / 0.83 m at
+#: 0.25 M against 0.61 m without), so the stabilizing pure agent keeps the searched settings.
 PURE_PRECISION = ["--cost-bound", "1", "--learning-rate-decay", "linear"]
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
@@ -92,7 +95,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
                       *RESIDUAL],
     }),
     # Optuna's best trial per task (experiments/tune_pure_rl.py; models/pure_tuning/<task>/best.json, tested), plus
-    # two settings added by hand after the search (PURE_PRECISION)
+    # for tracking two settings added by hand after the search (PURE_PRECISION)
     "pure": ("ppo", {
         "track": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.000984246411440149",
                   "--gamma", "0.99", "--n-steps", "64", "--batch-size", "2048", "--n-epochs", "20",
@@ -101,7 +104,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
         "stabilize": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.0009478968677765566",
                       "--gamma", "0.99", "--n-steps", "128", "--batch-size", "1024", "--n-epochs", "5",
                       "--clip-range", "0.3", "--initial-log-std", "-0.10605570363567884", "--net-arch", "128", "128",
-                      "--history", "1", *PURE_PRECISION],
+                      "--history", "1"],
     }),
     "residual-tuned-sac": ("sac", {
         "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL],
@@ -120,7 +123,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
 TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
-    "pure": {"track": 1.5, "stabilize": 1.875},
+    "pure": {"track": 1.5, "stabilize": 0.75},
     "residual-tuned-sac": {"track": 0.25, "stabilize": 0.25},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }
