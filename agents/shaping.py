@@ -89,14 +89,16 @@ def search(
         return scores["rmse_position"] + 10.0 * scores["failures"]
 
     def report(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
-        if on_trial is not None:
-            on_trial(trial.number, trial.value, time.perf_counter() - began)
+        if on_trial is not None and trial.state == optuna.trial.TrialState.COMPLETE:
+            completed = len(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)))
+            on_trial(completed - 1, trial.value, time.perf_counter() - began)
 
     finished = len([t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE])
     study.optimize(objective, n_trials=max(0, trials - finished), callbacks=[report])
     best = np.array([study.best_params[name] for name in names])
+    completed = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
     return {"theta": best.tolist(), "train_value": study.best_value, "train_seconds": time.perf_counter() - began,
-            "first_value": study.trials[0].value}  # fmt: skip
+            "first_value": completed[0].value}  # fmt: skip
 
 
 def select(
@@ -106,15 +108,17 @@ def select(
     scenario: str = "randomized",
     hidden: int = HIDDEN,
     base: str = "tuned",
+    selection_seed: int = 1000,
 ) -> tuple[np.ndarray, bool, float]:
-    """The preset (B = 0) or ``theta``, by the no-harm score on the selection starts; ``(φ, learned?, score)``."""
+    """The preset (B = 0) or ``theta``, by the no-harm score on the selection starts (``selection_seed``);
+    ``(φ, learned?, score)``."""
     from agents.train import no_harm_score
 
     preset = np.zeros_like(theta)
     rmse = {}
     for name, candidate in (("preset", preset), ("learned", theta)):
         law = shaped_law(task, candidate, hidden, base)
-        rmse[name] = {s: scenario_scores(law, task, s, selection_starts, 1000)["rmse_position"]
+        rmse[name] = {s: scenario_scores(law, task, s, selection_starts, selection_seed)["rmse_position"]
                       for s in (scenario, "nominal")}  # fmt: skip
     score = no_harm_score(rmse["learned"], rmse["preset"])
     return (theta, True, score) if score < 1.0 else (preset, False, score)
@@ -142,10 +146,10 @@ def load_if_shape(path: Path) -> ShapedPBC | None:
 
 def train_run(args: Any, run_dir: Path) -> dict[str, Any]:
     """``pbc-train --mode shaping``: the search for ``args.timesteps`` env steps of candidates (each
-    ``TRAINING_STARTS`` episodes), the no-harm selection on ``args.eval_episodes`` selection starts, and the run
-    folder: ``args.json``, ``evaluations.csv`` (one row per candidate: env steps so far, wall time, its cost),
-    ``study.db`` (the Optuna study: ``--resume`` continues it; wall times restart at 0 in a resumed process), ``shape.json`` (what ``pbc-eval --policy`` loads)
-    and ``summary.json``."""
+    ``TRAINING_STARTS`` episodes), the no-harm selection on ``args.eval_episodes`` starts of ``args.eval_seed``, and
+    the run folder: ``args.json``, ``evaluations.csv`` (one row per candidate: env steps so far, wall time, its
+    cost), ``study.db`` (the Optuna study: ``--resume`` continues it; wall times restart at 0 in a resumed
+    process), ``shape.json`` (what ``pbc-eval --policy`` loads) and ``summary.json``."""
     import dataclasses
 
     from agents import checkpoint
@@ -167,7 +171,7 @@ def train_run(args: Any, run_dir: Path) -> dict[str, Any]:
     record = search(args.task, args.seed, trials, args.scenario, base=args.base,
                     storage=f"sqlite:///{run_dir / 'study.db'}", on_trial=log)  # fmt: skip
     theta, learned, score = select(args.task, np.array(record["theta"]), args.eval_episodes, args.scenario,
-                                   base=args.base)  # fmt: skip
+                                   base=args.base, selection_seed=args.eval_seed)  # fmt: skip
     shape = {"kind": KIND, "task": args.task, "base": args.base, "hidden": HIDDEN, "theta": theta.tolist(),
              "searched_theta": record["theta"], "selected": "learned" if learned else "preset",
              "no_harm_score": score}  # fmt: skip

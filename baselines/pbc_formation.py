@@ -573,7 +573,7 @@ class PBCFormation:
         tracker_gains: TrackerGains | None = None,
         nominal_damping: ArrayLike = 0.0,
         slot_centred: bool = True,
-        follower_gains: StabilizerGains | TrackerGains | None = None,
+        follower_gains: StabilizerGains | TrackerGains | PositionTrackingGains | None = None,
         follower_law: str = "paper",
         follower_observation: str = "relative_pose",
     ) -> None:
@@ -625,7 +625,7 @@ class PBCFormation:
         tracker_gains: TrackerGains | None = None,
         slot_centred: bool = True,
         gains: str | None = None,
-        follower_gains: StabilizerGains | TrackerGains | None = None,
+        follower_gains: StabilizerGains | TrackerGains | PositionTrackingGains | None = None,
         follower_law: str = "paper",
         sampled_data: bool = False,
     ) -> PBCFormation:

@@ -413,7 +413,7 @@ class RobotTask(ControllerModel):
     def info_one(self, state: NDArray, step: int) -> dict[str, Any]:
         """:meth:`info` of one robot: each entry without its leading axis (Python scalars for scalar entries)."""
         info = self.info(state[None], np.array([step]))
-        return {key: value[0].item() if value.ndim == 1 else value[0] for key, value in info.items()}
+        return {key: value[0].item() if value.ndim == 1 else value[0].copy() for key, value in info.items()}
 
     @staticmethod
     def energies(states: NDArray, coefficients: NDArray) -> NDArray[np.float64]:

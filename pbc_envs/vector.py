@@ -95,20 +95,21 @@ class RowGenerators:
 
     @contextlib.contextmanager
     def lease(self, rows: Sequence[int] | NDArray[np.intp]) -> Iterator[list[np.random.Generator]]:
-        """The generators of ``rows`` (in that order); on exit the rows keep the states the draws left."""
+        """The generators of ``rows`` (in that order; a repeated row gets the same generator); on exit the rows
+        keep the states the draws left. Leases may nest (each takes its own scratch generators)."""
         if self._generators is not None:
             yield [self._generators[row] for row in rows]
             return
         rows = [int(row) for row in rows]
-        while len(self._pool) < min(len(rows), self.POOL):
-            self._pool.append(np.random.Generator(np.random.PCG64()))
-        scratch = self._pool + [np.random.Generator(np.random.PCG64()) for _ in range(len(rows) - len(self._pool))]
-        generators = [self._load(row, generator) for row, generator in zip(rows, scratch[: len(rows)], strict=True)]
+        unique = list(dict.fromkeys(rows))
+        scratch = [self._pool.pop() if self._pool else np.random.Generator(np.random.PCG64(0)) for _ in unique]
+        by_row = {row: self._load(row, generator) for row, generator in zip(unique, scratch, strict=True)}
         try:
-            yield generators
+            yield [by_row[row] for row in rows]
         finally:
-            for row, generator in zip(rows, generators, strict=True):
+            for row, generator in by_row.items():
                 self._store(row, generator)
+            self._pool.extend(scratch[: max(0, self.POOL - len(self._pool))])
 
 
 class DiffDriveVectorEnv(VectorEnv):

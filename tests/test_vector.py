@@ -240,3 +240,27 @@ def test_sb3_adapter_passes_reset_options_on():
     )
     adapter.set_options({"state": [1.0, -1.0, 0.0, 0.0, 0.0]})
     np.testing.assert_allclose(adapter.reset()[:, :2], [[1.0, -1.0], [1.0, -1.0]])
+
+
+@pytest.mark.parametrize("persistent", [False, True])
+def test_row_generators_draw_what_each_rows_own_generator_draws(persistent):
+    """Kept as states, leased to pooled generators: nested leases and repeated rows still draw each row's own
+    stream (np_random(seed)), as the Generator objects themselves would."""
+    from gymnasium.utils import seeding
+
+    from pbc_envs.vector import RowGenerators
+
+    rows = RowGenerators([5, 6, None], persistent=persistent)
+    own = [seeding.np_random(5)[0], seeding.np_random(6)[0]]
+    with rows.lease([0]) as (first,):
+        drawn = [first.random()]
+        with rows.lease([1, 1]) as (second, again):
+            assert second is again and second is not first
+            drawn += [second.normal(), again.normal()]
+        drawn.append(first.integers(0, 1 << 40))
+    with rows.lease(range(2)) as (zero, one):
+        drawn += [zero.uniform(-1, 1), one.random()]
+    expected = [own[0].random(), own[1].normal(), own[1].normal(), own[0].integers(0, 1 << 40)]
+    expected += [own[0].uniform(-1, 1), own[1].random()]
+    assert drawn == expected
+    assert len(rows) == 3
