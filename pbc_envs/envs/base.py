@@ -1,9 +1,10 @@
 """The single-robot env shell: a Gymnasium env over one task object of :mod:`pbc_envs.robot_tasks` (N = 1).
 
 ``reset`` seeds ``np_random`` and asks the task for the episode start; ``step`` validates the action, applies
-the control delay and calls the task's batched step; observations (with sensor noise), rewards, termination
-and ``info`` all come from the task, so the native vector env, which calls the same task methods with N robots,
-cannot differ from it (the formation env shares the task's equations and perturbations; its episode rules are
+the control delay and calls the task's one-robot step (``RobotTask.step_one``: the compiled equations of its
+batched step without N = 1 arrays, tested row for row against it); observations (with sensor noise), rewards,
+termination and ``info`` all come from the task, so the native vector env, which calls the task's batched methods
+with N robots, cannot differ from it (the formation env shares the task's equations and perturbations; its episode rules are
 PettingZoo's, see :mod:`pbc_envs.formation_v0`).
 """
 
