@@ -295,7 +295,7 @@ class _FollowerPolicy(ObservationPolicy):
         self,
         params: RobotParams | None = None,
         action_limits: tuple[float, float] = ACTION_LIMITS,
-        gains: StabilizerGains | TrackerGains | None = None,
+        gains: StabilizerGains | TrackerGains | PositionTrackingGains | None = None,
         nominal_damping: ArrayLike = 0.0,
         slot_centred: bool = True,
         follower_observation: str = "relative_pose",

@@ -41,8 +41,9 @@ def broadcast_batch_space(space: gym.spaces.Box, n: int) -> gym.spaces.Box:
     """Gymnasium's ``batch_space(space, n)`` whose bound arrays are read-only broadcasts of the single space's
     (equal values, no n copies: at 4096 envs the copies were 200 B per env, more than a robot's whole state)."""
     batched = batch_space(space, n)
+    assert isinstance(batched, gym.spaces.Box)
     for name in ("low", "high", "bounded_below", "bounded_above"):
-        setattr(batched, name, np.broadcast_to(getattr(space, name), batched.shape))
+        setattr(batched, name, np.broadcast_to(getattr(space, name), (n, *space.shape)))
     return batched
 
 

@@ -4,8 +4,8 @@
 the control delay and calls the task's one-robot step (``RobotTask.step_one``: the compiled equations of its
 batched step without N = 1 arrays, tested row for row against it); observations (with sensor noise), rewards,
 termination and ``info`` all come from the task, so the native vector env, which calls the task's batched methods
-with N robots, cannot differ from it (the formation env shares the task's equations and perturbations; its episode rules are
-PettingZoo's, see :mod:`pbc_envs.formation_v0`).
+with N robots, cannot differ from it (the formation env shares the task's equations and perturbations; its episode
+rules are PettingZoo's, see :mod:`pbc_envs.formation_v0`).
 """
 
 from __future__ import annotations
