@@ -80,10 +80,6 @@ RESIDUAL = [*NO_HARM, "--reward-offset", "-1"]
 #: two seeds with it drifted into failures (10 and 7 of 32 selection episodes at 1.5 M steps; best 1.10 / 0.83 m at
 #: 0.25 M against 0.61 m without), so the stabilizing pure agent keeps the searched settings.
 PURE_PRECISION = ["--cost-bound", "1", "--learning-rate-decay", "linear"]
-#: The stabilizing pure agent's additions (session-4 models: 7 of 500 test episodes failed, all from seed 3, which the
-#: plain RMSE selection took at 250 k steps with 2 failing selection episodes before its training diverged): the
-#: selection charges 1 m per failed selection episode (the tuning's own score) and the step size decays linearly.
-PURE_SAFE_STABILIZING = ["--select-on", "rmse-failures", "--learning-rate-decay", "linear"]
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     "residual-tuned": ("ppo", {
@@ -108,7 +104,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
         "stabilize": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.0009478968677765566",
                       "--gamma", "0.99", "--n-steps", "128", "--batch-size", "1024", "--n-epochs", "5",
                       "--clip-range", "0.3", "--initial-log-std", "-0.10605570363567884", "--net-arch", "128", "128",
-                      "--history", "1", *PURE_SAFE_STABILIZING],
+                      "--history", "1"],
     }),
     "residual-tuned-sac": ("sac", {
         "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL],

@@ -151,10 +151,8 @@ class Args:
     keep_best: bool = False
     """model.zip is the agent of the best periodic evaluation (training-time evaluation seeds, never the final
     test seeds); the last one is final.zip"""
-    select_on: Literal["return", "rmse", "rmse-failures", "no-harm"] = "return"
+    select_on: Literal["return", "rmse", "no-harm"] = "return"
     """with keep_best: best = highest mean return, or lowest mean position RMSE, of the periodic evaluation;
-    rmse-failures: the RMSE plus 1 m per failed evaluation episode (the pure-RL tuning's score: a failed episode's
-    RMSE covers only the steps before it ended, so plain RMSE can prefer a checkpoint that fails);
     no-harm (mode residual): lowest :func:`no_harm_score` over the training scenario and
     ``--validation-scenarios``, each RMSE relative to the untrained agent's (the PBC base, step 0), a rise above
     the base on any of them charged 10 times, so an agent that is worse than its base somewhere is not kept"""
@@ -198,11 +196,6 @@ class ResidualPenalty(gym.Wrapper):
 def _check_passivity_guard(args: Args) -> None:
     if args.passivity_guard and args.mode != "residual":
         raise ValueError("passivity_guard needs mode residual (it guards the residual on top of the PBC)")
-
-
-#: Metres added to the selection RMSE per failed evaluation episode (``--select-on rmse-failures``; the same charge
-#: as the pure-RL tuning's score, experiments/tune_pure_rl.py).
-FAILURE_CHARGE = 1.0
 
 
 def training_reward_kwargs(args: Args) -> dict[str, float]:
@@ -558,8 +551,6 @@ def train(args: Args) -> dict[str, Any]:
             score = scores["mean_return"]
         elif args.select_on == "rmse":
             score = -scores["rmse_position"]
-        elif args.select_on == "rmse-failures":
-            score = -(scores["rmse_position"] + FAILURE_CHARGE * scores["failures"])
         else:
             score = -no_harm_score(rmse, base_rmse)
         if args.keep_best and score > best["score"]:

@@ -4,8 +4,7 @@
 # The settings of the project's comparison (agents/compare.py: PPO_SETTINGS, AGENTS["pure"], TIMESTEPS): 64 envs,
 # the Optuna search's best trial per task (experiments/tune_pure_rl.py, models/pure_tuning/<task>/best.json), for
 # tracking with the two settings added after it (agents/compare.py: PURE_PRECISION): a linearly decaying step size
-# (the Zoo's lin_<value>) and the sharper training reward cost_bound = 1 (stabilizing: the decaying step size only);
-# normalized input and reward, trained on the
+# (the Zoo's lin_<value>) and the sharper training reward cost_bound = 1; normalized input and reward, trained on the
 # `randomized` scenario (pbc_envs.scenarios). The 64 envs are single
 # envs in the Zoo's DummyVecEnv, not pbc-train's native vector env: same samples, slower.
 # tests/test_zoo.py checks these values against agents/compare.py and pbc_envs/scenarios.py.
@@ -38,7 +37,7 @@ pbc_envs/DiffDriveStabilize-v2:
   n_steps: 128
   batch_size: 1024
   n_epochs: 5
-  learning_rate: lin_0.0009478968677765566
+  learning_rate: !!float 0.0009478968677765566
   gamma: 0.99
   clip_range: 0.3
   normalize: true
