@@ -670,13 +670,9 @@ def check_args(args: Args) -> None:
         raise UsageError("--select-on no-harm needs --mode residual or damping (it compares with the PBC base, step 0)")
     if args.mode == "shaping":
         learner_flags = ("vector_env", "normalize_observation", "normalize_reward", "passivity_guard", "keep_best")
-        reward_and_step = args.cost_bound or args.learning_rate_decay != "constant"
-        if (
-            any(getattr(args, name) for name in learner_flags)
-            or args.history
-            or args.features != "none"
-            or (reward_and_step)
-        ):
+        reward_and_step = bool(args.cost_bound) or args.learning_rate_decay != "constant"
+        learner_input = bool(args.history) or args.features != "none"
+        if any(getattr(args, name) for name in learner_flags) or learner_input or reward_and_step:
             raise UsageError(
                 "--mode shaping searches the PBC's potential with CMA-ES: drop --vector-env, --normalize-*, "
                 "--passivity-guard, --keep-best, --history, --features, --cost-bound and --learning-rate-decay "

@@ -30,9 +30,11 @@ from pbc_envs.tasks import (
     TRACK_OBS_DIM,
     failure_components,
     pose_cost_components,
+    pose_error_components,
     reward_components,
     stabilize_features,
     track_features,
+    wrap_components,
 )
 
 try:  # numba is a core dependency; PBC_ENVS_NUMBA=0 (or an install without it) selects the NumPy path
@@ -192,6 +194,8 @@ if NUMBA_ENABLED:
         pose_cost_components,
         reward_components,
         failure_components,
+        wrap_components,
+        pose_error_components,
     ):
         register_jitable(_function)
 
@@ -454,22 +458,21 @@ def _transition_one(state, action, commanded, target, plant, h, substeps):  # pr
 
 
 def pose_errors(states: NDArray[np.float64], targets: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
-    """``(|p − p_d|, wrap(θ − θ_d))`` of (N, 5) states against (N, 3) target poses (the envs' info entries): one
-    compiled pass when numba is available, the same values as :func:`numpy.hypot` and
-    :func:`pbc_envs.tasks.wrap_angle` (tested)."""
+    """:func:`pbc_envs.tasks.pose_error_components` of (N, 5) states against (N, 3) target poses (the envs' info
+    entries): one compiled pass when numba is available, NumPy's values either way (tested)."""
     if NUMBA_ENABLED:
         distance, heading = np.empty(states.shape[0]), np.empty(states.shape[0])
         _pose_error_rows(states, targets, distance, heading)
         return distance, heading
-    difference = states[:, :3] - targets
-    return np.hypot(difference[:, 0], difference[:, 1]), tasks.wrap_angle(difference[:, 2])
+    return pose_error_components(*states[:, :3].T, *targets.T)
 
 
 @_maybe_njit
 def _pose_error_rows(states, targets, distance, heading):  # pragma: no cover - compiled
     for row in range(states.shape[0]):
-        distance[row] = np.hypot(states[row, 0] - targets[row, 0], states[row, 1] - targets[row, 1])
-        heading[row] = np.pi - np.mod(np.pi - (states[row, 2] - targets[row, 2]), 2.0 * np.pi)  # tasks.wrap_angle
+        distance[row], heading[row] = pose_error_components(
+            states[row, 0], states[row, 1], states[row, 2], targets[row, 0], targets[row, 1], targets[row, 2]
+        )
 
 
 def observe_stabilize(

@@ -465,7 +465,7 @@ class StabilizeTask(RobotTask):
 
     def info_one(self, state, step):
         x, y, theta = state[:3].tolist()
-        return {"pose_error": float(np.hypot(x - 0.0, y - 0.0)), "heading_error": tasks.wrap_angle(theta - 0.0)}
+        return {"pose_error": float(np.hypot(x, y)), "heading_error": tasks.wrap_angle(theta)}
 
     def observation_one(self, state, step, rng):
         if self.noisy:
@@ -536,7 +536,7 @@ class TrackTask(RobotTask):
     def info_one(self, state, step):
         row = self._grid.row(step)
         (x, y, theta), (x_d, y_d, theta_d) = state[:3].tolist(), row[:3].tolist()
-        # the scalar form of _kernels.pose_errors (the same bits, tested)
+        # pose_error_components on floats, with wrap_angle's float form (the same bits, tested)
         tracking_error, heading_error = np.hypot(x - x_d, y - y_d), tasks.wrap_angle(theta - theta_d)
         return {
             "reference": row[0:3].copy(),

@@ -59,8 +59,17 @@ def wrap_angle(angle: ArrayLike) -> Any:
     on floats is NumPy's ``mod``, tested)."""
     if type(angle) is float:  # the single env's info: no array round trip
         return math.pi - (math.pi - angle) % (2.0 * math.pi)
-    angle = np.asarray(angle, dtype=np.float64)
+    return wrap_components(np.asarray(angle, dtype=np.float64))
+
+
+def wrap_components(angle: Any) -> Any:
+    """:func:`wrap_angle`'s formula, element-wise on arrays (or compiled scalars, :mod:`pbc_envs._kernels`)."""
     return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)  # = −(mod(−θ + π, 2π) − π) exactly, in three operations
+
+
+def pose_error_components(x: Any, y: Any, theta: Any, x_d: Any, y_d: Any, theta_d: Any) -> tuple[Any, Any]:
+    """``(|p − p_d|, wrap(θ − θ_d))``, the envs' info errors against a target pose, element-wise."""
+    return np.hypot(x - x_d, y - y_d), wrap_components(theta - theta_d)
 
 
 def stabilize_observation(state: ArrayLike, time: ArrayLike, phase_frequency: float) -> NDArray[np.float32]:

@@ -64,14 +64,13 @@ class RowGenerators:
 
     def __init__(self, seeds: Sequence[int | None], persistent: bool = False) -> None:
         generators = [seeding.np_random(seed)[0] for seed in seeds]
-        self.persistent = bool(persistent)
-        self._generators = generators if self.persistent else None
+        self._generators = generators if persistent else None
         #: Per env: the PCG64 state and increment, and its buffered 32 bits (``has_uint32``, ``uinteger``).
         self._states: list[int] = [0] * len(seeds)
         self._increments: list[int] = [0] * len(seeds)
         self._buffered: list[tuple[int, int]] = [(0, 0)] * len(seeds)
         self._pool: list[np.random.Generator] = []
-        if not self.persistent:
+        if not persistent:
             for row, generator in enumerate(generators):
                 self._store(row, generator)
 
