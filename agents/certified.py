@@ -24,7 +24,13 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from baselines.learned_damping import ACTION_DIM, DampingParameterization, damping_input
 
-__all__ = ["LearnedDampingWrapper", "VecLearnedDamping", "LearnedDampingAgent", "damping_parameterization"]
+__all__ = [
+    "LearnedDampingWrapper",
+    "VecLearnedDamping",
+    "LearnedDampingAgent",
+    "damping_parameterization",
+    "execute_damping",
+]
 
 
 def damping_parameterization(base_policy: Any) -> DampingParameterization:
@@ -32,8 +38,11 @@ def damping_parameterization(base_policy: Any) -> DampingParameterization:
     return DampingParameterization.around(base_policy.gains.damping_matrix)
 
 
-def _execute(base_policy: Any, parameterization: DampingParameterization, observation: NDArray, action: ArrayLike):
-    """(normalized env action float32 (N, 2), C (N, 2, 2)) for observations (N, k) and learner actions (N, 3)."""
+def execute_damping(
+    base_policy: Any, parameterization: DampingParameterization, observation: NDArray, action: ArrayLike
+) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+    """What a damping learner's actions execute: (normalized env action float32 (N, 2), C (N, 2, 2)) for
+    observations (N, k) and learner actions (N, 3)."""
     damping = parameterization.matrix(np.asarray(action, dtype=np.float64).reshape(-1, ACTION_DIM))
     inputs = damping_input(base_policy, observation, damping)
     return np.clip(inputs / base_policy.action_limits, -1.0, 1.0).astype(np.float32), damping
@@ -61,7 +70,7 @@ class LearnedDampingWrapper(gym.Wrapper):
         return observation, info
 
     def step(self, action):
-        executed, damping = _execute(
+        executed, damping = execute_damping(
             self.base_policy, self.parameterization, np.asarray(self._observation, np.float64)[None], action
         )
         observation, reward, terminated, truncated, info = self.env.step(executed[0])
@@ -95,7 +104,7 @@ class VecLearnedDamping(VecEnvWrapper):
         return self._observations
 
     def step_async(self, actions) -> None:
-        executed, _ = _execute(
+        executed, _ = execute_damping(
             self.base_policy, self.parameterization, np.asarray(self._observations, np.float64), actions
         )
         self.venv.step_async(executed)
@@ -147,7 +156,9 @@ class LearnedDampingAgent:
         obs = np.asarray(observation, dtype=np.float32)
         single = obs.ndim == 1
         action = self._learner_action(obs, deterministic)
-        executed, _ = _execute(self.base_policy, self.parameterization, np.atleast_2d(obs).astype(np.float64), action)
+        executed, _ = execute_damping(
+            self.base_policy, self.parameterization, np.atleast_2d(obs).astype(np.float64), action
+        )
         return (executed[0] if single else executed), state
 
     def save(self, path: str | Path) -> Path:

@@ -11,6 +11,12 @@ with the *same* parameters θ for all followers and :class:`baselines.pbc_format
 as the base. :class:`FollowerResidualVecEnv` is a small SB3 ``VecEnv`` adapter (no SuperSuit needed): each
 follower of each formation copy is one sub-env, so any SB3 algorithm trains the shared policy on all followers'
 transitions. Episodes of all followers of one formation end together; that copy is then reset.
+
+:class:`FollowerDampingVecEnv` is the certified learner on the same followers (``experiments/formation_residual.py
+--learner damping``): the shared action a ∈ [−1, 1]³ picks each follower's damping matrix C(a) ≻ 0
+(:class:`baselines.learned_damping.DampingParameterization` around the follower law's C₀), executed through the
+follower law's Theorem 1 input u₀ + (C₀ − C(a))ȳ, so every follower's storage keeps dĤ_i/dt = −ȳᵀC(a)ȳ ≤ 0 (the
+position law: minus its kinematic term too) for any policy, trained or not, under the nominal model.
 """
 
 from __future__ import annotations
@@ -23,7 +29,14 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents.residual import ActionHistory, ObservationNormalizer, ResidualAgent, augment_observation, combine
 
-__all__ = ["FollowerResidualVecEnv", "scripted_formation_env", "formation_residual_agent", "act_formation"]
+__all__ = [
+    "FollowerResidualVecEnv",
+    "FollowerDampingVecEnv",
+    "scripted_formation_env",
+    "formation_residual_agent",
+    "formation_damping_agent",
+    "act_formation",
+]
 
 
 def scripted_formation_env(gains: str = "paper", **env_kwargs: Any):
@@ -131,13 +144,17 @@ class FollowerResidualVecEnv(VecEnv):
         return self._augmented()
 
     def step_async(self, actions: NDArray) -> None:
-        self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, 2)
+        self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, *self.action_space.shape)
+
+    def executed_actions(self) -> NDArray[np.float32]:
+        """The followers' normalized env actions (num_envs, 2) for the learner's actions of this step."""
+        return combine(self._base, self._actions, self.scale)
 
     def step_wait(self):
         rewards = np.zeros(self.num_envs, np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        executed = combine(self._base, self._actions, self.scale)
+        executed = self.executed_actions()
         if self._memory is not None:
             self._memory.push(executed, self._raw)
         for copy, env in enumerate(self.copies):
@@ -186,6 +203,37 @@ class FollowerResidualVecEnv(VecEnv):
         return [indices] if isinstance(indices, int) else list(indices)
 
 
+class FollowerDampingVecEnv(FollowerResidualVecEnv):
+    """SB3 ``VecEnv`` over ``n_copies`` formation envs × their followers whose shared action picks each follower's
+    damping matrix: action a (3,) → C(a) ≻ 0 → the follower law's input u₀ + (C₀ − C(a))ȳ (module docstring).
+
+    The learner's input is the follower observation alone (no base action, no memory: the certified agent
+    :class:`agents.certified.LearnedDampingAgent` acts on raw observations).
+
+    Args:
+        n_copies, seed, gains, env_kwargs: As :class:`FollowerResidualVecEnv` (``gains``: the preset of the
+            follower law whose damping is learned; ``follower_law`` is not an env argument: the formation PBC's
+            default, the paper's law).
+    """
+
+    def __init__(self, n_copies: int = 1, seed: int = 0, gains: str = "paper", **env_kwargs: Any) -> None:
+        import gymnasium as gym
+
+        from agents.certified import damping_parameterization
+        from baselines.learned_damping import ACTION_DIM
+
+        super().__init__(n_copies, 1.0, False, seed, gains, 0, **env_kwargs)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+        self.parameterization = damping_parameterization(self.base_policy.follower)
+
+    def executed_actions(self) -> NDArray[np.float32]:
+        from agents.certified import execute_damping
+
+        return execute_damping(
+            self.base_policy.follower, self.parameterization, self._raw.astype(np.float64), self._actions
+        )[0]
+
+
 def formation_residual_agent(
     model: Any, vec_env: FollowerResidualVecEnv, normalizer: ObservationNormalizer | None = None, **metadata: Any
 ) -> ResidualAgent:
@@ -200,6 +248,16 @@ def formation_residual_agent(
         normalizer=normalizer,
         history=vec_env.history,
     )
+
+
+def formation_damping_agent(
+    model: Any, vec_env: FollowerDampingVecEnv, normalizer: ObservationNormalizer | None = None, **metadata: Any
+):
+    """The shared damping policy as a :class:`agents.certified.LearnedDampingAgent` of the follower law, on raw
+    follower observations (batched); ``normalizer``: the frozen input statistics it was trained with."""
+    from agents.certified import LearnedDampingAgent
+
+    return LearnedDampingAgent(model, vec_env.base_policy.follower, {"formation": True, **metadata}, normalizer)
 
 
 def act_formation(

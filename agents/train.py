@@ -122,6 +122,9 @@ class Args:
     """initial exploration log-std of the learner (SAC/PPO)"""
     clip_range: float = 0.2
     """PPO clip range"""
+    target_kl: float = 0.0
+    """PPO: stop a rollout's epochs early once the approximate KL divergence to the rollout's policy exceeds
+    1.5 × this (SB3's ``target_kl``; 0: never), a bound on how far one update may move the policy"""
     n_envs: int = 1
     """parallel training envs (PPO)"""
     nominal_share: float = 0.0
@@ -357,6 +360,7 @@ def build_model(args: Args, env: Any, tensorboard_log: str | None = None):
         policy_kwargs["log_std_init"] = args.initial_log_std
         n_steps = args.n_steps or max(64, 2048 // args.n_envs)
         kwargs.update(n_steps=n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs, clip_range=args.clip_range)
+        kwargs["target_kl"] = args.target_kl or None
     model = algorithm(
         "MlpPolicy",
         env,
@@ -647,6 +651,7 @@ def check_args(args: Args) -> None:
             "ent_coef": Rule(_valid_ent_coef, "auto, auto_<initial value > 0> or a number >= 0"),
             "initial_log_std": Rule.finite(),
             "clip_range": Rule.above(0),
+            "target_kl": Rule.at_least(0),
             "n_envs": Rule.at_least(1),
             "nominal_share": Rule.between(0, 1, include_low=True, include_high=False),
             "history": Rule.at_least(0),

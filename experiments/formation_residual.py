@@ -1,9 +1,13 @@
-"""The formation followers' shared residual on the formation PBC, against that PBC, nominal and under mismatch.
+"""The formation followers' shared learner on the formation PBC — a residual or the certified damping learner —
+against that PBC, nominal and under mismatch.
 
 One PPO policy is shared by every follower (parameter sharing, :class:`agents.multi_agent.FollowerResidualVecEnv`):
 follower i executes ``clip(a_PBC(o_i) + s π([o_i, a_PBC(o_i), h_i]), −1, 1)`` with the formation PBC of the
 chosen gains preset as the base, the leader scripted with its PBC and ``h_i`` the follower's learner memory
-(:class:`agents.residual.ActionHistory`). The protocol is the single-robot one of ``agents/compare.py``:
+(:class:`agents.residual.ActionHistory`). ``--learner damping`` trains the certified learner instead
+(:class:`agents.multi_agent.FollowerDampingVecEnv`): the shared action picks each follower's damping matrix
+C(a) ≻ 0 of the follower law, so every follower's storage keeps dĤ_i/dt = −ȳᵀC(a)ȳ ≤ 0 for any policy (no base
+action, no memory in its input). The protocol is the single-robot one of ``agents/compare.py``:
 
 1. **Training** on the ``randomized`` scenario (every robot gets its own plant per episode, delays 0–2 steps),
    never on a test scenario; the last actor layer starts at zero (the untrained agent is the PBC), the reward is
@@ -18,6 +22,7 @@ chosen gains preset as the base, the leader scripted with its PBC and ``h_i`` th
    (:mod:`agents.statistics`).
 
     python experiments/formation_residual.py                      # 5 seeds, track mode
+    python experiments/formation_residual.py --learner damping --out models/formation-damping
     python experiments/formation_residual.py --seeds 0 --timesteps 20000 --test-starts 4 --out /tmp/formation
 
 Writes ``<out>/formation_residual.json``, ``<out>/formation_residual.md`` and ``<out>/learning_curves.png``.
@@ -40,12 +45,20 @@ from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from agents import statistics
-from agents.multi_agent import FollowerResidualVecEnv, formation_residual_agent, scripted_formation_env
+from agents.multi_agent import (
+    FollowerDampingVecEnv,
+    FollowerResidualVecEnv,
+    formation_damping_agent,
+    formation_residual_agent,
+    scripted_formation_env,
+)
 from agents.residual import ObservationNormalizer, zero_init_residual
 from agents.train import VecRewardScale, no_harm_score
 from pbc_envs.scenarios import OUT_OF_DISTRIBUTION, scenario_kwargs
 from pbc_eval.files import atomic_write_text
 
+#: What each ``--learner`` is, in the table's caption.
+DESCRIPTIONS = {"residual": "residual on top", "damping": "certified learner of the damping matrix C(o) ≻ 0"}
 #: Seeds of the selection starts (training-time evaluations) and of the test starts.
 SELECTION_SEED, TEST_SEED = 1000, 0
 
@@ -56,6 +69,9 @@ class Args:
 
     mode: Literal["track", "stabilize"] = "track"
     """formation mode (coordinated tracking or coordinated stabilization)"""
+    learner: Literal["residual", "damping"] = "residual"
+    """residual: a correction on top of the follower law; damping: the certified learner of the follower law's
+    damping matrix C(o) ≻ 0 (``scale`` and ``history`` do not apply)"""
     base: Literal["paper", "tuned"] = "tuned"
     """gains preset of the formation PBC the residual corrects"""
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -72,6 +88,8 @@ class Args:
     """selection starts (seed 1000; training scenario and nominal plant)"""
     test_starts: int = 100
     """test starts (seed 0)"""
+    initial_log_std: float = -0.5
+    """initial exploration log-std of the PPO policy"""
     history: int = 1
     """learner memory: the last k executed actions and velocities and a leaky formation-error integral"""
     train_scenario: str = "randomized"
@@ -137,9 +155,7 @@ class Selection(BaseCallback):
         self.next = 0
 
     def evaluate(self) -> None:
-        agent = formation_residual_agent(
-            self.model, self.vec, ObservationNormalizer.from_vec_normalize(self.normalize), mode=self.args.mode
-        )
+        agent = as_agent(self.args, self.model, self.vec, ObservationNormalizer.from_vec_normalize(self.normalize))
         rmse = {
             name: formation_scores(agent, kw, self.seeds, self.args.base)["rmse"] for name, kw in self.suites.items()
         }
@@ -159,16 +175,30 @@ class Selection(BaseCallback):
         return True
 
 
+def learner_env(args: Args, seed: int) -> FollowerResidualVecEnv:
+    """The followers' training env of ``args.learner`` on the training scenario (copies seeded 100·seed + k)."""
+    kwargs = env_kwargs(args.mode, args.train_scenario)
+    if args.learner == "damping":
+        return FollowerDampingVecEnv(args.n_copies, seed=100 * seed, gains=args.base, **kwargs)
+    return FollowerResidualVecEnv(
+        args.n_copies, args.scale, seed=100 * seed, gains=args.base, history=args.history, **kwargs
+    )
+
+
+def as_agent(args: Args, model: Any, vec: FollowerResidualVecEnv, normalizer: ObservationNormalizer):
+    """The shared policy as an agent on raw follower observations (a residual or a certified damping agent)."""
+    if isinstance(vec, FollowerDampingVecEnv):
+        return formation_damping_agent(model, vec, normalizer, mode=args.mode)
+    return formation_residual_agent(model, vec, normalizer, mode=args.mode)
+
+
 def train(args: Args, seed: int) -> dict[str, Any]:
     """One training run; returns its learning curve, wall time and the selected agent."""
     # Seeding: Python, NumPy's global generator and torch (SB3's set_random_seed); the formation copies are seeded
     # 100·seed + k by the vec env, the evaluation starts by their own seeds.
     set_random_seed(seed)
-    run = args.out / f"{args.mode}-{args.train_scenario}-residual-{args.base}-s{seed}"
-    kwargs = env_kwargs(args.mode, args.train_scenario)
-    vec = FollowerResidualVecEnv(
-        args.n_copies, args.scale, seed=100 * seed, gains=args.base, history=args.history, **kwargs
-    )
+    run = args.out / f"{args.mode}-{args.train_scenario}-{args.learner}-{args.base}-s{seed}"
+    vec = learner_env(args, seed)
     if (run / "summary.json").exists():  # a finished run (a killed one, without its summary, is trained again)
         return {**json.loads((run / "summary.json").read_text()), "agent": load_run(run, vec, args)}
     run.mkdir(parents=True, exist_ok=True)
@@ -181,11 +211,11 @@ def train(args: Args, seed: int) -> dict[str, Any]:
         n_epochs=10,
         learning_rate=3e-4,
         gamma=0.99,
-        policy_kwargs={"log_std_init": -0.5, "net_arch": [64, 64]},
+        policy_kwargs={"log_std_init": args.initial_log_std, "net_arch": [64, 64]},
         seed=seed,
         device="cpu",
     )
-    zero_init_residual(model, -0.5)
+    zero_init_residual(model, args.initial_log_std)
     selection = Selection(vec, normalize, args, run)
     started = time.perf_counter()
     model.learn(args.timesteps, callback=selection, progress_bar=True)
@@ -205,9 +235,7 @@ def load_run(run: Path, vec: FollowerResidualVecEnv, args: Args):
     """The selected agent of a finished run folder (its ``model.zip`` and input statistics)."""
     best = PPO.load(run / "model.zip", device="cpu")
     normalizer = np.load(run / "normalizer.npz")
-    return formation_residual_agent(
-        best, vec, ObservationNormalizer(normalizer["mean"], normalizer["var"]), mode=args.mode
-    )
+    return as_agent(args, best, vec, ObservationNormalizer(normalizer["mean"], normalizer["var"]))
 
 
 def main() -> None:
@@ -224,16 +252,19 @@ def main() -> None:
     for scenario in args.scenarios:
         kwargs = env_kwargs(args.mode, scenario)
         base = formation_scores(None, kwargs, test_seeds, args.base)
-        # A seed that kept its untrained agent (the first evaluation, before any update) is its PBC bit for bit
-        # (zero-initialized last layer, tests/test_residual.py): its scores are the base's, not simulated again.
+        # A residual seed that kept its untrained agent (the first evaluation, before any update) is its PBC bit for
+        # bit (zero-initialized last layer, tests/test_residual.py): its scores are the base's, not simulated again.
+        # An untrained damping learner executes C(0) = C₀ up to the rounding of its Cholesky factor: simulated.
         agents = [
-            base if untrained(run) else formation_scores(run["agent"], kwargs, test_seeds, args.base)
+            base
+            if untrained(run) and args.learner == "residual"
+            else formation_scores(run["agent"], kwargs, test_seeds, args.base)
             for run in runs.values()
         ]
         matrix, base_matrix = np.array([a["per_start_rmse"] for a in agents]), np.array([base["per_start_rmse"]])
         table[scenario] = {
             "pbc": {**base, "iqm": statistics.iqm_interval(base_matrix)},
-            "residual": {
+            "learner": {
                 "iqm": statistics.iqm_interval(matrix),
                 "per_seed_rmse": [a["rmse"] for a in agents],
                 "per_start_rmse": [a["per_start_rmse"] for a in agents],
@@ -243,7 +274,7 @@ def main() -> None:
                 "worst_seed_change": statistics.worst_seed_change(matrix, base_matrix),
             },
         }
-        print(scenario, table[scenario]["pbc"]["iqm"], table[scenario]["residual"]["change"])
+        print(scenario, table[scenario]["pbc"]["iqm"], table[scenario]["learner"]["change"])
     results = {
         "args": {key: str(value) if isinstance(value, Path) else value for key, value in asdict(args).items()},
         "table": table,
@@ -258,20 +289,22 @@ def main() -> None:
 def write_tables(results: dict[str, Any], out: Path) -> None:
     """``formation_residual.md`` (what the README includes) and ``learning_curves.png`` from the results."""
     args, table, curves = results["args"], results["table"], results["curves"]
+    learner = args["learner"]
     seeds = list(curves)
     selected = list(results["selected_step"].values())
     lines = [
-        f"Formation followers ({args['mode']}), shared residual on the {args['base']} PBC: formation-error RMSE (m) "
+        f"Formation followers ({args['mode']}), shared {DESCRIPTIONS[learner]} of the {args['base']} PBC: "
+        "formation-error RMSE (m) "
         f"from {args['test_starts']} test starts (seed 0), IQM over {len(seeds)} training seeds × starts with its "
         f"95 % stratified-bootstrap interval (rliable); Δ: IQM change against the PBC; P: probability that the "
-        f"residual's RMSE on a start is below the PBC's ({args['timesteps']} follower steps per seed).",
+        f"learner's RMSE on a start is below the PBC's ({args['timesteps']} follower steps per seed).",
         "",
-        "| scenario | PBC IQM [95 % CI] | residual IQM [95 % CI] | Δ [95 % CI] | P(better) | worst seed Δ "
-        "| failures (PBC / residual) |",
+        f"| scenario | PBC IQM [95 % CI] | {learner} IQM [95 % CI] | Δ [95 % CI] | P(better) | worst seed Δ "
+        f"| failures (PBC / {learner}) |",
         "|---|---|---|---|---|---|---|",
     ]
     for scenario, row in table.items():
-        base, residual = row["pbc"], row["residual"]
+        base, residual = row["pbc"], row["learner"]
         change = residual["change"]
         shown = f"{scenario} (OOD)" if scenario in OUT_OF_DISTRIBUTION else scenario
         lines.append(

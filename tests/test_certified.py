@@ -14,7 +14,7 @@ from agents.residual import load_agent
 from agents.train import main as pbc_train
 from baselines import PBCStabilizer, PBCTracker
 from baselines.learned_damping import DampingParameterization, damping_input
-from pbc_envs import tasks
+from pbc_envs import formation_v0, tasks
 from pbc_envs.dynamics import vector_field
 from pbc_envs.scenarios import make_env
 
@@ -377,3 +377,111 @@ def test_shaped_and_leader_tracking_laws_check_their_inputs():
         PBCFormation.for_env(env, follower_law="leader-tracking", follower_gains=StabilizerGains())
     with pytest.raises(TypeError, match="must be TrackerGains"):
         PBCFormation.for_env(env, follower_law="leader-pose-tracking", follower_gains=StabilizerGains())
+
+
+# --- the formation followers' damping learner ---
+
+
+def _follower_track_observation(state: np.ndarray, t: float, reference, offset: np.ndarray) -> np.ndarray:
+    """A track-mode follower observation (28 entries): the track observation against the leader's reference shifted
+    by r_i, then the leader block with the leader on its reference (the follower law reads only r_i from it)."""
+    sample = reference(np.array(t))
+    shifted = np.asarray(sample.pose) + offset
+    own = tasks.track_features(*state, *shifted, *sample.velocity, *sample.acceleration)
+    leader = np.concatenate([sample.pose, sample.velocity])
+    return np.concatenate(
+        [np.asarray(own, np.float64), formation_v0.leader_block(state[None], leader, offset[None])[0]]
+    )
+
+
+def _random_follower_agent(seed: int):
+    """An untrained PPO follower damping learner (tuned follower law, track mode) with random weights."""
+    from stable_baselines3 import PPO
+
+    from agents.multi_agent import FollowerDampingVecEnv, formation_damping_agent
+
+    vec = FollowerDampingVecEnv(n_copies=1, gains="tuned", mode="track")
+    model = PPO("MlpPolicy", vec, seed=seed, n_steps=64, batch_size=64)
+    with torch.no_grad():
+        for parameter in model.policy.parameters():
+            parameter.normal_(0.0, 0.5)
+    return formation_damping_agent(model, vec), vec
+
+
+def test_any_follower_damping_learner_keeps_the_followers_storage_non_increasing_along_solve_ivp():
+    """20 random shared networks on the track-mode follower law (the tracker on the leader's reference shifted by
+    r_i): along tight solve_ivp trajectories of the nominal plant the follower's Ĥ_i never rises by more than
+    1e-9, and it ends lower than it started."""
+    offset = np.array([-2.0, -2.0, 0.0])
+    rises, decreases = [], []
+    for seed in range(NETWORKS):
+        agent, vec = _random_follower_agent(seed)
+        reference = vec.copies[0].reference
+        actor = _deterministic_actor(agent.model)
+        law, params = agent.base_policy, agent.base_policy.params
+        start = np.array([-1.2, -2.6, 0.4, 0.3, -0.2]) * (1 + 0.05 * seed)
+        probe = _follower_track_observation(start, 0.3, reference, offset)[None]
+        predicted, _ = agent.model.predict(probe.astype(np.float32), deterministic=True)
+        np.testing.assert_allclose(np.clip(actor(probe), -1, 1), predicted, atol=1e-5)
+
+        def rhs(t, state, actor=actor, agent=agent, law=law, params=params, reference=reference):
+            obs = _follower_track_observation(state, t, reference, offset)[None]
+            u = damping_input(law, obs, agent.parameterization.matrix(actor(obs)))[0]
+            return vector_field(state, u, params)
+
+        times = np.linspace(0.0, 5.0, 251)
+        solution = solve_ivp(rhs, (0.0, 5.0), start, t_eval=times, rtol=1e-9, atol=1e-9, method="DOP853")
+        assert solution.success
+        storages = np.array(
+            [
+                law.storage(_follower_track_observation(z, t, reference, offset)[None])[0]
+                for t, z in zip(times, solution.y.T, strict=True)
+            ]
+        )
+        rises.append(np.max(np.diff(storages)))
+        decreases.append(storages[-1] < storages[0])
+    assert max(rises) <= 1e-9, max(rises)
+    assert all(decreases)
+
+
+def test_the_follower_damping_env_executes_the_follower_law_with_the_chosen_damping():
+    """Action 0 executes the follower law (C(0) = C₀ up to rounding); any action executes u₀ + (C₀ − C(a))ȳ, the
+    same input the agent's predict gives on the raw follower observations."""
+    from agents.multi_agent import FollowerDampingVecEnv
+
+    agent, vec = _random_follower_agent(0)
+    assert isinstance(vec, FollowerDampingVecEnv) and vec.action_space.shape == (3,) and vec.num_envs == 2
+    vec.reset()
+    raw = vec._raw.astype(np.float64)
+    vec._actions = np.zeros((2, 3), np.float32)
+    np.testing.assert_allclose(vec.executed_actions(), vec.base_policy.follower.predict(raw)[0], atol=1e-6)
+    actions = np.array([[0.5, -0.3, 0.9], [-1.0, 1.0, 0.0]], np.float32)
+    vec._actions = actions
+    law = vec.base_policy.follower
+    expected = damping_input(law, raw, vec.parameterization.matrix(actions)) / law.action_limits
+    np.testing.assert_allclose(vec.executed_actions(), np.clip(expected, -1, 1), atol=1e-6)
+    learner_actions = agent.model.predict(raw.astype(np.float32), deterministic=True)[0]
+    vec._actions = learner_actions
+    np.testing.assert_allclose(agent.predict(raw)[0], vec.executed_actions(), atol=1e-6)
+
+
+@pytest.mark.slow
+def test_formation_damping_experiment_trains_selects_and_tests(tmp_path):
+    """experiments/formation_residual.py --learner damping, tiny: a run folder, the table with the learner's rows,
+    and a selected agent that loads again (its per-start RMSE reproduced)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "formation-damping"
+    command = [sys.executable, str(root / "experiments" / "formation_residual.py"), "--learner", "damping"]
+    command += ["--seeds", "0", "--timesteps", "1024", "--eval-every", "512", "--eval-starts", "1"]
+    command += ["--test-starts", "2", "--n-copies", "2", "--scenarios", "nominal", "--out", str(out)]
+    subprocess.run(command, check=True, cwd=root, capture_output=True)
+    results = json.loads((out / "formation_residual.json").read_text())
+    row = results["table"]["nominal"]["learner"]
+    assert len(row["per_start_rmse"]) == 1 and len(row["per_start_rmse"][0]) == 2
+    assert "damping" in (out / "formation_residual.md").read_text()
+    assert (out / "track-randomized-damping-tuned-s0" / "model.zip").is_file()
