@@ -21,6 +21,7 @@ position law: minus its kinematic term too) for any policy, trained or not, unde
 
 from __future__ import annotations
 
+from copy import deepcopy
 from typing import Any
 
 import numpy as np
@@ -28,6 +29,7 @@ from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents.residual import ActionHistory, ObservationNormalizer, ResidualAgent, augment_observation, combine
+from pbc_envs.scenarios import scenario_kwargs
 
 __all__ = [
     "FollowerResidualVecEnv",
@@ -36,7 +38,45 @@ __all__ = [
     "formation_residual_agent",
     "formation_damping_agent",
     "act_formation",
+    "env_kwargs",
+    "formation_scores",
 ]
+
+
+def env_kwargs(mode: str, scenario: str) -> dict[str, Any]:
+    """The formation env arguments (mode ``mode``) of a scenario: the single-robot track/stabilize kwargs, for
+    every robot."""
+    return {"mode": mode, **scenario_kwargs(mode, scenario)}
+
+
+def formation_scores(policy: Any, kwargs: dict[str, Any], seeds: list[int], gains: str) -> dict[str, Any]:
+    """Per-start followers' formation-error RMSE (m) and failures from each seeded start, every start its own
+    copy of the env and all followers of all copies in one batched ``predict`` per step; ``policy`` None runs
+    the base PBC, else a residual agent acting for the followers (the leader is its PBC either way)."""
+    env, pbc = scripted_formation_env(gains, **kwargs)
+    envs = [deepcopy(env) for _ in seeds]
+    observations = [e.reset(seed=seed)[0] for e, seed in zip(envs, seeds, strict=True)]
+    followers = list(observations[0])
+    errors = [[e.formation_errors()] for e in envs]
+    alive, failed = np.ones(len(envs), dtype=bool), np.zeros(len(envs), dtype=bool)
+    state, episode_start = None, None
+    while alive.any():
+        batch = np.stack([o[name] for o in observations for name in followers])
+        if policy is None:
+            actions = pbc.predict(batch, deterministic=True)[0]
+        else:
+            actions, state = policy.predict(batch, state=state, episode_start=episode_start, deterministic=True)
+        for i in np.flatnonzero(alive):
+            step = {name: actions[i * len(followers) + k] for k, name in enumerate(followers)}
+            new, _, terminations, _, _ = envs[i].step(step)
+            errors[i].append(envs[i].formation_errors())
+            failed[i] |= any(terminations.values())
+            if envs[i].agents:
+                observations[i] = new
+            else:
+                alive[i] = False
+    rmse = [float(np.sqrt(np.mean(np.square(e), axis=0)).mean()) for e in errors]
+    return {"per_start_rmse": rmse, "rmse": float(np.mean(rmse)), "failures": int(failed.sum())}
 
 
 def scripted_formation_env(gains: str = "paper", **env_kwargs: Any):

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +36,9 @@ __all__ = [
     "BOUND",
     "shaped_law",
     "search",
+    "search_shape",
     "select",
+    "select_shape",
     "train_run",
     "load_shape",
     "load_if_shape",
@@ -58,20 +61,20 @@ def shaped_law(task: str, theta: np.ndarray, hidden: int = HIDDEN, base: str = "
     return ShapedPBC(law, PotentialShape.from_vector(theta, hidden=hidden))
 
 
-def search(
-    task: str,
+def search_shape(
+    cost: Callable[[np.ndarray], float],
     seed: int,
     trials: int,
-    scenario: str = "randomized",
-    training_starts: int = TRAINING_STARTS,
     hidden: int = HIDDEN,
     bound: float = BOUND,
-    base: str = "tuned",
     storage: str | None = None,
     on_trial: Any = None,
 ) -> dict[str, Any]:
-    """CMA-ES over φ (``trials`` candidates in all, a resumed study runs the missing ones); returns the best φ and
-    the search's record. ``on_trial(number, value, seconds)`` is called after each new candidate."""
+    """CMA-ES over the flat φ of :class:`~baselines.learned_potential.PotentialShape` minimizing ``cost(φ)``
+    (``trials`` candidates in all, a resumed study runs the missing ones; the search starts at φ = 0, the preset);
+    returns the best φ and the search's record. ``on_trial(number, value, seconds)`` is called after each new
+    candidate. Any law: the single robot's (:func:`search`) or the formation followers'
+    (``experiments/formation_residual.py --learner shaping``)."""
     import optuna
 
     names = [f"phi_{i:02d}" for i in range(PotentialShape.size(hidden))]
@@ -83,10 +86,7 @@ def search(
     began = time.perf_counter()
 
     def objective(trial: optuna.Trial) -> float:
-        theta = np.array([trial.suggest_float(name, -bound, bound) for name in names])
-        law = shaped_law(task, theta, hidden, base)
-        scores = scenario_scores(law, task, scenario, training_starts, 4000 + seed)
-        return scores["rmse_position"] + 10.0 * scores["failures"]
+        return cost(np.array([trial.suggest_float(name, -bound, bound) for name in names]))
 
     def report(study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
         if on_trial is not None and trial.state == optuna.trial.TrialState.COMPLETE:
@@ -101,6 +101,38 @@ def search(
             "first_value": completed[0].value}  # fmt: skip
 
 
+def search(
+    task: str,
+    seed: int,
+    trials: int,
+    scenario: str = "randomized",
+    training_starts: int = TRAINING_STARTS,
+    hidden: int = HIDDEN,
+    bound: float = BOUND,
+    base: str = "tuned",
+    storage: str | None = None,
+    on_trial: Any = None,
+) -> dict[str, Any]:
+    """:func:`search_shape` of the single-robot law of ``task``: each candidate's cost is its position RMSE on
+    ``training_starts`` episodes of ``scenario`` (starts of seed 4000 + ``seed``) plus 10 per failed episode."""
+
+    def cost(theta: np.ndarray) -> float:
+        scores = scenario_scores(shaped_law(task, theta, hidden, base), task, scenario, training_starts, 4000 + seed)
+        return scores["rmse_position"] + 10.0 * scores["failures"]
+
+    return search_shape(cost, seed, trials, hidden, bound, storage, on_trial)
+
+
+def select_shape(theta: np.ndarray, rmse: Callable[[np.ndarray], dict[str, float]]) -> tuple[np.ndarray, bool, float]:
+    """The preset (φ with B = 0, i.e. all zeros) or ``theta``, by :func:`agents.train.no_harm_score` of
+    ``rmse(φ)`` (RMSE per validation scenario on the selection starts); ``(φ, learned?, score)``."""
+    from agents.train import no_harm_score
+
+    preset = np.zeros_like(theta)
+    score = no_harm_score(rmse(theta), rmse(preset))
+    return (theta, True, score) if score < 1.0 else (preset, False, score)
+
+
 def select(
     task: str,
     theta: np.ndarray,
@@ -110,18 +142,15 @@ def select(
     base: str = "tuned",
     selection_seed: int = 1000,
 ) -> tuple[np.ndarray, bool, float]:
-    """The preset (B = 0) or ``theta``, by the no-harm score on the selection starts (``selection_seed``);
-    ``(φ, learned?, score)``."""
-    from agents.train import no_harm_score
+    """:func:`select_shape` for the single-robot law of ``task`` on ``selection_starts`` starts of
+    ``selection_seed`` under ``scenario`` and the nominal plant."""
 
-    preset = np.zeros_like(theta)
-    rmse = {}
-    for name, candidate in (("preset", preset), ("learned", theta)):
+    def rmse(candidate: np.ndarray) -> dict[str, float]:
         law = shaped_law(task, candidate, hidden, base)
-        rmse[name] = {s: scenario_scores(law, task, s, selection_starts, selection_seed)["rmse_position"]
-                      for s in (scenario, "nominal")}  # fmt: skip
-    score = no_harm_score(rmse["learned"], rmse["preset"])
-    return (theta, True, score) if score < 1.0 else (preset, False, score)
+        return {s: scenario_scores(law, task, s, selection_starts, selection_seed)["rmse_position"]
+                for s in (scenario, "nominal")}  # fmt: skip
+
+    return select_shape(theta, rmse)
 
 
 def load_shape(path: str | Path) -> ShapedPBC:

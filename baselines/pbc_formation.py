@@ -138,6 +138,7 @@ from baselines.pbc_tracker import (
     TrackerGains,
     advance_track_observation,
     tracker_input,
+    tracker_potential_coordinates,
     tracker_output,
     tracker_storage,
 )
@@ -373,6 +374,13 @@ class _TrackerOnTarget(_FollowerPolicy):
     def output(self, observation: NDArray) -> NDArray[np.float64]:
         _, nu, _, nu_d, _ = self._split(observation)
         return tracker_output(nu, nu_d, self.params)
+
+    def potential_coordinates(self, observation: NDArray):
+        """``(q, z, ∂Ψ/∂q)`` of the tracker's potential against this follower's target (in the coordinates
+        ``_split`` gives), so :class:`baselines.learned_potential.ShapedPBC` shapes a follower as it shapes the
+        tracker."""
+        q, _, q_d, _, _ = self._split(observation)
+        return tracker_potential_coordinates(q, q_d)
 
 
 class FollowerTracker(_TrackerOnTarget):

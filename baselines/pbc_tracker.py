@@ -95,6 +95,13 @@ def tracking_coordinates(q: NDArray, reference_pose: NDArray) -> tuple[NDArray, 
 _PSI_AT_REFERENCE = np.array([0.0, 0.0, 1.0, 0.0])
 
 
+def tracker_potential_coordinates(q: NDArray, q_d: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """``(q, Ψ(q; q_d) − Ψ(q_d; q_d), ∂Ψ/∂q)``: the tracker's potential W = ½ zᵀKz is a function of the middle
+    one, z (0 on the reference); shapes (N, 3), (N, 4), (N, 4, 3)."""
+    psi, jacobian = tracking_coordinates(q, q_d)
+    return q, psi - _PSI_AT_REFERENCE, jacobian
+
+
 def tracker_input(
     q,
     nu,
@@ -185,8 +192,7 @@ class PBCTracker(ObservationPolicy):
     def potential_coordinates(self, observation: NDArray):
         """``(q, q̄ − q̄_d, ∂Ψ/∂q)``, the argument of W (0 on the reference): shapes (N, 3), (N, 4), (N, 4, 3)."""
         q, _, q_d, _, _ = split_track_observation(observation)
-        psi, jacobian = tracking_coordinates(q, q_d)
-        return q, psi - _PSI_AT_REFERENCE, jacobian
+        return tracker_potential_coordinates(q, q_d)
 
     def advance(self, observation: NDArray, inputs: NDArray) -> NDArray[np.float64]:
         """The next observation under the nominal model: the robot by the env's RK4, the reference as a frame

@@ -17,7 +17,7 @@ action, no memory in its input). The protocol is the single-robot one of ``agent
    :func:`agents.train.no_harm_score` is kept (the untrained agent, i.e. the PBC, is a candidate).
 3. **Test**: the kept model and the base PBC from ``test_starts`` starts of seed 0 under each ``scenarios``
    entry (:mod:`pbc_envs.scenarios`: the single-robot scenario kwargs apply to every robot), all starts of a
-   policy in one batch (:func:`formation_scores`). Metric: per start, the mean over followers of the
+   policy in one batch (:func:`agents.multi_agent.formation_scores`). Metric: per start, the mean over followers of the
    formation-error RMSE |p_i − p_L − r_i| over the episode; IQM over seeds × starts with rliable intervals
    (:mod:`agents.statistics`).
 
@@ -30,7 +30,6 @@ Writes ``<out>/formation_residual.json``, ``<out>/formation_residual.md`` and ``
 
 from __future__ import annotations
 
-import copy
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -48,17 +47,25 @@ from agents import statistics
 from agents.multi_agent import (
     FollowerDampingVecEnv,
     FollowerResidualVecEnv,
+    env_kwargs,
     formation_damping_agent,
     formation_residual_agent,
+    formation_scores,
     scripted_formation_env,
 )
 from agents.residual import ObservationNormalizer, zero_init_residual
+from agents.shaping import HIDDEN, search_shape, select_shape
 from agents.train import VecRewardScale, no_harm_score
-from pbc_envs.scenarios import OUT_OF_DISTRIBUTION, scenario_kwargs
+from baselines.learned_potential import PotentialShape, ShapedPBC
+from pbc_envs.scenarios import OUT_OF_DISTRIBUTION
 from pbc_eval.files import atomic_write_text
 
 #: What each ``--learner`` is, in the table's caption.
-DESCRIPTIONS = {"residual": "residual on top", "damping": "certified learner of the damping matrix C(o) ≻ 0"}
+DESCRIPTIONS = {
+    "residual": "residual on top",
+    "damping": "certified learner of the damping matrix C(o) ≻ 0",
+    "shaping": "certified learned potential w_φ ≥ 0 (CMA-ES)",
+}
 #: Seeds of the selection starts (training-time evaluations) and of the test starts.
 SELECTION_SEED, TEST_SEED = 1000, 0
 
@@ -69,9 +76,10 @@ class Args:
 
     mode: Literal["track", "stabilize"] = "track"
     """formation mode (coordinated tracking or coordinated stabilization)"""
-    learner: Literal["residual", "damping"] = "residual"
+    learner: Literal["residual", "damping", "shaping"] = "residual"
     """residual: a correction on top of the follower law; damping: the certified learner of the follower law's
-    damping matrix C(o) ≻ 0 (``scale`` and ``history`` do not apply)"""
+    damping matrix C(o) ≻ 0 (``scale`` and ``history`` do not apply); shaping: the certified learned potential
+    w_φ ≥ 0 of the follower law, searched by CMA-ES (``trials`` × ``training_starts``; no PPO)"""
     base: Literal["paper", "tuned"] = "tuned"
     """gains preset of the formation PBC the residual corrects"""
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -88,6 +96,10 @@ class Args:
     """selection starts (seed 1000; training scenario and nominal plant)"""
     test_starts: int = 100
     """test starts (seed 0)"""
+    trials: int = 30
+    """shaping: CMA-ES candidates per seed"""
+    training_starts: int = 8
+    """shaping: training episodes per candidate (starts of seeds 4000 + 100·seed + k, training scenario)"""
     initial_log_std: float = -0.5
     """initial exploration log-std of the PPO policy"""
     history: int = 1
@@ -102,41 +114,6 @@ class Args:
     """only rewrite the tables and figure from ``<out>/formation_residual.json``"""
     train_only: bool = False
     """train the seeds' runs (those without ``summary.json``) and stop; a later run without it tests them"""
-
-
-def env_kwargs(mode: str, scenario: str) -> dict[str, Any]:
-    """The formation env arguments of a scenario: the single-robot track/stabilize kwargs, for every robot."""
-    return {"mode": mode, **scenario_kwargs(mode, scenario)}
-
-
-def formation_scores(policy: Any, kwargs: dict[str, Any], seeds: list[int], gains: str) -> dict[str, Any]:
-    """Per-start followers' formation-error RMSE (m) and failures from each seeded start, every start its own
-    copy of the env and all followers of all copies in one batched ``predict`` per step; ``policy`` None runs
-    the base PBC, else a residual agent acting for the followers (the leader is its PBC either way)."""
-    env, pbc = scripted_formation_env(gains, **kwargs)
-    envs = [copy.deepcopy(env) for _ in seeds]
-    observations = [e.reset(seed=seed)[0] for e, seed in zip(envs, seeds, strict=True)]
-    followers = list(observations[0])
-    errors = [[e.formation_errors()] for e in envs]
-    alive, failed = np.ones(len(envs), dtype=bool), np.zeros(len(envs), dtype=bool)
-    state, episode_start = None, None
-    while alive.any():
-        batch = np.stack([o[name] for o in observations for name in followers])
-        if policy is None:
-            actions = pbc.predict(batch, deterministic=True)[0]
-        else:
-            actions, state = policy.predict(batch, state=state, episode_start=episode_start, deterministic=True)
-        for i in np.flatnonzero(alive):
-            step = {name: actions[i * len(followers) + k] for k, name in enumerate(followers)}
-            new, _, terminations, _, _ = envs[i].step(step)
-            errors[i].append(envs[i].formation_errors())
-            failed[i] |= any(terminations.values())
-            if envs[i].agents:
-                observations[i] = new
-            else:
-                alive[i] = False
-    rmse = [float(np.sqrt(np.mean(np.square(e), axis=0)).mean()) for e in errors]
-    return {"per_start_rmse": rmse, "rmse": float(np.mean(rmse)), "failures": int(failed.sum())}
 
 
 class Selection(BaseCallback):
@@ -192,12 +169,79 @@ def as_agent(args: Args, model: Any, vec: FollowerResidualVecEnv, normalizer: Ob
     return formation_residual_agent(model, vec, normalizer, mode=args.mode)
 
 
+def run_folder(args: Args, seed: int) -> Path:
+    """The run folder of one seed."""
+    return args.out / f"{args.mode}-{args.train_scenario}-{args.learner}-{args.base}-s{seed}"
+
+
+def follower_law(args: Args) -> Any:
+    """The follower law of the ``args.base`` formation PBC (what the learners are built on)."""
+    return scripted_formation_env(args.base, **env_kwargs(args.mode, "nominal"))[1].follower
+
+
+def follower_steps_per_episode(args: Args) -> int:
+    """Follower env steps of one full episode (followers × ``max_cycles``)."""
+    env, _ = scripted_formation_env(args.base, **env_kwargs(args.mode, args.train_scenario))
+    return len(env.possible_agents) * env.max_cycles
+
+
+def train_shaping(args: Args, seed: int) -> dict[str, Any]:
+    """One CMA-ES run of the followers' learned potential (:func:`agents.shaping.search_shape`, its Optuna study
+    in ``study.db``, so a killed run resumes): each candidate costs the formation RMSE on ``training_starts``
+    training episodes + 10 per failed one; the preset or the best candidate is kept by the no-harm score on the
+    selection starts. Its curve has two points: the preset (step 0) and the search's best."""
+    run = run_folder(args, seed)
+    if (run / "summary.json").exists():
+        return {**json.loads((run / "summary.json").read_text()), "agent": load_run(run, None, args)}
+    run.mkdir(parents=True, exist_ok=True)
+    law = follower_law(args)
+    training = env_kwargs(args.mode, args.train_scenario)
+    starts = list(range(4000 + 100 * seed, 4000 + 100 * seed + args.training_starts))
+    started = time.perf_counter()
+
+    def cost(theta: np.ndarray) -> float:
+        scores = formation_scores(shaped(law, theta), training, starts, args.base)
+        return scores["rmse"] + 10.0 * scores["failures"]
+
+    with (run / "evaluations.csv").open("a") as log:
+        log.write("candidate,wall_s,training_cost\n")
+        record = search_shape(cost, seed, args.trials, storage=f"sqlite:///{run / 'study.db'}",
+                              on_trial=lambda n, v, t: log.write(f"{n},{t:.1f},{v}\n") or log.flush())  # fmt: skip
+    selection = list(range(SELECTION_SEED, SELECTION_SEED + args.eval_starts))
+    suites = {name: env_kwargs(args.mode, name) for name in dict.fromkeys([args.train_scenario, "nominal"])}
+    rmse_of: dict[bool, dict[str, float]] = {}
+
+    def rmse(theta: np.ndarray) -> dict[str, float]:
+        rmse_of[bool(np.any(theta))] = {
+            name: formation_scores(shaped(law, theta), kw, selection, args.base)["rmse"] for name, kw in suites.items()
+        }
+        return rmse_of[bool(np.any(theta))]
+
+    theta, learned, score = select_shape(np.array(record["theta"]), rmse)
+    wall = time.perf_counter() - started
+    steps = args.trials * args.training_starts * follower_steps_per_episode(args)
+    curve = [(0, *rmse_of[False].values()), (steps, *rmse_of[True].values())]
+    shape = {"theta": theta.tolist(), "searched_theta": record["theta"], "hidden": HIDDEN, "base": args.base,
+             "selected": "learned" if learned else "preset", "no_harm_score": score}  # fmt: skip
+    atomic_write_text(run / "shape.json", json.dumps(shape, indent=1) + "\n")
+    summary = {"curve": curve, "wall_time_s": wall, "selected_step": steps if learned else 0}
+    atomic_write_text(run / "summary.json", json.dumps(summary) + "\n")
+    return {**summary, "agent": load_run(run, None, args)}
+
+
+def shaped(law: Any, theta: np.ndarray) -> ShapedPBC:
+    """The follower law with w_φ of the flat vector ``theta`` added to its potential."""
+    return ShapedPBC(law, PotentialShape.from_vector(theta, hidden=HIDDEN))
+
+
 def train(args: Args, seed: int) -> dict[str, Any]:
     """One training run; returns its learning curve, wall time and the selected agent."""
     # Seeding: Python, NumPy's global generator and torch (SB3's set_random_seed); the formation copies are seeded
-    # 100·seed + k by the vec env, the evaluation starts by their own seeds.
+    # 100·seed + k by the vec env, the evaluation starts by their own seeds; CMA-ES (shaping) by the seed.
     set_random_seed(seed)
-    run = args.out / f"{args.mode}-{args.train_scenario}-{args.learner}-{args.base}-s{seed}"
+    if args.learner == "shaping":
+        return train_shaping(args, seed)
+    run = run_folder(args, seed)
     vec = learner_env(args, seed)
     if (run / "summary.json").exists():  # a finished run (a killed one, without its summary, is trained again)
         return {**json.loads((run / "summary.json").read_text()), "agent": load_run(run, vec, args)}
@@ -231,8 +275,12 @@ def untrained(run: dict[str, Any]) -> bool:
     return run["selected_step"] == run["curve"][0][0]
 
 
-def load_run(run: Path, vec: FollowerResidualVecEnv, args: Args):
-    """The selected agent of a finished run folder (its ``model.zip`` and input statistics)."""
+def load_run(run: Path, vec: FollowerResidualVecEnv | None, args: Args):
+    """The selected agent of a finished run folder (its ``model.zip`` and input statistics, or its
+    ``shape.json``)."""
+    if args.learner == "shaping":
+        shape = json.loads((run / "shape.json").read_text())
+        return shaped(follower_law(args), np.asarray(shape["theta"]))
     best = PPO.load(run / "model.zip", device="cpu")
     normalizer = np.load(run / "normalizer.npz")
     return as_agent(args, best, vec, ObservationNormalizer(normalizer["mean"], normalizer["var"]))
@@ -254,10 +302,11 @@ def main() -> None:
         base = formation_scores(None, kwargs, test_seeds, args.base)
         # A residual seed that kept its untrained agent (the first evaluation, before any update) is its PBC bit for
         # bit (zero-initialized last layer, tests/test_residual.py): its scores are the base's, not simulated again.
-        # An untrained damping learner executes C(0) = C₀ up to the rounding of its Cholesky factor: simulated.
+        # So is a kept preset shape (B = 0 adds exactly 0). An untrained damping learner executes C(0) = C₀ up to
+        # the rounding of its Cholesky factor: simulated.
         agents = [
             base
-            if untrained(run) and args.learner == "residual"
+            if untrained(run) and args.learner in ("residual", "shaping")
             else formation_scores(run["agent"], kwargs, test_seeds, args.base)
             for run in runs.values()
         ]
@@ -286,6 +335,13 @@ def main() -> None:
     write_tables(results, args.out)
 
 
+def budget(args: dict[str, Any]) -> str:
+    """The training budget per seed, in the table's words."""
+    if args["learner"] == "shaping":
+        return f"{args['trials']} CMA-ES candidates × {args['training_starts']} training episodes"
+    return f"{args['timesteps']} follower steps"
+
+
 def write_tables(results: dict[str, Any], out: Path) -> None:
     """``formation_residual.md`` (what the README includes) and ``learning_curves.png`` from the results."""
     args, table, curves = results["args"], results["table"], results["curves"]
@@ -297,7 +353,7 @@ def write_tables(results: dict[str, Any], out: Path) -> None:
         "formation-error RMSE (m) "
         f"from {args['test_starts']} test starts (seed 0), IQM over {len(seeds)} training seeds × starts with its "
         f"95 % stratified-bootstrap interval (rliable); Δ: IQM change against the PBC; P: probability that the "
-        f"learner's RMSE on a start is below the PBC's ({args['timesteps']} follower steps per seed).",
+        f"learner's RMSE on a start is below the PBC's ({budget(args)} per seed).",
         "",
         f"| scenario | PBC IQM [95 % CI] | {learner} IQM [95 % CI] | Δ [95 % CI] | P(better) | worst seed Δ "
         f"| failures (PBC / {learner}) |",
@@ -318,7 +374,7 @@ def write_tables(results: dict[str, Any], out: Path) -> None:
     lines += [
         "",
         f"Selected step per seed (no-harm score on the selection starts; the first one, {curves[seeds[0]][0][0]}, is "
-        "the untrained agent, i.e. the PBC): "
+        "the untrained agent or the preset shape, i.e. the PBC): "
         f"{selected}; training wall time per seed (s, 2 cores shared): {walls}.",
     ]
     atomic_write_text(out / "formation_residual.md", "\n".join(lines) + "\n")

@@ -466,9 +466,10 @@ def test_the_follower_damping_env_executes_the_follower_law_with_the_chosen_damp
 
 
 @pytest.mark.slow
-def test_formation_damping_experiment_trains_selects_and_tests(tmp_path):
-    """experiments/formation_residual.py --learner damping, tiny: a run folder, the table with the learner's rows,
-    and a selected agent that loads again (its per-start RMSE reproduced)."""
+@pytest.mark.parametrize("learner", ["damping", "shaping"])
+def test_formation_certified_experiment_trains_selects_and_tests(tmp_path, learner):
+    """experiments/formation_residual.py --learner damping / shaping, tiny: a run folder with the selected agent,
+    the table with the learner's rows."""
     import json
     import subprocess
     import sys
@@ -476,12 +477,46 @@ def test_formation_damping_experiment_trains_selects_and_tests(tmp_path):
 
     root = Path(__file__).resolve().parents[1]
     out = tmp_path / "formation-damping"
-    command = [sys.executable, str(root / "experiments" / "formation_residual.py"), "--learner", "damping"]
+    command = [sys.executable, str(root / "experiments" / "formation_residual.py"), "--learner", learner]
     command += ["--seeds", "0", "--timesteps", "1024", "--eval-every", "512", "--eval-starts", "1"]
+    command += ["--trials", "2", "--training-starts", "1"]
     command += ["--test-starts", "2", "--n-copies", "2", "--scenarios", "nominal", "--out", str(out)]
     subprocess.run(command, check=True, cwd=root, capture_output=True)
     results = json.loads((out / "formation_residual.json").read_text())
     row = results["table"]["nominal"]["learner"]
     assert len(row["per_start_rmse"]) == 1 and len(row["per_start_rmse"][0]) == 2
-    assert "damping" in (out / "formation_residual.md").read_text()
-    assert (out / "track-randomized-damping-tuned-s0" / "model.zip").is_file()
+    assert f"| {learner} IQM" in (out / "formation_residual.md").read_text()
+    saved = "shape.json" if learner == "shaping" else "model.zip"
+    assert (out / f"track-randomized-{learner}-tuned-s0" / saved).is_file()
+
+
+def test_any_learned_follower_potential_keeps_the_followers_storage_non_increasing_along_solve_ivp():
+    """20 random shapes φ on the track-mode follower law (tuned): along solve_ivp the shaped follower storage
+    Ĥ_φ = Ĥ₀ + w_φ(z_i) never rises above 1e-9; a zero shape is the follower law bit for bit."""
+    from agents.multi_agent import scripted_formation_env
+    from baselines.learned_potential import PotentialShape, ShapedPBC
+
+    env, pbc = scripted_formation_env("tuned", mode="track")
+    law, reference, offset = pbc.follower, env.reference, np.array([-2.0, -2.0, 0.0])
+    observations = np.stack([env.reset(seed=3)[0][name] for name in env.possible_agents]).astype(np.float64)
+    zero = ShapedPBC(law, PotentialShape.from_vector(np.zeros(PotentialShape.size())))
+    np.testing.assert_array_equal(zero.control(observations), law.control(observations))
+    rng = np.random.default_rng(11)
+    for seed in range(NETWORKS):
+        policy = ShapedPBC(law, PotentialShape.from_vector(rng.normal(0.0, 1.0, PotentialShape.size())))
+
+        def rhs(t, state, policy=policy):
+            obs = _follower_track_observation(state, t, reference, offset)[None]
+            return vector_field(state, policy.control(obs)[0], law.params)
+
+        times = np.linspace(0.0, 5.0, 251)
+        start = np.array([-1.2, -2.6, 0.4, 0.3, -0.2]) * (1 + 0.05 * seed)
+        solution = solve_ivp(rhs, (0.0, 5.0), start, t_eval=times, rtol=1e-10, atol=1e-10, method="DOP853")
+        storages = np.array(
+            [
+                policy.storage(_follower_track_observation(z, t, reference, offset)[None])[0]
+                for t, z in zip(times, solution.y.T, strict=True)
+            ]
+        )
+        assert solution.success and np.max(np.diff(storages)) <= 1e-9 * (1 + storages[0]), seed
+        assert storages[-1] < storages[0]
