@@ -80,6 +80,14 @@ RESIDUAL = [*NO_HARM, "--reward-offset", "-1"]
 #: two seeds with it drifted into failures (10 and 7 of 32 selection episodes at 1.5 M steps; best 1.10 / 0.83 m at
 #: 0.25 M against 0.61 m without), so the stabilizing pure agent keeps the searched settings.
 PURE_PRECISION = ["--cost-bound", "1", "--learning-rate-decay", "linear"]
+#: Both pure agents: PPO stops a rollout's epochs once the approximate KL to the rollout's policy passes 1.5 × 0.02
+#: (SB3's ``target_kl``): the searched step sizes (~1e-3) let single updates throw away a good policy — the
+#: stabilizing seed 3 fell from 0.96 m to 1.79 m (2 → 6 failing selection episodes) after its 250 k-step best, the
+#: tracking seed 3 from 0.78 m at 0.9 M steps to 2.1 m at 1.2 M. With the bound (five stabilizing seeds, two
+#: tracking pilots, selection RMSE on ``randomized``): stabilizing seeds 0.65 / 0.59 / 0.56 / 0.64 / 0.81 m against
+#: 0.61 / 0.53 / 0.55 / 0.96 / 0.70 m (worst seed 0.81 against 0.96 m, no failing selection episode in the kept
+#: models), tracking seed 3 0.41 m against 0.78 m.
+PURE_STABLE = ["--target-kl", "0.02"]
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     "residual-tuned": ("ppo", {
@@ -95,16 +103,16 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
                       *RESIDUAL],
     }),
     # Optuna's best trial per task (experiments/tune_pure_rl.py; models/pure_tuning/<task>/best.json, tested), plus
-    # for tracking two settings added by hand after the search (PURE_PRECISION)
+    # for tracking two settings added by hand after the search (PURE_PRECISION), for both the KL bound (PURE_STABLE)
     "pure": ("ppo", {
         "track": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.000984246411440149",
                   "--gamma", "0.99", "--n-steps", "64", "--batch-size", "2048", "--n-epochs", "20",
                   "--clip-range", "0.3", "--initial-log-std", "-0.06318108147944895", "--net-arch", "128", "128",
-                  "--history", "0", *PURE_PRECISION],
+                  "--history", "0", *PURE_PRECISION, *PURE_STABLE],
         "stabilize": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.0009478968677765566",
                       "--gamma", "0.99", "--n-steps", "128", "--batch-size", "1024", "--n-epochs", "5",
                       "--clip-range", "0.3", "--initial-log-std", "-0.10605570363567884", "--net-arch", "128", "128",
-                      "--history", "1"],
+                      "--history", "1", *PURE_STABLE],
     }),
     "residual-tuned-sac": ("sac", {
         "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL],

@@ -53,7 +53,7 @@ from agents.multi_agent import (
     formation_scores,
     scripted_formation_env,
 )
-from agents.residual import ObservationNormalizer, zero_init_residual
+from agents.residual import ActorBurnIn, ObservationNormalizer, zero_init_residual
 from agents.shaping import HIDDEN, search_shape, select_shape
 from agents.train import VecRewardScale, no_harm_score
 from baselines.learned_potential import PotentialShape, ShapedPBC
@@ -102,6 +102,11 @@ class Args:
     """shaping: training episodes per candidate (starts of seeds 4000 + 100·seed + k, training scenario)"""
     initial_log_std: float = -0.5
     """initial exploration log-std of the PPO policy"""
+    learning_rate: float = 3e-4
+    """PPO step size"""
+    burn_in: int = 0
+    """critic burn-in: follower steps with the actor frozen (:class:`agents.residual.ActorBurnIn`), so the first
+    policy updates use a critic that has seen the base's returns"""
     history: int = 1
     """learner memory: the last k executed actions and velocities and a leaky formation-error integral"""
     train_scenario: str = "randomized"
@@ -253,7 +258,7 @@ def train(args: Args, seed: int) -> dict[str, Any]:
         n_steps=64,
         batch_size=512,
         n_epochs=10,
-        learning_rate=3e-4,
+        learning_rate=args.learning_rate,
         gamma=0.99,
         policy_kwargs={"log_std_init": args.initial_log_std, "net_arch": [64, 64]},
         seed=seed,
@@ -262,7 +267,7 @@ def train(args: Args, seed: int) -> dict[str, Any]:
     zero_init_residual(model, args.initial_log_std)
     selection = Selection(vec, normalize, args, run)
     started = time.perf_counter()
-    model.learn(args.timesteps, callback=selection, progress_bar=True)
+    model.learn(args.timesteps, callback=[selection, ActorBurnIn(args.burn_in)], progress_bar=True)
     selection.evaluate()
     wall = time.perf_counter() - started
     summary = {"curve": selection.curve, "wall_time_s": wall, "selected_step": selection.selected_step}

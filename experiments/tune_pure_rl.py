@@ -1,4 +1,4 @@
-"""Tune the pure-RL baseline (PPO on the whole action) with Optuna, so the comparison's pure agent gets the
+"""Tune the pure-RL baselines (PPO or SAC on the whole action) with Optuna, so the comparison's pure agents get the
 same care as the residual one.
 
 One study per task, TPE sampler with a fixed seed, persisted in an SQLite file (``<out>/optuna.db``): a killed
@@ -11,9 +11,11 @@ the comparison's fixed settings (64 native vector robots, VecNormalize) with the
 
     python experiments/tune_pure_rl.py --task track --trials 8 --timesteps 250000    # about 12 min on 1 core
     python experiments/tune_pure_rl.py --task stabilize --trials 8 --timesteps 250000
+    python experiments/tune_pure_rl.py --algo sac --task track --trials 6 --timesteps 100000
 
 Writes ``<out>/<task>/trials.csv`` (every trial: parameters, score, wall time), ``<out>/<task>/best.json`` (the
-best trial's ``pbc-train`` arguments, what ``agents.compare.AGENTS["pure"]`` uses) and the study database.
+best trial's ``pbc-train`` arguments, what ``agents.compare.AGENTS["pure"]`` uses) and the study database;
+``--algo sac`` writes ``<out>/<task>-sac/`` (what ``AGENTS["pure-sac"]`` uses).
 """
 
 from __future__ import annotations
@@ -48,6 +50,18 @@ FIXED = dict(
     keep_best=True,
     select_on="rmse",
 )
+#: The same for SAC (``agents.compare.SAC_SETTINGS``: 16 native vector robots, one gradient step per vector step,
+#: the input normalized, the reward not: SAC's targets are not return-normalized).
+FIXED_SAC = dict(
+    mode="pure",
+    algo="sac",
+    scenario="randomized",
+    vector_env=True,
+    n_envs=16,
+    normalize_observation=True,
+    keep_best=True,
+    select_on="rmse",
+)
 
 
 @dataclass
@@ -56,6 +70,8 @@ class Args:
 
     task: Literal["track", "stabilize"] = "track"
     """task to tune the pure agent on"""
+    algo: Literal["ppo", "sac"] = "ppo"
+    """the pure agent's algorithm (its search space: :func:`suggest` or :func:`suggest_sac`)"""
     trials: int = 8
     """Optuna trials in the study (a resumed study runs only the missing ones)"""
     timesteps: int = 250_000
@@ -86,15 +102,40 @@ def suggest(trial: optuna.Trial) -> dict:
     }
 
 
+def suggest_sac(trial: optuna.Trial) -> dict:
+    """The searched SAC hyperparameters (``pbc-train`` field names), the training reward's sharpness included
+    (``cost_bound`` 0 is the env's b = 10)."""
+    width = trial.suggest_categorical("width", [64, 128, 256])
+    return {
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
+        "gamma": trial.suggest_categorical("gamma", [0.98, 0.99, 0.995]),
+        "ent_coef": trial.suggest_categorical("ent_coef", ["auto_0.001", "auto_0.01", "auto_0.1"]),
+        "initial_log_std": trial.suggest_float("initial_log_std", -2.0, -0.5),
+        "net_arch": (width, width),
+        "history": trial.suggest_categorical("history", [0, 1]),
+        "cost_bound": trial.suggest_categorical("cost_bound", [0.0, 1.0]),
+    }
+
+
+#: Per algorithm: the search space, the fixed settings and the folder suffix of its study.
+SEARCHES = {"ppo": (suggest, FIXED, ""), "sac": (suggest_sac, FIXED_SAC, "-sac")}
+
+
+def folder_of(args: Args) -> Path:
+    """The study's folder: ``<out>/<task>`` (PPO) or ``<out>/<task>-sac``."""
+    return args.out / f"{args.task}{SEARCHES[args.algo][2]}"
+
+
 def objective(trial: optuna.Trial, args: Args) -> float:
-    params = suggest(trial)
+    space, fixed, _ = SEARCHES[args.algo]
+    params = space(trial)
     run = TrainArgs(
         task=args.task,
-        **FIXED,
+        **fixed,
         **params,
         timesteps=args.timesteps,
         seed=args.seed,
-        out=args.out / args.task / "runs",
+        out=folder_of(args) / "runs",
         run_name=f"trial-{trial.number}",
         eval_every=args.eval_every,
         eval_episodes=args.eval_episodes,
@@ -113,7 +154,8 @@ def objective(trial: optuna.Trial, args: Args) -> float:
 
 
 def write_tables(study: optuna.Study, args: Args) -> dict:
-    folder = args.out / args.task
+    folder = folder_of(args)
+    space, fixed, _ = SEARCHES[args.algo]
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     columns = sorted({name for t in done for name in t.params})
     table = io.StringIO(newline="")
@@ -131,8 +173,8 @@ def write_tables(study: optuna.Study, args: Args) -> dict:
         "task": args.task,
         "score": best.value,
         "trial": best.number,
-        "pbc_train": suggest(optuna.trial.FixedTrial(best.params)),
-        "fixed": FIXED,
+        "pbc_train": space(optuna.trial.FixedTrial(best.params)),
+        "fixed": fixed,
         "budget": {
             "trials": len(done),
             "timesteps_per_trial": args.timesteps,
@@ -149,12 +191,12 @@ def write_tables(study: optuna.Study, args: Args) -> dict:
 def main() -> None:
     args = tyro.cli(Args)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    folder = args.out / args.task
+    folder = folder_of(args)
     folder.mkdir(parents=True, exist_ok=True)
     study = optuna.create_study(
         direction="minimize",
         sampler=optuna.samplers.TPESampler(seed=args.seed, n_startup_trials=4),
-        study_name=f"pure-ppo-{args.task}",
+        study_name=f"pure-{args.algo}-{args.task}",
         storage=f"sqlite:///{folder / 'optuna.db'}",
         load_if_exists=True,
     )

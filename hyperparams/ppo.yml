@@ -4,7 +4,8 @@
 # The settings of the project's comparison (agents/compare.py: PPO_SETTINGS, AGENTS["pure"], TIMESTEPS): 64 envs,
 # the Optuna search's best trial per task (experiments/tune_pure_rl.py, models/pure_tuning/<task>/best.json), for
 # tracking with the two settings added after it (agents/compare.py: PURE_PRECISION): a linearly decaying step size
-# (the Zoo's lin_<value>) and the sharper training reward cost_bound = 1; normalized input and reward, trained on the
+# (the Zoo's lin_<value>) and the sharper training reward cost_bound = 1, for both PPO's KL bound target_kl = 0.02
+# (agents/compare.py: PURE_STABLE); normalized input and reward, trained on the
 # `randomized` scenario (pbc_envs.scenarios). The 64 envs are single
 # envs in the Zoo's DummyVecEnv, not pbc-train's native vector env: same samples, slower.
 # tests/test_zoo.py checks these values against agents/compare.py and pbc_envs/scenarios.py.
@@ -19,6 +20,7 @@ pbc_envs/DiffDriveTrack-v2:
   learning_rate: lin_0.000984246411440149
   gamma: 0.99
   clip_range: 0.3
+  target_kl: 0.02
   normalize: true
   policy_kwargs: "dict(log_std_init=-0.06318108147944895, net_arch=[128, 128])"
   env_wrapper:
@@ -40,6 +42,7 @@ pbc_envs/DiffDriveStabilize-v2:
   learning_rate: !!float 0.0009478968677765566
   gamma: 0.99
   clip_range: 0.3
+  target_kl: 0.02
   normalize: true
   policy_kwargs: "dict(log_std_init=-0.10605570363567884, net_arch=[128, 128])"
   env_wrapper:

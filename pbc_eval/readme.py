@@ -93,8 +93,21 @@ BLOCKS: tuple[Block, ...] = (
     ),
     Block(
         "formation-residual",
-        ("python", "experiments/formation_residual.py", "--seeds", "0", "1", "2", "--out", "models/formation"),
+        ("python", "experiments/formation_residual.py", "--out", "models/formation"),
         "models/formation/formation_residual.md",
+    ),
+    Block(
+        "formation-damping",
+        (
+            "python", "experiments/formation_residual.py", "--learner", "damping", "--initial-log-std", "-1",
+            "--out", "models/formation-damping",
+        ),
+        "models/formation-damping/formation_residual.md",
+    ),
+    Block(
+        "formation-shaping",
+        ("python", "experiments/formation_residual.py", "--learner", "shaping", "--out", "models/formation-shaping"),
+        "models/formation-shaping/formation_residual.md",
     ),
 )  # fmt: skip
 

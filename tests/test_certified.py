@@ -520,3 +520,33 @@ def test_any_learned_follower_potential_keeps_the_followers_storage_non_increasi
         )
         assert solution.success and np.max(np.diff(storages)) <= 1e-9 * (1 + storages[0]), seed
         assert storages[-1] < storages[0]
+
+
+@pytest.mark.parametrize("learner", ["residual", "damping", "shaping"])
+def test_the_shipped_formation_learners_reproduce_their_table(learner):
+    """Each shipped formation learner: the selected agent of one seed that left its base (else the base PBC, which
+    every such seed is bit for bit) reproduces its per-start formation RMSE of the nominal table on two starts."""
+    import json
+    import sys
+    from pathlib import Path
+
+    from agents.multi_agent import env_kwargs, formation_scores
+
+    root = Path(__file__).resolve().parents[1]
+    folder = root / "models" / {"residual": "formation"}.get(learner, f"formation-{learner}")
+    results = json.loads((folder / "formation_residual.json").read_text())
+    sys.path.insert(0, str(root / "experiments"))
+    try:
+        import formation_residual as experiment
+    finally:
+        sys.path.pop(0)
+    args = experiment.Args(**{**results["args"], "out": folder, "seeds": tuple(results["args"]["seeds"])})
+    row = results["table"]["nominal"]
+    seeds = list(results["selected_step"])
+    moved = [k for k, seed in enumerate(seeds) if results["selected_step"][seed] != results["curves"][seed][0][0]]
+    index = moved[0] if moved else 0
+    seed = int(seeds[index])
+    run = experiment.run_folder(args, seed)
+    agent = experiment.load_run(run, experiment.learner_env(args, seed) if learner != "shaping" else None, args)
+    scores = formation_scores(agent if moved else None, env_kwargs(args.mode, "nominal"), [0, 1], args.base)
+    np.testing.assert_allclose(scores["per_start_rmse"], row["learner"]["per_start_rmse"][index][:2], rtol=1e-6)

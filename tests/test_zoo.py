@@ -160,6 +160,7 @@ def test_files_hold_the_comparison_settings(name, env_id):
         log_std = float(flags["initial-log-std"])
         assert f"log_std_init={log_std}" in entry["policy_kwargs"]
         assert entry["clip_range"] == float(learner.get("clip-range", 0.2))
+        assert entry.get("target_kl") == (float(learner["target-kl"]) if "target-kl" in learner else None)
         width = learner.get("net-arch", "64 64").split()
         assert f"net_arch=[{', '.join(width)}]" in entry["policy_kwargs"]
     else:
