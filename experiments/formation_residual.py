@@ -104,6 +104,9 @@ class Args:
     """initial exploration log-std of the PPO policy"""
     learning_rate: float = 3e-4
     """PPO step size"""
+    training_effort_weight: float | None = None
+    """training only (PPO learners): the training envs' effort weight w_u of the follower cost (None: the env's
+    0.01); selection and tests use the formation RMSE, which has no effort term"""
     burn_in: int = 0
     """critic burn-in: follower steps with the actor frozen (:class:`agents.residual.ActorBurnIn`), so the first
     policy updates use a critic that has seen the base's returns"""
@@ -160,6 +163,8 @@ class Selection(BaseCallback):
 def learner_env(args: Args, seed: int) -> FollowerResidualVecEnv:
     """The followers' training env of ``args.learner`` on the training scenario (copies seeded 100·seed + k)."""
     kwargs = env_kwargs(args.mode, args.train_scenario)
+    if args.training_effort_weight is not None:
+        kwargs["effort_weight"] = args.training_effort_weight
     if args.learner == "damping":
         return FollowerDampingVecEnv(args.n_copies, seed=100 * seed, gains=args.base, **kwargs)
     return FollowerResidualVecEnv(
