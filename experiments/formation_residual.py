@@ -1,5 +1,5 @@
-"""The formation followers' shared learner on the formation PBC — a residual or the certified damping learner —
-against that PBC, nominal and under mismatch.
+"""The formation followers' shared learner on the formation PBC — a residual or one of the certified learners
+(damping, energy shaping) — against that PBC, nominal and under mismatch.
 
 One PPO policy is shared by every follower (parameter sharing, :class:`agents.multi_agent.FollowerResidualVecEnv`):
 follower i executes ``clip(a_PBC(o_i) + s π([o_i, a_PBC(o_i), h_i]), −1, 1)`` with the formation PBC of the
@@ -7,7 +7,9 @@ chosen gains preset as the base, the leader scripted with its PBC and ``h_i`` th
 (:class:`agents.residual.ActionHistory`). ``--learner damping`` trains the certified learner instead
 (:class:`agents.multi_agent.FollowerDampingVecEnv`): the shared action picks each follower's damping matrix
 C(a) ≻ 0 of the follower law, so every follower's storage keeps dĤ_i/dt = −ȳᵀC(a)ȳ ≤ 0 for any policy (no base
-action, no memory in its input). The protocol is the single-robot one of ``agents/compare.py``:
+action, no memory in its input); ``--learner shaping`` searches a learned potential w_φ ≥ 0 added to the follower
+law's W by CMA-ES (:func:`agents.shaping.search_shape`; any φ keeps the follower's energy balance). The protocol
+is the single-robot one of ``agents/compare.py``:
 
 1. **Training** on the ``randomized`` scenario (every robot gets its own plant per episode, delays 0–2 steps),
    never on a test scenario; the last actor layer starts at zero (the untrained agent is the PBC), the reward is
@@ -213,8 +215,10 @@ def train_shaping(args: Args, seed: int) -> dict[str, Any]:
         scores = formation_scores(shaped(law, theta), training, starts, args.base)
         return scores["rmse"] + 10.0 * scores["failures"]
 
+    fresh = not (run / "evaluations.csv").exists()  # a resumed search appends to its log
     with (run / "evaluations.csv").open("a") as log:
-        log.write("candidate,wall_s,training_cost\n")
+        if fresh:
+            log.write("candidate,wall_s,training_cost\n")
         record = search_shape(cost, seed, args.trials, storage=f"sqlite:///{run / 'study.db'}",
                               on_trial=lambda n, v, t: log.write(f"{n},{t:.1f},{v}\n") or log.flush())  # fmt: skip
     selection = list(range(SELECTION_SEED, SELECTION_SEED + args.eval_starts))
