@@ -109,6 +109,9 @@ class Args:
     training_effort_weight: float | None = None
     """training only (PPO learners): the training envs' effort weight w_u of the follower cost (None: the env's
     0.01); selection and tests use the formation RMSE, which has no effort term"""
+    training_heading_weight: float | None = None
+    """training only (PPO learners): the training envs' heading weight w_θ of the follower cost (None: the env's
+    1.0)"""
     burn_in: int = 0
     """critic burn-in: follower steps with the actor frozen (:class:`agents.residual.ActorBurnIn`), so the first
     policy updates use a critic that has seen the base's returns"""
@@ -167,6 +170,8 @@ def learner_env(args: Args, seed: int) -> FollowerResidualVecEnv:
     kwargs = env_kwargs(args.mode, args.train_scenario)
     if args.training_effort_weight is not None:
         kwargs["effort_weight"] = args.training_effort_weight
+    if args.training_heading_weight is not None:
+        kwargs["heading_weight"] = args.training_heading_weight
     if args.learner == "damping":
         return FollowerDampingVecEnv(args.n_copies, seed=100 * seed, gains=args.base, **kwargs)
     return FollowerResidualVecEnv(
