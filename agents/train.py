@@ -105,6 +105,9 @@ class Args:
     """discount factor"""
     learning_starts: int = 1000
     """SAC/TD3: random-action steps before learning"""
+    gradient_steps: int = 1
+    """SAC/TD3: gradient steps per vector-env step (SB3's ``gradient_steps``; -1: as many as env steps collected,
+    i.e. ``n_envs``, the single-env ratio of one update per transition)"""
     reward_scale: float = 0.1
     """training-only reward multiplier (keeps value targets O(10); evaluations use the env's reward)"""
     reward_offset: float = 0.0
@@ -349,7 +352,8 @@ def build_model(args: Args, env: Any, tensorboard_log: str | None = None):
     policy_kwargs: dict[str, Any] = {"net_arch": list(args.net_arch)}
     kwargs: dict[str, Any] = {"learning_rate": learning_rate(args), "gamma": args.gamma}
     if args.algo in ("sac", "td3"):
-        kwargs.update(learning_starts=args.learning_starts, batch_size=256, buffer_size=max(args.timesteps, 1000))
+        kwargs.update(learning_starts=args.learning_starts, batch_size=256, buffer_size=max(args.timesteps, 1000),
+                      gradient_steps=args.gradient_steps)  # fmt: skip
     if args.algo == "sac":
         kwargs["ent_coef"] = args.ent_coef
     if args.algo == "td3":
@@ -645,6 +649,7 @@ def check_args(args: Args) -> None:
             "learning_rate": Rule.above(0),
             "gamma": Rule.between(0, 1),
             "learning_starts": Rule.at_least(0),
+            "gradient_steps": Rule(lambda v: v == -1 or v >= 1, "-1 or an integer >= 1"),
             "reward_scale": Rule.above(0),
             "reward_offset": Rule.finite(),
             "cost_bound": Rule.at_least(0),
