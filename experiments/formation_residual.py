@@ -220,12 +220,20 @@ def train_shaping(args: Args, seed: int) -> dict[str, Any]:
         scores = formation_scores(shaped(law, theta), training, starts, args.base)
         return scores["rmse"] + 10.0 * scores["failures"]
 
-    fresh = not (run / "evaluations.csv").exists()  # a resumed search appends to its log
-    with (run / "evaluations.csv").open("a") as log:
-        if fresh:
+    # A resumed search appends to its log, its wall time counted on from the log's last row.
+    log_file = run / "evaluations.csv"
+    rows = log_file.read_text().splitlines()[1:] if log_file.exists() else []
+    earlier = float(rows[-1].split(",")[1]) if rows else 0.0
+    started -= earlier
+    with log_file.open("a") as log:
+        if not log_file.stat().st_size:
             log.write("candidate,wall_s,training_cost\n")
-        record = search_shape(cost, seed, args.trials, storage=f"sqlite:///{run / 'study.db'}",
-                              on_trial=lambda n, v, t: log.write(f"{n},{t:.1f},{v}\n") or log.flush())  # fmt: skip
+
+        def on_trial(number: int, value: float, seconds: float) -> None:
+            log.write(f"{number},{earlier + seconds:.1f},{value}\n")
+            log.flush()
+
+        record = search_shape(cost, seed, args.trials, storage=f"sqlite:///{run / 'study.db'}", on_trial=on_trial)
     selection = list(range(SELECTION_SEED, SELECTION_SEED + args.eval_starts))
     suites = {name: env_kwargs(args.mode, name) for name in dict.fromkeys([args.train_scenario, "nominal"])}
     rmse_of: dict[bool, dict[str, float]] = {}

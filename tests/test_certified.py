@@ -525,7 +525,8 @@ def test_any_learned_follower_potential_keeps_the_followers_storage_non_increasi
 @pytest.mark.parametrize("learner", ["residual", "damping", "shaping"])
 def test_the_shipped_formation_learners_reproduce_their_table(learner):
     """Each shipped formation learner: the selected agent of one seed that left its base (else the base PBC, which
-    every such seed is bit for bit) reproduces its per-start formation RMSE of the nominal table on two starts."""
+    such a seed is: bit for bit, or up to the rounding of C(0) = C₀ for damping) reproduces its per-start formation
+    RMSE of the nominal table on two starts."""
     import json
     import sys
     from pathlib import Path
