@@ -138,8 +138,8 @@ from baselines.pbc_tracker import (
     TrackerGains,
     advance_track_observation,
     tracker_input,
-    tracker_potential_coordinates,
     tracker_output,
+    tracker_potential_coordinates,
     tracker_storage,
 )
 from baselines.policy import ObservationPolicy, preset_gains

@@ -106,7 +106,10 @@ BLOCKS: tuple[Block, ...] = (
     ),
     Block(
         "formation-shaping",
-        ("python", "experiments/formation_residual.py", "--learner", "shaping", "--out", "models/formation-shaping"),
+        (
+            "python", "experiments/formation_residual.py", "--learner", "shaping", "--eval-starts", "32",
+            "--out", "models/formation-shaping",
+        ),
         "models/formation-shaping/formation_residual.md",
     ),
 )  # fmt: skip
