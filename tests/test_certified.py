@@ -79,6 +79,25 @@ def _observation(task: str, state: np.ndarray, t: float, reference) -> np.ndarra
     return np.array(tasks.track_features(*columns), dtype=np.float64)
 
 
+def _storages_under_learned_damping(agent, actor, observe, start: np.ndarray) -> np.ndarray:
+    """Ĥ of the agent's base law along a tight solve_ivp trajectory (5 s) of the nominal plant driven by the base
+    law with the damping ``actor`` picks (the input not clipped); ``observe(state, t)`` is the law's observation.
+    Checks first that ``actor`` is the model's deterministic action."""
+    law, params = agent.base_policy, agent.base_policy.params
+    probe = observe(start, 0.3)[None]
+    predicted, _ = agent.model.predict(probe.astype(np.float32), deterministic=True)
+    np.testing.assert_allclose(np.clip(actor(probe), -1, 1), predicted, atol=1e-5)
+
+    def rhs(t, state):
+        obs = observe(state, t)[None]
+        return vector_field(state, damping_input(law, obs, agent.parameterization.matrix(actor(obs)))[0], params)
+
+    times = np.linspace(0.0, 5.0, 251)
+    solution = solve_ivp(rhs, (0.0, 5.0), start, t_eval=times, rtol=1e-9, atol=1e-9, method="DOP853")
+    assert solution.success
+    return np.array([law.storage(observe(z, t)[None])[0] for t, z in zip(times, solution.y.T, strict=True)])
+
+
 @pytest.mark.parametrize("task", ["stabilize", "track"])
 def test_any_damping_learner_keeps_the_storage_non_increasing_along_solve_ivp(task):
     """20 random networks per task: along tight solve_ivp trajectories of the nominal plant (no saturation: the
@@ -89,25 +108,9 @@ def test_any_damping_learner_keeps_the_storage_non_increasing_along_solve_ivp(ta
     for seed in range(NETWORKS):
         agent = _random_agent(task, seed)
         actor = _deterministic_actor(agent.model)
-        base, params = agent.base_policy, agent.base_policy.params
         start = np.array([0.8, -0.6, 0.9, 0.3, -0.2]) * (1 + 0.05 * seed)
-        probe = _observation(task, start, 0.3, reference)[None]
-        predicted, _ = agent.model.predict(probe.astype(np.float32), deterministic=True)
-        np.testing.assert_allclose(np.clip(actor(probe), -1, 1), predicted, atol=1e-5)
-
-        def rhs(t, state, actor=actor, agent=agent, base=base, params=params):
-            obs = _observation(task, state, t, reference)[None]
-            u = damping_input(base, obs, agent.parameterization.matrix(actor(obs)))[0]
-            return vector_field(state, u, params)
-
-        times = np.linspace(0.0, 5.0, 251)
-        solution = solve_ivp(rhs, (0.0, 5.0), start, t_eval=times, rtol=1e-9, atol=1e-9, method="DOP853")
-        assert solution.success
-        storages = np.array(
-            [
-                base.storage(_observation(task, z, t, reference)[None])[0]
-                for t, z in zip(times, solution.y.T, strict=True)
-            ]
+        storages = _storages_under_learned_damping(
+            agent, actor, lambda state, t: _observation(task, state, t, reference), start
         )
         rises.append(np.max(np.diff(storages)))
         decreases.append(storages[-1] < storages[0])
@@ -418,25 +421,12 @@ def test_any_follower_damping_learner_keeps_the_followers_storage_non_increasing
         agent, vec = _random_follower_agent(seed)
         reference = vec.copies[0].reference
         actor = _deterministic_actor(agent.model)
-        law, params = agent.base_policy, agent.base_policy.params
         start = np.array([-1.2, -2.6, 0.4, 0.3, -0.2]) * (1 + 0.05 * seed)
-        probe = _follower_track_observation(start, 0.3, reference, offset)[None]
-        predicted, _ = agent.model.predict(probe.astype(np.float32), deterministic=True)
-        np.testing.assert_allclose(np.clip(actor(probe), -1, 1), predicted, atol=1e-5)
-
-        def rhs(t, state, actor=actor, agent=agent, law=law, params=params, reference=reference):
-            obs = _follower_track_observation(state, t, reference, offset)[None]
-            u = damping_input(law, obs, agent.parameterization.matrix(actor(obs)))[0]
-            return vector_field(state, u, params)
-
-        times = np.linspace(0.0, 5.0, 251)
-        solution = solve_ivp(rhs, (0.0, 5.0), start, t_eval=times, rtol=1e-9, atol=1e-9, method="DOP853")
-        assert solution.success
-        storages = np.array(
-            [
-                law.storage(_follower_track_observation(z, t, reference, offset)[None])[0]
-                for t, z in zip(times, solution.y.T, strict=True)
-            ]
+        storages = _storages_under_learned_damping(
+            agent,
+            actor,
+            lambda state, t, reference=reference: _follower_track_observation(state, t, reference, offset),
+            start,
         )
         rises.append(np.max(np.diff(storages)))
         decreases.append(storages[-1] < storages[0])
