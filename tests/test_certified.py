@@ -541,3 +541,39 @@ def test_the_shipped_formation_learners_reproduce_their_table(learner):
     agent = experiment.load_run(run, experiment.learner_env(args, seed) if learner != "shaping" else None, args)
     scores = formation_scores(agent if moved else None, env_kwargs(args.mode, "nominal"), [0, 1], args.base)
     np.testing.assert_allclose(scores["per_start_rmse"], row["learner"]["per_start_rmse"][index][:2], rtol=1e-6)
+
+
+def test_the_shipped_follower_damping_agents_keep_the_certificate_along_solve_ivp():
+    """Every shipped formation damping seed (its selected model, normalizer included) on the follower law: the
+    follower's Ĥ_i never rises above 1e-9 along a tight solve_ivp trajectory of the nominal plant."""
+    import json
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    folder = root / "models" / "formation-damping"
+    results = json.loads((folder / "formation_residual.json").read_text())
+    sys.path.insert(0, str(root / "experiments"))
+    try:
+        import formation_residual as experiment
+    finally:
+        sys.path.pop(0)
+    args = experiment.Args(**{**results["args"], "out": folder, "seeds": tuple(results["args"]["seeds"])})
+    offset = np.array([-2.0, -2.0, 0.0])
+    for seed in args.seeds:
+        vec = experiment.learner_env(args, seed)
+        agent = experiment.load_run(experiment.run_folder(args, seed), vec, args)
+        law, reference = agent.base_policy, vec.copies[0].reference
+
+        def rhs(t, state, agent=agent, law=law, reference=reference):
+            obs = _follower_track_observation(state, t, reference, offset)[None]
+            return vector_field(state, damping_input(law, obs, agent.damping(obs))[0], law.params)
+
+        times = np.linspace(0.0, 2.0, 101)
+        start = np.array([-1.2, -2.6, 0.4, 0.3, -0.2])
+        solution = solve_ivp(rhs, (0.0, 2.0), start, t_eval=times, rtol=1e-9, atol=1e-9, method="DOP853")
+        storages = [
+            law.storage(_follower_track_observation(z, t, reference, offset)[None])[0]
+            for t, z in zip(times, solution.y.T, strict=True)
+        ]
+        assert solution.success and np.max(np.diff(storages)) <= 1e-9, seed
