@@ -153,13 +153,17 @@ class FollowerResidualVecEnv(VecEnv):
         self._actions: NDArray[np.float32] | None = None
         self._memory = ActionHistory(self.history, self.num_envs) if self.history else None
 
+    #: Whether the learner's executed action or input needs the follower law's action (computed once per step).
+    uses_base_action = True
+
     def _rows(self, copy: int) -> slice:
         return slice(copy * self.n_followers, (copy + 1) * self.n_followers)
 
     def _store(self, copy: int, observations: dict[str, NDArray]) -> None:
         raw = np.stack([np.asarray(observations[name], np.float32) for name in self.followers])
         self._raw[self._rows(copy)] = raw
-        self._base[self._rows(copy)] = self.base_policy.predict(raw)[0]
+        if self.uses_base_action:
+            self._base[self._rows(copy)] = self.base_policy.predict(raw)[0]
 
     def _augmented(self, rows: slice | None = None) -> NDArray[np.float32]:
         rows = slice(None) if rows is None else rows
@@ -265,6 +269,9 @@ class FollowerDampingVecEnv(FollowerResidualVecEnv):
         super().__init__(n_copies, 1.0, False, seed, gains, 0, **env_kwargs)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
         self.parameterization = damping_parameterization(self.base_policy.follower)
+
+    #: The damping learner executes the law itself (u₀ + (C₀ − C)ȳ) and does not see u₀.
+    uses_base_action = False
 
     def executed_actions(self) -> NDArray[np.float32]:
         from agents.certified import execute_damping

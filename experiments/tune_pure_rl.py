@@ -52,16 +52,7 @@ FIXED = dict(
 )
 #: The same for SAC (``agents.compare.SAC_SETTINGS``: 16 native vector robots, one gradient step per vector step,
 #: the input normalized, the reward not: SAC's targets are not return-normalized).
-FIXED_SAC = dict(
-    mode="pure",
-    algo="sac",
-    scenario="randomized",
-    vector_env=True,
-    n_envs=16,
-    normalize_observation=True,
-    keep_best=True,
-    select_on="rmse",
-)
+FIXED_SAC = {**{k: v for k, v in FIXED.items() if k != "normalize_reward"}, "algo": "sac", "n_envs": 16}
 
 
 @dataclass

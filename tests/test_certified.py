@@ -512,19 +512,15 @@ def test_any_learned_follower_potential_keeps_the_followers_storage_non_increasi
         assert storages[-1] < storages[0]
 
 
-@pytest.mark.parametrize("learner", ["residual", "damping", "shaping"])
-def test_the_shipped_formation_learners_reproduce_their_table(learner):
-    """Each shipped formation learner: the selected agent of one seed that left its base (else the base PBC, which
-    such a seed is: bit for bit, or up to the rounding of C(0) = C₀ for damping) reproduces its per-start formation
-    RMSE of the nominal table on two starts."""
+def _shipped_formation_run(folder_name: str):
+    """``experiments/formation_residual.py`` (imported as a module), the ``Args`` of the shipped run in
+    ``models/<folder_name>`` and its results file."""
     import json
     import sys
     from pathlib import Path
 
-    from agents.multi_agent import env_kwargs, formation_scores
-
     root = Path(__file__).resolve().parents[1]
-    folder = root / "models" / {"residual": "formation"}.get(learner, f"formation-{learner}")
+    folder = root / "models" / folder_name
     results = json.loads((folder / "formation_residual.json").read_text())
     sys.path.insert(0, str(root / "experiments"))
     try:
@@ -532,6 +528,17 @@ def test_the_shipped_formation_learners_reproduce_their_table(learner):
     finally:
         sys.path.pop(0)
     args = experiment.Args(**{**results["args"], "out": folder, "seeds": tuple(results["args"]["seeds"])})
+    return experiment, args, results
+
+
+@pytest.mark.parametrize("learner", ["residual", "damping", "shaping"])
+def test_the_shipped_formation_learners_reproduce_their_table(learner):
+    """Each shipped formation learner: the selected agent of one seed that left its base (else the base PBC, which
+    such a seed is: bit for bit, or up to the rounding of C(0) = C₀ for damping) reproduces its per-start formation
+    RMSE of the nominal table on two starts."""
+    from agents.multi_agent import env_kwargs, formation_scores
+
+    experiment, args, results = _shipped_formation_run({"residual": "formation"}.get(learner, f"formation-{learner}"))
     row = results["table"]["nominal"]
     seeds = list(results["selected_step"])
     moved = [k for k, seed in enumerate(seeds) if results["selected_step"][seed] != results["curves"][seed][0][0]]
@@ -546,19 +553,7 @@ def test_the_shipped_formation_learners_reproduce_their_table(learner):
 def test_the_shipped_follower_damping_agents_keep_the_certificate_along_solve_ivp():
     """Every shipped formation damping seed (its selected model, normalizer included) on the follower law: the
     follower's Ĥ_i never rises above 1e-9 along a tight solve_ivp trajectory of the nominal plant."""
-    import json
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    folder = root / "models" / "formation-damping"
-    results = json.loads((folder / "formation_residual.json").read_text())
-    sys.path.insert(0, str(root / "experiments"))
-    try:
-        import formation_residual as experiment
-    finally:
-        sys.path.pop(0)
-    args = experiment.Args(**{**results["args"], "out": folder, "seeds": tuple(results["args"]["seeds"])})
+    experiment, args, _ = _shipped_formation_run("formation-damping")
     offset = np.array([-2.0, -2.0, 0.0])
     for seed in args.seeds:
         vec = experiment.learner_env(args, seed)
