@@ -127,11 +127,12 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     }),
 }  # fmt: skip
 #: Env steps per run (``--timesteps`` scales them), per agent and task: the tracking residuals were still
-#: improving at 1 M steps, the stabilizing ones reach their best within 0.25 M.
+#: improving at 1 M steps, the stabilizing ones reach their best within 0.25 M; the pure agents were still
+#: improving at the end of 1.2 M (track) and 0.6 M (stabilize) steps, so they get 3 M and 2 M.
 TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
-    "pure": {"track": 1.5, "stabilize": 0.75},
+    "pure": {"track": 3.75, "stabilize": 2.5},
     "residual-tuned-sac": {"track": 0.25, "stabilize": 0.25},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }

@@ -11,7 +11,7 @@
 # tests/test_zoo.py checks these values against agents/compare.py and pbc_envs/scenarios.py.
 
 pbc_envs/DiffDriveTrack-v2:
-  n_timesteps: !!float 1.2e6
+  n_timesteps: !!float 3e6
   policy: MlpPolicy
   n_envs: 64
   n_steps: 64
@@ -33,7 +33,7 @@ pbc_envs/DiffDriveTrack-v2:
     cost_bound: 1.0
 
 pbc_envs/DiffDriveStabilize-v2:
-  n_timesteps: !!float 6e5
+  n_timesteps: !!float 2e6
   policy: MlpPolicy
   n_envs: 64
   n_steps: 128
