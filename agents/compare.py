@@ -75,10 +75,11 @@ RESIDUAL = [*NO_HARM, "--reward-offset", "-1"]
 #: env's, which is what lets a pure learner be precise: 1 M steps, seeds 0/1, 0.45/0.55 m against 0.54/1.71 m at
 #: the env's b = 10) and a linearly decaying step size (at a constant one, seed 1 of a 3 M-step pilot collapsed
 #: from 0.40 m at 1.6 M steps to 2.2 m; with the decay over 3 M steps seeds 0/1 reached 0.26/0.22 m by 0.6 M and
-#: then drifted up or collapsed, hence 1.2 M steps). Tracking only: on the stabilizing task (starts up to 2 m and
-#: π off) b = 1 saturates the reward to 0 far from the goal, the value of a failure, so surviving stops paying:
-#: two seeds with it drifted into failures (10 and 7 of 32 selection episodes at 1.5 M steps; best 1.10 / 0.83 m at
-#: 0.25 M against 0.61 m without), so the stabilizing pure agent keeps the searched settings.
+#: then drifted up or collapsed; with the KL bound below they train for 3 M, see TIMESTEPS). Tracking only: on
+#: the stabilizing task (starts up to 2 m and π off) b = 1 saturates the reward to 0 far from the goal, the
+#: value of a failure, so surviving stops paying: two seeds with it drifted into failures (10 and 7 of 32
+#: selection episodes at 1.5 M steps; best 1.10 / 0.83 m at 0.25 M against 0.61 m without), so the stabilizing
+#: pure agent keeps the searched settings.
 PURE_PRECISION = ["--cost-bound", "1", "--learning-rate-decay", "linear"]
 #: Both pure agents: PPO stops a rollout's epochs once the approximate KL to the rollout's policy passes 1.5 × 0.02
 #: (SB3's ``target_kl``): the searched step sizes (~1e-3) let single updates throw away a good policy — the
@@ -127,8 +128,11 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     }),
 }  # fmt: skip
 #: Env steps per run (``--timesteps`` scales them), per agent and task: the tracking residuals were still
-#: improving at 1 M steps, the stabilizing ones reach their best within 0.25 M; the pure agents were still
-#: improving at the end of 1.2 M (track) and 0.6 M (stabilize) steps, so they get 3 M and 2 M.
+#: improving at 1 M steps, the stabilizing ones reach their best within 0.25 M. The pure agents were still
+#: improving at the end of 1.2 M (track) and 0.6 M (stabilize) steps (the KL bound below keeps longer runs from
+#: collapsing), so they get 3 M and 2 M: selection RMSE per seed, track 0.215 / 0.195 / 0.191 / 0.191 / 0.522 m
+#: against 0.194 / 0.226 / 0.453 / 0.406 / 0.193 m at 1.2 M, stabilize 0.62 / 0.53 / 0.48 / 0.55 / 0.75 m against
+#: 0.65 / 0.59 / 0.56 / 0.64 / 0.81 m at 0.6 M (40 min for all ten on 2 cores beside a test run).
 TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -78,7 +79,11 @@ def search_shape(
     import optuna
 
     names = [f"phi_{i:02d}" for i in range(PotentialShape.size(hidden))]
-    sampler = optuna.samplers.CmaEsSampler(x0=dict.fromkeys(names, 0.0), sigma0=0.5, seed=seed)
+    with warnings.catch_warnings():
+        # x0 and sigma0 are deprecated since Optuna 4.9 (removed in 6, hence the extra's "<6"); the search must
+        # start at the preset (φ = 0), which only x0 says
+        warnings.filterwarnings("ignore", message=r"`(x0|sigma0)` has been deprecated", category=FutureWarning)
+        sampler = optuna.samplers.CmaEsSampler(x0=dict.fromkeys(names, 0.0), sigma0=0.5, seed=seed)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
         direction="minimize", sampler=sampler, storage=storage, study_name="shaping", load_if_exists=True
