@@ -129,7 +129,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
 }  # fmt: skip
 #: Env steps per run (``--timesteps`` scales them), per agent and task: the tracking residuals were still
 #: improving at 1 M steps, the stabilizing ones reach their best within 0.25 M. The pure agents were still
-#: improving at the end of 1.2 M (track) and 0.6 M (stabilize) steps (the KL bound below keeps longer runs from
+#: improving at the end of 1.2 M (track) and 0.6 M (stabilize) steps (the KL bound, PURE_STABLE, keeps longer runs from
 #: collapsing), so they get 3 M and 2 M: selection RMSE per seed, track 0.215 / 0.195 / 0.191 / 0.191 / 0.522 m
 #: against 0.194 / 0.226 / 0.453 / 0.406 / 0.193 m at 1.2 M, stabilize 0.62 / 0.53 / 0.48 / 0.55 / 0.75 m against
 #: 0.65 / 0.59 / 0.56 / 0.64 / 0.81 m at 0.6 M (40 min for all ten on 2 cores beside a test run).
