@@ -79,23 +79,29 @@ def _observation(task: str, state: np.ndarray, t: float, reference) -> np.ndarra
     return np.array(tasks.track_features(*columns), dtype=np.float64)
 
 
-def _storages_under_learned_damping(agent, actor, observe, start: np.ndarray) -> np.ndarray:
-    """Ĥ of the agent's base law along a tight solve_ivp trajectory (5 s) of the nominal plant driven by the base
-    law with the damping ``actor`` picks (the input not clipped); ``observe(state, t)`` is the law's observation.
-    Checks first that ``actor`` is the model's deterministic action."""
-    law, params = agent.base_policy, agent.base_policy.params
-    probe = observe(start, 0.3)[None]
-    predicted, _ = agent.model.predict(probe.astype(np.float32), deterministic=True)
-    np.testing.assert_allclose(np.clip(actor(probe), -1, 1), predicted, atol=1e-5)
+def _storages_under_damping(law, damping, observe, start: np.ndarray, seconds: float = 5.0) -> np.ndarray:
+    """Ĥ of ``law`` along a tight solve_ivp trajectory of the nominal plant driven by the law with the damping
+    matrices ``damping(obs)`` (the input not clipped); ``observe(state, t)`` is the law's observation."""
 
     def rhs(t, state):
         obs = observe(state, t)[None]
-        return vector_field(state, damping_input(law, obs, agent.parameterization.matrix(actor(obs)))[0], params)
+        return vector_field(state, damping_input(law, obs, damping(obs))[0], law.params)
 
-    times = np.linspace(0.0, 5.0, 251)
-    solution = solve_ivp(rhs, (0.0, 5.0), start, t_eval=times, rtol=1e-9, atol=1e-9, method="DOP853")
+    times = np.linspace(0.0, seconds, round(50 * seconds) + 1)
+    solution = solve_ivp(rhs, (0.0, seconds), start, t_eval=times, rtol=1e-9, atol=1e-9, method="DOP853")
     assert solution.success
     return np.array([law.storage(observe(z, t)[None])[0] for t, z in zip(times, solution.y.T, strict=True)])
+
+
+def _storages_under_learned_damping(agent, actor, observe, start: np.ndarray) -> np.ndarray:
+    """:func:`_storages_under_damping` (5 s) of the agent's base law with the damping ``actor`` picks; checks first
+    that ``actor`` is the model's deterministic action."""
+    probe = observe(start, 0.3)[None]
+    predicted, _ = agent.model.predict(probe.astype(np.float32), deterministic=True)
+    np.testing.assert_allclose(np.clip(actor(probe), -1, 1), predicted, atol=1e-5)
+    return _storages_under_damping(
+        agent.base_policy, lambda obs: agent.parameterization.matrix(actor(obs)), observe, start
+    )
 
 
 @pytest.mark.parametrize("task", ["stabilize", "track"])
@@ -558,17 +564,12 @@ def test_the_shipped_follower_damping_agents_keep_the_certificate_along_solve_iv
     for seed in args.seeds:
         vec = experiment.learner_env(args, seed)
         agent = experiment.load_run(experiment.run_folder(args, seed), vec, args)
-        law, reference = agent.base_policy, vec.copies[0].reference
-
-        def rhs(t, state, agent=agent, law=law, reference=reference):
-            obs = _follower_track_observation(state, t, reference, offset)[None]
-            return vector_field(state, damping_input(law, obs, agent.damping(obs))[0], law.params)
-
-        times = np.linspace(0.0, 2.0, 101)
-        start = np.array([-1.2, -2.6, 0.4, 0.3, -0.2])
-        solution = solve_ivp(rhs, (0.0, 2.0), start, t_eval=times, rtol=1e-9, atol=1e-9, method="DOP853")
-        storages = [
-            law.storage(_follower_track_observation(z, t, reference, offset)[None])[0]
-            for t, z in zip(times, solution.y.T, strict=True)
-        ]
-        assert solution.success and np.max(np.diff(storages)) <= 1e-9, seed
+        reference = vec.copies[0].reference
+        storages = _storages_under_damping(
+            agent.base_policy,
+            agent.damping,
+            lambda state, t, reference=reference: _follower_track_observation(state, t, reference, offset),
+            np.array([-1.2, -2.6, 0.4, 0.3, -0.2]),
+            seconds=2.0,
+        )
+        assert np.max(np.diff(storages)) <= 1e-9, seed
