@@ -89,6 +89,10 @@ PURE_PRECISION = ["--cost-bound", "1", "--learning-rate-decay", "linear"]
 #: 0.61 / 0.53 / 0.55 / 0.96 / 0.70 m (worst seed 0.81 against 0.96 m, no failing selection episode in the kept
 #: models), tracking seed 3 0.41 m against 0.78 m.
 PURE_STABLE = ["--target-kl", "0.02"]
+#: The stabilizing pure agent selects on 128 starts (pbc-train's default is 32): both nominal test failures of the
+#: 2 M-step agents (2 of 500 episodes) were seed 3's, driving 10.8 m off from starts 34 and 90, whose kept model had
+#: no failing selection episode of 32. A failure rate of 2 % shows in 32 starts with probability 1 − 0.98³² ≈ 0.48.
+PURE_WIDE_SELECTION = ["--eval-episodes", "128"]
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     "residual-tuned": ("ppo", {
@@ -113,7 +117,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
         "stabilize": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.0009478968677765566",
                       "--gamma", "0.99", "--n-steps", "128", "--batch-size", "1024", "--n-epochs", "5",
                       "--clip-range", "0.3", "--initial-log-std", "-0.10605570363567884", "--net-arch", "128", "128",
-                      "--history", "1", *PURE_STABLE],
+                      "--history", "1", *PURE_STABLE, *PURE_WIDE_SELECTION],
     }),
     "residual-tuned-sac": ("sac", {
         "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL],
@@ -257,6 +261,7 @@ def steps_to_target(steps: np.ndarray, rmse: np.ndarray, target: float) -> float
 #: Agent row -> the baseline row it is compared with: a residual's own PBC base; pure RL against the tuned PBC.
 BASE_OF = {
     "pure": "pbc-tuned",
+    "pure-sac": "pbc-tuned",
     "residual-tuned": "pbc-tuned",
     "residual-tuned+guard": "pbc-tuned",
     "residual-paper": "pbc",
@@ -425,7 +430,7 @@ def plot_curves(curves, efficiency, path: Path, task: str) -> None:
 
     figure, axis = plt.subplots(figsize=(6.5, 4))
     colors = {"residual-tuned": "tab:blue", "residual-paper": "tab:green", "pure": "tab:orange"}
-    colors["residual-tuned-sac"] = "tab:purple"
+    colors.update({"residual-tuned-sac": "tab:purple", "pure-sac": "tab:red"})
     for agent, runs in curves.items():
         length = min(len(s) for s, _ in runs)
         steps = runs[0][0][:length]

@@ -16,7 +16,8 @@ writes ``runs/<task>-<scenario>-<mode>[-<base>]-<algo>-s<seed>/`` (:func:`defaul
   ``--eval-every`` steps;
 * ``monitor.csv`` (training episode returns), ``tb/`` (TensorBoard), ``args.json``, ``summary.json``.
 
-The reward is the env's (v1: bounded, failures charged the remaining steps), times ``--reward-scale``.
+The reward is the env's (v2: 0 < r ≤ 1 per step, a failure forfeits the steps left), plus ``--reward-offset``, times
+``--reward-scale`` (and with ``--cost-bound``, a sharper cost).
 """
 
 from __future__ import annotations

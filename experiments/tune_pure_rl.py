@@ -95,13 +95,14 @@ def suggest(trial: optuna.Trial) -> dict:
 
 def suggest_sac(trial: optuna.Trial) -> dict:
     """The searched SAC hyperparameters (``pbc-train`` field names), the training reward's sharpness included
-    (``cost_bound`` 0 is the env's b = 10)."""
+    (``cost_bound`` 0 is the env's b = 10). Not the initial log-std: a pure SAC actor's log-std is a layer of its
+    input that ``pbc-train`` sets only for residual learners (:func:`agents.residual_training.zero_init_residual`),
+    so it would be a dead dimension of the search."""
     width = trial.suggest_categorical("width", [64, 128, 256])
     return {
         "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
         "gamma": trial.suggest_categorical("gamma", [0.98, 0.99, 0.995]),
         "ent_coef": trial.suggest_categorical("ent_coef", ["auto_0.001", "auto_0.01", "auto_0.1"]),
-        "initial_log_std": trial.suggest_float("initial_log_std", -2.0, -0.5),
         "net_arch": (width, width),
         "history": trial.suggest_categorical("history", [0, 1]),
         "cost_bound": trial.suggest_categorical("cost_bound", [0.0, 1.0]),

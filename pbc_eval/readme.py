@@ -79,6 +79,14 @@ BLOCKS: tuple[Block, ...] = (
         "models/residual/comparison.md",
     ),
     Block(
+        "pure-sac",
+        (
+            "python", "-m", "agents.compare", "--no-train", "--agents", "pure-sac", "--runs", "models/pure-sac",
+            "--out", "models/pure-sac",
+        ),
+        "models/pure-sac/comparison.md",
+    ),
+    Block(
         "damping",
         (
             "python", "-m", "agents.compare", "--no-train", "--agents", "damping-tuned", "--runs", "models/damping",

@@ -110,3 +110,31 @@ def test_formation_followers_get_the_learner_memory():
     env.step_async(np.ones((4, 2), np.float32))
     observations, _, _, _ = env.step_wait()
     assert np.all(observations[:, 30:32] != 0.0)  # the executed actions are remembered
+
+
+@pytest.mark.slow
+def test_the_pure_rl_search_resumes_and_writes_its_best_trial(tmp_path):
+    """``experiments/tune_pure_rl.py --algo sac``, tiny: a study of two trials resumed to three keeps the finished
+    ones (a row each in trials.csv), and best.json holds the best trial's ``pbc-train`` arguments (which build a
+    pbc-train run), its score and the search budget."""
+    import csv
+    import subprocess
+    import sys
+
+    from agents.train import Args as TrainArgs
+
+    command = [sys.executable, "experiments/tune_pure_rl.py", "--algo", "sac", "--task", "stabilize"]
+    command += ["--timesteps", "256", "--eval-every", "128", "--eval-episodes", "2", "--out", str(tmp_path)]
+    subprocess.run([*command, "--trials", "2"], check=True, cwd=ROOT, capture_output=True)
+    subprocess.run([*command, "--trials", "3"], check=True, cwd=ROOT, capture_output=True)
+    folder = tmp_path / "stabilize-sac"
+    with (folder / "trials.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(row["trial"]) for row in rows] == [0, 1, 2]
+    best = json.loads((folder / "best.json").read_text())
+    assert best["score"] == min(float(row["score"]) for row in rows)
+    assert best["budget"]["trials"] == 3 and best["budget"]["timesteps_per_trial"] == 256
+    assert best["fixed"]["algo"] == "sac" and "initial_log_std" not in best["pbc_train"]
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in best["pbc_train"].items()}
+    run = TrainArgs(task="stabilize", **best["fixed"], **values)
+    assert run.algo == "sac" and run.net_arch == values["net_arch"]
