@@ -119,6 +119,16 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
                       "--clip-range", "0.3", "--initial-log-std", "-0.10605570363567884", "--net-arch", "128", "128",
                       "--history", "1", *PURE_STABLE, *PURE_WIDE_SELECTION],
     }),
+    # SAC on the whole action (its own Optuna search: experiments/tune_pure_rl.py --algo sac, 8 trials of 150 k steps,
+    # models/pure_tuning/<task>-sac/best.json, tested; both picked the env's reward, cost_bound 0); selected like the
+    # PPO agent
+    "pure-sac": ("sac", {
+        "track": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.00044148169636492354",
+                  "--gamma", "0.995", "--ent-coef", "auto_0.01", "--net-arch", "64", "64", "--history", "0"],
+        "stabilize": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.00018035092028643762",
+                      "--gamma", "0.995", "--ent-coef", "auto_0.001", "--net-arch", "256", "256", "--history", "0",
+                      *PURE_WIDE_SELECTION],
+    }),
     "residual-tuned-sac": ("sac", {
         "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL],
         "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *RESIDUAL],
@@ -141,6 +151,7 @@ TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
     "pure": {"track": 3.75, "stabilize": 2.5},
+    "pure-sac": {"track": 0.5, "stabilize": 0.5},
     "residual-tuned-sac": {"track": 0.25, "stabilize": 0.25},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }
