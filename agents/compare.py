@@ -11,9 +11,10 @@ The protocol, top to bottom:
    ``summary.json`` exists): for every task × agent × seed (5 seeds), one run on the ``randomized`` scenario
    (:mod:`pbc_envs.scenarios`), never on a test scenario. Agents: ``residual-tuned`` (a correction on the tuned PBC,
    trained on the v2 reward minus its alive unit) and ``pure`` (the whole action, the Optuna search's settings),
-   PPO on :data:`PPO_SETTINGS`.
+   PPO on :data:`PPO_SETTINGS`; ``--agents pure-sac`` is SAC on the whole action (its own search's settings, on
+   :data:`SAC_SETTINGS`, shipped in ``models/pure-sac``).
 2. **Selection**: a pure run keeps its best periodic evaluation by position RMSE on its own evaluation starts (seed
-   1000); a residual run keeps its best no-harm score (:data:`NO_HARM`: the training scenario and the nominal plant,
+   1000; 128 of them on the stabilizing task, :data:`PURE_WIDE_SELECTION`, else 32); a residual run keeps its best no-harm score (:data:`NO_HARM`: the training scenario and the nominal plant,
    relative to its untrained agent, i.e. its PBC).
 3. **Test**: every selected model, the two PBC presets and the classical law (Kanayama / polar) from the
    ``--test-starts`` (100) seeded starts of ``--test-seed`` (0) under every ``--scenarios`` entry, the two

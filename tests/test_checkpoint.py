@@ -199,8 +199,10 @@ def test_saved_agents_record_their_env_and_refuse_or_warn_on_another_version():
 
 
 def test_shipped_agents_carry_the_env_record():
-    shipped = sorted((ROOT / "models" / "residual").glob("*/model.zip"))
-    assert shipped
+    shipped = sorted(
+        path for folder in ("residual", "pure-sac") for path in (ROOT / "models" / folder).glob("*/model.zip")
+    )
+    assert len(shipped) == 30
     for path in shipped:
         metadata = read_metadata(path)
         assert metadata["env_version"] == ENV_VERSION, path

@@ -1,4 +1,4 @@
-"""The residual-RL tables of the README are the output of ``agents.compare`` on the shipped agents."""
+"""The residual-RL and pure-SAC tables of the README are the output of ``agents.compare`` on the shipped agents."""
 
 import json
 from pathlib import Path
@@ -13,8 +13,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "models" / "residual"
 
 
-def _results() -> dict:
-    return json.loads((SHIPPED / "comparison.json").read_text())
+#: shipped comparison folder -> the agent whose seed-0 model is re-tested, and under which scenario
+REPRODUCED = {"residual": ("residual-tuned", "combined"), "pure-sac": ("pure-sac", "nominal")}
+
+
+def _results(folder: str = "residual") -> dict:
+    return json.loads((ROOT / "models" / folder / "comparison.json").read_text())
 
 
 def test_readme_block_is_the_comparison_table():
@@ -24,29 +28,32 @@ def test_readme_block_is_the_comparison_table():
     assert markdown(results, Args(tasks=("track", "stabilize"))).strip() == block.strip()
 
 
+@pytest.mark.parametrize("folder", list(REPRODUCED))
 @pytest.mark.parametrize("task", ["track", "stabilize"])
-def test_a_shipped_agent_reproduces_its_table_entry(task):
-    results = _results()
+def test_a_shipped_agent_reproduces_its_table_entry(task, folder):
+    results = _results(folder)
+    agent_name, scenario = REPRODUCED[folder]
     starts, seed = results["settings"]["test_starts"], results["settings"]["test_seed"]
-    agent = load_agent(SHIPPED / run_name(task, "residual-tuned", 0) / "model.zip")
-    row = results[task]["scenarios"]["combined"]["residual-tuned"]
-    scores = scenario_scores(agent, task, "combined", starts, seed)
+    agent = load_agent(ROOT / "models" / folder / run_name(task, agent_name, 0) / "model.zip")
+    row = results[task]["scenarios"][scenario][agent_name]
+    scores = scenario_scores(agent, task, scenario, starts, seed)
     assert scores["rmse_position"] == pytest.approx(row["per_seed_rmse"][0], rel=1e-9)
     assert scores["per_start_rmse"] == pytest.approx(row["per_start_rmse"][0], abs=1e-6)
-    base = results[task]["scenarios"]["combined"]["pbc-tuned"]["rmse_position"]["mean"]
-    assert scenario_scores("pbc-tuned", task, "combined", starts, seed)["rmse_position"] == pytest.approx(
+    base = results[task]["scenarios"][scenario]["pbc-tuned"]["rmse_position"]["mean"]
+    assert scenario_scores("pbc-tuned", task, scenario, starts, seed)["rmse_position"] == pytest.approx(
         base, rel=1e-9
     )
 
 
-def test_every_table_row_has_its_rliable_statistics():
-    results = _results()
+@pytest.mark.parametrize("folder", list(REPRODUCED))
+def test_every_table_row_has_its_rliable_statistics(folder):
+    results = _results(folder)
     for task in ("track", "stabilize"):
         for scenario, rows in results[task]["scenarios"].items():
             for name, row in rows.items():
                 iqm = row["iqm_rmse"]
                 assert iqm["low"] <= iqm["iqm"] <= iqm["high"], (task, scenario, name)
-                if name.startswith("residual") or name == "pure":
+                if name.startswith(("residual", "pure")):
                     assert len(row["per_start_rmse"]) == 5 and len(row["per_start_rmse"][0]) == 100
                     change = row["change_vs_base"]
                     assert change["low"] <= change["change"] <= change["high"]

@@ -23,6 +23,7 @@ from agents import zoo
 from agents.compare import AGENTS, PPO_SETTINGS, SAC_SETTINGS, TIMESTEPS, TRAINING_SCENARIO
 from agents.compare import Args as CompareArgs
 from agents.residual import ResidualWrapper, ZeroPolicy, load_agent
+from agents.train import Args as TrainArgs
 from baselines import PBCStabilizer, PBCTracker
 from pbc_envs import tasks
 from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
@@ -50,6 +51,7 @@ TASK_OF = {env_id: task for task, env_id in TASK_IDS.items()}
 AGENT_OF = {
     "ppo.yml": ("ppo", "pure"),
     "ppo_residual.yml": ("ppo", "residual-tuned"),
+    "sac.yml": ("sac", "pure-sac"),
     "sac_residual.yml": ("sac", "residual-tuned-sac"),
 }
 CASES = [(path.name, env_id) for path in FILES for env_id in yaml.safe_load(path.read_text())]
@@ -161,11 +163,13 @@ def test_files_hold_the_comparison_settings(name, env_id):
         assert f"log_std_init={log_std}" in entry["policy_kwargs"]
         assert entry["clip_range"] == float(learner.get("clip-range", 0.2))
         assert entry.get("target_kl") == (float(learner["target-kl"]) if "target-kl" in learner else None)
-        width = learner.get("net-arch", "64 64").split()
-        assert f"net_arch=[{', '.join(width)}]" in entry["policy_kwargs"]
     else:
         assert entry["normalize"] == "dict(norm_obs=True, norm_reward=False)" and "normalize-reward" not in learner
         log_std = float(learner["initial-log-std"])
+        assert entry["ent_coef"] == learner.get("ent-coef", TrainArgs.ent_coef)
+        assert entry["buffer_size"] == max(entry["n_timesteps"], 1000)  # pbc-train's buffer: the whole run
+    width = learner.get("net-arch", "64 64").split()
+    assert f"net_arch=[{', '.join(width)}]" in entry["policy_kwargs"]
     wrapper, kwargs = learner_wrapper(entry)
     assert kwargs["history"] == int(learner["history"])
     if flags["mode"] == "residual":
@@ -177,17 +181,6 @@ def test_files_hold_the_comparison_settings(name, env_id):
         assert wrapper == "agents.zoo.pure" and "callback" not in entry
     reward = {"cost_bound": float(flags["cost-bound"])} if "cost-bound" in flags else {}
     assert entry["env_kwargs"] == listed({**scenario_kwargs(task, TRAINING_SCENARIO), **reward})
-
-
-def test_sac_pure_is_the_residual_learner_without_the_base():
-    pure, residual = read("sac.yml"), read("sac_residual.yml")
-    for env_id in TASK_IDS.values():
-        a, b = dict(pure[env_id]), dict(residual[env_id])
-        assert learner_wrapper(a)[0] == "agents.zoo.pure" and learner_wrapper(b)[0] == "agents.zoo.residual"
-        assert learner_wrapper(a)[1]["history"] == learner_wrapper(b)[1]["history"]
-        for entry in (a, b):
-            entry.pop("env_wrapper"), entry.pop("callback", None)
-        assert a == b
 
 
 def test_learner_wrappers_check_their_arguments():
