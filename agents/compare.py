@@ -14,8 +14,9 @@ The protocol, top to bottom:
    PPO on :data:`PPO_SETTINGS`; ``--agents pure-sac`` is SAC on the whole action (its own search's settings, on
    :data:`SAC_SETTINGS`, shipped in ``models/pure-sac``).
 2. **Selection**: a pure run keeps its best periodic evaluation by position RMSE on its own evaluation starts (seed
-   1000; 128 of them on the stabilizing task, :data:`PURE_WIDE_SELECTION`, else 32); a residual run keeps its best no-harm score (:data:`NO_HARM`: the training scenario and the nominal plant,
-   relative to its untrained agent, i.e. its PBC).
+   1000; 128 of them on the stabilizing task, :data:`PURE_WIDE_SELECTION`, else 32); a residual run keeps its
+   best no-harm score (:data:`NO_HARM`: the training scenario and the nominal plant, relative to its untrained
+   agent, i.e. its PBC).
 3. **Test**: every selected model, the two PBC presets and the classical law (Kanayama / polar) from the
    ``--test-starts`` (100) seeded starts of ``--test-seed`` (0) under every ``--scenarios`` entry, the two
    out-of-distribution ones included, batched (:func:`agents.grid.scenario_scores`); rows aggregated with rliable

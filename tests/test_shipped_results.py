@@ -40,9 +40,7 @@ def test_a_shipped_agent_reproduces_its_table_entry(task, folder):
     assert scores["rmse_position"] == pytest.approx(row["per_seed_rmse"][0], rel=1e-9)
     assert scores["per_start_rmse"] == pytest.approx(row["per_start_rmse"][0], abs=1e-6)
     base = results[task]["scenarios"][scenario]["pbc-tuned"]["rmse_position"]["mean"]
-    assert scenario_scores("pbc-tuned", task, scenario, starts, seed)["rmse_position"] == pytest.approx(
-        base, rel=1e-9
-    )
+    assert scenario_scores("pbc-tuned", task, scenario, starts, seed)["rmse_position"] == pytest.approx(base, rel=1e-9)
 
 
 @pytest.mark.parametrize("folder", list(REPRODUCED))
