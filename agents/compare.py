@@ -419,7 +419,11 @@ def _compare(args: Args) -> dict[str, Any]:
 
 
 def sample_efficiency(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> dict[str, Any]:
-    """Target = (tuned PBC RMSE + best final RMSE of residual-tuned and pure) / 2; steps to it per seed."""
+    """Target = (tuned PBC RMSE + best final RMSE of residual-tuned and pure) / 2; steps to it per seed, and per
+    agent whose seeds all reach it the IQM over seeds with its 95 % stratified-bootstrap interval (rliable; a seed
+    that never reaches it has no step count, so an agent with one has no interval: the table says how many did)."""
+    from agents import statistics
+
     base = float(np.mean([rmse[0] for _, rmse in curves["residual-tuned"]]))  # the untrained residual = its PBC
     finals = {agent: float(np.mean([rmse[-1] for _, rmse in curves[agent]])) for agent in ("residual-tuned", "pure")}
     best = {agent: float(np.mean([rmse.min() for _, rmse in curves[agent]])) for agent in finals}
@@ -432,6 +436,10 @@ def sample_efficiency(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]]) ->
         "target_rmse": target,
         "steps_to_target": steps,
         "mean_steps_to_target": {agent: float(np.mean(values)) for agent, values in steps.items()},
+        "iqm_steps_to_target": {
+            agent: statistics.iqm_interval(np.array(values)[:, None]) if np.isfinite(values).all() else None
+            for agent, values in steps.items()
+        },
     }
 
 
@@ -474,6 +482,14 @@ def _interval(stat: dict[str, float], key: str, percent: bool = False) -> str:
     if percent:
         return f"{100 * stat[key]:+.1f} % [{100 * stat['low']:+.1f}, {100 * stat['high']:+.1f}]"
     return f"{stat[key]:.3f} [{stat['low']:.3f}, {stat['high']:.3f}]"
+
+
+def _steps_summary(agent: str, efficiency: dict[str, Any]) -> str:
+    steps = efficiency["steps_to_target"][agent]
+    interval = efficiency.get("iqm_steps_to_target", {}).get(agent)
+    if interval is None:
+        return f"{agent}: {int(np.isfinite(steps).sum())} of {len(steps)} seeds reach it"
+    return f"{agent}: IQM {interval['iqm']:.0f} [{interval['low']:.0f}, {interval['high']:.0f}] steps"
 
 
 def markdown(results: dict[str, Any], args: Args) -> str:
@@ -530,7 +546,9 @@ def markdown(results: dict[str, Any], args: Args) -> str:
                 "",
                 f"Sample efficiency: target RMSE {eff['target_rmse']:.3f} m (tuned PBC {eff['base_rmse']:.3f} m); "
                 f"env steps to reach it per seed: residual-tuned {eff['steps_to_target']['residual-tuned']}, "
-                f"pure {eff['steps_to_target']['pure']}.",
+                f"pure {eff['steps_to_target']['pure']}; "
+                + "; ".join(_steps_summary(agent, eff) for agent in ("residual-tuned", "pure"))
+                + ".",
             ]
     return "\n".join(lines) + "\n"
 

@@ -140,3 +140,19 @@ def test_the_pure_rl_search_resumes_and_writes_its_best_trial(tmp_path):
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in best["pbc_train"].items()}
     run = TrainArgs(task="stabilize", **best["fixed"], **values)
     assert run.algo == "sac" and run.net_arch == values["net_arch"]
+
+
+def test_sample_efficiency_counts_steps_to_the_halfway_target_with_an_interval_when_every_seed_gets_there():
+    """The target is halfway between the tuned PBC (residual-tuned at step 0) and the best mean curve minimum;
+    steps per seed are the first evaluation at or below it; the IQM interval exists only if every seed reaches it."""
+    from agents.compare import sample_efficiency
+
+    steps = np.array([0, 100, 200, 300])
+    residual = [(steps, np.array([1.0, 0.7, 0.5, 0.5])), (steps, np.array([1.0, 0.9, 0.7, 0.6]))]
+    pure = [(steps, np.array([3.0, 2.0, 0.6, 0.4])), (steps, np.array([3.0, 2.0, 1.5, 1.2]))]
+    result = sample_efficiency({"residual-tuned": residual, "pure": pure})
+    assert result["base_rmse"] == 1.0 and result["target_rmse"] == pytest.approx(0.5 * (1.0 + 0.55))
+    assert result["steps_to_target"] == {"residual-tuned": [100.0, 200.0], "pure": [200.0, float("inf")]}
+    interval = result["iqm_steps_to_target"]["residual-tuned"]
+    assert interval["low"] <= interval["iqm"] == 150.0 <= interval["high"]
+    assert result["iqm_steps_to_target"]["pure"] is None
