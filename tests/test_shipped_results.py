@@ -52,7 +52,9 @@ def test_every_table_row_has_its_rliable_statistics(folder):
                 iqm = row["iqm_rmse"]
                 assert iqm["low"] <= iqm["iqm"] <= iqm["high"], (task, scenario, name)
                 if name.startswith(("residual", "pure")):
-                    assert len(row["per_start_rmse"]) == 5 and len(row["per_start_rmse"][0]) == 100
+                    runs = len(results[task]["training"][name.removesuffix("+guard")]["timesteps"])
+                    assert runs == len(results["settings"]["seeds"]) >= 3, (task, name)
+                    assert len(row["per_start_rmse"]) == runs and len(row["per_start_rmse"][0]) == 100
                     change = row["change_vs_base"]
                     assert change["low"] <= change["change"] <= change["high"]
                     assert 0.0 <= row["improvement_probability"]["p"] <= 1.0
