@@ -93,7 +93,9 @@ PURE_PRECISION = ["--cost-bound", "1", "--learning-rate-decay", "linear"]
 PURE_STABLE = ["--target-kl", "0.02"]
 #: The stabilizing pure agent selects on 128 starts (pbc-train's default is 32): both nominal test failures of the
 #: 2 M-step agents (2 of 500 episodes) were seed 3's, driving 10.8 m off from starts 34 and 90, whose kept model had
-#: no failing selection episode of 32. A failure rate of 2 % shows in 32 starts with probability 1 − 0.98³² ≈ 0.48.
+#: no failing selection episode of 32. A failure rate of 2 % shows in 32 starts with probability 1 − 0.98³² ≈ 0.48,
+#: in 128 with 0.92. The same runs (bit-identical policies) selected on 128 starts: 1 nominal test failure of 500,
+#: 18 over all scenarios (were 2 and 45); the SAC agent selects the same way.
 PURE_WIDE_SELECTION = ["--eval-episodes", "128"]
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
