@@ -488,7 +488,7 @@ def _interval(stat: dict[str, float], key: str, percent: bool = False) -> str:
 
 def _steps_summary(agent: str, efficiency: dict[str, Any]) -> str:
     steps = efficiency["steps_to_target"][agent]
-    interval = efficiency.get("iqm_steps_to_target", {}).get(agent)
+    interval = efficiency["iqm_steps_to_target"][agent]
     if interval is None:
         return f"{agent}: {int(np.isfinite(steps).sum())} of {len(steps)} seeds reach it"
     return f"{agent}: IQM {interval['iqm']:.0f} [{interval['low']:.0f}, {interval['high']:.0f}] steps"
