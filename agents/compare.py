@@ -150,12 +150,14 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
 #: improving at the end of 1.2 M (track) and 0.6 M (stabilize) steps (the KL bound, PURE_STABLE, keeps longer runs from
 #: collapsing), so they get 3 M and 2 M: selection RMSE per seed, track 0.215 / 0.195 / 0.191 / 0.191 / 0.522 m
 #: against 0.194 / 0.226 / 0.453 / 0.406 / 0.193 m at 1.2 M, stabilize 0.62 / 0.53 / 0.48 / 0.55 / 0.75 m against
-#: 0.65 / 0.59 / 0.56 / 0.64 / 0.81 m at 0.6 M (40 min for all ten on 2 cores beside a test run).
+#: 0.65 / 0.59 / 0.56 / 0.64 / 0.81 m at 0.6 M (40 min for all ten on 2 cores beside a test run). The stabilizing
+#: pure SAC agent's selection RMSE was still falling at 0.4 M steps (seeds 1 and 2 kept their last model, 0.72 and
+#: 0.63 m), so it gets 0.8 M; the tracking one stays at 0.4 M (it trails pure PPO there by 3x).
 TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
     "pure": {"track": 3.75, "stabilize": 2.5},
-    "pure-sac": {"track": 0.5, "stabilize": 0.5},
+    "pure-sac": {"track": 0.5, "stabilize": 1.0},
     "residual-tuned-sac": {"track": 0.25, "stabilize": 0.25},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }
