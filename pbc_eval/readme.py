@@ -81,8 +81,8 @@ BLOCKS: tuple[Block, ...] = (
     Block(
         "pure-sac",
         (
-            "python", "-m", "agents.compare", "--no-train", "--agents", "pure-sac", "--seeds", "0", "1", "2",
-            "--runs", "models/pure-sac", "--out", "models/pure-sac",
+            "python", "-m", "agents.compare", "--no-train", "--agents", "pure-sac", "--runs", "models/pure-sac",
+            "--out", "models/pure-sac",
         ),
         "models/pure-sac/comparison.md",
     ),

@@ -202,7 +202,7 @@ def test_shipped_agents_carry_the_env_record():
     shipped = sorted(
         path for folder in ("residual", "pure-sac") for path in (ROOT / "models" / folder).glob("*/model.zip")
     )
-    assert len(shipped) == 20 + 6  # residual-tuned and pure, 5 seeds; pure-sac, 3 seeds (models/pure-sac)
+    assert len(shipped) == 20 + 10  # residual-tuned and pure; pure-sac (models/pure-sac); 5 seeds each
     for path in shipped:
         metadata = read_metadata(path)
         assert metadata["env_version"] == ENV_VERSION, path
