@@ -120,6 +120,11 @@ BLOCKS: tuple[Block, ...] = (
         ),
         "models/formation-shaping/formation_residual.md",
     ),
+    Block(
+        "formation-bounds",
+        ("python", "experiments/formation_bounds.py", "--out", "models/formation-bounds"),
+        "models/formation-bounds/formation_bounds.md",
+    ),
 )  # fmt: skip
 
 
