@@ -25,7 +25,9 @@ def test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset(tmp_p
         "follower law leader-tracking",
         "follower law leader-pose-tracking",
     }
-    assert set(rows[ORACLE]) == {"combined"} and all(set(rows[name]) == {"nominal", "combined"} for name in rows if name != ORACLE)
+    assert set(rows[ORACLE]) == {"combined"} and all(
+        set(rows[name]) == {"nominal", "combined"} for name in rows if name != ORACLE
+    )
     assert all("change" not in entry for entry in rows[BASE].values())
     assert all(len(entry["per_start_rmse"]) == 2 for by in rows.values() for entry in by.values())
     assert results["search"]["best_value"] <= results["search"]["preset_value"]
