@@ -152,13 +152,14 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
 #: against 0.194 / 0.226 / 0.453 / 0.406 / 0.193 m at 1.2 M, stabilize 0.62 / 0.53 / 0.48 / 0.55 / 0.75 m against
 #: 0.65 / 0.59 / 0.56 / 0.64 / 0.81 m at 0.6 M (40 min for all ten on 2 cores beside a test run). The stabilizing
 #: pure SAC agent's selection RMSE was still falling at 0.4 M steps (seeds 1 and 2 kept their last model, 0.72 and
-#: 0.63 m), so it gets 0.8 M; the tracking one stays at 0.4 M (it trails pure PPO there by 3x).
+#: 0.63 m), so it gets 0.8 M; the tracking one stays at 0.4 M (it trails pure PPO there by 3x). The stabilizing
+#: residual SAC agent's selection RMSE (seed 0) still fell at 0.2 M steps (0.768 m untrained, 0.515 m): 0.4 M.
 TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
     "pure": {"track": 3.75, "stabilize": 2.5},
     "pure-sac": {"track": 0.5, "stabilize": 1.0},
-    "residual-tuned-sac": {"track": 0.25, "stabilize": 0.25},
+    "residual-tuned-sac": {"track": 0.25, "stabilize": 0.5},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }
 
@@ -275,6 +276,8 @@ def steps_to_target(steps: np.ndarray, rmse: np.ndarray, target: float) -> float
     return float(steps[reached[0]]) if reached.size else math.inf
 
 
+#: Residual agents whose tables also test them behind the passivity guard (row ``<agent>+guard``).
+GUARDED = ("residual-tuned", "residual-tuned-sac")
 #: Agent row -> the baseline row it is compared with: a residual's own PBC base; pure RL against the tuned PBC.
 BASE_OF = {
     "pure": "pbc-tuned",
@@ -283,17 +286,19 @@ BASE_OF = {
     "residual-tuned+guard": "pbc-tuned",
     "residual-paper": "pbc",
     "residual-tuned-sac": "pbc-tuned",
+    "residual-tuned-sac+guard": "pbc-tuned",
     "damping-tuned": "pbc-tuned",
 }
 
 
 def table_rows(task: str, runs: dict[str, list[Path]]) -> dict[str, list[tuple[str, bool]]]:
     """Table row -> its policies ``(baseline name or model.zip, guard)``: the baselines of ``task``, each agent's
-    training seeds in ``runs``, and residual-tuned's again behind the passivity guard."""
+    training seeds in ``runs``, and the :data:`GUARDED` agents' again behind the passivity guard."""
     rows = {name: [(name, False)] for name in BASELINES[task]}
     rows.update({agent: [(str(directory / "model.zip"), False) for directory in dirs] for agent, dirs in runs.items()})
-    if "residual-tuned" in runs:  # the same learners behind the passivity guard, switched on at test time
-        rows["residual-tuned+guard"] = [(path, True) for path, _ in rows["residual-tuned"]]
+    for agent in GUARDED:  # the same learners behind the passivity guard, switched on at test time
+        if agent in runs:
+            rows[f"{agent}+guard"] = [(path, True) for path, _ in rows[agent]]
     return rows
 
 

@@ -36,13 +36,13 @@ pbc_envs/DiffDriveTrack-v2:
     randomization: {m: [0.7, 1.8], I: [0.7, 1.8], J: [0.7, 1.8], damping: [0.01, 1.5]}
 
 pbc_envs/DiffDriveStabilize-v2:
-  n_timesteps: !!float 2e5
+  n_timesteps: !!float 4e5
   policy: MlpPolicy
   n_envs: 16
   learning_rate: !!float 3e-4
   gamma: 0.99
   batch_size: 256
-  buffer_size: 200000
+  buffer_size: 400000
   learning_starts: 1000
   ent_coef: auto_0.01
   normalize: "dict(norm_obs=True, norm_reward=False)"

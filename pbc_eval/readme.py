@@ -87,6 +87,14 @@ BLOCKS: tuple[Block, ...] = (
         "models/pure-sac/comparison.md",
     ),
     Block(
+        "residual-sac",
+        (
+            "python", "-m", "agents.compare", "--no-train", "--tasks", "stabilize", "--agents", "residual-tuned-sac",
+            "--runs", "models/residual-sac", "--out", "models/residual-sac",
+        ),
+        "models/residual-sac/comparison.md",
+    ),
+    Block(
         "damping",
         (
             "python", "-m", "agents.compare", "--no-train", "--agents", "damping-tuned", "--runs", "models/damping",

@@ -200,9 +200,12 @@ def test_saved_agents_record_their_env_and_refuse_or_warn_on_another_version():
 
 def test_shipped_agents_carry_the_env_record():
     shipped = sorted(
-        path for folder in ("residual", "pure-sac") for path in (ROOT / "models" / folder).glob("*/model.zip")
+        path
+        for folder in ("residual", "pure-sac", "residual-sac")
+        for path in (ROOT / "models" / folder).glob("*/model.zip")
     )
-    assert len(shipped) == 20 + 10  # residual-tuned and pure; pure-sac (models/pure-sac); 5 seeds each
+    # residual-tuned and pure; pure-sac; residual-tuned-sac (stabilize only); 5 seeds each
+    assert len(shipped) == 20 + 10 + 5
     for path in shipped:
         metadata = read_metadata(path)
         assert metadata["env_version"] == ENV_VERSION, path

@@ -1,4 +1,5 @@
-"""The residual-RL and pure-SAC tables of the README are the output of ``agents.compare`` on the shipped agents."""
+"""The residual-RL, pure-SAC and residual-SAC tables of the README are the output of ``agents.compare`` on the shipped
+agents."""
 
 import json
 from pathlib import Path
@@ -13,8 +14,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "models" / "residual"
 
 
-#: shipped comparison folder -> the agent whose seed-0 model is re-tested, and under which scenario
-REPRODUCED = {"residual": ("residual-tuned", "combined"), "pure-sac": ("pure-sac", "nominal")}
+#: shipped comparison folder -> the agent whose seed-0 model is re-tested, under which scenario, on which tasks
+REPRODUCED = {
+    "residual": ("residual-tuned", "combined", ("track", "stabilize")),
+    "pure-sac": ("pure-sac", "nominal", ("track", "stabilize")),
+    "residual-sac": ("residual-tuned-sac", "combined", ("stabilize",)),
+}
 
 
 def _results(folder: str = "residual") -> dict:
@@ -28,11 +33,12 @@ def test_readme_block_is_the_comparison_table():
     assert markdown(results, Args(tasks=("track", "stabilize"))).strip() == block.strip()
 
 
-@pytest.mark.parametrize("folder", list(REPRODUCED))
-@pytest.mark.parametrize("task", ["track", "stabilize"])
+@pytest.mark.parametrize(
+    ("folder", "task"), [(folder, task) for folder, (*_, tasks) in REPRODUCED.items() for task in tasks]
+)
 def test_a_shipped_agent_reproduces_its_table_entry(task, folder):
     results = _results(folder)
-    agent_name, scenario = REPRODUCED[folder]
+    agent_name, scenario, _ = REPRODUCED[folder]
     starts, seed = results["settings"]["test_starts"], results["settings"]["test_seed"]
     agent = load_agent(ROOT / "models" / folder / run_name(task, agent_name, 0) / "model.zip")
     row = results[task]["scenarios"][scenario][agent_name]
@@ -46,7 +52,8 @@ def test_a_shipped_agent_reproduces_its_table_entry(task, folder):
 @pytest.mark.parametrize("folder", list(REPRODUCED))
 def test_every_table_row_has_its_rliable_statistics(folder):
     results = _results(folder)
-    for task in ("track", "stabilize"):
+    assert set(REPRODUCED[folder][2]) <= set(results)
+    for task in REPRODUCED[folder][2]:
         for scenario, rows in results[task]["scenarios"].items():
             for name, row in rows.items():
                 iqm = row["iqm_rmse"]
