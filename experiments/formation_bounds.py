@@ -45,6 +45,8 @@ from pbc_eval.files import atomic_write_text
 #: Seeds of the gain search's starts (the test starts are 0, 1, …; the residual's selection starts 1000, …).
 TUNING_SEED = 2000
 SCENARIOS = ("nominal", "combined")
+#: The row every other one is compared with.
+BASE_ROW = "tuned PBC (the residual's base)"
 
 
 @dataclass
@@ -119,7 +121,7 @@ def main() -> None:
     for scenario in SCENARIOS:
         kwargs = env_kwargs("track", scenario)
         candidates: dict[str, tuple[Any, dict[str, Any]]] = {
-            "tuned PBC (the residual's base)": (None, kwargs),
+            BASE_ROW: (None, kwargs),
             "follower gains searched on combined": (follower_policy(kwargs, **with_follower_gains(best_gains)), kwargs),
         }
         if scenario == "combined":
@@ -137,13 +139,12 @@ def main() -> None:
                 "per_start_rmse": scores["per_start_rmse"],
                 "failures": scores["failures"],
             }
-    base_name = "tuned PBC (the residual's base)"
     for name, by_scenario in rows.items():
         for scenario, entry in by_scenario.items():
             entry["iqm"] = statistics.iqm_interval([entry["per_start_rmse"]])
-            if name != base_name:
+            if name != BASE_ROW:
                 entry["change"] = statistics.change_interval(
-                    [entry["per_start_rmse"]], [rows[base_name][scenario]["per_start_rmse"]]
+                    [entry["per_start_rmse"]], [rows[BASE_ROW][scenario]["per_start_rmse"]]
                 )
     results = {
         "args": {**asdict(args), "out": str(args.out)},
@@ -152,7 +153,7 @@ def main() -> None:
             "best_value": study.best_value,
             "preset_value": study.trials[0].value,
             "wall_s": round(search_seconds, 1),
-        },  # fmt: skip
+        },
         "rows": rows,
         "wall_s": round(time.perf_counter() - started, 1),
     }
