@@ -153,13 +153,15 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
 #: 0.65 / 0.59 / 0.56 / 0.64 / 0.81 m at 0.6 M (40 min for all ten on 2 cores beside a test run). The stabilizing
 #: pure SAC agent's selection RMSE was still falling at 0.4 M steps (seeds 1 and 2 kept their last model, 0.72 and
 #: 0.63 m), so it gets 0.8 M; the tracking one stays at 0.4 M (it trails pure PPO there by 3x). The stabilizing
-#: residual SAC agent's selection RMSE (seed 0) still fell at 0.2 M steps (0.768 m untrained, 0.515 m): 0.4 M.
+#: residual SAC agent's selection RMSE (seed 0) still fell at 0.2 M steps (0.768 m untrained, 0.515 m): 0.4 M. The
+#: tracking one (seed 0) at 0.4 M was still worse than its base at nominal (0.144 against 0.141 m; randomized 0.156
+#: against 0.191 m), so selection kept its base; by 0.65–0.75 M it is below the base on both: 0.8 M.
 TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
     "pure": {"track": 3.75, "stabilize": 2.5},
     "pure-sac": {"track": 0.5, "stabilize": 1.0},
-    "residual-tuned-sac": {"track": 0.25, "stabilize": 0.5},
+    "residual-tuned-sac": {"track": 1.0, "stabilize": 0.5},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }
 

@@ -8,13 +8,13 @@
 # (agents.zoo.ZeroInitResidual), trained on the `randomized` scenario with the v2 reward minus its alive unit.
 
 pbc_envs/DiffDriveTrack-v2:
-  n_timesteps: !!float 2e5
+  n_timesteps: !!float 8e5
   policy: MlpPolicy
   n_envs: 16
   learning_rate: !!float 3e-4
   gamma: 0.99
   batch_size: 256
-  buffer_size: 200000
+  buffer_size: 800000
   learning_starts: 1000
   ent_coef: auto_0.01
   normalize: "dict(norm_obs=True, norm_reward=False)"

@@ -89,8 +89,8 @@ BLOCKS: tuple[Block, ...] = (
     Block(
         "residual-sac",
         (
-            "python", "-m", "agents.compare", "--no-train", "--tasks", "stabilize", "--agents", "residual-tuned-sac",
-            "--runs", "models/residual-sac", "--out", "models/residual-sac",
+            "python", "-m", "agents.compare", "--no-train", "--agents", "residual-tuned-sac", "--runs",
+            "models/residual-sac", "--out", "models/residual-sac",
         ),
         "models/residual-sac/comparison.md",
     ),

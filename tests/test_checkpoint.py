@@ -204,8 +204,8 @@ def test_shipped_agents_carry_the_env_record():
         for folder in ("residual", "pure-sac", "residual-sac")
         for path in (ROOT / "models" / folder).glob("*/model.zip")
     )
-    # residual-tuned and pure; pure-sac; residual-tuned-sac (stabilize only); 5 seeds each
-    assert len(shipped) == 20 + 10 + 5
+    # residual-tuned and pure; pure-sac; residual-tuned-sac; 5 seeds per agent and task
+    assert len(shipped) == 20 + 10 + 10
     for path in shipped:
         metadata = read_metadata(path)
         assert metadata["env_version"] == ENV_VERSION, path

@@ -18,7 +18,7 @@ SHIPPED = ROOT / "models" / "residual"
 REPRODUCED = {
     "residual": ("residual-tuned", "combined", ("track", "stabilize")),
     "pure-sac": ("pure-sac", "nominal", ("track", "stabilize")),
-    "residual-sac": ("residual-tuned-sac", "combined", ("stabilize",)),
+    "residual-sac": ("residual-tuned-sac", "combined", ("track", "stabilize")),
 }
 
 
