@@ -97,6 +97,12 @@ PURE_STABLE = ["--target-kl", "0.02"]
 #: in 128 with 0.92. The same runs (bit-identical policies) selected on 128 starts: 1 nominal test failure of 500,
 #: 18 over all scenarios (were 2 and 45); the SAC agent selects the same way.
 PURE_WIDE_SELECTION = ["--eval-episodes", "128"]
+#: The tracking SAC residual trains a quarter of its robots on the nominal plant (:mod:`agents.mixture`) and selects on
+#: 128 starts: seed 0 at 0.8 M steps, selection RMSE at nominal 0.130 m against its base's 0.134 m (128 starts), on
+#: the 100 test starts mean RMSE 0.122 m at nominal (base 0.123 m) and 0.138 m under ``combined`` (base 0.217 m);
+#: without the share, selected on 32 starts, 0.128 and 0.142 m (5 seeds: +3.1 % IQM at nominal, the do-no-harm bar is
+#: +2 %). The nominal plant is at the edge of ``randomized`` (its damping factor 0.01–1.5 never reaches 0).
+SAC_NOMINAL_SHARE = ["--nominal-share", "0.25"]
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     "residual-tuned": ("ppo", {
@@ -134,7 +140,8 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
                       *PURE_WIDE_SELECTION],
     }),
     "residual-tuned-sac": ("sac", {
-        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL],
+        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL, *SAC_NOMINAL_SHARE,
+                  *PURE_WIDE_SELECTION],
         "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *RESIDUAL],
     }),
     # certified (agents.certified): the learner picks the tuned law's damping matrix C(o) ≻ 0; no memory (its input
@@ -155,13 +162,14 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
 #: 0.63 m), so it gets 0.8 M; the tracking one stays at 0.4 M (it trails pure PPO there by 3x). The stabilizing
 #: residual SAC agent's selection RMSE (seed 0) still fell at 0.2 M steps (0.768 m untrained, 0.515 m): 0.4 M. The
 #: tracking one (seed 0) at 0.4 M was still worse than its base at nominal (0.144 against 0.141 m; randomized 0.156
-#: against 0.191 m), so selection kept its base; by 0.65–0.75 M it is below the base on both: 0.8 M.
+#: against 0.191 m), so selection kept its base; at 0.8 M steps (with SAC_NOMINAL_SHARE) seed 3 had not got back to
+#: its base at nominal (0.144 against 0.134 m on 128 starts, still falling) and kept it: 1.2 M.
 TIMESTEPS = {
     "residual-tuned": {"track": 1.875, "stabilize": 0.75},
     "residual-paper": {"track": 1.0, "stabilize": 0.75},
     "pure": {"track": 3.75, "stabilize": 2.5},
     "pure-sac": {"track": 0.5, "stabilize": 1.0},
-    "residual-tuned-sac": {"track": 1.0, "stabilize": 0.5},
+    "residual-tuned-sac": {"track": 1.5, "stabilize": 0.5},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }
 

@@ -8,10 +8,13 @@ On the comparison's test starts (:mod:`agents.compare`: 100 seeded starts of see
 * the same law built for the true plant of ``combined`` (its heavy mass and inertias and its damping R₂₂ instead of
   the paper's undamped model: the model oracle; the per-episode ±10 % spread, the delay and the sensor noise stay);
 * the tuned law with its gains searched on ``combined`` itself (the gain oracle): Optuna TPE (seed 0, ``trials``
-  trials, the tuned preset enqueued first) with the objective of ``experiments/tune_gains.py`` (RMSE, plus final
-  errors for the stabilizer, 10 per failure and per unit of saturation above 1 %) on ``tuning_starts`` starts of
-  seed 2000 (the gain tuning's, disjoint from the test starts), every gain log-uniform in [0.2, ``gain_high``];
-* the other laws of the task's tables (:data:`agents.grid.BASELINES`), for reference.
+  trials, the tuned preset enqueued first) over the search space of ``experiments/tune_gains.py`` with every gain
+  log-uniform in [0.2, ``gain_high``], on ``tuning_starts`` starts of seed 2000 (the gain tuning's, disjoint from
+  the test starts), objective the residual's metric: mean position RMSE plus 10 per failed episode;
+* the other laws of the task's tables (:data:`agents.grid.BASELINES`), for reference;
+
+with the mean final heading error and the fraction of saturated steps beside it (the gain oracle's objective is the
+position RMSE alone, the tuned presets' also charges the final errors and saturation: ``experiments/tune_gains.py``).
 
 IQM over the starts with its 95 % stratified-bootstrap interval and the change against the tuned PBC under the
 same scenario (:mod:`agents.statistics`, rliable). The residual's goal under ``combined`` is 0.7 × the base's IQM.
@@ -24,7 +27,6 @@ Writes ``<out>/residual_bounds.json`` and ``<out>/residual_bounds.md``.
 
 from __future__ import annotations
 
-import functools
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -37,10 +39,11 @@ import tune_gains  # the sibling script (a script's folder is on its path): its 
 import tyro
 
 from agents import statistics
-from agents.grid import BASELINES, scenario_scores
+from agents.grid import BASELINES
 from baselines import PBCStabilizer, PBCTracker, StabilizerGains, TrackerGains
 from pbc_envs.scenarios import DAMPING, HEAVY_PARAMS, scenario_kwargs
 from pbc_eval.files import atomic_write_text
+from pbc_eval.harness import evaluate_batch, scenario_set
 
 TASKS = ("track", "stabilize")
 SCENARIOS = ("nominal", "combined")
@@ -49,7 +52,7 @@ BASE_ROW = "pbc-tuned"
 #: The residual's goal under ``combined``: this fraction of its base's IQM RMSE.
 GOAL_FRACTION = 0.7
 LAWS = {"track": PBCTracker, "stabilize": PBCStabilizer}
-OBJECTIVES = {"track": tune_gains.tracker_objective, "stabilize": tune_gains.stabilizer_objective}
+SEARCH_SPACES = {"track": tune_gains.suggest_tracker_gains, "stabilize": tune_gains.suggest_stabilizer_gains}
 
 
 @dataclass
@@ -62,8 +65,8 @@ class Args:
     """test starts (the comparison's: seed 0)"""
     tuning_starts: int = 12
     """starts of the gain search (seed 2000, as the gain tuning)"""
-    trials: int = 40
-    """Optuna trials of each gain search"""
+    trials: int = 200
+    """Optuna trials of each gain search (about 0.1 s each: the tuned presets had 120 and 400)"""
     gain_high: float = 1000.0
     """upper end of every searched gain (the tuned tracker preset lies near the tuning's 100)"""
     out: Path = Path("results/residual-bounds")
@@ -83,13 +86,14 @@ def preset_trial(task: str) -> dict[str, float]:
 
 def search_gains(task: str, args: Args) -> tuple[TrackerGains | StabilizerGains, optuna.Study]:
     """The gain oracle of ``task``: its law's gains searched under ``combined`` (module docstring)."""
-    from pbc_eval.harness import scenario_set
-
     starts = scenario_set(task, args.tuning_starts, seed=tune_gains.SELECTION_SEED, include_paper=False)
-    seeds = [s.seed for s in starts]
-    objective = functools.partial(
-        OBJECTIVES[task], seeds=seeds, env_kwargs=scenario_kwargs(task, "combined"), high=args.gain_high
-    )
+    seeds, env_kwargs = [s.seed for s in starts], scenario_kwargs(task, "combined")
+
+    def objective(trial: optuna.Trial) -> float:
+        gains = SEARCH_SPACES[task](trial, args.gain_high)
+        metrics = evaluate_batch(lambda env: LAWS[task].for_env(env, gains), task, seeds, env_kwargs)
+        return float(metrics["rmse_position"].mean() + 10.0 * metrics["failed"].sum())
+
     study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=0))
     study.enqueue_trial(preset_trial(task))
     study.optimize(objective, n_trials=args.trials)
@@ -116,16 +120,21 @@ def bound_task(task: str, args: Args) -> dict[str, Any]:
     candidates: dict[str, Any] = {name: name for name in BASELINES[task]}
     candidates["tuned law built for the true plant"] = model_oracle(task)
     candidates["gains searched on combined"] = searched
+    # the comparison's test starts (agents.grid.scenario_scores): seed 0, no paper start
+    test_seeds = [s.seed for s in scenario_set(task, args.test_starts, seed=0, include_paper=False)]
     rows: dict[str, dict[str, Any]] = {}
     for name, policy in candidates.items():
         for scenario in SCENARIOS:
             if name == "tuned law built for the true plant" and scenario == "nominal":
                 continue  # the nominal plant is the paper's: the oracle is the base there
-            scores = scenario_scores(policy, task, scenario, args.test_starts, 0)
+            metrics = evaluate_batch(policy, task, test_seeds, scenario_kwargs(task, scenario))
             rows.setdefault(name, {})[scenario] = {
-                "per_start_rmse": scores["per_start_rmse"],
-                "failures": scores["failures"],
-                "iqm": statistics.iqm_interval([scores["per_start_rmse"]]),
+                "per_start_rmse": [float(v) for v in metrics["rmse_position"]],
+                "failures": int(metrics["failed"].sum()),
+                "iqm": statistics.iqm_interval([metrics["rmse_position"]]),
+                # what a position-only objective may trade: the heading at the end, saturated inputs
+                "final_heading_error": float(metrics["final_heading_error"].mean()),
+                "saturation_fraction": float(metrics["saturation_fraction"].mean()),
             }
     for name, by_scenario in rows.items():
         for scenario, entry in by_scenario.items():
@@ -168,7 +177,9 @@ def markdown(results: dict[str, Any]) -> str:
         f"Single robot, position RMSE (m) from {args['test_starts']} test starts: IQM [95 % CI] (rliable) and the "
         f"change against the tuned PBC under the same scenario. Gain search: {args['trials']} TPE trials on "
         f"{args['tuning_starts']} starts of seed {tune_gains.SELECTION_SEED} under `combined`, gains in [0.2, "
-        f"{args['gain_high']:g}]. Goal: the residual's IQM under `combined` ≤ {GOAL_FRACTION} × the base's.",
+        f"{args['gain_high']:g}], objective the mean position RMSE (+ 10 per failure). After the semicolon: the mean "
+        "final heading error and the fraction of steps with a saturated input, which a position-only objective may "
+        f"trade. Goal: the residual's IQM under `combined` ≤ {GOAL_FRACTION} × the base's.",
     ]
     for task, bounds in results["tasks"].items():
         search = bounds["search"]
@@ -191,6 +202,7 @@ def markdown(results: dict[str, Any]) -> str:
                 cell = f"{iqm['iqm']:.3f} [{iqm['low']:.3f}, {iqm['high']:.3f}]"
                 if "change" in entry:
                     cell += f", {100 * entry['change']['change']:+.1f} %"
+                cell += f"; {entry['final_heading_error']:.2f} rad, {100 * entry['saturation_fraction']:.0f} %"
                 if entry["failures"]:
                     cell += f", {entry['failures']} failures"
                 cells.append(cell)

@@ -25,7 +25,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import optuna
@@ -73,23 +73,24 @@ def _score(metrics: dict[str, np.ndarray], with_final: bool, with_heading: bool 
     return float(error + 10.0 * metrics["failed"].sum() + 10.0 * max(0.0, saturation - 0.01))
 
 
-def tracker_objective(
-    trial: optuna.Trial, seeds: list[int], env_kwargs: dict[str, Any] | None = None, high: float = 100.0
-) -> float:
-    """The tracker's objective on the seeded starts (``env_kwargs``: a scenario's env arguments, None: nominal;
-    every gain log-uniform in [0.2, ``high``])."""
+def suggest_tracker_gains(trial: optuna.Trial, high: float = 100.0) -> TrackerGains:
+    """The tracker's search space (K, C in [0.2, ``high``]), recorded on the trial."""
     gains = TrackerGains(
         position_weight=_gain(trial, "position_weight", high=high),
         heading_weight=_gain(trial, "heading_weight", high=high),
         damping_gain=(_gain(trial, "c_v", high=high), _gain(trial, "c_omega", high=high)),
     )
     trial.set_user_attr("gains", dataclasses.asdict(gains))
-    metrics = evaluate_batch(lambda env: PBCTracker.for_env(env, gains), "track", seeds, env_kwargs)
-    return _score(metrics, with_final=False)
+    return gains
 
 
-def _suggest_stabilizer_gains(trial: optuna.Trial, high: float = 100.0) -> StabilizerGains:
-    """The stabilizer's search space (k_γ, K, C in [0.2, ``high``]; w stays the env's phase frequency), recorded on
+def tracker_objective(trial: optuna.Trial, seeds: list[int]) -> float:
+    gains = suggest_tracker_gains(trial)
+    return _score(evaluate_batch(lambda env: PBCTracker.for_env(env, gains), "track", seeds), with_final=False)
+
+
+def suggest_stabilizer_gains(trial: optuna.Trial, high: float = 100.0) -> StabilizerGains:
+    """The stabilizer's search space (k_γ; K, C in [0.2, ``high``]; w stays the env's phase frequency), recorded on
     the trial."""
     gains = StabilizerGains(
         gamma_amplitude=_gain(trial, "gamma_amplitude", 0.1, 30.0),
@@ -104,12 +105,9 @@ def _suggest_stabilizer_gains(trial: optuna.Trial, high: float = 100.0) -> Stabi
     return gains
 
 
-def stabilizer_objective(
-    trial: optuna.Trial, seeds: list[int], env_kwargs: dict[str, Any] | None = None, high: float = 100.0
-) -> float:
-    """The stabilizer's objective on the seeded starts (``env_kwargs`` and ``high`` as :func:`tracker_objective`)."""
-    gains = _suggest_stabilizer_gains(trial, high)
-    metrics = evaluate_batch(lambda env: PBCStabilizer.for_env(env, gains), "stabilize", seeds, env_kwargs)
+def stabilizer_objective(trial: optuna.Trial, seeds: list[int]) -> float:
+    gains = suggest_stabilizer_gains(trial)
+    metrics = evaluate_batch(lambda env: PBCStabilizer.for_env(env, gains), "stabilize", seeds)
     return _score(metrics, with_final=True, with_heading=True)
 
 
@@ -139,7 +137,7 @@ def formation_rollout(follower_gains: StabilizerGains, seeds: list[int]) -> dict
 
 
 def formation_objective(trial: optuna.Trial, seeds: list[int]) -> float:
-    gains = _suggest_stabilizer_gains(trial)
+    gains = suggest_stabilizer_gains(trial)
     return _score(formation_rollout(gains, seeds), with_final=True)
 
 

@@ -6,15 +6,18 @@
 # training reward scale 0.1: agents.zoo.ScaleReward), the tuned base, residual scale 0.3
 # (track) / 0.05 (stabilize), the last actor layer zeroed and its log-std bias set to −1 before the first update
 # (agents.zoo.ZeroInitResidual), trained on the `randomized` scenario with the v2 reward minus its alive unit.
+# Not expressible here: the tracking agent trains a quarter of its robots on the nominal plant
+# (pbc-train --nominal-share 0.25, agents.mixture; the Zoo builds every env from one env_kwargs) and selects on
+# 128 starts (pbc-train's selection, not the Zoo's).
 
 pbc_envs/DiffDriveTrack-v2:
-  n_timesteps: !!float 8e5
+  n_timesteps: !!float 1.2e6
   policy: MlpPolicy
   n_envs: 16
   learning_rate: !!float 3e-4
   gamma: 0.99
   batch_size: 256
-  buffer_size: 800000
+  buffer_size: 1200000
   learning_starts: 1000
   ent_coef: auto_0.01
   normalize: "dict(norm_obs=True, norm_reward=False)"

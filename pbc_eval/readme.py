@@ -129,6 +129,11 @@ BLOCKS: tuple[Block, ...] = (
         "models/formation-shaping/formation_residual.md",
     ),
     Block(
+        "residual-bounds",
+        ("python", "experiments/residual_bounds.py", "--out", "models/residual-bounds"),
+        "models/residual-bounds/residual_bounds.md",
+    ),
+    Block(
         "formation-bounds",
         ("python", "experiments/formation_bounds.py", "--out", "models/formation-bounds"),
         "models/formation-bounds/formation_bounds.md",
