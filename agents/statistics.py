@@ -31,6 +31,7 @@ __all__ = [
     "change_interval",
     "improvement_probability",
     "worst_seed_change",
+    "interval_cell",
 ]
 
 #: Bootstrap resamples per interval (IQM and change).
@@ -97,3 +98,18 @@ def worst_seed_change(agent: ArrayLike, base: ArrayLike) -> float:
     """The largest ``mean_starts(agent seed) / mean_starts(base) − 1`` over the agent's training seeds."""
     agent_matrix, base_matrix = _matrix(agent, "agent"), _matrix(base, "base")
     return float(agent_matrix.mean(axis=1).max() / base_matrix.mean() - 1.0)
+
+
+def interval_cell(entry: dict[str, Any], note: str = "") -> str:
+    """One table cell of a bounds table: ``IQM [low, high]``, then ``, ±x %`` where ``entry`` has a ``"change"``
+    (:func:`change_interval`), ``; note`` where given, ``, n failures`` where ``entry["failures"]`` > 0; ``entry``
+    holds ``"iqm"`` (:func:`iqm_interval`)."""
+    iqm = entry["iqm"]
+    cell = f"{iqm['iqm']:.3f} [{iqm['low']:.3f}, {iqm['high']:.3f}]"
+    if "change" in entry:
+        cell += f", {100 * entry['change']['change']:+.1f} %"
+    if note:
+        cell += f"; {note}"
+    if entry["failures"]:
+        cell += f", {entry['failures']} failures"
+    return cell

@@ -182,13 +182,7 @@ def markdown(results: dict[str, Any]) -> str:
             if entry is None:
                 cells.append("–")
                 continue
-            iqm = entry["iqm"]
-            cell = f"{iqm['iqm']:.3f} [{iqm['low']:.3f}, {iqm['high']:.3f}]"
-            if "change" in entry:
-                cell += f", {100 * entry['change']['change']:+.1f} %"
-            if entry["failures"]:
-                cell += f", {entry['failures']} failures"
-            cells.append(cell)
+            cells.append(statistics.interval_cell(entry))
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

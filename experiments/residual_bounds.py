@@ -198,14 +198,8 @@ def markdown(results: dict[str, Any]) -> str:
                 if entry is None:
                     cells.append("–")
                     continue
-                iqm = entry["iqm"]
-                cell = f"{iqm['iqm']:.3f} [{iqm['low']:.3f}, {iqm['high']:.3f}]"
-                if "change" in entry:
-                    cell += f", {100 * entry['change']['change']:+.1f} %"
-                cell += f"; {entry['final_heading_error']:.2f} rad, {100 * entry['saturation_fraction']:.0f} %"
-                if entry["failures"]:
-                    cell += f", {entry['failures']} failures"
-                cells.append(cell)
+                note = f"{entry['final_heading_error']:.2f} rad, {100 * entry['saturation_fraction']:.0f} %"
+                cells.append(statistics.interval_cell(entry, note))
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
