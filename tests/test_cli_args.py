@@ -62,7 +62,7 @@ COMPARE_BAD = [
     (["--tasks", "fly"], "--tasks", "track, stabilize"),
     (["--seeds", "0", "-1"], "--seeds", "(got -1)"),
     (["--timesteps", "0"], "--timesteps", "> 0"),
-    (["--timesteps", "2", "--agents", "residual-tuned-sac"], "--timesteps", ">= 3 for residual-tuned-sac"),
+    (["--timesteps", "1", "--agents", "residual-tuned-sac"], "--timesteps", ">= 2 for residual-tuned-sac"),
     (["--eval-every", "-1"], "--eval-every", ">= 0"),
     (["--scenarios", "nominal", "nope"], "--scenarios", "randomized"),
     (["--test-starts", "0"], "--test-starts", ">= 1"),
