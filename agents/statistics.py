@@ -19,6 +19,7 @@ tables are reproducible.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -32,6 +33,7 @@ __all__ = [
     "improvement_probability",
     "worst_seed_change",
     "interval_cell",
+    "interval_table",
 ]
 
 #: Bootstrap resamples per interval (IQM and change).
@@ -113,3 +115,21 @@ def interval_cell(entry: dict[str, Any], note: str = "") -> str:
     if entry["failures"]:
         cell += f", {entry['failures']} failures"
     return cell
+
+
+def interval_table(
+    rows: dict[str, dict[str, dict[str, Any]]],
+    columns: Sequence[str],
+    first_column: str,
+    note: Callable[[dict[str, Any]], str] | None = None,
+) -> list[str]:
+    """The markdown lines of a bounds table: one row per ``rows`` key, one :func:`interval_cell` per column
+    (``rows[name][column]``; – where a row has no entry), ``note(entry)`` as each cell's note."""
+    lines = ["| " + " | ".join([first_column, *columns]) + " |", "|---|" + "---|" * len(columns)]
+    for name, by_column in rows.items():
+        cells = [
+            "–" if entry is None else interval_cell(entry, note(entry) if note else "")
+            for entry in (by_column.get(column) for column in columns)
+        ]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines

@@ -172,18 +172,8 @@ def markdown(results: dict[str, Any]) -> str:
         f"gains in {args['gain_range']}, {search['wall_s']:.0f} s; best objective {search['best_value']:.4f} "
         f"against the tuned preset's {search['preset_value']:.4f}.",
         "",
-        "| follower law | " + " | ".join(SCENARIOS) + " |",
-        "|---|" + "---|" * len(SCENARIOS),
     ]
-    for name, by_scenario in results["rows"].items():
-        cells = []
-        for scenario in SCENARIOS:
-            entry = by_scenario.get(scenario)
-            if entry is None:
-                cells.append("–")
-                continue
-            cells.append(statistics.interval_cell(entry))
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += statistics.interval_table(results["rows"], SCENARIOS, "follower law")
     return "\n".join(lines) + "\n"
 
 

@@ -170,6 +170,11 @@ def main() -> None:
     print(markdown(results))
 
 
+def heading_and_saturation(entry: dict[str, Any]) -> str:
+    """A cell's note: the mean final heading error and the saturated fraction."""
+    return f"{entry['final_heading_error']:.2f} rad, {100 * entry['saturation_fraction']:.0f} %"
+
+
 def markdown(results: dict[str, Any]) -> str:
     """The table of ``residual_bounds.md``."""
     args = results["args"]
@@ -188,19 +193,8 @@ def markdown(results: dict[str, Any]) -> str:
             f"**{task}** (goal under `combined`: {bounds['goal']:.3f} m; gain search {search['wall_s']:.0f} s, best "
             f"objective {search['best_value']:.4f} against the tuned preset's {search['preset_value']:.4f})",
             "",
-            "| law | " + " | ".join(SCENARIOS) + " |",
-            "|---|" + "---|" * len(SCENARIOS),
         ]
-        for name, by_scenario in bounds["rows"].items():
-            cells = []
-            for scenario in SCENARIOS:
-                entry = by_scenario.get(scenario)
-                if entry is None:
-                    cells.append("–")
-                    continue
-                note = f"{entry['final_heading_error']:.2f} rad, {100 * entry['saturation_fraction']:.0f} %"
-                cells.append(statistics.interval_cell(entry, note))
-            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines += statistics.interval_table(bounds["rows"], SCENARIOS, "law", heading_and_saturation)
     return "\n".join(lines) + "\n"
 
 
