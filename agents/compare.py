@@ -144,6 +144,15 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
                   *PURE_WIDE_SELECTION],
         "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *RESIDUAL],
     }),
+    # the same SAC residual trained behind the passivity guard (the guard is stored in the agent, so it also acts at
+    # test time): the learner sees the guarded action's outcome, where ``residual-tuned-sac+guard`` is guarded only
+    # at test time
+    "residual-tuned-sac-guarded": ("sac", {
+        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL, *SAC_NOMINAL_SHARE,
+                  *PURE_WIDE_SELECTION, "--passivity-guard"],
+        "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *RESIDUAL,
+                      "--passivity-guard"],
+    }),
     # certified (agents.certified): the learner picks the tuned law's damping matrix C(o) ≻ 0; no memory (its input
     # is the env observation), the same selection and training reward as the residuals
     "damping-tuned": ("ppo", {
@@ -170,6 +179,7 @@ TIMESTEPS = {
     "pure": {"track": 3.75, "stabilize": 2.5},
     "pure-sac": {"track": 0.5, "stabilize": 1.0},
     "residual-tuned-sac": {"track": 1.5, "stabilize": 0.5},
+    "residual-tuned-sac-guarded": {"track": 1.5, "stabilize": 0.5},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }
 
@@ -297,6 +307,7 @@ BASE_OF = {
     "residual-paper": "pbc",
     "residual-tuned-sac": "pbc-tuned",
     "residual-tuned-sac+guard": "pbc-tuned",
+    "residual-tuned-sac-guarded": "pbc-tuned",
     "damping-tuned": "pbc-tuned",
 }
 
