@@ -145,8 +145,10 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
         "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *RESIDUAL],
     }),
     # the same SAC residual trained behind the passivity guard (the guard is stored in the agent, so it also acts at
-    # test time): the learner sees the guarded action's outcome, where ``residual-tuned-sac+guard`` is guarded only
-    # at test time
+    # test time): the critic learns the value of the guarded action, where ``residual-tuned-sac+guard`` is a learner
+    # trained without the guard and guarded only at test time. Tracking, 5 seeds, 100 test starts: under
+    # ``combined`` -33.0 % (guarded at test time only: -25.8 %), every seed within +3.9 % of its base everywhere
+    # (unguarded: +5.7 % on ``ood-light``)
     "residual-tuned-sac-guarded": ("sac", {
         "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL, *SAC_NOMINAL_SHARE,
                   *PURE_WIDE_SELECTION, "--passivity-guard"],

@@ -95,6 +95,23 @@ BLOCKS: tuple[Block, ...] = (
         "models/residual-sac/comparison.md",
     ),
     Block(
+        "residual-sac-guarded",
+        (
+            "python", "-m", "agents.compare", "--no-train", "--agents", "residual-tuned-sac-guarded", "--runs",
+            "models/residual-sac-guarded", "--out", "models/residual-sac-guarded",
+        ),
+        "models/residual-sac-guarded/comparison.md",
+    ),
+    Block(
+        "residual-sac-guarded-wide",
+        (
+            "python", "-m", "agents.compare", "--no-train", "--agents", "residual-tuned-sac-guarded", "--runs",
+            "models/residual-sac-guarded", "--out", "models/residual-sac-guarded-wide", "--test-seed", "7",
+            "--test-starts", "200",
+        ),
+        "models/residual-sac-guarded-wide/comparison.md",
+    ),
+    Block(
         "damping",
         (
             "python", "-m", "agents.compare", "--no-train", "--agents", "damping-tuned", "--runs", "models/damping",

@@ -201,11 +201,11 @@ def test_saved_agents_record_their_env_and_refuse_or_warn_on_another_version():
 def test_shipped_agents_carry_the_env_record():
     shipped = sorted(
         path
-        for folder in ("residual", "pure-sac", "residual-sac")
+        for folder in ("residual", "pure-sac", "residual-sac", "residual-sac-guarded")
         for path in (ROOT / "models" / folder).glob("*/model.zip")
     )
-    # residual-tuned and pure; pure-sac; residual-tuned-sac; 5 seeds per agent and task
-    assert len(shipped) == 20 + 10 + 10
+    # residual-tuned and pure; pure-sac; residual-tuned-sac; residual-tuned-sac-guarded; 5 seeds per agent and task
+    assert len(shipped) == 20 + 10 + 10 + 10
     for path in shipped:
         metadata = read_metadata(path)
         assert metadata["env_version"] == ENV_VERSION, path

@@ -19,6 +19,7 @@ REPRODUCED = {
     "residual": ("residual-tuned", "combined", ("track", "stabilize")),
     "pure-sac": ("pure-sac", "nominal", ("track", "stabilize")),
     "residual-sac": ("residual-tuned-sac", "combined", ("track", "stabilize")),
+    "residual-sac-guarded": ("residual-tuned-sac-guarded", "combined", ("track", "stabilize")),
 }
 
 

@@ -53,6 +53,7 @@ AGENT_OF = {
     "ppo_residual.yml": ("ppo", "residual-tuned"),
     "sac.yml": ("sac", "pure-sac"),
     "sac_residual.yml": ("sac", "residual-tuned-sac"),
+    "sac_residual_guarded.yml": ("sac", "residual-tuned-sac-guarded"),
 }
 CASES = [(path.name, env_id) for path in FILES for env_id in yaml.safe_load(path.read_text())]
 
@@ -94,7 +95,9 @@ def learner_wrapper(entry: dict) -> tuple[str, dict]:
 
 
 def test_files_cover_both_envs_for_ppo_and_sac_pure_and_residual():
-    assert [path.name for path in FILES] == ["ppo.yml", "ppo_residual.yml", "sac.yml", "sac_residual.yml"]
+    assert [path.name for path in FILES] == [
+        "ppo.yml", "ppo_residual.yml", "sac.yml", "sac_residual.yml", "sac_residual_guarded.yml"
+    ]
     for path in FILES:
         assert sorted(yaml.safe_load(path.read_text())) == sorted(TASK_IDS.values()), path.name
 
@@ -176,6 +179,7 @@ def test_files_hold_the_comparison_settings(name, env_id):
         assert wrapper == "agents.zoo.residual"
         assert kwargs["base"] == flags["base"] and kwargs["scale"] == float(flags["residual-scale"])
         assert kwargs.get("reward_offset", 0.0) == float(flags.get("reward-offset", 0.0))
+        assert kwargs.get("passivity_guard", False) == flags.get("passivity-guard", False)
         assert entry["callback"] == [{"agents.zoo.ZeroInitResidual": {"initial_log_std": log_std}}]
     else:
         assert wrapper == "agents.zoo.pure" and "callback" not in entry
