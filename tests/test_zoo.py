@@ -96,7 +96,11 @@ def learner_wrapper(entry: dict) -> tuple[str, dict]:
 
 def test_files_cover_both_envs_for_ppo_and_sac_pure_and_residual():
     assert [path.name for path in FILES] == [
-        "ppo.yml", "ppo_residual.yml", "sac.yml", "sac_residual.yml", "sac_residual_guarded.yml"
+        "ppo.yml",
+        "ppo_residual.yml",
+        "sac.yml",
+        "sac_residual.yml",
+        "sac_residual_guarded.yml",
     ]
     for path in FILES:
         assert sorted(yaml.safe_load(path.read_text())) == sorted(TASK_IDS.values()), path.name
