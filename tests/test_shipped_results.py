@@ -4,6 +4,7 @@ agents."""
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agents.compare import Args, markdown, readme_block, run_name, scenario_scores
@@ -66,3 +67,32 @@ def test_every_table_row_has_its_rliable_statistics(folder):
                     change = row["change_vs_base"]
                     assert change["low"] <= change["change"] <= change["high"]
                     assert 0.0 <= row["improvement_probability"]["p"] <= 1.0
+
+
+@pytest.mark.parametrize("task", ["track", "stabilize"])
+def test_shipped_guarded_agents_never_inject_energy_into_the_storage(task):
+    """``residual-tuned-sac-guarded`` carries its guard: along a rollout under ``combined`` every executed action
+    differs from the PBC's by a Δa whose component along g = L ⊙ ȳ is ≤ 0 up to the float32 rounding of the actions
+    (ȳᵀΔu = gᵀΔa ≤ 0), and the residual is not idle."""
+    from agents.residual_guard import base_terms
+    from pbc_envs.scenarios import make_env
+
+    agent = load_agent(ROOT / "models" / "residual-sac-guarded" / run_name(task, "residual-tuned-sac-guarded", 0)
+                       / "model.zip")  # fmt: skip
+    assert agent.passivity_guard
+    env = make_env(task, "combined")
+    observation, _ = env.reset(seed=0)
+    state, along, changes = None, [], []
+    for _ in range(400):
+        action, state = agent.predict(observation, state)
+        base, output = base_terms(agent.base_policy, observation, True)
+        delta = action.astype(np.float64) - base
+        g = np.asarray(agent.base_policy.action_limits) * output
+        changes.append(float(np.linalg.norm(delta)))
+        if np.linalg.norm(g) > 0:
+            along.append(float(g @ delta) / float(np.linalg.norm(g)))
+        observation, _, terminated, truncated, _ = env.step(action)
+        assert not (terminated or truncated)
+    env.close()
+    assert len(along) > 300 and max(along) <= 1e-6  # actions in [-1, 1] round to float32 within 6e-8
+    assert np.median(changes) > 1e-3  # the learner does act
