@@ -79,4 +79,13 @@ def test_the_eval_table_reproduces_from_its_command(tmp_path):
     for key, row in fresh.items():
         for column, value in row.items():
             if column not in ("wall_time_s", "episodes"):
-                assert value == saved[key][column], (key, column)
+                assert _same(value, saved[key][column]), (key, column, value, saved[key][column])
+
+
+def _same(fresh: str, saved: str) -> bool:
+    """Equal text, or numbers equal to 1e-9 relative: the last digits of a float differ between CPUs (SIMD paths
+    of NumPy's reductions), seen on the storage's maximum rise of one row (a 6e-14 relative change)."""
+    try:
+        return fresh == saved or float(fresh) == pytest.approx(float(saved), rel=1e-9, abs=1e-15)
+    except ValueError:
+        return False
