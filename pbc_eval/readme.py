@@ -112,6 +112,11 @@ BLOCKS: tuple[Block, ...] = (
         "models/residual-sac-guarded-wide/comparison.md",
     ),
     Block(
+        "stress-plants",
+        ("python", "experiments/stress_plants.py", "--out", "models/stress-plants"),
+        "models/stress-plants/stress_plants.md",
+    ),
+    Block(
         "damping",
         (
             "python", "-m", "agents.compare", "--no-train", "--agents", "damping-tuned", "--runs", "models/damping",
