@@ -110,13 +110,16 @@ def markdown(results: dict[str, Any]) -> str:
     lines = [
         f"Single robot, position RMSE from {settings['starts']} seeded starts (seed {settings['starts_seed']}) per "
         f"plant, agents' training seeds {list(settings['seeds'])}: the base's IQM (m), then per agent the IQM change "
-        "against the base [95 % CI] (rliable) and, in brackets, the worst seed's change of the mean RMSE.",
+        "against the base [95 % CI] (rliable) and, in brackets, the worst seed's change of the mean RMSE; failures: "
+        f"episodes that ended early, of {settings['starts']} (base) and {settings['starts'] * len(settings['seeds'])} "
+        "(agent).",
     ]
     for task in settings["tasks"]:
         header = "| plant | " + " | ".join([BASE, *AGENTS]) + " |"
         lines += ["", f"**{task}**", "", header, "|---|" + "---|" * (1 + len(AGENTS))]
         for plant, rows in results[task].items():
-            cells = [f"{rows[BASE]['iqm_rmse']['iqm']:.3f}"]
+            base_failures = rows[BASE]["failures"]
+            cells = [f"{rows[BASE]['iqm_rmse']['iqm']:.3f}" + (f", {base_failures} failures" if base_failures else "")]
             for column in AGENTS:
                 change, worst = rows[column]["change_vs_base"], rows[column]["worst_seed_change"]
                 failures = rows[column]["failures"]
