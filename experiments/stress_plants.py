@@ -17,7 +17,7 @@ test starts of seeds 0 and 7, the selection starts of seed 1000 and the tuning s
 the statistics of the comparison (:func:`agents.compare.row_statistics`: rliable IQM change against the base with
 its 95 % stratified-bootstrap interval, and the worst seed's change of the mean RMSE).
 
-    python experiments/stress_plants.py                         # about 10 min on one core
+    python experiments/stress_plants.py                         # about 3 min on one core
     python experiments/stress_plants.py --starts 2 --plants delay-4 --tasks track --out /tmp/stress
 
 Writes ``<out>/stress_plants.json`` and ``<out>/stress_plants.md``.
