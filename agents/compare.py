@@ -103,6 +103,13 @@ PURE_WIDE_SELECTION = ["--eval-episodes", "128"]
 #: without the share, selected on 32 starts, 0.128 and 0.142 m (5 seeds: +3.1 % IQM at nominal, the do-no-harm bar is
 #: +2 %). The nominal plant is at the edge of ``randomized`` (its damping factor 0.01–1.5 never reaches 0).
 SAC_NOMINAL_SHARE = ["--nominal-share", "0.25"]
+#: The SAC residual's ``pbc-train`` arguments per task (agents ``residual-tuned-sac`` and, with the guard in training,
+#: ``residual-tuned-sac-guarded``).
+SAC_RESIDUAL = {
+    "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL, *SAC_NOMINAL_SHARE,
+              *PURE_WIDE_SELECTION],
+    "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *RESIDUAL],
+}  # fmt: skip
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     "residual-tuned": ("ppo", {
@@ -139,22 +146,14 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
                       "--gamma", "0.995", "--ent-coef", "auto_0.001", "--net-arch", "256", "256", "--history", "0",
                       *PURE_WIDE_SELECTION],
     }),
-    "residual-tuned-sac": ("sac", {
-        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL, *SAC_NOMINAL_SHARE,
-                  *PURE_WIDE_SELECTION],
-        "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *RESIDUAL],
-    }),
+    "residual-tuned-sac": ("sac", SAC_RESIDUAL),
     # the same SAC residual trained behind the passivity guard (the guard is stored in the agent, so it also acts at
     # test time): the critic learns the value of the guarded action, where ``residual-tuned-sac+guard`` is a learner
     # trained without the guard and guarded only at test time. Tracking, 5 seeds, 100 test starts: under
     # ``combined`` -33.0 % (guarded at test time only: -25.8 %), every seed within +3.9 % of its base everywhere
     # (unguarded: +5.7 % on ``ood-light``)
-    "residual-tuned-sac-guarded": ("sac", {
-        "track": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.3", *RESIDUAL, *SAC_NOMINAL_SHARE,
-                  *PURE_WIDE_SELECTION, "--passivity-guard"],
-        "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *RESIDUAL,
-                      "--passivity-guard"],
-    }),
+    "residual-tuned-sac-guarded": ("sac", {task: [*flags, "--passivity-guard"]
+                                           for task, flags in SAC_RESIDUAL.items()}),
     # certified (agents.certified): the learner picks the tuned law's damping matrix C(o) ≻ 0; no memory (its input
     # is the env observation), the same selection and training reward as the residuals
     "damping-tuned": ("ppo", {

@@ -105,6 +105,10 @@ def stress(args: Args) -> dict[str, Any]:
     return results
 
 
+def _failures(row: dict[str, Any]) -> str:
+    return f", {row['failures']} failures" if row["failures"] else ""
+
+
 def markdown(results: dict[str, Any]) -> str:
     settings = results["settings"]
     lines = [
@@ -118,14 +122,12 @@ def markdown(results: dict[str, Any]) -> str:
         header = "| plant | " + " | ".join([BASE, *AGENTS]) + " |"
         lines += ["", f"**{task}**", "", header, "|---|" + "---|" * (1 + len(AGENTS))]
         for plant, rows in results[task].items():
-            base_failures = rows[BASE]["failures"]
-            cells = [f"{rows[BASE]['iqm_rmse']['iqm']:.3f}" + (f", {base_failures} failures" if base_failures else "")]
+            cells = [f"{rows[BASE]['iqm_rmse']['iqm']:.3f}" + _failures(rows[BASE])]
             for column in AGENTS:
                 change, worst = rows[column]["change_vs_base"], rows[column]["worst_seed_change"]
-                failures = rows[column]["failures"]
                 cells.append(
                     f"{100 * change['change']:+.1f} % [{100 * change['low']:+.1f}, {100 * change['high']:+.1f}] "
-                    f"({100 * worst:+.1f} %)" + (f", {failures} failures" if failures else "")
+                    f"({100 * worst:+.1f} %)" + _failures(rows[column])
                 )
             lines.append(f"| `{plant}` | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
