@@ -16,14 +16,18 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
+from pbc_envs.actuator import Actuator
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.envs.stabilize import DiffDriveStabilizeEnv
 from pbc_envs.envs.track import DiffDriveTrackEnv
 from pbc_envs.references import CircleReference, LineReference, Reference
 from pbc_envs.robot_tasks import EPISODE_SECONDS
+from pbc_envs.traction import Traction
 
 __all__ = [
     "RobotParams",
+    "Traction",
+    "Actuator",
     "DiffDriveStabilizeEnv",
     "DiffDriveTrackEnv",
     "Reference",

@@ -24,7 +24,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pbc_envs import tasks
+from pbc_envs.actuator import Actuator, actuator_output
 from pbc_envs.dynamics import STATE_DIM, RobotParams, kinetic_energy, rk4_components, state_derivative
+from pbc_envs.traction import Traction, slip_energy, slip_rk4_components, slip_state_derivative, wheel_force_cap
 from pbc_envs.tasks import (
     STABILIZE_OBS_DIM,
     TRACK_OBS_DIM,
@@ -57,7 +59,7 @@ def _drop_stale_compilations() -> None:
     running its old compiled code. A hash of the three sources, stored beside the cache, decides.
     """
     here = Path(__file__)
-    sources = (here, here.with_name("dynamics.py"), here.with_name("tasks.py"))
+    sources = tuple(here.with_name(name) for name in ("_kernels.py", "dynamics.py", "tasks.py", "traction.py", "actuator.py"))
     stamp = hashlib.sha256(b"".join(source.read_bytes() for source in sources)).hexdigest()
     cache = here.parent / "__pycache__"
     marker = cache / "_kernels.equations"
@@ -110,6 +112,15 @@ COEFFICIENT_FIELDS = (
     COST_BOUND,
 ) = range(len(COEFFICIENT_FIELDS))
 
+#: Columns appended to a coefficient row when the plant has traction or motors (:func:`drivetrain_row`): the mass
+#: m (kg), the axle's lateral grip μN and one wheel's μN/2 (N), the cornering stiffness c (N·s/m), the track l (m),
+#: the yaw inertia Ĩ − m d² (kg·m²), the motors' retention e^{−dt/T} and largest change per period ρ dt.
+DRIVETRAIN_FIELDS = ("m", "lateral_limit", "wheel_limit", "stiffness", "track", "body_yaw_inertia", "retention",
+                     "max_change")  # fmt: skip
+(M, LATERAL_LIMIT, WHEEL_LIMIT, STIFFNESS, TRACK, BODY_YAW_INERTIA, RETENTION, MAX_CHANGE) = range(
+    len(COEFFICIENT_FIELDS), len(COEFFICIENT_FIELDS) + len(DRIVETRAIN_FIELDS)
+)
+
 
 def coefficient_row(
     params: RobotParams,
@@ -146,8 +157,33 @@ def coefficient_row(
     )
 
 
-def energies(states: NDArray[np.float64], coefficients: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The plant energy H of (N, 5) states, coefficients (14,) or (N, 14)."""
+def drivetrain_row(
+    base: NDArray[np.float64],
+    params: RobotParams,
+    traction: Traction | None,
+    actuator: Actuator | None,
+    dt: float,
+) -> NDArray[np.float64]:
+    """A coefficient row ``base`` (:func:`coefficient_row`) extended by :data:`DRIVETRAIN_FIELDS`; the fields of an
+    absent part are placeholders its step never reads."""
+    lateral = traction.lateral_limit(params.m) if traction is not None else np.inf
+    wheel = traction.wheel_limit(params.m) if traction is not None else np.inf
+    stiffness = traction.stiffness if traction is not None else 0.0
+    retention = actuator.retention(dt) if actuator is not None else 0.0
+    max_change = actuator.rate_limit * dt if actuator is not None else np.inf
+    extra = [params.m, lateral, wheel, stiffness, params.l, params.inertia_tilde - params.m * params.d**2, retention,
+             max_change]  # fmt: skip
+    return np.concatenate([base, np.asarray(extra, dtype=np.float64)])
+
+
+def energies(states: NDArray[np.float64], coefficients: NDArray[np.float64], slip: bool = False) -> NDArray[np.float64]:
+    """The plant energy H of (N, 5) states (or (N, ≥ 6) with ``slip``: :func:`pbc_envs.traction.slip_energy`),
+    coefficients (14,) or (N, 14) (drivetrain rows with ``slip``)."""
+    if slip:
+        c = coefficients
+        return slip_energy(
+            states[:, 3], states[:, 4], states[:, 5], c[..., M], c[..., D], c[..., MASS_TILDE], c[..., BODY_YAW_INERTIA]
+        )
     return kinetic_energy(states[:, 3], states[:, 4], coefficients[..., MASS_TILDE], coefficients[..., INERTIA_TILDE])
 
 
@@ -189,6 +225,11 @@ if NUMBA_ENABLED:
         state_derivative,
         rk4_components,
         kinetic_energy,
+        slip_state_derivative,
+        slip_rk4_components,
+        slip_energy,
+        wheel_force_cap,
+        actuator_output,
         stabilize_features,
         track_features,
         pose_cost_components,
@@ -455,6 +496,170 @@ def _transition_one(state, action, commanded, target, plant, h, substeps):  # pr
     new_state[3] = out[3]
     new_state[4] = out[4]
     return new_state, out[5], out[6], out[7], out[8], out[9], out[10]
+
+
+def drivetrain_components(
+    x: Any,
+    y: Any,
+    theta: Any,
+    v: Any,
+    omega: Any,
+    s: Any,
+    previous0: Any,
+    previous1: Any,
+    a0: Any,
+    a1: Any,
+    commanded0: Any,
+    commanded1: Any,
+    target_x: Any,
+    target_y: Any,
+    target_theta: Any,
+    c: Any,
+    h: float,
+    substeps: int,
+    slip: bool,
+    motors: bool,
+    slip_substeps: int,
+) -> tuple:
+    """:func:`transition_components` of a plant with traction (``slip``) and/or motors (``motors``).
+
+    The applied action (clipped) passes the motors (:func:`pbc_envs.actuator.actuator_output` from their previous
+    output ``previous``), is scaled by the action limits, then capped by the wheels' grip and integrated on the
+    slipping plant (:func:`pbc_envs.traction.slip_rk4_components`, ``slip_substeps`` RK4 steps per ``h``), or on
+    the paper's plant without ``slip``. ``s``/``previous`` are ignored (returned as given) where their part is off.
+
+    Returns:
+        ``(x, y, θ, v, ω, s, out0, out1, reward, terminated, diverged, out_of_arena, speed_limit, energy)``.
+    """
+    a0, a1 = _clip_unit(a0), _clip_unit(a1)
+    commanded0, commanded1 = _clip_unit(commanded0), _clip_unit(commanded1)
+    if motors:
+        a0 = actuator_output(previous0, a0, c[RETENTION], c[MAX_CHANGE])
+        a1 = actuator_output(previous1, a1, c[RETENTION], c[MAX_CHANGE])
+    u1, u2 = a0 * c[U1_MAX], a1 * c[U2_MAX]
+    if slip:
+        u1, u2 = wheel_force_cap(u1, u2, c[WHEEL_LIMIT], c[TRACK])
+        nx, ny, ntheta, nv, nomega, ns = slip_rk4_components(
+            x, y, theta, v, omega, s, u1, u2, c[D], c[M], c[MASS_TILDE], c[BODY_YAW_INERTIA], c[B_V], c[B_OMEGA],
+            c[LATERAL_LIMIT], c[STIFFNESS], h / slip_substeps, substeps * slip_substeps,
+        )  # fmt: skip
+    else:
+        nx, ny, ntheta, nv, nomega = rk4_components(
+            x, y, theta, v, omega, u1, u2, c[D], c[MASS_TILDE], c[INERTIA_TILDE], c[MD], c[B_V], c[B_OMEGA], h,
+            substeps,
+        )  # fmt: skip
+        ns = s
+    diverged, out_of_arena, speed_limit = failure_components(
+        nx, ny, ntheta, nv, nomega, c[ARENA_SIZE], c[V_MAX], c[OMEGA_MAX]
+    )
+    diverged = diverged | np.logical_not(np.abs(ns) < tasks.DIVERGENCE_BOUND)
+    nx = select(diverged, x, nx)
+    ny = select(diverged, y, ny)
+    ntheta = select(diverged, theta, ntheta)
+    nv = select(diverged, v, nv)
+    nomega = select(diverged, omega, nomega)
+    ns = select(diverged, s, ns)
+    terminated = diverged | out_of_arena | speed_limit
+    reward = reward_components(
+        nx, ny, ntheta, target_x, target_y, target_theta, commanded0, commanded1, c[HEADING_WEIGHT],
+        c[EFFORT_WEIGHT], c[COST_BOUND],
+    )  # fmt: skip
+    if slip:
+        energy = slip_energy(nv, nomega, ns, c[M], c[D], c[MASS_TILDE], c[BODY_YAW_INERTIA])
+    else:
+        energy = kinetic_energy(nv, nomega, c[MASS_TILDE], c[INERTIA_TILDE])
+    return (nx, ny, ntheta, nv, nomega, ns, a0, a1, reward, terminated, diverged, out_of_arena, speed_limit, energy)
+
+
+if NUMBA_ENABLED:
+    register_jitable(drivetrain_components)
+
+
+def drivetrain_transition(
+    states: NDArray[np.float64],
+    actions: ArrayLike,
+    commanded_actions: ArrayLike,
+    targets: NDArray[np.float64],
+    coefficients: NDArray[np.float64],
+    h: float,
+    substeps: int,
+    slip: bool,
+    motors: bool,
+    slip_substeps: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+    """Batched :func:`drivetrain_components`: :func:`transition` for states (N, 5 + slip + 2 motors) laid out
+    ``[x, y, θ, v, ω, (s), (a₁, a₂)]`` and drivetrain coefficient rows (:func:`drivetrain_row`)."""
+    n, width = states.shape
+    if coefficients.ndim == 1:
+        coefficients = coefficients[None]
+    slip_column = 5 if slip else -1
+    motor_column = 5 + int(slip) if motors else -1
+    if NUMBA_ENABLED:
+        new_states = np.empty((n, width))
+        rewards = np.empty(n)
+        flags = np.empty((n, 4), dtype=np.bool_)
+        energies_out = np.empty(n)
+        _drivetrain_rows(
+            states, np.asarray(actions, dtype=np.float64), np.asarray(commanded_actions, dtype=np.float64), targets,
+            coefficients, h, substeps, slip, motors, slip_substeps, slip_column, motor_column, new_states, rewards,
+            flags, energies_out,
+        )  # fmt: skip
+        return new_states, rewards, flags, energies_out
+    actions = np.asarray(actions, dtype=np.float64)
+    commanded_actions = np.asarray(commanded_actions, dtype=np.float64)
+    zeros = np.zeros(n)
+    s = states[:, slip_column] if slip else zeros
+    previous0, previous1 = (states[:, motor_column], states[:, motor_column + 1]) if motors else (zeros, zeros)
+    with np.errstate(invalid="ignore", over="ignore"):
+        out = drivetrain_components(
+            *states[:, :5].T, s, previous0, previous1, actions[:, 0], actions[:, 1], commanded_actions[:, 0],
+            commanded_actions[:, 1], targets[:, 0], targets[:, 1], targets[:, 2], coefficients.T, h, substeps, slip,
+            motors, slip_substeps,
+        )  # fmt: skip
+    new_states = np.empty((n, width))
+    new_states[:, :5] = np.stack(out[:5], axis=-1)
+    if slip:
+        new_states[:, slip_column] = out[5]
+    if motors:
+        new_states[:, motor_column] = out[6]
+        new_states[:, motor_column + 1] = out[7]
+    return new_states, out[8], np.stack(out[9:13], axis=-1), out[13]
+
+
+@_maybe_njit
+def _drivetrain_rows(
+    states, actions, commanded, targets, coefficients, h, substeps, slip, motors, slip_substeps, slip_column,
+    motor_column, new_states, rewards, flags, energies_out,
+):  # pragma: no cover - compiled  # fmt: skip
+    shared = coefficients.shape[0] == 1
+    plant = coefficients[0]
+    for row in range(states.shape[0]):
+        if not shared:
+            plant = coefficients[row]
+        s = states[row, slip_column] if slip else 0.0
+        previous0 = states[row, motor_column] if motors else 0.0
+        previous1 = states[row, motor_column + 1] if motors else 0.0
+        out = drivetrain_components(
+            states[row, 0], states[row, 1], states[row, 2], states[row, 3], states[row, 4], s, previous0, previous1,
+            actions[row, 0], actions[row, 1], commanded[row, 0], commanded[row, 1], targets[row, 0], targets[row, 1],
+            targets[row, 2], plant, h, substeps, slip, motors, slip_substeps,
+        )  # fmt: skip
+        new_states[row, 0] = out[0]
+        new_states[row, 1] = out[1]
+        new_states[row, 2] = out[2]
+        new_states[row, 3] = out[3]
+        new_states[row, 4] = out[4]
+        if slip:
+            new_states[row, slip_column] = out[5]
+        if motors:
+            new_states[row, motor_column] = out[6]
+            new_states[row, motor_column + 1] = out[7]
+        rewards[row] = out[8]
+        flags[row, 0] = out[9]
+        flags[row, 1] = out[10]
+        flags[row, 2] = out[11]
+        flags[row, 3] = out[12]
+        energies_out[row] = out[13]
 
 
 def pose_errors(states: NDArray[np.float64], targets: NDArray[np.float64]) -> tuple[NDArray, NDArray]:

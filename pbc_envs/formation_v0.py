@@ -396,10 +396,10 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         self.action_spaces = self._action_spaces
         # state(): every robot's [x, y, θ, v, ω]. θ is not wrapped and a terminal state may lie beyond the arena and
         # speed bounds, so the space is every finite float32 (state() clips to it: a no-op short of divergence).
-        self.state_space = spaces.Box(-_FLOAT32_MAX, _FLOAT32_MAX, (len(self.robots) * dynamics.STATE_DIM,), np.float32)
+        self.state_space = spaces.Box(-_FLOAT32_MAX, _FLOAT32_MAX, (len(self.robots) * cfg.state_dim,), np.float32)
 
         self._rng = np.random.default_rng()
-        self.states = np.zeros((len(self.robots), dynamics.STATE_DIM))
+        self.states = np.zeros((len(self.robots), cfg.state_dim))
         self.time = 0.0
         self._steps = 0
         #: Each robot's plant coefficients for the episode (None: the configured plant for all).
@@ -555,7 +555,7 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         states[1:] = sample_pose_states((rng,) * self.n_followers, states[0, :3] + self.offsets, *spread)
         for index, name in enumerate(self.followers, start=1):
             states[index] = given.get(name, states[index])
-        self.states = states
+        self.states = self.config.pad_states(states)
         _, self._coefficients = task.sample_plants((rng,) * n_robots)
         self._action_delay.reset()
         self._action_delay.set_delays(task.sample_delays((rng,) * n_robots))

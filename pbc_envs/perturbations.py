@@ -16,7 +16,8 @@ assume no damping), so each one is a mismatch between the plant and the model a 
   step n − k (zeros for the first k steps of an episode). The effort term of the reward uses the commanded action.
   A pair ``(k_min, k_max)`` draws k ~ U{k_min, …, k_max} per episode (per robot), after the plant.
 * **Domain randomization** — ``randomization``: a mapping from ``"m"``, ``"I"``, ``"J"``, ``"d"`` and
-  ``"damping"`` to a multiplicative range ``(low, high)``, ``0 < low ≤ high``. At every reset the plant uses
+  ``"damping"`` (and, with traction or motors, ``"mu"``, ``"stiffness"``, ``"time_constant"``, ``"rate_limit"``)
+  to a multiplicative range ``(low, high)``, ``0 < low ≤ high``. At every reset the plant uses
   ``params.<name> · U(low, high)`` (and ``damping · U(low, high)``, one factor for both channels), drawn from
   ``np_random`` after the initial state, in the order of :data:`RANDOMIZABLE` (so a given seed starts from the
   same state with or without randomization). ``nominal_params`` are never randomized.
@@ -49,10 +50,18 @@ __all__ = [
     "validate_randomization",
     "check_randomized_plants",
     "sample_plant",
+    "sample_drivetrain",
+    "PLANT_RANDOMIZABLE",
+    "DRIVETRAIN_RANDOMIZABLE",
 ]
 
 #: Quantities :func:`sample_plant` can randomize, in the order their factors are drawn.
-RANDOMIZABLE = ("m", "I", "J", "d", "damping")
+PLANT_RANDOMIZABLE = ("m", "I", "J", "d", "damping")
+#: Fields of the traction (:class:`pbc_envs.traction.Traction`) and motors (:class:`pbc_envs.actuator.Actuator`)
+#: that :func:`sample_drivetrain` can randomize, drawn after the plant's (so a seed's plant is the same with them).
+DRIVETRAIN_RANDOMIZABLE = ("mu", "stiffness", "time_constant", "rate_limit")
+#: Every randomizable quantity, in the order their factors are drawn.
+RANDOMIZABLE = PLANT_RANDOMIZABLE + DRIVETRAIN_RANDOMIZABLE
 
 
 def validate_noise_std(std: ArrayLike) -> NDArray[np.float64]:
@@ -237,8 +246,8 @@ def check_randomized_plants(
     """Refuse ranges under which a sampled plant could leave :data:`pbc_envs.dynamics.PARAM_RANGES` (raised at
     construction, naming ``randomization``, instead of at some later reset)."""
     for name, (low, high) in ranges.items():
-        if name == "damping":
-            continue  # any finite damping >= 0 is a valid plant
+        if name not in PLANT_RANDOMIZABLE or name == "damping":
+            continue  # any finite damping >= 0 is a valid plant; the drivetrain's are checked by its owner
         for factor in (low, high):
             try:
                 dataclasses.replace(params, **{name: getattr(params, name) * factor})
@@ -264,10 +273,26 @@ def sample_plant(
     """
     if not ranges:
         return params, damping if size is None else np.broadcast_to(damping, (size, 2)).copy()
-    factors = {name: rng.uniform(*ranges[name], size=size) for name in RANDOMIZABLE if name in ranges}
+    factors = {name: rng.uniform(*ranges[name], size=size) for name in PLANT_RANDOMIZABLE if name in ranges}
+    if not factors:
+        return params, damping if size is None else np.broadcast_to(damping, (size, 2)).copy()
     damping_factor = factors.pop("damping", 1.0)
     sampled = dataclasses.replace(params, **{name: getattr(params, name) * f for name, f in factors.items()})
     scaled_damping = np.asarray(damping_factor, dtype=np.float64)[..., None] * damping
     if size is not None:
         scaled_damping = np.broadcast_to(scaled_damping, (size, 2)).copy()
     return sampled, scaled_damping
+
+
+def sample_drivetrain(rng: np.random.Generator, traction: Any, actuator: Any, ranges: Mapping[str, tuple[float, float]]):
+    """Draw one episode's traction and motors: each field of :data:`DRIVETRAIN_RANDOMIZABLE` in ``ranges`` times
+    ``U(low, high)``, in that order; returns ``(traction, actuator)`` (unchanged, nothing drawn, without ranges)."""
+    factors = {name: rng.uniform(*ranges[name]) for name in DRIVETRAIN_RANDOMIZABLE if name in ranges}
+    if traction is not None:
+        fields = {name: getattr(traction, name) * factors[name] for name in ("mu", "stiffness") if name in factors}
+        traction = dataclasses.replace(traction, **fields) if fields else traction
+    if actuator is not None:
+        fields = {name: getattr(actuator, name) * factors[name] for name in ("time_constant", "rate_limit")
+                  if name in factors}  # fmt: skip
+        actuator = dataclasses.replace(actuator, **fields) if fields else actuator
+    return traction, actuator

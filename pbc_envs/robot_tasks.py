@@ -23,8 +23,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pbc_envs import _kernels, dynamics, perturbations, tasks, validation
+from pbc_envs import _kernels, dynamics, perturbations, tasks, traction, validation
+from pbc_envs.actuator import Actuator
 from pbc_envs.dynamics import RobotParams
+from pbc_envs.traction import Traction
 from pbc_envs.references import Reference, make_reference
 
 __all__ = [
@@ -89,6 +91,8 @@ class RobotTaskConfig:
         observation_noise: ArrayLike = 0.0,
         control_delay: int | tuple[int, int] = 0,
         randomization: Any = None,
+        traction: Traction | None = None,
+        actuator: Actuator | None = None,
     ) -> None:
         self.dt = validation.check_positive(
             dt, "dt", "s", minimum=validation.DT_RANGE[0], maximum=validation.DT_RANGE[1]
@@ -132,6 +136,24 @@ class RobotTaskConfig:
         self.control_delay = perturbations.validate_delay(control_delay)
         self.randomization = perturbations.validate_randomization(randomization)
         perturbations.check_randomized_plants(self.params, self.damping, self.randomization)
+        # Wheels that slip and motors that lag (pbc_envs.traction, pbc_envs.actuator); None is the paper's plant.
+        if traction is not None and not isinstance(traction, Traction):
+            raise validation.ArgumentTypeError(f"traction must be None or a pbc_envs.Traction, got {traction!r}")
+        if actuator is not None and not isinstance(actuator, Actuator):
+            raise validation.ArgumentTypeError(f"actuator must be None or a pbc_envs.Actuator, got {actuator!r}")
+        self.traction, self.actuator = traction, actuator
+        for name, part, owner in (("mu", traction, "traction"), ("stiffness", traction, "traction"),
+                                  ("time_constant", actuator, "actuator"), ("rate_limit", actuator, "actuator")):  # fmt: skip
+            if name in self.randomization and part is None:
+                raise ValueError(f"randomization[{name!r}] needs {owner}= (a pbc_envs.{owner.capitalize()}), got None")
+        #: Whether the plant slips / has motors (then the state carries s / the motors' output, see ``state_dim``).
+        self.slip, self.motors = traction is not None, actuator is not None
+        self.extended = self.slip or self.motors
+        #: Entries of the plant state: ``[x, y, θ, v, ω]``, then ``s`` with traction, then the motors' output
+        #: ``[a₁, a₂]`` (action units) with an actuator.
+        self.state_dim = dynamics.STATE_DIM + int(self.slip) + 2 * int(self.motors)
+        #: RK4 steps per ``h`` of the slipping plant: h · rate ≤ 1 for the stiffest plant randomization can draw.
+        self.slip_substeps = self._slip_substeps() if traction is not None else 1
         #: The fused step's coefficient row of the configured plant ``params``/``damping``.
         self.transition_coefficients = self.coefficients_for(self.params, self.damping)
 
@@ -155,13 +177,44 @@ class RobotTaskConfig:
         bounds."""
         return validation.validate_state(state, name, self.arena_size, self.velocity_limits, MAX_HEADING)
 
+    def _slip_substeps(self) -> int:
+        assert self.traction is not None
+        ranges = self.randomization
+        low = {name: ranges.get(name, (1.0, 1.0))[0] for name in ("m", "I", "J")}
+        high = {name: ranges.get(name, (1.0, 1.0))[1] for name in ("d", "stiffness")}
+        stiffest = self.params.scaled(**low, d=high["d"])
+        rate = traction.slip_rate(stiffest, self.traction) * high["stiffness"]
+        steps = max(1, math.ceil(self.h * rate))
+        if steps > validation.MAX_SUBSTEPS:
+            raise ValueError(
+                f"traction: Traction.stiffness = {self.traction.stiffness:g} N·s/m needs {steps} RK4 steps per "
+                f"h = {self.h:g} s (at most {validation.MAX_SUBSTEPS}); lower the stiffness or dt"
+            )
+        return steps
+
     def sample_plant(self, rng: np.random.Generator) -> tuple[RobotParams, NDArray]:
         """Plant parameters and damping for one robot's episode: ``params``/``damping`` randomized."""
         return perturbations.sample_plant(rng, self.params, self.damping, self.randomization)
 
-    def coefficients_for(self, params: RobotParams, damping: NDArray) -> NDArray[np.float64]:
-        """The fused step's coefficient row for one plant (scalar ``params``, ``damping`` (2,))."""
-        return _kernels.coefficient_row(
+    def sample_coefficients(self, rng: np.random.Generator) -> tuple[tuple[RobotParams, NDArray], NDArray]:
+        """One robot's episode plant, ``((params, damping), coefficient row)``: the plant, then the traction and
+        motors, randomized in this order (:func:`pbc_envs.perturbations.sample_drivetrain`)."""
+        params, damping = self.sample_plant(rng)
+        if not self.extended:
+            return (params, damping), self.coefficients_for(params, damping)
+        grip, motors = perturbations.sample_drivetrain(rng, self.traction, self.actuator, self.randomization)
+        return (params, damping), self.coefficients_for(params, damping, grip, motors)
+
+    def coefficients_for(
+        self,
+        params: RobotParams,
+        damping: NDArray,
+        traction: Traction | None = None,
+        actuator: Actuator | None = None,
+    ) -> NDArray[np.float64]:
+        """The fused step's coefficient row for one plant (scalar ``params``, ``damping`` (2,)); with traction or
+        motors configured, the drivetrain row (default: the configured ``traction`` and ``actuator``)."""
+        row = _kernels.coefficient_row(
             params,
             damping,
             self.action_limits,
@@ -171,6 +224,24 @@ class RobotTaskConfig:
             self.effort_weight,
             self.cost_bound,
         )
+        if not self.extended:
+            return row
+        traction = self.traction if traction is None else traction
+        actuator = self.actuator if actuator is None else actuator
+        return _kernels.drivetrain_row(row, params, traction, actuator, self.dt)
+
+    def pad_states(self, states: NDArray) -> NDArray[np.float64]:
+        """States (N, 5) as plant states (N, ``state_dim``): no slip and motors at rest (zeros); wider given."""
+        states = np.asarray(states, dtype=np.float64)
+        if states.shape[-1] == self.state_dim:
+            return states
+        padded = np.zeros(states.shape[:-1] + (self.state_dim,))
+        padded[..., : dynamics.STATE_DIM] = states[..., : dynamics.STATE_DIM]
+        return padded
+
+    def energies(self, states: NDArray, coefficients: NDArray) -> NDArray[np.float64]:
+        """The plant energy H of (N, ``state_dim``) states with their coefficient rows."""
+        return _kernels.energies(states, coefficients, self.slip)
 
     def transition(
         self,
@@ -184,6 +255,11 @@ class RobotTaskConfig:
         energies)``, flags ``[terminated, diverged, out_of_arena, speed_limit]``; the reward is
         :func:`pbc_envs.tasks.task_reward` at the new state with the commanded action."""
         coefficients = self.transition_coefficients if coefficients is None else coefficients
+        if self.extended:
+            return _kernels.drivetrain_transition(
+                states, applied_actions, commanded_actions, targets, coefficients, self.h, self.substeps,
+                self.slip, self.motors, self.slip_substeps,
+            )  # fmt: skip
         return _kernels.transition(
             states, applied_actions, commanded_actions, targets, coefficients, self.h, self.substeps
         )
@@ -305,8 +381,8 @@ class RobotTask(ControllerModel):
         config = self.config
         if not config.randomization:
             return [(config.params, config.damping)] * len(rngs), None
-        plants = [config.sample_plant(rng) for rng in rngs]
-        return plants, np.stack([config.coefficients_for(params, damping) for params, damping in plants])
+        drawn = [config.sample_coefficients(rng) for rng in rngs]
+        return [plant for plant, _ in drawn], np.stack([row for _, row in drawn])
 
     def sample_delays(self, rngs) -> NDArray[np.int64]:
         """Each robot's control delay for the episode, drawn from ``rngs[i]`` (a fixed delay draws nothing)."""
@@ -320,6 +396,7 @@ class RobotTask(ControllerModel):
         generator per robot (the single and vector envs) that is state, plant, delay per robot.
         """
         states = self.sample_initial(rngs) if states is None else np.array(states, dtype=np.float64)
+        states = self.config.pad_states(states)
         plants, coefficients = self.sample_plants(rngs)
         return states, plants, coefficients, self.sample_delays(rngs)
 
@@ -375,9 +452,16 @@ class RobotTask(ControllerModel):
         ``flags = (diverged, out_of_arena, speed_limit)``; equal to row 0 of :meth:`step` (tested).
         """
         config = self.config
-        new_state, reward, terminated, diverged, out_of_arena, speed_limit, energy = _kernels.transition_one(
-            state, applied, commanded, self.target_one(step), coefficients, config.h, config.substeps
-        )
+        if config.extended:
+            new_states, rewards, flags, energies = config.transition(
+                state[None], applied[None], commanded[None], self.target_one(step)[None], coefficients
+            )
+            new_state, reward, energy = new_states[0], float(rewards[0]), float(energies[0])
+            terminated, diverged, out_of_arena, speed_limit = (bool(flag) for flag in flags[0])
+        else:
+            new_state, reward, terminated, diverged, out_of_arena, speed_limit, energy = _kernels.transition_one(
+                state, applied, commanded, self.target_one(step), coefficients, config.h, config.substeps
+            )
         if terminated:  # a terminating failure's step earns 0 (tasks.forfeit_on_failure)
             reward = 0.0
         truncated = step >= config.episode_steps or self.truncated_one(step)
@@ -415,10 +499,10 @@ class RobotTask(ControllerModel):
         info = self.info(state[None], np.array([step]))
         return {key: value[0].item() if value.ndim == 1 else value[0].copy() for key, value in info.items()}
 
-    @staticmethod
-    def energies(states: NDArray, coefficients: NDArray) -> NDArray[np.float64]:
-        """The plant energy H of (N, 5) states with their coefficient rows ((14,) or (N, 14))."""
-        return _kernels.energies(states, coefficients)
+    def energies(self, states: NDArray, coefficients: NDArray) -> NDArray[np.float64]:
+        """The plant energy H of (N, ``state_dim``) states with their coefficient rows ((14,) or (N, 14); the
+        drivetrain rows with traction or motors)."""
+        return self.config.energies(states, coefficients)
 
 
 class StabilizeTask(RobotTask):

@@ -157,7 +157,7 @@ class DiffDriveVectorEnv(VectorEnv):
         self.action_space = broadcast_batch_space(self.single_action_space, self.num_envs)
         self.render_mode = None
         config = self.task.config
-        self.states = np.zeros((self.num_envs, dynamics.STATE_DIM))
+        self.states = np.zeros((self.num_envs, config.state_dim))
         self.steps = np.zeros(self.num_envs, dtype=np.int64)
         # Without randomization every env has the nominal plant: one (14,) row serves all (a read-only broadcast, no
         # per-env copy), and the kernel gets that row.

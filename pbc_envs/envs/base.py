@@ -70,7 +70,7 @@ class DiffDriveEnv(RenderMixin, ControllerModel, gym.Env):
         #: The plant of the current episode (differs from config.params under domain randomization).
         self.plant_params, self.plant_damping = self.config.params, self.config.damping
         self._coefficients = self.config.transition_coefficients
-        self.state = np.zeros(dynamics.STATE_DIM)
+        self.state = np.zeros(self.config.state_dim)
         self.time = 0.0
         self._steps = 0
         self._path: list[NDArray] = []
