@@ -1,0 +1,258 @@
+"""Wheels that slip and motors that lag: the physics against references, its limits, and the env options."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from scipy.integrate import solve_ivp
+
+import pbc_envs
+from pbc_envs import Actuator, RobotParams, Traction, actuator, dynamics, traction
+from pbc_envs.formation_v0 import parallel_env
+
+PARAMS = RobotParams()
+TASK_IDS = ("pbc_envs/DiffDriveStabilize-v2", "pbc_envs/DiffDriveTrack-v2")
+
+
+def _inputs(t: float) -> np.ndarray:
+    """A rich input signal (N, N·m), well beyond the grip of wet floors."""
+    return np.array([30.0 * math.sin(1.3 * t) + 5.0, 20.0 * math.cos(0.7 * t) - 8.0 * math.sin(2.9 * t)])
+
+
+def _slip_rhs(grip: Traction, damping=(2.0, 1.0)):
+    return lambda t, z: traction.slip_vector_field(z, _inputs(t), PARAMS, grip, damping)
+
+
+@pytest.mark.parametrize("grip", [Traction(mu=0.3, stiffness=50.0), Traction(mu=0.05, stiffness=400.0)])
+def test_energy_balance_along_solve_ivp(grip):
+    """dH/dt = yᵀū − b_v v² − b_ω ω² + s F_s ≤ yᵀū pointwise (ū the transmitted input), and H(T) − H(0) ≤ ∫ yᵀū."""
+    damping = (2.0, 1.0)
+    z0 = np.array([0.3, -0.2, 0.4, 0.5, -0.3, 0.05])
+    solution = solve_ivp(_slip_rhs(grip, damping), (0.0, 8.0), z0, method="DOP853", rtol=1e-10, atol=1e-12,
+                         dense_output=True)  # fmt: skip
+    times = np.linspace(0.0, 8.0, 2001)
+    states = solution.sol(times).T
+    energy = traction.slip_hamiltonian(states, PARAMS)
+    transmitted = traction.transmitted_inputs(np.stack([_inputs(t) for t in times]), PARAMS, grip)
+    supply = states[:, 3] * transmitted[:, 0] + states[:, 4] * transmitted[:, 1]
+    # the chain rule on H = ½ νᵀ M ν with the vector field, against the balance's right-hand side
+    derivative = np.stack([_slip_rhs(grip, damping)(t, z) for t, z in zip(times, states, strict=True)])
+    v, omega, s = states[:, 3], states[:, 4], states[:, 5]
+    v_dot, omega_dot, s_dot = derivative[:, 3], derivative[:, 4], derivative[:, 5]
+    lateral = s + PARAMS.d * omega
+    body_yaw = PARAMS.inertia_tilde - PARAMS.m * PARAMS.d**2
+    chain = PARAMS.mass_tilde * v * v_dot + PARAMS.m * lateral * (s_dot + PARAMS.d * omega_dot)
+    chain = chain + body_yaw * omega * omega_dot
+    friction = s * traction.lateral_force(states, PARAMS, grip)
+    balance = supply - damping[0] * v**2 - damping[1] * omega**2 + friction
+    assert np.max(np.abs(chain - balance)) < 1e-9 * max(1.0, np.max(np.abs(supply)))
+    assert np.all(friction <= 0.0)
+    assert np.all(chain <= supply + 1e-9)
+    # the integral form: the stored energy never exceeds what the port supplied
+    supplied = np.concatenate([[0.0], np.cumsum(0.5 * (supply[1:] + supply[:-1]) * np.diff(times))])
+    assert np.all(energy - energy[0] <= supplied + 1e-6)
+    assert np.ptp(states[:, 5]) > 1e-3  # it does slip
+    assert np.any(np.abs(transmitted) < 0.99 * np.abs(np.stack([_inputs(t) for t in times])))  # the cap binds
+
+
+def test_no_slip_at_zero_slip_is_the_paper_plant():
+    """With s = 0 and unbounded grip, the (x, y, θ, v) rates are the paper's; ω̇ equals it once s stays 0."""
+    grip = Traction(mu=1e6, stiffness=1.0)
+    state = np.array([0.1, 0.2, 0.3, 0.7, -0.4])
+    inputs = np.array([3.0, -1.5])
+    slipping = traction.slip_vector_field(np.append(state, 0.0), inputs, PARAMS, grip)
+    paper = dynamics.vector_field(state, inputs, PARAMS)
+    np.testing.assert_allclose(slipping[:4], paper[:4], rtol=1e-9, atol=1e-12)
+    assert slipping[3] == pytest.approx(paper[3], rel=1e-6)
+
+
+def test_slip_converges_to_the_no_slip_plant_as_grip_grows():
+    """Under the same held inputs, the slipping trajectory tends to the paper's as μ and c grow."""
+    state0 = np.array([0.0, 0.0, 0.2, 0.3, 0.1])
+    dt, steps = 0.05, 60
+    inputs = np.stack([_inputs(k * dt) for k in range(steps)])
+    reference = [state0]
+    for u in inputs:
+        reference.append(dynamics.rk4_step(reference[-1], u, PARAMS, dt, substeps=20))
+    errors = []
+    for mu, stiffness in ((0.5, 50.0), (5.0, 500.0), (50.0, 5000.0), (500.0, 50000.0)):
+        grip = Traction(mu=mu, stiffness=stiffness)
+        rate = traction.slip_rate(PARAMS, grip)
+        substeps = max(20, math.ceil(dt * rate * 1.5))
+        z = np.append(state0, 0.0)
+        worst = 0.0
+        for k, u in enumerate(inputs):
+            z = traction.slip_rk4_step(z, u, PARAMS, grip, dt, substeps=substeps)
+            worst = max(worst, float(np.max(np.abs(z[:5] - reference[k + 1]))))
+        errors.append(worst)
+    assert all(later < earlier for earlier, later in zip(errors, errors[1:], strict=False)), errors
+    assert errors[0] > 0.1 and errors[-1] < 2e-3, errors
+
+
+def test_env_state_layout_and_default_unchanged():
+    """``traction``/``actuator`` None is the paper's env bit for bit; with them the state grows by s and a."""
+    for env_id in TASK_IDS:
+        plain, explicit = gym.make(env_id), gym.make(env_id, traction=None, actuator=None)
+        a, _ = plain.reset(seed=3)
+        b, _ = explicit.reset(seed=3)
+        rng = np.random.default_rng(0)
+        for _ in range(50):
+            action = rng.uniform(-1, 1, 2).astype(np.float32)
+            a, ra, *_, ia = plain.step(action)
+            b, rb, *_, ib = explicit.step(action)
+        assert np.array_equal(a, b) and ra == rb and np.array_equal(ia["state"], ib["state"])
+        assert ia["state"].shape == (5,)
+        slipping = gym.make(env_id, traction=Traction(mu=0.4, stiffness=80.0))
+        _, info = slipping.reset(seed=3)
+        assert info["state"].shape == (6,) and info["state"][5] == 0.0
+        both = gym.make(env_id, traction=Traction(), actuator=Actuator(0.1, 4.0))
+        _, info = both.reset(seed=3)
+        assert info["state"].shape == (8,)
+
+
+def test_instant_motors_are_no_motors_bit_for_bit():
+    """Actuator(T = 0, ρ = ∞) applies the command itself: the trajectory equals the env without it."""
+    plain = gym.make(TASK_IDS[1])
+    instant = gym.make(TASK_IDS[1], actuator=Actuator(time_constant=0.0, rate_limit=math.inf))
+    plain.reset(seed=1)
+    instant.reset(seed=1)
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        action = rng.uniform(-1.2, 1.2, 2).astype(np.float32)
+        _, ra, *_, ia = plain.step(action)
+        _, rb, *_, ib = instant.step(action)
+        assert np.array_equal(ia["state"], ib["state"][:5]) and ra == rb
+        np.testing.assert_array_equal(ib["state"][5:], np.clip(action, -1, 1).astype(np.float64))
+
+
+def test_motor_lag_and_slew_rate():
+    """The first-order lag reaches 1 − e^{−t/T} of a step; the slew rate caps every change at ρ dt."""
+    dt, lag = 0.05, Actuator(time_constant=0.2)
+    retention = lag.retention(dt)
+    output = 0.0
+    for _ in range(8):
+        output = actuator.actuator_output(output, 1.0, retention, math.inf)
+    assert output == pytest.approx(1.0 - math.exp(-8 * dt / 0.2), rel=1e-12)
+    slew = Actuator(time_constant=0.0, rate_limit=4.0)
+    outputs = [0.0]
+    for command in (1.0, 1.0, 1.0, -1.0, -1.0):
+        outputs.append(float(actuator.actuator_output(outputs[-1], command, 0.0, slew.rate_limit * dt)))
+    np.testing.assert_allclose(outputs, [0.0, 0.2, 0.4, 0.6, 0.4, 0.2], atol=1e-12)
+    env = gym.make(TASK_IDS[0], actuator=Actuator(time_constant=0.0, rate_limit=4.0))
+    env.reset(seed=0)
+    previous = np.zeros(2)
+    for _ in range(10):
+        *_, info = env.step(np.array([1.0, -1.0], dtype=np.float32))
+        assert np.all(np.abs(info["state"][5:] - previous) <= 4.0 * 0.05 + 1e-12)
+        previous = info["state"][5:]
+
+
+def test_env_step_matches_the_reference_integrator():
+    """The env's compiled slipping step equals :func:`pbc_envs.traction.slip_rk4_step` with the same substeps."""
+    grip = Traction(mu=0.3, stiffness=100.0)
+    env = gym.make(TASK_IDS[1], traction=grip).unwrapped
+    env.reset(seed=2)
+    state = env.state.copy()
+    action = np.array([0.8, -0.6], dtype=np.float32)
+    *_, info = env.step(action)
+    limits = np.array(env.action_limits)
+    expected = traction.slip_rk4_step(state, action.astype(np.float64) * limits, PARAMS, grip, env.config.dt,
+                                      substeps=env.config.slip_substeps)  # fmt: skip
+    np.testing.assert_allclose(info["state"], expected, rtol=1e-12, atol=1e-12)
+    assert info["energy"] == pytest.approx(float(traction.slip_hamiltonian(expected, PARAMS)), rel=1e-12)
+
+
+@pytest.mark.parametrize("env_id", TASK_IDS)
+def test_check_env_with_traction_and_motors(env_id):
+    env = gym.make(env_id, traction=Traction(mu=0.2, stiffness=60.0), actuator=Actuator(0.1, 5.0)).unwrapped
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env, skip_render_check=True)
+    assert [str(w.message) for w in caught] == []
+
+
+def test_vector_env_rows_equal_single_envs():
+    kwargs = {"traction": Traction(mu=0.3, stiffness=80.0), "actuator": Actuator(0.05, 6.0),
+              "randomization": {"m": (0.8, 1.2), "mu": (0.5, 2.0), "time_constant": (0.5, 2.0)}}  # fmt: skip
+    vector = gym.make_vec(TASK_IDS[1], num_envs=3, vectorization_mode="vector_entry_point", **kwargs)
+    singles = [gym.make(TASK_IDS[1], **kwargs) for _ in range(3)]
+    vector.reset(seed=[10, 11, 12])
+    for index, env in enumerate(singles):
+        env.reset(seed=10 + index)
+    rng = np.random.default_rng(5)
+    for _ in range(40):
+        actions = rng.uniform(-1, 1, (3, 2)).astype(np.float32)
+        _, rewards, _, _, info = vector.step(actions)
+        for index, env in enumerate(singles):
+            _, reward, *_, single_info = env.step(actions[index])
+            np.testing.assert_allclose(info["state"][index], single_info["state"], rtol=1e-12, atol=1e-13)
+            assert rewards[index] == pytest.approx(reward, rel=1e-12)
+
+
+def test_randomized_traction_draws_per_episode_and_keeps_the_plant_draws():
+    """The drivetrain's factors are drawn after the plant's: a seed's start and plant are those without them."""
+    ranges = {"m": (0.7, 1.5), "damping": (0.5, 1.0)}
+    plain = gym.make(TASK_IDS[0], damping=(1.0, 1.0), randomization=ranges).unwrapped
+    wet = gym.make(TASK_IDS[0], damping=(1.0, 1.0), traction=Traction(),
+                   randomization={**ranges, "mu": (0.1, 1.0), "stiffness": (0.5, 1.0)}).unwrapped  # fmt: skip
+    grips = set()
+    for seed in range(4):
+        _, a = plain.reset(seed=seed)
+        _, b = wet.reset(seed=seed)
+        np.testing.assert_array_equal(a["state"], b["state"][:5])
+        assert plain.plant_params == wet.plant_params
+        grips.add(float(wet._coefficients[15]))  # noqa: SLF001 - the lateral limit column
+    assert len(grips) == 4
+
+
+def test_formation_env_with_traction():
+    from pettingzoo.test import parallel_api_test
+
+    env = parallel_env(mode="track", traction=Traction(mu=0.3, stiffness=80.0), actuator=Actuator(0.1))
+    parallel_api_test(env, num_cycles=30)
+    env.reset(seed=0)
+    assert env.state().shape == (3 * 8,)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        ({"traction": "wet"}, TypeError, "traction must be None or a pbc_envs.Traction"),
+        ({"actuator": 0.1}, TypeError, "actuator must be None or a pbc_envs.Actuator"),
+        ({"tracton": Traction()}, TypeError, "tracton"),
+        ({"randomization": {"mu": (0.5, 1.0)}}, ValueError, "needs traction="),
+        ({"randomization": {"rate_limit": (0.5, 1.0)}}, ValueError, "needs actuator="),
+        ({"traction": Traction(stiffness=1e9)}, ValueError, "Traction.stiffness"),
+    ],
+)
+def test_env_refuses_bad_drivetrain_arguments(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        gym.make(TASK_IDS[1], **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("build", "match"),
+    [
+        (lambda: Traction(mu=-0.5), r"Traction\.mu must lie in"),
+        (lambda: Traction(mu=math.nan), r"Traction\.mu must lie in"),
+        (lambda: Traction(stiffness=0.0), r"Traction\.stiffness must lie in"),
+        (lambda: Traction(axle_load=1.5), r"Traction\.axle_load must lie in"),
+        (lambda: Actuator(time_constant=-0.1), r"Actuator\.time_constant must lie in"),
+        (lambda: Actuator(time_constant=math.inf), r"Actuator\.time_constant must lie in"),
+        (lambda: Actuator(rate_limit=0.0), r"Actuator\.rate_limit must lie in"),
+    ],
+)
+def test_parameters_refuse_impossible_values(build, match):
+    with pytest.raises(ValueError, match=match):
+        build()
+    with pytest.raises(TypeError, match="Traction.mu"):
+        Traction(mu="wet")  # type: ignore[arg-type]
+
+
+def test_exports():
+    assert pbc_envs.Traction is Traction and pbc_envs.Actuator is Actuator
