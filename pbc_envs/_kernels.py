@@ -26,7 +26,14 @@ from numpy.typing import ArrayLike, NDArray
 from pbc_envs import tasks
 from pbc_envs.actuator import Actuator, actuator_output
 from pbc_envs.dynamics import STATE_DIM, RobotParams, kinetic_energy, rk4_components, state_derivative
-from pbc_envs.traction import Traction, slip_energy, slip_rk4_components, slip_state_derivative, wheel_force_cap
+from pbc_envs.traction import (
+    Traction,
+    body_yaw_inertia,
+    slip_energy,
+    slip_rk4_components,
+    slip_state_derivative,
+    wheel_forces,
+)
 from pbc_envs.tasks import (
     STABILIZE_OBS_DIM,
     TRACK_OBS_DIM,
@@ -113,11 +120,11 @@ COEFFICIENT_FIELDS = (
 ) = range(len(COEFFICIENT_FIELDS))
 
 #: Columns appended to a coefficient row when the plant has traction or motors (:func:`drivetrain_row`): the mass
-#: m (kg), the axle's lateral grip μN and one wheel's μN/2 (N), the cornering stiffness c (N·s/m), the track l (m),
-#: the yaw inertia Ĩ − m d² (kg·m²), the motors' retention e^{−dt/T} and largest change per period ρ dt.
-DRIVETRAIN_FIELDS = ("m", "lateral_limit", "wheel_limit", "stiffness", "track", "body_yaw_inertia", "retention",
+#: m (kg), the axle's grip μN (N), the slip stiffness c (N·s/m), the track l (m), the body's yaw inertia I_b
+#: (kg·m²), a wheel's spin inertia J/r² (kg), the motors' retention e^{−dt/T} and largest change per period ρ dt.
+DRIVETRAIN_FIELDS = ("m", "lateral_limit", "stiffness", "track", "body_yaw_inertia", "wheel_mass", "retention",
                      "max_change")  # fmt: skip
-(M, LATERAL_LIMIT, WHEEL_LIMIT, STIFFNESS, TRACK, BODY_YAW_INERTIA, RETENTION, MAX_CHANGE) = range(
+(M, LATERAL_LIMIT, STIFFNESS, TRACK, BODY_YAW_INERTIA, WHEEL_MASS, RETENTION, MAX_CHANGE) = range(
     len(COEFFICIENT_FIELDS), len(COEFFICIENT_FIELDS) + len(DRIVETRAIN_FIELDS)
 )
 
@@ -167,23 +174,23 @@ def drivetrain_row(
     """A coefficient row ``base`` (:func:`coefficient_row`) extended by :data:`DRIVETRAIN_FIELDS`; the fields of an
     absent part are placeholders its step never reads."""
     lateral = traction.lateral_limit(params.m) if traction is not None else np.inf
-    wheel = traction.wheel_limit(params.m) if traction is not None else np.inf
     stiffness = traction.stiffness if traction is not None else 0.0
     retention = actuator.retention(dt) if actuator is not None else 0.0
     max_change = actuator.rate_limit * dt if actuator is not None else np.inf
-    extra = [params.m, lateral, wheel, stiffness, params.l, params.inertia_tilde - params.m * params.d**2, retention,
+    extra = [params.m, lateral, stiffness, params.l, body_yaw_inertia(params), params.J / params.r**2, retention,
              max_change]  # fmt: skip
     return np.concatenate([base, np.asarray(extra, dtype=np.float64)])
 
 
 def energies(states: NDArray[np.float64], coefficients: NDArray[np.float64], slip: bool = False) -> NDArray[np.float64]:
-    """The plant energy H of (N, 5) states (or (N, ≥ 6) with ``slip``: :func:`pbc_envs.traction.slip_energy`),
+    """The plant energy H of (N, 5) states (or (N, ≥ 8) with ``slip``: :func:`pbc_envs.traction.slip_energy`),
     coefficients (14,) or (N, 14) (drivetrain rows with ``slip``)."""
     if slip:
         c = coefficients
         return slip_energy(
-            states[:, 3], states[:, 4], states[:, 5], c[..., M], c[..., D], c[..., MASS_TILDE], c[..., BODY_YAW_INERTIA]
-        )
+            states[:, 3], states[:, 4], states[:, 5], states[:, 6], states[:, 7], c[..., M], c[..., D],
+            c[..., BODY_YAW_INERTIA], c[..., WHEEL_MASS], c[..., TRACK],
+        )  # fmt: skip
     return kinetic_energy(states[:, 3], states[:, 4], coefficients[..., MASS_TILDE], coefficients[..., INERTIA_TILDE])
 
 
@@ -228,7 +235,7 @@ if NUMBA_ENABLED:
         slip_state_derivative,
         slip_rk4_components,
         slip_energy,
-        wheel_force_cap,
+        wheel_forces,
         actuator_output,
         stabilize_features,
         track_features,
@@ -505,6 +512,8 @@ def drivetrain_components(
     v: Any,
     omega: Any,
     s: Any,
+    sigma_left: Any,
+    sigma_right: Any,
     previous0: Any,
     previous1: Any,
     a0: Any,
@@ -524,12 +533,13 @@ def drivetrain_components(
     """:func:`transition_components` of a plant with traction (``slip``) and/or motors (``motors``).
 
     The applied action (clipped) passes the motors (:func:`pbc_envs.actuator.actuator_output` from their previous
-    output ``previous``), is scaled by the action limits, then capped by the wheels' grip and integrated on the
-    slipping plant (:func:`pbc_envs.traction.slip_rk4_components`, ``slip_substeps`` RK4 steps per ``h``), or on
-    the paper's plant without ``slip``. ``s``/``previous`` are ignored (returned as given) where their part is off.
+    output ``previous``), is scaled by the action limits and drives the slipping plant
+    (:func:`pbc_envs.traction.slip_rk4_components`, ``slip_substeps`` RK4 steps per ``h``), or the paper's plant
+    without ``slip``. The slip (``s``, ``sigma_*``) and ``previous`` pass through unchanged where their part is off.
 
     Returns:
-        ``(x, y, θ, v, ω, s, out0, out1, reward, terminated, diverged, out_of_arena, speed_limit, energy)``.
+        ``(x, y, θ, v, ω, s, σ_L, σ_R, out0, out1, reward, terminated, diverged, out_of_arena, speed_limit,
+        energy)``.
     """
     a0, a1 = _clip_unit(a0), _clip_unit(a1)
     commanded0, commanded1 = _clip_unit(commanded0), _clip_unit(commanded1)
@@ -538,37 +548,43 @@ def drivetrain_components(
         a1 = actuator_output(previous1, a1, c[RETENTION], c[MAX_CHANGE])
     u1, u2 = a0 * c[U1_MAX], a1 * c[U2_MAX]
     if slip:
-        u1, u2 = wheel_force_cap(u1, u2, c[WHEEL_LIMIT], c[TRACK])
-        nx, ny, ntheta, nv, nomega, ns = slip_rk4_components(
-            x, y, theta, v, omega, s, u1, u2, c[D], c[M], c[MASS_TILDE], c[BODY_YAW_INERTIA], c[B_V], c[B_OMEGA],
-            c[LATERAL_LIMIT], c[STIFFNESS], h / slip_substeps, substeps * slip_substeps,
+        f_left, f_right = wheel_forces(u1, u2, c[TRACK])
+        nx, ny, ntheta, nv, nomega, ns, nl, nr = slip_rk4_components(
+            x, y, theta, v, omega, s, sigma_left, sigma_right, f_left, f_right, c[D], c[M], c[BODY_YAW_INERTIA],
+            c[WHEEL_MASS], c[TRACK], c[B_V], c[B_OMEGA], c[LATERAL_LIMIT], c[STIFFNESS], h / slip_substeps,
+            substeps * slip_substeps,
         )  # fmt: skip
     else:
         nx, ny, ntheta, nv, nomega = rk4_components(
             x, y, theta, v, omega, u1, u2, c[D], c[MASS_TILDE], c[INERTIA_TILDE], c[MD], c[B_V], c[B_OMEGA], h,
             substeps,
         )  # fmt: skip
-        ns = s
+        ns, nl, nr = s, sigma_left, sigma_right
     diverged, out_of_arena, speed_limit = failure_components(
         nx, ny, ntheta, nv, nomega, c[ARENA_SIZE], c[V_MAX], c[OMEGA_MAX]
     )
-    diverged = diverged | np.logical_not(np.abs(ns) < tasks.DIVERGENCE_BOUND)
+    bound = tasks.DIVERGENCE_BOUND
+    slip_finite = (np.abs(ns) < bound) & (np.abs(nl) < bound) & (np.abs(nr) < bound)
+    diverged = diverged | np.logical_not(slip_finite)
     nx = select(diverged, x, nx)
     ny = select(diverged, y, ny)
     ntheta = select(diverged, theta, ntheta)
     nv = select(diverged, v, nv)
     nomega = select(diverged, omega, nomega)
     ns = select(diverged, s, ns)
+    nl = select(diverged, sigma_left, nl)
+    nr = select(diverged, sigma_right, nr)
     terminated = diverged | out_of_arena | speed_limit
     reward = reward_components(
         nx, ny, ntheta, target_x, target_y, target_theta, commanded0, commanded1, c[HEADING_WEIGHT],
         c[EFFORT_WEIGHT], c[COST_BOUND],
     )  # fmt: skip
     if slip:
-        energy = slip_energy(nv, nomega, ns, c[M], c[D], c[MASS_TILDE], c[BODY_YAW_INERTIA])
+        energy = slip_energy(nv, nomega, ns, nl, nr, c[M], c[D], c[BODY_YAW_INERTIA], c[WHEEL_MASS], c[TRACK])
     else:
         energy = kinetic_energy(nv, nomega, c[MASS_TILDE], c[INERTIA_TILDE])
-    return (nx, ny, ntheta, nv, nomega, ns, a0, a1, reward, terminated, diverged, out_of_arena, speed_limit, energy)
+    return (nx, ny, ntheta, nv, nomega, ns, nl, nr, a0, a1, reward, terminated, diverged, out_of_arena, speed_limit,
+            energy)  # fmt: skip
 
 
 if NUMBA_ENABLED:
@@ -587,13 +603,13 @@ def drivetrain_transition(
     motors: bool,
     slip_substeps: int,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
-    """Batched :func:`drivetrain_components`: :func:`transition` for states (N, 5 + slip + 2 motors) laid out
-    ``[x, y, θ, v, ω, (s), (a₁, a₂)]`` and drivetrain coefficient rows (:func:`drivetrain_row`)."""
+    """Batched :func:`drivetrain_components`: :func:`transition` for states (N, 5 + 3 slip + 2 motors) laid out
+    ``[x, y, θ, v, ω, (s, σ_L, σ_R), (a₁, a₂)]`` and drivetrain coefficient rows (:func:`drivetrain_row`)."""
     n, width = states.shape
     if coefficients.ndim == 1:
         coefficients = coefficients[None]
     slip_column = 5 if slip else -1
-    motor_column = 5 + int(slip) if motors else -1
+    motor_column = 5 + 3 * int(slip) if motors else -1
     if NUMBA_ENABLED:
         new_states = np.empty((n, width))
         rewards = np.empty(n)
@@ -608,22 +624,22 @@ def drivetrain_transition(
     actions = np.asarray(actions, dtype=np.float64)
     commanded_actions = np.asarray(commanded_actions, dtype=np.float64)
     zeros = np.zeros(n)
-    s = states[:, slip_column] if slip else zeros
+    slips = (states[:, 5], states[:, 6], states[:, 7]) if slip else (zeros, zeros, zeros)
     previous0, previous1 = (states[:, motor_column], states[:, motor_column + 1]) if motors else (zeros, zeros)
     with np.errstate(invalid="ignore", over="ignore"):
         out = drivetrain_components(
-            *states[:, :5].T, s, previous0, previous1, actions[:, 0], actions[:, 1], commanded_actions[:, 0],
+            *states[:, :5].T, *slips, previous0, previous1, actions[:, 0], actions[:, 1], commanded_actions[:, 0],
             commanded_actions[:, 1], targets[:, 0], targets[:, 1], targets[:, 2], coefficients.T, h, substeps, slip,
             motors, slip_substeps,
         )  # fmt: skip
     new_states = np.empty((n, width))
     new_states[:, :5] = np.stack(out[:5], axis=-1)
     if slip:
-        new_states[:, slip_column] = out[5]
+        new_states[:, 5:8] = np.stack(out[5:8], axis=-1)
     if motors:
-        new_states[:, motor_column] = out[6]
-        new_states[:, motor_column + 1] = out[7]
-    return new_states, out[8], np.stack(out[9:13], axis=-1), out[13]
+        new_states[:, motor_column] = out[8]
+        new_states[:, motor_column + 1] = out[9]
+    return new_states, out[10], np.stack(out[11:15], axis=-1), out[15]
 
 
 @_maybe_njit
@@ -637,12 +653,14 @@ def _drivetrain_rows(
         if not shared:
             plant = coefficients[row]
         s = states[row, slip_column] if slip else 0.0
+        sigma_left = states[row, slip_column + 1] if slip else 0.0
+        sigma_right = states[row, slip_column + 2] if slip else 0.0
         previous0 = states[row, motor_column] if motors else 0.0
         previous1 = states[row, motor_column + 1] if motors else 0.0
         out = drivetrain_components(
-            states[row, 0], states[row, 1], states[row, 2], states[row, 3], states[row, 4], s, previous0, previous1,
-            actions[row, 0], actions[row, 1], commanded[row, 0], commanded[row, 1], targets[row, 0], targets[row, 1],
-            targets[row, 2], plant, h, substeps, slip, motors, slip_substeps,
+            states[row, 0], states[row, 1], states[row, 2], states[row, 3], states[row, 4], s, sigma_left,
+            sigma_right, previous0, previous1, actions[row, 0], actions[row, 1], commanded[row, 0], commanded[row, 1],
+            targets[row, 0], targets[row, 1], targets[row, 2], plant, h, substeps, slip, motors, slip_substeps,
         )  # fmt: skip
         new_states[row, 0] = out[0]
         new_states[row, 1] = out[1]
@@ -651,15 +669,17 @@ def _drivetrain_rows(
         new_states[row, 4] = out[4]
         if slip:
             new_states[row, slip_column] = out[5]
+            new_states[row, slip_column + 1] = out[6]
+            new_states[row, slip_column + 2] = out[7]
         if motors:
-            new_states[row, motor_column] = out[6]
-            new_states[row, motor_column + 1] = out[7]
-        rewards[row] = out[8]
-        flags[row, 0] = out[9]
-        flags[row, 1] = out[10]
-        flags[row, 2] = out[11]
-        flags[row, 3] = out[12]
-        energies_out[row] = out[13]
+            new_states[row, motor_column] = out[8]
+            new_states[row, motor_column + 1] = out[9]
+        rewards[row] = out[10]
+        flags[row, 0] = out[11]
+        flags[row, 1] = out[12]
+        flags[row, 2] = out[13]
+        flags[row, 3] = out[14]
+        energies_out[row] = out[15]
 
 
 def pose_errors(states: NDArray[np.float64], targets: NDArray[np.float64]) -> tuple[NDArray, NDArray]:

@@ -149,9 +149,11 @@ class RobotTaskConfig:
         #: Whether the plant slips / has motors (then the state carries s / the motors' output, see ``state_dim``).
         self.slip, self.motors = traction is not None, actuator is not None
         self.extended = self.slip or self.motors
-        #: Entries of the plant state: ``[x, y, θ, v, ω]``, then ``s`` with traction, then the motors' output
-        #: ``[a₁, a₂]`` (action units) with an actuator.
-        self.state_dim = dynamics.STATE_DIM + int(self.slip) + 2 * int(self.motors)
+        #: Entries of the plant state: ``[x, y, θ, v, ω]``, then the slip ``[s, σ_L, σ_R]`` with traction, then the
+        #: motors' output ``[a₁, a₂]`` (action units) with an actuator.
+        self.state_dim = dynamics.STATE_DIM + 3 * int(self.slip) + 2 * int(self.motors)
+        if traction is not None and not np.all(np.asarray(self.params.J) > 0.0):
+            raise ValueError(f"traction needs wheels with spin inertia: params.J must be > 0, got {self.params.J!r}")
         #: RK4 steps per ``h`` of the slipping plant: h · rate ≤ 1 for the stiffest plant randomization can draw.
         self.slip_substeps = self._slip_substeps() if traction is not None else 1
         #: The fused step's coefficient row of the configured plant ``params``/``damping``.

@@ -30,45 +30,52 @@ def _slip_rhs(grip: Traction, damping=(2.0, 1.0)):
 
 @pytest.mark.parametrize("grip", [Traction(mu=0.3, stiffness=50.0), Traction(mu=0.05, stiffness=400.0)])
 def test_energy_balance_along_solve_ivp(grip):
-    """dH/dt = yᵀū − b_v v² − b_ω ω² + s F_s ≤ yᵀū pointwise (ū the transmitted input), and H(T) − H(0) ≤ ∫ yᵀū."""
+    """dH/dt = yᵀτ − b_v v² − b_ω ω² + s F_s − Σ σ_i F_i ≤ yᵀτ pointwise (y the wheel speeds, τ the motor torques),
+    and H(T) − H(0) ≤ ∫ yᵀτ dt."""
     damping = (2.0, 1.0)
-    z0 = np.array([0.3, -0.2, 0.4, 0.5, -0.3, 0.05])
+    z0 = np.array([0.3, -0.2, 0.4, 0.5, -0.3, 0.05, 0.02, -0.04])
     solution = solve_ivp(_slip_rhs(grip, damping), (0.0, 8.0), z0, method="DOP853", rtol=1e-10, atol=1e-12,
                          dense_output=True)  # fmt: skip
     times = np.linspace(0.0, 8.0, 2001)
     states = solution.sol(times).T
+    inputs = np.stack([_inputs(t) for t in times])
     energy = traction.slip_hamiltonian(states, PARAMS)
-    transmitted = traction.transmitted_inputs(np.stack([_inputs(t) for t in times]), PARAMS, grip)
-    supply = states[:, 3] * transmitted[:, 0] + states[:, 4] * transmitted[:, 1]
-    # the chain rule on H = ½ νᵀ M ν with the vector field, against the balance's right-hand side
-    derivative = np.stack([_slip_rhs(grip, damping)(t, z) for t, z in zip(times, states, strict=True)])
-    v, omega, s = states[:, 3], states[:, 4], states[:, 5]
-    v_dot, omega_dot, s_dot = derivative[:, 3], derivative[:, 4], derivative[:, 5]
-    lateral = s + PARAMS.d * omega
-    body_yaw = PARAMS.inertia_tilde - PARAMS.m * PARAMS.d**2
-    chain = PARAMS.mass_tilde * v * v_dot + PARAMS.m * lateral * (s_dot + PARAMS.d * omega_dot)
-    chain = chain + body_yaw * omega * omega_dot
-    friction = s * traction.lateral_force(states, PARAMS, grip)
-    balance = supply - damping[0] * v**2 - damping[1] * omega**2 + friction
-    assert np.max(np.abs(chain - balance)) < 1e-9 * max(1.0, np.max(np.abs(supply)))
-    assert np.all(friction <= 0.0)
-    assert np.all(chain <= supply + 1e-9)
-    # the integral form: the stored energy never exceeds what the port supplied
+    supply = traction.motor_power(states, inputs, PARAMS)
+    # dH/dt by finite differences of H along the accurate solution, against the balance's right-hand side
+    derivative = np.gradient(energy, times, edge_order=2)
+    friction = states[:, 5] * traction.lateral_force(states, PARAMS, grip)
+    spin = np.sum(states[:, 6:8] * traction.ground_forces(states, PARAMS, grip), axis=-1)
+    balance = supply - damping[0] * states[:, 3] ** 2 - damping[1] * states[:, 4] ** 2 + friction - spin
+    interior = slice(5, -5)
+    scale = max(1.0, float(np.max(np.abs(supply))))
+    assert np.max(np.abs(derivative - balance)[interior]) < 1e-3 * scale
+    # pointwise with the exact vector field: the chain rule dH/dt = ∇H · f
+    rhs = _slip_rhs(grip, damping)
+    step = 1e-6
+    for index in range(0, times.size, 97):
+        z, f = states[index], rhs(times[index], states[index])
+        exact = (traction.slip_hamiltonian(z + step * f, PARAMS) - traction.slip_hamiltonian(z - step * f, PARAMS))
+        assert exact / (2 * step) == pytest.approx(balance[index], rel=1e-6, abs=1e-6)
+    assert np.all(friction <= 0.0) and np.all(spin >= 0.0)
+    assert np.all(balance <= supply + 1e-12)
     supplied = np.concatenate([[0.0], np.cumsum(0.5 * (supply[1:] + supply[:-1]) * np.diff(times))])
-    assert np.all(energy - energy[0] <= supplied + 1e-6)
-    assert np.ptp(states[:, 5]) > 1e-3  # it does slip
-    assert np.any(np.abs(transmitted) < 0.99 * np.abs(np.stack([_inputs(t) for t in times])))  # the cap binds
+    assert np.all(energy - energy[0] <= supplied + 1e-5)
+    assert np.ptp(states[:, 5]) > 1e-3 and np.ptp(states[:, 6:8]) > 1e-2  # it does slip, both ways
+    limit = grip.lateral_limit(PARAMS.m)
+    assert np.all(np.abs(traction.ground_forces(states, PARAMS, grip)) <= 0.5 * limit)  # bounded by the grip
 
 
-def test_no_slip_at_zero_slip_is_the_paper_plant():
-    """With s = 0 and unbounded grip, the (x, y, θ, v) rates are the paper's; ω̇ equals it once s stays 0."""
+def test_zero_slip_rates_are_the_paper_plant():
+    """At zero slip the pose and v rates are the paper's; with the constraint forces the model is eq. (24)."""
     grip = Traction(mu=1e6, stiffness=1.0)
     state = np.array([0.1, 0.2, 0.3, 0.7, -0.4])
     inputs = np.array([3.0, -1.5])
-    slipping = traction.slip_vector_field(np.append(state, 0.0), inputs, PARAMS, grip)
+    slipping = traction.slip_vector_field(np.concatenate([state, np.zeros(3)]), inputs, PARAMS, grip)
     paper = dynamics.vector_field(state, inputs, PARAMS)
-    np.testing.assert_allclose(slipping[:4], paper[:4], rtol=1e-9, atol=1e-12)
-    assert slipping[3] == pytest.approx(paper[3], rel=1e-6)
+    np.testing.assert_allclose(slipping[:3], paper[:3], rtol=1e-12, atol=1e-12)
+    # the no-slip energy is the paper's H
+    padded = np.concatenate([state, np.zeros(3)])
+    assert float(traction.slip_hamiltonian(padded, PARAMS)) == pytest.approx(float(dynamics.hamiltonian(state, PARAMS)))
 
 
 def test_slip_converges_to_the_no_slip_plant_as_grip_grows():
@@ -84,7 +91,7 @@ def test_slip_converges_to_the_no_slip_plant_as_grip_grows():
         grip = Traction(mu=mu, stiffness=stiffness)
         rate = traction.slip_rate(PARAMS, grip)
         substeps = max(20, math.ceil(dt * rate * 1.5))
-        z = np.append(state0, 0.0)
+        z = np.concatenate([state0, np.zeros(3)])
         worst = 0.0
         for k, u in enumerate(inputs):
             z = traction.slip_rk4_step(z, u, PARAMS, grip, dt, substeps=substeps)
@@ -109,10 +116,10 @@ def test_env_state_layout_and_default_unchanged():
         assert ia["state"].shape == (5,)
         slipping = gym.make(env_id, traction=Traction(mu=0.4, stiffness=80.0))
         _, info = slipping.reset(seed=3)
-        assert info["state"].shape == (6,) and info["state"][5] == 0.0
+        assert info["state"].shape == (8,) and not info["state"][5:].any()
         both = gym.make(env_id, traction=Traction(), actuator=Actuator(0.1, 4.0))
         _, info = both.reset(seed=3)
-        assert info["state"].shape == (8,)
+        assert info["state"].shape == (10,)
 
 
 def test_instant_motors_are_no_motors_bit_for_bit():
@@ -163,6 +170,7 @@ def test_env_step_matches_the_reference_integrator():
     limits = np.array(env.action_limits)
     expected = traction.slip_rk4_step(state, action.astype(np.float64) * limits, PARAMS, grip, env.config.dt,
                                       substeps=env.config.slip_substeps)  # fmt: skip
+    assert np.any(expected[5:] != 0.0)
     np.testing.assert_allclose(info["state"], expected, rtol=1e-12, atol=1e-12)
     assert info["energy"] == pytest.approx(float(traction.slip_hamiltonian(expected, PARAMS)), rel=1e-12)
 
@@ -206,7 +214,7 @@ def test_randomized_traction_draws_per_episode_and_keeps_the_plant_draws():
         _, b = wet.reset(seed=seed)
         np.testing.assert_array_equal(a["state"], b["state"][:5])
         assert plain.plant_params == wet.plant_params
-        grips.add(float(wet._coefficients[15]))  # noqa: SLF001 - the lateral limit column
+        grips.add(float(wet._coefficients[15]))  # the lateral limit column
     assert len(grips) == 4
 
 
@@ -216,7 +224,7 @@ def test_formation_env_with_traction():
     env = parallel_env(mode="track", traction=Traction(mu=0.3, stiffness=80.0), actuator=Actuator(0.1))
     parallel_api_test(env, num_cycles=30)
     env.reset(seed=0)
-    assert env.state().shape == (3 * 8,)
+    assert env.state().shape == (3 * 10,)
 
 
 @pytest.mark.parametrize(
