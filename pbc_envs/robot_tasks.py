@@ -232,6 +232,15 @@ class RobotTaskConfig:
         actuator = self.actuator if actuator is None else actuator
         return _kernels.drivetrain_row(row, params, traction, actuator, self.dt)
 
+    def plant_terms(self, coefficients: NDArray) -> dict[str, float]:
+        """The named entries of one coefficient row (the plant a model-based controller may be told): the action
+        limits ``u1_max``, ``u2_max``, the plant ``d``, ``mass_tilde``, ``inertia_tilde``, ``md``, ``b_v``,
+        ``b_omega`` and, with traction or motors, ``m``, ``lateral_limit``, ``stiffness``, ``track``,
+        ``body_yaw_inertia``, ``wheel_mass``, ``retention``, ``max_change`` (:data:`_kernels.DRIVETRAIN_FIELDS`)."""
+        names = _kernels.COEFFICIENT_FIELDS + (_kernels.DRIVETRAIN_FIELDS if self.extended else ())
+        row = np.asarray(coefficients, dtype=np.float64)
+        return {name: float(row[index]) for index, name in enumerate(names)}
+
     def pad_states(self, states: NDArray) -> NDArray[np.float64]:
         """States (N, 5) as plant states (N, ``state_dim``): no slip and motors at rest (zeros); wider given."""
         states = np.asarray(states, dtype=np.float64)

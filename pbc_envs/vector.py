@@ -185,6 +185,14 @@ class DiffDriveVectorEnv(VectorEnv):
         return getattr(self.task, name)
 
     @property
+    def plant_coefficients(self) -> NDArray[np.float64]:
+        """Each env's plant for its episode as coefficient rows (N, ·) (read-only copy; ``config.plant_terms`` names
+        the entries), as the single env's ``plant_coefficients``."""
+        rows = np.array(self.coefficients)
+        rows.flags.writeable = False
+        return rows
+
+    @property
     def env_generators(self) -> RowGenerators:
         """The per-env generators (env ``i`` draws its initial states, plants and sensor noise from row ``i``;
         :meth:`RowGenerators.lease` hands them out)."""

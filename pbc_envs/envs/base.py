@@ -75,6 +75,14 @@ class DiffDriveEnv(RenderMixin, ControllerModel, gym.Env):
         self._steps = 0
         self._path: list[NDArray] = []
 
+    @property
+    def plant_coefficients(self) -> NDArray[np.float64]:
+        """This episode's plant as a coefficient row (read-only; ``config.plant_terms`` names its entries): what an
+        oracle controller that knows the true plant is told."""
+        row = np.array(self._coefficients)
+        row.flags.writeable = False
+        return row
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         # Everything is checked before anything changes (the generator included): a refused reset leaves the env
         # exactly as it was.

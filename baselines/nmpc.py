@@ -1,0 +1,434 @@
+r"""Nonlinear model-predictive control (NMPC) of the robot tasks, with CasADi and IPOPT.
+
+At every control instant :math:`t_k` the controller solves, over a horizon of N periods,
+
+.. math::
+
+    \min_{a_0,\dots,a_{N-1}}\; \sum_{j=1}^{N} \ell\bigl(z_j, q_d(t_{k+j})\bigr)
+        + w_T\,\ell\bigl(z_N, q_d(t_{k+N})\bigr)
+        + \sum_{j=0}^{N-1} w_u\,|a_j|^2 + w_\Delta\,|a_j - a_{j-1}|^2
+
+    \text{s.t.}\quad z_0 = \hat z(t_k),\qquad z_{j+1} = \Phi(z_j, a_j),\qquad -1 \le a_j \le 1,
+
+    \ell(z, q_d) = |p - p_d|^2 + w_\theta\, 2\bigl(1 - \cos(\theta - \theta_d)\bigr) + w_\nu\,|\nu - \nu_d|^2,
+
+where Φ is the env's own integrator (:func:`pbc_envs.dynamics.rk4_components`, or
+:func:`pbc_envs.traction.slip_rk4_components` with traction: the same functions, evaluated on CasADi symbols,
+with the env's substeps) on the controller's **model**, :math:`a_{-1}` the action applied last, p = (x, y), q_d the
+target pose (the origin for stabilization, the reference for tracking) and ν_d the reference body velocities. It
+applies :math:`a_0` and keeps the plan, shifted by one period, as the next solve's starting point (warm start,
+primal and dual).
+
+Two models (``NMPC.for_env(env, model=...)``):
+
+* ``"nominal"`` — what the PBC assumes: the paper's plant with the env's ``nominal_params``, no damping, no slip,
+  no motors, and the state read from the observation (x, y, atan2(sin θ, cos θ), v, ω). The competitor.
+* ``"plant"`` — the true plant of the episode: its parameters, damping, traction and motors (the env's
+  ``plant_coefficients``), and the full state read from the env, slip and motor outputs included (privileged: no
+  robot measures its wheel slip). It is the bound of what a controller can reach, not a deployable controller;
+  it does not know a control delay or sensor noise.
+
+A solve that fails or runs out of iterations does not raise: the action is the previous plan shifted by the
+periods since it was made, or, without one (or once it is used up), the tuned PBC's. :attr:`NMPC.statistics`
+counts both and the solve times (median, p99; the real-time factor is dt over the p99 solve time).
+
+Example:
+    >>> import gymnasium as gym, pbc_envs
+    >>> from baselines.nmpc import NMPC
+    >>> env = gym.make("pbc_envs/DiffDriveTrack-v2")
+    >>> controller = NMPC.for_env(env, model="nominal", horizon=10)
+    >>> observation, _ = env.reset(seed=0)
+    >>> action, _ = controller.predict(observation, episode_start=[True])
+    >>> action.shape
+    (2,)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pbc_envs.dynamics import rk4_components
+from pbc_envs.traction import slip_rk4_components, wheel_forces
+
+__all__ = ["NMPC", "NMPCWeights", "NMPCStatistics", "MODELS"]
+
+#: The models an NMPC can predict with (see the module docstring).
+MODELS = ("nominal", "plant")
+
+
+@dataclass(frozen=True)
+class NMPCWeights:
+    """Weights of the NMPC cost (see the module docstring).
+
+    Attributes:
+        heading: w_θ, per unit of 2(1 − cos e_θ) (m² equivalent), ≥ 0.
+        velocity: w_ν, per (m/s)² and (rad/s)² of the reference velocity error (tracking only), ≥ 0.
+        effort: w_u, per unit of |a|², ≥ 0.
+        smoothness: w_Δ, per unit of |a_j − a_{j−1}|², ≥ 0.
+        terminal: w_T, multiplies the stage cost of the last predicted state, ≥ 0.
+    """
+
+    heading: float = 0.5
+    velocity: float = 0.0
+    effort: float = 0.01
+    smoothness: float = 0.05
+    terminal: float = 5.0
+
+    def __post_init__(self) -> None:
+        for item in dataclasses.fields(self):
+            value = getattr(self, item.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)):
+                raise TypeError(f"NMPCWeights.{item.name} must be a finite real number, got {value!r}")
+            if value < 0.0:
+                raise ValueError(f"NMPCWeights.{item.name} must be >= 0, got {value!r}")
+
+
+@dataclass
+class NMPCStatistics:
+    """What the solves cost and how often they fell back (accumulated until :meth:`NMPC.reset_statistics`)."""
+
+    solve_seconds: list[float] = field(default_factory=list)
+    failed_solves: int = 0
+    shifted_fallbacks: int = 0
+    pbc_fallbacks: int = 0
+
+    @property
+    def solves(self) -> int:
+        return len(self.solve_seconds)
+
+    def summary(self, dt: float) -> dict[str, float]:
+        """Median and p99 solve time (ms), the real-time factor dt / p99, the failure and fallback counts."""
+        seconds = np.asarray(self.solve_seconds) if self.solve_seconds else np.full(1, np.nan)
+        p99 = float(np.percentile(seconds, 99))
+        return {
+            "solves": self.solves,
+            "solve_ms_median": 1e3 * float(np.median(seconds)),
+            "solve_ms_p99": 1e3 * p99,
+            "real_time_factor": dt / p99 if p99 > 0 else math.inf,
+            "failed_solves": self.failed_solves,
+            "shifted_fallbacks": self.shifted_fallbacks,
+            "pbc_fallbacks": self.pbc_fallbacks,
+        }
+
+
+@dataclass
+class _Row:
+    """One env row's memory between calls."""
+
+    step: int = 0
+    last_action: NDArray[np.float64] = field(default_factory=lambda: np.zeros(2))
+    warm: dict[str, Any] | None = None
+    plan: NDArray[np.float64] | None = None
+    plan_age: int = 0
+
+
+class NMPC:
+    """Nonlinear MPC with SB3's ``predict``; build it with :meth:`for_env`.
+
+    Args:
+        env: The env it controls (single or native vector env): its task, dt, substeps, action limits, reference
+            and, for ``model="plant"``, its true plant and state.
+        model: ``"nominal"`` or ``"plant"`` (module docstring).
+        horizon: N, control periods predicted (1–200).
+        weights: :class:`NMPCWeights`.
+        max_iter: IPOPT iterations per solve before it counts as failed (falls back).
+        fallback: The policy used when no plan is left (default: the tuned PBC of the env).
+    """
+
+    def __init__(
+        self,
+        env: Any,
+        model: str = "nominal",
+        horizon: int = 20,
+        weights: NMPCWeights | None = None,
+        max_iter: int = 60,
+        fallback: Any = None,
+    ) -> None:
+        import casadi as ca
+
+        if model not in MODELS:
+            raise ValueError(f"model must be one of {list(MODELS)}, got {model!r}")
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or not 1 <= horizon <= 200:
+            raise ValueError(f"horizon must be an integer in [1, 200] (control periods), got {horizon!r}")
+        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or not 1 <= max_iter <= 10_000:
+            raise ValueError(f"max_iter must be an integer in [1, 10000], got {max_iter!r}")
+        self.weights = weights if weights is not None else NMPCWeights()
+        if not isinstance(self.weights, NMPCWeights):
+            raise TypeError(f"weights must be an NMPCWeights, got {type(self.weights).__name__}")
+        self.env = env
+        base = env.unwrapped if hasattr(env, "unwrapped") else env
+        self._base = base
+        self.config = base.config
+        self.model, self.horizon, self.max_iter = model, int(horizon), int(max_iter)
+        self.dt = float(self.config.dt)
+        self.tracking = getattr(base, "reference", None) is not None
+        self.reference = base.reference if self.tracking else None
+        self.observation_dim = int(np.prod(getattr(env, "single_observation_space", env.observation_space).shape))
+        oracle = model == "plant"
+        self.slip = oracle and self.config.slip
+        self.motors = oracle and self.config.motors
+        self.state_dim = 5 + 3 * int(self.slip) + 2 * int(self.motors)
+        if fallback is None:
+            from baselines import pbc_for_env
+
+            fallback = pbc_for_env(env, "tuned")
+        self.fallback = fallback
+        self.statistics = NMPCStatistics()
+        self._rows: dict[int, _Row] = {}
+        self._reference_table = np.empty((0, 5))
+        self._nominal_terms = self._nominal_plant()
+        if hasattr(ca.GlobalOptions, "setNumpyMode"):  # numpy functions on CasADi symbols stay symbolic
+            ca.GlobalOptions.setNumpyMode(1)
+        self._build(ca)
+
+    @classmethod
+    def for_env(
+        cls,
+        env: Any,
+        model: str = "nominal",
+        horizon: int = 20,
+        weights: NMPCWeights | dict[str, float] | None = None,
+        **options: Any,
+    ) -> NMPC:
+        """The NMPC of ``env`` with the given model, horizon and weights (an :class:`NMPCWeights` or a dict of its
+        fields); ``options``: ``max_iter``, ``fallback``."""
+        if isinstance(weights, dict):
+            weights = NMPCWeights(**weights)
+        return cls(env, model=model, horizon=horizon, weights=weights, **options)
+
+    # --- the optimal control problem -----------------------------------------------------------------------
+    def _nominal_plant(self) -> dict[str, float]:
+        params = self._base.nominal_params
+        u1_max, u2_max = (float(v) for v in self._base.action_limits)
+        return {"u1_max": u1_max, "u2_max": u2_max, "d": params.d, "mass_tilde": params.mass_tilde,
+                "inertia_tilde": params.inertia_tilde, "md": params.m * params.d, "b_v": 0.0, "b_omega": 0.0}  # fmt: skip
+
+    #: The coefficient names the model reads, in the order of its parameter vector.
+    _PAPER_TERMS = ("u1_max", "u2_max", "d", "mass_tilde", "inertia_tilde", "md", "b_v", "b_omega")
+    _SLIP_TERMS = ("m", "lateral_limit", "stiffness", "track", "body_yaw_inertia", "wheel_mass")
+    _MOTOR_TERMS = ("retention", "max_change")
+
+    def _terms(self) -> tuple[str, ...]:
+        return self._PAPER_TERMS + (self._SLIP_TERMS if self.slip else ()) + (self._MOTOR_TERMS if self.motors else ())
+
+    def _step_function(self, ca: Any) -> Any:
+        """Φ(z, a, p): one control period of the model, the env's integrator on CasADi symbols."""
+        z = ca.SX.sym("z", self.state_dim)
+        a = ca.SX.sym("a", 2)
+        names = self._terms()
+        p = ca.SX.sym("p", len(names))
+        c = {name: p[index] for index, name in enumerate(names)}
+        h, substeps = self.config.h, self.config.substeps
+        u1, u2 = a[0] * c["u1_max"], a[1] * c["u2_max"]
+        if self.slip:
+            f_left, f_right = wheel_forces(u1, u2, c["track"])
+            slip_substeps = self.config.slip_substeps
+            nxt = slip_rk4_components(
+                *(z[i] for i in range(8)), f_left, f_right, c["d"], c["m"], c["body_yaw_inertia"], c["wheel_mass"],
+                c["track"], c["b_v"], c["b_omega"], c["lateral_limit"], c["stiffness"], h / slip_substeps,
+                substeps * slip_substeps,
+            )  # fmt: skip
+        else:
+            nxt = rk4_components(
+                *(z[i] for i in range(5)), u1, u2, c["d"], c["mass_tilde"], c["inertia_tilde"], c["md"], c["b_v"],
+                c["b_omega"], h, substeps,
+            )  # fmt: skip
+        if self.motors:  # the motors' output is the applied input (a is the motors' output, see _build)
+            nxt = (*nxt, a[0], a[1])
+        return ca.Function("step", [z, a, p], [ca.vertcat(*nxt)])
+
+    def _build(self, ca: Any) -> None:
+        n, horizon, w = self.state_dim, self.horizon, self.weights
+        step = self._step_function(ca)
+        n_terms = len(self._terms())
+        z = ca.SX.sym("z", n, horizon + 1)
+        a = ca.SX.sym("a", 2, horizon)
+        # parameters: z0, the previous action (motors' output or applied action), references, plant terms
+        z0 = ca.SX.sym("z0", n)
+        previous = ca.SX.sym("previous", 2)
+        reference = ca.SX.sym("reference", 5, horizon)  # x_d, y_d, θ_d, v_d, ω_d at t_{k+1} … t_{k+N}
+        terms = ca.SX.sym("terms", n_terms)
+        cost = 0
+        constraints = [z[:, 0] - z0]
+        lower, upper = [np.zeros(n)], [np.zeros(n)]
+        last = previous
+        for j in range(horizon):
+            constraints.append(z[:, j + 1] - step(z[:, j], a[:, j], terms))
+            lower.append(np.zeros(n))
+            upper.append(np.zeros(n))
+            zj, ref = z[:, j + 1], reference[:, j]
+            stage = (zj[0] - ref[0]) ** 2 + (zj[1] - ref[1]) ** 2 + w.heading * 2.0 * (1.0 - ca.cos(zj[2] - ref[2]))
+            if self.tracking and w.velocity > 0.0:
+                stage = stage + w.velocity * ((zj[3] - ref[3]) ** 2 + (zj[4] - ref[4]) ** 2)
+            cost = cost + stage * (1.0 + (w.terminal if j == horizon - 1 else 0.0))
+            cost = cost + w.effort * ca.sumsqr(a[:, j]) + w.smoothness * ca.sumsqr(a[:, j] - last)
+            if self.motors:  # a is the motors' output; the command that produces it must lie in [−1, 1]
+                retention = terms[n_terms - 2]
+                constraints.append((a[:, j] - retention * last) / (1.0 - retention))
+                lower.append(-np.ones(2))
+                upper.append(np.ones(2))
+            last = a[:, j]
+        if self.motors:
+            # |a_j − a_{j−1}| ≤ ρ dt: bounds that depend on the plant, written as g − ρ dt ≤ 0 and −g − ρ dt ≤ 0
+            rate = []
+            last = previous
+            for j in range(horizon):
+                rate += [a[:, j] - last - terms[n_terms - 1], -(a[:, j] - last) - terms[n_terms - 1]]
+                last = a[:, j]
+            constraints += rate
+            lower += [-np.inf * np.ones(2)] * (2 * horizon)
+            upper += [np.zeros(2)] * (2 * horizon)
+        variables = ca.vertcat(ca.vec(z), ca.vec(a))
+        parameters = ca.vertcat(z0, previous, ca.vec(reference), terms)
+        problem = {"x": variables, "p": parameters, "f": cost, "g": ca.vertcat(*constraints)}
+        options = {
+            "print_time": False,
+            "error_on_fail": False,
+            "ipopt": {
+                "print_level": 0,
+                "sb": "yes",
+                "max_iter": self.max_iter,
+                "tol": 1e-6,
+                "acceptable_tol": 1e-4,
+                "acceptable_iter": 3,
+                "warm_start_init_point": "yes",
+                "warm_start_bound_push": 1e-6,
+                "warm_start_mult_bound_push": 1e-6,
+                "mu_init": 1e-3,
+            },
+        }
+        self._solver = ca.nlpsol("nmpc", "ipopt", problem, options)
+        self._lbg, self._ubg = np.concatenate(lower), np.concatenate(upper)
+        bound = np.concatenate([np.full(n * (horizon + 1), -np.inf), np.full(2 * horizon, -1.0)])
+        self._lbx, self._ubx = bound, -bound
+        self._ubx[: n * (horizon + 1)] = np.inf
+        self._n_variables = n * (horizon + 1) + 2 * horizon
+
+    # --- the controller -----------------------------------------------------------------------------------
+    def reset_statistics(self) -> None:
+        self.statistics = NMPCStatistics()
+
+    def _reference_rows(self, step: int) -> NDArray[np.float64]:
+        """(5, N) target poses and velocities at t_{step+1} … t_{step+N}."""
+        last = step + self.horizon + 1
+        if not self.tracking:
+            return np.zeros((5, self.horizon))
+        if last > self._reference_table.shape[0]:
+            size = max(last, 2 * self._reference_table.shape[0], 2048)
+            sample = self.reference(np.arange(size) * self.dt)
+            self._reference_table = np.concatenate([sample.pose, sample.velocity], axis=1)
+        return self._reference_table[step + 1 : last].T
+
+    def _estimates(self, observations: NDArray, rows: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Model states (rows, n) and plant terms (rows, k) for this call."""
+        if self.model == "nominal":
+            states = np.stack(
+                [observations[:, 0], observations[:, 1], np.arctan2(observations[:, 3], observations[:, 2]),
+                 observations[:, 4], observations[:, 5]], axis=1,
+            )  # fmt: skip
+            terms = np.tile([self._nominal_terms[name] for name in self._terms()], (rows, 1))
+            return states, terms
+        true_states = np.atleast_2d(np.asarray(getattr(self._base, "states", None) if hasattr(self._base, "states")
+                                               else self._base.state, dtype=np.float64))  # fmt: skip
+        coefficients = np.atleast_2d(self._base.plant_coefficients)
+        if coefficients.shape[0] == 1 and rows > 1:
+            coefficients = np.repeat(coefficients, rows, axis=0)
+        named = [self.config.plant_terms(row) for row in coefficients]
+        terms = np.array([[entry[name] for name in self._terms()] for entry in named])
+        return true_states[:, : self.state_dim], terms
+
+    def _solve(self, row: _Row, z0: NDArray, terms: NDArray, index: int) -> NDArray[np.float64] | None:
+        previous = row.last_action
+        if self.motors:
+            previous = z0[-2:]
+        parameters = np.concatenate([z0, previous, self._reference_rows(row.step).ravel(order="F"), terms])
+        arguments: dict[str, Any] = {"p": parameters, "lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg,
+                                     "ubg": self._ubg}  # fmt: skip
+        if row.warm is not None:
+            arguments.update(row.warm)
+        else:
+            guess = np.concatenate([np.tile(z0, self.horizon + 1), np.zeros(2 * self.horizon)])
+            arguments["x0"] = guess
+        start = time.perf_counter()
+        solution = self._solver(**arguments)
+        self.statistics.solve_seconds.append(time.perf_counter() - start)
+        stats = self._solver.stats()
+        if not stats.get("success", False) or stats.get("return_status") == "Maximum_Iterations_Exceeded":
+            self.statistics.failed_solves += 1
+            row.warm = None
+            return None
+        x = np.asarray(solution["x"]).ravel()
+        n, horizon = self.state_dim, self.horizon
+        states = x[: n * (horizon + 1)].reshape(horizon + 1, n)
+        actions = x[n * (horizon + 1) :].reshape(horizon, 2)
+        # warm start: the plan shifted by one period (last action and state repeated)
+        shifted = np.concatenate([states[1:], states[-1:]]).ravel()
+        shifted_actions = np.concatenate([actions[1:], actions[-1:]]).ravel()
+        row.warm = {"x0": np.concatenate([shifted, shifted_actions]), "lam_x0": np.asarray(solution["lam_x"]).ravel(),
+                    "lam_g0": np.asarray(solution["lam_g"]).ravel()}  # fmt: skip
+        return actions
+
+    def _command(self, plan_action: NDArray, previous: NDArray, terms: NDArray) -> NDArray[np.float64]:
+        """The action to send for a planned motors' output (the plan is in outputs when the model has motors)."""
+        if not self.motors:
+            return plan_action
+        retention = terms[self._terms().index("retention")]
+        return np.clip((plan_action - retention * previous) / (1.0 - retention), -1.0, 1.0)
+
+    def predict(
+        self,
+        observation: ArrayLike,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """Normalized actions (2,) or (N, 2) for one observation or a batch; never raises on a failed solve."""
+        observations = np.asarray(observation, dtype=np.float64)
+        single = observations.ndim == 1
+        if single:
+            observations = observations[None]
+        if observations.ndim != 2 or observations.shape[1] != self.observation_dim:
+            raise ValueError(
+                f"NMPC expects observations of shape ({self.observation_dim},) or (N, {self.observation_dim}), "
+                f"got shape {np.asarray(observation).shape}"
+            )
+        rows = observations.shape[0]
+        starts = np.ones(rows, dtype=bool) if episode_start is None and not self._rows else None
+        if episode_start is not None:
+            starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (rows,))
+        states, terms = self._estimates(observations, rows)
+        actions = np.empty((rows, 2))
+        fallback_rows = []
+        for index in range(rows):
+            if starts is not None and starts[index] or index not in self._rows:
+                self._rows[index] = _Row()
+            row = self._rows[index]
+            previous = states[index, -2:] if self.motors else row.last_action
+            plan = self._solve(row, states[index], terms[index], index)
+            if plan is not None:
+                row.plan, row.plan_age = plan, 0
+                actions[index] = self._command(plan[0], previous, terms[index])
+            elif row.plan is not None and row.plan_age + 1 < self.horizon:
+                row.plan_age += 1
+                self.statistics.shifted_fallbacks += 1
+                actions[index] = self._command(row.plan[row.plan_age], previous, terms[index])
+            else:
+                row.plan = None
+                fallback_rows.append(index)
+            row.step += 1
+        if fallback_rows:
+            self.statistics.pbc_fallbacks += len(fallback_rows)
+            backup, _ = self.fallback.predict(observations[fallback_rows], deterministic=True)
+            actions[fallback_rows] = np.asarray(backup, dtype=np.float64).reshape(len(fallback_rows), 2)
+        actions = np.clip(actions, -1.0, 1.0)
+        for index in range(rows):
+            self._rows[index].last_action = actions[index].copy()
+        out = actions.astype(np.float32)
+        return (out[0] if single else out), state
