@@ -46,9 +46,11 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -57,10 +59,23 @@ from numpy.typing import ArrayLike, NDArray
 from pbc_envs.dynamics import rk4_components
 from pbc_envs.traction import slip_rk4_components, wheel_forces
 
-__all__ = ["NMPC", "NMPCWeights", "NMPCStatistics", "MODELS"]
+__all__ = ["NMPC", "NMPCWeights", "NMPCStatistics", "MODELS", "PRESETS_FILE", "preset_weights"]
 
 #: The models an NMPC can predict with (see the module docstring).
 MODELS = ("nominal", "plant")
+#: The tuned weights and horizon per task, written by ``experiments/tune_nmpc.py`` with how they were found.
+PRESETS_FILE = Path(__file__).with_name("nmpc_presets.json")
+
+
+def preset_weights(task: str, name: str = "tuned") -> dict[str, Any]:
+    """``{"weights": NMPCWeights, "horizon": int}`` of preset ``name`` for ``task``: ``"default"`` (the class
+    defaults, horizon 20) or ``"tuned"`` (:data:`PRESETS_FILE`)."""
+    if name == "default":
+        return {"weights": NMPCWeights(), "horizon": 20}
+    if name != "tuned":
+        raise ValueError(f"weights must be an NMPCWeights, a dict, 'default' or 'tuned', got {name!r}")
+    entry = json.loads(PRESETS_FILE.read_text())[task]
+    return {"weights": NMPCWeights(**entry["weights"]), "horizon": int(entry["horizon"])}
 
 
 @dataclass(frozen=True)
@@ -140,6 +155,8 @@ class NMPC:
         weights: :class:`NMPCWeights`.
         max_iter: IPOPT iterations per solve before it counts as failed (falls back).
         fallback: The policy used when no plan is left (default: the tuned PBC of the env).
+        compile: Compile the problem's functions to C with the system's C compiler (CasADi's JIT) before the first
+            solve: seconds to build, then several times faster solves.
     """
 
     def __init__(
@@ -150,6 +167,7 @@ class NMPC:
         weights: NMPCWeights | None = None,
         max_iter: int = 60,
         fallback: Any = None,
+        compile: bool = False,
     ) -> None:
         import casadi as ca
 
@@ -167,6 +185,7 @@ class NMPC:
         self._base = base
         self.config = base.config
         self.model, self.horizon, self.max_iter = model, int(horizon), int(max_iter)
+        self.compile = bool(compile)
         self.dt = float(self.config.dt)
         self.tracking = getattr(base, "reference", None) is not None
         self.reference = base.reference if self.tracking else None
@@ -182,6 +201,7 @@ class NMPC:
         self.fallback = fallback
         self.statistics = NMPCStatistics()
         self._rows: dict[int, _Row] = {}
+        self._plants: Any = env
         self._reference_table = np.empty((0, 5))
         self._nominal_terms = self._nominal_plant()
         if hasattr(ca.GlobalOptions, "setNumpyMode"):  # numpy functions on CasADi symbols stay symbolic
@@ -193,22 +213,40 @@ class NMPC:
         cls,
         env: Any,
         model: str = "nominal",
-        horizon: int = 20,
-        weights: NMPCWeights | dict[str, float] | None = None,
+        horizon: int | None = None,
+        weights: NMPCWeights | dict[str, float] | str | None = None,
         **options: Any,
     ) -> NMPC:
-        """The NMPC of ``env`` with the given model, horizon and weights (an :class:`NMPCWeights` or a dict of its
-        fields); ``options``: ``max_iter``, ``fallback``."""
+        """The NMPC of ``env`` with the given model, horizon and weights: an :class:`NMPCWeights`, a dict of its
+        fields, or ``"tuned"`` (the weights and horizon of :data:`PRESETS_FILE`, found by
+        ``experiments/tune_nmpc.py``; an explicit ``horizon`` overrides the preset's); ``options``: ``max_iter``,
+        ``fallback``, ``compile``. Without weights: :class:`NMPCWeights`'s defaults and a horizon of 20."""
+        if isinstance(weights, str):
+            task = (
+                "track"
+                if getattr(env.unwrapped if hasattr(env, "unwrapped") else env, "reference", None) is not None
+                else "stabilize"
+            )
+            preset = preset_weights(task, weights)
+            weights, horizon = preset["weights"], preset.get("horizon", horizon) if horizon is None else horizon
         if isinstance(weights, dict):
             weights = NMPCWeights(**weights)
-        return cls(env, model=model, horizon=horizon, weights=weights, **options)
+        return cls(env, model=model, horizon=20 if horizon is None else horizon, weights=weights, **options)
 
     # --- the optimal control problem -----------------------------------------------------------------------
     def _nominal_plant(self) -> dict[str, float]:
         params = self._base.nominal_params
         u1_max, u2_max = (float(v) for v in self._base.action_limits)
-        return {"u1_max": u1_max, "u2_max": u2_max, "d": params.d, "mass_tilde": params.mass_tilde,
-                "inertia_tilde": params.inertia_tilde, "md": params.m * params.d, "b_v": 0.0, "b_omega": 0.0}  # fmt: skip
+        return {
+            "u1_max": u1_max,
+            "u2_max": u2_max,
+            "d": params.d,
+            "mass_tilde": params.mass_tilde,
+            "inertia_tilde": params.inertia_tilde,
+            "md": params.m * params.d,
+            "b_v": 0.0,
+            "b_omega": 0.0,
+        }
 
     #: The coefficient names the model reads, in the order of its parameter vector.
     _PAPER_TERMS = ("u1_max", "u2_max", "d", "mass_tilde", "inertia_tilde", "md", "b_v", "b_omega")
@@ -231,15 +269,35 @@ class NMPC:
             f_left, f_right = wheel_forces(u1, u2, c["track"])
             slip_substeps = self.config.slip_substeps
             nxt = slip_rk4_components(
-                *(z[i] for i in range(8)), f_left, f_right, c["d"], c["m"], c["body_yaw_inertia"], c["wheel_mass"],
-                c["track"], c["b_v"], c["b_omega"], c["lateral_limit"], c["stiffness"], h / slip_substeps,
+                *(z[i] for i in range(8)),
+                f_left,
+                f_right,
+                c["d"],
+                c["m"],
+                c["body_yaw_inertia"],
+                c["wheel_mass"],
+                c["track"],
+                c["b_v"],
+                c["b_omega"],
+                c["lateral_limit"],
+                c["stiffness"],
+                h / slip_substeps,
                 substeps * slip_substeps,
-            )  # fmt: skip
+            )
         else:
             nxt = rk4_components(
-                *(z[i] for i in range(5)), u1, u2, c["d"], c["mass_tilde"], c["inertia_tilde"], c["md"], c["b_v"],
-                c["b_omega"], h, substeps,
-            )  # fmt: skip
+                *(z[i] for i in range(5)),
+                u1,
+                u2,
+                c["d"],
+                c["mass_tilde"],
+                c["inertia_tilde"],
+                c["md"],
+                c["b_v"],
+                c["b_omega"],
+                h,
+                substeps,
+            )
         if self.motors:  # the motors' output is the applied input (a is the motors' output, see _build)
             nxt = (*nxt, a[0], a[1])
         return ca.Function("step", [z, a, p], [ca.vertcat(*nxt)])
@@ -288,7 +346,7 @@ class NMPC:
         variables = ca.vertcat(ca.vec(z), ca.vec(a))
         parameters = ca.vertcat(z0, previous, ca.vec(reference), terms)
         problem = {"x": variables, "p": parameters, "f": cost, "g": ca.vertcat(*constraints)}
-        options = {
+        options: dict[str, Any] = {
             "print_time": False,
             "error_on_fail": False,
             "ipopt": {
@@ -304,6 +362,8 @@ class NMPC:
                 "mu_init": 1e-3,
             },
         }
+        if self.compile:  # C code of the problem's functions, compiled once (gcc): several times faster solves
+            options.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}})
         self._solver = ca.nlpsol("nmpc", "ipopt", problem, options)
         self._lbg, self._ubg = np.concatenate(lower), np.concatenate(upper)
         bound = np.concatenate([np.full(n * (horizon + 1), -np.inf), np.full(2 * horizon, -1.0)])
@@ -330,27 +390,50 @@ class NMPC:
         """Model states (rows, n) and plant terms (rows, k) for this call."""
         if self.model == "nominal":
             states = np.stack(
-                [observations[:, 0], observations[:, 1], np.arctan2(observations[:, 3], observations[:, 2]),
-                 observations[:, 4], observations[:, 5]], axis=1,
-            )  # fmt: skip
+                [
+                    observations[:, 0],
+                    observations[:, 1],
+                    np.arctan2(observations[:, 3], observations[:, 2]),
+                    observations[:, 4],
+                    observations[:, 5],
+                ],
+                axis=1,
+            )
             terms = np.tile([self._nominal_terms[name] for name in self._terms()], (rows, 1))
             return states, terms
-        true_states = np.atleast_2d(np.asarray(getattr(self._base, "states", None) if hasattr(self._base, "states")
-                                               else self._base.state, dtype=np.float64))  # fmt: skip
-        coefficients = np.atleast_2d(self._base.plant_coefficients)
+        true_states, coefficients = self._read_plants()
         if coefficients.shape[0] == 1 and rows > 1:
             coefficients = np.repeat(coefficients, rows, axis=0)
         named = [self.config.plant_terms(row) for row in coefficients]
         terms = np.array([[entry[name] for name in self._terms()] for entry in named])
         return true_states[:, : self.state_dim], terms
 
+    def bind_plants(self, source: Any) -> None:
+        """Where ``model="plant"`` reads the true states and plants: a native vector env, a single env, or a list
+        of single envs whose rows are the batch rows (the evaluation harness binds its envs)."""
+        self._plants = source
+
+    def _read_plants(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        source = self._plants
+        if isinstance(source, (list, tuple)):
+            envs = [env.unwrapped for env in source]
+            return np.stack([env.state for env in envs]), np.stack([env.plant_coefficients for env in envs])
+        base = source.unwrapped if hasattr(source, "unwrapped") else source
+        states = base.states if hasattr(base, "states") else base.state
+        return np.atleast_2d(np.asarray(states, dtype=np.float64)), np.atleast_2d(base.plant_coefficients)
+
     def _solve(self, row: _Row, z0: NDArray, terms: NDArray, index: int) -> NDArray[np.float64] | None:
         previous = row.last_action
         if self.motors:
             previous = z0[-2:]
         parameters = np.concatenate([z0, previous, self._reference_rows(row.step).ravel(order="F"), terms])
-        arguments: dict[str, Any] = {"p": parameters, "lbx": self._lbx, "ubx": self._ubx, "lbg": self._lbg,
-                                     "ubg": self._ubg}  # fmt: skip
+        arguments: dict[str, Any] = {
+            "p": parameters,
+            "lbx": self._lbx,
+            "ubx": self._ubx,
+            "lbg": self._lbg,
+            "ubg": self._ubg,
+        }
         if row.warm is not None:
             arguments.update(row.warm)
         else:
@@ -371,8 +454,11 @@ class NMPC:
         # warm start: the plan shifted by one period (last action and state repeated)
         shifted = np.concatenate([states[1:], states[-1:]]).ravel()
         shifted_actions = np.concatenate([actions[1:], actions[-1:]]).ravel()
-        row.warm = {"x0": np.concatenate([shifted, shifted_actions]), "lam_x0": np.asarray(solution["lam_x"]).ravel(),
-                    "lam_g0": np.asarray(solution["lam_g"]).ravel()}  # fmt: skip
+        row.warm = {
+            "x0": np.concatenate([shifted, shifted_actions]),
+            "lam_x0": np.asarray(solution["lam_x"]).ravel(),
+            "lam_g0": np.asarray(solution["lam_g"]).ravel(),
+        }
         return actions
 
     def _command(self, plan_action: NDArray, previous: NDArray, terms: NDArray) -> NDArray[np.float64]:

@@ -26,14 +26,6 @@ from numpy.typing import ArrayLike, NDArray
 from pbc_envs import tasks
 from pbc_envs.actuator import Actuator, actuator_output
 from pbc_envs.dynamics import STATE_DIM, RobotParams, kinetic_energy, rk4_components, state_derivative
-from pbc_envs.traction import (
-    Traction,
-    body_yaw_inertia,
-    slip_energy,
-    slip_rk4_components,
-    slip_state_derivative,
-    wheel_forces,
-)
 from pbc_envs.tasks import (
     STABILIZE_OBS_DIM,
     TRACK_OBS_DIM,
@@ -44,6 +36,14 @@ from pbc_envs.tasks import (
     stabilize_features,
     track_features,
     wrap_components,
+)
+from pbc_envs.traction import (
+    Traction,
+    body_yaw_inertia,
+    slip_energy,
+    slip_rk4_components,
+    slip_state_derivative,
+    wheel_forces,
 )
 
 try:  # numba is a core dependency; PBC_ENVS_NUMBA=0 (or an install without it) selects the NumPy path
@@ -66,7 +66,9 @@ def _drop_stale_compilations() -> None:
     running its old compiled code. A hash of the three sources, stored beside the cache, decides.
     """
     here = Path(__file__)
-    sources = tuple(here.with_name(name) for name in ("_kernels.py", "dynamics.py", "tasks.py", "traction.py", "actuator.py"))
+    sources = tuple(
+        here.with_name(name) for name in ("_kernels.py", "dynamics.py", "tasks.py", "traction.py", "actuator.py")
+    )
     stamp = hashlib.sha256(b"".join(source.read_bytes() for source in sources)).hexdigest()
     cache = here.parent / "__pycache__"
     marker = cache / "_kernels.equations"
@@ -122,8 +124,16 @@ COEFFICIENT_FIELDS = (
 #: Columns appended to a coefficient row when the plant has traction or motors (:func:`drivetrain_row`): the mass
 #: m (kg), the axle's grip μN (N), the slip stiffness c (N·s/m), the track l (m), the body's yaw inertia I_b
 #: (kg·m²), a wheel's spin inertia J/r² (kg), the motors' retention e^{−dt/T} and largest change per period ρ dt.
-DRIVETRAIN_FIELDS = ("m", "lateral_limit", "stiffness", "track", "body_yaw_inertia", "wheel_mass", "retention",
-                     "max_change")  # fmt: skip
+DRIVETRAIN_FIELDS = (
+    "m",
+    "lateral_limit",
+    "stiffness",
+    "track",
+    "body_yaw_inertia",
+    "wheel_mass",
+    "retention",
+    "max_change",
+)
 (M, LATERAL_LIMIT, STIFFNESS, TRACK, BODY_YAW_INERTIA, WHEEL_MASS, RETENTION, MAX_CHANGE) = range(
     len(COEFFICIENT_FIELDS), len(COEFFICIENT_FIELDS) + len(DRIVETRAIN_FIELDS)
 )
@@ -177,8 +187,16 @@ def drivetrain_row(
     stiffness = traction.stiffness if traction is not None else 0.0
     retention = actuator.retention(dt) if actuator is not None else 0.0
     max_change = actuator.rate_limit * dt if actuator is not None else np.inf
-    extra = [params.m, lateral, stiffness, params.l, body_yaw_inertia(params), params.J / params.r**2, retention,
-             max_change]  # fmt: skip
+    extra = [
+        params.m,
+        lateral,
+        stiffness,
+        params.l,
+        body_yaw_inertia(params),
+        params.J / params.r**2,
+        retention,
+        max_change,
+    ]
     return np.concatenate([base, np.asarray(extra, dtype=np.float64)])
 
 
@@ -188,9 +206,17 @@ def energies(states: NDArray[np.float64], coefficients: NDArray[np.float64], sli
     if slip:
         c = coefficients
         return slip_energy(
-            states[:, 3], states[:, 4], states[:, 5], states[:, 6], states[:, 7], c[..., M], c[..., D],
-            c[..., BODY_YAW_INERTIA], c[..., WHEEL_MASS], c[..., TRACK],
-        )  # fmt: skip
+            states[:, 3],
+            states[:, 4],
+            states[:, 5],
+            states[:, 6],
+            states[:, 7],
+            c[..., M],
+            c[..., D],
+            c[..., BODY_YAW_INERTIA],
+            c[..., WHEEL_MASS],
+            c[..., TRACK],
+        )
     return kinetic_energy(states[:, 3], states[:, 4], coefficients[..., MASS_TILDE], coefficients[..., INERTIA_TILDE])
 
 
@@ -550,15 +576,46 @@ def drivetrain_components(
     if slip:
         f_left, f_right = wheel_forces(u1, u2, c[TRACK])
         nx, ny, ntheta, nv, nomega, ns, nl, nr = slip_rk4_components(
-            x, y, theta, v, omega, s, sigma_left, sigma_right, f_left, f_right, c[D], c[M], c[BODY_YAW_INERTIA],
-            c[WHEEL_MASS], c[TRACK], c[B_V], c[B_OMEGA], c[LATERAL_LIMIT], c[STIFFNESS], h / slip_substeps,
+            x,
+            y,
+            theta,
+            v,
+            omega,
+            s,
+            sigma_left,
+            sigma_right,
+            f_left,
+            f_right,
+            c[D],
+            c[M],
+            c[BODY_YAW_INERTIA],
+            c[WHEEL_MASS],
+            c[TRACK],
+            c[B_V],
+            c[B_OMEGA],
+            c[LATERAL_LIMIT],
+            c[STIFFNESS],
+            h / slip_substeps,
             substeps * slip_substeps,
-        )  # fmt: skip
+        )
     else:
         nx, ny, ntheta, nv, nomega = rk4_components(
-            x, y, theta, v, omega, u1, u2, c[D], c[MASS_TILDE], c[INERTIA_TILDE], c[MD], c[B_V], c[B_OMEGA], h,
+            x,
+            y,
+            theta,
+            v,
+            omega,
+            u1,
+            u2,
+            c[D],
+            c[MASS_TILDE],
+            c[INERTIA_TILDE],
+            c[MD],
+            c[B_V],
+            c[B_OMEGA],
+            h,
             substeps,
-        )  # fmt: skip
+        )
         ns, nl, nr = s, sigma_left, sigma_right
     diverged, out_of_arena, speed_limit = failure_components(
         nx, ny, ntheta, nv, nomega, c[ARENA_SIZE], c[V_MAX], c[OMEGA_MAX]
@@ -576,15 +633,40 @@ def drivetrain_components(
     nr = select(diverged, sigma_right, nr)
     terminated = diverged | out_of_arena | speed_limit
     reward = reward_components(
-        nx, ny, ntheta, target_x, target_y, target_theta, commanded0, commanded1, c[HEADING_WEIGHT],
-        c[EFFORT_WEIGHT], c[COST_BOUND],
-    )  # fmt: skip
+        nx,
+        ny,
+        ntheta,
+        target_x,
+        target_y,
+        target_theta,
+        commanded0,
+        commanded1,
+        c[HEADING_WEIGHT],
+        c[EFFORT_WEIGHT],
+        c[COST_BOUND],
+    )
     if slip:
         energy = slip_energy(nv, nomega, ns, nl, nr, c[M], c[D], c[BODY_YAW_INERTIA], c[WHEEL_MASS], c[TRACK])
     else:
         energy = kinetic_energy(nv, nomega, c[MASS_TILDE], c[INERTIA_TILDE])
-    return (nx, ny, ntheta, nv, nomega, ns, nl, nr, a0, a1, reward, terminated, diverged, out_of_arena, speed_limit,
-            energy)  # fmt: skip
+    return (
+        nx,
+        ny,
+        ntheta,
+        nv,
+        nomega,
+        ns,
+        nl,
+        nr,
+        a0,
+        a1,
+        reward,
+        terminated,
+        diverged,
+        out_of_arena,
+        speed_limit,
+        energy,
+    )
 
 
 if NUMBA_ENABLED:
@@ -616,10 +698,23 @@ def drivetrain_transition(
         flags = np.empty((n, 4), dtype=np.bool_)
         energies_out = np.empty(n)
         _drivetrain_rows(
-            states, np.asarray(actions, dtype=np.float64), np.asarray(commanded_actions, dtype=np.float64), targets,
-            coefficients, h, substeps, slip, motors, slip_substeps, slip_column, motor_column, new_states, rewards,
-            flags, energies_out,
-        )  # fmt: skip
+            states,
+            np.asarray(actions, dtype=np.float64),
+            np.asarray(commanded_actions, dtype=np.float64),
+            targets,
+            coefficients,
+            h,
+            substeps,
+            slip,
+            motors,
+            slip_substeps,
+            slip_column,
+            motor_column,
+            new_states,
+            rewards,
+            flags,
+            energies_out,
+        )
         return new_states, rewards, flags, energies_out
     actions = np.asarray(actions, dtype=np.float64)
     commanded_actions = np.asarray(commanded_actions, dtype=np.float64)
@@ -628,10 +723,24 @@ def drivetrain_transition(
     previous0, previous1 = (states[:, motor_column], states[:, motor_column + 1]) if motors else (zeros, zeros)
     with np.errstate(invalid="ignore", over="ignore"):
         out = drivetrain_components(
-            *states[:, :5].T, *slips, previous0, previous1, actions[:, 0], actions[:, 1], commanded_actions[:, 0],
-            commanded_actions[:, 1], targets[:, 0], targets[:, 1], targets[:, 2], coefficients.T, h, substeps, slip,
-            motors, slip_substeps,
-        )  # fmt: skip
+            *states[:, :5].T,
+            *slips,
+            previous0,
+            previous1,
+            actions[:, 0],
+            actions[:, 1],
+            commanded_actions[:, 0],
+            commanded_actions[:, 1],
+            targets[:, 0],
+            targets[:, 1],
+            targets[:, 2],
+            coefficients.T,
+            h,
+            substeps,
+            slip,
+            motors,
+            slip_substeps,
+        )
     new_states = np.empty((n, width))
     new_states[:, :5] = np.stack(out[:5], axis=-1)
     if slip:
@@ -644,9 +753,23 @@ def drivetrain_transition(
 
 @_maybe_njit
 def _drivetrain_rows(
-    states, actions, commanded, targets, coefficients, h, substeps, slip, motors, slip_substeps, slip_column,
-    motor_column, new_states, rewards, flags, energies_out,
-):  # pragma: no cover - compiled  # fmt: skip
+    states,
+    actions,
+    commanded,
+    targets,
+    coefficients,
+    h,
+    substeps,
+    slip,
+    motors,
+    slip_substeps,
+    slip_column,
+    motor_column,
+    new_states,
+    rewards,
+    flags,
+    energies_out,
+):  # pragma: no cover - compiled
     shared = coefficients.shape[0] == 1
     plant = coefficients[0]
     for row in range(states.shape[0]):
@@ -658,10 +781,30 @@ def _drivetrain_rows(
         previous0 = states[row, motor_column] if motors else 0.0
         previous1 = states[row, motor_column + 1] if motors else 0.0
         out = drivetrain_components(
-            states[row, 0], states[row, 1], states[row, 2], states[row, 3], states[row, 4], s, sigma_left,
-            sigma_right, previous0, previous1, actions[row, 0], actions[row, 1], commanded[row, 0], commanded[row, 1],
-            targets[row, 0], targets[row, 1], targets[row, 2], plant, h, substeps, slip, motors, slip_substeps,
-        )  # fmt: skip
+            states[row, 0],
+            states[row, 1],
+            states[row, 2],
+            states[row, 3],
+            states[row, 4],
+            s,
+            sigma_left,
+            sigma_right,
+            previous0,
+            previous1,
+            actions[row, 0],
+            actions[row, 1],
+            commanded[row, 0],
+            commanded[row, 1],
+            targets[row, 0],
+            targets[row, 1],
+            targets[row, 2],
+            plant,
+            h,
+            substeps,
+            slip,
+            motors,
+            slip_substeps,
+        )
         new_states[row, 0] = out[0]
         new_states[row, 1] = out[1]
         new_states[row, 2] = out[2]

@@ -284,7 +284,9 @@ def sample_plant(
     return sampled, scaled_damping
 
 
-def sample_drivetrain(rng: np.random.Generator, traction: Any, actuator: Any, ranges: Mapping[str, tuple[float, float]]):
+def sample_drivetrain(
+    rng: np.random.Generator, traction: Any, actuator: Any, ranges: Mapping[str, tuple[float, float]]
+):
     """Draw one episode's traction and motors: each field of :data:`DRIVETRAIN_RANDOMIZABLE` in ``ranges`` times
     ``U(low, high)``, in that order; returns ``(traction, actuator)`` (unchanged, nothing drawn, without ranges)."""
     factors = {name: rng.uniform(*ranges[name]) for name in DRIVETRAIN_RANDOMIZABLE if name in ranges}
@@ -292,7 +294,8 @@ def sample_drivetrain(rng: np.random.Generator, traction: Any, actuator: Any, ra
         fields = {name: getattr(traction, name) * factors[name] for name in ("mu", "stiffness") if name in factors}
         traction = dataclasses.replace(traction, **fields) if fields else traction
     if actuator is not None:
-        fields = {name: getattr(actuator, name) * factors[name] for name in ("time_constant", "rate_limit")
-                  if name in factors}  # fmt: skip
+        fields = {
+            name: getattr(actuator, name) * factors[name] for name in ("time_constant", "rate_limit") if name in factors
+        }
         actuator = dataclasses.replace(actuator, **fields) if fields else actuator
     return traction, actuator

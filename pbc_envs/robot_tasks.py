@@ -26,8 +26,8 @@ from numpy.typing import ArrayLike, NDArray
 from pbc_envs import _kernels, dynamics, perturbations, tasks, traction, validation
 from pbc_envs.actuator import Actuator
 from pbc_envs.dynamics import RobotParams
-from pbc_envs.traction import Traction
 from pbc_envs.references import Reference, make_reference
+from pbc_envs.traction import Traction
 
 __all__ = [
     "EPISODE_SECONDS",
@@ -142,8 +142,12 @@ class RobotTaskConfig:
         if actuator is not None and not isinstance(actuator, Actuator):
             raise validation.ArgumentTypeError(f"actuator must be None or a pbc_envs.Actuator, got {actuator!r}")
         self.traction, self.actuator = traction, actuator
-        for name, part, owner in (("mu", traction, "traction"), ("stiffness", traction, "traction"),
-                                  ("time_constant", actuator, "actuator"), ("rate_limit", actuator, "actuator")):  # fmt: skip
+        for name, part, owner in (
+            ("mu", traction, "traction"),
+            ("stiffness", traction, "traction"),
+            ("time_constant", actuator, "actuator"),
+            ("rate_limit", actuator, "actuator"),
+        ):
             if name in self.randomization and part is None:
                 raise ValueError(f"randomization[{name!r}] needs {owner}= (a pbc_envs.{owner.capitalize()}), got None")
         #: Whether the plant slips / has motors (then the state carries s / the motors' output, see ``state_dim``).
@@ -268,9 +272,17 @@ class RobotTaskConfig:
         coefficients = self.transition_coefficients if coefficients is None else coefficients
         if self.extended:
             return _kernels.drivetrain_transition(
-                states, applied_actions, commanded_actions, targets, coefficients, self.h, self.substeps,
-                self.slip, self.motors, self.slip_substeps,
-            )  # fmt: skip
+                states,
+                applied_actions,
+                commanded_actions,
+                targets,
+                coefficients,
+                self.h,
+                self.substeps,
+                self.slip,
+                self.motors,
+                self.slip_substeps,
+            )
         return _kernels.transition(
             states, applied_actions, commanded_actions, targets, coefficients, self.h, self.substeps
         )

@@ -23,6 +23,27 @@ controllers are built with ``for_env`` and so always use the paper's parameters 
 The two ``ood-*`` scenarios (:data:`OUT_OF_DISTRIBUTION`) lie outside every range of ``randomized`` and are never
 used for training, selection or tuning: they test what an agent does on plants it has not met.
 
+**A world that needs learning** (wheels that slip, :class:`pbc_envs.Traction`; motors that lag,
+:class:`pbc_envs.Actuator`):
+
+| Name | Plant vs. the controllers' model |
+|---|---|
+| ``wet`` | a slippery floor: grip μ = :data:`WET_MU` (per task), slip stiffness c = μ N / s* (s* = 0.15 m/s) |
+| ``ice`` | a floor where the tuned PBC spins its wheels: μ = :data:`ICE_MU` (per task) |
+| ``lagging-motors`` | motors with a 150 ms torque lag and a 3 /s slew-rate limit (no slip) |
+| ``randomized-traction`` | the training distribution of this world: ``randomized``'s plants and delays, and per |
+|                | episode μ = 8 × U(0.4, 2) (3.2–16: from icier than ``ice`` to grip the tuned PBC never |
+|                | exceeds), c × U(0.4, 2), T = 0.15 s × U(0.05, 1.5), ρ = 3 /s × U(0.7, 10) |
+| ``ood-black-ice`` | out of that distribution: μ = 2.5 (below 3.2), no motor lag |
+| ``ood-worn-motors`` | out of that distribution: T = 0.35 s (above 0.225) and ρ = 1.5 /s (below 2.1), on ``wet`` |
+
+The grips are *effective* values for the paper's robot (a 1 kg body whose wheels have 32 kg-equivalent spin
+inertia, driven by up to 100 N): at rubber's μ ≈ 1 its tuned PBC spins the wheels and fails. ``wet`` and ``ice`` are
+calibrated by ``experiments/calibrate_traction.py`` on 24 calibration starts (seed 2026, disjoint from every test
+and selection set): ``wet`` is the grid μ whose RMSE ratio to the no-slip tuned PBC is closest to 1.4 within
+[1.2, 1.6], ``ice`` the largest grid μ with a ratio ≥ 3. :data:`TRACTION_OUT_OF_DISTRIBUTION` are the two OOD
+rows of this world.
+
 Example:
     >>> from pbc_envs.scenarios import make_env, scenario_kwargs
     >>> env = make_env("track", "combined")
@@ -36,11 +57,23 @@ from typing import Any
 
 import gymnasium as gym
 
+from pbc_envs.actuator import Actuator
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.perturbations import robot_sensor_noise
 from pbc_envs.tasks import STABILIZE_OBS_DIM, TRACK_OBS_DIM
+from pbc_envs.traction import Traction
 
-__all__ = ["TASK_IDS", "SCENARIOS", "OUT_OF_DISTRIBUTION", "scenario_names", "scenario_kwargs", "make_env"]
+__all__ = [
+    "TASK_IDS",
+    "SCENARIOS",
+    "OUT_OF_DISTRIBUTION",
+    "TRACTION_SCENARIOS",
+    "TRACTION_OUT_OF_DISTRIBUTION",
+    "scenario_names",
+    "scenario_kwargs",
+    "make_env",
+    "traction_for",
+]
 
 #: Gymnasium ids of the single-robot tasks.
 TASK_IDS = {"stabilize": "pbc_envs/DiffDriveStabilize-v2", "track": "pbc_envs/DiffDriveTrack-v2"}
@@ -60,6 +93,33 @@ SLUGGISH_DAMPING_FACTOR = 2.5
 SLUGGISH_DELAY = 3
 #: Test scenarios outside the training distribution (``randomized``'s ranges).
 OUT_OF_DISTRIBUTION = ("ood-light", "ood-sluggish")
+
+#: Saturation slip velocity s* (m/s) of the scenarios' tyres: c = μ N / s* (peak grip near 15 % slip at 1 m/s).
+SATURATION_SLIP = 0.15
+#: Grip μ of ``wet`` and ``ice`` per task (``experiments/calibrate_traction.py``; see the module docstring).
+WET_MU = {"track": 6.0, "stabilize": 10.0}
+ICE_MU = {"track": 5.0, "stabilize": 4.0}
+LAGGING_MOTORS = Actuator(time_constant=0.15, rate_limit=3.0)
+#: ``randomized-traction``: the base traction and motors and their factor ranges.
+TRAINING_TRACTION_MU = 8.0
+TRAINING_ACTUATOR = Actuator(time_constant=0.15, rate_limit=3.0)
+TRAINING_DRIVETRAIN = {
+    "mu": (0.4, 2.0),
+    "stiffness": (0.4, 2.0),
+    "time_constant": (0.05, 1.5),
+    "rate_limit": (0.7, 10.0),
+}
+BLACK_ICE_MU = 2.5
+WORN_MOTORS = Actuator(time_constant=0.35, rate_limit=1.5)
+#: The named scenarios of the traction world and its two OOD rows.
+TRACTION_SCENARIOS = ("wet", "ice", "lagging-motors")
+TRACTION_OUT_OF_DISTRIBUTION = ("ood-black-ice", "ood-worn-motors")
+
+
+def traction_for(mu: float) -> Traction:
+    """The scenarios' tyres at grip ``mu``: stiffness c = μ N / s* for the paper's robot (N = m g / 2)."""
+    grip = Traction(mu=mu)
+    return Traction(mu=mu, stiffness=grip.lateral_limit(PAPER_PARAMS.m) / SATURATION_SLIP)
 
 
 def _heavy(task: str) -> dict[str, Any]:
@@ -92,8 +152,42 @@ def _ood_light(task: str) -> dict[str, Any]:
 
 def _ood_sluggish(task: str) -> dict[str, Any]:
     damping = tuple(SLUGGISH_DAMPING_FACTOR * value for value in DAMPING)
-    return {"params": SLUGGISH_PARAMS, "nominal_params": PAPER_PARAMS, "damping": damping,
-            "control_delay": SLUGGISH_DELAY}  # fmt: skip
+    return {
+        "params": SLUGGISH_PARAMS,
+        "nominal_params": PAPER_PARAMS,
+        "damping": damping,
+        "control_delay": SLUGGISH_DELAY,
+    }
+
+
+def _wet(task: str) -> dict[str, Any]:
+    return {"traction": traction_for(WET_MU[task])}
+
+
+def _ice(task: str) -> dict[str, Any]:
+    return {"traction": traction_for(ICE_MU[task])}
+
+
+def _lagging_motors(task: str) -> dict[str, Any]:
+    return {"actuator": LAGGING_MOTORS}
+
+
+def _randomized_traction(task: str) -> dict[str, Any]:
+    randomization = {**TRAINING_RANDOMIZATION, **TRAINING_DRIVETRAIN}
+    return {
+        **_randomized(task),
+        "randomization": randomization,
+        "traction": traction_for(TRAINING_TRACTION_MU),
+        "actuator": TRAINING_ACTUATOR,
+    }
+
+
+def _ood_black_ice(task: str) -> dict[str, Any]:
+    return {"traction": traction_for(BLACK_ICE_MU)}
+
+
+def _ood_worn_motors(task: str) -> dict[str, Any]:
+    return {**_wet(task), "actuator": WORN_MOTORS}
 
 
 SCENARIOS = {
@@ -106,6 +200,12 @@ SCENARIOS = {
     "randomized": _randomized,
     "ood-light": _ood_light,
     "ood-sluggish": _ood_sluggish,
+    "wet": _wet,
+    "ice": _ice,
+    "lagging-motors": _lagging_motors,
+    "randomized-traction": _randomized_traction,
+    "ood-black-ice": _ood_black_ice,
+    "ood-worn-motors": _ood_worn_motors,
 }
 
 

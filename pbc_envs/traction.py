@@ -230,17 +230,32 @@ def slip_rk4_components(
     for _ in range(substeps):
         k1 = slip_state_derivative(theta, v, omega, s, sigma_left, sigma_right, *plant)
         k2 = slip_state_derivative(
-            theta + 0.5 * h * k1[2], v + 0.5 * h * k1[3], omega + 0.5 * h * k1[4], s + 0.5 * h * k1[5],
-            sigma_left + 0.5 * h * k1[6], sigma_right + 0.5 * h * k1[7], *plant,
-        )  # fmt: skip
+            theta + 0.5 * h * k1[2],
+            v + 0.5 * h * k1[3],
+            omega + 0.5 * h * k1[4],
+            s + 0.5 * h * k1[5],
+            sigma_left + 0.5 * h * k1[6],
+            sigma_right + 0.5 * h * k1[7],
+            *plant,
+        )
         k3 = slip_state_derivative(
-            theta + 0.5 * h * k2[2], v + 0.5 * h * k2[3], omega + 0.5 * h * k2[4], s + 0.5 * h * k2[5],
-            sigma_left + 0.5 * h * k2[6], sigma_right + 0.5 * h * k2[7], *plant,
-        )  # fmt: skip
+            theta + 0.5 * h * k2[2],
+            v + 0.5 * h * k2[3],
+            omega + 0.5 * h * k2[4],
+            s + 0.5 * h * k2[5],
+            sigma_left + 0.5 * h * k2[6],
+            sigma_right + 0.5 * h * k2[7],
+            *plant,
+        )
         k4 = slip_state_derivative(
-            theta + h * k3[2], v + h * k3[3], omega + h * k3[4], s + h * k3[5], sigma_left + h * k3[6],
-            sigma_right + h * k3[7], *plant,
-        )  # fmt: skip
+            theta + h * k3[2],
+            v + h * k3[3],
+            omega + h * k3[4],
+            s + h * k3[5],
+            sigma_left + h * k3[6],
+            sigma_right + h * k3[7],
+            *plant,
+        )
         sixth = h / 6.0
         x = x + sixth * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
         y = y + sixth * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
@@ -269,8 +284,11 @@ def slip_energy(
     lateral = s + d * omega
     rim_left = v - 0.5 * track * omega + sigma_left
     rim_right = v + 0.5 * track * omega + sigma_right
-    return 0.5 * (m * (v * v + lateral * lateral) + yaw_inertia * omega * omega
-                  + wheel_mass * (rim_left * rim_left + rim_right * rim_right))  # fmt: skip
+    return 0.5 * (
+        m * (v * v + lateral * lateral)
+        + yaw_inertia * omega * omega
+        + wheel_mass * (rim_left * rim_left + rim_right * rim_right)
+    )
 
 
 def slip_rate(params: RobotParams, traction: Traction) -> float:
@@ -368,6 +386,14 @@ def slip_hamiltonian(state: ArrayLike, params: RobotParams) -> NDArray[np.float6
     """H (J) of states (..., 8): :func:`slip_energy`."""
     state = np.asarray(state, dtype=np.float64)
     return slip_energy(
-        state[..., 3], state[..., 4], state[..., 5], state[..., 6], state[..., 7], params.m, params.d,
-        body_yaw_inertia(params), params.J / params.r**2, params.l,
-    )  # fmt: skip
+        state[..., 3],
+        state[..., 4],
+        state[..., 5],
+        state[..., 6],
+        state[..., 7],
+        params.m,
+        params.d,
+        body_yaw_inertia(params),
+        params.J / params.r**2,
+        params.l,
+    )

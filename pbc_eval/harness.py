@@ -187,6 +187,18 @@ def _polar_for_env(env: gym.Env):
     return PolarStabilizer.for_env(env)
 
 
+def _nmpc_for_env(env: gym.Env):
+    from baselines.nmpc import NMPC
+
+    return NMPC.for_env(env, model="nominal", weights="tuned")
+
+
+def _nmpc_oracle_for_env(env: gym.Env):
+    from baselines.nmpc import NMPC
+
+    return NMPC.for_env(env, model="plant", weights="tuned")
+
+
 #: name -> (factory env -> policy, tasks it applies to).
 BUILTIN_POLICIES: dict[str, tuple[Callable[[gym.Env], Any], tuple[str, ...]]] = {
     "pbc": (pbc_for_env, ("stabilize", "track")),
@@ -195,6 +207,8 @@ BUILTIN_POLICIES: dict[str, tuple[Callable[[gym.Env], Any], tuple[str, ...]]] = 
     "pbc-tuned-sd": (_sampled_tuned_pbc_for_env, ("stabilize", "track")),
     "kanayama": (_kanayama_for_env, ("track",)),
     "polar": (_polar_for_env, ("stabilize",)),
+    "nmpc": (_nmpc_for_env, ("stabilize", "track")),
+    "nmpc-oracle": (_nmpc_oracle_for_env, ("stabilize", "track")),
 }
 
 
@@ -532,6 +546,8 @@ def evaluate(
 def _rollout(policy, spec, envs, scenarios, policy_name, tolerances, storage_tolerance, deterministic, progress):
     start = time.perf_counter()
     controller = make_policy(policy, envs[0], spec.name)
+    if hasattr(controller, "bind_plants"):  # an oracle reads each row's true plant from its own env
+        controller.bind_plants(envs)
     name = policy_name or (policy if isinstance(policy, str) else type(controller).__name__)
     base = envs[0].unwrapped
     dt, limits = float(base.dt), np.asarray(base.action_limits, dtype=np.float64)

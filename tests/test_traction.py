@@ -34,8 +34,9 @@ def test_energy_balance_along_solve_ivp(grip):
     and H(T) − H(0) ≤ ∫ yᵀτ dt."""
     damping = (2.0, 1.0)
     z0 = np.array([0.3, -0.2, 0.4, 0.5, -0.3, 0.05, 0.02, -0.04])
-    solution = solve_ivp(_slip_rhs(grip, damping), (0.0, 8.0), z0, method="DOP853", rtol=1e-10, atol=1e-12,
-                         dense_output=True)  # fmt: skip
+    solution = solve_ivp(
+        _slip_rhs(grip, damping), (0.0, 8.0), z0, method="DOP853", rtol=1e-10, atol=1e-12, dense_output=True
+    )
     times = np.linspace(0.0, 8.0, 2001)
     states = solution.sol(times).T
     inputs = np.stack([_inputs(t) for t in times])
@@ -54,7 +55,7 @@ def test_energy_balance_along_solve_ivp(grip):
     step = 1e-6
     for index in range(0, times.size, 97):
         z, f = states[index], rhs(times[index], states[index])
-        exact = (traction.slip_hamiltonian(z + step * f, PARAMS) - traction.slip_hamiltonian(z - step * f, PARAMS))
+        exact = traction.slip_hamiltonian(z + step * f, PARAMS) - traction.slip_hamiltonian(z - step * f, PARAMS)
         assert exact / (2 * step) == pytest.approx(balance[index], rel=1e-6, abs=1e-6)
     assert np.all(friction <= 0.0) and np.all(spin >= 0.0)
     assert np.all(balance <= supply + 1e-12)
@@ -168,8 +169,9 @@ def test_env_step_matches_the_reference_integrator():
     action = np.array([0.8, -0.6], dtype=np.float32)
     *_, info = env.step(action)
     limits = np.array(env.action_limits)
-    expected = traction.slip_rk4_step(state, action.astype(np.float64) * limits, PARAMS, grip, env.config.dt,
-                                      substeps=env.config.slip_substeps)  # fmt: skip
+    expected = traction.slip_rk4_step(
+        state, action.astype(np.float64) * limits, PARAMS, grip, env.config.dt, substeps=env.config.slip_substeps
+    )
     assert np.any(expected[5:] != 0.0)
     np.testing.assert_allclose(info["state"], expected, rtol=1e-12, atol=1e-12)
     assert info["energy"] == pytest.approx(float(traction.slip_hamiltonian(expected, PARAMS)), rel=1e-12)
@@ -185,8 +187,11 @@ def test_check_env_with_traction_and_motors(env_id):
 
 
 def test_vector_env_rows_equal_single_envs():
-    kwargs = {"traction": Traction(mu=0.3, stiffness=80.0), "actuator": Actuator(0.05, 6.0),
-              "randomization": {"m": (0.8, 1.2), "mu": (0.5, 2.0), "time_constant": (0.5, 2.0)}}  # fmt: skip
+    kwargs = {
+        "traction": Traction(mu=0.3, stiffness=80.0),
+        "actuator": Actuator(0.05, 6.0),
+        "randomization": {"m": (0.8, 1.2), "mu": (0.5, 2.0), "time_constant": (0.5, 2.0)},
+    }
     vector = gym.make_vec(TASK_IDS[1], num_envs=3, vectorization_mode="vector_entry_point", **kwargs)
     singles = [gym.make(TASK_IDS[1], **kwargs) for _ in range(3)]
     vector.reset(seed=[10, 11, 12])
@@ -206,8 +211,12 @@ def test_randomized_traction_draws_per_episode_and_keeps_the_plant_draws():
     """The drivetrain's factors are drawn after the plant's: a seed's start and plant are those without them."""
     ranges = {"m": (0.7, 1.5), "damping": (0.5, 1.0)}
     plain = gym.make(TASK_IDS[0], damping=(1.0, 1.0), randomization=ranges).unwrapped
-    wet = gym.make(TASK_IDS[0], damping=(1.0, 1.0), traction=Traction(),
-                   randomization={**ranges, "mu": (0.1, 1.0), "stiffness": (0.5, 1.0)}).unwrapped  # fmt: skip
+    wet = gym.make(
+        TASK_IDS[0],
+        damping=(1.0, 1.0),
+        traction=Traction(),
+        randomization={**ranges, "mu": (0.1, 1.0), "stiffness": (0.5, 1.0)},
+    ).unwrapped
     grips = set()
     for seed in range(4):
         _, a = plain.reset(seed=seed)
