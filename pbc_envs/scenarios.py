@@ -97,8 +97,8 @@ OUT_OF_DISTRIBUTION = ("ood-light", "ood-sluggish")
 #: Saturation slip velocity s* (m/s) of the scenarios' tyres: c = μ N / s* (peak grip near 15 % slip at 1 m/s).
 SATURATION_SLIP = 0.15
 #: Grip μ of ``wet`` and ``ice`` per task (``experiments/calibrate_traction.py``; see the module docstring).
-WET_MU = {"track": 6.0, "stabilize": 10.0}
-ICE_MU = {"track": 5.0, "stabilize": 4.0}
+WET_MU = {"track": 6.0, "stabilize": 8.0}
+ICE_MU = {"track": 5.5, "stabilize": 4.0}
 LAGGING_MOTORS = Actuator(time_constant=0.15, rate_limit=3.0)
 #: ``randomized-traction``: the base traction and motors and their factor ranges.
 TRAINING_TRACTION_MU = 8.0
