@@ -64,7 +64,10 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
 
     ## Info
     ``state`` (float64 [x, y, θ, v, ω], θ not wrapped), ``time`` (s), ``energy`` (plant H = ½pᵀM⁻¹p, J),
-    ``pose_error`` (m, position), ``heading_error`` (rad, wrapped) and the three failure flags.
+    ``pose_error`` (m, position), ``heading_error`` (rad, wrapped) and the three failure flags. With ``traction``
+    the state goes on with the slip ``[s, σ_L, σ_R]`` (m/s: the axle's lateral velocity, each wheel's rim speed
+    over the floor) and ``energy`` includes the wheels' spin; with ``actuator`` it ends with the motors' output
+    ``[a₁, a₂]`` (action units): ``[x, y, θ, v, ω, s, σ_L, σ_R, a₁, a₂]`` with both.
 
     ## Arguments
     ``gym.make("pbc_envs/DiffDriveStabilize-v2", **kwargs)``; every argument is keyword-only and an unknown one
@@ -87,11 +90,15 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     | observation_noise | 0 | sensor-noise std, scalar or one per observation component |
     | control_delay | 0 | steps between commanding and applying an action, or a range (k_min, k_max) per episode |
     | randomization | None | per-episode multiplicative ranges, e.g. ``{"m": (0.8, 1.2), "damping": (0.5, 1.5)}`` |
+    | traction | None | wheels that slip: a :class:`pbc_envs.Traction` (grip μ, slip stiffness; :mod:`pbc_envs.traction`) |
+    | actuator | None | motors that lag: a :class:`pbc_envs.Actuator` (torque lag T, slew rate; :mod:`pbc_envs.actuator`) |
     | render_mode | None | ``"rgb_array"`` (headless) or ``"human"`` |
 
-    ``params`` ≠ ``nominal_params``, ``damping``, ``action_limits``, ``observation_noise``, ``control_delay`` and
-    ``randomization`` model what the controllers do not know (:mod:`pbc_envs.perturbations`); named combinations
-    are in :mod:`pbc_envs.scenarios` (``make_env("stabilize", "combined")``).
+    ``params`` ≠ ``nominal_params``, ``damping``, ``action_limits``, ``observation_noise``, ``control_delay``,
+    ``randomization``, ``traction`` and ``actuator`` model what the controllers do not know
+    (:mod:`pbc_envs.perturbations`); named combinations are in :mod:`pbc_envs.scenarios`
+    (``make_env("stabilize", "combined")``, ``make_env("stabilize", "wet")``). ``traction=None`` and
+    ``actuator=None`` are the paper's plant bit for bit; the observation never shows the slip or the motors.
 
     ## Input checks
     Every argument, ``reset`` option and action is checked before anything changes: a wrong type raises
@@ -121,6 +128,8 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     0.5
 
     ## Version History
+    * v2, extended: opt-in ``traction`` and ``actuator`` (wheels that slip, motors that lag); without them
+      every trajectory is the same as before, bit for bit.
     * v2: reward ``1 − tanh(c / b)`` in [0, 1] per step; a failure forfeits the steps left instead of being
       charged ``b · (H − k)`` in one step (up to −11,480 against a per-step bound of −10, which set the scale of
       every normalized RL update). Dynamics, observations, spaces and episode ends are those of v1.

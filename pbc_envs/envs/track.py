@@ -65,8 +65,8 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     As :class:`~pbc_envs.envs.stabilize.DiffDriveStabilizeEnv` (without ``phase_frequency``), plus
     ``reference``: ``"circle"`` (default), ``"line"`` or a :class:`pbc_envs.references.Reference` instance;
     defaults ``init_position_range=1``, ``init_heading_range=π/4``. Mismatch and noise (``params`` ≠
-    ``nominal_params``, ``damping``, ``action_limits``, ``observation_noise``, ``control_delay``, ``randomization``)
-    as there (:mod:`pbc_envs.perturbations`, named scenarios in :mod:`pbc_envs.scenarios`).
+    ``nominal_params``, ``damping``, ``action_limits``, ``observation_noise``, ``control_delay``, ``randomization``,
+    ``traction``, ``actuator``) as there (:mod:`pbc_envs.perturbations`, named scenarios in :mod:`pbc_envs.scenarios`).
 
     ## Input checks, subprocess vector envs
     As the stabilization env: every input is checked before anything changes (``TypeError``/``ValueError`` naming
@@ -84,6 +84,8 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     >>> obs, reward, terminated, truncated, info = env.step(action)
 
     ## Version History
+    * v2, extended: opt-in ``traction`` and ``actuator`` (wheels that slip, motors that lag); without them
+      every trajectory is the same as before, bit for bit.
     * v2: reward ``1 − tanh(c / b)`` in [0, 1] per step; a failure forfeits the steps left instead of being
       charged ``b · (H − k)`` in one step. Dynamics, observations, spaces and episode ends are those of v1.
     * v1: bounded reward ``−b tanh(c / b)``; a failure charged ``b`` per remaining step instead of a fixed
