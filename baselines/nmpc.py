@@ -228,10 +228,13 @@ class NMPC:
                 else "stabilize"
             )
             preset = preset_weights(task, weights)
-            weights, horizon = preset["weights"], preset.get("horizon", horizon) if horizon is None else horizon
-        if isinstance(weights, dict):
-            weights = NMPCWeights(**weights)
-        return cls(env, model=model, horizon=20 if horizon is None else horizon, weights=weights, **options)
+            chosen: NMPCWeights | None = preset["weights"]
+            horizon = preset["horizon"] if horizon is None else horizon
+        elif isinstance(weights, dict):
+            chosen = NMPCWeights(**weights)
+        else:
+            chosen = weights
+        return cls(env, model=model, horizon=20 if horizon is None else horizon, weights=chosen, **options)
 
     # --- the optimal control problem -----------------------------------------------------------------------
     def _nominal_plant(self) -> dict[str, float]:
@@ -268,8 +271,15 @@ class NMPC:
         if self.slip:
             f_left, f_right = wheel_forces(u1, u2, c["track"])
             slip_substeps = self.config.slip_substeps
-            nxt = slip_rk4_components(
-                *(z[i] for i in range(8)),
+            nxt: tuple[Any, ...] = slip_rk4_components(
+                z[0],
+                z[1],
+                z[2],
+                z[3],
+                z[4],
+                z[5],
+                z[6],
+                z[7],
                 f_left,
                 f_right,
                 c["d"],
@@ -286,7 +296,11 @@ class NMPC:
             )
         else:
             nxt = rk4_components(
-                *(z[i] for i in range(5)),
+                z[0],
+                z[1],
+                z[2],
+                z[3],
+                z[4],
                 u1,
                 u2,
                 c["d"],
@@ -382,6 +396,7 @@ class NMPC:
             return np.zeros((5, self.horizon))
         if last > self._reference_table.shape[0]:
             size = max(last, 2 * self._reference_table.shape[0], 2048)
+            assert self.reference is not None
             sample = self.reference(np.arange(size) * self.dt)
             self._reference_table = np.concatenate([sample.pose, sample.velocity], axis=1)
         return self._reference_table[step + 1 : last].T

@@ -723,8 +723,14 @@ def drivetrain_transition(
     previous0, previous1 = (states[:, motor_column], states[:, motor_column + 1]) if motors else (zeros, zeros)
     with np.errstate(invalid="ignore", over="ignore"):
         out = drivetrain_components(
-            *states[:, :5].T,
-            *slips,
+            states[:, 0],
+            states[:, 1],
+            states[:, 2],
+            states[:, 3],
+            states[:, 4],
+            slips[0],
+            slips[1],
+            slips[2],
             previous0,
             previous1,
             actions[:, 0],

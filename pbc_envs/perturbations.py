@@ -290,6 +290,7 @@ def sample_drivetrain(
     """Draw one episode's traction and motors: each field of :data:`DRIVETRAIN_RANDOMIZABLE` in ``ranges`` times
     ``U(low, high)``, in that order; returns ``(traction, actuator)`` (unchanged, nothing drawn, without ranges)."""
     factors = {name: rng.uniform(*ranges[name]) for name in DRIVETRAIN_RANDOMIZABLE if name in ranges}
+    fields: dict[str, float]
     if traction is not None:
         fields = {name: getattr(traction, name) * factors[name] for name in ("mu", "stiffness") if name in factors}
         traction = dataclasses.replace(traction, **fields) if fields else traction

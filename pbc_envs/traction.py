@@ -300,7 +300,9 @@ def slip_rate(params: RobotParams, traction: Traction) -> float:
     return float(traction.stiffness * (lateral + longitudinal))
 
 
-def _plant(params: RobotParams, traction: Traction, damping: ArrayLike) -> tuple[Any, ...]:
+def _plant(
+    params: RobotParams, traction: Traction, damping: ArrayLike
+) -> tuple[Any, Any, Any, Any, Any, Any, Any, Any, Any]:
     """The plant arguments of :func:`slip_state_derivative` after the wheel forces."""
     if not np.all(np.asarray(params.J) > 0.0):
         raise ValueError(f"traction needs wheels with spin inertia: RobotParams.J must be > 0, got {params.J!r}")
@@ -348,8 +350,9 @@ def slip_vector_field(
     state = np.asarray(state, dtype=np.float64)
     inputs = np.asarray(inputs, dtype=np.float64)
     f_left, f_right = wheel_forces(inputs[..., 0], inputs[..., 1], params.l)
+    theta, v, omega, s, sigma_left, sigma_right = (state[..., index] for index in range(2, SLIP_STATE_DIM))
     derivative = slip_state_derivative(
-        *(state[..., index] for index in range(2, SLIP_STATE_DIM)), f_left, f_right, *_plant(params, traction, damping)
+        theta, v, omega, s, sigma_left, sigma_right, f_left, f_right, *_plant(params, traction, damping)
     )
     return np.stack(np.broadcast_arrays(*derivative), axis=-1)
 
@@ -371,8 +374,16 @@ def slip_rk4_step(
     state = np.asarray(state, dtype=np.float64)
     inputs = np.asarray(inputs, dtype=np.float64)
     f_left, f_right = wheel_forces(inputs[..., 0], inputs[..., 1], params.l)
+    x, y, theta, v, omega, s, sigma_left, sigma_right = (state[..., index] for index in range(SLIP_STATE_DIM))
     components = slip_rk4_components(
-        *(state[..., index] for index in range(SLIP_STATE_DIM)),
+        x,
+        y,
+        theta,
+        v,
+        omega,
+        s,
+        sigma_left,
+        sigma_right,
         f_left,
         f_right,
         *_plant(params, traction, damping),

@@ -111,12 +111,9 @@ def test_oracle_beats_the_blind_controllers_on_black_ice():
 
 
 def test_vector_env_oracle_reads_each_row():
-    seeds = [5, 6]
-    single = [
-        evaluate_batch("nmpc-oracle", "stabilize", [seed], {"traction": Traction(mu=4.0, stiffness=60.0), "episode_seconds": 0.5})
-        for seed in seeds
-    ]
-    batch = evaluate_batch("nmpc-oracle", "stabilize", seeds, {"traction": Traction(mu=4.0, stiffness=60.0), "episode_seconds": 0.5})
+    seeds, kwargs = [5, 6], {"traction": Traction(mu=4.0, stiffness=60.0), "episode_seconds": 0.5}
+    single = [evaluate_batch("nmpc-oracle", "stabilize", [seed], kwargs) for seed in seeds]
+    batch = evaluate_batch("nmpc-oracle", "stabilize", seeds, kwargs)
     np.testing.assert_allclose(batch["rmse_position"], [row["rmse_position"][0] for row in single], rtol=1e-6)
 
 

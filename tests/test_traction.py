@@ -273,3 +273,56 @@ def test_parameters_refuse_impossible_values(build, match):
 
 def test_exports():
     assert pbc_envs.Traction is Traction and pbc_envs.Actuator is Actuator
+
+
+def test_calibration_rows_reproduce():
+    """The picked floors' rows of the shipped calibration table come back from its command's functions."""
+    import json
+    from pathlib import Path
+
+    from pbc_envs.scenarios import ICE_MU, WET_MU, traction_for
+    from pbc_eval.harness import evaluate_batch, scenario_set
+
+    shipped = json.loads((Path(__file__).resolve().parents[1] / "docs/results/traction_calibration.json").read_text())
+    for task, entry in shipped.items():
+        seeds = [
+            s.seed for s in scenario_set(task, entry["starts"], seed=entry["calibration_seed"], include_paper=False)
+        ]
+        base = float(np.mean(evaluate_batch("pbc-tuned", task, seeds)["rmse_position"]))
+        assert base == pytest.approx(entry["no_slip_rmse"], rel=1e-9)
+        for mu in (WET_MU[task], ICE_MU[task]):
+            rmse = float(
+                np.mean(evaluate_batch("pbc-tuned", task, seeds, {"traction": traction_for(mu)})["rmse_position"])
+            )
+            assert rmse == pytest.approx(entry["grid"][f"{mu:g}"]["rmse"], rel=1e-9)
+
+
+def test_traction_world_scenarios_lie_where_they_say():
+    """wet and ice inside the training grips of randomized-traction; the OOD rows outside its ranges."""
+    from pbc_envs.scenarios import (
+        BLACK_ICE_MU,
+        ICE_MU,
+        TRAINING_ACTUATOR,
+        TRAINING_DRIVETRAIN,
+        TRAINING_TRACTION_MU,
+        WET_MU,
+        WORN_MOTORS,
+        scenario_kwargs,
+    )
+
+    low, high = (TRAINING_TRACTION_MU * factor for factor in TRAINING_DRIVETRAIN["mu"])
+    for task in ("track", "stabilize"):
+        assert low <= ICE_MU[task] < WET_MU[task] <= high
+        kwargs = scenario_kwargs(task, "randomized-traction")
+        assert kwargs["randomization"]["mu"] == TRAINING_DRIVETRAIN["mu"] and kwargs["control_delay"] == (0, 2)
+    assert BLACK_ICE_MU < low
+    t_high = TRAINING_ACTUATOR.time_constant * TRAINING_DRIVETRAIN["time_constant"][1]
+    rate_low = TRAINING_ACTUATOR.rate_limit * TRAINING_DRIVETRAIN["rate_limit"][0]
+    assert WORN_MOTORS.time_constant > t_high and WORN_MOTORS.rate_limit < rate_low
+    env = gym.make(TASK_IDS[1], **scenario_kwargs("track", "randomized-traction")).unwrapped
+    grips = set()
+    for seed in range(6):
+        env.reset(seed=seed)
+        terms = env.config.plant_terms(env.plant_coefficients)
+        grips.add(round(terms["lateral_limit"] / (0.5 * 9.81 * terms["m"]), 6))
+    assert len(grips) == 6 and all(low - 1e-9 <= mu <= high + 1e-9 for mu in grips)

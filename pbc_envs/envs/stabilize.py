@@ -90,8 +90,8 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     | observation_noise | 0 | sensor-noise std, scalar or one per observation component |
     | control_delay | 0 | steps between commanding and applying an action, or a range (k_min, k_max) per episode |
     | randomization | None | per-episode multiplicative ranges, e.g. ``{"m": (0.8, 1.2), "damping": (0.5, 1.5)}`` |
-    | traction | None | wheels that slip: a :class:`pbc_envs.Traction` (grip μ, slip stiffness; :mod:`pbc_envs.traction`) |
-    | actuator | None | motors that lag: a :class:`pbc_envs.Actuator` (torque lag T, slew rate; :mod:`pbc_envs.actuator`) |
+    | traction | None | wheels that slip: a :class:`pbc_envs.Traction` (grip μ, slip stiffness) |
+    | actuator | None | motors that lag: a :class:`pbc_envs.Actuator` (torque lag T, slew-rate limit) |
     | render_mode | None | ``"rgb_array"`` (headless) or ``"human"`` |
 
     ``params`` ≠ ``nominal_params``, ``damping``, ``action_limits``, ``observation_noise``, ``control_delay``,
