@@ -32,7 +32,6 @@ calls the very same helpers row by row.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -320,10 +319,7 @@ def rk4_step(
 
     Uses ``substeps`` classical Runge–Kutta 4 steps of ``dt / substeps`` each.
     """
-    if not dt > 0.0 or not math.isfinite(dt):
-        raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
-    if int(substeps) != substeps or substeps < 1:
-        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+    validation.check_integration(dt, substeps)
     state = np.asarray(state, dtype=np.float64)
     inputs = np.asarray(inputs, dtype=np.float64)
     h = dt / substeps

@@ -367,10 +367,7 @@ def slip_rk4_step(
     damping: ArrayLike = 0.0,
 ) -> NDArray[np.float64]:
     """Advance states (..., 8) by ``dt`` with the input held (``substeps`` RK4 steps)."""
-    if not dt > 0.0 or not math.isfinite(dt):
-        raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
-    if int(substeps) != substeps or substeps < 1:
-        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+    validation.check_integration(dt, substeps)
     state = np.asarray(state, dtype=np.float64)
     inputs = np.asarray(inputs, dtype=np.float64)
     f_left, f_right = wheel_forces(inputs[..., 0], inputs[..., 1], params.l)

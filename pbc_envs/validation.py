@@ -143,6 +143,15 @@ def check_integer(value: Any, name: str, minimum: int, maximum: int, unit: str =
     return integer
 
 
+def check_integration(dt: Any, substeps: Any) -> None:
+    """The step of the reference integrators (:func:`pbc_envs.dynamics.rk4_step`, its slipping twin): a finite
+    ``dt`` > 0 (s) and an integer number of RK4 ``substeps`` ≥ 1."""
+    if not dt > 0.0 or not math.isfinite(dt):
+        raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+
+
 def reset_options(options: Any, allowed: tuple[str, ...], ignored: tuple[str, ...] = ()) -> dict[str, Any]:
     """``options`` of a ``reset`` as a dict: ``None`` is ``{}``; a non-mapping raises ``TypeError``; a key outside
     ``allowed`` (and ``ignored``, accepted and dropped) raises ``ValueError`` listing the allowed keys."""
