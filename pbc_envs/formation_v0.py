@@ -394,7 +394,7 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
             self._action_spaces.pop(LEADER)
         self.observation_spaces = self._observation_spaces
         self.action_spaces = self._action_spaces
-        # state(): every robot's [x, y, θ, v, ω]. θ is not wrapped and a terminal state may lie beyond the arena and
+        # state(): every robot's [x, y, θ, v, ω] (and its slip and motor outputs with traction/actuator). θ is not wrapped and a terminal state may lie beyond the arena and
         # speed bounds, so the space is every finite float32 (state() clips to it: a no-op short of divergence).
         self.state_space = spaces.Box(-_FLOAT32_MAX, _FLOAT32_MAX, (len(self.robots) * cfg.state_dim,), np.float32)
 
@@ -673,7 +673,8 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         )
 
     def state(self) -> NDArray[np.float32]:
-        """Global state: all robot states ``[x, y, θ, v, ω]`` stacked (leader first), float32 (n_robots·5,)."""
+        """Global state: all robot states ``[x, y, θ, v, ω]`` stacked (leader first), float32 (n_robots·5,); with
+        ``traction``/``actuator`` each robot's full plant state (``config.state_dim`` entries: slip, motors)."""
         return np.clip(self.states, -_FLOAT32_MAX, _FLOAT32_MAX).astype(np.float32).ravel()
 
 
