@@ -4,18 +4,18 @@ The Zoo builds every env as ``env_wrapper(Monitor(gym.make(env_id, **env_kwargs)
 keyword arguments named in a hyperparameter file (``hyperparams/*.yml``), and passes the file's ``callback``
 entries to ``learn``. This module holds what those files point at:
 
-* :func:`residual` — the Zoo ``env_wrapper`` of a residual learner: :class:`~agents.residual.ResidualWrapper` on the
-  PBC with the gains preset ``base`` (``"paper"`` or ``"tuned"``), the same wrapper ``pbc-train`` builds.
+* :func:`residual` — the Zoo ``env_wrapper`` of a residual learner: :class:`~agents.residual.envs.ResidualWrapper` on
+  the PBC with the gains preset ``base`` (``"paper"`` or ``"tuned"``), the same wrapper ``pbc-train`` builds.
 * :func:`pure` — the ``env_wrapper`` of a pure learner with the project's learner input (the memory ``history``,
-  ``features``): the wrapper on :class:`~agents.residual.ZeroPolicy` with scale 1 and no base action.
+  ``features``): the wrapper on :class:`~agents.residual.envs.ZeroPolicy` with scale 1 and no base action.
 * :class:`ScaleReward` — training-only reward multiplier (``pbc-train --reward-scale``); put it after the learner
   wrapper. The Zoo's ``Monitor`` sits below every ``env_wrapper``, so ``monitor.csv`` and the Zoo's evaluations
   keep the env's reward.
 * :class:`ZeroInitResidual` — the Zoo ``callback`` that zeroes the last actor layer before the first update
-  (:func:`~agents.residual.zero_init_residual`): the untrained residual agent is its PBC bit for bit.
-* :func:`load` — a Zoo run folder as a :class:`~agents.residual.ResidualAgent` acting on raw env observations (its
+  (:func:`~agents.residual.training.zero_init_residual`): the untrained residual agent is its PBC bit for bit.
+* :func:`load` — a Zoo run folder as a :class:`~agents.residual.agent.ResidualAgent` acting on raw env observations (its
   frozen ``VecNormalize`` statistics included), for :func:`pbc_eval.harness.evaluate_batch`; :func:`export`
-  saves it as a project agent zip, which :func:`agents.residual.load_agent` and ``pbc-eval --policy`` read:
+  saves it as a project agent zip, which :func:`agents.registry.load_agent` and ``pbc-eval --policy`` read:
 
       python -m agents.zoo logs/ppo/pbc_envs-DiffDriveTrack-v2_1 models/zoo-track-residual.zip
 """
@@ -29,7 +29,8 @@ from typing import Any, Literal
 import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback
 
-from agents.residual import ResidualWrapper, ZeroPolicy, base_controller_for, zero_init_residual
+from agents.residual.envs import ResidualWrapper, ZeroPolicy, base_controller_for
+from agents.residual.training import zero_init_residual
 
 __all__ = ["residual", "pure", "ScaleReward", "ZeroInitResidual", "load", "export", "main"]
 
@@ -46,7 +47,7 @@ def residual(
 ) -> gym.Env:
     """Zoo ``env_wrapper``: the residual learner's env, on the PBC of ``env`` with the gains preset ``base``.
 
-    The arguments are :class:`~agents.residual.ResidualWrapper`'s (``scale`` = ``pbc-train --residual-scale``);
+    The arguments are :class:`~agents.residual.envs.ResidualWrapper`'s (``scale`` = ``pbc-train --residual-scale``);
     ``reward_offset`` (training only, ``pbc-train --reward-offset``) is added to every step's reward.
     """
     if base not in ("paper", "tuned"):
@@ -138,7 +139,7 @@ def _run_files(run: str | Path, best: bool) -> dict[str, Any]:
 def load(run: str | Path, best: bool = False, device: str = "cpu"):
     """A Zoo run as an agent on raw env observations (SB3 ``predict``).
 
-    Returns a :class:`~agents.residual.ResidualAgent` when the run's learner saw more than the raw observation
+    Returns a :class:`~agents.residual.agent.ResidualAgent` when the run's learner saw more than the raw observation
     (:func:`residual` or :func:`pure` wrapper, or ``normalize``: the frozen observation statistics of its
     ``vecnormalize.pkl``), the bare SB3 model otherwise. The base PBC is rebuilt with ``for_env`` from the run's
     env and ``env_kwargs``, as the wrapper built it in training.
@@ -147,17 +148,19 @@ def load(run: str | Path, best: bool = False, device: str = "cpu"):
         run: The run folder (``<log folder>/<algo>/<env name>_<id>``).
         best: Load ``best_model.zip`` (the Zoo's evaluation callback) instead of the final model.
     """
-    from agents.residual import ObservationNormalizer, ResidualAgent, _algorithms
+    from agents.residual.agent import ResidualAgent
+    from agents.residual.features import ObservationNormalizer
+    from agents.saved import algorithms
     from pbc_envs.scenarios import TASK_IDS
 
     files = _run_files(run, best)
     algo, env_id = files["args"]["algo"], files["args"]["env"]
-    algorithms = _algorithms()
-    if algo not in algorithms:
-        raise ValueError(f"Zoo run {run}: algorithm {algo!r} is not one of {list(algorithms)}")
+    classes = algorithms()
+    if algo not in classes:
+        raise ValueError(f"Zoo run {run}: algorithm {algo!r} is not one of {list(classes)}")
     # off-policy: no replay buffer of the file's size for an agent that only acts (as the Zoo's enjoy does)
     options = {"buffer_size": 1} if algo in ("sac", "td3") else {}
-    model = algorithms[algo].load(files["model"], device=device, **options)
+    model = classes[algo].load(files["model"], device=device, **options)
     config = files["config"]
     learner = [
         (LEARNER_WRAPPERS[name], kwargs) for name, kwargs in _wrapper_entries(config) if name in LEARNER_WRAPPERS
@@ -187,7 +190,8 @@ def load(run: str | Path, best: bool = False, device: str = "cpu"):
 
 def export(run: str | Path, out: str | Path, best: bool = False) -> Path:
     """Save a Zoo run (:func:`load`) as one project agent zip (``load_agent``, ``pbc-eval --policy``); its path."""
-    from agents.residual import ResidualAgent, write_metadata
+    from agents.residual.agent import ResidualAgent
+    from agents.saved import write_metadata
 
     agent = load(run, best)
     if isinstance(agent, ResidualAgent):

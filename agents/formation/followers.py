@@ -28,7 +28,11 @@ import numpy as np
 from numpy.typing import NDArray
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents.residual import ActionHistory, ObservationNormalizer, ResidualAgent, augment_observation, combine
+from agents.certified.damping import LearnedDampingAgent, damping_parameterization, execute_damping
+from agents.residual.agent import ResidualAgent
+from agents.residual.features import ObservationNormalizer, augment_observation
+from agents.residual.guard import combine
+from agents.residual.memory import ActionHistory
 from pbc_envs.scenarios import scenario_kwargs
 
 __all__ = [
@@ -101,7 +105,7 @@ class FollowerResidualVecEnv(VecEnv):
         include_base_action: Append the follower PBC action to each follower's observation.
         seed: Seed of the first copy (copy k uses ``seed + k``).
         gains: Gains preset of the formation PBC (``"paper"`` or ``"tuned"``), the residual's base.
-        history: The learner memory (:class:`agents.residual.ActionHistory`), per follower: its last ``history``
+        history: The learner memory (:class:`agents.residual.memory.ActionHistory`), per follower: its last ``history``
             executed actions and velocities and a leaky integral of its formation error (0: none).
         env_kwargs: Keyword arguments of ``formation_v0.parallel_env`` (``mode``, ``params``, ``damping``, …);
             the leader is scripted with its paper PBC.
@@ -252,7 +256,7 @@ class FollowerDampingVecEnv(FollowerResidualVecEnv):
     damping matrix: action a (3,) → C(a) ≻ 0 → the follower law's input u₀ + (C₀ − C(a))ȳ (module docstring).
 
     The learner's input is the follower observation alone (no base action, no memory: the certified agent
-    :class:`agents.certified.LearnedDampingAgent` acts on raw observations).
+    :class:`agents.certified.damping.LearnedDampingAgent` acts on raw observations).
 
     Args:
         n_copies, seed, gains, env_kwargs: As :class:`FollowerResidualVecEnv` (``gains``: the preset of the
@@ -263,7 +267,6 @@ class FollowerDampingVecEnv(FollowerResidualVecEnv):
     def __init__(self, n_copies: int = 1, seed: int = 0, gains: str = "paper", **env_kwargs: Any) -> None:
         import gymnasium as gym
 
-        from agents.certified import damping_parameterization
         from baselines.learned_damping import ACTION_DIM
 
         super().__init__(n_copies, 1.0, False, seed, gains, 0, **env_kwargs)
@@ -274,8 +277,6 @@ class FollowerDampingVecEnv(FollowerResidualVecEnv):
     uses_base_action = False
 
     def executed_actions(self) -> NDArray[np.float32]:
-        from agents.certified import execute_damping
-
         return execute_damping(
             self.base_policy.follower, self.parameterization, self._raw.astype(np.float64), self._actions
         )[0]
@@ -300,10 +301,8 @@ def formation_residual_agent(
 def formation_damping_agent(
     model: Any, vec_env: FollowerDampingVecEnv, normalizer: ObservationNormalizer | None = None, **metadata: Any
 ):
-    """The shared damping policy as a :class:`agents.certified.LearnedDampingAgent` of the follower law, on raw
+    """The shared damping policy as a :class:`agents.certified.damping.LearnedDampingAgent` of the follower law, on raw
     follower observations (batched); ``normalizer``: the frozen input statistics it was trained with."""
-    from agents.certified import LearnedDampingAgent
-
     return LearnedDampingAgent(model, vec_env.base_policy.follower, {"formation": True, **metadata}, normalizer)
 
 

@@ -2,9 +2,9 @@ r"""The residual learner's input: :math:`o' = [o,\ a_\mathrm{PBC}(o),\ \phi(o),\
 
 :func:`augment_observation` appends to the env observation :math:`o` the base action, the optional extra features
 :math:`\phi` (:data:`FEATURES`; ``"tracking_error"``: the tracking error in the reference frame,
-:func:`tracking_error_features`) and the learner memory :math:`h` (:class:`agents.residual_memory.ActionHistory`);
+:func:`tracking_error_features`) and the learner memory :math:`h` (:class:`agents.residual.memory.ActionHistory`);
 :func:`learner_observation` then applies the frozen ``VecNormalize`` statistics if the learner was trained with
-them (:class:`ObservationNormalizer`). ``_learner_space`` is the matching observation space of the training envs.
+them (:class:`ObservationNormalizer`). :func:`learner_space` is the matching observation space of the training envs.
 The PBC always sees the raw observation.
 """
 
@@ -18,14 +18,24 @@ from numpy.typing import ArrayLike, NDArray
 
 from pbc_envs.tasks import TRACK_OBS_DIM
 
-__all__ = ["FEATURES", "tracking_error_features", "ObservationNormalizer", "augment_observation", "learner_observation"]
+__all__ = [
+    "FEATURES",
+    "check_features",
+    "tracking_error_features",
+    "ObservationNormalizer",
+    "augment_observation",
+    "learner_observation",
+    "unbounded_extra",
+    "learner_space",
+]
 
 
 #: Extra learner features: their names and how many columns each appends.
 FEATURES = {"none": 0, "tracking_error": 4}
 
 
-def _check_features(features: str) -> str:
+def check_features(features: str) -> str:
+    """``features`` if it is one of :data:`FEATURES`, else a ``ValueError`` naming them."""
     if features not in FEATURES:
         raise ValueError(f"features must be one of {sorted(FEATURES)}, got {features!r}")
     return features
@@ -112,16 +122,18 @@ def learner_observation(
     return augmented if normalizer is None else normalizer(augmented)
 
 
-def _unbounded_extra(features: str, history: int) -> int:
+def unbounded_extra(features: str, history: int) -> int:
     """Learner inputs after the observation and the base action: the features and the memory (unbounded)."""
     return FEATURES[features] + (4 * history + 3 if history else 0)
 
 
-def _learner_space(space: gym.spaces.Box, include_base_action: bool, features: str, history: int = 0) -> gym.spaces.Box:
+def learner_space(space: gym.spaces.Box, include_base_action: bool, features: str, history: int = 0) -> gym.spaces.Box:
+    """The learner's observation space: the env's ``space``, then the base action in [−1, 1]² (if
+    ``include_base_action``) and the unbounded features and memory (:func:`unbounded_extra` columns)."""
     low, high = space.low, space.high
     if include_base_action:
         low, high = np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
-    extra = np.full(_unbounded_extra(features, history), np.inf, np.float32)
+    extra = np.full(unbounded_extra(features, history), np.inf, np.float32)
     if extra.size:
         low, high = np.concatenate([low, -extra]), np.concatenate([high, extra])
     return gym.spaces.Box(low, high, dtype=np.float32)

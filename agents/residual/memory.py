@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 
 from pbc_envs import tasks
 
-__all__ = ["ERROR_COLUMNS", "INTEGRAL_STEPS", "ActionHistory"]
+__all__ = ["ERROR_COLUMNS", "INTEGRAL_STEPS", "ActionHistory", "check_history"]
 
 
 #: Observation columns that vanish at the target, per task (by observation width): stabilize x, y, sin θ; track
@@ -83,7 +83,8 @@ class ActionHistory:
         return clone
 
 
-def _check_history(history: int) -> int:
+def check_history(history: int) -> int:
+    """``history`` (the memory length k) as an int if it is an integer in [0, 64], else a ``ValueError``."""
     if isinstance(history, bool) or int(history) != history or not 0 <= history <= 64:
         raise ValueError(f"history must be an integer in [0, 64] (steps of executed actions), got {history!r}")
     return int(history)

@@ -10,7 +10,8 @@ temporary file and a rename, so a kill leaves either the previous state or the n
 
 :func:`resume_point` finds the newest state that loads (a corrupt one is reported and the previous one used);
 :func:`truncate_csv` and :func:`truncate_tensorboard` cut the run's logs back to that state's step, so the
-resumed run appends to them without duplicated or missing steps.
+resumed run appends to them without duplicated or missing steps. A state written before the subpackages of
+``agents/`` names its classes by their old modules; it loads through :mod:`agents.legacy`.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ import csv
 import inspect
 import io
 import os
-import pickle
 import random
 import re
 import sys
@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.legacy import load as load_pickle
 from pbc_eval.files import atomic_write_bytes, atomic_write_text
 
 __all__ = [
@@ -128,7 +129,7 @@ def load_state(path: Path, device: str = "cpu") -> tuple[Any, dict[str, Any]]:
 
     try:
         with open(path, "rb") as f:
-            payload = pickle.load(f)
+            payload = load_pickle(f)
         if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
             raise ValueError("not a pbc-train training state")
         model, progress, rng = payload["model"], payload["progress"], payload["rng"]

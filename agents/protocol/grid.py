@@ -1,13 +1,12 @@
-"""The comparison grid's vocabulary, shared by the serial runner (:mod:`agents.compare`) and the Ray backend
-(:mod:`agents.sweep`): run names, the test jobs, and the one function that scores a policy on the test starts."""
+"""The comparison grid's vocabulary, shared by the serial runner (:mod:`agents.protocol.compare`) and the Ray backend
+(:mod:`agents.protocol.sweep`): run names, the test jobs and how a job's saved agent is loaded (the function that
+scores a policy on the test starts is :func:`agents.scoring.scenario_scores`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 __all__ = [
     "TRAINING_SCENARIO",
@@ -17,7 +16,6 @@ __all__ = [
     "EvalJob",
     "guarded",
     "load_policy",
-    "scenario_scores",
 ]
 
 #: The scenario every agent of the grid trains on (:mod:`pbc_envs.scenarios`).
@@ -54,8 +52,8 @@ class EvalJob:
 
 
 def guarded(agent: Any) -> Any:
-    """The agent with :func:`agents.residual.guard_residual` on: its residual never injects energy into Ĥ."""
-    from agents.residual import ResidualAgent
+    """The agent with :func:`agents.residual.guard.guard_residual` on: its residual never injects energy into Ĥ."""
+    from agents.residual.agent import ResidualAgent
 
     return ResidualAgent(
         agent.model,
@@ -71,26 +69,8 @@ def guarded(agent: Any) -> Any:
 
 
 def load_policy(path: str | Path, guard: bool = False) -> Any:
-    """The saved agent at ``path`` (:func:`agents.residual.load_agent`), :func:`guarded` if ``guard``."""
-    from agents.residual import load_agent
+    """The saved agent at ``path`` (:func:`agents.registry.load_agent`), :func:`guarded` if ``guard``."""
+    from agents.registry import load_agent
 
     agent = load_agent(path)
     return guarded(agent) if guard else agent
-
-
-def scenario_scores(policy: Any, task: str, scenario: str, test_starts: int, test_seed: int) -> dict[str, Any]:
-    """One policy under one scenario from the ``test_starts`` seeded starts of ``test_seed``, batched
-    (:func:`pbc_eval.harness.evaluate_batch`): per-start lists ``rmse_position``, ``final_position_error``
-    (m) and ``failed``, plus their means and the failure count."""
-    from pbc_envs.scenarios import scenario_kwargs
-    from pbc_eval.harness import evaluate_batch, scenario_set
-
-    seeds = [s.seed for s in scenario_set(task, test_starts, seed=test_seed, include_paper=False)]
-    metrics = evaluate_batch(policy, task, seeds, scenario_kwargs(task, scenario))
-    return {
-        "per_start_rmse": [float(v) for v in metrics["rmse_position"]],
-        "per_start_final_error": [float(v) for v in metrics["final_position_error"]],
-        "rmse_position": float(np.mean(metrics["rmse_position"])),
-        "final_position_error": float(np.mean(metrics["final_position_error"])),
-        "failures": int(np.sum(metrics["failed"])),
-    }

@@ -1,16 +1,16 @@
-"""The comparison grid on Ray: ``python -m agents.compare --backend ray [--address ADDRESS] [--num-cpus N]``.
+"""The comparison grid on Ray: ``python -m agents.protocol.compare --backend ray [--address ADDRESS] [--num-cpus N]``.
 
-    python -m agents.compare --backend ray --num-cpus 8             # a local Ray, started and shut down here
-    ray job submit --working-dir . -- python -m agents.compare --backend ray --address auto   # a cluster
+    python -m agents.protocol.compare --backend ray --num-cpus 8             # a local Ray, started and shut down here
+    ray job submit --working-dir . -- python -m agents.protocol.compare --backend ray --address auto   # a cluster
 
-The protocol is :mod:`agents.compare`'s; this module only changes where its pieces run, one CPU each:
+The protocol is :mod:`agents.protocol.compare`'s; this module only changes where its pieces run, one CPU each:
 
-* every training run (:func:`agents.compare.training_command`) is a Ray task running that same ``pbc-train``
+* every training run (:func:`agents.protocol.compare.training_command`) is a Ray task running that same ``pbc-train``
   command in a fresh process on a worker, into a temporary folder. The run folder and the log come back to the
   driver and are written where the serial backend writes them (``<runs>/<run name>/``, ``<runs>/<run name>.log``,
   paths in the JSON files and the log rewritten to those), so the nodes need no shared file system;
-* every (policy, scenario) test (:class:`agents.compare.EvalJob`) is a Ray task calling
-  :func:`agents.grid.scenario_scores`; a saved agent goes to the object store once, as its ``model.zip`` bytes.
+* every (policy, scenario) test (:class:`agents.protocol.compare.EvalJob`) is a Ray task calling
+  :func:`agents.scoring.scenario_scores`; a saved agent goes to the object store once, as its ``model.zip`` bytes.
 
 Results are gathered in submission order and the tables are built by the serial code, so a Ray run gives the
 serial run's numbers for the same seeds (``tests/test_sweep.py``: equal bit for bit, timings aside). Ray is the
@@ -99,22 +99,23 @@ def _train_run(arguments: list[str]) -> tuple[int, bytes, dict[str, bytes], str]
     with tempfile.TemporaryDirectory(prefix="pbc-sweep-") as out:
         arguments = list(arguments)
         arguments[arguments.index("--out") + 1] = out
-        command = [sys.executable, "-m", "agents.train", *arguments]
+        command = [sys.executable, "-m", "agents.training", *arguments]
         process = subprocess.run(command, cwd=out, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
         files = {str(p.relative_to(out)): p.read_bytes() for p in sorted(Path(out).rglob("*")) if p.is_file()}
     return process.returncode, process.stdout, files, out
 
 
 def ray_train(commands: list[list[str]], runs: Path) -> None:
-    """Run the ``pbc-train`` commands of :func:`agents.compare.train_missing` as Ray tasks; write each run folder
-    and log under ``runs`` as it finishes (paths as if trained there), report failures like the serial backend."""
-    from agents.grid import log_path
+    """Run the ``pbc-train`` commands of :func:`agents.protocol.compare.train_missing` as Ray tasks; write each run
+    folder and log under ``runs`` as it finishes (paths as if trained there), report failures like the serial
+    backend."""
+    from agents.protocol.grid import log_path
 
     ray = import_ray()
     # A task whose worker dies (a preempted node, an OOM kill) is run again by Ray from scratch, in a fresh
     # temporary folder: the run is deterministic, so the retry gives the serial numbers.
     task = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_train_run)
-    pending = {task.remote(command[3:]): command for command in commands}  # after "python -m agents.train"
+    pending = {task.remote(command[3:]): command for command in commands}  # after "python -m agents.training"
     while pending:
         (done,), _ = ray.wait(list(pending), num_returns=1)
         command = pending.pop(done)
@@ -134,9 +135,10 @@ def ray_train(commands: list[list[str]], runs: Path) -> None:
 
 
 def _evaluate(job: Any, model: bytes | None, args: Any) -> dict[str, float]:
-    """Ray task: :func:`agents.grid.scenario_scores` of one :class:`~agents.grid.EvalJob`, the saved agent
+    """Ray task: :func:`agents.scoring.scenario_scores` of one :class:`~agents.protocol.grid.EvalJob`, the saved agent
     (if any) loaded from its ``model.zip`` bytes."""
-    from agents.grid import load_policy, scenario_scores
+    from agents.protocol.grid import load_policy
+    from agents.scoring import scenario_scores
 
     if model is None:
         return scenario_scores(job.policy, job.task, job.scenario, args.test_starts, args.test_seed)
@@ -148,7 +150,7 @@ def _evaluate(job: Any, model: bytes | None, args: Any) -> dict[str, float]:
 
 
 def ray_evaluate(jobs: list[Any], args: Any) -> list[dict[str, float]]:
-    """:func:`agents.grid.scenario_scores` of every :class:`~agents.grid.EvalJob`, one Ray task each; the
+    """:func:`agents.scoring.scenario_scores` of every :class:`~agents.protocol.grid.EvalJob`, one Ray task each; the
     scores in the order of ``jobs``."""
     ray = import_ray()
     task = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_evaluate)

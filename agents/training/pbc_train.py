@@ -8,7 +8,7 @@ CleanRL style: every setting is a field of :class:`Args` (parsed by tyro), the s
 writes ``runs/<task>-<scenario>-<mode>[-<base>]-<algo>-s<seed>/`` (:func:`default_run_name`):
 
 * ``model.zip`` — the agent (with ``--keep-best``: of the best periodic evaluation), loadable with
-  :func:`agents.residual.load_agent` and ``pbc-eval --policy PATH``;
+  :func:`agents.registry.load_agent` and ``pbc-eval --policy PATH``;
 * ``checkpoints/step_<n>.zip`` every ``--checkpoint-every`` steps;
 * ``evaluations.csv`` — ``step, wall_s, mean_return, std_return, rmse_position, final_position_error, failures`` of
   the deterministic agent from ``--eval-episodes`` seeded starts (``--eval-seed``) under the training scenario
@@ -37,10 +37,12 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
+from agents.scoring import no_harm_score
+
 try:  # the training dependencies are the `train` extra; without them the command says so in one line
-    from stable_baselines3.common.vec_env import VecEnvWrapper
+    import stable_baselines3  # noqa: F401
 except ImportError as missing:  # pragma: no cover - exercised by the plain-install check
-    if __name__ == "__main__" or "pbc-train" in sys.argv[0]:
+    if __name__ == "__main__" or "pbc-train" in sys.argv[0] or sys.argv[0].endswith("__main__.py"):
         raise SystemExit(f"pbc-train needs the training extra: pip install 'pbc-envs[train]' ({missing})") from None
     raise
 
@@ -67,10 +69,10 @@ class Args:
     """stable-baselines3 algorithm"""
     mode: Literal["residual", "pure", "damping", "shaping"] = "residual"
     """residual: learn a correction on top of the PBC; pure: learn the whole action; damping: learn the PBC's
-    damping matrix C(o) ≻ 0 (certified: dĤ/dt = −ȳᵀC(o)ȳ for any policy, agents.certified; single-env and vector
-    paths); shaping: learn an extra potential w_φ ≥ 0 of the PBC by CMA-ES (certified for any φ, agents.shaping:
-    --timesteps is the budget of candidates × their episodes, --eval-episodes the selection starts; writes
-    shape.json)"""
+    damping matrix C(o) ≻ 0 (certified: dĤ/dt = −ȳᵀC(o)ȳ for any policy, agents.certified.damping; single-env and
+    vector paths); shaping: learn an extra potential w_φ ≥ 0 of the PBC by CMA-ES (certified for any φ,
+    agents.certified.shaping: --timesteps is the budget of candidates × their episodes, --eval-episodes the
+    selection starts; writes shape.json)"""
     base: Literal["paper", "tuned"] = "tuned"
     """gains preset of the PBC the residual corrects (mode residual) or whose damping is learned (mode damping)"""
     scenario: str = "nominal"
@@ -92,7 +94,7 @@ class Args:
     from the PBC only where that pays"""
     passivity_guard: bool = False
     """mode residual: project the residual input so it never injects energy into the PBC's storage (ȳᵀΔu ≤ 0,
-    :func:`agents.residual.guard_residual`); stored in the saved agent"""
+    :func:`agents.residual.guard.guard_residual`); stored in the saved agent"""
     burn_in: int = 0
     """critic burn-in: env steps with the actor frozen (mode residual)"""
     net_arch: tuple[int, ...] = (64, 64)
@@ -133,15 +135,16 @@ class Args:
     """parallel training envs (PPO)"""
     nominal_share: float = 0.0
     """vector env only: share of the ``n_envs`` robots that run the nominal plant beside the training scenario's
-    (:class:`agents.mixture.ConcatVecEnv`), so a correction that only pays on mismatched plants is charged what it
-    costs the nominal one"""
+    (:class:`agents.training.mixture.ConcatVecEnv`), so a correction that only pays on mismatched plants is charged
+    what it costs the nominal one"""
     vector_env: bool = False
     """train on the native vector env (``n_envs`` robots in one batched env, through
-    :class:`pbc_envs.sb3.SB3VecEnvAdapter` and :class:`agents.residual.ResidualVecEnv`) instead of ``n_envs``
+    :class:`pbc_envs.sb3.SB3VecEnvAdapter` and :class:`agents.residual.envs.ResidualVecEnv`) instead of ``n_envs``
     single envs"""
     history: int = 0
     """learner memory (both modes): the last k executed actions and velocities and a leaky integral of the error
-    (agents.residual.ActionHistory), so a learner trained on randomized plants can remove any plant's steady error"""
+    (agents.residual.memory.ActionHistory), so a learner trained on randomized plants can remove any plant's steady
+    error"""
     features: Literal["none", "tracking_error"] = "none"
     """extra learner input (both modes): tracking_error = [e_x, e_y, sin e_θ, cos e_θ − 1] in the reference frame"""
     normalize_observation: bool = False
@@ -187,19 +190,6 @@ class Args:
     """torch CPU threads (1 is fastest for these small networks on a shared machine)"""
 
 
-class ResidualPenalty(gym.Wrapper):
-    """Training-only: reward − weight · |a_RL|² (the residual action the learner chose, in [−1, 1]²)."""
-
-    def __init__(self, env: gym.Env, weight: float) -> None:
-        super().__init__(env)
-        self.weight = float(weight)
-
-    def step(self, action):
-        observation, reward, terminated, truncated, info = self.env.step(action)
-        residual = np.asarray(info["residual_action"], dtype=np.float64)
-        return observation, reward - self.weight * float(residual @ residual), terminated, truncated, info
-
-
 def _check_passivity_guard(args: Args) -> None:
     if args.passivity_guard and args.mode != "residual":
         raise ValueError("passivity_guard needs mode residual (it guards the residual on top of the PBC)")
@@ -214,7 +204,8 @@ def make_training_env(args: Args, seed: int | None = None):
     """The env the learner acts in: the scenario's env, wrapped in :class:`ResidualWrapper` in residual mode."""
     from stable_baselines3.common.monitor import Monitor
 
-    from agents.residual import ResidualWrapper, base_controller_for
+    from agents.residual.envs import ResidualWrapper, ZeroPolicy, base_controller_for
+    from agents.training.rewards import ResidualPenalty
     from pbc_envs.scenarios import make_env
 
     _check_passivity_guard(args)
@@ -222,7 +213,7 @@ def make_training_env(args: Args, seed: int | None = None):
     if args.reward_scale != 1.0:
         env = gym.wrappers.TransformReward(env, lambda reward: args.reward_scale * reward)
     if args.mode == "damping":
-        from agents.certified import LearnedDampingWrapper
+        from agents.certified.damping import LearnedDampingWrapper
 
         env = LearnedDampingWrapper(env, base_controller_for(env, args.base))
     elif args.mode == "residual":
@@ -239,8 +230,6 @@ def make_training_env(args: Args, seed: int | None = None):
             penalty = args.residual_penalty * args.reward_scale
             env = ResidualPenalty(env, penalty)
     elif args.features != "none" or args.history:
-        from agents.residual import ZeroPolicy
-
         env = ResidualWrapper(
             env, ZeroPolicy(), scale=1.0, include_base_action=False, features=args.features, history=args.history
         )
@@ -249,54 +238,14 @@ def make_training_env(args: Args, seed: int | None = None):
     return env
 
 
-class VecRewardScale(VecEnvWrapper):
-    """Training-only: ``reward_scale`` × (the env's reward + ``reward_offset``), for every row of an SB3
-    ``VecEnv``."""
-
-    def __init__(self, venv: Any, reward_scale: float, reward_offset: float = 0.0):
-        super().__init__(venv)
-        self.reward_scale = float(reward_scale)
-        self.reward_offset = float(reward_offset)
-
-    def reset(self):
-        return self.venv.reset()
-
-    def step_wait(self):
-        observations, rewards, dones, infos = self.venv.step_wait()
-        shifted = np.asarray(rewards, dtype=np.float64) + self.reward_offset
-        scaled = (self.reward_scale * shifted).astype(np.float32)
-        return observations, scaled, dones, infos
-
-
-class VecResidualPenalty(VecEnvWrapper):
-    """Training-only, every row: reward − weight · |a_RL|² of the residual the learner chose (in [−1, 1]²), as
-    :class:`ResidualPenalty` for one env."""
-
-    def __init__(self, venv: Any, weight: float):
-        super().__init__(venv)
-        self.weight = float(weight)
-        self._penalty = np.zeros(venv.num_envs)
-
-    def reset(self):
-        return self.venv.reset()
-
-    def step_async(self, actions):
-        residual = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
-        self._penalty = self.weight * np.sum(residual * residual, axis=1)
-        self.venv.step_async(actions)
-
-    def step_wait(self):
-        observations, rewards, dones, infos = self.venv.step_wait()
-        return observations, (np.asarray(rewards) - self._penalty).astype(np.float32), dones, infos
-
-
 def make_vector_training_env(args: Args):
     """The vector path: native vector env → SB3 adapter → training reward → :class:`ResidualVecEnv` (PBC + residual,
-    or :class:`~agents.residual.ZeroPolicy` + the whole action in pure mode) → VecMonitor → VecNormalize (optional,
+    or :class:`~agents.residual.envs.ZeroPolicy` + the whole action in pure mode) → VecMonitor → VecNormalize (optional,
     on the learner's input only)."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from agents.residual import ResidualVecEnv, ZeroPolicy, base_controller_for
+    from agents.residual.envs import ResidualVecEnv, ZeroPolicy, base_controller_for
+    from agents.training.rewards import VecResidualPenalty, VecRewardScale
     from pbc_envs.sb3 import SB3VecEnvAdapter
     from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
 
@@ -310,12 +259,12 @@ def make_vector_training_env(args: Args):
     native = native_env(args.scenario, args.n_envs - nominal_rows)
     adapter: Any = SB3VecEnvAdapter(native)
     if nominal_rows:
-        from agents.mixture import ConcatVecEnv
+        from agents.training.mixture import ConcatVecEnv
 
         adapter = ConcatVecEnv([adapter, SB3VecEnvAdapter(native_env("nominal", nominal_rows))])
     env = VecRewardScale(adapter, args.reward_scale, args.reward_offset)
     if args.mode == "damping":
-        from agents.certified import VecLearnedDamping
+        from agents.certified.damping import VecLearnedDamping
 
         env = VecLearnedDamping(env, base_controller_for(native, args.base))
     elif args.mode == "residual":
@@ -347,9 +296,10 @@ def learning_rate(args: Args) -> Any:
 
 def build_model(args: Args, env: Any, tensorboard_log: str | None = None):
     """The SB3 model for ``args`` (zero-initialized last actor layer in residual mode)."""
-    from agents.residual import _algorithms, zero_init_residual
+    from agents.residual.training import zero_init_residual
+    from agents.saved import algorithms
 
-    algorithm = _algorithms()[args.algo]
+    algorithm = algorithms()[args.algo]
     policy_kwargs: dict[str, Any] = {"net_arch": list(args.net_arch)}
     kwargs: dict[str, Any] = {"learning_rate": learning_rate(args), "gamma": args.gamma}
     if args.algo in ("sac", "td3"):
@@ -385,8 +335,10 @@ def as_agent(args: Args, model: Any, env: Any):
     """What acts on raw env observations: a :class:`ResidualAgent` (residual mode) or the model itself."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from agents.certified import LearnedDampingAgent, LearnedDampingWrapper, VecLearnedDamping
-    from agents.residual import ObservationNormalizer, ResidualAgent, ResidualVecEnv, ResidualWrapper
+    from agents.certified.damping import LearnedDampingAgent, LearnedDampingWrapper, VecLearnedDamping
+    from agents.residual.agent import ResidualAgent
+    from agents.residual.envs import ResidualVecEnv, ResidualWrapper
+    from agents.residual.features import ObservationNormalizer
 
     normalizer, wrapper = None, env
     while not isinstance(wrapper, (ResidualWrapper, ResidualVecEnv)):
@@ -401,9 +353,9 @@ def as_agent(args: Args, model: Any, env: Any):
 
 
 def metadata(args: Args) -> dict[str, Any]:
-    """What :func:`agents.residual.load_agent` needs, plus the training settings and the env it was trained on
-    (:func:`agents.residual.env_record`: id, version, package version, observation layout)."""
-    from agents.residual import env_record
+    """What :func:`agents.registry.load_agent` needs, plus the training settings and the env it was trained on
+    (:func:`agents.saved.env_record`: id, version, package version, observation layout)."""
+    from agents.saved import env_record
 
     return {
         **env_record(args.task),
@@ -439,22 +391,10 @@ def evaluate_agent(agent: Any, args: Args, scenario: str | None = None) -> dict[
     }
 
 
-#: Weight of a rise above the base in :func:`no_harm_score`.
-NO_HARM_WEIGHT = 10.0
-
-
-def no_harm_score(rmse: dict[str, float], base_rmse: dict[str, float]) -> float:
-    """``mean_s ρ_s + 10 Σ_s max(0, ρ_s − 1)`` with ``ρ_s = RMSE_s / RMSE_s(base)`` over the validation scenarios
-    s (lower is better; the base itself scores 1): gains on average count, a loss on any scenario counts ten
-    times, so selection keeps the base rather than an agent that is worse than it somewhere it was checked."""
-    ratios = np.array([rmse[name] / max(base_rmse[name], 1e-12) for name in base_rmse])
-    return float(ratios.mean() + NO_HARM_WEIGHT * np.maximum(ratios - 1.0, 0.0).sum())
-
-
 def save_agent(args: Args, model: Any, env: Any, path: Path) -> Path:
-    """Save the model as one zip with the metadata :func:`agents.residual.load_agent` reads, atomically (a
+    """Save the model as one zip with the metadata :func:`agents.registry.load_agent` reads, atomically (a
     temporary zip beside it, then a rename)."""
-    from agents.residual import write_metadata
+    from agents.saved import write_metadata
 
     path = Path(path)
     temporary = path.with_name(f".{path.stem}.partial.zip")
@@ -485,15 +425,15 @@ def train(args: Args) -> dict[str, Any]:
     """Train, evaluate periodically, checkpoint and save; returns the summary written to ``summary.json``.
 
     A fresh run refuses an existing folder unless ``--overwrite``; ``--resume`` continues a run from its newest
-    training state (:mod:`agents.checkpoint`): the logs are cut back to that step and appended to, and the
+    training state (:mod:`agents.training.checkpoint`): the logs are cut back to that step and appended to, and the
     finished run is the one an uninterrupted run would have given. A finished run (``summary.json``) is not
     trained again.
     """
     import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
-    from agents import checkpoint
-    from agents.residual import ActorBurnIn
+    from agents.residual.training import ActorBurnIn
+    from agents.training import checkpoint
 
     check_args(args)
     torch.set_num_threads(args.torch_threads)
@@ -506,7 +446,7 @@ def train(args: Args) -> dict[str, Any]:
         return json.loads((run_dir / "summary.json").read_text())
 
     if args.mode == "shaping":
-        from agents.shaping import train_run
+        from agents.certified.shaping import train_run
 
         if args.overwrite and run_dir.exists():
             shutil.rmtree(run_dir)
@@ -629,9 +569,9 @@ def train(args: Args) -> dict[str, Any]:
 
 
 def check_args(args: Args) -> None:
-    """Reject bad arguments before anything is created: :class:`agents.arguments.UsageError` naming the first one
-    and what it must be."""
-    from agents.arguments import Rule, UsageError, check, flag
+    """Reject bad arguments before anything is created: :class:`agents.training.arguments.UsageError` naming the first
+    one and what it must be."""
+    from agents.training.arguments import Rule, UsageError, check, flag
     from pbc_envs.scenarios import scenario_names
 
     devices = r"cpu|auto|mps|(cuda|xpu)(:\d+)?"
@@ -743,8 +683,8 @@ def _valid_ent_coef(value: str) -> bool:
 
 def parse_args(argv: list[str] | None = None) -> Args:
     """``pbc-train``'s arguments from ``argv`` (default ``sys.argv[1:]``), checked (:func:`check_args`); raises
-    :class:`agents.arguments.UsageError` with a one-line reason."""
-    from agents.arguments import parse, plain
+    :class:`agents.training.arguments.UsageError` with a one-line reason."""
+    from agents.training.arguments import parse, plain
 
     args = parse(Args, argv, prog="pbc-train", description=plain(__doc__.split("\n\n")[0]))
     if args.resume is not None and (Path(args.resume) / "args.json").is_file():
@@ -755,7 +695,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
 
 def main(argv: list[str] | None = None) -> None:
     """Console entry point ``pbc-train``; bad arguments exit with status 2 and a one-line reason on stderr."""
-    from agents.arguments import UsageError, exit_usage
+    from agents.training.arguments import UsageError, exit_usage
 
     if (sys.argv[1:] if argv is None else argv) == ["--version"]:
         import pbc_envs

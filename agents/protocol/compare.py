@@ -1,9 +1,9 @@
 """PBC (paper and tuned gains) vs residual RL on each vs pure RL, under nominal and mismatched plants.
 
-    python -m agents.compare --jobs 2                        # train the missing runs of the grid, then evaluate
-    python -m agents.compare --no-train --runs models/residual   # re-evaluate the shipped agents (README tables)
-    python -m agents.compare --backend ray --num-cpus 8      # the same grid on a local Ray (pbc-envs[sweep])
-    python -m agents.compare --backend ray --address auto    # ... on a running Ray cluster (agents.sweep)
+    python -m agents.protocol.compare --jobs 2                          # train the missing runs, then evaluate
+    python -m agents.protocol.compare --no-train --runs models/residual # re-evaluate the shipped agents (README tables)
+    python -m agents.protocol.compare --backend ray --num-cpus 8        # the same grid on a local Ray (pbc-envs[sweep])
+    python -m agents.protocol.compare --backend ray --address auto      # ... on a running Ray cluster (sweep.py)
 
 The protocol, top to bottom:
 
@@ -19,8 +19,8 @@ The protocol, top to bottom:
    agent, i.e. its PBC).
 3. **Test**: every selected model, the two PBC presets and the classical law (Kanayama / polar) from the
    ``--test-starts`` (100) seeded starts of ``--test-seed`` (0) under every ``--scenarios`` entry, the two
-   out-of-distribution ones included, batched (:func:`agents.grid.scenario_scores`); rows aggregated with rliable
-   (:func:`row_statistics`, :mod:`agents.statistics`).
+   out-of-distribution ones included, batched (:func:`agents.scoring.scenario_scores`); rows aggregated with rliable
+   (:func:`row_statistics`, :mod:`agents.protocol.statistics`).
 4. **Sample efficiency**: on the learning curves (evaluation RMSE vs env steps), the target is halfway between
    the tuned PBC (the untrained ``residual-tuned`` agent, step 0) and the best RMSE of ``residual-tuned``
    and ``pure``; steps to reach it per seed (``inf`` if never).
@@ -42,7 +42,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from agents.grid import BASELINES, TRAINING_SCENARIO, EvalJob, load_policy, log_path, run_name, scenario_scores
+from agents.protocol.grid import BASELINES, TRAINING_SCENARIO, EvalJob, load_policy, log_path, run_name
+from agents.scoring import scenario_scores
 from pbc_eval.files import atomic_write_text
 from pbc_eval.readme import BLOCKS, Block, markers, replace_block
 
@@ -50,7 +51,7 @@ __all__ = ["Args", "AGENTS", "PPO_SETTINGS", "EvalJob", "check_args", "compare",
 
 #: The learner shared by the PPO agents (``pbc-train`` arguments): 64 robots of the native vector env, normalized
 #: input and reward, model kept on the evaluation RMSE, and the learner memory ``--history 1`` (the last executed
-#: action and velocity and a leaky error integral, :class:`agents.residual.ActionHistory`): trained on randomized
+#: action and velocity and a leaky error integral, :class:`agents.residual.memory.ActionHistory`): trained on randomized
 #: plants, a memoryless residual can only apply the average correction, which adds a steady error to the nominal
 #: plant (measured: +19 % RMSE at nominal without the memory, +11 % with it, both −30 % under ``combined``).
 PPO_SETTINGS = [
@@ -63,7 +64,7 @@ SAC_SETTINGS = [
     "--algo", "sac", "--vector-env", "--n-envs", "16", "--learning-rate", "3e-4", "--gamma", "0.99",
     "--normalize-observation", "--keep-best", "--history", "1", "--initial-log-std", "-1.0",
 ]  # fmt: skip
-#: Do no harm: a residual run keeps the model of its best :func:`agents.train.no_harm_score` on the training
+#: Do no harm: a residual run keeps the model of its best :func:`agents.scoring.no_harm_score` on the training
 #: scenario and the nominal plant (the untrained agent, i.e. its PBC base, is a candidate), so a residual that
 #: is worse than its base on either validation suite is never selected.
 NO_HARM = ["--select-on", "no-harm", "--validation-scenarios", "nominal"]
@@ -97,11 +98,12 @@ PURE_STABLE = ["--target-kl", "0.02"]
 #: in 128 with 0.92. The same runs (bit-identical policies) selected on 128 starts: 1 nominal test failure of 500,
 #: 18 over all scenarios (were 2 and 45); the SAC agent selects the same way.
 PURE_WIDE_SELECTION = ["--eval-episodes", "128"]
-#: The tracking SAC residual trains a quarter of its robots on the nominal plant (:mod:`agents.mixture`) and selects on
-#: 128 starts: seed 0 at 0.8 M steps, selection RMSE at nominal 0.130 m against its base's 0.134 m (128 starts), on
-#: the 100 test starts mean RMSE 0.122 m at nominal (base 0.123 m) and 0.138 m under ``combined`` (base 0.217 m);
-#: without the share, selected on 32 starts, 0.128 and 0.142 m (5 seeds: +3.1 % IQM at nominal, the do-no-harm bar is
-#: +2 %). The nominal plant is at the edge of ``randomized`` (its damping factor 0.01–1.5 never reaches 0).
+#: The tracking SAC residual trains a quarter of its robots on the nominal plant (:mod:`agents.training.mixture`) and
+#: selects on 128 starts: seed 0 at 0.8 M steps, selection RMSE at nominal 0.130 m against its base's 0.134 m (128
+#: starts), on the 100 test starts mean RMSE 0.122 m at nominal (base 0.123 m) and 0.138 m under ``combined`` (base
+#: 0.217 m); without the share, selected on 32 starts, 0.128 and 0.142 m (5 seeds: +3.1 % IQM at nominal, the
+#: do-no-harm bar is +2 %). The nominal plant is at the edge of ``randomized`` (its damping factor 0.01–1.5 never
+#: reaches 0).
 SAC_NOMINAL_SHARE = ["--nominal-share", "0.25"]
 #: The SAC residual's ``pbc-train`` arguments per task (agents ``residual-tuned-sac`` and, with the guard in training,
 #: ``residual-tuned-sac-guarded``).
@@ -154,8 +156,8 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     # (unguarded: +5.7 % on ``ood-light``)
     "residual-tuned-sac-guarded": ("sac", {task: [*flags, "--passivity-guard"]
                                            for task, flags in SAC_RESIDUAL.items()}),
-    # certified (agents.certified): the learner picks the tuned law's damping matrix C(o) ≻ 0; no memory (its input
-    # is the env observation), the same selection and training reward as the residuals
+    # certified (agents.certified.damping): the learner picks the tuned law's damping matrix C(o) ≻ 0; no memory (its
+    # input is the env observation), the same selection and training reward as the residuals
     "damping-tuned": ("ppo", {
         "track": ["--mode", "damping", "--base", "tuned", "--history", "0", "--initial-log-std", "-1", *RESIDUAL],
         "stabilize": ["--mode", "damping", "--base", "tuned", "--history", "0", "--initial-log-std", "-1",
@@ -221,8 +223,8 @@ class Args:
     """also write the tables into this file, between the ``comparison:<tasks>`` markers (README.md)"""
     backend: Literal["serial", "ray"] = "serial"
     """serial: ``--jobs`` training processes, then the tests one after the other in this process; ray: every
-    training run and every (policy, scenario) test is a Ray task (:mod:`agents.sweep`, ``pbc-envs[sweep]``), same
-    numbers"""
+    training run and every (policy, scenario) test is a Ray task (:mod:`agents.protocol.sweep`, ``pbc-envs[sweep]``),
+    same numbers"""
     address: str | None = None
     """backend ray: join this cluster (auto, ray://<head>:10001) instead of starting a local Ray"""
     num_cpus: int | None = None
@@ -234,7 +236,7 @@ def training_command(args: Args, task: str, agent: str, seed: int) -> list[str]:
     algo, settings = AGENTS[agent]
     timesteps = round(args.timesteps * TIMESTEPS[agent][task])
     return (
-        [sys.executable, "-m", "agents.train", "--task", task, "--scenario", TRAINING_SCENARIO, "--seed", str(seed)]
+        [sys.executable, "-m", "agents.training", "--task", task, "--scenario", TRAINING_SCENARIO, "--seed", str(seed)]
         + ["--timesteps", str(timesteps), "--eval-every", str(args.eval_every), "--out", str(args.runs)]
         + ["--run-name", run_name(task, agent, seed), "--no-progress"]
         + (PPO_SETTINGS if algo == "ppo" else SAC_SETTINGS)
@@ -253,7 +255,7 @@ def resumable(command: list[str], run_dir: Path) -> list[str]:
 
 def train_missing(args: Args) -> float:
     """Train every missing run in ``args.jobs`` parallel processes (``--backend ray``: Ray tasks,
-    :func:`agents.sweep.ray_train`); returns the wall time (s)."""
+    :func:`agents.protocol.sweep.ray_train`); returns the wall time (s)."""
     commands = [
         resumable(training_command(args, task, agent, seed), args.runs / run_name(task, agent, seed))
         for task in args.tasks
@@ -265,7 +267,7 @@ def train_missing(args: Args) -> float:
     running: list[tuple[subprocess.Popen, Any]] = []
     args.runs.mkdir(parents=True, exist_ok=True)
     if args.backend == "ray":
-        from agents.sweep import ray_train
+        from agents.protocol.sweep import ray_train
 
         ray_train(commands, args.runs)
         return time.perf_counter() - start
@@ -326,9 +328,9 @@ def table_rows(task: str, runs: dict[str, list[Path]]) -> dict[str, list[tuple[s
 
 def evaluate_jobs(jobs: list[EvalJob], args: Args) -> list[dict[str, float]]:
     """:func:`scenario_scores` of every job, in order: here, each saved agent loaded once (``--backend ray``: one
-    Ray task per job, :func:`agents.sweep.ray_evaluate`)."""
+    Ray task per job, :func:`agents.protocol.sweep.ray_evaluate`)."""
     if args.backend == "ray":
-        from agents.sweep import ray_evaluate
+        from agents.protocol.sweep import ray_evaluate
 
         return ray_evaluate(jobs, args)
     loaded: dict[tuple[str, bool], Any] = {}
@@ -344,11 +346,11 @@ def evaluate_jobs(jobs: list[EvalJob], args: Args) -> list[dict[str, float]]:
 
 
 def row_statistics(scores: list[dict[str, Any]], base: dict[str, Any] | None = None) -> dict[str, Any]:
-    """One table row from its policies' :func:`agents.grid.scenario_scores` (one per training seed; a baseline
+    """One table row from its policies' :func:`agents.scoring.scenario_scores` (one per training seed; a baseline
     has one): the rliable IQM of the (seeds, starts) RMSE matrix with its interval, means, failures, and against
     ``base`` (the base row's scores) the IQM change, the probability of improvement and the worst seed
-    (:mod:`agents.statistics`)."""
-    from agents import statistics
+    (:mod:`agents.protocol.statistics`)."""
+    from agents.protocol import statistics
 
     matrix = np.array([s["per_start_rmse"] for s in scores])
     row: dict[str, Any] = {
@@ -374,9 +376,9 @@ def mean_std(values: list[float]) -> dict[str, float]:
 
 def compare(args: Args) -> dict[str, Any]:
     """Train what is missing (if ``args.train``), test, and write the tables and figures; ``--backend ray``: in a
-    Ray session (:func:`agents.sweep.ray_session`, shut down at the end)."""
+    Ray session (:func:`agents.protocol.sweep.ray_session`, shut down at the end)."""
     if args.backend == "ray":
-        from agents.sweep import ray_session
+        from agents.protocol.sweep import ray_session
 
         with ray_session(args.address, args.num_cpus):
             return _compare(args)
@@ -453,7 +455,7 @@ def sample_efficiency(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]]) ->
     """Target = (tuned PBC RMSE + best final RMSE of residual-tuned and pure) / 2; steps to it per seed, and per
     agent whose seeds all reach it the IQM over seeds with its 95 % stratified-bootstrap interval (rliable; a seed
     that never reaches it has no step count, so an agent with one has no interval: the table says how many did)."""
-    from agents import statistics
+    from agents.protocol import statistics
 
     base = float(np.mean([rmse[0] for _, rmse in curves["residual-tuned"]]))  # the untrained residual = its PBC
     finals = {agent: float(np.mean([rmse[-1] for _, rmse in curves[agent]])) for agent in ("residual-tuned", "pure")}
@@ -590,10 +592,10 @@ def readme_block() -> Block:
 
 
 def check_args(args: Args) -> None:
-    """Reject bad arguments before anything is created or trained: :class:`agents.arguments.UsageError` naming the
-    first one and what it must be. ``--extra`` is checked by ``pbc-train``'s own rules, on one command per task and
-    agent."""
-    from agents.arguments import Rule, UsageError, check
+    """Reject bad arguments before anything is created or trained: :class:`agents.training.arguments.UsageError`
+    naming the first one and what it must be. ``--extra`` is checked by ``pbc-train``'s own rules, on one command per
+    task and agent."""
+    from agents.training.arguments import Rule, UsageError, check
     from pbc_envs.scenarios import scenario_names
 
     check(
@@ -627,14 +629,14 @@ def check_args(args: Args) -> None:
     if args.address is not None and args.num_cpus is not None:
         raise UsageError("--num-cpus is for a local Ray; a cluster (--address) has its own CPUs")
     if args.backend == "ray":
-        from agents.sweep import import_ray
+        from agents.protocol.sweep import import_ray
 
         try:
             import_ray()
         except ModuleNotFoundError as error:
             raise UsageError(str(error)) from None
     if args.extra:
-        from agents.train import parse_args
+        from agents.training.pbc_train import parse_args
 
         for task in args.tasks:
             for agent in args.agents:
@@ -645,10 +647,10 @@ def check_args(args: Args) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m agents.compare``; bad arguments exit with status 2 and a one-line reason on stderr."""
-    from agents.arguments import UsageError, exit_usage, parse, plain
+    """``python -m agents.protocol.compare``; bad arguments exit with status 2 and a one-line reason on stderr."""
+    from agents.training.arguments import UsageError, exit_usage, parse, plain
 
-    prog = "python -m agents.compare"
+    prog = "python -m agents.protocol.compare"
     try:
         args = parse(Args, argv, prog=prog, description=plain(__doc__.split("\n\n")[0]))
         check_args(args)

@@ -2,7 +2,7 @@ r"""How the residual is combined with the PBC: :func:`combine` executes
 :math:`\operatorname{clip}(a_\mathrm{PBC} + s\,a_\mathrm{RL}, -1, 1)`, or with the passivity guard
 (:func:`guard_residual`) a residual whose input never injects energy into the PBC's shaped storage,
 :math:`\bar y^\top\Delta u \le 0`; :func:`base_terms` is what it needs from the base policy (its action and passive
-output), and the ``_check_*`` helpers validate the scale and the guard's base policy.
+output), and :func:`check_scale` and :func:`check_guard` validate the scale and the guard's base policy.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["guard_residual", "combine", "base_terms", "SampledDataTerms"]
+__all__ = ["guard_residual", "combine", "base_terms", "SampledDataTerms", "check_scale", "check_guard"]
 
 
 class SampledDataTerms:
@@ -25,7 +25,8 @@ class SampledDataTerms:
         self.observation = np.atleast_2d(np.asarray(observation, dtype=np.float64))
 
 
-def _check_scale(scale: float) -> float:
+def check_scale(scale: float) -> float:
+    """``scale`` as a float if it is finite and > 0, else a ``ValueError``."""
     scale = float(scale)
     if not (np.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be a finite number > 0 (fraction of the action range), got {scale!r}")
@@ -122,7 +123,7 @@ def combine(
     return np.clip(base_action + delta, -1.0, 1.0).astype(np.float32)
 
 
-def _check_guard(passivity_guard: bool, base_policy: Any) -> bool:
+def check_guard(passivity_guard: bool, base_policy: Any) -> bool:
     """``passivity_guard`` as a bool, checking that the base policy has a passive output and action limits."""
     if not passivity_guard:
         return False

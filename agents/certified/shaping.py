@@ -10,7 +10,7 @@ A black-box search on the episode cost (Optuna's ``CmaEsSampler``) searches φ d
 
 Each candidate is scored on ``training_starts`` episodes of the training scenario (starts of seed 4000 + seed);
 the result is the preset (φ with B = 0) or the search's best, whichever has the lower no-harm score
-(:func:`agents.train.no_harm_score`) on the selection starts (seed 1000) of the training scenario and the nominal
+(:func:`agents.scoring.no_harm_score`) on the selection starts (seed 1000) of the training scenario and the nominal
 plant. The study lives in an SQLite file, so a killed search resumes with its finished candidates.
 """
 
@@ -25,10 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from agents.grid import scenario_scores
+from agents.scoring import no_harm_score, scenario_scores
 from baselines import PBCStabilizer, PBCTracker
 from baselines.learned_potential import PotentialShape, ShapedPBC
 from pbc_envs.scenarios import make_env
+from pbc_eval.files import atomic_write_text
 
 __all__ = [
     "LAWS",
@@ -42,7 +43,7 @@ __all__ = [
     "select_shape",
     "train_run",
     "load_shape",
-    "load_if_shape",
+    "load_saved",
 ]
 
 LAWS = {"stabilize": PBCStabilizer, "track": PBCTracker}
@@ -52,7 +53,7 @@ TRAINING_STARTS = 16
 HIDDEN = 8
 #: |φ_i| ≤ BOUND, the search box.
 BOUND = 3.0
-#: What a shape file holds (``<run>/shape.json``; :func:`agents.load_agent` reads it).
+#: What a shape file holds (``<run>/shape.json``; its kind in :mod:`agents.registry`, :func:`load_saved` reads it).
 KIND = "pbc-envs learned potential"
 
 
@@ -129,10 +130,8 @@ def search(
 
 
 def select_shape(theta: np.ndarray, rmse: Callable[[np.ndarray], dict[str, float]]) -> tuple[np.ndarray, bool, float]:
-    """The preset (φ with B = 0, i.e. all zeros) or ``theta``, by :func:`agents.train.no_harm_score` of
+    """The preset (φ with B = 0, i.e. all zeros) or ``theta``, by :func:`agents.scoring.no_harm_score` of
     ``rmse(φ)`` (RMSE per validation scenario on the selection starts); ``(φ, learned?, score)``."""
-    from agents.train import no_harm_score
-
     preset = np.zeros_like(theta)
     score = no_harm_score(rmse(theta), rmse(preset))
     return (theta, True, score) if score < 1.0 else (preset, False, score)
@@ -167,15 +166,10 @@ def load_shape(path: str | Path) -> ShapedPBC:
                       record.get("base", "tuned"))  # fmt: skip
 
 
-def load_if_shape(path: Path) -> ShapedPBC | None:
-    """:func:`load_shape` for a shape file, else None (the saved-agent loaders' protocol)."""
-    if Path(path).suffix != ".json":
-        return None
-    try:
-        record = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
-        return None
-    return load_shape(path) if isinstance(record, dict) and record.get("kind") == KIND else None
+def load_saved(path: str | Path, record: dict[str, Any], env: Any = None, device: str = "cpu") -> ShapedPBC:
+    """The law of a shape file whose record is ``record`` (the loader of the ``pbc-envs learned potential`` kind of
+    :mod:`agents.registry`; ``env`` and ``device`` are not used: the law is built for the nominal env)."""
+    return load_shape(path)
 
 
 def train_run(args: Any, run_dir: Path) -> dict[str, Any]:
@@ -186,16 +180,14 @@ def train_run(args: Any, run_dir: Path) -> dict[str, Any]:
     process), ``shape.json`` (what ``pbc-eval --policy`` loads) and ``summary.json``."""
     import dataclasses
 
-    from agents import checkpoint
-
     episode_steps = make_env(args.task, args.scenario).unwrapped.config.episode_steps
     per_trial = TRAINING_STARTS * episode_steps
     trials = max(1, args.timesteps // per_trial)
     evaluations = run_dir / "evaluations.csv"
     if args.resume is None:
         run_dir.mkdir(parents=True, exist_ok=True)
-        checkpoint.atomic_write_text(run_dir / "args.json", json.dumps(dataclasses.asdict(args), default=str, indent=2))
-        checkpoint.atomic_write_text(evaluations, "step,wall_s,training_cost\n")
+        atomic_write_text(run_dir / "args.json", json.dumps(dataclasses.asdict(args), default=str, indent=2))
+        atomic_write_text(evaluations, "step,wall_s,training_cost\n")
     # on --resume the study keeps its finished candidates and the log its rows; the new candidates are appended
 
     def log(number: int, value: float, seconds: float) -> None:
@@ -209,10 +201,10 @@ def train_run(args: Any, run_dir: Path) -> dict[str, Any]:
     shape = {"kind": KIND, "task": args.task, "base": args.base, "hidden": HIDDEN, "theta": theta.tolist(),
              "searched_theta": record["theta"], "selected": "learned" if learned else "preset",
              "no_harm_score": score}  # fmt: skip
-    checkpoint.atomic_write_text(run_dir / "shape.json", json.dumps(shape, indent=2))
+    atomic_write_text(run_dir / "shape.json", json.dumps(shape, indent=2))
     summary = {"run_dir": str(run_dir), "model": str(run_dir / "shape.json"), "timesteps": trials * per_trial,
                "train_seconds": round(record["train_seconds"], 1), "candidates": trials,
                "train_value": record["train_value"], "first_value": record["first_value"],
                "selected": shape["selected"], "no_harm_score": score}  # fmt: skip
-    checkpoint.atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
+    atomic_write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
     return summary

@@ -1,7 +1,7 @@
 """The envs a residual learner trains on: :class:`ResidualWrapper` (a Gymnasium wrapper) and :class:`ResidualVecEnv`
 (the same semantics as an SB3 ``VecEnvWrapper`` over a batched env, one batched PBC call per step), whose action is
 the residual added to the base controller's (:func:`base_controller_for`, or :class:`ZeroPolicy` for pure RL
-through the same code path) and whose observation is the learner's input (:mod:`agents.residual_features`).
+through the same code path) and whose observation is the learner's input (:mod:`agents.residual.features`).
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from agents.residual_features import _check_features, _learner_space, augment_observation
-from agents.residual_guard import _check_guard, _check_scale, base_terms, combine
-from agents.residual_memory import ActionHistory, _check_history
+from agents.residual.features import augment_observation, check_features, learner_space
+from agents.residual.guard import base_terms, check_guard, check_scale, combine
+from agents.residual.memory import ActionHistory, check_history
 
 __all__ = ["base_controller_for", "ZeroPolicy", "ResidualWrapper", "ResidualVecEnv"]
 
@@ -66,13 +66,13 @@ class ResidualWrapper(gym.Wrapper):
     ) -> None:
         super().__init__(env)
         self.base_policy = base_policy if base_policy is not None else base_controller_for(env)
-        self.scale = _check_scale(scale)
+        self.scale = check_scale(scale)
         self.include_base_action = bool(include_base_action)
-        self.features = _check_features(features)
-        self.passivity_guard = _check_guard(passivity_guard, self.base_policy)
-        self.history = _check_history(history)
+        self.features = check_features(features)
+        self.passivity_guard = check_guard(passivity_guard, self.base_policy)
+        self.history = check_history(history)
         self.action_space = gym.spaces.Box(-1.0, 1.0, env.action_space.shape, np.float32)
-        self.observation_space = _learner_space(
+        self.observation_space = learner_space(
             env.observation_space, self.include_base_action, self.features, self.history
         )
         self._base_action = np.zeros(2, np.float32)
@@ -141,12 +141,12 @@ class ResidualVecEnv(VecEnvWrapper):
                 inner = inner.venv
             base_policy = base_controller_for(inner.env)
         self.base_policy = base_policy
-        self.scale = _check_scale(scale)
+        self.scale = check_scale(scale)
         self.include_base_action = bool(include_base_action)
-        self.features = _check_features(features)
-        self.passivity_guard = _check_guard(passivity_guard, base_policy)
-        self.history = _check_history(history)
-        space = _learner_space(venv.observation_space, self.include_base_action, self.features, self.history)
+        self.features = check_features(features)
+        self.passivity_guard = check_guard(passivity_guard, base_policy)
+        self.history = check_history(history)
+        space = learner_space(venv.observation_space, self.include_base_action, self.features, self.history)
         super().__init__(venv, observation_space=space, action_space=gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
         self._base_actions = np.zeros((self.num_envs, 2), np.float32)
         self._outputs = None

@@ -9,7 +9,8 @@ dĤ/dt = −ȳᵀC(a)ȳ ≤ 0 for any policy, trained or not, in continuous time
   env's observation); ``info["damping_matrix"]`` is the C it executed. :class:`VecLearnedDamping`: the same over
   an SB3 ``VecEnv`` (``pbc-train --vector-env``), one batched PBC call per step.
 * :class:`LearnedDampingAgent`: a trained SB3 model + its base PBC, with SB3's ``predict`` on raw env observations
-  (what ``pbc-eval --policy PATH`` and :func:`agents.residual.load_agent` give for a ``--mode damping`` zip).
+  (what ``pbc-eval --policy PATH`` and :func:`agents.registry.load_agent` give for a ``--mode damping`` zip:
+  :func:`load_saved`, the loader of the ``damping`` kind).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
+from agents.residual.features import ObservationNormalizer
+from agents.saved import base_from_metadata, base_record, load_model, write_metadata
 from baselines.learned_damping import ACTION_DIM, DampingParameterization, damping_input
 
 __all__ = [
@@ -30,6 +33,7 @@ __all__ = [
     "LearnedDampingAgent",
     "damping_parameterization",
     "execute_damping",
+    "load_saved",
 ]
 
 
@@ -163,8 +167,6 @@ class LearnedDampingAgent:
 
     def save(self, path: str | Path) -> Path:
         """One SB3 zip with the settings inside (``mode: damping``, the base law, its gains and parameters)."""
-        from agents.residual_agent import _gains_dict, _params_dict, write_metadata
-
         path = Path(path)
         path = path if path.suffix == ".zip" else path.with_suffix(path.suffix + ".zip")
         self.model.save(path)
@@ -174,10 +176,20 @@ class LearnedDampingAgent:
                 **self.metadata,
                 "mode": "damping",
                 "normalizer": None if self.normalizer is None else self.normalizer.as_dict(),
-                "base_policy": type(self.base_policy).__name__,
-                "base_gains": _gains_dict(self.base_policy),
-                "nominal_params": _params_dict(self.base_policy.params),
-                "action_limits": [float(v) for v in self.base_policy.action_limits],
+                **base_record(self.base_policy),
             },
         )
         return path
+
+
+def load_saved(
+    path: str | Path, metadata: dict[str, Any], env: gym.Env | None = None, device: str = "cpu"
+) -> LearnedDampingAgent:
+    """A ``--mode damping`` zip (:meth:`LearnedDampingAgent.save`) whose metadata is ``metadata``, its base law rebuilt
+    from the stored gains and nominal parameters (for ``env`` with ``for_env`` if given); the loader of the
+    ``damping`` kind (call :func:`agents.registry.load_agent`)."""
+    model = load_model(path, metadata, device)
+    stored = base_from_metadata(metadata)
+    base = stored if env is None else type(stored).for_env(env, stored.gains)
+    stats = metadata.get("normalizer")
+    return LearnedDampingAgent(model, base, metadata, None if stats is None else ObservationNormalizer(**stats))

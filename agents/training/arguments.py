@@ -1,4 +1,4 @@
-"""Command-line parsing and argument checks shared by ``pbc-train`` and ``python -m agents.compare``.
+"""Command-line parsing and argument checks shared by ``pbc-train`` and ``python -m agents.protocol.compare``.
 
 :func:`parse` reads a dataclass of arguments with tyro, under the command's own name (not the script path), with
 the field docstrings as help in plain text (the RST markup of the source dropped), and turns tyro's parse errors

@@ -1,6 +1,6 @@
-"""Stable-Baselines3 model helpers for residual training: the algorithms (:data:`ALGORITHMS`), the zero last actor
-layer that makes an untrained residual agent its PBC bit for bit (:func:`zero_init_residual`) and the actor
-burn-in callback that lets the critic learn the value of the PBC first (:class:`ActorBurnIn`).
+"""Stable-Baselines3 model helpers for residual training: the zero last actor layer that makes an untrained residual
+agent its PBC bit for bit (:func:`zero_init_residual`) and the actor burn-in callback that lets the critic learn the
+value of the PBC first (:class:`ActorBurnIn`). The algorithms by name: :func:`agents.saved.algorithms`.
 """
 
 from __future__ import annotations
@@ -9,16 +9,7 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-__all__ = ["ALGORITHMS", "zero_init_residual", "ActorBurnIn"]
-
-
-def _algorithms() -> dict[str, type]:
-    from stable_baselines3 import PPO, SAC, TD3
-
-    return {"sac": SAC, "td3": TD3, "ppo": PPO}
-
-
-ALGORITHMS = ("sac", "td3", "ppo")
+__all__ = ["zero_init_residual", "ActorBurnIn"]
 
 
 def zero_init_residual(model: Any, initial_log_std: float | None = -1.0) -> Any:
