@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import tyro
 
-from agents.residual import load_agent
+from agents.registry import load_agent
 from baselines import PBCStabilizer, PBCTracker
 from pbc_envs.scenarios import make_env
 from pbc_eval.harness import TASKS, scenario_set

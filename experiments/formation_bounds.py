@@ -15,7 +15,7 @@ and ``combined``, the followers' formation-error RMSE |p_i − p_L − r_i| (per
   ``tuning_starts`` starts of seed 2000 (disjoint from the test starts), objective mean RMSE + 10 per failure.
 
 IQM over the starts with its 95 % stratified-bootstrap interval and the change against the tuned PBC under the
-same scenario (:mod:`agents.statistics`, rliable).
+same scenario (:mod:`agents.protocol.statistics`, rliable).
 
     python experiments/formation_bounds.py                        # about 12 min on one core
     python experiments/formation_bounds.py --test-starts 4 --tuning-starts 2 --trials 2 --out /tmp/bounds
@@ -34,8 +34,8 @@ from typing import Any
 import optuna
 import tyro
 
-from agents import statistics
-from agents.multi_agent import env_kwargs, formation_scores
+from agents.formation.followers import env_kwargs, formation_scores
+from agents.protocol import statistics
 from baselines import PBCStabilizer, PBCTracker, TrackerGains
 from baselines.pbc_formation import PBCFormation
 from pbc_envs import formation_v0

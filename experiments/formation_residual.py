@@ -1,27 +1,28 @@
 """The formation followers' shared learner on the formation PBC — a residual or one of the certified learners
 (damping, energy shaping) — against that PBC, nominal and under mismatch.
 
-One PPO policy is shared by every follower (parameter sharing, :class:`agents.multi_agent.FollowerResidualVecEnv`):
-follower i executes ``clip(a_PBC(o_i) + s π([o_i, a_PBC(o_i), h_i]), −1, 1)`` with the formation PBC of the
-chosen gains preset as the base, the leader scripted with its PBC and ``h_i`` the follower's learner memory
-(:class:`agents.residual.ActionHistory`). ``--learner damping`` trains the certified learner instead
-(:class:`agents.multi_agent.FollowerDampingVecEnv`): the shared action picks each follower's damping matrix
+One PPO policy is shared by every follower (parameter sharing,
+:class:`agents.formation.followers.FollowerResidualVecEnv`): follower i executes
+``clip(a_PBC(o_i) + s π([o_i, a_PBC(o_i), h_i]), −1, 1)`` with the formation PBC of the chosen gains preset as the
+base, the leader scripted with its PBC and ``h_i`` the follower's learner memory
+(:class:`agents.residual.memory.ActionHistory`). ``--learner damping`` trains the certified learner instead
+(:class:`agents.formation.followers.FollowerDampingVecEnv`): the shared action picks each follower's damping matrix
 C(a) ≻ 0 of the follower law, so every follower's storage keeps dĤ_i/dt = −ȳᵀC(a)ȳ ≤ 0 for any policy (no base
 action, no memory in its input); ``--learner shaping`` searches a learned potential w_φ ≥ 0 added to the follower
-law's W by CMA-ES (:func:`agents.shaping.search_shape`; any φ keeps the follower's energy balance). The protocol
-is the single-robot one of ``agents/compare.py``:
+law's W by CMA-ES (:func:`agents.certified.shaping.search_shape`; any φ keeps the follower's energy balance). The
+protocol is the single-robot one of ``agents/protocol/compare.py``:
 
 1. **Training** on the ``randomized`` scenario (every robot gets its own plant per episode, delays 0–2 steps),
    never on a test scenario; the last actor layer starts at zero (the untrained agent is the PBC), the reward is
    the env's v2 reward minus its alive unit (the cost alone; the base does not fail).
 2. **Selection** (do no harm): every ``eval_every`` steps the shared policy runs from ``eval_starts`` seeded
    starts of seed 1000 under the training scenario and the nominal plant; the model with the lowest
-   :func:`agents.train.no_harm_score` is kept (the untrained agent, i.e. the PBC, is a candidate).
+   :func:`agents.scoring.no_harm_score` is kept (the untrained agent, i.e. the PBC, is a candidate).
 3. **Test**: the kept model and the base PBC from ``test_starts`` starts of seed 0 under each ``scenarios``
    entry (:mod:`pbc_envs.scenarios`: the single-robot scenario kwargs apply to every robot), all starts of a
-   policy in one batch (:func:`agents.multi_agent.formation_scores`). Metric: per start, the mean over followers of the
-   formation-error RMSE |p_i − p_L − r_i| over the episode; IQM over seeds × starts with rliable intervals
-   (:mod:`agents.statistics`).
+   policy in one batch (:func:`agents.formation.followers.formation_scores`). Metric: per start, the mean over
+   followers of the formation-error RMSE |p_i − p_L − r_i| over the episode; IQM over seeds × starts with rliable
+   intervals (:mod:`agents.protocol.statistics`).
 
     python experiments/formation_residual.py                      # 5 seeds, track mode
     python experiments/formation_residual.py --learner damping --out models/formation-damping
@@ -45,8 +46,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-from agents import statistics
-from agents.multi_agent import (
+from agents.certified.shaping import HIDDEN, search_shape, select_shape
+from agents.formation.followers import (
     FollowerDampingVecEnv,
     FollowerResidualVecEnv,
     env_kwargs,
@@ -55,9 +56,11 @@ from agents.multi_agent import (
     formation_scores,
     scripted_formation_env,
 )
-from agents.residual import ActorBurnIn, ObservationNormalizer, zero_init_residual
-from agents.shaping import HIDDEN, search_shape, select_shape
-from agents.train import VecRewardScale, no_harm_score
+from agents.protocol import statistics
+from agents.residual.features import ObservationNormalizer
+from agents.residual.training import ActorBurnIn, zero_init_residual
+from agents.scoring import no_harm_score
+from agents.training.rewards import VecRewardScale
 from baselines.learned_potential import PotentialShape, ShapedPBC
 from pbc_envs.scenarios import OUT_OF_DISTRIBUTION
 from pbc_eval.files import atomic_write_text
@@ -113,8 +116,8 @@ class Args:
     """training only (PPO learners): the training envs' heading weight w_θ of the follower cost (None: the env's
     1.0)"""
     burn_in: int = 0
-    """critic burn-in: follower steps with the actor frozen (:class:`agents.residual.ActorBurnIn`), so the first
-    policy updates use a critic that has seen the base's returns"""
+    """critic burn-in: follower steps with the actor frozen (:class:`agents.residual.training.ActorBurnIn`), so the
+    first policy updates use a critic that has seen the base's returns"""
     history: int = 1
     """learner memory: the last k executed actions and velocities and a leaky formation-error integral"""
     train_scenario: str = "randomized"
@@ -131,7 +134,7 @@ class Args:
 
 class Selection(BaseCallback):
     """Evaluate the shared policy every ``every`` steps on the selection starts under the training scenario and
-    the nominal plant; keep the model of the lowest :func:`agents.train.no_harm_score` (step 0: the PBC)."""
+    the nominal plant; keep the model of the lowest :func:`agents.scoring.no_harm_score` (step 0: the PBC)."""
 
     def __init__(self, vec: FollowerResidualVecEnv, normalize: VecNormalize, args: Args, run: Path) -> None:
         super().__init__()
@@ -203,8 +206,8 @@ def follower_steps_per_episode(args: Args) -> int:
 
 
 def train_shaping(args: Args, seed: int) -> dict[str, Any]:
-    """One CMA-ES run of the followers' learned potential (:func:`agents.shaping.search_shape`, its Optuna study
-    in ``study.db``, so a killed run resumes): each candidate costs the formation RMSE on ``training_starts``
+    """One CMA-ES run of the followers' learned potential (:func:`agents.certified.shaping.search_shape`, its Optuna
+    study in ``study.db``, so a killed run resumes): each candidate costs the formation RMSE on ``training_starts``
     training episodes + 10 per failed one; the preset or the best candidate is kept by the no-harm score on the
     selection starts. Its curve has two points: the preset (step 0) and the search's best."""
     run = run_folder(args, seed)

@@ -1,14 +1,14 @@
 """Certified energy shaping: learn the extra potential w_φ of the tuned PBC by CMA-ES (one readable script).
 
-The learner is :mod:`agents.shaping` (also ``pbc-train --mode shaping`` for one run): every parameter vector φ
+The learner is :mod:`agents.certified.shaping` (also ``pbc-train --mode shaping`` for one run): every parameter vector φ
 gives a valid Theorem 1 law, so the search cannot break the energy balance; it only ranks laws (why CMA-ES and
 not SB3: there).
 
-Protocol (the residual agents', :mod:`agents.compare`): training on ``randomized`` plants (starts of seed
+Protocol (the residual agents', :mod:`agents.protocol.compare`): training on ``randomized`` plants (starts of seed
 4000 + training seed), selection among {the preset (φ with B = 0), the search's best} by
-:func:`agents.train.no_harm_score` on the selection starts (seed 1000) of ``randomized`` and ``nominal``, test on
+:func:`agents.scoring.no_harm_score` on the selection starts (seed 1000) of ``randomized`` and ``nominal``, test on
 the 100 starts of seed 0 under ``nominal``, ``combined`` and the out-of-distribution scenarios; rliable statistics
-(:mod:`agents.statistics`) against the tuned PBC.
+(:mod:`agents.protocol.statistics`) against the tuned PBC.
 
     python experiments/learned_potential.py --out models/potential        # about 15 min on 2 cores
 """
@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import tyro
 
-from agents.grid import scenario_scores
-from agents.shaping import LAWS, search, select, shaped_law
-from agents.statistics import change_interval, improvement_probability, iqm_interval, worst_seed_change
+from agents.certified.shaping import LAWS, search, select, shaped_law
+from agents.protocol.statistics import change_interval, improvement_probability, iqm_interval, worst_seed_change
+from agents.scoring import scenario_scores
 from pbc_envs.scenarios import make_env
 from pbc_eval.files import atomic_write_text
 
@@ -53,7 +53,7 @@ class Args:
 
 
 def train(task: str, seed: int, args: Args) -> dict:
-    """CMA-ES over φ on randomized plants (:func:`agents.shaping.search`)."""
+    """CMA-ES over φ on randomized plants (:func:`agents.certified.shaping.search`)."""
     return search(task, seed, args.trials, "randomized", args.training_starts, args.hidden, args.bound)
 
 

@@ -1,8 +1,8 @@
 """How far below the tuned PBC can a law of this project take the single robot's RMSE under ``combined``? The
 reference rows for the residual's goal there (its base is the tuned PBC).
 
-On the comparison's test starts (:mod:`agents.compare`: 100 seeded starts of seed 0,
-:func:`agents.grid.scenario_scores`) under ``nominal`` and ``combined``, per task, the position RMSE of:
+On the comparison's test starts (:mod:`agents.protocol.compare`: 100 seeded starts of seed 0,
+:func:`agents.scoring.scenario_scores`) under ``nominal`` and ``combined``, per task, the position RMSE of:
 
 * the tuned PBC (the residual's base);
 * the same law built for the true plant of ``combined`` (its heavy mass and inertias and its damping R₂₂ instead of
@@ -11,13 +11,14 @@ On the comparison's test starts (:mod:`agents.compare`: 100 seeded starts of see
   trials, the tuned preset enqueued first) over the search space of ``experiments/tune_gains.py`` with every gain
   log-uniform in [0.2, ``gain_high``], on ``tuning_starts`` starts of seed 2000 (the gain tuning's, disjoint from
   the test starts), objective the residual's metric: mean position RMSE plus 10 per failed episode;
-* the other laws of the task's tables (:data:`agents.grid.BASELINES`), for reference;
+* the other laws of the task's tables (:data:`agents.protocol.grid.BASELINES`), for reference;
 
 with the mean final heading error and the fraction of saturated steps beside it (the gain oracle's objective is the
 position RMSE alone, the tuned presets' also charges the final errors and saturation: ``experiments/tune_gains.py``).
 
 IQM over the starts with its 95 % stratified-bootstrap interval and the change against the tuned PBC under the
-same scenario (:mod:`agents.statistics`, rliable). The residual's goal under ``combined`` is 0.7 × the base's IQM.
+same scenario (:mod:`agents.protocol.statistics`, rliable). The residual's goal under ``combined`` is 0.7 × the base's
+IQM.
 
     python experiments/residual_bounds.py                       # about 5 min on one core
     python experiments/residual_bounds.py --test-starts 4 --tuning-starts 2 --trials 2 --out /tmp/bounds
@@ -38,8 +39,8 @@ import optuna
 import tune_gains  # the sibling script (a script's folder is on its path): its search space and objectives
 import tyro
 
-from agents import statistics
-from agents.grid import BASELINES
+from agents.protocol import statistics
+from agents.protocol.grid import BASELINES
 from baselines import PBCStabilizer, PBCTracker, StabilizerGains, TrackerGains
 from pbc_envs.scenarios import DAMPING, HEAVY_PARAMS, scenario_kwargs
 from pbc_eval.files import atomic_write_text
@@ -120,7 +121,7 @@ def bound_task(task: str, args: Args) -> dict[str, Any]:
     candidates: dict[str, Any] = {name: name for name in BASELINES[task]}
     candidates["tuned law built for the true plant"] = model_oracle(task)
     candidates["gains searched on combined"] = searched
-    # the comparison's test starts (agents.grid.scenario_scores): seed 0, no paper start
+    # the comparison's test starts (agents.scoring.scenario_scores): seed 0, no paper start
     test_seeds = [s.seed for s in scenario_set(task, args.test_starts, seed=0, include_paper=False)]
     rows: dict[str, dict[str, Any]] = {}
     for name, policy in candidates.items():

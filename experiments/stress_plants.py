@@ -14,8 +14,8 @@ least one parameter (tested); the controllers keep the paper's model (``nominal_
 
 Each agent's five training seeds and the base run the same ``starts`` seeded starts (seed 99, disjoint from the
 test starts of seeds 0 and 7, the selection starts of seed 1000 and the tuning starts of seeds 2000 and 3000), with
-the statistics of the comparison (:func:`agents.compare.row_statistics`: rliable IQM change against the base with
-its 95 % stratified-bootstrap interval, and the worst seed's change of the mean RMSE).
+the statistics of the comparison (:func:`agents.protocol.compare.row_statistics`: rliable IQM change against the base
+with its 95 % stratified-bootstrap interval, and the worst seed's change of the mean RMSE).
 
     python experiments/stress_plants.py                         # about 3 min on one core
     python experiments/stress_plants.py --starts 2 --plants delay-4 --tasks track --out /tmp/stress
@@ -33,9 +33,10 @@ from typing import Any
 
 import tyro
 
-from agents.compare import row_statistics
-from agents.grid import run_name, scenario_scores
-from agents.residual import load_agent
+from agents.protocol.compare import row_statistics
+from agents.protocol.grid import run_name
+from agents.registry import load_agent
+from agents.scoring import scenario_scores
 from pbc_envs.scenarios import DAMPING, PAPER_PARAMS
 from pbc_eval.files import atomic_write_text
 
@@ -50,7 +51,7 @@ PLANTS: dict[str, dict[str, Any]] = {
     "yaw-heavy": {"params": PAPER_PARAMS.scaled(m=1.3, I=0.6, J=2.4), "nominal_params": PAPER_PARAMS},
     "damping-4": {"damping": tuple(4.0 * d for d in DAMPING)},
 }
-#: table column -> (agent of agents.compare, its shipped folder under models/)
+#: table column -> (agent of agents.protocol.compare, its shipped folder under models/)
 AGENTS = {
     "residual SAC": ("residual-tuned-sac", "residual-sac"),
     "residual SAC trained guarded": ("residual-tuned-sac-guarded", "residual-sac-guarded"),
@@ -86,7 +87,7 @@ def check_args(args: Args) -> None:
 
 
 def stress(args: Args) -> dict[str, Any]:
-    """Per task and plant: the base row and each agent's row (:func:`agents.compare.row_statistics`)."""
+    """Per task and plant: the base row and each agent's row (:func:`agents.protocol.compare.row_statistics`)."""
     results: dict[str, Any] = {"settings": {**asdict(args), "starts_seed": STARTS_SEED}}
     for task in args.tasks:
         agents = {

@@ -3,18 +3,18 @@ same care as the residual one.
 
 One study per task, TPE sampler with a fixed seed, persisted in an SQLite file (``<out>/optuna.db``): a killed
 search resumes where it stopped (finished trials are kept, the study continues to ``--trials``). Every trial is
-one ``pbc-train`` run (:func:`agents.train.train`) on the comparison's training scenario (``randomized``) from
-the comparison's fixed settings (64 native vector robots, VecNormalize) with the sampled hyperparameters, for
-``--timesteps`` env steps. Its score is the lowest periodic evaluation RMSE (m) on the *tuning* starts (seed
-:data:`TUNING_SEED`), disjoint from the selection starts of ``pbc-train`` (seed 1000), the gain-tuning starts
-(2000) and the test starts (0), plus 1 m per failed evaluation episode.
+one ``pbc-train`` run (:func:`agents.training.pbc_train.train`) on the comparison's training scenario
+(``randomized``) from the comparison's fixed settings (64 native vector robots, VecNormalize) with the sampled
+hyperparameters, for ``--timesteps`` env steps. Its score is the lowest periodic evaluation RMSE (m) on the *tuning*
+starts (seed :data:`TUNING_SEED`), disjoint from the selection starts of ``pbc-train`` (seed 1000), the gain-tuning
+starts (2000) and the test starts (0), plus 1 m per failed evaluation episode.
 
     python experiments/tune_pure_rl.py --task track --trials 8 --timesteps 250000    # about 12 min on 1 core
     python experiments/tune_pure_rl.py --task stabilize --trials 8 --timesteps 250000
     python experiments/tune_pure_rl.py --algo sac --task track --trials 6 --timesteps 100000
 
 Writes ``<out>/<task>/trials.csv`` (every trial: parameters, score, wall time), ``<out>/<task>/best.json`` (the
-best trial's ``pbc-train`` arguments, what ``agents.compare.AGENTS["pure"]`` uses) and the study database;
+best trial's ``pbc-train`` arguments, what ``agents.protocol.compare.AGENTS["pure"]`` uses) and the study database;
 ``--algo sac`` writes ``<out>/<task>-sac/`` (what ``AGENTS["pure-sac"]`` uses).
 """
 
@@ -32,8 +32,8 @@ from typing import Literal
 import optuna
 import tyro
 
-from agents.train import Args as TrainArgs
-from agents.train import train
+from agents.training.pbc_train import Args as TrainArgs
+from agents.training.pbc_train import train
 from pbc_eval.files import atomic_write_text
 
 #: Seed of the tuning starts (tests use 0, pbc-train's selection 1000, the gain tuning 2000).
@@ -50,8 +50,8 @@ FIXED = dict(
     keep_best=True,
     select_on="rmse",
 )
-#: The same for SAC (``agents.compare.SAC_SETTINGS``: 16 native vector robots, one gradient step per vector step,
-#: the input normalized, the reward not: SAC's targets are not return-normalized).
+#: The same for SAC (``agents.protocol.compare.SAC_SETTINGS``: 16 native vector robots, one gradient step per vector
+#: step, the input normalized, the reward not: SAC's targets are not return-normalized).
 FIXED_SAC = {**{k: v for k, v in FIXED.items() if k != "normalize_reward"}, "algo": "sac", "n_envs": 16}
 
 
@@ -96,7 +96,7 @@ def suggest(trial: optuna.Trial) -> dict:
 def suggest_sac(trial: optuna.Trial) -> dict:
     """The searched SAC hyperparameters (``pbc-train`` field names), the training reward's sharpness included
     (``cost_bound`` 0 is the env's b = 10). Not the initial log-std: a pure SAC actor's log-std is a layer of its
-    input that ``pbc-train`` sets only for residual learners (:func:`agents.residual_training.zero_init_residual`),
+    input that ``pbc-train`` sets only for residual learners (:func:`agents.residual.training.zero_init_residual`),
     so it would be a dead dimension of the search."""
     width = trial.suggest_categorical("width", [64, 128, 256])
     return {

@@ -1,14 +1,14 @@
 # RL Baselines3 Zoo hyperparameters: pure PPO (the learner gives the whole action). docs/zoo.md has the commands:
 #   python -m rl_zoo3.train --algo ppo --env pbc_envs/DiffDriveTrack-v2 --gym-packages pbc_envs \
 #       --conf-file hyperparams/ppo.yml --seed 0 -f logs/pure
-# The settings of the project's comparison (agents/compare.py: PPO_SETTINGS, AGENTS["pure"], TIMESTEPS): 64 envs,
+# The settings of the project's comparison (agents/protocol/compare.py: PPO_SETTINGS, AGENTS["pure"], TIMESTEPS): 64 envs,
 # the Optuna search's best trial per task (experiments/tune_pure_rl.py, models/pure_tuning/<task>/best.json), for
-# tracking with the two settings added after it (agents/compare.py: PURE_PRECISION): a linearly decaying step size
+# tracking with the two settings added after it (agents/protocol/compare.py: PURE_PRECISION): a linearly decaying step size
 # (the Zoo's lin_<value>) and the sharper training reward cost_bound = 1, for both PPO's KL bound target_kl = 0.02
-# (agents/compare.py: PURE_STABLE); normalized input and reward, trained on the
+# (agents/protocol/compare.py: PURE_STABLE); normalized input and reward, trained on the
 # `randomized` scenario (pbc_envs.scenarios). The 64 envs are single
 # envs in the Zoo's DummyVecEnv, not pbc-train's native vector env: same samples, slower.
-# tests/test_zoo.py checks these values against agents/compare.py and pbc_envs/scenarios.py.
+# tests/test_zoo.py checks these values against agents/protocol/compare.py and pbc_envs/scenarios.py.
 
 pbc_envs/DiffDriveTrack-v2:
   n_timesteps: !!float 3e6

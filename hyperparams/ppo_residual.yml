@@ -1,7 +1,7 @@
 # RL Baselines3 Zoo hyperparameters: residual PPO on the tuned PBC (a = clip(a_PBC + s·a_RL, −1, 1)).
 #   python -m rl_zoo3.train --algo ppo --env pbc_envs/DiffDriveTrack-v2 --gym-packages pbc_envs \
 #       --conf-file hyperparams/ppo_residual.yml --seed 0 -f logs/residual
-# agents/compare.py's "residual-tuned" agent: PPO_SETTINGS as in ppo.yml, the tuned base, residual scale 0.3
+# agents/protocol/compare.py's "residual-tuned" agent: PPO_SETTINGS as in ppo.yml, the tuned base, residual scale 0.3
 # (track) / 0.05 (stabilize), initial log-std −0.5 / −1, the learner's last actor layer zeroed before the first
 # update (agents.zoo.ZeroInitResidual: the untrained agent is the PBC), trained on the `randomized` scenario with
 # the v2 reward minus its alive unit (reward_offset: -1). The Zoo keeps the best model by return; pbc-train's

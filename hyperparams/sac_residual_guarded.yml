@@ -1,10 +1,10 @@
 # RL Baselines3 Zoo hyperparameters: residual SAC on the tuned PBC trained behind the passivity guard
-# (a = clip(a_PBC + Δa', −1, 1), Δa' the guarded s·a_RL: agents.residual.guard_residual).
+# (a = clip(a_PBC + Δa', −1, 1), Δa' the guarded s·a_RL: agents.residual.guard.guard_residual).
 #   python -m rl_zoo3.train --algo sac --env pbc_envs/DiffDriveTrack-v2 --gym-packages pbc_envs \
 #       --conf-file hyperparams/sac_residual_guarded.yml --seed 0 -f logs/residual-guarded
-# agents/compare.py's "residual-tuned-sac-guarded" agent: sac_residual.yml with passivity_guard: true in the
+# agents/protocol/compare.py's "residual-tuned-sac-guarded" agent: sac_residual.yml with passivity_guard: true in the
 # residual wrapper (pbc-train --passivity-guard). Not expressible here, as in sac_residual.yml: the tracking agent
-# trains a quarter of its robots on the nominal plant (pbc-train --nominal-share 0.25, agents.mixture) and selects
+# trains a quarter of its robots on the nominal plant (pbc-train --nominal-share 0.25, agents.training.mixture) and selects
 # on 128 starts (pbc-train's selection, not the Zoo's).
 
 pbc_envs/DiffDriveTrack-v2:

@@ -74,22 +74,23 @@ BLOCKS: tuple[Block, ...] = (
     Block(
         "residual",
         (
-            "python", "-m", "agents.compare", "--no-train", "--runs", "models/residual", "--out", "models/residual",
+            "python", "-m", "agents.protocol.compare", "--no-train", "--runs", "models/residual",
+            "--out", "models/residual",
         ),
         "models/residual/comparison.md",
     ),
     Block(
         "pure-sac",
         (
-            "python", "-m", "agents.compare", "--no-train", "--agents", "pure-sac", "--runs", "models/pure-sac",
-            "--out", "models/pure-sac",
+            "python", "-m", "agents.protocol.compare", "--no-train", "--agents", "pure-sac",
+            "--runs", "models/pure-sac", "--out", "models/pure-sac",
         ),
         "models/pure-sac/comparison.md",
     ),
     Block(
         "residual-sac",
         (
-            "python", "-m", "agents.compare", "--no-train", "--agents", "residual-tuned-sac", "--runs",
+            "python", "-m", "agents.protocol.compare", "--no-train", "--agents", "residual-tuned-sac", "--runs",
             "models/residual-sac", "--out", "models/residual-sac",
         ),
         "models/residual-sac/comparison.md",
@@ -97,7 +98,7 @@ BLOCKS: tuple[Block, ...] = (
     Block(
         "residual-sac-guarded",
         (
-            "python", "-m", "agents.compare", "--no-train", "--agents", "residual-tuned-sac-guarded", "--runs",
+            "python", "-m", "agents.protocol.compare", "--no-train", "--agents", "residual-tuned-sac-guarded", "--runs",
             "models/residual-sac-guarded", "--out", "models/residual-sac-guarded",
         ),
         "models/residual-sac-guarded/comparison.md",
@@ -105,7 +106,7 @@ BLOCKS: tuple[Block, ...] = (
     Block(
         "residual-sac-guarded-wide",
         (
-            "python", "-m", "agents.compare", "--no-train", "--agents", "residual-tuned-sac-guarded", "--runs",
+            "python", "-m", "agents.protocol.compare", "--no-train", "--agents", "residual-tuned-sac-guarded", "--runs",
             "models/residual-sac-guarded", "--out", "models/residual-sac-guarded-wide", "--test-seed", "7",
             "--test-starts", "200",
         ),
@@ -119,8 +120,8 @@ BLOCKS: tuple[Block, ...] = (
     Block(
         "damping",
         (
-            "python", "-m", "agents.compare", "--no-train", "--agents", "damping-tuned", "--runs", "models/damping",
-            "--out", "models/damping",
+            "python", "-m", "agents.protocol.compare", "--no-train", "--agents", "damping-tuned",
+            "--runs", "models/damping", "--out", "models/damping",
         ),
         "models/damping/comparison.md",
     ),

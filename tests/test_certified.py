@@ -9,9 +9,9 @@ import pytest
 import torch
 from scipy.integrate import solve_ivp
 
-from agents.certified import LearnedDampingAgent, LearnedDampingWrapper
-from agents.residual import load_agent
-from agents.train import main as pbc_train
+from agents.certified.damping import LearnedDampingAgent, LearnedDampingWrapper
+from agents.registry import load_agent
+from agents.training.pbc_train import main as pbc_train
 from baselines import PBCStabilizer, PBCTracker
 from baselines.learned_damping import DampingParameterization, damping_input
 from pbc_envs import formation_v0, tasks
@@ -155,7 +155,7 @@ def test_pbc_train_mode_damping_trains_saves_and_loads(tmp_path, capsys):
         obs, *_ = env.step(action)
     assert agent.storage_function(obs) == agent.base_policy.storage_function(obs)
     base = PBCStabilizer.for_env(env, gains="tuned")
-    from agents.train import Args, evaluate_agent
+    from agents.training.pbc_train import Args, evaluate_agent
 
     base_scores = evaluate_agent(base, Args(task="stabilize", eval_episodes=2))
     assert summary["initial"]["rmse_position"] == pytest.approx(base_scores["rmse_position"], rel=1e-6)
@@ -221,7 +221,7 @@ def test_pbc_train_mode_damping_on_the_vector_path_with_normalization(tmp_path):
     assert isinstance(agent, LearnedDampingAgent) and agent.normalizer is not None
     summary = json.loads((run / "summary.json").read_text())
     base = PBCTracker.for_env(make_env("track", "nominal"), gains="tuned")
-    from agents.train import Args, evaluate_agent
+    from agents.training.pbc_train import Args, evaluate_agent
 
     assert summary["initial"]["rmse_position"] == pytest.approx(
         evaluate_agent(base, Args(task="track", eval_episodes=2))["rmse_position"], rel=1e-6
@@ -256,7 +256,7 @@ def test_the_shipped_damping_agents_keep_the_certificate_along_solve_ivp(task):
 def test_a_shipped_damping_agent_reproduces_its_table_entry():
     import json
 
-    from agents.compare import scenario_scores
+    from agents.scoring import scenario_scores
 
     results = json.loads((SHIPPED / "comparison.json").read_text())
     starts, seed = results["settings"]["test_starts"], results["settings"]["test_seed"]
@@ -320,7 +320,7 @@ POTENTIALS = SHIPPED.parent / "potential"
 def test_the_shipped_potentials_keep_the_certificate_and_reproduce_their_table_entry():
     import json
 
-    from agents.compare import scenario_scores
+    from agents.scoring import scenario_scores
     from baselines.learned_potential import PotentialShape, ShapedPBC
 
     results = json.loads((POTENTIALS / "results.json").read_text())
@@ -407,7 +407,7 @@ def _random_follower_agent(seed: int):
     """An untrained PPO follower damping learner (tuned follower law, track mode) with random weights."""
     from stable_baselines3 import PPO
 
-    from agents.multi_agent import FollowerDampingVecEnv, formation_damping_agent
+    from agents.formation.followers import FollowerDampingVecEnv, formation_damping_agent
 
     vec = FollowerDampingVecEnv(n_copies=1, gains="tuned", mode="track")
     model = PPO("MlpPolicy", vec, seed=seed, n_steps=64, batch_size=64)
@@ -443,7 +443,7 @@ def test_any_follower_damping_learner_keeps_the_followers_storage_non_increasing
 def test_the_follower_damping_env_executes_the_follower_law_with_the_chosen_damping():
     """Action 0 executes the follower law (C(0) = C₀ up to rounding); any action executes u₀ + (C₀ − C(a))ȳ, the
     same input the agent's predict gives on the raw follower observations."""
-    from agents.multi_agent import FollowerDampingVecEnv
+    from agents.formation.followers import FollowerDampingVecEnv
 
     agent, vec = _random_follower_agent(0)
     assert isinstance(vec, FollowerDampingVecEnv) and vec.action_space.shape == (3,) and vec.num_envs == 2
@@ -489,7 +489,7 @@ def test_formation_certified_experiment_trains_selects_and_tests(tmp_path, learn
 def test_any_learned_follower_potential_keeps_the_followers_storage_non_increasing_along_solve_ivp():
     """20 random shapes φ on the track-mode follower law (tuned): along solve_ivp the shaped follower storage
     Ĥ_φ = Ĥ₀ + w_φ(z_i) never rises above 1e-9; a zero shape is the follower law bit for bit."""
-    from agents.multi_agent import scripted_formation_env
+    from agents.formation.followers import scripted_formation_env
     from baselines.learned_potential import PotentialShape, ShapedPBC
 
     env, pbc = scripted_formation_env("tuned", mode="track")
@@ -542,7 +542,7 @@ def test_the_shipped_formation_learners_reproduce_their_table(learner):
     """Each shipped formation learner: the selected agent of one seed that left its base (else the base PBC, which
     such a seed is: bit for bit, or up to the rounding of C(0) = C₀ for damping) reproduces its per-start formation
     RMSE of the nominal table on two starts."""
-    from agents.multi_agent import env_kwargs, formation_scores
+    from agents.formation.followers import env_kwargs, formation_scores
 
     experiment, args, results = _shipped_formation_run({"residual": "formation"}.get(learner, f"formation-{learner}"))
     row = results["table"]["nominal"]

@@ -1,5 +1,5 @@
 """Training that loses nothing: overwrite refusal, resume after SIGKILL, corrupt checkpoints, atomic files, and
-saved agents that know their env (``agents.checkpoint``, ``pbc-train --resume/--overwrite``)."""
+saved agents that know their env (``agents.training.checkpoint``, ``pbc-train --resume/--overwrite``)."""
 
 from __future__ import annotations
 
@@ -19,8 +19,8 @@ import pytest
 pytest.importorskip("stable_baselines3")
 import torch  # noqa: E402
 
-from agents import checkpoint  # noqa: E402
-from agents.residual import ENV_VERSION, check_env_version, env_record, read_metadata  # noqa: E402
+from agents.saved import ENV_VERSION, check_env_version, env_record, read_metadata  # noqa: E402
+from agents.training import checkpoint  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,7 +35,7 @@ def small_run(out: Path, name: str, algo: str = "ppo", timesteps: int = 4096, ev
         common += ["--algo", "ppo", "--n-envs", "16", "--n-steps", "64", "--batch-size", "256", "--normalize-reward"]
     else:
         common += ["--algo", "sac", "--n-envs", "4", "--learning-starts", "200"]
-    return [sys.executable, "-m", "agents.train", *common]
+    return [sys.executable, "-m", "agents.training", *common]
 
 
 def train_command(arguments: list[str], **kwargs) -> subprocess.CompletedProcess:
@@ -60,9 +60,9 @@ def test_an_existing_run_folder_is_refused_with_one_line_and_nothing_written(tmp
 
 
 def test_resume_and_overwrite_exclude_each_other_and_resume_needs_a_run(tmp_path):
-    result = train_command([sys.executable, "-m", "agents.train", "--resume", str(tmp_path), "--overwrite"])
+    result = train_command([sys.executable, "-m", "agents.training", "--resume", str(tmp_path), "--overwrite"])
     assert result.returncode == 2 and "exclude each other" in result.stderr
-    result = train_command([sys.executable, "-m", "agents.train", "--resume", str(tmp_path / "none")])
+    result = train_command([sys.executable, "-m", "agents.training", "--resume", str(tmp_path / "none")])
     assert result.returncode == 2 and "--resume must be a run folder with args.json" in result.stderr
 
 
@@ -71,7 +71,7 @@ def test_finished_run_resume_says_nothing_to_do_and_overwrite_replaces(tmp_path)
     command = small_run(tmp_path, "run", timesteps=1024, every=512)
     assert train_command(command).returncode == 0
     summary = (tmp_path / "run" / "summary.json").read_text()
-    resumed = train_command([sys.executable, "-m", "agents.train", "--resume", str(tmp_path / "run")])
+    resumed = train_command([sys.executable, "-m", "agents.training", "--resume", str(tmp_path / "run")])
     assert resumed.returncode == 0 and "is finished (summary.json); nothing to do" in resumed.stderr
     assert (tmp_path / "run" / "summary.json").read_text() == summary
     (tmp_path / "run" / "stray.txt").write_text("x")
@@ -91,7 +91,7 @@ def _kill_and_resume(tmp_path: Path, algo: str, timesteps: int, every: int, kill
             time.sleep(0.02)
         process.send_signal(signal.SIGKILL)
         process.wait()
-        resume = [sys.executable, "-m", "agents.train", "--resume", str(run), "--no-progress"]
+        resume = [sys.executable, "-m", "agents.training", "--resume", str(run), "--no-progress"]
         process = subprocess.Popen(resume, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     assert process.wait() == 0
     return run

@@ -1,5 +1,6 @@
-"""Bad arguments of ``pbc-train`` and ``python -m agents.compare``: exit status 2, one line on stderr naming the
-argument and what it must be, no traceback, nothing created; the help text is plain text under the command's name."""
+"""Bad arguments of ``pbc-train`` and ``python -m agents.protocol.compare``: exit status 2, one line on stderr naming
+the argument and what it must be, no traceback, nothing created; the help text is plain text under the command's
+name."""
 
 from __future__ import annotations
 
@@ -93,7 +94,7 @@ def _bad(main, argv, prog: str, folders: list[Path], flag: str, allowed: str, ca
 
 @pytest.mark.parametrize(("argv", "flag", "allowed"), TRAIN_BAD, ids=[" ".join(a) for a, _, _ in TRAIN_BAD])
 def test_pbc_train_rejects(argv, flag, allowed, tmp_path, capsys):
-    from agents.train import main
+    from agents.training.pbc_train import main
 
     out = tmp_path / "runs"
     _bad(main, ["--out", str(out), *argv], "pbc-train", [out], flag, allowed, capsys)
@@ -101,23 +102,24 @@ def test_pbc_train_rejects(argv, flag, allowed, tmp_path, capsys):
 
 @pytest.mark.parametrize(("argv", "flag", "allowed"), COMPARE_BAD, ids=[" ".join(a) for a, _, _ in COMPARE_BAD])
 def test_compare_rejects(argv, flag, allowed, tmp_path, capsys, monkeypatch):
-    from agents.compare import main
+    from agents.protocol.compare import main
 
     monkeypatch.chdir(tmp_path)  # --readme is relative
     runs, out = tmp_path / "runs", tmp_path / "out"
     argv = ["--runs", str(runs), "--out", str(out), *argv]
-    _bad(main, argv, "python -m agents.compare", [runs, out], flag, allowed, capsys)
+    _bad(main, argv, "python -m agents.protocol.compare", [runs, out], flag, allowed, capsys)
 
 
 def test_pbc_train_rejects_a_file_as_out_folder(tmp_path, capsys):
-    from agents.train import main
+    from agents.training.pbc_train import main
 
     (tmp_path / "runs").write_text("")
     _bad(main, ["--out", str(tmp_path / "runs")], "pbc-train", [], "--out", "a folder, not a file", capsys)
 
 
 @pytest.mark.parametrize(
-    ("module", "prog"), [("agents.train", "pbc-train"), ("agents.compare", "python -m agents.compare")]
+    ("module", "prog"),
+    [("agents.training.pbc_train", "pbc-train"), ("agents.protocol.compare", "python -m agents.protocol.compare")],
 )
 def test_help_is_plain_text_under_the_command_name(module, prog, capsys):
     import importlib
@@ -132,9 +134,9 @@ def test_help_is_plain_text_under_the_command_name(module, prog, capsys):
 
 
 def test_the_console_command_exits_2_without_a_traceback(tmp_path):
-    """The real process: ``python -m agents.train --timesteps -5`` (it used to train a 0-step model)."""
+    """The real process: ``python -m agents.training --timesteps -5`` (it used to train a 0-step model)."""
     out = tmp_path / "runs"
-    command = [sys.executable, "-m", "agents.train", "--timesteps", "-5", "--out", str(out)]
+    command = [sys.executable, "-m", "agents.training", "--timesteps", "-5", "--out", str(out)]
     process = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert process.returncode == 2
     assert process.stderr == "pbc-train: error: --timesteps must be > 0 (got -5)\n"

@@ -374,14 +374,15 @@ def test_pbc_eval_module_entry_point_exit_status(tmp_path):
 
 
 def test_pbc_eval_loads_a_saved_residual_agent(tmp_path):
-    residual = pytest.importorskip("agents.residual")
+    envs = pytest.importorskip("agents.residual.envs")  # the training extra
     from stable_baselines3 import SAC
 
+    from agents.residual.agent import ResidualAgent
     from pbc_envs.scenarios import make_env
 
-    wrapper = residual.ResidualWrapper(make_env("stabilize"))
+    wrapper = envs.ResidualWrapper(make_env("stabilize"))
     model = SAC("MlpPolicy", wrapper, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu")
-    agent = residual.ResidualAgent.from_wrapper(model, wrapper, metadata={"algo": "sac", "task": "stabilize"})
+    agent = ResidualAgent.from_wrapper(model, wrapper, metadata={"algo": "sac", "task": "stabilize"})
     path = agent.save(tmp_path / "residual_sac")
     out = tmp_path / "r"
     assert main([*TINY, "--task", "all", "--policy", str(path), "--no-figures", "--out", str(out)]) == 0

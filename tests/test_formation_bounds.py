@@ -36,7 +36,7 @@ def test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset(tmp_p
 
 def test_the_shipped_table_reproduces_on_two_starts():
     """The base and the model oracle under ``combined`` give the shipped per-start RMSE on test starts 0 and 1."""
-    from agents.multi_agent import env_kwargs, formation_scores
+    from agents.formation.followers import env_kwargs, formation_scores
     from baselines.pbc_formation import PBCFormation
     from pbc_envs import formation_v0
     from pbc_envs.scenarios import HEAVY_PARAMS

@@ -11,7 +11,10 @@ import pytest
 import torch
 from scipy.integrate import solve_ivp
 
-from agents.residual import ResidualAgent, ResidualWrapper, ZeroPolicy, combine, guard_residual, load_agent
+from agents.registry import load_agent
+from agents.residual.agent import ResidualAgent
+from agents.residual.envs import ResidualWrapper, ZeroPolicy
+from agents.residual.guard import combine, guard_residual
 from baselines import PBCStabilizer, PBCTracker
 from baselines.kanayama import KanayamaTracker
 from pbc_envs import dynamics, tasks
@@ -269,7 +272,7 @@ def test_wrapper_vec_env_and_agent_agree_with_the_guard(task, tmp_path):
     import gymnasium as gym
     from stable_baselines3 import PPO
 
-    from agents.residual import ResidualVecEnv
+    from agents.residual.envs import ResidualVecEnv
     from pbc_envs.sb3 import SB3VecEnvAdapter
     from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
 
@@ -341,7 +344,7 @@ def test_guard_needs_a_base_with_a_passive_output():
 
 
 def test_train_args_pass_the_guard_through():
-    from agents.train import Args, make_training_env
+    from agents.training.pbc_train import Args, make_training_env
 
     env = make_training_env(Args(task="stabilize", passivity_guard=True), seed=0)
     inner = env

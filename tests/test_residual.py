@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 from stable_baselines3 import PPO, SAC, TD3
 
-from agents.residual import ActorBurnIn, ResidualAgent, ResidualWrapper, load_agent, zero_init_residual
+from agents.registry import load_agent
+from agents.residual.agent import ResidualAgent
+from agents.residual.envs import ResidualWrapper
+from agents.residual.training import ActorBurnIn, zero_init_residual
 from baselines import PBCStabilizer, PBCTracker
 from pbc_envs.scenarios import make_env
 
@@ -110,7 +113,7 @@ def test_burn_in_keeps_the_actor_at_zero(algo):
 
 
 def test_untrained_shared_follower_residual_reproduces_the_formation_pbc():
-    from agents.multi_agent import FollowerResidualVecEnv, act_formation, formation_residual_agent
+    from agents.formation.followers import FollowerResidualVecEnv, act_formation, formation_residual_agent
     from baselines.pbc_formation import PBCFormation
     from pbc_envs import formation_v0
 
@@ -133,7 +136,7 @@ def test_untrained_shared_follower_residual_reproduces_the_formation_pbc():
 
 @pytest.mark.slow
 def test_multi_agent_smoke_training_with_parameter_sharing(tmp_path):
-    from agents.multi_agent import FollowerResidualVecEnv, formation_residual_agent
+    from agents.formation.followers import FollowerResidualVecEnv, formation_residual_agent
 
     vec = FollowerResidualVecEnv(n_copies=2, mode="track", max_cycles=100)
     assert vec.num_envs == 4  # 2 formations × 2 followers, one policy
@@ -150,7 +153,7 @@ def test_multi_agent_smoke_training_with_parameter_sharing(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["sac", "ppo"])
 def test_pbc_train_smoke(algo, tmp_path):
-    from agents.train import main
+    from agents.training.pbc_train import main
 
     argv = ["--algo", algo, "--scenario", "combined", "--timesteps", "300", "--eval-every", "0"]
     argv += ["--eval-episodes", "1", "--learning-starts", "100", "--out", str(tmp_path), "--no-progress"]
@@ -180,7 +183,7 @@ def test_untrained_vector_residual_reproduces_the_pbc_bit_for_bit():
     one episode (autoresets included): executed actions, observations, rewards and dones equal the PBC's."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from agents.residual import ResidualVecEnv
+    from agents.residual.envs import ResidualVecEnv
     from pbc_envs.sb3 import SB3VecEnvAdapter
 
     pbc_vec = SB3VecEnvAdapter(_native_track_vector())
@@ -210,7 +213,8 @@ def test_untrained_vector_residual_reproduces_the_pbc_bit_for_bit():
 def test_vector_agent_with_features_and_normalizer_save_load(tmp_path):
     """Residual and pure (ZeroPolicy) agents with features and frozen normalization: identical after save → load,
     and the agent's predict equals the PBC + residual computed from the vector wrapper's own learner input."""
-    from agents.residual import ObservationNormalizer, ResidualVecEnv, ZeroPolicy, learner_observation
+    from agents.residual.envs import ResidualVecEnv, ZeroPolicy
+    from agents.residual.features import ObservationNormalizer, learner_observation
     from pbc_envs.sb3 import SB3VecEnvAdapter
 
     env = make_env("track", "noisy")
@@ -233,7 +237,7 @@ def test_vector_agent_with_features_and_normalizer_save_load(tmp_path):
 
 
 def test_tracking_error_features_in_the_reference_frame():
-    from agents.residual import tracking_error_features
+    from agents.residual.features import tracking_error_features
     from pbc_envs.tasks import track_observation
 
     theta_d, theta = 0.5, 0.5 + 0.3
@@ -247,7 +251,7 @@ def test_tracking_error_features_in_the_reference_frame():
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["residual", "pure"])
 def test_pbc_train_vector_smoke(mode, tmp_path):
-    from agents.train import main
+    from agents.training.pbc_train import main
 
     argv = ["--algo", "ppo", "--mode", mode, "--scenario", "combined", "--timesteps", "512", "--vector-env"]
     argv += ["--n-envs", "4", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--eval-every", "256"]
@@ -264,7 +268,9 @@ def test_pbc_train_vector_smoke(mode, tmp_path):
 
 
 def test_history_agent_matches_the_vec_env_across_episodes_and_survives_save_load(tmp_path):
-    from agents.residual import ResidualAgent, ResidualVecEnv, load_agent
+    from agents.registry import load_agent
+    from agents.residual.agent import ResidualAgent
+    from agents.residual.envs import ResidualVecEnv
     from pbc_envs.sb3 import SB3VecEnvAdapter
 
     native = gym.make_vec(

@@ -38,7 +38,7 @@ def test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset(tmp_p
 def test_the_shipped_table_reproduces_on_two_starts(task):
     """The base and the model oracle under ``combined`` give the shipped per-start RMSE on the first two test
     starts, and the oracle is a law of its own (the true plant's mass, inertias and damping)."""
-    from agents.grid import scenario_scores
+    from agents.scoring import scenario_scores
     from baselines import PBCStabilizer, PBCTracker
     from pbc_envs.scenarios import DAMPING, HEAVY_PARAMS
 

@@ -13,8 +13,8 @@ from scipy import stats
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("rliable")
 
-from agents import statistics  # noqa: E402
-from agents.train import NO_HARM_WEIGHT, no_harm_score  # noqa: E402
+from agents.protocol import statistics  # noqa: E402
+from agents.scoring import NO_HARM_WEIGHT, no_harm_score  # noqa: E402
 from pbc_envs import scenarios  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ def test_out_of_distribution_scenarios_lie_outside_the_training_ranges(name):
 
 
 def test_nominal_share_puts_nominal_robots_beside_the_training_scenarios():
-    from agents.train import Args, make_vector_training_env
+    from agents.training.pbc_train import Args, make_vector_training_env
 
     args = Args(task="track", mode="pure", scenario="randomized", vector_env=True, n_envs=8, nominal_share=0.25)
     env = make_vector_training_env(args)
@@ -92,8 +92,8 @@ def test_nominal_share_puts_nominal_robots_beside_the_training_scenarios():
 def test_the_pure_agents_settings_are_the_optuna_searchs_best_trial(agent, suffix):
     """The comparison's pbc-train command of each pure agent has the fixed settings and the best trial's values
     of its search (``models/pure_tuning/<task>[-sac]/best.json``)."""
-    from agents.compare import Args, training_command
-    from agents.train import parse_args
+    from agents.protocol.compare import Args, training_command
+    from agents.training.pbc_train import parse_args
 
     for task in ("track", "stabilize"):
         best = json.loads((ROOT / "models" / "pure_tuning" / f"{task}{suffix}" / "best.json").read_text())
@@ -103,7 +103,7 @@ def test_the_pure_agents_settings_are_the_optuna_searchs_best_trial(agent, suffi
 
 
 def test_formation_followers_get_the_learner_memory():
-    from agents.multi_agent import FollowerResidualVecEnv
+    from agents.formation.followers import FollowerResidualVecEnv
 
     env = FollowerResidualVecEnv(n_copies=2, scale=0.3, seed=0, gains="tuned", history=1, mode="track")
     observations = env.reset()
@@ -123,7 +123,7 @@ def test_the_pure_rl_search_resumes_and_writes_its_best_trial(tmp_path):
     import subprocess
     import sys
 
-    from agents.train import Args as TrainArgs
+    from agents.training.pbc_train import Args as TrainArgs
 
     command = [sys.executable, "experiments/tune_pure_rl.py", "--algo", "sac", "--task", "stabilize"]
     command += ["--timesteps", "256", "--eval-every", "128", "--eval-episodes", "2", "--out", str(tmp_path)]
@@ -145,7 +145,7 @@ def test_the_pure_rl_search_resumes_and_writes_its_best_trial(tmp_path):
 def test_sample_efficiency_counts_steps_to_the_halfway_target_with_an_interval_when_every_seed_gets_there():
     """The target is halfway between the tuned PBC (residual-tuned at step 0) and the best mean curve minimum;
     steps per seed are the first evaluation at or below it; the IQM interval exists only if every seed reaches it."""
-    from agents.compare import sample_efficiency
+    from agents.protocol.compare import sample_efficiency
 
     steps = np.array([0, 100, 200, 300])
     residual = [(steps, np.array([1.0, 0.7, 0.5, 0.5])), (steps, np.array([1.0, 0.9, 0.7, 0.6]))]

@@ -11,7 +11,7 @@ import pytest
 from pettingzoo.test import parallel_api_test
 from scipy.integrate import solve_ivp
 
-from agents.residual_guard import combine
+from agents.residual.guard import combine
 from baselines import PBCFormation, PBCStabilizer, PBCTracker, pbc_for_env
 from baselines.kanayama import KanayamaTracker
 from baselines.pbc_formation import LeaderPoseTrackingFollower, LeaderTrackingFollower
@@ -247,7 +247,7 @@ def test_the_discrete_guard_never_lets_the_next_storage_exceed_the_base_actions(
         batch = obs[None].astype(np.float64)
         base_action = base.predict(obs)[0]
         residual = rng.uniform(-1, 1, 2).astype(np.float32)
-        from agents.residual_guard import base_terms
+        from agents.residual.guard import base_terms
 
         action_base, terms = base_terms(base, obs, passivity_guard=True)
         executed = combine(action_base, residual, 0.5, True, terms, base.action_limits)

@@ -1,5 +1,5 @@
-"""The residual-RL, pure-SAC and residual-SAC tables of the README are the output of ``agents.compare`` on the shipped
-agents."""
+"""The residual-RL, pure-SAC and residual-SAC tables of the README are the output of ``agents.protocol.compare`` on the
+shipped agents."""
 
 import json
 from pathlib import Path
@@ -7,8 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.compare import Args, markdown, readme_block, run_name, scenario_scores
-from agents.residual import load_agent
+from agents.protocol.compare import Args, markdown, readme_block
+from agents.protocol.grid import run_name
+from agents.registry import load_agent
+from agents.scoring import scenario_scores
 from pbc_eval.readme import block_content
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,7 +76,7 @@ def test_shipped_guarded_agents_never_inject_energy_into_the_storage(task):
     """``residual-tuned-sac-guarded`` carries its guard: along a rollout under ``combined`` every executed action
     differs from the PBC's by a Δa whose component along g = L ⊙ ȳ is ≤ 0 up to the float32 rounding of the actions
     (ȳᵀΔu = gᵀΔa ≤ 0), and the residual is not idle."""
-    from agents.residual_guard import base_terms
+    from agents.residual.guard import base_terms
     from pbc_envs.scenarios import make_env
 
     agent = load_agent(ROOT / "models" / "residual-sac-guarded" / run_name(task, "residual-tuned-sac-guarded", 0)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.grid import scenario_scores
+from agents.scoring import scenario_scores
 from pbc_envs.scenarios import DAMPING, PAPER_PARAMS, TRAINING_DELAY, TRAINING_RANDOMIZATION, make_env
 
 ROOT = Path(__file__).resolve().parents[1]

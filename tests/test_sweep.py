@@ -1,4 +1,4 @@
-"""The comparison grid on Ray (``agents.sweep``) gives the serial run's numbers, and leaves nothing running."""
+"""The comparison grid on Ray (``agents.protocol.sweep``) gives the serial run's numbers, and leaves nothing running."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from agents.compare import Args, compare, run_name
+from agents.protocol.compare import Args, compare
+from agents.protocol.grid import run_name
 
 #: One task, one agent (and its guarded twin), two seeds, one scenario, two test starts; ~100 env steps per run.
 TINY = {
@@ -109,7 +110,7 @@ def test_ray_grid_gives_the_serial_numbers(tmp_path, ray_tmpdir):
 
 
 def test_ray_is_imported_only_when_used():
-    code = "import sys, agents.compare, agents.sweep; sys.exit('ray' in sys.modules)"
+    code = "import sys, agents.protocol.compare, agents.protocol.sweep; sys.exit('ray' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1]).returncode == 0
 
 
@@ -117,7 +118,7 @@ def test_ray_is_optional(monkeypatch, capsys):
     """Without Ray, --backend ray is one line naming the extra, exit status 2, before anything is created."""
     import builtins
 
-    from agents.compare import main
+    from agents.protocol.compare import main
 
     real_import = builtins.__import__
 
@@ -142,7 +143,7 @@ RESUMABLE = {**TINY, "timesteps": 600, "jobs": 1, "extra": [*TINY["extra"], "--c
 def _grid_command(runs: Path, out: Path) -> list[str]:
     """``compare(Args(**RESUMABLE, runs=runs, out=out))`` in a fresh interpreter."""
     code = (
-        "from pathlib import Path; from agents.compare import Args, compare; "
+        "from pathlib import Path; from agents.protocol.compare import Args, compare; "
         f"compare(Args(**{RESUMABLE!r}, runs=Path({str(runs)!r}), out=Path({str(out)!r})))"
     )
     return [sys.executable, "-c", code]
@@ -204,7 +205,7 @@ def test_a_ray_grid_whose_worker_is_killed_completes_with_the_serial_numbers(tmp
                     parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
                 except (OSError, ValueError, IndexError):
                     continue
-                if b"agents.train" in command and b"pbc-sweep-" in command:
+                if b"agents.training" in command and b"pbc-sweep-" in command:
                     os.kill(parent, signal.SIGKILL)
                     killed.append(parent)
                     return

@@ -20,10 +20,12 @@ from rl_zoo3.utils import ALGOS, create_test_env, get_saved_hyperparams
 
 import pbc_envs  # noqa: F401 - registers the env ids
 from agents import zoo
-from agents.compare import AGENTS, PPO_SETTINGS, SAC_SETTINGS, TIMESTEPS, TRAINING_SCENARIO
-from agents.compare import Args as CompareArgs
-from agents.residual import ResidualWrapper, ZeroPolicy, load_agent
-from agents.train import Args as TrainArgs
+from agents.protocol.compare import AGENTS, PPO_SETTINGS, SAC_SETTINGS, TIMESTEPS
+from agents.protocol.compare import Args as CompareArgs
+from agents.protocol.grid import TRAINING_SCENARIO
+from agents.registry import load_agent
+from agents.residual.envs import ResidualWrapper, ZeroPolicy
+from agents.training.pbc_train import Args as TrainArgs
 from baselines import PBCStabilizer, PBCTracker
 from pbc_envs import tasks
 from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
@@ -150,7 +152,8 @@ def test_zoo_reads_builds_and_zero_initialises(name, env_id, tmp_path):
 
 @pytest.mark.parametrize(("name", "env_id"), [case for case in CASES if case[0] in AGENT_OF])
 def test_files_hold_the_comparison_settings(name, env_id):
-    """The Zoo files follow agents/compare.py: the learner, the agent's residual settings, the training scenario."""
+    """The Zoo files follow agents/protocol/compare.py: the learner, the agent's residual settings, the training
+    scenario."""
     task = TASK_OF[env_id]
     algo, agent = AGENT_OF[name]
     entry = read(name)[env_id]
@@ -344,7 +347,7 @@ def test_zoo_agent_acts_as_the_zoo_env_stack(zoo_runs, key):
 def test_zoo_run_exports_to_a_project_agent(zoo_runs, tmp_path):
     """agents.zoo.export: a project agent zip (load_agent, pbc-eval's loader) that acts as the Zoo run's agent, bit
     for bit: the base gains, nominal model, normalization and memory survive the round trip."""
-    from agents.residual import load_if_agent
+    from agents.registry import load_if_agent
     from pbc_eval.models import load_saved_policy, policy_observation_dim, register_loader
 
     run = zoo_runs["residual-ppo"]
