@@ -2,9 +2,9 @@
 packages defining them register (the evaluation package does not import them).
 
 A loader is a callable ``path -> policy or None`` (None: not its kind of file). ``agents`` registers the one of
-``pbc-train``'s residual agents through the ``pbc_eval.policy_loaders`` entry point (``pyproject.toml``), so
-:func:`load_saved_policy` finds it whenever that package is installed, and :func:`register_loader` adds one at
-run time.
+its saved agents (every learner kind of its registry) through the ``pbc_eval.policy_loaders`` entry point
+(``pyproject.toml``), so :func:`load_saved_policy` finds it whenever that package is installed, and
+:func:`register_loader` adds one at run time.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""Inside ``agents/`` the modules import one way: the import graph is acyclic and no module takes another's private
-names (tests/test_architecture.py checks the layers between the packages).
+"""Inside ``agents/`` the modules import one way: the import graph is acyclic, each subpackage imports only the
+ones below it (:data:`LAYERS`), and no module takes another's private names (tests/test_architecture.py checks the
+layers between the packages).
 
 Every import statement of every module is read, function-level ones included: ``import a.b``, ``from a.b import c``
 (``c`` a module or a name) and relative imports. Importing ``a.b.c`` runs the packages ``a`` and ``a.b`` first, so
@@ -15,6 +16,20 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "agents"
+#: unit of ``agents`` (a subpackage or a top-level module) -> the other units it may import.
+LAYERS = {
+    "agents.saved": set(),
+    "agents.scoring": set(),
+    "agents.legacy": set(),
+    "agents.registry": {"agents.saved"},
+    "agents": {"agents.registry"},  # the package registers its kinds (by module name: it imports none of them)
+    "agents.residual": {"agents.saved"},
+    "agents.certified": {"agents.residual", "agents.saved", "agents.scoring"},
+    "agents.formation": {"agents.residual", "agents.certified"},
+    "agents.training": {"agents.residual", "agents.certified", "agents.saved", "agents.scoring", "agents.legacy"},
+    "agents.protocol": {"agents.training", "agents.registry", "agents.residual", "agents.scoring"},
+    "agents.zoo": {"agents.residual", "agents.saved"},
+}
 
 
 def module_name(path: Path, root: Path = ROOT) -> str:
@@ -111,6 +126,20 @@ def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
 def test_the_agents_import_graph_has_no_cycle():
     cycle = find_cycle(graph())
     assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+def unit(module: str) -> str:
+    return ".".join(module.split(".")[:2])
+
+
+def test_each_subpackage_imports_only_the_layers_below_it():
+    edges = graph()
+    assert set(map(unit, edges)) == set(LAYERS), "a new unit of agents/: give it its row in LAYERS"
+    wrong = {
+        module: sorted(target for target in targets if unit(target) not in LAYERS[unit(module)] | {unit(module)})
+        for module, targets in edges.items()
+    }
+    assert {module: targets for module, targets in wrong.items() if targets} == {}
 
 
 def test_no_module_imports_another_modules_private_names():
