@@ -14,7 +14,7 @@ import importlib
 import pickle
 from typing import IO, Any
 
-__all__ = ["MOVED", "find_class", "Unpickler", "load"]
+__all__ = ["MOVED", "RENAMED", "find_class", "Unpickler", "load"]
 
 #: A module of the flat layout -> the modules that hold its names now (the first that has the name is used).
 MOVED: dict[str, tuple[str, ...]] = {
@@ -27,8 +27,9 @@ MOVED: dict[str, tuple[str, ...]] = {
         "agents.residual.memory",
         "agents.residual.training",
         "agents.saved",
+        "agents.registry",
     ),
-    "agents.residual_agent": ("agents.residual.agent", "agents.saved"),
+    "agents.residual_agent": ("agents.residual.agent", "agents.saved", "agents.registry"),
     "agents.residual_envs": ("agents.residual.envs",),
     "agents.residual_features": ("agents.residual.features",),
     "agents.residual_guard": ("agents.residual.guard",),
@@ -46,6 +47,21 @@ MOVED: dict[str, tuple[str, ...]] = {
     "agents.statistics": ("agents.protocol.statistics",),
     "agents.sweep": ("agents.protocol.sweep",),
 }
+#: Functions that also changed their name (the private helpers other modules used, now public), and the one that
+#: the registry replaced: (module of the flat layout, name) -> (module now, name now).
+RENAMED: dict[tuple[str, str], tuple[str, str]] = {
+    ("agents.residual_agent", "_gains_dict"): ("agents.saved", "gains_record"),
+    ("agents.residual_agent", "_params_dict"): ("agents.saved", "params_record"),
+    ("agents.residual_agent", "_base_from_metadata"): ("agents.saved", "base_from_metadata"),
+    ("agents.residual_features", "_check_features"): ("agents.residual.features", "check_features"),
+    ("agents.residual_features", "_unbounded_extra"): ("agents.residual.features", "unbounded_extra"),
+    ("agents.residual_features", "_learner_space"): ("agents.residual.features", "learner_space"),
+    ("agents.residual_guard", "_check_scale"): ("agents.residual.guard", "check_scale"),
+    ("agents.residual_guard", "_check_guard"): ("agents.residual.guard", "check_guard"),
+    ("agents.residual_memory", "_check_history"): ("agents.residual.memory", "check_history"),
+    ("agents.residual_training", "_algorithms"): ("agents.saved", "algorithms"),
+    ("agents.shaping", "load_if_shape"): ("agents.registry", "load_if_agent"),
+}
 
 
 def find_class(module: str, name: str) -> Any:
@@ -53,6 +69,9 @@ def find_class(module: str, name: str) -> Any:
     ``None`` for any other module (then pickle's own lookup applies)."""
     if module not in MOVED:
         return None
+    if (module, name) in RENAMED:
+        successor, name = RENAMED[module, name]
+        return getattr(importlib.import_module(successor), name)
     head = name.split(".")[0]
     for successor in MOVED[module]:
         found = importlib.import_module(successor)

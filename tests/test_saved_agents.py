@@ -4,6 +4,7 @@ paths loading through ``agents.legacy``."""
 
 from __future__ import annotations
 
+import importlib
 import json
 import subprocess
 import sys
@@ -178,6 +179,8 @@ def test_the_flat_layouts_names_map_to_their_modules_now(module):
     for obj in FLAT[module]:
         assert legacy.find_class(module, obj.__qualname__) is obj
     assert legacy.find_class("agents.residual.envs", "ResidualWrapper") is None  # a module of now: pickle's own
+    for (old, name), (new, now) in legacy.RENAMED.items():
+        assert legacy.find_class(old, name) is getattr(importlib.import_module(new), now)
     with pytest.raises(AttributeError, match="agents.train.nothing"):
         legacy.find_class("agents.train", "nothing")
 
