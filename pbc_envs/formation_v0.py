@@ -394,8 +394,9 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
             self._action_spaces.pop(LEADER)
         self.observation_spaces = self._observation_spaces
         self.action_spaces = self._action_spaces
-        # state(): every robot's [x, y, θ, v, ω] (and its slip and motor outputs with traction/actuator). θ is not wrapped and a terminal state may lie beyond the arena and
-        # speed bounds, so the space is every finite float32 (state() clips to it: a no-op short of divergence).
+        # state(): every robot's [x, y, θ, v, ω] (then its slip and motor outputs with traction/actuator). θ is not
+        # wrapped and a terminal state may lie beyond the arena and speed bounds, so the space is every finite float32
+        # (state() clips to it: a no-op short of divergence).
         self.state_space = spaces.Box(-_FLOAT32_MAX, _FLOAT32_MAX, (len(self.robots) * cfg.state_dim,), np.float32)
 
         self._rng = np.random.default_rng()

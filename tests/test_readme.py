@@ -83,9 +83,11 @@ def test_the_eval_table_reproduces_from_its_command(tmp_path):
 
 
 def _same(fresh: str, saved: str) -> bool:
-    """Equal text, or numbers equal to 1e-9 relative: the last digits of a float differ between CPUs (SIMD paths
-    of NumPy's reductions), seen on the storage's maximum rise of one row (a 6e-14 relative change)."""
+    """Equal text, or numbers equal to 1e-7 relative: the last digits of a float differ between CPUs (SIMD paths
+    of NumPy's reductions and of its sin/cos, which the tracking reference's heading integrates), seen on the
+    storage's maximum rise of one row (a 6e-14 relative change) and on a tracking RMSE (7e-9, an AMD EPYC with
+    AVX-512 against the machine that wrote the table)."""
     try:
-        return fresh == saved or float(fresh) == pytest.approx(float(saved), rel=1e-9, abs=1e-15)
+        return fresh == saved or float(fresh) == pytest.approx(float(saved), rel=1e-7, abs=1e-15)
     except ValueError:
         return False
