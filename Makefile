@@ -1,6 +1,8 @@
 # Two commands do everything on a fresh clone:
 #   make demo   creates .venv if missing, installs, runs the baseline evaluation, writes figures and tables
 #   make test   creates .venv if missing, installs, checks the plain install, runs lint, types and the test suite
+# and, while editing, the test suite less its slow tests on both cores, in under two minutes:
+#   make test-fast
 # and one more rewrites every table of the README from the commands that produce it:
 #   make results
 PYTHON ?= python3
@@ -10,7 +12,13 @@ STAMP := $(VENV)/.installed
 PLAIN := .venv-plain
 PIP := python -m pip install --progress-bar on -c constraints.txt
 
-.PHONY: demo test results plain-install lint bench docs clean
+.PHONY: demo test test-fast results plain-install lint bench docs clean
+
+# pytest on both cores (pytest-xdist); loadgroup keeps each xdist_group on one worker (tests/conftest.py)
+PYTEST := MPLBACKEND=Agg SDL_VIDEODRIVER=dummy $(BIN)/python -m pytest -q -n 2 --dist loadgroup
+# make test-fast: neither the slow tests (RL training, long simulations) nor the long ones (experiment scripts, solve_ivp certificates,
+# shipped agents' table entries), nor the long fuzz profile (a -m given here replaces pyproject's)
+FAST := -m "not slow and not long and not fuzz_long"
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -54,7 +62,14 @@ test: $(STAMP) plain-install
 	# static types of the public API (envs and control laws), as SB3 does
 	$(BIN)/mypy pbc_envs baselines
 	$(MAKE) docs
-	MPLBACKEND=Agg SDL_VIDEODRIVER=dummy $(BIN)/python -m pytest -q
+	$(PYTEST)
+
+test-fast: $(STAMP)
+	# the edit loop (under two minutes on 2 cores): what make test runs but the plain-install check, mypy, the docs and
+	# the slowest tests (FAST above); make test before a commit
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(PYTEST) $(FAST)
 
 docs: $(STAMP)
 	# the documentation site (Sphinx, warnings are errors): docs/_build/html/index.html

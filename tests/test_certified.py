@@ -104,6 +104,7 @@ def _storages_under_learned_damping(agent, actor, observe, start: np.ndarray) ->
     )
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("task", ["stabilize", "track"])
 def test_any_damping_learner_keeps_the_storage_non_increasing_along_solve_ivp(task):
     """20 random networks per task: along tight solve_ivp trajectories of the nominal plant (no saturation: the
@@ -161,6 +162,7 @@ def test_pbc_train_mode_damping_trains_saves_and_loads(tmp_path, capsys):
     assert summary["initial"]["rmse_position"] == pytest.approx(base_scores["rmse_position"], rel=1e-6)
 
 
+@pytest.mark.long
 def test_pbc_train_mode_shaping_searches_resumes_and_loads(tmp_path, capsys):
     """A smoke search (2 CMA-ES candidates × 16 episodes): the run folder, a resumed run that adds the missing
     candidates to the same study, and shape.json loading as a ShapedPBC through pbc-eval's loaders."""
@@ -231,6 +233,7 @@ def test_pbc_train_mode_damping_on_the_vector_path_with_normalization(tmp_path):
 SHIPPED = __import__("pathlib").Path(__file__).resolve().parents[1] / "models" / "damping"
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("task", ["stabilize", "track"])
 def test_the_shipped_damping_agents_keep_the_certificate_along_solve_ivp(task):
     """Every shipped seed (its selected model, normalizer included): Ĥ never rises above 1e-9 along solve_ivp."""
@@ -269,6 +272,7 @@ def test_a_shipped_damping_agent_reproduces_its_table_entry():
 # --- learned potential (energy shaping) ---
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("task", ["stabilize", "track"])
 def test_any_learned_potential_keeps_the_storage_non_increasing_along_solve_ivp(task):
     """20 random shapes φ per task: w_φ ≥ 0 with w_φ(0) = 0 and ∇w_φ(0) = 0, and along solve_ivp the shaped
@@ -417,6 +421,7 @@ def _random_follower_agent(seed: int):
     return formation_damping_agent(model, vec), vec
 
 
+@pytest.mark.long
 def test_any_follower_damping_learner_keeps_the_followers_storage_non_increasing_along_solve_ivp():
     """20 random shared networks on the track-mode follower law (the tracker on the leader's reference shifted by
     r_i): along tight solve_ivp trajectories of the nominal plant the follower's Ĥ_i never rises by more than
@@ -486,6 +491,7 @@ def test_formation_certified_experiment_trains_selects_and_tests(tmp_path, learn
     assert (out / f"track-randomized-{learner}-tuned-s0" / saved).is_file()
 
 
+@pytest.mark.long
 def test_any_learned_follower_potential_keeps_the_followers_storage_non_increasing_along_solve_ivp():
     """20 random shapes φ on the track-mode follower law (tuned): along solve_ivp the shaped follower storage
     Ĥ_φ = Ĥ₀ + w_φ(z_i) never rises above 1e-9; a zero shape is the follower law bit for bit."""

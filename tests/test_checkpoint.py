@@ -59,6 +59,7 @@ def test_an_existing_run_folder_is_refused_with_one_line_and_nothing_written(tmp
     assert (folder / "model.zip").read_bytes() == b"an earlier run"
 
 
+@pytest.mark.long
 def test_resume_and_overwrite_exclude_each_other_and_resume_needs_a_run(tmp_path):
     result = train_command([sys.executable, "-m", "agents.training", "--resume", str(tmp_path), "--overwrite"])
     assert result.returncode == 2 and "exclude each other" in result.stderr

@@ -259,6 +259,7 @@ def _numbers(path, skip=("wall_time_s",)):
         return [{k: v for k, v in row.items() if k not in skip} for row in csv.DictReader(handle)]
 
 
+@pytest.mark.long
 def test_pbc_eval_smoke_writes_every_file_and_is_reproducible(tmp_path, capsys):
     first, second = tmp_path / "a", tmp_path / "b"
     assert main(["--task", "all", "--out", str(first), *TINY]) == 0
@@ -390,6 +391,7 @@ def test_pbc_eval_loads_a_saved_residual_agent(tmp_path):
     assert {(r["task"], r["policy"]) for r in rows} == {("stabilize", "residual_sac")}
 
 
+@pytest.mark.long
 def test_pbc_eval_runs_the_formation_policies_beside_each_other(tmp_path, capsys):
     """``--policy pbc-leader-tracking`` / ``pbc-sd`` on the formation tasks: one row each beside the paper law,
     their figures in their own folder; on a single-robot task they are skipped with a note."""

@@ -28,6 +28,7 @@ def kept(monkeypatch):
         plt.close(figure)
 
 
+# One xdist worker runs every test of this fixture (xdist_group): the trajectories are simulated once.
 @pytest.fixture(scope="module")
 def track():
     """Paper-scenario tracking trajectories of the PBC and Kanayama, 3 s at dt = 0.05 s."""
@@ -49,6 +50,7 @@ def test_timing_label():
     assert figures.timing(np.arange(30001) * 0.01) == "300 s at dt = 0.01 s"
 
 
+@pytest.mark.xdist_group("figures_track")
 def test_tracking_path_is_coloured_by_time_with_start_and_end_markers(track, kept, tmp_path):
     path = figures.plot_tracking_path(track, tmp_path / "fig6.png")
     assert path.stat().st_size > 10_000
@@ -73,6 +75,7 @@ def test_tracking_path_is_coloured_by_time_with_start_and_end_markers(track, kep
     assert {"robot start", "robot end", "desired q_d", "q_d start", "q_d end"} <= set(labels)
 
 
+@pytest.mark.xdist_group("figures_track")
 def test_time_series_titles_give_duration_and_dt(track, kept, tmp_path):
     figures.plot_tracking_poses(track[0], tmp_path / "fig5.png")
     figures.plot_comparison(track, tmp_path / "compare.png")

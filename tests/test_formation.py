@@ -459,12 +459,14 @@ def test_tracking_storages_never_rise_in_continuous_time():
 # --- the paper scenarios (Figs. 3, 7, 8), 300 s at dt = 0.01 ------------------------------------------------
 
 
+# One xdist worker runs every test of this fixture (xdist_group): the 300 s scenarios are simulated once.
 @pytest.fixture(scope="module")
 def scenarios():
     return {mode: run_formation_scenario(mode, seconds=300.0, dt=0.01) for mode in formation_v0.MODES}
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("formation_scenarios")
 def test_scenario_series_shapes(scenarios, tmp_path):
     from pbc_eval.formation_figures import plot_formation
 
@@ -482,6 +484,7 @@ def test_scenario_series_shapes(scenarios, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("formation_scenarios")
 def test_leader_tracks_as_in_the_single_robot_env(scenarios):
     result = scenarios["track"]
     env = gym.make("pbc_envs/DiffDriveTrack-v2", dt=0.01, max_episode_steps=6000)
@@ -495,6 +498,7 @@ def test_leader_tracks_as_in_the_single_robot_env(scenarios):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("formation_scenarios")
 def test_tracking_formation_errors_at_60_s_as_measured(scenarios):
     # The paper gains from PAPER_INITIAL_STATES: follower_1 is still 0.75 m off at 60 s (not within 0.5 m); both
     # reach a few millimetres by 300 s (test below).
@@ -502,6 +506,7 @@ def test_tracking_formation_errors_at_60_s_as_measured(scenarios):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("formation_scenarios")
 def test_tracking_formation_converges(scenarios):
     result = scenarios["track"]
     print("track formation errors at 0/60/300 s:", result.error_at(0), result.error_at(60), result.error_at(300))
@@ -510,6 +515,7 @@ def test_tracking_formation_converges(scenarios):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("formation_scenarios")
 def test_stabilization_formation_errors_as_measured(scenarios):
     # The paper gains: 1.80/1.80 m at 0 s, 1.25/0.08 m at 60 s (follower_0's error not halved), 1.38/0.20 m at
     # 300 s: the time-periodic stabilizer is slow (paper IV.A).
@@ -519,6 +525,7 @@ def test_stabilization_formation_errors_as_measured(scenarios):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("formation_scenarios")
 def test_stabilization_scenario_numbers_and_leader_storage(scenarios):
     result = scenarios["stabilize"]
     print("stabilize formation errors at 0/60/300 s:", result.error_at(0), result.error_at(60), result.error_at(300))
@@ -534,6 +541,7 @@ def test_stabilization_scenario_numbers_and_leader_storage(scenarios):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("formation_scenarios")
 def test_tracking_leader_storage_per_step_is_sampled_data_only(scenarios):
     # The tracker's Ĥ is exact only in continuous time (tested above with solve_ivp); under ZOH at dt = 0.01
     # it may rise by a few 1e-4 per step in the first seconds. Record the size so a regression shows.

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "models" / "formation-bounds" / "formation_bounds.json"
@@ -13,6 +14,7 @@ BASE = "tuned PBC (the residual's base)"
 ORACLE = "tuned PBC built for the true plant"
 
 
+@pytest.mark.long
 def test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset(tmp_path):
     command = [sys.executable, "experiments/formation_bounds.py", "--test-starts", "2", "--tuning-starts", "1"]
     subprocess.run([*command, "--trials", "2", "--out", str(tmp_path)], check=True, cwd=ROOT, capture_output=True)

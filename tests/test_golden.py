@@ -12,6 +12,9 @@ import numpy as np
 import pytest
 from golden import GOLDEN_FILE, record
 
+# One xdist worker runs this file (xdist_group): the rollouts are recorded once.
+pytestmark = pytest.mark.xdist_group("golden")
+
 
 @pytest.fixture(scope="module")
 def fresh() -> dict[str, np.ndarray]:

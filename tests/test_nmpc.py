@@ -96,6 +96,7 @@ def test_shifted_plan_bridges_a_failed_solve():
     np.testing.assert_allclose(action, np.clip(plan[1], -1, 1).astype(np.float32))
 
 
+@pytest.mark.long
 def test_oracle_beats_the_blind_controllers_on_black_ice():
     """Where the tuned PBC spins its wheels, the NMPC that knows the plant keeps tracking (a short episode)."""
     env = make_env("track", "ood-black-ice", episode_seconds=12.0)
@@ -110,6 +111,7 @@ def test_oracle_beats_the_blind_controllers_on_black_ice():
     assert np.max(np.abs([info["state"][6:8] for info in oracle_infos])) > 0.0
 
 
+@pytest.mark.long
 def test_vector_env_oracle_reads_each_row():
     seeds, kwargs = [5, 6], {"traction": Traction(mu=4.0, stiffness=60.0), "episode_seconds": 0.5}
     single = [evaluate_batch("nmpc-oracle", "stabilize", [seed], kwargs) for seed in seeds]

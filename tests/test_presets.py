@@ -54,6 +54,7 @@ def test_tuned_beats_paper_on_the_test_starts(task, law):
     assert tuned["saturation_fraction"].mean() < 0.005
 
 
+@pytest.mark.long
 def test_tuned_formation_followers_stop_the_error_growth():
     env = formation_v0.parallel_env(mode="stabilize")
     finals = {}
@@ -78,12 +79,17 @@ def test_batched_evaluation_equals_the_harness():
         np.testing.assert_allclose(batch[name], [getattr(r, name) for r in records], rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.long
 def test_the_search_script_runs_and_reproduces(tmp_path):
+    """The search, then the same command again (a resume: the study database keeps its two trials) gives the same
+    gains. The database is in tmp_path: the default, results/tune_gains/optuna.db, is shared by every run in the
+    checkout, so a second session (or an earlier code version's study) would be resumed instead."""
     out = tmp_path / "presets.json"
     command = [sys.executable, "experiments/tune_gains.py", "--laws", "tracker", "--trials", "2", "--starts", "2"]
-    subprocess.run([*command, "--out", str(out)], check=True, capture_output=True, timeout=300)
+    command += ["--out", str(out), "--storage", str(tmp_path / "optuna.db")]
+    subprocess.run(command, check=True, capture_output=True, timeout=300)
     first = json.loads(out.read_text())["tracker"]
-    subprocess.run([*command, "--out", str(out)], check=True, capture_output=True, timeout=300)
+    subprocess.run(command, check=True, capture_output=True, timeout=300)
     assert json.loads(out.read_text())["tracker"]["gains"] == first["gains"]
     assert first["paper_objective"] == pytest.approx(
         evaluate_batch("pbc", "track", [s.seed for s in scenario_set("track", 2, seed=2000, include_paper=False)])[

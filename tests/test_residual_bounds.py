@@ -14,6 +14,7 @@ ORACLE = "tuned law built for the true plant"
 SEARCHED = "gains searched on combined"
 
 
+@pytest.mark.long
 def test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset(tmp_path):
     command = [sys.executable, "experiments/residual_bounds.py", "--test-starts", "2", "--tuning-starts", "1"]
     subprocess.run([*command, "--trials", "2", "--out", str(tmp_path)], check=True, cwd=ROOT, capture_output=True)

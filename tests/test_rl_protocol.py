@@ -127,8 +127,9 @@ def test_the_pure_rl_search_resumes_and_writes_its_best_trial(tmp_path):
 
     command = [sys.executable, "experiments/tune_pure_rl.py", "--algo", "sac", "--task", "stabilize"]
     command += ["--timesteps", "256", "--eval-every", "128", "--eval-episodes", "2", "--out", str(tmp_path)]
-    subprocess.run([*command, "--trials", "2"], check=True, cwd=ROOT, capture_output=True)
-    subprocess.run([*command, "--trials", "3"], check=True, cwd=ROOT, capture_output=True)
+    for trials in ("2", "3"):
+        done = subprocess.run([*command, "--trials", trials], cwd=ROOT, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr[-3000:]  # the search's traceback, not only its exit status
     folder = tmp_path / "stabilize-sac"
     with (folder / "trials.csv").open() as f:
         rows = list(csv.DictReader(f))

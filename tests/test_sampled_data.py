@@ -147,6 +147,7 @@ def test_leader_state_law_storage_never_rises_along_solve_ivp(law_name, gains):
     np.testing.assert_allclose(numeric[5:-5], np.asarray(rates)[5:-5], atol=2e-3 * (1 + np.max(np.abs(rates))))
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("seed", [None, 1])
 def test_leader_tracking_formation_converges_in_the_env(seed):
     """The issue's goal in the env (dt = 0.01, paper offsets): worst formation error ≤ 0.05 m at 60 s from the paper

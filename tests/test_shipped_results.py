@@ -40,6 +40,7 @@ def test_readme_block_is_the_comparison_table():
 @pytest.mark.parametrize(
     ("folder", "task"), [(folder, task) for folder, (*_, tasks) in REPRODUCED.items() for task in tasks]
 )
+@pytest.mark.long
 def test_a_shipped_agent_reproduces_its_table_entry(task, folder):
     results = _results(folder)
     agent_name, scenario, _ = REPRODUCED[folder]

@@ -49,6 +49,7 @@ def test_every_plant_lies_outside_the_training_distribution(plant):
     make_env("track", kwargs).close()  # a valid env
 
 
+@pytest.mark.long
 def test_a_tiny_run_writes_every_row_and_refuses_unknown_plants(tmp_path):
     command = [sys.executable, "experiments/stress_plants.py", "--starts", "2", "--plants", "delay-4", "--tasks"]
     subprocess.run([*command, "track", "--seeds", "0", "--out", str(tmp_path)], check=True, cwd=ROOT,

@@ -59,6 +59,11 @@ def _processes_naming(text: str) -> list[str]:
     return found
 
 
+#: The Ray tests run one after the other on one xdist worker (make test: --dist loadgroup): each starts a local Ray
+#: on both cores, and the worker-killing test kills the first Ray worker of any test running a pbc-train child.
+ON_RAY = pytest.mark.xdist_group("ray")
+
+
 @pytest.fixture
 def ray_tmpdir(monkeypatch):
     """A short private RAY_TMPDIR (Ray's socket paths must stay under 108 bytes), removed afterwards."""
@@ -69,6 +74,7 @@ def ray_tmpdir(monkeypatch):
 
 
 @pytest.mark.slow
+@ON_RAY
 def test_ray_grid_gives_the_serial_numbers(tmp_path, ray_tmpdir):
     ray = pytest.importorskip("ray")
     import torch
@@ -184,6 +190,7 @@ def test_a_grid_killed_mid_way_and_rerun_gives_the_same_tables_without_retrainin
 
 
 @pytest.mark.slow
+@ON_RAY
 def test_a_ray_grid_whose_worker_is_killed_completes_with_the_serial_numbers(tmp_path, ray_tmpdir):
     """Ray retries the task of a worker killed mid-training (``max_retries``); the grid's numbers are the serial
     run's."""

@@ -275,6 +275,7 @@ def test_exports():
     assert pbc_envs.Traction is Traction and pbc_envs.Actuator is Actuator
 
 
+@pytest.mark.long
 def test_calibration_rows_reproduce():
     """The picked floors' rows of the shipped calibration table come back from its command's functions."""
     import json

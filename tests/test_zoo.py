@@ -256,6 +256,8 @@ def run_zoo(*commands: list[str]) -> list[str]:
     return outputs
 
 
+# One xdist worker runs every test of this fixture (xdist_group), so the runs are trained once (make test runs
+# pytest-xdist with --dist loadgroup).
 @pytest.fixture(scope="module")
 def zoo_runs(tmp_path_factory):
     """Zoo training runs, side by side, a few thousand env steps each: residual PPO on track (2 envs, 2 updates, one
@@ -284,6 +286,7 @@ def zoo_runs(tmp_path_factory):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("zoo_runs")
 def test_zoo_train_writes_its_run_folders(zoo_runs):
     """The slash in the env id becomes a dash in every Zoo path; the files enjoy and load need are there."""
     for key, run in zoo_runs.items():
@@ -300,6 +303,7 @@ def test_zoo_train_writes_its_run_folders(zoo_runs):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("zoo_runs")
 def test_zoo_enjoy_replays_a_residual_episode(zoo_runs):
     """enjoy rebuilds the run's env stack from its folder (wrapper, frozen VecNormalize) and replays the model; a
     10 s episode (--env-kwargs adds to the run's env_kwargs)."""
@@ -313,6 +317,7 @@ def test_zoo_enjoy_replays_a_residual_episode(zoo_runs):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("key", ["residual-ppo", "residual-sac"])
+@pytest.mark.xdist_group("zoo_runs")
 def test_zoo_agent_acts_as_the_zoo_env_stack(zoo_runs, key):
     """Replay through the env stack the Zoo's enjoy builds (wrapper + frozen VecNormalize from the run folder):
     every executed action is clip(a_PBC + s·a_RL) with a_RL the saved model's, and agents.zoo.load's agent gives
@@ -344,6 +349,7 @@ def test_zoo_agent_acts_as_the_zoo_env_stack(zoo_runs, key):
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("zoo_runs")
 def test_zoo_run_exports_to_a_project_agent(zoo_runs, tmp_path):
     """agents.zoo.export: a project agent zip (load_agent, pbc-eval's loader) that acts as the Zoo run's agent, bit
     for bit: the base gains, nominal model, normalization and memory survive the round trip."""
