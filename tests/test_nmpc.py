@@ -154,3 +154,22 @@ def test_presets_and_scenarios_match_their_files():
         assert entry["grid"][f"{ICE_MU[task]:g}"]["ratio"] >= 3.0
         grip = scenario_kwargs(task, "wet")["traction"]
         assert grip.mu == WET_MU[task] and traction.SLIP_STATE_DIM == 8
+
+
+@pytest.mark.long
+def test_the_traction_world_tables_reproduce_their_pbc_rows():
+    """The tuned PBC's rows of the shipped controller tables come back from the same starts and scenarios."""
+    from pbc_eval.harness import scenario_set
+
+    for task in ("track", "stabilize"):
+        rows = json.loads((ROOT / f"docs/results/traction-world-{task}/traction_world.json").read_text())
+        checked = 0
+        for row in rows:
+            if row["policy"] != "pbc-tuned":
+                continue
+            seeds = [s.seed for s in scenario_set(task, row["starts"], seed=0, include_paper=False)]
+            metrics = evaluate_batch("pbc-tuned", task, seeds, scenario_kwargs(task, row["scenario"]))
+            assert float(np.mean(metrics["rmse_position"])) == pytest.approx(row["rmse"], rel=1e-7)
+            assert int(np.sum(metrics["failed"])) == row["failures"]
+            checked += 1
+        assert checked == 7
