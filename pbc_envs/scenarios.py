@@ -31,7 +31,7 @@ used for training, selection or tuning: they test what an agent does on plants i
 | ``wet`` | a slippery floor: grip μ = :data:`WET_MU` (per task), slip stiffness c = μ N / s* (s* = 0.15 m/s) |
 | ``ice`` | a floor where the tuned PBC spins its wheels: μ = :data:`ICE_MU` (per task) |
 | ``lagging-motors`` | motors with a 150 ms torque lag and a 3 /s slew-rate limit (no slip) |
-| ``randomized-traction`` | the training distribution of this world: ``randomized``'s plants and delays, and per |
+| ``randomized-traction`` | the training distribution of this world: ``randomized``'s plants, delay k ∈ {0…4}, per |
 |                | episode μ = 8 × U(0.4, 2) (3.2–16: from icier than ``ice`` to grip the tuned PBC never |
 |                | exceeds), c × U(0.4, 2), T = 0.15 s × U(0.05, 1.5), ρ = 3 /s × U(0.7, 10) |
 | ``ood-black-ice`` | out of that distribution: μ = 2.5 (below 3.2), no motor lag |
@@ -102,6 +102,10 @@ ICE_MU = {"track": 5.5, "stabilize": 4.0}
 LAGGING_MOTORS = Actuator(time_constant=0.15, rate_limit=3.0)
 #: ``randomized-traction``: the base traction and motors and their factor ranges.
 TRAINING_TRACTION_MU = 8.0
+#: ``randomized-traction``'s control delay (steps of 50 ms): wider than ``randomized``'s 0–2, because a residual guarded
+#: on the observation's wheel speeds while its input acts k steps later broke at k = 4 when trained on 0–2 (one tracking
+#: seed +43.5 %, ``models/stress-plants``); 6 stays outside it, the test of what the agents do beyond training.
+TRACTION_TRAINING_DELAY = (0, 4)
 TRAINING_ACTUATOR = Actuator(time_constant=0.15, rate_limit=3.0)
 TRAINING_DRIVETRAIN = {
     "mu": (0.4, 2.0),
@@ -176,6 +180,7 @@ def _randomized_traction(task: str) -> dict[str, Any]:
     randomization = {**TRAINING_RANDOMIZATION, **TRAINING_DRIVETRAIN}
     return {
         **_randomized(task),
+        "control_delay": TRACTION_TRAINING_DELAY,
         "randomization": randomization,
         "traction": traction_for(TRAINING_TRACTION_MU),
         "actuator": TRAINING_ACTUATOR,

@@ -9,7 +9,8 @@ The protocol, top to bottom:
 
 1. **Training** (``pbc-train``, ``--jobs`` processes; a killed run is resumed, a run is done when its
    ``summary.json`` exists): for every task × agent × seed (5 seeds), one run on the ``randomized`` scenario
-   (:mod:`pbc_envs.scenarios`), never on a test scenario. Agents: ``residual-tuned`` (a correction on the tuned PBC,
+   (:mod:`pbc_envs.scenarios`; ``--training-scenario randomized-traction`` for the traction world), never on a test
+   scenario. Agents: ``residual-tuned`` (a correction on the tuned PBC,
    trained on the v2 reward minus its alive unit) and ``pure`` (the whole action, the Optuna search's settings),
    PPO on :data:`PPO_SETTINGS`; ``--agents pure-sac`` is SAC on the whole action (its own search's settings, on
    :data:`SAC_SETTINGS`, shipped in ``models/pure-sac``).
@@ -42,7 +43,15 @@ from typing import Any, Literal
 
 import numpy as np
 
-from agents.protocol.grid import BASELINES, TRAINING_SCENARIO, EvalJob, load_policy, log_path, run_name
+from agents.protocol.grid import (
+    BASELINES,
+    TRAINABLE_SCENARIOS,
+    TRAINING_SCENARIO,
+    EvalJob,
+    load_policy,
+    log_path,
+    run_name,
+)
 from agents.scoring import scenario_scores
 from pbc_eval.files import atomic_write_text
 from pbc_eval.readme import BLOCKS, Block, markers, replace_block
@@ -197,6 +206,8 @@ class Args:
     """agents to train and test (keys of AGENTS)"""
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     """training seeds"""
+    training_scenario: str = TRAINING_SCENARIO
+    """the scenario every run trains on (``randomized-traction``: the traction world's agents); never a test scenario"""
     timesteps: int = 800_000
     """env steps per training run, times the agent's TIMESTEPS factor"""
     eval_every: int = 50_000
@@ -236,9 +247,9 @@ def training_command(args: Args, task: str, agent: str, seed: int) -> list[str]:
     algo, settings = AGENTS[agent]
     timesteps = round(args.timesteps * TIMESTEPS[agent][task])
     return (
-        [sys.executable, "-m", "agents.training", "--task", task, "--scenario", TRAINING_SCENARIO, "--seed", str(seed)]
-        + ["--timesteps", str(timesteps), "--eval-every", str(args.eval_every), "--out", str(args.runs)]
-        + ["--run-name", run_name(task, agent, seed), "--no-progress"]
+        [sys.executable, "-m", "agents.training", "--task", task, "--scenario", args.training_scenario]
+        + ["--seed", str(seed), "--timesteps", str(timesteps), "--eval-every", str(args.eval_every)]
+        + ["--out", str(args.runs), "--run-name", run_name(task, agent, seed, args.training_scenario), "--no-progress"]
         + (PPO_SETTINGS if algo == "ppo" else SAC_SETTINGS)
         + settings[task]
         + args.extra
@@ -256,12 +267,16 @@ def resumable(command: list[str], run_dir: Path) -> list[str]:
 def train_missing(args: Args) -> float:
     """Train every missing run in ``args.jobs`` parallel processes (``--backend ray``: Ray tasks,
     :func:`agents.protocol.sweep.ray_train`); returns the wall time (s)."""
-    commands = [
-        resumable(training_command(args, task, agent, seed), args.runs / run_name(task, agent, seed))
+    folders = {
+        (task, agent, seed): args.runs / run_name(task, agent, seed, args.training_scenario)
         for task in args.tasks
         for agent in args.agents
         for seed in args.seeds
-        if not (args.runs / run_name(task, agent, seed) / "summary.json").exists()  # done = has its summary
+    }
+    commands = [
+        resumable(training_command(args, task, agent, seed), folder)
+        for (task, agent, seed), folder in folders.items()
+        if not (folder / "summary.json").exists()  # done = has its summary
     ]
     start = time.perf_counter()
     running: list[tuple[subprocess.Popen, Any]] = []
@@ -392,7 +407,7 @@ def _compare(args: Args) -> dict[str, Any]:
             "sac": SAC_SETTINGS,
             "agents": {name: AGENTS[name] for name in args.agents},
             "timesteps_factor": {name: TIMESTEPS[name] for name in args.agents},
-            "training_scenario": TRAINING_SCENARIO,
+            "training_scenario": args.training_scenario,
             "timesteps": args.timesteps,
             "seeds": list(args.seeds),
             "test_starts": args.test_starts,
@@ -402,11 +417,18 @@ def _compare(args: Args) -> dict[str, Any]:
     if args.train:
         results["training_wall_s"] = round(train_missing(args), 1)
     args.out.mkdir(parents=True, exist_ok=True)
+    trained_on = args.training_scenario
     runs_of = {
         task: {  # an agent enters the tables with the seeds it has (SAC: fewer)
             agent: dirs
             for agent in args.agents
-            if (dirs := [d for s in args.seeds if ((d := args.runs / run_name(task, agent, s)) / "model.zip").exists()])
+            if (
+                dirs := [
+                    d
+                    for s in args.seeds
+                    if ((d := args.runs / run_name(task, agent, s, trained_on)) / "model.zip").is_file()
+                ]
+            )
         }
         for task in args.tasks
     }
@@ -444,7 +466,8 @@ def _compare(args: Args) -> dict[str, Any]:
         }
         if "residual-tuned" in curves and "pure" in curves:
             entry["sample_efficiency"] = sample_efficiency(curves)
-            plot_curves(curves, entry["sample_efficiency"], args.out / f"learning_curves_{task}.png", task)
+            figure = args.out / f"learning_curves_{task}.png"
+            plot_curves(curves, entry["sample_efficiency"], figure, task, trained_on)
         results[task] = entry
     atomic_write_text(args.out / "comparison.json", json.dumps(results, indent=2, default=float) + "\n")
     atomic_write_text(args.out / "comparison.md", markdown(results, args))
@@ -476,7 +499,7 @@ def sample_efficiency(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]]) ->
     }
 
 
-def plot_curves(curves, efficiency, path: Path, task: str) -> None:
+def plot_curves(curves, efficiency, path: Path, task: str, scenario: str = TRAINING_SCENARIO) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -498,7 +521,7 @@ def plot_curves(curves, efficiency, path: Path, task: str) -> None:
     axis.set_xlabel("env steps")
     axis.set_ylabel("evaluation position RMSE (m)")
     axis.set_yscale("log")
-    axis.set_title(f"{task}: training on '{TRAINING_SCENARIO}', evaluation starts (seed 1000)")
+    axis.set_title(f"{task}: training on '{scenario}', evaluation starts (seed 1000)")
     axis.legend(fontsize=8)
     figure.tight_layout()
     figure.savefig(path, dpi=120)
@@ -533,7 +556,8 @@ def markdown(results: dict[str, Any], args: Args) -> str:
     lines = [
         f"Test: {settings['test_starts']} seeded starts (seed {settings['test_seed']}, disjoint from the selection "
         f"starts, seed 1000, and the tuning starts, seeds 2000 and 3000), 60 s each; agents trained on "
-        f"`{TRAINING_SCENARIO}` with seeds {settings['seeds']} (env steps and wall time in the training table). "
+        f"`{settings['training_scenario']}` with seeds {settings['seeds']} (env steps and wall time in the training "
+        "table). "
         "IQM: interquartile mean of the position RMSE over seeds × starts, 95 % stratified-bootstrap interval "
         "(rliable); Δ: IQM change against the row's base (a residual's own PBC; pure RL against the tuned PBC) "
         "with its interval; P: probability that the agent's RMSE on a start is below the base's; worst seed: the "
@@ -607,6 +631,7 @@ def check_args(args: Args) -> None:
             "timesteps": Rule.above(0),
             "eval_every": Rule.at_least(0),
             "scenarios": Rule.one_of(scenario_names()),
+            "training_scenario": Rule.one_of(TRAINABLE_SCENARIOS),
             "test_starts": Rule.at_least(1),
             "test_seed": Rule.seed(),
             "runs": Rule.folder(),

@@ -10,6 +10,7 @@ from typing import Any
 
 __all__ = [
     "TRAINING_SCENARIO",
+    "TRAINABLE_SCENARIOS",
     "BASELINES",
     "run_name",
     "log_path",
@@ -18,15 +19,17 @@ __all__ = [
     "load_policy",
 ]
 
-#: The scenario every agent of the grid trains on (:mod:`pbc_envs.scenarios`).
+#: The scenario the agents of the grid train on by default (:mod:`pbc_envs.scenarios`; ``--training-scenario``).
 TRAINING_SCENARIO = "randomized"
+#: The scenarios an agent of the grid may train on: the training distributions, never a test scenario.
+TRAINABLE_SCENARIOS = ("randomized", "randomized-traction")
 #: The PBC presets and the classical law of each task (built-in names of :func:`pbc_eval.harness.make_policy`).
 BASELINES = {"track": ["pbc", "pbc-tuned", "kanayama"], "stabilize": ["pbc", "pbc-tuned", "polar"]}
 
 
-def run_name(task: str, agent: str, seed: int) -> str:
+def run_name(task: str, agent: str, seed: int, scenario: str = TRAINING_SCENARIO) -> str:
     """The run's folder: ``<task>-<training scenario>-<agent>-s<seed>``."""
-    return f"{task}-{TRAINING_SCENARIO}-{agent}-s{seed}"
+    return f"{task}-{scenario}-{agent}-s{seed}"
 
 
 def log_path(runs: Path, command: list[str]) -> Path:
