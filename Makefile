@@ -3,7 +3,7 @@
 #   make test   creates .venv if missing, installs, checks the plain install, runs lint, types and the test suite
 # and, while editing, the test suite less its slow tests on both cores, in under two minutes:
 #   make test-fast
-# and one more rewrites every table of the README from the commands that produce it:
+# and one more rewrites every generated table (the README's headline, the docs' results pages) from its command:
 #   make results
 PYTHON ?= python3
 VENV := .venv
@@ -34,9 +34,9 @@ demo: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/python -m pbc_eval.readme --run --only eval --only pbc-300s --into results
 
 results: $(STAMP)
-	# every generated README block: run its command (pbc_eval/readme.py lists them), paste its table in; this
+	# every generated block: run its command (pbc_eval/readme.py lists them), paste its table into its page; this
 	# re-tests the shipped agents and retrains the formation followers' residual (about an hour on 2 cores)
-	MPLBACKEND=Agg $(BIN)/python -m pbc_eval.readme --run --write README.md
+	MPLBACKEND=Agg $(BIN)/python -m pbc_eval.readme --run --write
 
 plain-install: $(STAMP)
 	# the release artifacts: sdist and wheel built (python -m build, no network: the venv's setuptools), their

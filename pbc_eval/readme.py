@@ -1,17 +1,18 @@
-"""The README's numbers: every results table in it is the markdown file one command writes, pasted between markers.
+"""The generated tables: every results table of the README and the docs' results pages (:data:`PAGES`) is the
+markdown file one command writes, pasted between markers.
 
-A block reads, in ``README.md``::
+A block reads, in its page::
 
     <!-- generated:NAME begin: COMMAND -->
     ...the contents of the block's output file...
     <!-- generated:NAME end -->
 
 :data:`BLOCKS` says which command writes which file. ``make results`` runs them all and pastes the files in;
-``tests/test_readme.py`` checks that every block equals its file (a number changed by hand fails) and re-runs the
-cheap part of one command to check the files against the code.
+``tests/test_readme.py`` checks that every block stands in exactly one page and equals its file (a number changed by
+hand fails) and re-runs the cheap part of one command to check the files against the code.
 
-    python -m pbc_eval.readme --write README.md                 # paste the current files into the README
-    python -m pbc_eval.readme --run --write README.md           # re-run every command first (make results)
+    python -m pbc_eval.readme --write                           # paste the current files into every page
+    python -m pbc_eval.readme --run --write                     # re-run every command first (make results)
     python -m pbc_eval.readme --run --only mismatch-delayed     # one block
     python -m pbc_eval.readme --run --only eval --only pbc-300s --into results   # make demo: the same, elsewhere
 """
@@ -27,9 +28,12 @@ from pathlib import Path
 
 from pbc_eval.files import atomic_write_text
 
-__all__ = ["Block", "BLOCKS", "markers", "replace_block", "render", "main"]
+__all__ = ["Block", "BLOCKS", "PAGES", "markers", "page_of", "replace_block", "render", "main"]
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The pages that hold generated blocks (relative to the repository root): the README's one headline table, the
+#: docs' results pages all the others.
+PAGES = ("README.md", "docs/results.md", "docs/learner_results.md")
 
 
 @dataclass(frozen=True)
@@ -161,6 +165,12 @@ BLOCKS: tuple[Block, ...] = (
         ("python", "experiments/formation_bounds.py", "--out", "models/formation-bounds"),
         "models/formation-bounds/formation_bounds.md",
     ),
+    # last: it reads the comparison tables above
+    Block(
+        "headline",
+        ("python", "-m", "agents.protocol.headline", "--out", "docs/results/headline"),
+        "docs/results/headline/headline.md",
+    ),
 )  # fmt: skip
 
 
@@ -187,6 +197,15 @@ def block_content(text: str, block: Block) -> str:
     return text.split(begin, 1)[1].split(end, 1)[0].strip()
 
 
+def page_of(block: Block, root: Path = ROOT) -> Path:
+    """The one page of :data:`PAGES` whose text holds ``block``'s markers."""
+    begin, _ = markers(block)
+    found = [root / page for page in PAGES if begin in (root / page).read_text()]
+    if len(found) != 1:
+        raise ValueError(f"block {block.name!r} must stand in exactly one of {PAGES}, found in {found}")
+    return found[0]
+
+
 def render(text: str, root: Path = ROOT) -> str:
     """``text`` with every block present in it replaced by its output file."""
     for block in BLOCKS:
@@ -199,7 +218,13 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m pbc_eval.readme", description=__doc__.splitlines()[0])
     parser.add_argument("--run", action="store_true", help="run the blocks' commands first")
     parser.add_argument("--only", action="append", default=None, help="block name (repeatable; default: all)")
-    parser.add_argument("--write", type=Path, default=None, help="the README to paste the files into")
+    parser.add_argument(
+        "--write",
+        type=Path,
+        nargs="*",
+        default=None,
+        help=f"the pages to paste the files into (no value: all of {', '.join(PAGES)})",
+    )
     parser.add_argument(
         "--into", default=None, help="run the commands with their docs/results/ outputs in this folder instead"
     )
@@ -219,9 +244,9 @@ def main(argv: list[str] | None = None) -> None:
         elif command[0] == "pbc-eval":
             command = [sys.executable, "-m", "pbc_eval.cli", *command[1:]]
         subprocess.run(command, cwd=ROOT, check=True)
-    if args.write is not None:
-        atomic_write_text(args.write, render(args.write.read_text()))
-        print(f"wrote the generated blocks of {args.write}")
+    for page in ([ROOT / p for p in PAGES] if args.write == [] else args.write or []):
+        atomic_write_text(page, render(page.read_text()))
+        print(f"wrote the generated blocks of {page}")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""The README's Python snippets, extracted by section, so tests (and the plain-install check) run them as written.
+"""The Python snippets of the README and the user guide, extracted by section, so tests (and the plain-install check)
+run them as written.
 
 python tests/readme_snippets.py Quickstart      # run the snippets of one README section (exit 1 on failure)
 """
@@ -9,14 +10,17 @@ import re
 import sys
 from pathlib import Path
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+#: The pages whose snippets a reader pastes: the README and the user guide.
+PAGES = (README, ROOT / "docs" / "guide.md")
 
 
-def snippets(section: str | None = None) -> list[tuple[str, str]]:
-    """``(heading, code)`` of every fenced ``python`` block, in order; only under the ``## section`` heading if
-    given (up to the next ``##`` heading)."""
+def snippets(section: str | None = None, page: Path = README) -> list[tuple[str, str]]:
+    """``(heading, code)`` of every fenced ``python`` block of ``page``, in order; only under the ``## section``
+    heading if given (up to the next ``##`` heading)."""
     found, heading = [], ""
-    for block in re.split(r"^(## .*)$", README.read_text(), flags=re.M):
+    for block in re.split(r"^(## .*)$", page.read_text(), flags=re.M):
         if block.startswith("## "):
             heading = block[3:].strip()
             continue

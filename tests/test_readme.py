@@ -1,5 +1,6 @@
-"""The README: every Python snippet runs as written (the plain-install check runs the Quickstart's too), every
-generated table is its command's file, and the prose states no results."""
+"""The README and the docs' pages: every Python snippet of the README and the user guide runs as written (the
+plain-install check runs the Quickstart's too), every generated table is its command's file, and the prose states no
+results."""
 
 from __future__ import annotations
 
@@ -11,28 +12,34 @@ import sys
 from pathlib import Path
 
 import pytest
+from readme_snippets import PAGES as SNIPPET_PAGES
 from readme_snippets import run, snippets
 
-from pbc_eval.readme import BLOCKS, ROOT, block_content
+from pbc_eval.readme import BLOCKS, PAGES, ROOT, block_content, page_of
 
-SNIPPETS = snippets()
+SNIPPETS = [(page.stem, heading, code) for page in SNIPPET_PAGES for heading, code in snippets(page=page)]
 
 
 def test_the_readme_has_snippets():
-    assert {heading for heading, _ in SNIPPETS} >= {"Quickstart"}
+    assert {heading for page, heading, _ in SNIPPETS if page == "README"} >= {"Quickstart", "Pretrained agents"}
 
 
-@pytest.mark.parametrize("index", range(len(SNIPPETS)), ids=[f"{h}-{i}" for i, (h, _) in enumerate(SNIPPETS)])
+@pytest.mark.parametrize("index", range(len(SNIPPETS)), ids=[f"{p}-{h}-{i}" for i, (p, h, _) in enumerate(SNIPPETS)])
 def test_snippet_runs(index, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # a snippet that writes files writes them here
     os.environ.setdefault("MPLBACKEND", "Agg")
-    run(SNIPPETS[index][1])
+    run(SNIPPETS[index][2])
 
 
-# --- the README's numbers ----------------------------------------------------------------------------------
+def test_the_readme_is_a_front_page():
+    """One screen of what it is, how to install, snippets and links: the tables live in the docs' pages."""
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) <= 250
+    assert [block.name for block in BLOCKS if page_of(block) == ROOT / "README.md"] == ["headline"]
 
-README_TEXT = (ROOT / "README.md").read_text()
-#: Decimal numbers and percentages the README's prose may state: inputs (env defaults, scenario definitions, the
+
+# --- the generated tables -----------------------------------------------------------------------------------
+#: Decimal numbers and percentages the prose of the README and the docs' pages may state: inputs (env defaults, scenario definitions, the
 #: discount of the reward test, the Python version), never results; results live in the generated blocks.
 PROSE_INPUTS = {
     "0.01",
@@ -52,11 +59,13 @@ PROSE_INPUTS = {
 
 @pytest.mark.parametrize("block", BLOCKS, ids=[block.name for block in BLOCKS])
 def test_every_generated_block_is_its_file(block):
-    assert block_content(README_TEXT, block) == (ROOT / block.output).read_text().strip()
+    assert block_content(page_of(block).read_text(), block) == (ROOT / block.output).read_text().strip()
 
 
-def test_the_prose_states_no_results():
-    prose = re.sub(r"<!-- generated:(\S+) begin.*?<!-- generated:\1 end -->", "", README_TEXT, flags=re.S)
+@pytest.mark.parametrize("page", [*PAGES, "docs/guide.md"])
+def test_the_prose_states_no_results(page):
+    text = (ROOT / page).read_text()
+    prose = re.sub(r"<!-- generated:(\S+) begin.*?<!-- generated:\1 end -->", "", text, flags=re.S)
     prose = re.sub(r"```.*?```", "", prose, flags=re.S)
     prose = re.sub(r"`[^`]*`|<[^>]*>", "", prose)
     numbers = set(re.findall(r"(?<![\w.])\d+\.\d+(?![\w.])|(?<![\w.])\d+ ?%", prose))
