@@ -244,7 +244,7 @@ def main(argv: list[str] | None = None) -> None:
         elif command[0] == "pbc-eval":
             command = [sys.executable, "-m", "pbc_eval.cli", *command[1:]]
         subprocess.run(command, cwd=ROOT, check=True)
-    for page in ([ROOT / p for p in PAGES] if args.write == [] else args.write or []):
+    for page in [ROOT / p for p in PAGES] if args.write == [] else args.write or []:
         atomic_write_text(page, render(page.read_text()))
         print(f"wrote the generated blocks of {page}")
 

@@ -39,8 +39,9 @@ def test_the_readme_is_a_front_page():
 
 
 # --- the generated tables -----------------------------------------------------------------------------------
-#: Decimal numbers and percentages the prose of the README and the docs' pages may state: inputs (env defaults, scenario definitions, the
-#: discount of the reward test, the Python version), never results; results live in the generated blocks.
+#: Decimal numbers and percentages the prose of the README and the docs' pages may state: inputs (env defaults,
+#: scenario definitions, the discount of the reward test, the Python version), never results; results live in the
+#: generated blocks.
 PROSE_INPUTS = {
     "0.01",
     "0.02",
