@@ -15,15 +15,21 @@ __all__ = ["scenario_scores", "NO_HARM_WEIGHT", "no_harm_score"]
 NO_HARM_WEIGHT = 10.0
 
 
-def scenario_scores(policy: Any, task: str, scenario: str, test_starts: int, test_seed: int) -> dict[str, Any]:
+def scenario_scores(
+    policy: Any, task: str, scenario: str, test_starts: int, test_seed: int, episode_seconds: float | None = None
+) -> dict[str, Any]:
     """One policy under one scenario from the ``test_starts`` seeded starts of ``test_seed``, batched
     (:func:`pbc_eval.harness.evaluate_batch`): per-start lists ``rmse_position``, ``final_position_error``
-    (m) and ``failed``, plus their means and the failure count."""
+    (m) and ``failed``, plus their means and the failure count. ``episode_seconds``: the env's episode length
+    (None: its default, 60 s)."""
     from pbc_envs.scenarios import scenario_kwargs
     from pbc_eval.harness import evaluate_batch, scenario_set
 
     seeds = [s.seed for s in scenario_set(task, test_starts, seed=test_seed, include_paper=False)]
-    metrics = evaluate_batch(policy, task, seeds, scenario_kwargs(task, scenario))
+    kwargs = scenario_kwargs(task, scenario)
+    if episode_seconds is not None:
+        kwargs["episode_seconds"] = episode_seconds
+    metrics = evaluate_batch(policy, task, seeds, kwargs)
     return {
         "per_start_rmse": [float(v) for v in metrics["rmse_position"]],
         "per_start_final_error": [float(v) for v in metrics["final_position_error"]],

@@ -17,7 +17,7 @@ import pytest
 from agents.protocol.compare import Args, compare
 from agents.protocol.grid import run_name
 
-#: One task, one agent (and its guarded twin), two seeds, one scenario, two test starts; ~100 env steps per run.
+#: One task, one agent (and its guarded twin), two seeds, one scenario, two test starts of 5 s; ~100 env steps per run.
 TINY = {
     "tasks": ("track",),
     "agents": ("residual-tuned",),
@@ -26,6 +26,7 @@ TINY = {
     "eval_every": 0,
     "scenarios": ("combined",),
     "test_starts": 2,
+    "episode_seconds": 5.0,
     "jobs": 2,
     "extra": ["--n-envs", "4", "--n-steps", "16", "--batch-size", "32", "--n-epochs", "1", "--eval-episodes", "1"],
 }
@@ -73,20 +74,28 @@ def ray_tmpdir(monkeypatch):
     shutil.rmtree(folder, ignore_errors=True)
 
 
-@pytest.mark.slow
-@ON_RAY
-def test_ray_grid_gives_the_serial_numbers(tmp_path, ray_tmpdir):
-    ray = pytest.importorskip("ray")
+@pytest.fixture(scope="module")
+def serial_grid(tmp_path_factory) -> tuple[dict, Path]:
+    """The TINY grid run serially once for both Ray tests: its results and its folder (``runs/``, ``out/``)."""
     import torch
 
-    token = Path.home() / ".ray" / "auth_token"
-    had_token = token.exists()
+    folder = tmp_path_factory.mktemp("serial")
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the Ray workers' setting (OMP_NUM_THREADS=1); same numbers, 5x faster on 2 cores
     try:
-        serial = compare(Args(**TINY, runs=tmp_path / "serial" / "runs", out=tmp_path / "serial" / "out"))
+        return compare(Args(**TINY, runs=folder / "runs", out=folder / "out")), folder
     finally:
         torch.set_num_threads(threads)
+
+
+@pytest.mark.slow
+@ON_RAY
+def test_ray_grid_gives_the_serial_numbers(tmp_path, ray_tmpdir, serial_grid):
+    ray = pytest.importorskip("ray")
+
+    token = Path.home() / ".ray" / "auth_token"
+    had_token = token.exists()
+    serial, serial_folder = serial_grid
     runs = tmp_path / "ray" / "runs"
     on_ray = compare(Args(**TINY, runs=runs, out=tmp_path / "ray" / "out", backend="ray", num_cpus=2))
 
@@ -94,13 +103,13 @@ def test_ray_grid_gives_the_serial_numbers(tmp_path, ray_tmpdir):
     row = on_ray["track"]["scenarios"]["combined"]
     assert row["residual-tuned"]["rmse_position"]["n"] == 2 and "residual-tuned+guard" in row
     tables = {  # the rows of comparison.md (its training table has the timings)
-        backend: [line for line in (tmp_path / backend / "out" / "comparison.md").open() if "| combined |" in line]
-        for backend in ("serial", "ray")
+        backend: [line for line in (folder / "out" / "comparison.md").open() if "| combined |" in line]
+        for backend, folder in (("serial", serial_folder), ("ray", tmp_path / "ray"))
     }
     assert tables["ray"] == tables["serial"] and len(tables["ray"]) == 5
     for seed in TINY["seeds"]:  # the run folders too: same learning curve, episodes, weights; paths as if local
         name = run_name("track", "residual-tuned", seed)
-        here, there = tmp_path / "serial" / "runs" / name, runs / name
+        here, there = serial_folder / "runs" / name, runs / name
         assert _rows(there / "evaluations.csv", drop="wall_s") == _rows(here / "evaluations.csv", drop="wall_s")
         assert (there / "monitor.csv").read_bytes() == (here / "monitor.csv").read_bytes()
         with zipfile.ZipFile(here / "model.zip") as a, zipfile.ZipFile(there / "model.zip") as b:
@@ -191,14 +200,14 @@ def test_a_grid_killed_mid_way_and_rerun_gives_the_same_tables_without_retrainin
 
 @pytest.mark.slow
 @ON_RAY
-def test_a_ray_grid_whose_worker_is_killed_completes_with_the_serial_numbers(tmp_path, ray_tmpdir):
+def test_a_ray_grid_whose_worker_is_killed_completes_with_the_serial_numbers(tmp_path, ray_tmpdir, serial_grid):
     """Ray retries the task of a worker killed mid-training (``max_retries``); the grid's numbers are the serial
     run's."""
     import signal
     import threading
     import time
 
-    serial = compare(Args(**TINY, runs=tmp_path / "serial" / "runs", out=tmp_path / "serial" / "out"))
+    serial, _ = serial_grid
     killed: list[int] = []
 
     def kill_one_worker() -> None:  # the Ray worker that runs the first pbc-train child it sees

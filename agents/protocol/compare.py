@@ -218,6 +218,8 @@ class Args:
     """test scenarios (pbc_envs.scenarios)"""
     test_starts: int = 100
     """seeded random test starts"""
+    episode_seconds: float = 60.0
+    """length of a test episode (s); the tables use the envs' 60 s, the tests of the grid itself a shorter one"""
     test_seed: int = 0
     """seed of the test starts (the pbc-eval starts; training selects on seed 1000, gain tuning on 2000)"""
     runs: Path = Path("runs/comparison")
@@ -356,7 +358,9 @@ def evaluate_jobs(jobs: list[EvalJob], args: Args) -> list[dict[str, float]]:
             if (job.policy, job.guard) not in loaded:
                 loaded[job.policy, job.guard] = load_policy(job.policy, job.guard)
             policy = loaded[job.policy, job.guard]
-        scores.append(scenario_scores(policy, job.task, job.scenario, args.test_starts, args.test_seed))
+        scores.append(
+            scenario_scores(policy, job.task, job.scenario, args.test_starts, args.test_seed, args.episode_seconds)
+        )
     return scores
 
 
@@ -412,6 +416,8 @@ def _compare(args: Args) -> dict[str, Any]:
             "seeds": list(args.seeds),
             "test_starts": args.test_starts,
             "test_seed": args.test_seed,
+            # only where it is not the envs' 60 s (the grid's own tests): the shipped tables' settings stay as written
+            **({"episode_seconds": args.episode_seconds} if args.episode_seconds != 60.0 else {}),
         }
     }
     if args.train:
@@ -555,7 +561,8 @@ def markdown(results: dict[str, Any], args: Args) -> str:
     settings = results["settings"]
     lines = [
         f"Test: {settings['test_starts']} seeded starts (seed {settings['test_seed']}, disjoint from the selection "
-        f"starts, seed 1000, and the tuning starts, seeds 2000 and 3000), 60 s each; agents trained on "
+        f"starts, seed 1000, and the tuning starts, seeds 2000 and 3000), {settings.get('episode_seconds', 60):g} s "
+        "each; agents trained on "
         f"`{settings['training_scenario']}` with seeds {settings['seeds']} (env steps and wall time in the training "
         "table). "
         "IQM: interquartile mean of the position RMSE over seeds × starts, 95 % stratified-bootstrap interval "
@@ -633,6 +640,7 @@ def check_args(args: Args) -> None:
             "scenarios": Rule.one_of(scenario_names()),
             "training_scenario": Rule.one_of(TRAINABLE_SCENARIOS),
             "test_starts": Rule.at_least(1),
+            "episode_seconds": Rule.above(0),
             "test_seed": Rule.seed(),
             "runs": Rule.folder(),
             "out": Rule.folder(),

@@ -140,13 +140,13 @@ def _evaluate(job: Any, model: bytes | None, args: Any) -> dict[str, float]:
     from agents.protocol.grid import load_policy
     from agents.scoring import scenario_scores
 
-    if model is None:
-        return scenario_scores(job.policy, job.task, job.scenario, args.test_starts, args.test_seed)
-    with tempfile.TemporaryDirectory(prefix="pbc-sweep-") as folder:
-        path = Path(folder) / "model.zip"
-        path.write_bytes(model)
-        policy = load_policy(path, job.guard)
-    return scenario_scores(policy, job.task, job.scenario, args.test_starts, args.test_seed)
+    policy = job.policy
+    if model is not None:
+        with tempfile.TemporaryDirectory(prefix="pbc-sweep-") as folder:
+            path = Path(folder) / "model.zip"
+            path.write_bytes(model)
+            policy = load_policy(path, job.guard)
+    return scenario_scores(policy, job.task, job.scenario, args.test_starts, args.test_seed, args.episode_seconds)
 
 
 def ray_evaluate(jobs: list[Any], args: Any) -> list[dict[str, float]]:
