@@ -59,7 +59,8 @@ class Args:
 
 
 def rollout(policy: Any, task: str, scenario: str, start_seed: int | None) -> dict[str, np.ndarray]:
-    """One episode (``start_seed`` None: the paper's start): the plant's states (``info["state"]``, 5 or 8 entries) and the targets, per step."""
+    """One episode (``start_seed`` None: the paper's start): the plant's states (``info["state"]``, 5 or 8 entries)
+    and the targets, per step."""
     env = make_env(task, scenario)
     policy = make_policy(policy, env, task)
     options = None if start_seed is not None else {"state": list(TASKS[task].paper_state)}
