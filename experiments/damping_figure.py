@@ -1,10 +1,11 @@
 """What the certified damping learners learned: C(o) along a test trajectory, beside the preset's C₀.
 
-For each task, the first shipped ``damping-tuned`` seed whose selection left its base (``models/damping``) runs the
+For each task, the first shipped ``damping-tuned`` seed whose selection left its base (``models/<task>/damping-ppo``)
+runs the
 paper scenario of the nominal plant for 60 s; the figure shows the eigenvalues of the C(o) it executes and the
 preset's (constant), and the position error of both laws.
 
-    python experiments/damping_figure.py --runs models/damping --out models/damping/damping_along_trajectory.png
+    python experiments/damping_figure.py --runs models --out docs/results/damping/damping_along_trajectory.png
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import tyro
 
+from agents.protocol.grid import run_dir
 from agents.registry import load_agent
 from baselines import PBCStabilizer, PBCTracker
 from pbc_envs.scenarios import make_env
@@ -26,18 +28,20 @@ from pbc_eval.harness import TASKS, scenario_set
 class Args:
     """Arguments of ``experiments/damping_figure.py``."""
 
-    runs: Path = Path("models/damping")
-    """folder of the shipped damping-tuned runs"""
-    out: Path = Path("models/damping/damping_along_trajectory.png")
+    runs: Path = Path("models")
+    """the shipped agents (``models``, their index) or a comparison's training folder with damping-tuned runs"""
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    """training seeds to pick from"""
+    out: Path = Path("docs/results/damping/damping_along_trajectory.png")
     seconds: float = 60.0
 
 
-def first_trained_seed(runs: Path, task: str) -> Path:
-    """The run folder of the first seed whose selected model is not its base (selected step > 0)."""
-    folders = sorted(runs.glob(f"{task}-randomized-damping-tuned-s*"))
-    for folder in folders:
+def first_trained_seed(runs: Path, task: str, seeds: tuple[int, ...]) -> tuple[int, Path]:
+    """The seed and run folder of the first seed whose selected model is not its base (selected step > 0)."""
+    folders = [(seed, run_dir(runs, task, "damping-tuned", seed)) for seed in seeds]
+    for seed, folder in folders:
         if json.loads((folder / "summary.json").read_text())["selected_step"] > 0:
-            return folder
+            return seed, folder
     return folders[0]
 
 
@@ -65,7 +69,7 @@ def main(args: Args) -> None:
     for column, (task, law) in enumerate((("track", PBCTracker), ("stabilize", PBCStabilizer))):
         env = make_env(task, "nominal")
         steps = round(args.seconds / env.unwrapped.dt)
-        folder = first_trained_seed(args.runs, task)
+        seed, folder = first_trained_seed(args.runs, task, args.seeds)
         agent = load_agent(folder / "model.zip", env)
         base = law.for_env(env, gains="tuned")
         start = scenario_set(task, 0, seed=0)[0]  # the paper scenario
@@ -76,7 +80,6 @@ def main(args: Args) -> None:
         for index, style in ((0, "tab:blue"), (1, "tab:orange")):
             axes[0, column].plot(times, eigenvalues[:, index], color=style, label=f"λ{index + 1}(C(o)), learned")
             axes[0, column].axhline(preset[index], color=style, linestyle="--", label=f"λ{index + 1}(C₀), preset")
-        seed = folder.name.rsplit("-s", 1)[1]
         axes[0, column].set(title=f"{task}: C(o) on the paper scenario (seed {seed})", xlabel="t (s)",
                             ylabel="eigenvalue of C")  # fmt: skip
         axes[0, column].legend(fontsize=8)

@@ -25,10 +25,13 @@ protocol is the single-robot one of ``agents/protocol/compare.py``:
    intervals (:mod:`agents.protocol.statistics`).
 
     python experiments/formation_residual.py                      # 5 seeds, track mode
-    python experiments/formation_residual.py --learner damping --out models/formation-damping
-    python experiments/formation_residual.py --seeds 0 --timesteps 20000 --test-starts 4 --out /tmp/formation
+    python experiments/formation_residual.py --learner damping --runs models --out docs/results/formation-damping
+    python experiments/formation_residual.py --seeds 0 --timesteps 20000 --test-starts 4 --runs /tmp/formation \
+        --out /tmp/formation
 
-Writes ``<out>/formation_residual.json``, ``<out>/formation_residual.md`` and ``<out>/learning_curves.png``.
+Trains the seeds' runs that have no ``summary.json`` into ``--runs`` (``models``: the shipped agents,
+``models/formation-<mode>/<agent>/s<seed>``, :data:`PRETRAINED`); writes ``<out>/formation_residual.json``,
+``<out>/formation_residual.md`` and ``<out>/learning_curves.png``.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+from agents import pretrained
 from agents.certified.shaping import HIDDEN, search_shape, select_shape
 from agents.formation.followers import (
     FollowerDampingVecEnv,
@@ -71,6 +75,8 @@ DESCRIPTIONS = {
     "damping": "certified learner of the damping matrix C(o) ≻ 0",
     "shaping": "certified learned potential w_φ ≥ 0 (CMA-ES)",
 }
+#: ``--learner`` -> the name of its shipped agents (``models/formation-<mode>/<name>/``, :mod:`agents.pretrained`).
+PRETRAINED = {"residual": "residual-ppo", "damping": "damping-ppo", "shaping": "potential-cmaes"}
 #: Seeds of the selection starts (training-time evaluations) and of the test starts.
 SELECTION_SEED, TEST_SEED = 1000, 0
 
@@ -124,8 +130,10 @@ class Args:
     """scenario of the training plants"""
     scenarios: tuple[str, ...] = ("nominal", "combined")
     """test scenarios"""
+    runs: Path = Path("runs/formation-residual")
+    """where the training runs are (and go): a training folder, or ``models`` (the shipped agents, their index)"""
     out: Path = Path("results/formation-residual")
-    """where the models, tables and figure go"""
+    """where the tables and figure go"""
     no_train: bool = False
     """only rewrite the tables and figure from ``<out>/formation_residual.json``"""
     train_only: bool = False
@@ -190,8 +198,11 @@ def as_agent(args: Args, model: Any, vec: FollowerResidualVecEnv, normalizer: Ob
 
 
 def run_folder(args: Args, seed: int) -> Path:
-    """The run folder of one seed."""
-    return args.out / f"{args.mode}-{args.train_scenario}-{args.learner}-{args.base}-s{seed}"
+    """The run folder of one seed: ``<runs>/<mode>-<scenario>-<learner>-<base>-s<seed>`` in a training folder, the
+    shipped agent's (:data:`PRETRAINED`) where ``runs`` holds the shipped agents' index."""
+    if (args.runs / pretrained.INDEX_NAME).is_file():
+        return pretrained.folder(args.runs, f"formation-{args.mode}", PRETRAINED[args.learner], seed)
+    return args.runs / f"{args.mode}-{args.train_scenario}-{args.learner}-{args.base}-s{seed}"
 
 
 def follower_law(args: Args) -> Any:

@@ -10,7 +10,11 @@ Protocol (the residual agents', :mod:`agents.protocol.compare`): training on ``r
 the 100 starts of seed 0 under ``nominal``, ``combined`` and the out-of-distribution scenarios; rliable statistics
 (:mod:`agents.protocol.statistics`) against the tuned PBC.
 
-    python experiments/learned_potential.py --out models/potential        # about 15 min on 2 cores
+    python experiments/learned_potential.py --agents models --out docs/results/potential   # about 15 min on 2 cores
+
+The selected shapes go to ``--agents`` (``models``: the shipped agents, ``models/<task>/potential-cmaes/s<seed>/
+shape.json``, :mod:`agents.pretrained`; another folder: ``<agents>/<task>-s<seed>.json``), the tables and the figure to
+``--out``.
 """
 
 from __future__ import annotations
@@ -22,19 +26,25 @@ from pathlib import Path
 import numpy as np
 import tyro
 
+from agents import pretrained
 from agents.certified.shaping import LAWS, search, select, shaped_law
 from agents.protocol.statistics import change_interval, improvement_probability, iqm_interval, worst_seed_change
 from agents.scoring import scenario_scores
 from pbc_envs.scenarios import make_env
 from pbc_eval.files import atomic_write_text
 
+#: The name of the learned potentials among the shipped agents (``models/<task>/potential-cmaes/``).
+PRETRAINED = "potential-cmaes"
+
 
 @dataclass
 class Args:
     """Arguments of ``experiments/learned_potential.py``."""
 
+    agents: Path = Path("results/potential")
+    """where the selected shapes go: a folder, or ``models`` (the shipped agents, their index)"""
     out: Path = Path("results/potential")
-    """folder of the selected shapes, results.json, summary.md and the figure"""
+    """folder of results.json, summary.md and the figure"""
     tasks: tuple[str, ...] = ("track", "stabilize")
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     """training seeds (CMA-ES seed and training starts)"""
@@ -50,6 +60,13 @@ class Args:
     bound: float = 3.0
     """|φ_i| ≤ bound (the search box)"""
     figures: bool = True
+
+
+def shape_file(args: Args, task: str, seed: int) -> Path:
+    """Where the selected shape of one task and seed goes (the ``agents`` argument)."""
+    if (args.agents / pretrained.INDEX_NAME).is_file():
+        return pretrained.folder(args.agents, task, PRETRAINED, seed) / "shape.json"
+    return args.agents / f"{task}-s{seed}.json"
 
 
 def train(task: str, seed: int, args: Args) -> dict:
@@ -76,7 +93,8 @@ def main(args: Args) -> None:
             theta, learned, score = select(task, np.array(record["theta"]), args.selection_starts, hidden=args.hidden)
             record.update(selected="learned" if learned else "preset", no_harm_score=score)
             shape = {**record, "searched_theta": record["theta"], "theta": theta.tolist(), "hidden": args.hidden}
-            atomic_write_text(args.out / f"{task}-s{seed}.json", json.dumps(shape, indent=2))
+            shape_file(args, task, seed).parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(shape_file(args, task, seed), json.dumps(shape, indent=2))
             print(json.dumps({"task": task, "seed": seed, **{k: v for k, v in record.items() if k != "theta"}}),
                   flush=True)  # fmt: skip
             runs.append((record, theta))
@@ -129,7 +147,7 @@ def figure(args: Args) -> None:
     z = np.stack([ex.ravel(), ey.ravel(), np.zeros(ex.size), np.zeros(ex.size)], axis=-1)
     fig, axes = plt.subplots(len(args.tasks), 3, figsize=(14, 4 * len(args.tasks)), squeeze=False)
     for row, task in enumerate(args.tasks):
-        shapes = [json.loads((args.out / f"{task}-s{seed}.json").read_text()) for seed in args.seeds]
+        shapes = [json.loads(shape_file(args, task, seed).read_text()) for seed in args.seeds]
         kept = [(seed, shape) for seed, shape in zip(args.seeds, shapes, strict=True) if shape["selected"] == "learned"]
         seed, shape = kept[0] if kept else (args.seeds[0], shapes[0])
         law = shaped_law(task, np.array(shape["theta"]), shape["hidden"])

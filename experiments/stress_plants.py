@@ -17,7 +17,7 @@ test starts of seeds 0 and 7, the selection starts of seed 1000 and the tuning s
 the statistics of the comparison (:func:`agents.protocol.compare.row_statistics`: rliable IQM change against the base
 with its 95 % stratified-bootstrap interval, and the worst seed's change of the mean RMSE).
 
-    python experiments/stress_plants.py                         # about 3 min on one core
+    python experiments/stress_plants.py --out docs/results/stress-plants    # about 3 min on one core
     python experiments/stress_plants.py --starts 2 --plants delay-4 --tasks track --out /tmp/stress
 
 Writes ``<out>/stress_plants.json`` and ``<out>/stress_plants.md``.
@@ -34,7 +34,7 @@ from typing import Any
 import tyro
 
 from agents.protocol.compare import row_statistics
-from agents.protocol.grid import run_name
+from agents.protocol.grid import run_dir
 from agents.registry import load_agent
 from agents.scoring import scenario_scores
 from pbc_envs.scenarios import DAMPING, PAPER_PARAMS
@@ -51,10 +51,11 @@ PLANTS: dict[str, dict[str, Any]] = {
     "yaw-heavy": {"params": PAPER_PARAMS.scaled(m=1.3, I=0.6, J=2.4), "nominal_params": PAPER_PARAMS},
     "damping-4": {"damping": tuple(4.0 * d for d in DAMPING)},
 }
-#: table column -> (agent of agents.protocol.compare, its shipped folder under models/)
+#: table column -> the agent of agents.protocol.compare (shipped as models/<task>/residual-sac and
+#: models/<task>/residual-sac-guarded, :func:`agents.protocol.grid.run_dir`)
 AGENTS = {
-    "residual SAC": ("residual-tuned-sac", "residual-sac"),
-    "residual SAC trained guarded": ("residual-tuned-sac-guarded", "residual-sac-guarded"),
+    "residual SAC": "residual-tuned-sac",
+    "residual SAC trained guarded": "residual-tuned-sac-guarded",
 }
 BASE = "pbc-tuned"
 STARTS_SEED = 99
@@ -73,7 +74,7 @@ class Args:
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     """training seeds of each agent"""
     models: Path = Path("models")
-    """folder of the shipped agents"""
+    """the shipped agents (``models``, their index) or a comparison's training folder"""
     out: Path = Path("results/stress-plants")
     """where the JSON and the table go"""
 
@@ -91,9 +92,8 @@ def stress(args: Args) -> dict[str, Any]:
     results: dict[str, Any] = {"settings": {**asdict(args), "starts_seed": STARTS_SEED}}
     for task in args.tasks:
         agents = {
-            column: [load_agent(args.models / folder / run_name(task, agent, seed) / "model.zip")
-                     for seed in args.seeds]
-            for column, (agent, folder) in AGENTS.items()
+            column: [load_agent(run_dir(args.models, task, agent, seed) / "model.zip") for seed in args.seeds]
+            for column, agent in AGENTS.items()
         }  # fmt: skip
         results[task] = {}
         for plant in args.plants:

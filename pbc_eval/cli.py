@@ -5,6 +5,7 @@ Examples::
     pbc-eval                                   # every task, the PBC and the classical baselines
     pbc-eval --task track --policy pbc --policy kanayama --episodes 10 --out results/track
     pbc-eval --task stabilize --policy runs/sac/model.zip     # a saved SB3 model (algorithm detected)
+    pbc-eval --task track --policy pretrained:track/residual-sac-guarded/0   # a shipped agent (agents.pretrained)
     python -m pbc_eval.cli --task all --video
 
 Writes ``OUT/summary.csv``, ``OUT/summary.md``, ``OUT/episodes.csv``, ``OUT/episodes.json``, ``OUT/figures/*.png``
@@ -28,7 +29,7 @@ from typing import Any
 import pbc_envs
 from pbc_eval import harness
 from pbc_eval.files import atomic_write_text
-from pbc_eval.models import load_saved_policy, policy_observation_dim
+from pbc_eval.models import NamedPolicy, load_named_policy, load_saved_policy, policy_observation_dim
 
 __all__ = ["EvalArgs", "parse_args", "run", "main", "DEFAULT_EPISODES", "markdown_table"]
 
@@ -83,7 +84,8 @@ def _parser() -> argparse.ArgumentParser:
         action="append",
         help="policy, repeatable: pbc, pbc-tuned, pbc-sd, pbc-tuned-sd (sampled-data), kanayama, polar, "
         "pbc-leader-tracking, pbc-leader-pose-tracking (formation followers), or a saved agent PATH / "
-        "ALGO:PATH (SB3 or pbc-train zip) (default: both PBC presets and the classical law of each task)",
+        "ALGO:PATH (SB3 or pbc-train zip), or a shipped agent pretrained:TASK/AGENT/SEED "
+        "(default: both PBC presets and the classical law of each task)",
     )
     parser.add_argument(
         "--episodes",
@@ -202,12 +204,21 @@ def _plan(args: EvalArgs, tasks: list[str]) -> tuple[list[_Job], list[str]]:
     models = {}
     from pbc_eval.formation import FORMATION_POLICIES
 
+    named: dict[str, NamedPolicy] = {}
     for spec in args.policy:
         if spec not in harness.BUILTIN_POLICIES and spec not in FORMATION_POLICIES:
             try:
-                models[spec] = load_saved_policy(spec)
+                found = load_named_policy(spec)
+                if found is not None:
+                    named[spec] = found
+                models[spec] = found.policy if found is not None else load_saved_policy(spec)
             except ValueError as error:
                 raise UsageError(str(error)) from None
+    for spec, found in named.items():  # a named policy runs on the task it was trained for
+        if found.task in formation or found.task not in harness.TASKS:
+            raise UsageError(f"{spec}: pbc-eval runs the single-robot agents; this one is a {found.task} agent")
+        if "all" not in args.task and found.task not in tasks:
+            raise UsageError(f"{spec} was trained on {found.task}, not on {', '.join(tasks)}: use --task {found.task}")
     for task in tasks:
         if task in formation:
             chosen = [spec for spec in (args.policy or ["pbc"]) if spec in FORMATION_POLICIES]
@@ -228,11 +239,14 @@ def _plan(args: EvalArgs, tasks: list[str]) -> tuple[list[_Job], list[str]]:
                     jobs.append(_Job(task, spec, spec))
                 else:
                     notes.append(f"{spec} does not apply to {task} (it is a {_kind(spec)} law); skipped")
+            elif spec in named and named[spec].task != task:
+                notes.append(f"{spec} was trained on {named[spec].task}; skipped for {task}")
             else:
                 model = models[spec]
                 expected = policy_observation_dim(model)
+                name = named[spec].name if spec in named else Path(spec.split(":")[-1]).stem
                 if expected in (None, env.observation_space.shape[0]):
-                    jobs.append(_Job(task, Path(spec.split(":")[-1]).stem, model))
+                    jobs.append(_Job(task, name, model))
                 else:
                     notes.append(
                         f"{spec}: observation shape ({expected},) does not match {task} "

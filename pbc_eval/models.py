@@ -5,22 +5,39 @@ A loader is a callable ``path -> policy or None`` (None: not its kind of file). 
 its saved agents (every learner kind of its registry) through the ``pbc_eval.policy_loaders`` entry point
 (``pyproject.toml``), so :func:`load_saved_policy` finds it whenever that package is installed, and
 :func:`register_loader` adds one at run time.
+
+A policy may also be a name ``SCHEME:NAME`` that a package resolves (:func:`load_named_policy`): the
+``pbc_eval.policy_names`` entry point named ``SCHEME`` is a callable ``NAME -> NamedPolicy`` (``agents`` registers
+``pretrained``: ``pretrained:<task>/<agent>/<seed>``, the shipped agents of :mod:`agents.pretrained`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
-__all__ = ["register_loader", "load_saved_policy", "load_sb3_model", "detect_sb3_algorithm", "policy_observation_dim"]
+__all__ = [
+    "NamedPolicy",
+    "register_loader",
+    "register_name_resolver",
+    "load_named_policy",
+    "load_saved_policy",
+    "load_sb3_model",
+    "detect_sb3_algorithm",
+    "policy_observation_dim",
+]
 
 #: Entry-point group of the saved-agent loaders.
 LOADER_GROUP = "pbc_eval.policy_loaders"
+#: Entry-point group of the policy-name resolvers (entry point name = the scheme before the colon).
+NAME_GROUP = "pbc_eval.policy_names"
 #: The zip entry that marks a ``pbc-train`` agent (its base controller, scale, input features, normalizer).
 AGENT_METADATA = "pbc_agent.json"
 _LOADERS: list[Callable[[Path], Any]] = []
+_RESOLVERS: dict[str, Callable[[str], Any]] = {}
 
 
 def register_loader(loader: Callable[[Path], Any]) -> None:
@@ -36,6 +53,42 @@ def _loaders() -> list[Callable[[Path], Any]]:
         except ImportError:  # the providing package's own dependencies are missing: not a loader here
             continue
     return _LOADERS
+
+
+@dataclass(frozen=True)
+class NamedPolicy:
+    """A policy a name resolves to: the loaded ``policy``, the ``task`` it was trained for and a display ``name``."""
+
+    policy: Any
+    task: str
+    name: str
+
+
+def register_name_resolver(scheme: str, resolver: Callable[[str], NamedPolicy]) -> None:
+    """Resolve the policy names ``<scheme>:NAME`` by ``resolver(NAME)`` (what a ``pbc_eval.policy_names`` entry point
+    called ``scheme`` does; replaces an earlier one of that scheme)."""
+    _RESOLVERS[scheme] = resolver
+
+
+def load_named_policy(spec: str) -> NamedPolicy | None:
+    """The policy of ``SCHEME:NAME`` by the ``pbc_eval.policy_names`` entry point called ``SCHEME`` (None: no such
+    scheme, or an existing file's path).
+
+    Raises:
+        ValueError: The resolver's (an unknown name; its message names the allowed ones).
+    """
+    scheme, colon, name = str(spec).partition(":")
+    if not colon or Path(str(spec)).exists():
+        return None
+    if scheme not in _RESOLVERS:
+        for entry in entry_points(group=NAME_GROUP):
+            if entry.name == scheme:
+                try:
+                    register_name_resolver(scheme, entry.load())
+                except ImportError:  # the providing package's own dependencies are missing
+                    return None
+    resolver = _RESOLVERS.get(scheme)
+    return None if resolver is None else resolver(name)
 
 
 def load_saved_policy(spec: str | Path):

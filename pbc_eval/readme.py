@@ -74,92 +74,91 @@ BLOCKS: tuple[Block, ...] = (
     Block(
         "residual",
         (
-            "python", "-m", "agents.protocol.compare", "--no-train", "--runs", "models/residual",
-            "--out", "models/residual",
+            "python", "-m", "agents.protocol.compare", "--no-train", "--runs", "models",
+            "--out", "docs/results/residual",
         ),
-        "models/residual/comparison.md",
+        "docs/results/residual/comparison.md",
     ),
     Block(
         "pure-sac",
         (
             "python", "-m", "agents.protocol.compare", "--no-train", "--agents", "pure-sac",
-            "--runs", "models/pure-sac", "--out", "models/pure-sac",
+            "--runs", "models", "--out", "docs/results/pure-sac",
         ),
-        "models/pure-sac/comparison.md",
+        "docs/results/pure-sac/comparison.md",
     ),
     Block(
         "residual-sac",
         (
             "python", "-m", "agents.protocol.compare", "--no-train", "--agents", "residual-tuned-sac", "--runs",
-            "models/residual-sac", "--out", "models/residual-sac",
+            "models", "--out", "docs/results/residual-sac",
         ),
-        "models/residual-sac/comparison.md",
+        "docs/results/residual-sac/comparison.md",
     ),
     Block(
         "residual-sac-guarded",
         (
             "python", "-m", "agents.protocol.compare", "--no-train", "--agents", "residual-tuned-sac-guarded", "--runs",
-            "models/residual-sac-guarded", "--out", "models/residual-sac-guarded",
+            "models", "--out", "docs/results/residual-sac-guarded",
         ),
-        "models/residual-sac-guarded/comparison.md",
+        "docs/results/residual-sac-guarded/comparison.md",
     ),
     Block(
         "residual-sac-guarded-wide",
         (
             "python", "-m", "agents.protocol.compare", "--no-train", "--agents", "residual-tuned-sac-guarded", "--runs",
-            "models/residual-sac-guarded", "--out", "models/residual-sac-guarded-wide", "--test-seed", "7",
-            "--test-starts", "200",
+            "models", "--out", "docs/results/residual-sac-guarded-wide", "--test-seed", "7", "--test-starts", "200",
         ),
-        "models/residual-sac-guarded-wide/comparison.md",
+        "docs/results/residual-sac-guarded-wide/comparison.md",
     ),
     Block(
         "stress-plants",
-        ("python", "experiments/stress_plants.py", "--out", "models/stress-plants"),
-        "models/stress-plants/stress_plants.md",
+        ("python", "experiments/stress_plants.py", "--models", "models", "--out", "docs/results/stress-plants"),
+        "docs/results/stress-plants/stress_plants.md",
     ),
     Block(
         "damping",
         (
             "python", "-m", "agents.protocol.compare", "--no-train", "--agents", "damping-tuned",
-            "--runs", "models/damping", "--out", "models/damping",
+            "--runs", "models", "--out", "docs/results/damping",
         ),
-        "models/damping/comparison.md",
+        "docs/results/damping/comparison.md",
     ),
     Block(
         "potential",
-        ("python", "experiments/learned_potential.py", "--out", "models/potential"),
-        "models/potential/summary.md",
+        ("python", "experiments/learned_potential.py", "--agents", "models", "--out", "docs/results/potential"),
+        "docs/results/potential/summary.md",
     ),
     Block(
         "formation-residual",
-        ("python", "experiments/formation_residual.py", "--out", "models/formation"),
-        "models/formation/formation_residual.md",
+        ("python", "experiments/formation_residual.py", "--runs", "models", "--out", "docs/results/formation-residual"),
+        "docs/results/formation-residual/formation_residual.md",
     ),
     Block(
         "formation-damping",
         (
             "python", "experiments/formation_residual.py", "--learner", "damping", "--initial-log-std", "-1",
-            "--out", "models/formation-damping",
+            "--runs", "models", "--out", "docs/results/formation-damping",
         ),
-        "models/formation-damping/formation_residual.md",
+        "docs/results/formation-damping/formation_residual.md",
     ),
     Block(
         "formation-shaping",
         (
             "python", "experiments/formation_residual.py", "--learner", "shaping", "--eval-starts", "32",
-            "--out", "models/formation-shaping",
+            "--runs", "models", "--out", "docs/results/formation-shaping",
         ),
-        "models/formation-shaping/formation_residual.md",
+        "docs/results/formation-shaping/formation_residual.md",
     ),
     Block(
         "residual-bounds",
-        ("python", "experiments/residual_bounds.py", "--out", "models/residual-bounds"),
-        "models/residual-bounds/residual_bounds.md",
+        ("python", "experiments/residual_bounds.py", "--out", "docs/results/residual-bounds"),
+        "docs/results/residual-bounds/residual_bounds.md",
     ),
     Block(
         "formation-bounds",
-        ("python", "experiments/formation_bounds.py", "--out", "models/formation-bounds"),
-        "models/formation-bounds/formation_bounds.md",
+        ("python", "experiments/formation_bounds.py", "--out", "docs/results/formation-bounds"),
+        "docs/results/formation-bounds/formation_bounds.md",
     ),
 )  # fmt: skip
 

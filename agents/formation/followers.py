@@ -21,11 +21,14 @@ position law: minus its kinematic term too) for any policy, trained or not, unde
 
 from __future__ import annotations
 
+import json
 from copy import deepcopy
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents.certified.damping import LearnedDampingAgent, damping_parameterization, execute_damping
@@ -33,6 +36,7 @@ from agents.residual.agent import ResidualAgent
 from agents.residual.features import ObservationNormalizer, augment_observation
 from agents.residual.guard import combine
 from agents.residual.memory import ActionHistory
+from baselines.learned_potential import PotentialShape, ShapedPBC
 from pbc_envs.scenarios import scenario_kwargs
 
 __all__ = [
@@ -44,6 +48,7 @@ __all__ = [
     "act_formation",
     "env_kwargs",
     "formation_scores",
+    "load_follower_run",
 ]
 
 
@@ -314,3 +319,33 @@ def act_formation(
     names = list(observations)
     batch, state = agent.predict(np.stack([observations[name] for name in names]), state=state, deterministic=True)
     return dict(zip(names, batch, strict=True)), state
+
+
+def load_follower_run(
+    run: str | Path,
+    learner: str,
+    mode: str = "track",
+    gains: str = "tuned",
+    scale: float = 0.3,
+    history: int = 1,
+    scenario: str = "randomized",
+) -> Any:
+    """The selected agent of a finished run folder of ``experiments/formation_residual.py``: ``learner``
+    ``residual`` or ``damping`` from its ``model.zip`` and ``normalizer.npz`` (the shared policy on a one-copy
+    follower env of ``scenario``, ``gains``, ``scale`` and ``history`` as trained), ``shaping`` from its
+    ``shape.json`` (the follower law of ``gains`` with the learned potential w_φ added)."""
+    run = Path(run)
+    if learner == "shaping":
+        shape = json.loads((run / "shape.json").read_text())
+        law = scripted_formation_env(gains, **env_kwargs(mode, "nominal"))[1].follower
+        return ShapedPBC(law, PotentialShape.from_vector(np.asarray(shape["theta"]), hidden=shape["hidden"]))
+    if learner not in ("residual", "damping"):
+        raise ValueError(f"learner must be residual, damping or shaping, got {learner!r}")
+    model = PPO.load(run / "model.zip", device="cpu")
+    stats = np.load(run / "normalizer.npz")
+    normalizer = ObservationNormalizer(stats["mean"], stats["var"])
+    if learner == "damping":
+        vec = FollowerDampingVecEnv(1, gains=gains, **env_kwargs(mode, scenario))
+        return formation_damping_agent(model, vec, normalizer, mode=mode)
+    vec = FollowerResidualVecEnv(1, scale, gains=gains, history=history, **env_kwargs(mode, scenario))
+    return formation_residual_agent(model, vec, normalizer, mode=mode)

@@ -1,7 +1,7 @@
 """PBC (paper and tuned gains) vs residual RL on each vs pure RL, under nominal and mismatched plants.
 
     python -m agents.protocol.compare --jobs 2                          # train the missing runs, then evaluate
-    python -m agents.protocol.compare --no-train --runs models/residual # re-evaluate the shipped agents (README tables)
+    python -m agents.protocol.compare --no-train --runs models --out docs/results/residual  # the shipped agents
     python -m agents.protocol.compare --backend ray --num-cpus 8        # the same grid on a local Ray (pbc-envs[sweep])
     python -m agents.protocol.compare --backend ray --address auto      # ... on a running Ray cluster (sweep.py)
 
@@ -13,7 +13,7 @@ The protocol, top to bottom:
    scenario. Agents: ``residual-tuned`` (a correction on the tuned PBC,
    trained on the v2 reward minus its alive unit) and ``pure`` (the whole action, the Optuna search's settings),
    PPO on :data:`PPO_SETTINGS`; ``--agents pure-sac`` is SAC on the whole action (its own search's settings, on
-   :data:`SAC_SETTINGS`, shipped in ``models/pure-sac``).
+   :data:`SAC_SETTINGS`, shipped in ``models/<task>/pure-sac``).
 2. **Selection**: a pure run keeps its best periodic evaluation by position RMSE on its own evaluation starts (seed
    1000; 128 of them on the stabilizing task, :data:`PURE_WIDE_SELECTION`, else 32); a residual run keeps its
    best no-harm score (:data:`NO_HARM`: the training scenario and the nominal plant, relative to its untrained
@@ -43,6 +43,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from agents.pretrained import INDEX_NAME
 from agents.protocol.grid import (
     BASELINES,
     TRAINABLE_SCENARIOS,
@@ -50,6 +51,7 @@ from agents.protocol.grid import (
     EvalJob,
     load_policy,
     log_path,
+    run_dir,
     run_name,
 )
 from agents.scoring import scenario_scores
@@ -135,7 +137,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
         "stabilize": ["--mode", "residual", "--base", "paper", "--residual-scale", "0.05", "--initial-log-std", "-1",
                       *RESIDUAL],
     }),
-    # Optuna's best trial per task (experiments/tune_pure_rl.py; models/pure_tuning/<task>/best.json, tested), plus
+    # Optuna's best trial per task (experiments/tune_pure_rl.py; models/tuning/<task>/pure-ppo/best.json, tested), plus
     # for tracking two settings added by hand after the search (PURE_PRECISION), for both the KL bound (PURE_STABLE)
     "pure": ("ppo", {
         "track": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.000984246411440149",
@@ -148,7 +150,7 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
                       "--history", "1", *PURE_STABLE, *PURE_WIDE_SELECTION],
     }),
     # SAC on the whole action (its own Optuna search: experiments/tune_pure_rl.py --algo sac, 8 trials of 150 k steps,
-    # models/pure_tuning/<task>-sac/best.json, tested; both picked the env's reward, cost_bound 0); selected like the
+    # models/tuning/<task>/pure-sac/best.json, tested; both picked the env's reward, cost_bound 0); selected like the
     # PPO agent
     "pure-sac": ("sac", {
         "track": ["--mode", "pure", "--select-on", "rmse", "--learning-rate", "0.00044148169636492354",
@@ -221,7 +223,7 @@ class Args:
     test_seed: int = 0
     """seed of the test starts (the pbc-eval starts; training selects on seed 1000, gain tuning on 2000)"""
     runs: Path = Path("runs/comparison")
-    """where the training runs are (and go)"""
+    """where the training runs are (and go); ``models``: the shipped agents (:func:`agents.protocol.grid.run_dir`)"""
     out: Path = Path("results/residual")
     """where the tables and figures go"""
     train: bool = True
@@ -256,11 +258,11 @@ def training_command(args: Args, task: str, agent: str, seed: int) -> list[str]:
     )
 
 
-def resumable(command: list[str], run_dir: Path) -> list[str]:
+def resumable(command: list[str], folder: Path) -> list[str]:
     """The run's command, or ``pbc-train --resume RUN`` where a killed run left its folder (its ``args.json``
     holds the same arguments)."""
-    if (run_dir / "args.json").is_file():
-        return [*command[:3], "--resume", str(run_dir), "--run-name", run_dir.name, "--no-progress"]
+    if (folder / "args.json").is_file():
+        return [*command[:3], "--resume", str(folder), "--run-name", folder.name, "--no-progress"]
     return command
 
 
@@ -268,7 +270,7 @@ def train_missing(args: Args) -> float:
     """Train every missing run in ``args.jobs`` parallel processes (``--backend ray``: Ray tasks,
     :func:`agents.protocol.sweep.ray_train`); returns the wall time (s)."""
     folders = {
-        (task, agent, seed): args.runs / run_name(task, agent, seed, args.training_scenario)
+        (task, agent, seed): run_dir(args.runs, task, agent, seed, args.training_scenario)
         for task in args.tasks
         for agent in args.agents
         for seed in args.seeds
@@ -426,7 +428,7 @@ def _compare(args: Args) -> dict[str, Any]:
                 dirs := [
                     d
                     for s in args.seeds
-                    if ((d := args.runs / run_name(task, agent, s, trained_on)) / "model.zip").is_file()
+                    if ((d := run_dir(args.runs, task, agent, s, trained_on)) / "model.zip").is_file()
                 ]
             )
         }
@@ -649,6 +651,9 @@ def check_args(args: Args) -> None:
         begin, end = markers(readme_block())
         if not args.readme.is_file() or begin not in (text := args.readme.read_text()) or end not in text:
             raise UsageError(f"--readme must be a file with the lines {begin} … {end} (got {str(args.readme)!r})")
+    if args.train and (args.runs / INDEX_NAME).is_file():
+        raise UsageError(f"--runs {args.runs} holds the shipped agents (its {INDEX_NAME}): pass --no-train, or train "
+                         "into another folder")  # fmt: skip
     if args.backend == "serial" and (args.address is not None or args.num_cpus is not None):
         raise UsageError("--address and --num-cpus need --backend ray")
     if args.address is not None and args.num_cpus is not None:

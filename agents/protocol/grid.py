@@ -1,6 +1,7 @@
 """The comparison grid's vocabulary, shared by the serial runner (:mod:`agents.protocol.compare`) and the Ray backend
 (:mod:`agents.protocol.sweep`): run names, the test jobs and how a job's saved agent is loaded (the function that
-scores a policy on the test starts is :func:`agents.scoring.scenario_scores`)."""
+scores a policy on the test starts is :func:`agents.scoring.scenario_scores`). A run is found by :func:`run_dir`, in a
+training folder or among the shipped agents (:mod:`agents.pretrained`)."""
 
 from __future__ import annotations
 
@@ -8,11 +9,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from agents import pretrained
+
 __all__ = [
     "TRAINING_SCENARIO",
     "TRAINABLE_SCENARIOS",
     "BASELINES",
     "run_name",
+    "run_dir",
     "log_path",
     "EvalJob",
     "guarded",
@@ -30,6 +34,18 @@ BASELINES = {"track": ["pbc", "pbc-tuned", "kanayama"], "stabilize": ["pbc", "pb
 def run_name(task: str, agent: str, seed: int, scenario: str = TRAINING_SCENARIO) -> str:
     """The run's folder: ``<task>-<training scenario>-<agent>-s<seed>``."""
     return f"{task}-{scenario}-{agent}-s{seed}"
+
+
+def run_dir(runs: Path, task: str, agent: str, seed: int, scenario: str = TRAINING_SCENARIO) -> Path:
+    """The folder of a run: ``<runs>/<run name>`` (:func:`run_name`) in a training folder; where ``runs`` holds the
+    shipped agents' index (``models/``, :mod:`agents.pretrained`), the shipped agent trained as ``agent`` on
+    ``scenario``: ``<runs>/<task>/<pretrained name>/s<seed>`` (a run that is not shipped: a folder that does not
+    exist)."""
+    if (Path(runs) / pretrained.INDEX_NAME).is_file():
+        name = pretrained.shipped_name(task, agent, scenario, runs)
+        if name is not None:
+            return pretrained.folder(runs, task, name, seed)
+    return Path(runs) / run_name(task, agent, seed, scenario)
 
 
 def log_path(runs: Path, command: list[str]) -> Path:
