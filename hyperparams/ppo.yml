@@ -2,7 +2,7 @@
 #   python -m rl_zoo3.train --algo ppo --env pbc_envs/DiffDriveTrack-v2 --gym-packages pbc_envs \
 #       --conf-file hyperparams/ppo.yml --seed 0 -f logs/pure
 # The settings of the project's comparison (agents/protocol/compare.py: PPO_SETTINGS, AGENTS["pure"], TIMESTEPS): 64 envs,
-# the Optuna search's best trial per task (experiments/tune_pure_rl.py, models/pure_tuning/<task>/best.json), for
+# the Optuna search's best trial per task (experiments/tune_pure_rl.py, models/tuning/<task>/pure-ppo/best.json), for
 # tracking with the two settings added after it (agents/protocol/compare.py: PURE_PRECISION): a linearly decaying step size
 # (the Zoo's lin_<value>) and the sharper training reward cost_bound = 1, for both PPO's KL bound target_kl = 0.02
 # (agents/protocol/compare.py: PURE_STABLE); normalized input and reward, trained on the

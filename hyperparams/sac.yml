@@ -2,7 +2,7 @@
 #   python -m rl_zoo3.train --algo sac --env pbc_envs/DiffDriveTrack-v2 --gym-packages pbc_envs \
 #       --conf-file hyperparams/sac.yml --seed 0 -f logs/pure
 # agents/protocol/compare.py's "pure-sac" agent (SAC_SETTINGS, pbc-train's SAC defaults and the Optuna search's best trial
-# per task, experiments/tune_pure_rl.py --algo sac, models/pure_tuning/<task>-sac/best.json): 16 envs, normalized
+# per task, experiments/tune_pure_rl.py --algo sac, models/tuning/<task>/pure-sac/best.json): 16 envs, normalized
 # input (not reward), batch 256, a buffer of the whole run, 1000 random steps first, no learner memory (history 0,
 # both searches' choice), pbc-train's training reward scale 0.1 (agents.zoo.ScaleReward; the Zoo's Monitor, its
 # evaluations and its best model see the env's reward), trained on the `randomized` scenario.

@@ -104,7 +104,7 @@ LAGGING_MOTORS = Actuator(time_constant=0.15, rate_limit=3.0)
 TRAINING_TRACTION_MU = 8.0
 #: ``randomized-traction``'s control delay (steps of 50 ms): wider than ``randomized``'s 0–2, because a residual guarded
 #: on the observation's wheel speeds while its input acts k steps later broke at k = 4 when trained on 0–2 (one tracking
-#: seed +43.5 %, ``models/stress-plants``); 6 stays outside it, the test of what the agents do beyond training.
+#: seed +43.5 %, ``docs/results/stress-plants``); 6 stays outside it, the test of what the agents do beyond training.
 TRACTION_TRAINING_DELAY = (0, 4)
 TRAINING_ACTUATOR = Actuator(time_constant=0.15, rate_limit=3.0)
 TRAINING_DRIVETRAIN = {

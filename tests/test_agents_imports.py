@@ -27,7 +27,8 @@ LAYERS = {
     "agents.certified": {"agents.residual", "agents.saved", "agents.scoring"},
     "agents.formation": {"agents.residual", "agents.certified"},
     "agents.training": {"agents.residual", "agents.certified", "agents.saved", "agents.scoring", "agents.legacy"},
-    "agents.protocol": {"agents.training", "agents.registry", "agents.residual", "agents.scoring"},
+    "agents.pretrained": {"agents.registry", "agents.saved", "agents.certified", "agents.formation"},
+    "agents.protocol": {"agents.training", "agents.registry", "agents.residual", "agents.scoring", "agents.pretrained"},
     "agents.zoo": {"agents.residual", "agents.saved"},
 }
 

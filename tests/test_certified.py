@@ -230,7 +230,9 @@ def test_pbc_train_mode_damping_on_the_vector_path_with_normalization(tmp_path):
     )
 
 
-SHIPPED = __import__("pathlib").Path(__file__).resolve().parents[1] / "models" / "damping"
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+#: The shipped damping-tuned agents (``models/<task>/damping-ppo/s<seed>``) and their table.
+SHIPPED, SHIPPED_TABLE = ROOT / "models", ROOT / "docs" / "results" / "damping"
 
 
 @pytest.mark.long
@@ -240,7 +242,7 @@ def test_the_shipped_damping_agents_keep_the_certificate_along_solve_ivp(task):
     env = make_env(task, "nominal")
     reference = getattr(env.unwrapped, "reference", None)
     for seed in range(5):
-        agent = load_agent(SHIPPED / f"{task}-randomized-damping-tuned-s{seed}" / "model.zip")
+        agent = load_agent(SHIPPED / task / "damping-ppo" / f"s{seed}" / "model.zip")
         base, params = agent.base_policy, agent.base_policy.params
 
         def rhs(t, state, agent=agent, base=base, params=params):
@@ -261,9 +263,9 @@ def test_a_shipped_damping_agent_reproduces_its_table_entry():
 
     from agents.scoring import scenario_scores
 
-    results = json.loads((SHIPPED / "comparison.json").read_text())
+    results = json.loads((SHIPPED_TABLE / "comparison.json").read_text())
     starts, seed = results["settings"]["test_starts"], results["settings"]["test_seed"]
-    agent = load_agent(SHIPPED / "track-randomized-damping-tuned-s3" / "model.zip")  # a seed that left its base
+    agent = load_agent(SHIPPED / "track" / "damping-ppo" / "s3" / "model.zip")  # a seed that left its base
     row = results["track"]["scenarios"]["combined"]["damping-tuned"]
     scores = scenario_scores(agent, "track", "combined", starts, seed)
     assert scores["rmse_position"] == pytest.approx(row["per_seed_rmse"][3], rel=1e-9)
@@ -318,7 +320,7 @@ def test_a_zero_shape_is_the_preset():
     np.testing.assert_array_equal(shaped.storage(obs), law.storage(obs))
 
 
-POTENTIALS = SHIPPED.parent / "potential"
+POTENTIALS = ROOT / "docs" / "results" / "potential"
 
 
 def test_the_shipped_potentials_keep_the_certificate_and_reproduce_their_table_entry():
@@ -328,7 +330,7 @@ def test_the_shipped_potentials_keep_the_certificate_and_reproduce_their_table_e
     from baselines.learned_potential import PotentialShape, ShapedPBC
 
     results = json.loads((POTENTIALS / "results.json").read_text())
-    record = json.loads((POTENTIALS / "track-s2.json").read_text())  # a seed whose learned shape was kept
+    record = json.loads((SHIPPED / "track" / "potential-cmaes" / "s2" / "shape.json").read_text())  # learned shape kept
     assert record["selected"] == "learned"
     law = PBCTracker.for_env(make_env("track", "nominal"), gains="tuned")
     policy = ShapedPBC(law, PotentialShape.from_vector(np.array(record["theta"]), hidden=record["hidden"]))
@@ -526,20 +528,22 @@ def test_any_learned_follower_potential_keeps_the_followers_storage_non_increasi
 
 def _shipped_formation_run(folder_name: str):
     """``experiments/formation_residual.py`` (imported as a module), the ``Args`` of the shipped run in
-    ``models/<folder_name>`` and its results file."""
+    (its agents in ``models/formation-track/``, its table in ``docs/results/<folder_name>``) and its results file."""
     import json
     import sys
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    folder = root / "models" / folder_name
+    folder = root / "docs" / "results" / folder_name
     results = json.loads((folder / "formation_residual.json").read_text())
     sys.path.insert(0, str(root / "experiments"))
     try:
         import formation_residual as experiment
     finally:
         sys.path.pop(0)
-    args = experiment.Args(**{**results["args"], "out": folder, "seeds": tuple(results["args"]["seeds"])})
+    args = experiment.Args(
+        **{**results["args"], "runs": root / "models", "out": folder, "seeds": tuple(results["args"]["seeds"])}
+    )
     return experiment, args, results
 
 
@@ -550,7 +554,7 @@ def test_the_shipped_formation_learners_reproduce_their_table(learner):
     RMSE of the nominal table on two starts."""
     from agents.formation.followers import env_kwargs, formation_scores
 
-    experiment, args, results = _shipped_formation_run({"residual": "formation"}.get(learner, f"formation-{learner}"))
+    experiment, args, results = _shipped_formation_run(f"formation-{learner}")
     row = results["table"]["nominal"]
     seeds = list(results["selected_step"])
     moved = [k for k, seed in enumerate(seeds) if results["selected_step"][seed] != results["curves"][seed][0][0]]

@@ -202,8 +202,9 @@ def test_saved_agents_record_their_env_and_refuse_or_warn_on_another_version():
 def test_shipped_agents_carry_the_env_record():
     shipped = sorted(
         path
-        for folder in ("residual", "pure-sac", "residual-sac", "residual-sac-guarded")
-        for path in (ROOT / "models" / folder).glob("*/model.zip")
+        for task in ("track", "stabilize")
+        for agent in ("residual-ppo", "pure-ppo", "pure-sac", "residual-sac", "residual-sac-guarded")
+        for path in (ROOT / "models" / task / agent).glob("s*/model.zip")
     )
     # residual-tuned and pure; pure-sac; residual-tuned-sac; residual-tuned-sac-guarded; 5 seeds per agent and task
     assert len(shipped) == 20 + 10 + 10 + 10

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ROOT / "models" / "formation-bounds" / "formation_bounds.json"
+SHIPPED = ROOT / "docs" / "results" / "formation-bounds" / "formation_bounds.json"
 BASE = "tuned PBC (the residual's base)"
 ORACLE = "tuned PBC built for the true plant"
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ROOT / "models" / "residual-bounds" / "residual_bounds.json"
+SHIPPED = ROOT / "docs" / "results" / "residual-bounds" / "residual_bounds.json"
 ORACLE = "tuned law built for the true plant"
 SEARCHED = "gains searched on combined"
 

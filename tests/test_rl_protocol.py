@@ -88,15 +88,15 @@ def test_nominal_share_puts_nominal_robots_beside_the_training_scenarios():
     assert observations.shape == (8, 20) and rewards.shape == (8,) and len(infos) == 8
 
 
-@pytest.mark.parametrize(("agent", "suffix"), [("pure", ""), ("pure-sac", "-sac")])
-def test_the_pure_agents_settings_are_the_optuna_searchs_best_trial(agent, suffix):
+@pytest.mark.parametrize(("agent", "shipped"), [("pure", "pure-ppo"), ("pure-sac", "pure-sac")])
+def test_the_pure_agents_settings_are_the_optuna_searchs_best_trial(agent, shipped):
     """The comparison's pbc-train command of each pure agent has the fixed settings and the best trial's values
-    of its search (``models/pure_tuning/<task>[-sac]/best.json``)."""
+    of its search (``models/tuning/<task>/<pure-ppo or pure-sac>/best.json``)."""
     from agents.protocol.compare import Args, training_command
     from agents.training.pbc_train import parse_args
 
     for task in ("track", "stabilize"):
-        best = json.loads((ROOT / "models" / "pure_tuning" / f"{task}{suffix}" / "best.json").read_text())
+        best = json.loads((ROOT / "models" / "tuning" / task / shipped / "best.json").read_text())
         args = parse_args(training_command(Args(runs=Path("/nonexistent-folder")), task, agent, 0)[3:])
         for name, value in {**best["fixed"], **best["pbc_train"]}.items():
             assert getattr(args, name) == (tuple(value) if isinstance(value, list) else value), (task, name)

@@ -40,14 +40,15 @@ from pbc_envs.scenarios import TASK_IDS  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
 
-#: One shipped agent of each learner kind and algorithm: (its model.zip under models/, its kind, the class it loads as).
+#: One shipped agent of each learner kind and algorithm: (its run folder under models/, its kind, the class it loads
+#: as).
 SHIPPED = [
-    ("residual/track-randomized-residual-tuned-s0", "residual", ResidualAgent),
-    ("residual/stabilize-randomized-pure-s0", "pure", ResidualAgent),
-    ("pure-sac/track-randomized-pure-sac-s0", "pure", ResidualAgent),
-    ("residual-sac/track-randomized-residual-tuned-sac-s0", "residual", ResidualAgent),
-    ("residual-sac-guarded/stabilize-randomized-residual-tuned-sac-guarded-s0", "residual", ResidualAgent),
-    ("damping/track-randomized-damping-tuned-s0", "damping", LearnedDampingAgent),
+    ("track/residual-ppo/s0", "residual", ResidualAgent),
+    ("stabilize/pure-ppo/s0", "pure", ResidualAgent),
+    ("track/pure-sac/s0", "pure", ResidualAgent),
+    ("track/residual-sac/s0", "residual", ResidualAgent),
+    ("stabilize/residual-sac-guarded/s0", "residual", ResidualAgent),
+    ("track/damping-ppo/s0", "damping", LearnedDampingAgent),
 ]
 
 
@@ -65,11 +66,11 @@ def test_every_shipped_kind_is_in_the_table():
     no metadata: the experiment that trained them loads them)."""
     kinds = {registry.kind_of(path) for path in MODELS.rglob("model.zip")}
     assert kinds - {None} == {kind for _, kind, _ in SHIPPED}
-    for path in (MODELS / "formation").rglob("model.zip"):
+    for path in (MODELS / "formation-track").rglob("model.zip"):
         assert registry.kind_of(path) is None and read_metadata(path) == {}
 
 
-@pytest.mark.parametrize(("run", "kind", "cls"), SHIPPED, ids=[run.split("/")[0] + ":" + k for run, k, _ in SHIPPED])
+@pytest.mark.parametrize(("run", "kind", "cls"), SHIPPED, ids=[run.split("/")[1] + ":" + k for run, k, _ in SHIPPED])
 def test_a_shipped_agent_of_each_kind_loads(run, kind, cls):
     from pbc_eval.models import load_saved_policy, policy_observation_dim
 

@@ -8,16 +8,18 @@ import numpy as np
 import pytest
 
 from agents.protocol.compare import Args, markdown, readme_block
-from agents.protocol.grid import run_name
+from agents.protocol.grid import run_dir
 from agents.registry import load_agent
 from agents.scoring import scenario_scores
 from pbc_eval.readme import block_content
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ROOT / "models" / "residual"
+MODELS = ROOT / "models"
+SHIPPED = ROOT / "docs" / "results" / "residual"
 
 
-#: shipped comparison folder -> the agent whose seed-0 model is re-tested, under which scenario, on which tasks
+#: generated table (docs/results/<block>) -> the agent whose seed-0 model is re-tested, under which scenario, on which
+#: tasks
 REPRODUCED = {
     "residual": ("residual-tuned", "combined", ("track", "stabilize")),
     "pure-sac": ("pure-sac", "nominal", ("track", "stabilize")),
@@ -27,7 +29,7 @@ REPRODUCED = {
 
 
 def _results(folder: str = "residual") -> dict:
-    return json.loads((ROOT / "models" / folder / "comparison.json").read_text())
+    return json.loads((ROOT / "docs" / "results" / folder / "comparison.json").read_text())
 
 
 def test_readme_block_is_the_comparison_table():
@@ -45,7 +47,7 @@ def test_a_shipped_agent_reproduces_its_table_entry(task, folder):
     results = _results(folder)
     agent_name, scenario, _ = REPRODUCED[folder]
     starts, seed = results["settings"]["test_starts"], results["settings"]["test_seed"]
-    agent = load_agent(ROOT / "models" / folder / run_name(task, agent_name, 0) / "model.zip")
+    agent = load_agent(run_dir(MODELS, task, agent_name, 0) / "model.zip")  # models/<task>/<pretrained name>/s0
     row = results[task]["scenarios"][scenario][agent_name]
     scores = scenario_scores(agent, task, scenario, starts, seed)
     assert scores["rmse_position"] == pytest.approx(row["per_seed_rmse"][0], rel=1e-9)
@@ -80,8 +82,7 @@ def test_shipped_guarded_agents_never_inject_energy_into_the_storage(task):
     from agents.residual.guard import base_terms
     from pbc_envs.scenarios import make_env
 
-    agent = load_agent(ROOT / "models" / "residual-sac-guarded" / run_name(task, "residual-tuned-sac-guarded", 0)
-                       / "model.zip")  # fmt: skip
+    agent = load_agent(MODELS / task / "residual-sac-guarded" / "s0" / "model.zip")
     assert agent.passivity_guard
     env = make_env(task, "combined")
     observation, _ = env.reset(seed=0)

@@ -13,7 +13,7 @@ from agents.scoring import scenario_scores
 from pbc_envs.scenarios import DAMPING, PAPER_PARAMS, TRAINING_DELAY, TRAINING_RANDOMIZATION, make_env
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = ROOT / "models" / "stress-plants" / "stress_plants.json"
+SHIPPED = ROOT / "docs" / "results" / "stress-plants" / "stress_plants.json"
 
 
 @functools.cache
