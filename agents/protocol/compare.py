@@ -123,6 +123,12 @@ SAC_RESIDUAL = {
               *PURE_WIDE_SELECTION],
     "stabilize": ["--mode", "residual", "--base", "tuned", "--residual-scale", "0.05", *RESIDUAL],
 }  # fmt: skip
+#: The traction world (``--training-scenario randomized-traction``, where every plant slips and every motor lags): its
+#: residuals train half of their robots on the nominal plant. With a quarter (:data:`SAC_NOMINAL_SHARE`) the guarded
+#: tracking residual traded the nominal plant for the slipping ones: seeds 0 and 1 at 0.5 M steps, selection RMSE
+#: 0.90 / 0.86 m on ``randomized-traction`` against the base's 1.36 m, but 0.186 / 0.170 m at nominal against its
+#: 0.134 m, so the no-harm selection would keep the base (runs stopped there).
+TRACTION_NOMINAL_SHARE = ["--nominal-share", "0.5"]
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     "residual-tuned": ("ppo", {
@@ -246,16 +252,28 @@ class Args:
     """backend ray, local Ray: CPUs it may use, one per task (None: all of the machine's)"""
 
 
+def agent_flags(agent: str, task: str, training_scenario: str) -> list[str]:
+    """The agent's ``pbc-train`` arguments for ``task`` (:data:`AGENTS`); a residual trained on
+    ``randomized-traction`` takes :data:`TRACTION_NOMINAL_SHARE` instead of its own nominal share."""
+    flags = list(AGENTS[agent][1][task])
+    if training_scenario == "randomized-traction" and agent.startswith("residual"):
+        if "--nominal-share" in flags:
+            at = flags.index("--nominal-share")
+            del flags[at : at + 2]
+        flags += TRACTION_NOMINAL_SHARE
+    return flags
+
+
 def training_command(args: Args, task: str, agent: str, seed: int) -> list[str]:
     """The ``pbc-train`` command of one run."""
-    algo, settings = AGENTS[agent]
+    algo = AGENTS[agent][0]
     timesteps = round(args.timesteps * TIMESTEPS[agent][task])
     return (
         [sys.executable, "-m", "agents.training", "--task", task, "--scenario", args.training_scenario]
         + ["--seed", str(seed), "--timesteps", str(timesteps), "--eval-every", str(args.eval_every)]
         + ["--out", str(args.runs), "--run-name", run_name(task, agent, seed, args.training_scenario), "--no-progress"]
         + (PPO_SETTINGS if algo == "ppo" else SAC_SETTINGS)
-        + settings[task]
+        + agent_flags(agent, task, args.training_scenario)
         + args.extra
     )
 
