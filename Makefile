@@ -1,5 +1,5 @@
 # Two commands do everything on a fresh clone:
-#   make demo   creates .venv if missing, installs, runs the baseline evaluation, writes figures and tables
+#   make demo   creates .venv if missing, installs, evaluates the PBCs, classical laws and pretrained agents, writes figures and tables
 #   make test   creates .venv if missing, installs, checks the plain install, runs lint, types and the test suite
 # and, while editing, the test suite less its slow tests on both cores, in under two minutes:
 #   make test-fast
@@ -29,9 +29,11 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 demo: $(STAMP)
-	# pbc-eval --out results/eval (every task, PBC presets + classical laws, paper scenario + 20 seeded starts,
-	# 60 s), then the paper's PBC over 300 s at dt = 0.01 s; tables printed, figures in results/*/figures
-	MPLBACKEND=Agg $(BIN)/python -m pbc_eval.readme --run --only eval --only pbc-300s --into results
+	# pbc-eval --out results/eval (every task, PBC presets + classical laws, paper scenario + 20 seeded starts, 60 s),
+	# then the PBCs, the classical laws and the pretrained flagship residual and pure agent on nominal and combined
+	# (python -m pbc_eval.demo: results/demo/summary.md and each run's figures); tables printed
+	MPLBACKEND=Agg $(BIN)/python -m pbc_eval.readme --run --only eval --into results
+	MPLBACKEND=Agg $(BIN)/python -m pbc_eval.demo --out results/demo
 
 results: $(STAMP)
 	# every generated block: run its command (pbc_eval/readme.py lists them), paste its table into its page; this

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tomllib
-from test_shipped_results import REPRODUCED, _results
+from test_shipped_results import REPRODUCED, shipped_table
 
 from agents import pretrained
 from agents.formation.followers import env_kwargs, scripted_formation_env
@@ -106,7 +106,7 @@ def test_pbc_eval_on_a_pretrained_name_reproduces_its_table_entry(tmp_path):
     agent, scenario, _ = REPRODUCED[block]
     entry = pretrained.entry("track", "residual-sac-guarded")
     assert pretrained.TableEntry(block, agent) in entry.tables and entry.protocol_agent == agent
-    results = _results(block)
+    results = shipped_table(block)
     assert results["settings"]["test_seed"] == 0
     name = "pretrained:track/residual-sac-guarded/0"
     status = cli.main(["--task", "track", "--policy", name, "--condition", scenario, "--episodes", "1",
@@ -117,3 +117,12 @@ def test_pbc_eval_on_a_pretrained_name_reproduces_its_table_entry(tmp_path):
     assert start["policy"] == "residual-sac-guarded-s0"
     row = results["track"]["scenarios"][scenario][agent]
     assert float(start["rmse_position"]) == pytest.approx(row["per_start_rmse"][0][0], abs=1e-6)
+
+
+def test_the_demo_names_shipped_agents():
+    """``make demo`` (pbc_eval.demo) evaluates pretrained agents by name: every name is in the index."""
+    from pbc_eval.demo import POLICIES
+
+    shipped = {(entry.task, entry.agent, seed) for entry in pretrained.available() for seed in entry.seeds}
+    named = [p.removeprefix("pretrained:").split("/") for ps in POLICIES.values() for p in ps if "pretrained:" in p]
+    assert named and all((task, agent, int(seed)) in shipped for task, agent, seed in named)

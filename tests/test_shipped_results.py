@@ -28,14 +28,14 @@ REPRODUCED = {
 }
 
 
-def _results(folder: str = "residual") -> dict:
+def shipped_table(folder: str = "residual") -> dict:
     return json.loads((ROOT / "docs" / "results" / folder / "comparison.json").read_text())
 
 
 def test_readme_block_is_the_comparison_table():
     block = block_content((ROOT / "README.md").read_text(), readme_block())
     assert block.strip() == (SHIPPED / "comparison.md").read_text().strip()
-    results = _results()
+    results = shipped_table()
     assert markdown(results, Args(tasks=("track", "stabilize"))).strip() == block.strip()
 
 
@@ -44,7 +44,7 @@ def test_readme_block_is_the_comparison_table():
 )
 @pytest.mark.long
 def test_a_shipped_agent_reproduces_its_table_entry(task, folder):
-    results = _results(folder)
+    results = shipped_table(folder)
     agent_name, scenario, _ = REPRODUCED[folder]
     starts, seed = results["settings"]["test_starts"], results["settings"]["test_seed"]
     agent = load_agent(run_dir(MODELS, task, agent_name, 0) / "model.zip")  # models/<task>/<pretrained name>/s0
@@ -58,7 +58,7 @@ def test_a_shipped_agent_reproduces_its_table_entry(task, folder):
 
 @pytest.mark.parametrize("folder", list(REPRODUCED))
 def test_every_table_row_has_its_rliable_statistics(folder):
-    results = _results(folder)
+    results = shipped_table(folder)
     assert set(REPRODUCED[folder][2]) <= set(results)
     for task in REPRODUCED[folder][2]:
         for scenario, rows in results[task]["scenarios"].items():
