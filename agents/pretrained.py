@@ -118,6 +118,20 @@ def _single(task: str) -> dict[tuple[str, str], Spec]:
         (task, "potential-cmaes"): Spec("certified: learned potential w_φ of the tuned PBC, searched by CMA-ES",
                                         "cma-es", (TableEntry("potential", "shaping-tuned"),), None, "potential",
                                         "shape.json"),
+        # the traction world's learners (trained on randomized-traction: wheels that slip, motors that lag)
+        (task, "residual-sac-guarded-traction"): Spec(
+            "the flagship retrained where wheels slip and motors lag (randomized-traction)", "sac",
+            (TableEntry("traction-learners", "residual-tuned-sac-guarded"),
+             TableEntry("traction-beside-nmpc", "residual-tuned-sac-guarded")), "residual-tuned-sac-guarded",
+            training_scenario="randomized-traction"),
+        (task, "pure-sac-traction"): Spec(
+            "SAC on the whole action, trained where wheels slip and motors lag", "sac",
+            (TableEntry("traction-learners", "pure-sac"), TableEntry("traction-beside-nmpc", "pure-sac")), "pure-sac",
+            training_scenario="randomized-traction"),
+        (task, "damping-ppo-traction"): Spec(
+            "certified: the learned damping, trained where wheels slip and motors lag", "ppo",
+            (TableEntry("traction-learners", "damping-tuned"), TableEntry("traction-beside-nmpc", "damping-tuned")),
+            "damping-tuned", training_scenario="randomized-traction"),
     }  # fmt: skip
 
 
