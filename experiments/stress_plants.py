@@ -51,11 +51,25 @@ PLANTS: dict[str, dict[str, Any]] = {
     "yaw-heavy": {"params": PAPER_PARAMS.scaled(m=1.3, I=0.6, J=2.4), "nominal_params": PAPER_PARAMS},
     "damping-4": {"damping": tuple(4.0 * d for d in DAMPING)},
 }
-#: table column -> the agent of agents.protocol.compare (shipped as models/<task>/residual-sac and
-#: models/<task>/residual-sac-guarded, :func:`agents.protocol.grid.run_dir`)
+
+
+@dataclass(frozen=True)
+class Column:
+    """A table column: the agent of :mod:`agents.protocol.compare` trained on ``scenario`` (shipped as
+    ``models/<task>/<name>``, found by :func:`agents.protocol.grid.run_dir`)."""
+
+    label: str
+    agent: str
+    scenario: str = "randomized"
+
+
+#: ``--agents`` key -> its column.
 AGENTS = {
-    "residual SAC": "residual-tuned-sac",
-    "residual SAC trained guarded": "residual-tuned-sac-guarded",
+    "residual-sac": Column("residual SAC", "residual-tuned-sac"),
+    "residual-sac-guarded": Column("residual SAC trained guarded", "residual-tuned-sac-guarded"),
+    "residual-sac-guarded-traction": Column(
+        "residual SAC trained guarded, traction world", "residual-tuned-sac-guarded", "randomized-traction"
+    ),
 }
 BASE = "pbc-tuned"
 STARTS_SEED = 99
@@ -73,6 +87,8 @@ class Args:
     """seeded starts per plant (seed 99)"""
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     """training seeds of each agent"""
+    agents: tuple[str, ...] = ("residual-sac", "residual-sac-guarded")
+    """the agents' columns (keys of AGENTS)"""
     models: Path = Path("models")
     """the shipped agents (``models``, their index) or a comparison's training folder"""
     out: Path = Path("results/stress-plants")
@@ -81,8 +97,12 @@ class Args:
 
 def check_args(args: Args) -> None:
     unknown = sorted(set(args.plants) - set(PLANTS)) + sorted(set(args.tasks) - set(TASKS))
+    unknown += sorted(set(args.agents) - set(AGENTS))
     if unknown:
-        raise SystemExit(f"--plants must be among {list(PLANTS)} and --tasks among {list(TASKS)}, got {unknown}")
+        raise SystemExit(
+            f"--plants must be among {list(PLANTS)}, --tasks among {list(TASKS)} and --agents among {list(AGENTS)}, "
+            f"got {unknown}"
+        )
     if args.starts < 1 or not args.seeds:
         raise SystemExit(f"--starts must be >= 1 and --seeds non-empty, got {args.starts} and {args.seeds}")
 
@@ -92,9 +112,12 @@ def stress(args: Args) -> dict[str, Any]:
     results: dict[str, Any] = {"settings": {**asdict(args), "starts_seed": STARTS_SEED}}
     for task in args.tasks:
         agents = {
-            column: [load_agent(run_dir(args.models, task, agent, seed) / "model.zip") for seed in args.seeds]
-            for column, agent in AGENTS.items()
-        }  # fmt: skip
+            column.label: [
+                load_agent(run_dir(args.models, task, column.agent, seed, column.scenario) / "model.zip")
+                for seed in args.seeds
+            ]
+            for column in (AGENTS[key] for key in args.agents)
+        }
         results[task] = {}
         for plant in args.plants:
             base = scenario_scores(BASE, task, PLANTS[plant], args.starts, STARTS_SEED)
@@ -119,12 +142,13 @@ def markdown(results: dict[str, Any]) -> str:
         f"episodes that ended early, of {settings['starts']} (base) and {settings['starts'] * len(settings['seeds'])} "
         "(agent).",
     ]
+    labels = [AGENTS[key].label for key in settings.get("agents", ("residual-sac", "residual-sac-guarded"))]
     for task in settings["tasks"]:
-        header = "| plant | " + " | ".join([BASE, *AGENTS]) + " |"
-        lines += ["", f"**{task}**", "", header, "|---|" + "---|" * (1 + len(AGENTS))]
+        header = "| plant | " + " | ".join([BASE, *labels]) + " |"
+        lines += ["", f"**{task}**", "", header, "|---|" + "---|" * (1 + len(labels))]
         for plant, rows in results[task].items():
             cells = [f"{rows[BASE]['iqm_rmse']['iqm']:.3f}" + _failures(rows[BASE])]
-            for column in AGENTS:
+            for column in labels:
                 change, worst = rows[column]["change_vs_base"], rows[column]["worst_seed_change"]
                 cells.append(
                     f"{100 * change['change']:+.1f} % [{100 * change['low']:+.1f}, {100 * change['high']:+.1f}] "
