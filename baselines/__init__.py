@@ -1,7 +1,8 @@
 """Reference controllers for the pbc-envs tasks, all with stable-baselines3's ``predict`` protocol.
 
 One module per law (``pbc_stabilizer``, ``pbc_tracker``, ``pbc_formation``, ``kanayama``, ``polar``), the shared
-Theorem 1 input (``theorem1``), the classical velocity loop and the gain presets (``policy``). The package
+Theorem 1 input (``theorem1``), the classical velocity loop, the gain presets (``policy``) and the CBF-QP safety filter
+on any policy's actions (``safety_filter``). The package
 depends on ``pbc_envs`` only.
 """
 
@@ -11,6 +12,7 @@ from baselines.pbc_formation import PBCFormation
 from baselines.pbc_stabilizer import PBCStabilizer, StabilizerGains
 from baselines.pbc_tracker import PBCTracker, TrackerGains
 from baselines.policy import ObservationPolicy
+from baselines.safety_filter import SafetyFilter, SafetyGains
 
 __all__ = [
     "PBCStabilizer",
@@ -19,6 +21,8 @@ __all__ = [
     "StabilizerGains",
     "TrackerGains",
     "ObservationPolicy",
+    "SafetyFilter",
+    "SafetyGains",
     "pbc_for_env",
 ]
 
