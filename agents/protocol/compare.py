@@ -240,6 +240,9 @@ class Args:
     """parallel training processes"""
     extra: list[str] = field(default_factory=list)
     """extra pbc-train arguments for every run"""
+    last: tuple[str, ...] = ()
+    """agents whose runs' last models (``final.zip``, row ``<agent> (last, unselected)``) are tested too: what the
+    learner does when the selection does not hold it back"""
     readme: Path | None = None
     """also write the tables into this file, between the ``comparison:<tasks>`` markers (README.md)"""
     backend: Literal["serial", "ray"] = "serial"
@@ -352,11 +355,22 @@ BASE_OF = {
 }
 
 
-def table_rows(task: str, runs: dict[str, list[Path]]) -> dict[str, list[tuple[str, bool]]]:
+#: Suffix of the rows of the runs' last models (``--last``), which the selection did not pick.
+LAST = " (last, unselected)"
+
+
+def base_of(row: str) -> str | None:
+    """The baseline row ``row`` is compared with (:data:`BASE_OF`; a last model's as its agent's), or None."""
+    return BASE_OF.get(row.removesuffix(LAST))
+
+
+def table_rows(task: str, runs: dict[str, list[Path]], last: tuple[str, ...] = ()) -> dict[str, list[tuple[str, bool]]]:
     """Table row -> its policies ``(baseline name or model.zip, guard)``: the baselines of ``task``, each agent's
-    training seeds in ``runs``, and the :data:`GUARDED` agents' again behind the passivity guard."""
+    training seeds in ``runs``, the :data:`GUARDED` agents' again behind the passivity guard, and for the agents in
+    ``last`` their last models (``final.zip``) beside the selected ones."""
     rows = {name: [(name, False)] for name in BASELINES[task]}
     rows.update({agent: [(str(directory / "model.zip"), False) for directory in dirs] for agent, dirs in runs.items()})
+    rows.update({agent + LAST: [(str(d / "final.zip"), False) for d in runs[agent]] for agent in last if agent in runs})
     for agent in GUARDED:  # the same learners behind the passivity guard, switched on at test time
         if agent in runs:
             rows[f"{agent}+guard"] = [(path, True) for path, _ in rows[agent]]
@@ -458,7 +472,7 @@ def _compare(args: Args) -> dict[str, Any]:
         }
         for task in args.tasks
     }
-    rows_of = {task: table_rows(task, runs) for task, runs in runs_of.items()}
+    rows_of = {task: table_rows(task, runs, args.last) for task, runs in runs_of.items()}
     jobs = [
         EvalJob(task, scenario, policy, guard)
         for task in args.tasks
@@ -483,7 +497,7 @@ def _compare(args: Args) -> dict[str, Any]:
                 for row, policies in rows_of[task].items()
             }
             rows = {
-                row: row_statistics(seeds, scores[BASE_OF[row]][0] if row in BASE_OF else None)
+                row: row_statistics(seeds, scores[base][0] if (base := base_of(row)) is not None else None)
                 for row, seeds in scores.items()
             }
             entry["scenarios"][scenario] = rows
@@ -659,6 +673,7 @@ def check_args(args: Args) -> None:
             "eval_every": Rule.at_least(0),
             "scenarios": Rule.one_of(scenario_names()),
             "training_scenario": Rule.one_of(TRAINABLE_SCENARIOS),
+            "last": Rule.one_of(list(AGENTS)),
             "test_starts": Rule.at_least(1),
             "episode_seconds": Rule.above(0),
             "test_seed": Rule.seed(),
