@@ -74,3 +74,28 @@ def test_beside_nmpc_averages_the_learner_over_the_nmpc_starts_only():
 def test_beside_nmpc_refuses_other_test_starts():
     with pytest.raises(UsageError, match="seed 0"):
         beside_nmpc.beside_nmpc({"settings": {"test_seed": 7}}, [])
+
+
+def test_the_last_models_are_rows_beside_the_selected_ones_against_the_same_base():
+    from pathlib import Path
+
+    from agents.protocol.compare import LAST, base_of, table_rows
+
+    runs = {"residual-tuned-sac-guarded": [Path("s0"), Path("s1")], "pure-sac": [Path("p0")]}
+    rows = table_rows("track", runs, last=("residual-tuned-sac-guarded",))
+    assert rows["residual-tuned-sac-guarded" + LAST] == [("s0/final.zip", False), ("s1/final.zip", False)]
+    assert rows["residual-tuned-sac-guarded"] == [("s0/model.zip", False), ("s1/model.zip", False)]
+    assert "pure-sac" + LAST not in rows
+    assert base_of("residual-tuned-sac-guarded" + LAST) == base_of("residual-tuned-sac-guarded") == "pbc-tuned"
+
+
+def test_the_traction_worlds_residuals_train_half_their_robots_on_the_nominal_plant():
+    from agents.protocol.compare import agent_flags
+
+    for task in ("track", "stabilize"):
+        flags = agent_flags("residual-tuned-sac-guarded", task, "randomized-traction")
+        assert flags.count("--nominal-share") == 1 and flags[flags.index("--nominal-share") + 1] == "0.5"
+        assert "--passivity-guard" in flags
+    # the other world and the pure agents keep their own settings
+    assert agent_flags("residual-tuned-sac-guarded", "track", "randomized").count("0.25") == 1
+    assert "--nominal-share" not in agent_flags("pure-sac", "track", "randomized-traction")
