@@ -549,25 +549,44 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         # Drawn from the env's generator in this order: the leader's start, each follower's around q_L(0) + r_i
         # (a given state replaces its draw), then each robot's plant and control delay.
         rng, task, n_robots = self._rng, self.task, len(self.robots)
-        spread = (task.init_position_range, task.init_heading_range, task.init_velocity_range)
-        states = np.empty((n_robots, dynamics.STATE_DIM))
-        states[0] = sample_pose_states((rng,), self.leader_target(0), *spread)[0]
-        states[0] = given.get(LEADER, states[0])
-        states[1:] = sample_pose_states((rng,) * self.n_followers, states[0, :3] + self.offsets, *spread)
-        for index, name in enumerate(self.followers, start=1):
-            states[index] = given.get(name, states[index])
+        states = self._draw_states(rng, given)
         self.states = self.config.pad_states(states)
-        _, self._coefficients = task.sample_plants((rng,) * n_robots)
+        self._coefficients = self._sample_coefficients(rng)
         self._action_delay.reset()
         self._action_delay.set_delays(task.sample_delays((rng,) * n_robots))
         self._leader_acceleration = self._leader_acceleration_under(np.zeros(dynamics.ACTION_DIM))
         if self._paths is not None:
             self._paths.reset(states[:, :2])
+        self._place_scene(rng)
         observations = self._observations()
         infos = self._infos(self._reward_targets())
         if self.render_mode == "human":
             self.render()
         return observations, infos
+
+    def _draw_states(self, rng: np.random.Generator, given: Mapping[str, NDArray]) -> NDArray[np.float64]:
+        """Every robot's start (n_robots, 5): the leader around its target at t = 0, each follower around
+        ``q_L(0)`` plus its start slot (:meth:`_start_slots`); a given state replaces its draw."""
+        task = self.task
+        spread = (task.init_position_range, task.init_heading_range, task.init_velocity_range)
+        states = np.empty((len(self.robots), dynamics.STATE_DIM))
+        states[0] = sample_pose_states((rng,), self.leader_target(0), *spread)[0]
+        states[0] = given.get(LEADER, states[0])
+        states[1:] = sample_pose_states((rng,) * self.n_followers, states[0, :3] + self._start_slots(), *spread)
+        for index, name in enumerate(self.followers, start=1):
+            states[index] = given.get(name, states[index])
+        return states
+
+    def _start_slots(self) -> NDArray[np.float64]:
+        """Where the followers' random starts are centred relative to the leader's start: the offsets r_i."""
+        return self.offsets
+
+    def _sample_coefficients(self, rng: np.random.Generator) -> NDArray[np.float64] | None:
+        """Every robot's plant coefficient rows for the episode (None: the configured plant for all)."""
+        return self.task.sample_plants((rng,) * len(self.robots))[1]
+
+    def _place_scene(self, rng: np.random.Generator) -> None:
+        """What a reset draws after the starts, plants and delays, before the first observation (here nothing)."""
 
     def _given_states(self, options: Mapping[str, Any] | None) -> dict[str, NDArray[np.float64]]:
         # PettingZoo's API tests pass {"options": 1}; any other unknown key is a typo (e.g. the single env's "state").
@@ -664,14 +683,17 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
 
     def render(self) -> NDArray[np.uint8] | None:
         reach = float(np.max(np.abs(self.offsets[:, :2]))) + 2.5
-        return self._draw(
-            min(self.config.arena_size, max(4.0, reach)),
-            poses=self.states[:, :3],
-            paths=self._paths.paths() if self._paths is not None else [],
-            targets=self._reward_targets(),
-            reference_path=self.task.reference_path(self.time),
-            time=self.time,
-        )
+        return self._draw(min(self.config.arena_size, max(4.0, reach)), **self._frame())
+
+    def _frame(self) -> dict[str, Any]:
+        """What :meth:`render` draws (the keyword arguments of :meth:`pbc_envs.rendering.Renderer.draw`)."""
+        return {
+            "poses": self.states[:, :3],
+            "paths": self._paths.paths() if self._paths is not None else [],
+            "targets": self._reward_targets(),
+            "reference_path": self.task.reference_path(self.time),
+            "time": self.time,
+        }
 
     def state(self) -> NDArray[np.float32]:
         """Global state: all robot states ``[x, y, θ, v, ω]`` stacked (leader first), float32 (n_robots·5,); with

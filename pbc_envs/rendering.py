@@ -81,8 +81,12 @@ class Renderer:
         targets: NDArray | None = None,
         reference_path: NDArray | None = None,
         time: float = 0.0,
+        bodies: NDArray | None = None,
+        obstacles: NDArray | None = None,
     ) -> NDArray[np.uint8] | None:
-        """Draw robots at ``poses`` (n, 3), their ``paths``, ``targets`` poses (n, 3) and a reference path."""
+        """Draw robots at ``poses`` (n, 3), their ``paths``, ``targets`` poses (n, 3) and a reference path; with
+        ``bodies`` (n,) each robot's disc of that radius (m) as an outline, with ``obstacles`` (k, 3) the discs
+        ``(x, y, radius)`` filled grey."""
         if self.surface is None:  # after unpickling or copying
             self._start()
         pygame = self.pygame
@@ -93,6 +97,10 @@ class Renderer:
         pygame.draw.line(surface, (220, 220, 220), axes[2], axes[3])
         if reference_path is not None and len(reference_path) > 1:
             pygame.draw.lines(surface, (160, 160, 160), False, self._to_pixels(reference_path).tolist(), 2)
+        scale = SCREEN_SIZE / (2 * self.extent)
+        if obstacles is not None:
+            for x, y, size in np.asarray(obstacles, dtype=np.float64).reshape(-1, 3):
+                pygame.draw.circle(surface, (150, 150, 150), self._to_pixels([x, y])[0], max(1, int(size * scale)))
         radius = max(4, int(0.15 * SCREEN_SIZE / (2 * self.extent)))
         for index, pose in enumerate(np.asarray(poses)):
             color = ROBOT_COLORS[index % len(ROBOT_COLORS)]
@@ -104,6 +112,8 @@ class Renderer:
             center = self._to_pixels(pose[:2])[0]
             nose = self._to_pixels(pose[:2] + 0.3 * np.array([np.cos(pose[2]), np.sin(pose[2])]))[0]
             pygame.draw.circle(surface, color, center, radius)
+            if bodies is not None and index < len(bodies):
+                pygame.draw.circle(surface, color, center, max(radius, int(bodies[index] * scale)), 2)
             pygame.draw.line(surface, (0, 0, 0), center, nose, 2)
         if self.render_mode == "human":
             self.window.blit(surface, (0, 0))

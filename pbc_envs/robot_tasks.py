@@ -198,14 +198,19 @@ class RobotTaskConfig:
             )
         return steps
 
-    def sample_plant(self, rng: np.random.Generator) -> tuple[RobotParams, NDArray]:
-        """Plant parameters and damping for one robot's episode: ``params``/``damping`` randomized."""
-        return perturbations.sample_plant(rng, self.params, self.damping, self.randomization)
+    def sample_plant(self, rng: np.random.Generator, params: RobotParams | None = None) -> tuple[RobotParams, NDArray]:
+        """Plant parameters and damping for one robot's episode: ``params`` (default: the configured ``params``)
+        and ``damping`` randomized."""
+        base = self.params if params is None else params
+        return perturbations.sample_plant(rng, base, self.damping, self.randomization)
 
-    def sample_coefficients(self, rng: np.random.Generator) -> tuple[tuple[RobotParams, NDArray], NDArray]:
-        """One robot's episode plant, ``((params, damping), coefficient row)``: the plant, then the traction and
-        motors, randomized in this order (:func:`pbc_envs.perturbations.sample_drivetrain`)."""
-        params, damping = self.sample_plant(rng)
+    def sample_coefficients(
+        self, rng: np.random.Generator, params: RobotParams | None = None
+    ) -> tuple[tuple[RobotParams, NDArray], NDArray]:
+        """One robot's episode plant, ``((params, damping), coefficient row)``: the plant (around ``params``,
+        default the configured one), then the traction and motors, randomized in this order
+        (:func:`pbc_envs.perturbations.sample_drivetrain`)."""
+        params, damping = self.sample_plant(rng, params)
         if not self.extended:
             return (params, damping), self.coefficients_for(params, damping)
         grip, motors = perturbations.sample_drivetrain(rng, self.traction, self.actuator, self.randomization)
@@ -398,10 +403,24 @@ class RobotTask(ControllerModel):
         )
 
     # --- episodes ---------------------------------------------------------------------------------------
-    def sample_plants(self, rngs) -> tuple[list[tuple[RobotParams, NDArray]], NDArray[np.float64] | None]:
+    def sample_plants(
+        self, rngs, params: list[RobotParams] | tuple[RobotParams, ...] | None = None
+    ) -> tuple[list[tuple[RobotParams, NDArray]], NDArray[np.float64] | None]:
         """Each robot's plant for the episode, drawn from ``rngs[i]``: ``(plants, coefficients (N, 14))``, or
-        the configured plant for all and ``None`` without randomization (nothing drawn)."""
+        the configured plant for all and ``None`` without randomization (nothing drawn).
+
+        ``params`` (one :class:`RobotParams` per robot) replaces the configured ``params`` robot by robot
+        (heterogeneous robots): each robot's plant is randomized around its own; without randomization the rows
+        are those plants' (nothing drawn)."""
         config = self.config
+        if params is not None:
+            if len(params) != len(rngs):
+                raise ValueError(f"params must give one RobotParams per robot ({len(rngs)}), got {len(params)}")
+            if not config.randomization:
+                rows = [config.coefficients_for(plant, config.damping) for plant in params]
+                return [(plant, config.damping) for plant in params], np.stack(rows)
+            drawn = [config.sample_coefficients(rng, plant) for rng, plant in zip(rngs, params, strict=True)]
+            return [plant for plant, _ in drawn], np.stack([row for _, row in drawn])
         if not config.randomization:
             return [(config.params, config.damping)] * len(rngs), None
         drawn = [config.sample_coefficients(rng) for rng in rngs]
