@@ -48,7 +48,7 @@ def write_frames(app) -> None:
     import matplotlib.pyplot as plt
 
     from baselines import PBCFormation, pbc_for_env
-    from pbc_envs import formation_v0
+    from pbc_envs import formation_v0, formation_v1
     from pbc_envs.envs.stabilize import DiffDriveStabilizeEnv
     from pbc_envs.envs.track import DiffDriveTrackEnv
 
@@ -68,7 +68,18 @@ def write_frames(app) -> None:
     for _ in range(40):
         observations, *_ = formation.step(policy.act(observations))
     plt.imsave(out / "formation.png", formation.render())
-    manuals = {"stabilize": DiffDriveStabilizeEnv, "track": DiffDriveTrackEnv, "formation": formation_v0}
+    bodies = formation_v1.parallel_env(mode="track", layout="narrow-passage", render_mode="rgb_array")
+    observations, _ = bodies.reset(seed=0)
+    policy = PBCFormation.for_env(bodies, gains="tuned")
+    for _ in range(200):
+        observations, *_ = bodies.step(policy.act(bodies.v0_observations(observations)))
+    plt.imsave(out / "formation_v1.png", bodies.render())
+    manuals = {
+        "stabilize": DiffDriveStabilizeEnv,
+        "track": DiffDriveTrackEnv,
+        "formation": formation_v0,
+        "formation_v1": formation_v1,
+    }
     for name, source in manuals.items():
         (out / f"{name}_manual.md").write_text(as_myst(inspect.getdoc(source)) + "\n")
 

@@ -8,7 +8,8 @@ The house: :mod:`pbc_envs.dynamics` (the plant, readable NumPy) and :mod:`pbc_en
 and failure equations) are pure functions; :mod:`pbc_envs.robot_tasks` puts them together as one object per task
 (``StabilizeTask``, ``TrackTask``: bounds, observe, reward, terminal, initial states, perturbations, one batched
 step through the private compiled kernel ``pbc_envs._kernels``); the single envs (:mod:`pbc_envs.envs`), the
-native vector envs (:mod:`pbc_envs.vector`) and the formation env (:mod:`pbc_envs.formation_v0`) are thin
+native vector envs (:mod:`pbc_envs.vector`) and the formation envs (:mod:`pbc_envs.formation_v0`; with bodies,
+obstacles and layouts :mod:`pbc_envs.formation_v1`, registered as ``pbc_envs/Formation-v1`` on import) are thin
 shells over those objects. Nothing here imports the controllers (``baselines``) or the agents.
 """
 

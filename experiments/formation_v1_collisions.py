@@ -1,0 +1,61 @@
+"""How often the formation PBC collides on formation_v1's layouts: the baseline in which nothing avoids anything.
+
+For each mode and layout (:data:`pbc_envs.formation_v1.LAYOUTS`) and each follower law (the paper's, and
+``"leader-tracking"`` with ``follower_observation="leader_state"``), ``starts`` seeded starts (seeds 0, 1, …) run
+60 s at dt = 0.05 with the paper gains of ``baselines.PBCFormation.for_env`` acting on the v0 part of the
+observations (:meth:`~pbc_envs.formation_v1.FormationV1ParallelEnv.v0_observations`). Counted: the episodes in which
+any robot collides at least once, the median over episodes of the smallest clearance (m) and of the smallest
+centre distance between two robots (m). The bodies are the default discs (1.342 m for the paper's robot).
+
+    python experiments/formation_v1_collisions.py            # about a minute
+    python experiments/formation_v1_collisions.py --starts 5
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from baselines import PBCFormation
+from pbc_envs import formation_v1
+
+LAWS = {"paper": "relative_pose", "leader-tracking": "leader_state"}
+
+
+def run(mode: str, layout: str, law: str, seed: int) -> tuple[bool, float, float]:
+    """One episode: ``(collided, smallest clearance (m), smallest robot centre distance (m))``."""
+    env = formation_v1.parallel_env(mode=mode, layout=layout, dt=0.05, follower_observation=LAWS[law])
+    policy = PBCFormation.for_env(env, gains="paper", follower_law=law)
+    observations, infos = env.reset(seed=seed)
+    collided, clearance, distance = False, np.inf, np.inf
+    while True:
+        collided |= any(info["collision"] for info in infos.values())
+        clearance = min(clearance, min(info["min_clearance"] for info in infos.values()))
+        gaps = np.hypot(*(env.states[:, None, :2] - env.states[None, :, :2]).transpose(2, 0, 1))
+        distance = min(distance, float(gaps[~np.eye(len(gaps), dtype=bool)].min()))
+        if not env.agents:
+            return collided, clearance, distance
+        observations, _, _, _, infos = env.step(policy.act(env.v0_observations(observations)))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--starts", type=int, default=20)
+    starts = parser.parse_args().starts
+    print("| mode | layout | follower law | episodes colliding | median min clearance (m) | median min distance (m) |")
+    print("|---|---|---|---|---|---|")
+    for mode in ("stabilize", "track"):
+        for layout in formation_v1.LAYOUTS:
+            if layout == "narrow-passage" and mode != "track":
+                continue
+            for law in LAWS:
+                results = [run(mode, layout, law, seed) for seed in range(starts)]
+                hits = sum(result[0] for result in results)
+                clearance = float(np.median([result[1] for result in results]))
+                distance = float(np.median([result[2] for result in results]))
+                print(f"| {mode} | {layout} | {law} | {hits}/{starts} | {clearance:.2f} | {distance:.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
