@@ -43,14 +43,16 @@ The QP is solved by OSQP (``pip install 'pbc-envs[safety]'``).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pbc_envs.dynamics import RobotParams, vector_field
 
-__all__ = ["SafetyGains", "SafetyFilter", "pair_barriers"]
+__all__ = ["SafetyGains", "SafetyFilter", "FilteredFormation", "pair_barriers"]
 
 
 @dataclass(frozen=True)
@@ -204,3 +206,38 @@ class SafetyFilter:
         self.last_slack = float(np.max(result.x[2 * n :], initial=0.0))
         self.last_active = True
         return safe
+
+    @classmethod
+    def for_env(cls, env: Any, policy: Any, gains: SafetyGains | None = None) -> FilteredFormation:
+        """``policy`` (anything with ``act(observations) -> {agent: action}``, e.g. :class:`baselines.PBCFormation`)
+        behind the filter on a :mod:`pbc_envs.formation_v1` env: the env's bodies and obstacles, the controllers'
+        nominal model and action limits; the followers are filtered, the leader keeps its action (it does not
+        react to its followers)."""
+        for attribute in ("robot_radii", "obstacle_array", "states"):
+            if not hasattr(env, attribute):
+                raise TypeError(f"SafetyFilter.for_env needs a formation_v1 env (with {attribute!r}), got {env!r}")
+        safety = cls(env.robot_radii, env.obstacle_array, env.nominal_params, env.action_limits, gains)
+        return FilteredFormation(env, policy, safety)
+
+
+class FilteredFormation:
+    """A formation policy whose followers' actions pass :class:`SafetyFilter` (centralized: it reads every robot's
+    state from the env, as the Robotarium's barrier certificates do). ``act(observations)`` returns the filtered
+    actions; :attr:`interventions` counts the steps where the filter changed an action and :attr:`infeasible` those
+    where a barrier condition needed a slack above 1e-6."""
+
+    def __init__(self, env: Any, policy: Any, safety: SafetyFilter) -> None:
+        self.env, self.policy, self.safety = env, policy, safety
+        self.interventions = 0
+        self.infeasible = 0
+
+    def act(self, observations: Mapping[str, Any]) -> dict[str, NDArray]:
+        """The policy's actions for ``observations``, the followers' made safe."""
+        proposed = self.policy.act(observations)
+        robots = list(self.env.robots)
+        actions = np.array([np.asarray(proposed.get(agent, np.zeros(2)), dtype=np.float64) for agent in robots])
+        controlled = np.array([agent != robots[0] and agent in proposed for agent in robots])
+        safe = self.safety.filter(np.asarray(self.env.states)[:, :5], actions, controlled)
+        self.interventions += int(self.safety.last_active and not np.allclose(safe, np.clip(actions, -1, 1)))
+        self.infeasible += int(self.safety.last_slack > 1e-6)
+        return {agent: safe[robots.index(agent)].astype(np.float32) for agent in proposed}

@@ -17,16 +17,21 @@ import argparse
 
 import numpy as np
 
-from baselines import PBCFormation
+from baselines import PBCFormation, SafetyFilter
 from pbc_envs import formation_v1
 
 LAWS = {"paper": "relative_pose", "leader-tracking": "leader_state"}
+#: ``<law>+cbf``: the law behind the CBF-QP safety filter (:class:`baselines.SafetyFilter`).
+FILTERED = "+cbf"
 
 
 def run(mode: str, layout: str, law: str, seed: int) -> tuple[bool, float, float]:
     """One episode: ``(collided, smallest clearance (m), smallest robot centre distance (m))``."""
-    env = formation_v1.parallel_env(mode=mode, layout=layout, dt=0.05, follower_observation=LAWS[law])
-    policy = PBCFormation.for_env(env, gains="paper", follower_law=law)
+    base = law.removesuffix(FILTERED)
+    env = formation_v1.parallel_env(mode=mode, layout=layout, dt=0.05, follower_observation=LAWS[base])
+    policy = PBCFormation.for_env(env, gains="paper", follower_law=base)
+    if law.endswith(FILTERED):
+        policy = SafetyFilter.for_env(env, policy)
     observations, infos = env.reset(seed=seed)
     collided, clearance, distance = False, np.inf, np.inf
     while True:
@@ -42,14 +47,17 @@ def run(mode: str, layout: str, law: str, seed: int) -> tuple[bool, float, float
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--starts", type=int, default=20)
-    starts = parser.parse_args().starts
+    parser.add_argument("--laws", nargs="+", default=[*LAWS, *(law + FILTERED for law in LAWS)])
+    parser.add_argument("--layouts", nargs="+", default=list(formation_v1.LAYOUTS))
+    options = parser.parse_args()
+    starts = options.starts
     print("| mode | layout | follower law | episodes colliding | median min clearance (m) | median min distance (m) |")
     print("|---|---|---|---|---|---|")
     for mode in ("stabilize", "track"):
-        for layout in formation_v1.LAYOUTS:
+        for layout in options.layouts:
             if layout == "narrow-passage" and mode != "track":
                 continue
-            for law in LAWS:
+            for law in options.laws:
                 results = [run(mode, layout, law, seed) for seed in range(starts)]
                 hits = sum(result[0] for result in results)
                 clearance = float(np.median([result[1] for result in results]))

@@ -92,3 +92,33 @@ def test_bad_arguments_are_refused_by_name():
         SafetyFilter(radii=0.5, obstacles=[(0.0, 0.0, -1.0)])
     with pytest.raises(ValueError, match="SafetyGains.k1"):
         SafetyGains(k1=0.0)
+
+
+@pytest.mark.long
+def test_the_filtered_formation_pbc_never_collides_where_the_plain_one_does():
+    """formation_v1's crossing layout (followers start on the far side of the leader): the paper follower law
+    collides; behind the filter no step reports a collision."""
+    from baselines import PBCFormation
+    from pbc_envs import formation_v1
+
+    def collisions(filtered: bool) -> int:
+        env = formation_v1.parallel_env(mode="track", layout="crossing", dt=0.05, max_cycles=400)
+        policy = PBCFormation.for_env(env, gains="paper")
+        if filtered:
+            policy = SafetyFilter.for_env(env, policy)
+        observations, infos = env.reset(seed=0)
+        count = 0
+        while env.agents:
+            observations, _, _, _, infos = env.step(policy.act(env.v0_observations(observations)))
+            count += sum(info["collision"] for info in infos.values())
+        return count
+
+    assert collisions(filtered=False) > 0
+    assert collisions(filtered=True) == 0
+
+
+def test_for_env_needs_a_formation_v1_env():
+    from pbc_envs import formation_v0
+
+    with pytest.raises(TypeError, match="formation_v1"):
+        SafetyFilter.for_env(formation_v0.parallel_env(), policy=None)
