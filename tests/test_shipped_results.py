@@ -11,7 +11,7 @@ from agents.protocol.compare import Args, markdown, readme_block
 from agents.protocol.grid import run_dir
 from agents.registry import load_agent
 from agents.scoring import scenario_scores
-from pbc_eval.readme import block_content
+from pbc_eval.readme import block_content, page_of
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = ROOT / "models"
@@ -32,8 +32,8 @@ def shipped_table(folder: str = "residual") -> dict:
     return json.loads((ROOT / "docs" / "results" / folder / "comparison.json").read_text())
 
 
-def test_readme_block_is_the_comparison_table():
-    block = block_content((ROOT / "README.md").read_text(), readme_block())
+def test_the_docs_block_is_the_comparison_table():
+    block = block_content(page_of(readme_block()).read_text(), readme_block())
     assert block.strip() == (SHIPPED / "comparison.md").read_text().strip()
     results = shipped_table()
     assert markdown(results, Args(tasks=("track", "stabilize"))).strip() == block.strip()

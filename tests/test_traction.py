@@ -303,6 +303,7 @@ def test_traction_world_scenarios_lie_where_they_say():
     from pbc_envs.scenarios import (
         BLACK_ICE_MU,
         ICE_MU,
+        TRACTION_TRAINING_DELAY,
         TRAINING_ACTUATOR,
         TRAINING_DRIVETRAIN,
         TRAINING_TRACTION_MU,
@@ -315,7 +316,7 @@ def test_traction_world_scenarios_lie_where_they_say():
     for task in ("track", "stabilize"):
         assert low <= ICE_MU[task] < WET_MU[task] <= high
         kwargs = scenario_kwargs(task, "randomized-traction")
-        assert kwargs["randomization"]["mu"] == TRAINING_DRIVETRAIN["mu"] and kwargs["control_delay"] == (0, 2)
+        assert kwargs["randomization"]["mu"] == TRAINING_DRIVETRAIN["mu"] and kwargs["control_delay"] == TRACTION_TRAINING_DELAY == (0, 4)
     assert BLACK_ICE_MU < low
     t_high = TRAINING_ACTUATOR.time_constant * TRAINING_DRIVETRAIN["time_constant"][1]
     rate_low = TRAINING_ACTUATOR.rate_limit * TRAINING_DRIVETRAIN["rate_limit"][0]

@@ -673,7 +673,7 @@ def check_args(args: Args) -> None:
             "eval_every": Rule.at_least(0),
             "scenarios": Rule.one_of(scenario_names()),
             "training_scenario": Rule.one_of(TRAINABLE_SCENARIOS),
-            "last": Rule.one_of(list(AGENTS)),
+            "last": Rule(lambda v: v in AGENTS, "one of " + ", ".join(AGENTS), empty_ok=True),
             "test_starts": Rule.at_least(1),
             "episode_seconds": Rule.above(0),
             "test_seed": Rule.seed(),
