@@ -316,7 +316,8 @@ def test_traction_world_scenarios_lie_where_they_say():
     for task in ("track", "stabilize"):
         assert low <= ICE_MU[task] < WET_MU[task] <= high
         kwargs = scenario_kwargs(task, "randomized-traction")
-        assert kwargs["randomization"]["mu"] == TRAINING_DRIVETRAIN["mu"] and kwargs["control_delay"] == TRACTION_TRAINING_DELAY == (0, 4)
+        assert kwargs["randomization"]["mu"] == TRAINING_DRIVETRAIN["mu"]
+        assert kwargs["control_delay"] == TRACTION_TRAINING_DELAY == (0, 4)
     assert BLACK_ICE_MU < low
     t_high = TRAINING_ACTUATOR.time_constant * TRAINING_DRIVETRAIN["time_constant"][1]
     rate_low = TRAINING_ACTUATOR.rate_limit * TRAINING_DRIVETRAIN["rate_limit"][0]
