@@ -459,34 +459,49 @@ def test_tracking_storages_never_rise_in_continuous_time():
 # --- the paper scenarios (Figs. 3, 7, 8), 300 s at dt = 0.01 ------------------------------------------------
 
 
-# One xdist worker runs every test of this fixture (xdist_group): the 300 s scenarios are simulated once.
+# One xdist worker runs every test of a mode's fixture (its xdist_group), the other mode's on the other worker: each
+# 300 s scenario is simulated once, both at the same time.
+TRACK_SCENARIO = pytest.mark.xdist_group("formation_track_scenario")
+STABILIZE_SCENARIO = pytest.mark.xdist_group("formation_stabilize_scenario")
+
+
 @pytest.fixture(scope="module")
-def scenarios():
-    return {mode: run_formation_scenario(mode, seconds=300.0, dt=0.01) for mode in formation_v0.MODES}
+def track_scenario():
+    return run_formation_scenario("track", seconds=300.0, dt=0.01)
+
+
+@pytest.fixture(scope="module")
+def stabilize_scenario():
+    return run_formation_scenario("stabilize", seconds=300.0, dt=0.01)
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("formation_scenarios")
-def test_scenario_series_shapes(scenarios, tmp_path):
+@TRACK_SCENARIO
+def test_scenario_series_shapes(track_scenario, tmp_path):
     from pbc_eval.formation_figures import plot_formation
 
-    result = scenarios["track"]
+    result = track_scenario
     assert result.states.shape == (30001, 3, 5) and result.targets.shape == (30001, 3, 3)
     assert result.formation_errors.shape == (30001, 2) and result.actions.shape == (30000, 3, 2)
-    written = plot_formation(result, tmp_path) + plot_formation(scenarios["stabilize"], tmp_path / "fig3.png")
-    assert [p.name for p in written] == [
-        "fig7_formation_track.png",
-        "fig8_formation_paths.png",
-        "fig3.png",
-        "fig3_paths.png",
-    ]
+    written = plot_formation(result, tmp_path)
+    assert [p.name for p in written] == ["fig7_formation_track.png", "fig8_formation_paths.png"]
     assert all(p.stat().st_size > 10_000 for p in written)
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("formation_scenarios")
-def test_leader_tracks_as_in_the_single_robot_env(scenarios):
-    result = scenarios["track"]
+@STABILIZE_SCENARIO
+def test_stabilization_figures(stabilize_scenario, tmp_path):
+    from pbc_eval.formation_figures import plot_formation
+
+    written = plot_formation(stabilize_scenario, tmp_path / "fig3.png")
+    assert [p.name for p in written] == ["fig3.png", "fig3_paths.png"]
+    assert all(p.stat().st_size > 10_000 for p in written)
+
+
+@pytest.mark.slow
+@TRACK_SCENARIO
+def test_leader_tracks_as_in_the_single_robot_env(track_scenario):
+    result = track_scenario
     env = gym.make("pbc_envs/DiffDriveTrack-v2", dt=0.01, max_episode_steps=6000)
     obs, _ = env.reset(seed=0, options={"state": list(formation_v0.PAPER_INITIAL_STATES["track"]["leader"])})
     policy = PBCTracker.for_env(env)
@@ -498,36 +513,36 @@ def test_leader_tracks_as_in_the_single_robot_env(scenarios):
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("formation_scenarios")
-def test_tracking_formation_errors_at_60_s_as_measured(scenarios):
+@TRACK_SCENARIO
+def test_tracking_formation_errors_at_60_s_as_measured(track_scenario):
     # The paper gains from PAPER_INITIAL_STATES: follower_1 is still 0.75 m off at 60 s (not within 0.5 m); both
     # reach a few millimetres by 300 s (test below).
-    np.testing.assert_allclose(scenarios["track"].error_at(60.0), [0.1318, 0.7533], atol=5e-4)
+    np.testing.assert_allclose(track_scenario.error_at(60.0), [0.1318, 0.7533], atol=5e-4)
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("formation_scenarios")
-def test_tracking_formation_converges(scenarios):
-    result = scenarios["track"]
+@TRACK_SCENARIO
+def test_tracking_formation_converges(track_scenario):
+    result = track_scenario
     print("track formation errors at 0/60/300 s:", result.error_at(0), result.error_at(60), result.error_at(300))
     assert np.all(result.error_at(300.0) < 0.02)
     assert np.max(result.formation_errors[-1000:]) < 0.02
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("formation_scenarios")
-def test_stabilization_formation_errors_as_measured(scenarios):
+@STABILIZE_SCENARIO
+def test_stabilization_formation_errors_as_measured(stabilize_scenario):
     # The paper gains: 1.80/1.80 m at 0 s, 1.25/0.08 m at 60 s (follower_0's error not halved), 1.38/0.20 m at
     # 300 s: the time-periodic stabilizer is slow (paper IV.A).
-    result = scenarios["stabilize"]
+    result = stabilize_scenario
     np.testing.assert_allclose(result.error_at(60.0), [1.2456, 0.0828], atol=5e-4)
     np.testing.assert_allclose(result.error_at(300.0), [1.3791, 0.2046], atol=5e-4)
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("formation_scenarios")
-def test_stabilization_scenario_numbers_and_leader_storage(scenarios):
-    result = scenarios["stabilize"]
+@STABILIZE_SCENARIO
+def test_stabilization_scenario_numbers_and_leader_storage(stabilize_scenario):
+    result = stabilize_scenario
     print("stabilize formation errors at 0/60/300 s:", result.error_at(0), result.error_at(60), result.error_at(300))
     # Leader: Ĥ evaluated in float64 from the states never rises per step at dt = 0.01 (ZOH, sampled).
     states = result.states[:, 0]
@@ -541,11 +556,11 @@ def test_stabilization_scenario_numbers_and_leader_storage(scenarios):
 
 
 @pytest.mark.slow
-@pytest.mark.xdist_group("formation_scenarios")
-def test_tracking_leader_storage_per_step_is_sampled_data_only(scenarios):
+@TRACK_SCENARIO
+def test_tracking_leader_storage_per_step_is_sampled_data_only(track_scenario):
     # The tracker's Ĥ is exact only in continuous time (tested above with solve_ivp); under ZOH at dt = 0.01
     # it may rise by a few 1e-4 per step in the first seconds. Record the size so a regression shows.
-    result = scenarios["track"]
+    result = track_scenario
     sample = CircleReference()(result.times)
     states = result.states[:, 0]
     storage = tracker_storage(states[:, :3], states[:, 3:], sample.pose, sample.velocity, TRACK, PARAMS)
