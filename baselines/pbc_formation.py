@@ -118,6 +118,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from baselines.pbc_avoidance import AvoidanceFollower, AvoidanceGains
 from baselines.pbc_position_follower import (
     PositionTrackingGains,
     point_acceleration,
@@ -145,7 +146,7 @@ from baselines.pbc_tracker import (
 from baselines.policy import ObservationPolicy, preset_gains
 from baselines.sampled_data import advance_moving_frame, advance_robot, pose_rows
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
-from pbc_envs import formation_v0, tasks
+from pbc_envs import formation_v0, formation_v1, tasks
 from pbc_envs.dynamics import RobotParams, inertia_sqrt, kinematic_matrix
 from pbc_envs.formation_v0 import LEADER, FormationParallelEnv, leader_acceleration
 from pbc_envs.references import Reference
@@ -636,6 +637,8 @@ class PBCFormation:
         follower_gains: StabilizerGains | TrackerGains | PositionTrackingGains | None = None,
         follower_law: str = "paper",
         sampled_data: bool = False,
+        avoidance: bool = False,
+        avoidance_gains: AvoidanceGains | None = None,
     ) -> PBCFormation:
         """Build from a formation env: its mode, nominal parameters, action limits, phase frequency and follower
         observations (the ``"leader-*"`` laws refuse an env without ``follower_observation=
@@ -648,8 +651,19 @@ class PBCFormation:
         leader on the tuned stabilizer), the tracking followers the tracker's (their loop is the tracker's on a
         shifted reference), the leader-pose-tracking followers the tracker's preset too, the leader-tracking followers
         their law's defaults (not a law of the paper: both presets use them).
+
+        ``avoidance=True`` (a :mod:`pbc_envs.formation_v1` env with ``follower_observation="leader_state"``): the
+        followers run :class:`baselines.pbc_avoidance.AvoidanceFollower`, the leader-tracking law with barrier
+        potentials of the sensed robots and obstacles (``avoidance_gains``, default
+        :class:`~baselines.pbc_avoidance.AvoidanceGains`; its δ must not exceed the env's ``sensing_radius``), on
+        the full v1 observation; ``follower_law`` must be ``"paper"`` (the default, replaced) or
+        ``"leader-tracking"``, and ``sampled_data`` is refused (the law is emulated at the env's dt).
         """
         base = _formation_base(env)
+        if avoidance:
+            return cls._avoiding(
+                base, stabilizer_gains, tracker_gains, gains, follower_law, sampled_data, avoidance_gains
+            )
         if gains is not None:
             stabilizer_gains, tracker_gains = PBCStabilizer.preset(gains), PBCTracker.preset(gains)
             follower_gains = (
@@ -677,6 +691,57 @@ class PBCFormation:
                 law.sampled_data, law.dt, law.substeps = True, base.config.dt, base.config.substeps
                 if isinstance(law, PBCTracker | FollowerTracker):
                     law.reference = base.reference
+        return policy
+
+    @classmethod
+    def _avoiding(cls, base, stabilizer_gains, tracker_gains, gains, follower_law, sampled_data, avoidance_gains):
+        """``for_env(..., avoidance=True)``: the leader's law as usual, the followers :class:`AvoidanceFollower`."""
+        if not isinstance(base, formation_v1.FormationV1ParallelEnv):
+            raise TypeError(
+                f"avoidance=True needs a pbc_envs.formation_v1 env (bodies, sensing), got {type(base).__name__}"
+            )
+        if base.follower_observation != "leader_state":
+            raise ValueError(
+                "avoidance=True needs the leader's acceleration: build the env with "
+                "formation_v1.parallel_env(..., follower_observation='leader_state') "
+                f"(got {base.follower_observation!r})"
+            )
+        if follower_law not in ("paper", "leader-tracking"):
+            raise ValueError(
+                f"avoidance=True replaces the follower law by the avoidance follower (built on 'leader-tracking'); "
+                f"follower_law must be 'paper' (default) or 'leader-tracking', got {follower_law!r}"
+            )
+        if sampled_data:
+            raise ValueError("avoidance=True has no sampled-data form: the law is emulated at the env's dt")
+        if avoidance_gains is not None and not isinstance(avoidance_gains, AvoidanceGains):
+            raise TypeError(f"avoidance_gains must be AvoidanceGains, got {type(avoidance_gains).__name__}")
+        avoidance_gains = avoidance_gains if avoidance_gains is not None else AvoidanceGains()
+        if avoidance_gains.detection_distance > base.sensing_radius:
+            raise ValueError(
+                f"avoidance_gains.detection_distance ({avoidance_gains.detection_distance} m) must not exceed "
+                f"the env's sensing_radius ({base.sensing_radius} m): beyond it a barrier would switch on at the edge"
+            )
+        if gains is not None:
+            stabilizer_gains, tracker_gains = PBCStabilizer.preset(gains), PBCTracker.preset(gains)
+        policy = cls(
+            base.mode,
+            base.nominal_params,
+            tuple(base.action_limits),
+            matched_phase_gains(stabilizer_gains, base.phase_frequency),
+            tracker_gains,
+            base.nominal_damping,
+            follower_law="leader-tracking",
+            follower_observation="leader_state",
+        )
+        policy.follower = AvoidanceFollower(  # type: ignore[assignment]
+            base.mode,
+            base.max_neighbours,
+            base.max_obstacles,
+            base.nominal_params,
+            tuple(base.action_limits),
+            avoidance_gains,
+            base.nominal_damping,
+        )
         return policy
 
     def act(self, observations: dict[str, ArrayLike]) -> dict[str, NDArray[np.float32]]:

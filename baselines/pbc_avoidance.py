@@ -1,0 +1,414 @@
+r"""A formation follower that avoids collisions: the converging position follower with barrier potentials.
+
+**Plant and notation.** Follower i's mass centre :math:`p_i` obeys :math:`\dot p_i = T(\theta_i)\nu_i` (T invertible,
+:mod:`baselines.pbc_position_follower`) and :math:`M\dot\nu_i = (J_{22} - R_{22})\nu_i + u_i` (paper eq. (24),
+:mod:`pbc_envs.dynamics`). It is a disc of radius :math:`R_i`; the other bodies j (robots, the leader included,
+and static obstacles) are discs of centre :math:`c_j` and radius :math:`R_j` (:mod:`pbc_envs.formation_v1`). The
+*clearance* (surface gap) is :math:`g_{ij} = |p_i - c_j| - R_i - R_j`; contact is :math:`g_{ij} = 0`.
+
+**Barrier.** For a detection distance δ > 0 and a weight κ > 0 (m²), with :math:`s = g/\delta`,
+
+.. math::
+
+    \beta(g) = \begin{cases} \tfrac{\kappa}{3}\,(1/s - 1)^3 & 0 < g < \delta \\ 0 & g \ge \delta \end{cases},
+    \qquad \beta'(g) = -\tfrac{\kappa}{\delta}\,\frac{(1/s - 1)^2}{s^2}, \qquad
+    \beta''(g) = \tfrac{2\kappa}{\delta^2}\Bigl(\frac{1/s - 1}{s^4} + \frac{(1/s-1)^2}{s^3}\Bigr),
+
+a Khatib-type repulsive potential (O. Khatib, *Real-time obstacle avoidance for manipulators and mobile
+robots*, IJRR 5(1), 1986; the avoidance functions of D. M. Stipanović et al., *Cooperative avoidance control for
+multiagent systems*, J. Dyn. Sys. Meas. Control 129(5), 2007, have the same shape): β ≥ 0, β → ∞ as g → 0⁺,
+β ≡ 0 for g ≥ δ, and β is C² across g = δ (β, β', β'' all vanish there), so the law below is continuous.
+Follower i's avoidance potential sums it over the bodies it sees,
+:math:`\Phi_i = \sum_j \beta(g_{ij})`, with gradient and Hessian in :math:`p_i` (:math:`n_{ij} = (p_i - c_j)/
+|p_i - c_j|`, pointing away from body j)
+
+.. math::
+
+    \nabla_{p_i}\beta(g_{ij}) = \beta'(g_{ij})\,n_{ij}, \qquad
+    \nabla^2 = \beta''\,n n^\top + \frac{\beta'}{|p_i - c_j|}\,(I - n n^\top).
+
+**The law.** The position follower of :mod:`baselines.pbc_position_follower` with the barrier added to its
+potential and its gradient added to the error that shapes the desired velocity: with
+:math:`e_i = p_i - p^*_i`, :math:`p^*_i = p_L + r_i` and :math:`\dot p^*_i = \dot p_L = T(\theta_L)\nu_L` (the
+offsets are constant in the world frame),
+
+.. math::
+
+    z_i = e_i + \nabla_{p_i}\Phi_i, \qquad w_i = \dot p^*_i - k_e\,\sigma(z_i), \qquad \nu^*_i = T(\theta_i)^{-1} w_i,
+    \qquad \sigma(z) = \frac{z}{\sqrt{1 + |z|^2/\rho^2}},
+
+    V_i = k_p\bigl(\tfrac12|e_i|^2 + \Phi_i\bigr), \qquad
+    \hat H_i = \tfrac12 \bar y_i^\top M \bar y_i + V_i, \qquad \bar y_i = \nu_i - \nu^*_i,
+
+    u_i = -(J_{22} - R_{22})\nu^*_i + M\dot\nu^*_i - T(\theta_i)^\top k_p z_i - C\bar y_i ,
+
+Theorem 1's input (:mod:`baselines.theorem1`, paper eqs. (11)–(17)) with :math:`\gamma = -M^{1/2}\nu^*`,
+:math:`\Psi = p` and :math:`\nabla W = k_p z_i`. :math:`\dot\nu^*_i` is the total derivative along the motion; it
+needs :math:`\ddot p^*_i` (the leader's acceleration) and :math:`\dot z_i = \dot e_i + \sum_j \nabla^2\beta_{ij}
+(\dot p_i - \dot c_j)`, i.e. the other bodies' velocities :math:`\dot c_j` (0 for obstacles).
+
+**Energy balance of one follower.** As in Theorem 1 (J22 skew), :math:`\tfrac{d}{dt}\tfrac12\bar y^\top M\bar y =
+-\bar y^\top(C + R_{22})\bar y - k_p z_i^\top T\bar y_i`, and with :math:`\dot p_i = T\bar y_i + w_i`
+
+.. math::
+
+    \frac{dV_i}{dt} = k_p\bigl(e_i^\top(\dot p_i - \dot p^*_i) + \nabla\Phi_i^\top\dot p_i\bigr)
+        + k_p\sum_j \nabla_{c_j}\beta_{ij}^\top\dot c_j
+      = k_p z_i^\top T\bar y_i + k_p z_i^\top w_i - k_p e_i^\top \dot p^*_i
+        - k_p\sum_j \nabla_{p_i}\beta_{ij}^\top \dot c_j ,
+
+    \frac{d\hat H_i}{dt} = -\bar y_i^\top(C + R_{22})\bar y_i - k_p k_e\, z_i^\top\sigma(z_i)
+        + k_p\sum_j \beta'(g_{ij})\, n_{ij}^\top\bigl(\dot p^*_i - \dot c_j\bigr).
+
+The last term is the barrier's rate along the *feed-forward*: it is ≤ 0 unless the formation's motion
+:math:`\dot p^*_i` closes the gap to body j faster than j moves away. Consequences:
+
+* **Static obstacles, target at rest** (:math:`\dot p^*_i = 0`, e.g. the stabilizing leader at its goal):
+  :math:`d\hat H_i/dt = -\bar y^\top(C+R_{22})\bar y - k_pk_e z^\top\sigma(z) \le 0`. Ĥ_i is a storage function, so
+  :math:`k_p\beta(g_{ik}) \le \hat H_i(0)` for all t: the clearance stays above the g solving
+  :math:`k_p\beta(g) = \hat H_i(0)` (> 0): **no contact**, whatever the start (if collision-free).
+* **Robots, joint storage** (every follower runs this law, each pairwise barrier counted once):
+
+  .. math::
+
+      S = \sum_i \Bigl[\tfrac12\bar y_i^\top M\bar y_i + \tfrac{k_p}{2}|e_i|^2 + k_p\Phi^{\rm obs}_i
+          + k_p\beta(g_{iL})\Bigr] + k_p\sum_{i<j} \beta(g_{ij}),
+
+      \frac{dS}{dt} = \sum_i\Bigl[-\bar y_i^\top(C + R_{22})\bar y_i - k_pk_e z_i^\top\sigma(z_i)\Bigr]
+          + k_p\sum_i \nabla_{p_i}\Phi^{\rm obs}_i{}^\top \dot p_L .
+
+  Each follower's law accounts for its own motion in every pair it is in (:math:`\nabla_{p_i}\beta_{ij}^\top\dot p_i
+  + \nabla_{p_j}\beta_{ij}^\top\dot p_j = \tfrac{d}{dt}\beta_{ij}`), and the common feed-forward
+  :math:`\dot p^*_i = \dot p_L` drops out of every *robot* pair because :math:`\beta(g_{ij})` depends on
+  :math:`p_i - p_j` only (:math:`(\nabla_{p_i} + \nabla_{p_j})\beta_{ij} = 0`). The leader does not react to the
+  followers: a leader–follower pair is the follower's full responsibility, and it is the same cancellation with
+  the leader's velocity as the feed-forward (:math:`\nabla_{p_i}\beta_{iL}^\top\dot p_L + \nabla_{p_L}\beta_{iL}^\top
+  \dot p_L = 0`). So **without obstacles S is non-increasing for every leader motion** (the leader under any law,
+  its input bounded or not): no two robots ever touch, from any collision-free start, since
+  :math:`k_p\beta(g) \le S(0)` for every pair.
+* **Obstacles with a moving formation**: the residual :math:`k_p\sum_{i,k}\beta'(g_{ik})n_{ik}^\top\dot p_L` is
+  positive while the leader's motion carries follower i's slot towards obstacle k, and it is unbounded as the gap
+  closes (β' → −∞), so S is **not** guaranteed to be non-increasing: a leader driving the formation through an
+  obstacle can, in principle, push a follower into it. Near contact the dissipation
+  :math:`k_pk_e z^\top\sigma(z) \to k_pk_e\rho|z|` with :math:`|z| \approx |\beta'|` dominates the residual
+  :math:`k_p|\beta'||\dot p_L|` whenever :math:`|\dot p_L| < k_e\rho` and the obstacle's gradient is not cancelled
+  by another body's (a follower squeezed between two bodies, or between a body and its target, has no such
+  bound): a sufficient *local* condition, not a proof. The leader itself is not covered: it follows its own law
+  (:class:`~baselines.pbc_stabilizer.PBCStabilizer` / :class:`~baselines.pbc_tracker.PBCTracker`) and avoids
+  nothing, so a reference through an obstacle collides the leader; only the followers avoid.
+
+What it assumes, as :mod:`baselines.pbc_position_follower`: the nominal model (M, d, R22 compensated), the
+leader's acceleration and every sensed body's velocity known, continuous time, and no saturation of u (the
+barrier's :math:`M\dot\nu^*` grows without bound as a gap closes; the env clips the action to ±1). The formation
+is also shifted where a slot lies within δ of another body: the equilibria satisfy :math:`e_i = -\nabla\Phi_i`
+(the paper's stabilizing slots leave 0.15 m between the leader's and a follower's bodies, so δ > 0.15 m moves them).
+
+**In the env** (:class:`AvoidanceFollower`, ``PBCFormation.for_env(env, avoidance=True)`` on a
+:mod:`pbc_envs.formation_v1` env with ``follower_observation="leader_state"``): the law acts on the follower's
+observation. The bodies come from its sensing block: each valid row gives the body's centre relative to the
+follower (body frame, rotated to the world frame with the follower's own θ) and its clearance g, hence the
+contact distance :math:`R_i + R_j = |p_i - c_j| - g`; the leader's position, velocity and acceleration come from the
+leader block. The sensing block carries no velocities: every sensed robot is taken to move with the leader
+(:math:`\dot c_j = \dot p_L`, exact for the leader and for a follower in its slot), and robot rows are told from
+obstacle rows by their block. Bodies beyond ``sensing_radius`` and beyond ``max_neighbours`` / ``max_obstacles``
+rows are not seen, so δ must not exceed ``sensing_radius`` (``for_env`` checks it). The law is emulated at the
+env's control period (the input of the sample held), not in a sampled-data form. A start that already overlaps
+(g ≤ 0) has no finite barrier: g is floored at ``CLEARANCE_FLOOR`` · δ there, so the push is large but finite.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from baselines.pbc_position_follower import PositionTrackingGains, point_acceleration, point_velocity
+from baselines.policy import ObservationPolicy
+from baselines.theorem1 import passive_output, passivity_based_input, storage_function
+from pbc_envs import formation_v0, formation_v1, tasks
+from pbc_envs.dynamics import RobotParams, inertia_sqrt
+from pbc_envs.robot_tasks import ACTION_LIMITS
+
+__all__ = [
+    "AvoidanceGains",
+    "CLEARANCE_FLOOR",
+    "barrier",
+    "barrier_derivatives",
+    "avoidance_terms",
+    "avoidance_input",
+    "avoidance_storage",
+    "avoidance_output",
+    "pair_barrier",
+    "AvoidanceFollower",
+]
+
+#: Clearances are floored at this fraction of δ (an overlapping body gives a large but finite barrier).
+CLEARANCE_FLOOR = 1e-3
+#: Largest detection distance (m) and barrier weight (m²) accepted.
+MAX_DETECTION_DISTANCE = 100.0
+MAX_BARRIER_WEIGHT = 1e6
+
+
+@dataclass(frozen=True)
+class AvoidanceGains(PositionTrackingGains):
+    """Gains of the avoidance follower: :class:`~baselines.pbc_position_follower.PositionTrackingGains` (k_p, k_e,
+    ρ, C) plus the barrier (module docstring). Not a law of the paper; the defaults are set by hand.
+
+    Attributes:
+        barrier_weight: κ of β(g) = κ/3 (δ/g − 1)³ (m²), in (0, 1e6].
+        detection_distance: δ (m), the clearance beyond which the barrier vanishes, in (0, 100].
+    """
+
+    barrier_weight: float = 1e-3
+    detection_distance: float = 0.5
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name, high in (("barrier_weight", MAX_BARRIER_WEIGHT), ("detection_distance", MAX_DETECTION_DISTANCE)):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float | np.floating) and np.isfinite(value) and 0.0 < value <= high):
+                raise ValueError(f"AvoidanceGains.{name} must lie in (0, {high:g}], got {value!r}")
+
+
+def barrier_derivatives(clearance: ArrayLike, gains: AvoidanceGains) -> tuple[NDArray, NDArray, NDArray]:
+    """``(β, β', β'')`` of the clearances g (any shape; module docstring), 0 for g ≥ δ, g floored at
+    ``CLEARANCE_FLOOR`` · δ."""
+    delta, kappa = gains.detection_distance, gains.barrier_weight
+    s = np.maximum(np.asarray(clearance, dtype=np.float64) / delta, CLEARANCE_FLOOR)
+    active = s < 1.0
+    a = np.where(active, 1.0 / s - 1.0, 0.0)  # 1/s − 1 ≥ 0
+    value = kappa / 3.0 * a**3
+    first = -kappa / delta * a**2 / s**2
+    second = 2.0 * kappa / delta**2 * (a / s**4 + a**2 / s**3)
+    return value, first, second
+
+
+def barrier(clearance: ArrayLike, gains: AvoidanceGains) -> NDArray[np.float64]:
+    """β(g) (any shape)."""
+    return barrier_derivatives(clearance, gains)[0]
+
+
+def pair_barrier(positions: NDArray, radii: NDArray, gains: AvoidanceGains) -> NDArray[np.float64]:
+    """β of every pair of discs (n, n), 0 on the diagonal: what a joint storage sums over i < j."""
+    delta = positions[:, None, :] - positions[None, :, :]
+    gap = np.hypot(delta[..., 0], delta[..., 1]) - radii[:, None] - radii[None, :]
+    np.fill_diagonal(gap, np.inf)
+    return barrier(gap, gains)
+
+
+def _barrier_field(p, p_dot, centres, centre_velocities, contact, valid, gains):
+    """Φ (N,), ∇Φ (N, 2) and d/dt ∇Φ (N, 2) of follower positions p (N, 2) against bodies (N, m, ·)."""
+    offset = p[:, None, :] - centres
+    distance = np.maximum(np.hypot(offset[..., 0], offset[..., 1]), 1e-12)
+    normal = offset / distance[..., None]
+    value, first, second = barrier_derivatives(distance - contact, gains)
+    mask = np.asarray(valid, dtype=bool)
+    value, first, second = (np.where(mask, x, 0.0) for x in (value, first, second))
+    gradient = np.sum(first[..., None] * normal, axis=1)
+    relative = p_dot[:, None, :] - centre_velocities
+    along = np.sum(normal * relative, axis=-1, keepdims=True)
+    # ∇²β (ṗ_i − ċ_j) = β'' n (nᵀ ṙ) + β'/|Δ| (ṙ − n (nᵀ ṙ))
+    rate = second[..., None] * normal * along + (first / distance)[..., None] * (relative - normal * along)
+    return value.sum(axis=1), gradient, rate.sum(axis=1)
+
+
+def avoidance_terms(
+    q: NDArray,
+    nu: NDArray,
+    target: NDArray,
+    target_velocity: NDArray,
+    target_acceleration: NDArray,
+    centres: NDArray,
+    centre_velocities: NDArray,
+    contact: NDArray,
+    valid: NDArray,
+    gains: AvoidanceGains,
+    params: RobotParams,
+):
+    """γ = −M^{1/2}ν*, γ̇, z = e + ∇Φ, Φ and ∂Ψ/∂q of the law (module docstring).
+
+    Args:
+        q, nu: Followers' poses (N, 3) and body velocities (N, 2).
+        target, target_velocity, target_acceleration: p*, ṗ*, p̈* (N, 2).
+        centres, centre_velocities: The bodies each follower avoids, world frame (N, m, 2) (m: bodies per row).
+        contact: Centre distance at contact R_i + R_j (N, m) (m). valid: Which bodies count (N, m) (bool).
+        gains: :class:`AvoidanceGains`. params: Nominal robot parameters.
+
+    Returns:
+        ``(γ (N, 2), γ̇ (N, 2), z (N, 2), Φ (N,), ∂Ψ/∂q (N, 2, 3))``.
+    """
+    d, rate, radius = params.d, gains.approach_rate, gains.approach_radius
+    theta = q[..., 2]
+    cos, sin = np.cos(theta), np.sin(theta)
+    p_dot = point_velocity(theta, nu, d)
+    potential, gradient, gradient_rate = _barrier_field(
+        q[..., :2], p_dot, centres, centre_velocities, contact, valid, gains
+    )
+    z = q[..., :2] - target + gradient
+    z_rate = p_dot - target_velocity + gradient_rate
+    stretch = 1.0 + np.sum(z * z, axis=-1, keepdims=True) / radius**2
+    saturated = z / np.sqrt(stretch)
+    along = np.sum(z * z_rate, axis=-1, keepdims=True)
+    saturated_rate = (z_rate - z * along / (radius**2 * stretch)) / np.sqrt(stretch)
+    wanted = target_velocity - rate * saturated
+    wanted_rate = target_acceleration - rate * saturated_rate
+    wx, wy = wanted[..., 0], wanted[..., 1]
+    nu_star = np.stack([cos * wx + sin * wy, (cos * wy - sin * wx) / d], axis=-1)
+    omega = nu[..., 1]
+    wx_dot, wy_dot = wanted_rate[..., 0], wanted_rate[..., 1]
+    nu_star_rate = np.stack(
+        [
+            omega * (-sin * wx + cos * wy) + cos * wx_dot + sin * wy_dot,
+            (omega * (-sin * wy - cos * wx) + cos * wy_dot - sin * wx_dot) / d,
+        ],
+        axis=-1,
+    )
+    sqrt_inertia = inertia_sqrt(params)
+    jacobian = np.zeros(theta.shape + (2, 3))
+    jacobian[..., 0, 0] = 1.0
+    jacobian[..., 1, 1] = 1.0
+    return -sqrt_inertia * nu_star, -sqrt_inertia * nu_star_rate, z, potential, jacobian
+
+
+def avoidance_input(
+    q: NDArray,
+    nu: NDArray,
+    target: NDArray,
+    target_velocity: NDArray,
+    target_acceleration: NDArray,
+    centres: NDArray,
+    centre_velocities: NDArray,
+    contact: NDArray,
+    valid: NDArray,
+    gains: AvoidanceGains,
+    params: RobotParams,
+    nominal_damping: ArrayLike = 0.0,
+) -> NDArray[np.float64]:
+    """The input u = [u1, u2] (N, N·m) of the law, shape (N, 2) (arguments: :func:`avoidance_terms`)."""
+    gamma, gamma_rate, z, _, jacobian = avoidance_terms(
+        q, nu, target, target_velocity, target_acceleration, centres, centre_velocities, contact, valid, gains, params
+    )
+    force = gains.position_weight * z
+    return passivity_based_input(
+        q, nu, gamma, gamma_rate, jacobian, force, gains.damping_matrix, params, nominal_damping
+    )
+
+
+def avoidance_storage(
+    q: NDArray,
+    nu: NDArray,
+    target: NDArray,
+    target_velocity: NDArray,
+    centres: NDArray,
+    contact: NDArray,
+    valid: NDArray,
+    gains: AvoidanceGains,
+    params: RobotParams,
+) -> NDArray[np.float64]:
+    """Follower i's Ĥ_i = ½ȳᵀMȳ + k_p(½|e|² + Φ_i) with every body of its rows in Φ_i, shape (N,).
+
+    ν* does not depend on the bodies' velocities (only ν̇* does), so none are needed. The joint storage S of the
+    module docstring is the sum of these with each robot pair counted once (:func:`pair_barrier`).
+    """
+    zeros = np.zeros_like(target_velocity)
+    gamma, _, z, potential, _ = avoidance_terms(
+        q, nu, target, target_velocity, zeros, centres, np.zeros_like(centres), contact, valid, gains, params
+    )
+    error = q[..., :2] - target
+    shaped = gains.position_weight * (0.5 * np.sum(error * error, axis=-1) + potential)
+    return storage_function(nu, gamma, shaped, params)
+
+
+def avoidance_output(
+    q: NDArray,
+    nu: NDArray,
+    target: NDArray,
+    target_velocity: NDArray,
+    centres: NDArray,
+    contact: NDArray,
+    valid: NDArray,
+    gains: AvoidanceGains,
+    params: RobotParams,
+) -> NDArray[np.float64]:
+    """The passive output ȳ = ν − ν*, shape (N, 2)."""
+    zeros = np.zeros_like(target_velocity)
+    gamma, _, _, _, _ = avoidance_terms(
+        q, nu, target, target_velocity, zeros, centres, np.zeros_like(centres), contact, valid, gains, params
+    )
+    return passive_output(nu, gamma, params)
+
+
+class AvoidanceFollower(ObservationPolicy):
+    """The avoidance law on :mod:`pbc_envs.formation_v1` follower observations (module docstring, "In the env").
+
+    Args:
+        mode: The env's mode. n_neighbours, n_obstacles: Rows of the sensing block (the env's ``max_neighbours``,
+            ``max_obstacles``), each >= 0.
+        params, action_limits, gains, nominal_damping: As :class:`~baselines.policy.ObservationPolicy`; ``gains`` an
+            :class:`AvoidanceGains` (defaults if None).
+
+    The observation is ``[own block, sensing block, ν̇_L, leader block]`` (``follower_observation="leader_state"``).
+    """
+
+    gains_class = AvoidanceGains
+
+    def __init__(
+        self,
+        mode: str,
+        n_neighbours: int,
+        n_obstacles: int,
+        params: RobotParams | None = None,
+        action_limits: ArrayLike = ACTION_LIMITS,
+        gains: AvoidanceGains | None = None,
+        nominal_damping: ArrayLike = 0.0,
+    ) -> None:
+        super().__init__(params, action_limits, gains, nominal_damping)
+        if mode not in formation_v0.MODES:
+            raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
+        for name, value in (("n_neighbours", n_neighbours), ("n_obstacles", n_obstacles)):
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
+                raise ValueError(f"{name} must be an integer >= 0 (sensing rows), got {value!r}")
+        self.mode = mode
+        self.n_neighbours, self.n_obstacles = int(n_neighbours), int(n_obstacles)
+        self.own_dim = tasks.STABILIZE_OBS_DIM if mode == "stabilize" else tasks.TRACK_OBS_DIM
+        self.sensing_dim = formation_v1.SENSING_ROW_DIM * (self.n_neighbours + self.n_obstacles)
+        self.observation_dim = (
+            self.own_dim + self.sensing_dim + formation_v0.LEADER_ACCELERATION_DIM + formation_v0.LEADER_BLOCK_DIM
+        )
+
+    def split(self, observation: NDArray):
+        """``(q, ν, p*, ṗ*, p̈*, centres, velocities, contact, valid)`` of a batch of observations (N, dim): the
+        arguments of :func:`avoidance_input`."""
+        obs = np.asarray(observation, dtype=np.float64)
+        q = np.stack([obs[:, 0], obs[:, 1], np.arctan2(obs[:, 3], obs[:, 2])], axis=-1)
+        nu = obs[:, 4:6]
+        relative, leader_nu, offsets = formation_v0.split_leader_block(obs)
+        leader_theta = tasks.wrap_angle(q[:, 2] + relative[:, 2])
+        d = self.params.d
+        target = q[:, :2] + relative[:, :2] + offsets[:, :2]
+        velocity = point_velocity(leader_theta, leader_nu, d)
+        acceleration = point_acceleration(leader_theta, leader_nu, formation_v0.leader_acceleration(obs), d)
+        rows = obs[:, self.own_dim : self.own_dim + self.sensing_dim].reshape(
+            len(obs), -1, formation_v1.SENSING_ROW_DIM
+        )
+        cos, sin = np.cos(q[:, 2])[:, None], np.sin(q[:, 2])[:, None]
+        world = np.stack([cos * rows[..., 0] - sin * rows[..., 1], sin * rows[..., 0] + cos * rows[..., 1]], axis=-1)
+        centres = q[:, None, :2] + world
+        contact = np.hypot(world[..., 0], world[..., 1]) - rows[..., 2]
+        valid = rows[..., 3] > 0.5
+        robots = np.arange(rows.shape[1]) < self.n_neighbours
+        # No velocities are sensed: every robot is taken to move with the leader (ċ_j = ṗ_L), obstacles rest.
+        velocities = np.where(robots[None, :, None], velocity[:, None, :], 0.0)
+        return q, nu, target, velocity, acceleration, centres, velocities, contact, valid
+
+    def control(self, observation: NDArray) -> NDArray[np.float64]:
+        return avoidance_input(*self.split(observation), self.gains, self.params, self.nominal_damping)
+
+    def storage(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, target, velocity, _, centres, _, contact, valid = self.split(observation)
+        return avoidance_storage(q, nu, target, velocity, centres, contact, valid, self.gains, self.params)
+
+    def output(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, target, velocity, _, centres, _, contact, valid = self.split(observation)
+        return avoidance_output(q, nu, target, velocity, centres, contact, valid, self.gains, self.params)

@@ -1,0 +1,209 @@
+"""The avoidance follower (baselines.pbc_avoidance): barrier derivatives, the storage along solve_ivp, the env."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from baselines import PBCFormation
+from baselines.pbc_avoidance import (
+    AvoidanceFollower,
+    AvoidanceGains,
+    avoidance_input,
+    avoidance_storage,
+    barrier_derivatives,
+    pair_barrier,
+)
+from baselines.pbc_position_follower import point_acceleration, point_velocity, position_tracking_input
+from baselines.pbc_stabilizer import StabilizerGains, stabilizer_input
+from baselines.pbc_tracker import TrackerGains, tracker_input
+from pbc_envs import dynamics, formation_v1
+from pbc_envs.references import CircleReference
+
+PARAMS = dynamics.RobotParams()
+GAINS = AvoidanceGains()
+RADIUS = formation_v1.body_radius(PARAMS)
+
+
+def test_barrier_is_c2_vanishes_beyond_detection_and_blows_up_at_contact():
+    delta = GAINS.detection_distance
+    g = np.linspace(0.01, 0.8, 4001)
+    value, first, second = barrier_derivatives(g, GAINS)
+    step = g[1] - g[0]
+    np.testing.assert_allclose(np.gradient(value, step)[5:-5], first[5:-5], rtol=2e-3, atol=1e-6)
+    np.testing.assert_allclose(np.gradient(first, step)[5:-5], second[5:-5], rtol=2e-3, atol=1e-4)
+    beyond = g >= delta
+    assert np.all(value[beyond] == 0) and np.all(first[beyond] == 0) and np.all(second[beyond] == 0)
+    edge = barrier_derivatives(np.array([delta * (1 - 1e-6)]), GAINS)
+    assert max(abs(float(x[0])) for x in edge) < 1e-7  # β, β', β'' → 0 at g = δ: C²
+    assert np.all(np.diff(value[~beyond]) < 0)
+    near = barrier_derivatives(np.array([2e-3, 4e-3]) * delta, GAINS)[0]
+    assert near[0] > 1e4 and near[0] / near[1] > 7.5  # ~ (δ/g)³ as g → 0
+
+
+@pytest.mark.parametrize("field", ["detection_distance", "barrier_weight"])
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.inf, 1e7])
+def test_gains_are_validated(field, bad):
+    with pytest.raises(ValueError, match=field):
+        AvoidanceGains(**{field: bad})
+
+
+# --- the closed loop along solve_ivp: the leader under its law, every follower under the avoidance law ------------
+
+
+def _closed_loop(offsets, obstacles, leader_law, avoid=True):
+    """``f(t, x)`` of n = 1 + len(offsets) robots; the followers sense every other robot and every obstacle."""
+    n = 1 + len(offsets)
+    stab, track, reference = StabilizerGains(), TrackerGains(), CircleReference()
+
+    def leader_input(t, states):
+        q, nu = states[:1, :3], states[:1, 3:]
+        if leader_law == "rest":
+            return np.zeros((1, 2))
+        if leader_law == "stabilize":
+            return stabilizer_input(q, nu, np.sin(t), np.cos(t), stab, PARAMS)
+        sample = reference(t)
+        return tracker_input(q, nu, sample.pose, sample.velocity, sample.acceleration, track, PARAMS)
+
+    def bodies(states):
+        p = states[:, :2]
+        velocity = point_velocity(states[:, 2], states[:, 3:], PARAMS.d)
+        rows, centres, velocities, contact = [], [], [], []
+        for i in range(1, n):
+            others = [j for j in range(n) if j != i]
+            centres.append(np.concatenate([p[others], obstacles[:, :2]]))
+            velocities.append(np.concatenate([velocity[others], np.zeros((len(obstacles), 2))]))
+            contact.append(np.concatenate([np.full(n - 1, 2 * RADIUS), RADIUS + obstacles[:, 2]]))
+            rows.append(i)
+        valid = np.ones((n - 1, n - 1 + len(obstacles)), dtype=bool)
+        return np.array(centres), np.array(velocities), np.array(contact), valid
+
+    def field(t, x):
+        states = x.reshape(n, 5)
+        u = np.empty((n, 2))
+        u[:1] = leader_input(t, states)
+        leader_rate = dynamics.vector_field(states[:1], u[:1], PARAMS)[0]
+        theta_l, nu_l = states[0, 2], states[0, 3:]
+        target = states[0, :2] + offsets
+        velocity = np.broadcast_to(point_velocity(theta_l, nu_l, PARAMS.d), target.shape)
+        acceleration = np.broadcast_to(point_acceleration(theta_l, nu_l, leader_rate[3:], PARAMS.d), target.shape)
+        q, nu = states[1:, :3], states[1:, 3:]
+        if avoid:
+            u[1:] = avoidance_input(q, nu, target, velocity, acceleration, *bodies(states), GAINS, PARAMS)
+        else:
+            u[1:] = position_tracking_input(q, nu, target, velocity, acceleration, GAINS, PARAMS)
+        return dynamics.vector_field(states, u, PARAMS).ravel()
+
+    def joint_storage(x):
+        """S = Σ_i Ĥ_i with each follower pair counted once (module docstring): Ĥ_i holds every pair of i."""
+        states = x.reshape(n, 5)
+        theta_l, nu_l = states[0, 2], states[0, 3:]
+        target = states[0, :2] + offsets
+        velocity = np.broadcast_to(point_velocity(theta_l, nu_l, PARAMS.d), target.shape)
+        centres, _, contact, valid = bodies(states)
+        own = avoidance_storage(
+            states[1:, :3], states[1:, 3:], target, velocity, centres, contact, valid, GAINS, PARAMS
+        )
+        pairs = pair_barrier(states[1:, :2], np.full(n - 1, RADIUS), GAINS)
+        return float(own.sum() - GAINS.position_weight * np.triu(pairs, 1).sum())
+
+    return field, joint_storage
+
+
+def _clearance(x, n, obstacles):
+    states = x.reshape(n, 5)
+    _, robot, _, obstacle = formation_v1.clearances(states[:, :2], np.full(n, RADIUS), obstacles)
+    return float(min(robot.min(), obstacle.min(initial=np.inf)))
+
+
+def _integrate(start, offsets, obstacles, leader_law, seconds, avoid=True):
+    field, storage = _closed_loop(offsets, obstacles, leader_law, avoid)
+    times = np.linspace(0.0, seconds, int(seconds * 50) + 1)
+    solution = solve_ivp(field, (0.0, seconds), start.ravel(), "DOP853", t_eval=times, rtol=1e-10, atol=1e-10)
+    n = len(start)
+    clearance = np.array([_clearance(solution.y[:, k], n, obstacles) for k in range(len(times))])
+    storages = np.array([storage(solution.y[:, k]) for k in range(len(times))]) if avoid else None
+    return solution, clearance, storages
+
+
+# Head-on: two followers whose slots are each other's starts, 0.4 m of lateral offset; the leader far off.
+HEAD_ON_START = np.array([[0.0, -20.0, 0.0, 0.0, 0.0], [-6.0, 0.0, 0.0, 0.0, 0.0], [6.0, 0.4, np.pi, 0.0, 0.0]])
+HEAD_ON_OFFSETS = np.array([[6.0, 20.0], [-6.0, 20.4]])
+# A follower aimed at an obstacle that stands between it and its slot; the leader at rest.
+OBSTACLE = np.array([[0.0, 0.1, 1.0]])
+AIMED_START = np.array([[0.0, -20.0, 0.0, 0.0, 0.0], [-6.0, 0.0, 0.0, 0.0, 0.0]])
+AIMED_OFFSETS = np.array([[6.0, 20.0]])
+
+
+@pytest.mark.parametrize(
+    ("start", "offsets", "obstacles", "leader_law"),
+    [
+        (HEAD_ON_START, HEAD_ON_OFFSETS, np.zeros((0, 3)), "rest"),
+        (HEAD_ON_START, HEAD_ON_OFFSETS, np.zeros((0, 3)), "stabilize"),  # a moving leader: S still monotone
+        (AIMED_START, AIMED_OFFSETS, OBSTACLE, "rest"),
+    ],
+    ids=["head-on", "head-on-moving-leader", "aimed-at-obstacle"],
+)
+def test_storage_never_rises_and_no_contact_where_the_plain_law_collides(start, offsets, obstacles, leader_law):
+    seconds = 30.0
+    _, plain, _ = _integrate(start, offsets, obstacles, leader_law, seconds, avoid=False)
+    assert plain[0] > 0 and plain.min() < 0  # the converging follower without barriers collides
+    solution, clearance, storages = _integrate(start, offsets, obstacles, leader_law, seconds)
+    assert solution.success
+    assert np.max(np.diff(storages)) <= 1e-9 * storages[0]
+    assert clearance.min() > 0
+    assert clearance.min() < GAINS.detection_distance  # the barrier did the work
+    # The bound of the storage: k_p β(g) ≤ S(0) for every gap.
+    floor = barrier_derivatives(clearance.min(), GAINS)[0]
+    assert GAINS.position_weight * floor <= storages[0] * (1 + 1e-9)
+
+
+def test_crossing_under_a_tracking_leader_keeps_the_joint_storage_monotone():
+    """No obstacles, the leader on the circle (moving throughout): S never rises for every leader motion."""
+    start = np.array([[1.0, 0.0, np.pi / 2, 0.0, 0.0], [4.0, 3.0, 0.0, 0.0, 0.0], [-2.0, 3.0, 0.0, 0.0, 0.0]])
+    offsets = np.array([[-3.0, -3.0], [3.0, -3.0]])  # crossing: each follower starts near the other's slot
+    _, plain, _ = _integrate(start, offsets, np.zeros((0, 3)), "track", 20.0, avoid=False)
+    solution, clearance, storages = _integrate(start, offsets, np.zeros((0, 3)), "track", 20.0)
+    assert solution.success
+    assert np.max(np.diff(storages)) <= 1e-9 * storages[0]
+    assert clearance.min() > 0 and clearance.min() < plain.min() + 10  # sanity: it ran
+    states = solution.y[:, -1].reshape(3, 5)
+    assert np.all(np.hypot(*(states[1:, :2] - states[0, :2] - offsets).T) < 0.1)  # and the formation forms
+
+
+# --- the env ------------------------------------------------------------------------------------------------
+
+
+def test_for_env_reads_the_sensing_block_and_matches_the_state_law():
+    env = formation_v1.parallel_env(mode="track", layout="narrow-passage", follower_observation="leader_state", dt=0.05)
+    observations, _ = env.reset(seed=3)
+    policy = PBCFormation.for_env(env, avoidance=True)
+    for _ in range(150):  # into the passage, where the barriers act
+        observations, *_ = env.step(policy.act(observations))
+    follower = policy.follower
+    assert isinstance(follower, AvoidanceFollower)
+    name = env.followers[0]
+    q, nu, target, velocity, acceleration, centres, velocities, contact, valid = follower.split(
+        np.asarray(observations[name], dtype=np.float64)[None]
+    )
+    states = env.states
+    np.testing.assert_allclose(q[0, :2], states[1, :2], atol=1e-4)
+    sensed = centres[0][valid[0]]
+    bodies = np.concatenate([states[:, :2], env.obstacle_array[:, :2]])
+    for centre in sensed:  # every sensed centre is a robot or an obstacle
+        assert np.min(np.hypot(*(bodies - centre).T)) < 1e-3
+    radii = contact[0][valid[0]]
+    expected = {round(2 * RADIUS, 2), round(RADIUS + formation_v1.PASSAGE_OBSTACLE_RADIUS, 2)}
+    assert set(np.round(radii, 2)) <= expected
+
+
+def test_for_env_refuses_what_it_cannot_do():
+    env = formation_v1.parallel_env(mode="track", layout="paper")
+    with pytest.raises(ValueError, match="leader_state"):
+        PBCFormation.for_env(env, avoidance=True)
+    env = formation_v1.parallel_env(mode="track", follower_observation="leader_state", sensing_radius=0.2)
+    with pytest.raises(ValueError, match="sensing_radius"):
+        PBCFormation.for_env(env, avoidance=True)
+    from pbc_envs import formation_v0
+
+    with pytest.raises(TypeError, match="formation_v1"):
+        PBCFormation.for_env(formation_v0.parallel_env(follower_observation="leader_state"), avoidance=True)
