@@ -145,6 +145,8 @@ __all__ = [
 
 #: Clearances are floored at this fraction of δ (an overlapping body gives a large but finite barrier).
 CLEARANCE_FLOOR = 1e-3
+#: A sensed robot whose centre lies within this distance (m) of the leader block's position is the leader.
+LEADER_MATCH = 1e-2
 #: Largest detection distance (m) and barrier weight (m²) accepted.
 MAX_DETECTION_DISTANCE = 100.0
 MAX_BARRIER_WEIGHT = 1e6
@@ -158,10 +160,19 @@ class AvoidanceGains(PositionTrackingGains):
     Attributes:
         barrier_weight: κ of β(g) = κ/3 (δ/g − 1)³ (m²), in (0, 1e6].
         detection_distance: δ (m), the clearance beyond which the barrier vanishes, in (0, 100].
+        keep_slots: In the env (:class:`AvoidanceFollower`), the leader–follower pair's δ is
+            ``min(δ, |r_i| − R_i − R_L)``, the gap the formation itself leaves, so the barrier never acts at the
+            slot and the formation's equilibria stay those of the leader-tracking law (default False: δ for every
+            pair, the slot shifted where it lies within δ of the leader; the paper's stabilizing slots leave 0.15 m).
+
+    ``approach_radius`` defaults to 2 m here (0.5 m in the position follower): the follower's speed relative to the
+    formation, which is also its escape speed from a body, is at most k_e ρ.
     """
 
-    barrier_weight: float = 1e-3
-    detection_distance: float = 0.5
+    approach_radius: float = 2.0
+    barrier_weight: float = 0.1
+    detection_distance: float = 2.0
+    keep_slots: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -169,12 +180,17 @@ class AvoidanceGains(PositionTrackingGains):
             value = getattr(self, name)
             if not (isinstance(value, int | float | np.floating) and np.isfinite(value) and 0.0 < value <= high):
                 raise ValueError(f"AvoidanceGains.{name} must lie in (0, {high:g}], got {value!r}")
+        if not isinstance(self.keep_slots, bool):
+            raise TypeError(f"AvoidanceGains.keep_slots must be a bool, got {self.keep_slots!r}")
 
 
-def barrier_derivatives(clearance: ArrayLike, gains: AvoidanceGains) -> tuple[NDArray, NDArray, NDArray]:
+def barrier_derivatives(
+    clearance: ArrayLike, gains: AvoidanceGains, detection: ArrayLike | None = None
+) -> tuple[NDArray, NDArray, NDArray]:
     """``(β, β', β'')`` of the clearances g (any shape; module docstring), 0 for g ≥ δ, g floored at
-    ``CLEARANCE_FLOOR`` · δ."""
-    delta, kappa = gains.detection_distance, gains.barrier_weight
+    ``CLEARANCE_FLOOR`` · δ; ``detection``: δ per entry (broadcast; default ``gains.detection_distance``)."""
+    delta = gains.detection_distance if detection is None else np.asarray(detection, dtype=np.float64)
+    kappa = gains.barrier_weight
     s = np.maximum(np.asarray(clearance, dtype=np.float64) / delta, CLEARANCE_FLOOR)
     active = s < 1.0
     a = np.where(active, 1.0 / s - 1.0, 0.0)  # 1/s − 1 ≥ 0
@@ -197,12 +213,12 @@ def pair_barrier(positions: NDArray, radii: NDArray, gains: AvoidanceGains) -> N
     return barrier(gap, gains)
 
 
-def _barrier_field(p, p_dot, centres, centre_velocities, contact, valid, gains):
+def _barrier_field(p, p_dot, centres, centre_velocities, contact, valid, gains, detection):
     """Φ (N,), ∇Φ (N, 2) and d/dt ∇Φ (N, 2) of follower positions p (N, 2) against bodies (N, m, ·)."""
     offset = p[:, None, :] - centres
     distance = np.maximum(np.hypot(offset[..., 0], offset[..., 1]), 1e-12)
     normal = offset / distance[..., None]
-    value, first, second = barrier_derivatives(distance - contact, gains)
+    value, first, second = barrier_derivatives(distance - contact, gains, detection)
     mask = np.asarray(valid, dtype=bool)
     value, first, second = (np.where(mask, x, 0.0) for x in (value, first, second))
     gradient = np.sum(first[..., None] * normal, axis=1)
@@ -225,6 +241,7 @@ def avoidance_terms(
     valid: NDArray,
     gains: AvoidanceGains,
     params: RobotParams,
+    detection: NDArray | None = None,
 ):
     """γ = −M^{1/2}ν*, γ̇, z = e + ∇Φ, Φ and ∂Ψ/∂q of the law (module docstring).
 
@@ -234,6 +251,7 @@ def avoidance_terms(
         centres, centre_velocities: The bodies each follower avoids, world frame (N, m, 2) (m: bodies per row).
         contact: Centre distance at contact R_i + R_j (N, m) (m). valid: Which bodies count (N, m) (bool).
         gains: :class:`AvoidanceGains`. params: Nominal robot parameters.
+        detection: δ per body (N, m) (default: ``gains.detection_distance`` for all).
 
     Returns:
         ``(γ (N, 2), γ̇ (N, 2), z (N, 2), Φ (N,), ∂Ψ/∂q (N, 2, 3))``.
@@ -243,7 +261,7 @@ def avoidance_terms(
     cos, sin = np.cos(theta), np.sin(theta)
     p_dot = point_velocity(theta, nu, d)
     potential, gradient, gradient_rate = _barrier_field(
-        q[..., :2], p_dot, centres, centre_velocities, contact, valid, gains
+        q[..., :2], p_dot, centres, centre_velocities, contact, valid, gains, detection
     )
     z = q[..., :2] - target + gradient
     z_rate = p_dot - target_velocity + gradient_rate
@@ -284,10 +302,22 @@ def avoidance_input(
     gains: AvoidanceGains,
     params: RobotParams,
     nominal_damping: ArrayLike = 0.0,
+    detection: NDArray | None = None,
 ) -> NDArray[np.float64]:
     """The input u = [u1, u2] (N, N·m) of the law, shape (N, 2) (arguments: :func:`avoidance_terms`)."""
     gamma, gamma_rate, z, _, jacobian = avoidance_terms(
-        q, nu, target, target_velocity, target_acceleration, centres, centre_velocities, contact, valid, gains, params
+        q,
+        nu,
+        target,
+        target_velocity,
+        target_acceleration,
+        centres,
+        centre_velocities,
+        contact,
+        valid,
+        gains,
+        params,
+        detection,
     )
     force = gains.position_weight * z
     return passivity_based_input(
@@ -305,6 +335,7 @@ def avoidance_storage(
     valid: NDArray,
     gains: AvoidanceGains,
     params: RobotParams,
+    detection: NDArray | None = None,
 ) -> NDArray[np.float64]:
     """Follower i's Ĥ_i = ½ȳᵀMȳ + k_p(½|e|² + Φ_i) with every body of its rows in Φ_i, shape (N,).
 
@@ -313,7 +344,7 @@ def avoidance_storage(
     """
     zeros = np.zeros_like(target_velocity)
     gamma, _, z, potential, _ = avoidance_terms(
-        q, nu, target, target_velocity, zeros, centres, np.zeros_like(centres), contact, valid, gains, params
+        q, nu, target, target_velocity, zeros, centres, np.zeros_like(centres), contact, valid, gains, params, detection
     )
     error = q[..., :2] - target
     shaped = gains.position_weight * (0.5 * np.sum(error * error, axis=-1) + potential)
@@ -330,11 +361,12 @@ def avoidance_output(
     valid: NDArray,
     gains: AvoidanceGains,
     params: RobotParams,
+    detection: NDArray | None = None,
 ) -> NDArray[np.float64]:
     """The passive output ȳ = ν − ν*, shape (N, 2)."""
     zeros = np.zeros_like(target_velocity)
     gamma, _, _, _, _ = avoidance_terms(
-        q, nu, target, target_velocity, zeros, centres, np.zeros_like(centres), contact, valid, gains, params
+        q, nu, target, target_velocity, zeros, centres, np.zeros_like(centres), contact, valid, gains, params, detection
     )
     return passive_output(nu, gamma, params)
 
@@ -378,8 +410,9 @@ class AvoidanceFollower(ObservationPolicy):
         )
 
     def split(self, observation: NDArray):
-        """``(q, ν, p*, ṗ*, p̈*, centres, velocities, contact, valid)`` of a batch of observations (N, dim): the
-        arguments of :func:`avoidance_input`."""
+        """``(q, ν, p*, ṗ*, p̈*, centres, velocities, contact, valid), detection`` of a batch of observations
+        (N, dim): the arguments of :func:`avoidance_input` and its δ per body (``keep_slots``: the leader's row,
+        told by its centre matching the leader block's, gets ``min(δ, |r_i| − contact)``; else None)."""
         obs = np.asarray(observation, dtype=np.float64)
         q = np.stack([obs[:, 0], obs[:, 1], np.arctan2(obs[:, 3], obs[:, 2])], axis=-1)
         nu = obs[:, 4:6]
@@ -400,15 +433,23 @@ class AvoidanceFollower(ObservationPolicy):
         robots = np.arange(rows.shape[1]) < self.n_neighbours
         # No velocities are sensed: every robot is taken to move with the leader (ċ_j = ṗ_L), obstacles rest.
         velocities = np.where(robots[None, :, None], velocity[:, None, :], 0.0)
-        return q, nu, target, velocity, acceleration, centres, velocities, contact, valid
+        detection = None
+        if self.gains.keep_slots:
+            leader = q[:, None, :2] + relative[:, None, :2]
+            is_leader = robots[None, :] & valid & (np.hypot(*np.moveaxis(centres - leader, -1, 0)) < LEADER_MATCH)
+            slot_gap = np.hypot(offsets[:, 0], offsets[:, 1])[:, None] - contact
+            delta = self.gains.detection_distance
+            detection = np.where(is_leader, np.clip(slot_gap, CLEARANCE_FLOOR * delta, delta), delta)
+        return (q, nu, target, velocity, acceleration, centres, velocities, contact, valid), detection
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
-        return avoidance_input(*self.split(observation), self.gains, self.params, self.nominal_damping)
+        args, detection = self.split(observation)
+        return avoidance_input(*args, self.gains, self.params, self.nominal_damping, detection)
 
     def storage(self, observation: NDArray) -> NDArray[np.float64]:
-        q, nu, target, velocity, _, centres, _, contact, valid = self.split(observation)
-        return avoidance_storage(q, nu, target, velocity, centres, contact, valid, self.gains, self.params)
+        (q, nu, target, velocity, _, centres, _, contact, valid), detection = self.split(observation)
+        return avoidance_storage(q, nu, target, velocity, centres, contact, valid, self.gains, self.params, detection)
 
     def output(self, observation: NDArray) -> NDArray[np.float64]:
-        q, nu, target, velocity, _, centres, _, contact, valid = self.split(observation)
-        return avoidance_output(q, nu, target, velocity, centres, contact, valid, self.gains, self.params)
+        (q, nu, target, velocity, _, centres, _, contact, valid), detection = self.split(observation)
+        return avoidance_output(q, nu, target, velocity, centres, contact, valid, self.gains, self.params, detection)

@@ -165,7 +165,7 @@ def test_crossing_under_a_tracking_leader_keeps_the_joint_storage_monotone():
     solution, clearance, storages = _integrate(start, offsets, np.zeros((0, 3)), "track", 20.0)
     assert solution.success
     assert np.max(np.diff(storages)) <= 1e-9 * storages[0]
-    assert clearance.min() > 0 and clearance.min() < plain.min() + 10  # sanity: it ran
+    assert plain.min() < 0 < clearance.min()  # the plain law collides, this one does not
     states = solution.y[:, -1].reshape(3, 5)
     assert np.all(np.hypot(*(states[1:, :2] - states[0, :2] - offsets).T) < 0.1)  # and the formation forms
 
@@ -182,7 +182,7 @@ def test_for_env_reads_the_sensing_block_and_matches_the_state_law():
     follower = policy.follower
     assert isinstance(follower, AvoidanceFollower)
     name = env.followers[0]
-    q, nu, target, velocity, acceleration, centres, velocities, contact, valid = follower.split(
+    (q, nu, target, velocity, acceleration, centres, velocities, contact, valid), _ = follower.split(
         np.asarray(observations[name], dtype=np.float64)[None]
     )
     states = env.states
