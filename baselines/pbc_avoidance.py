@@ -443,8 +443,24 @@ class AvoidanceFollower(ObservationPolicy):
         return (q, nu, target, velocity, acceleration, centres, velocities, contact, valid), detection
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
-        args, detection = self.split(observation)
-        return avoidance_input(*args, self.gains, self.params, self.nominal_damping, detection)
+        (q, nu, target, velocity, acceleration, centres, velocities, contact, valid), detection = self.split(
+            observation
+        )
+        return avoidance_input(
+            q,
+            nu,
+            target,
+            velocity,
+            acceleration,
+            centres,
+            velocities,
+            contact,
+            valid,
+            self.gains,
+            self.params,
+            self.nominal_damping,
+            detection,
+        )
 
     def storage(self, observation: NDArray) -> NDArray[np.float64]:
         (q, nu, target, velocity, _, centres, _, contact, valid), detection = self.split(observation)

@@ -207,3 +207,27 @@ def test_for_env_refuses_what_it_cannot_do():
 
     with pytest.raises(TypeError, match="formation_v1"):
         PBCFormation.for_env(formation_v0.parallel_env(follower_observation="leader_state"), avoidance=True)
+
+
+@pytest.mark.parametrize("keep_slots", [True, False])
+def test_keep_slots_leaves_the_formation_equilibrium_alone(keep_slots):
+    """The paper's stabilizing slots are 0.15 m from the leader's body: with keep_slots the leader pair's δ is that
+    gap and the law at the slot is the leader-tracking law's; without, the barrier pushes the follower off it."""
+    env = formation_v1.parallel_env(mode="stabilize", follower_observation="leader_state")
+    offsets = env.offsets
+    states = {"leader": np.zeros(5)}
+    for name, offset in zip(env.followers, offsets, strict=True):
+        states[name] = np.array([offset[0], offset[1], 0.3, 0.0, 0.0])
+    observations, infos = env.reset(seed=0, options={"states": states})
+    assert 0.1 < infos["follower_0"]["min_clearance"] < 0.2  # the slot's gap: 2√2 − 2R = 0.15 m
+    avoiding = PBCFormation.for_env(env, avoidance=True, avoidance_gains=AvoidanceGains(keep_slots=keep_slots))
+    tracking = PBCFormation.for_env(env, follower_law="leader-tracking")
+    names = env.followers
+    batch = np.stack([observations[name] for name in names])
+    v0 = env.v0_observations(observations)
+    u_avoid = avoiding.follower.control(batch)
+    u_track = tracking.follower.control(np.stack([v0[name] for name in names]))
+    if keep_slots:
+        np.testing.assert_allclose(u_avoid, u_track, atol=1e-9)
+    else:
+        assert np.max(np.abs(u_avoid - u_track)) > 1.0
