@@ -70,6 +70,10 @@ heading is not part of the formation. It needs the leader's acceleration, which 
 ``formation_v0.parallel_env(..., follower_observation="leader_state")`` (the plant equation at the leader's state
 under its last input: one control period old in the env, exact in the continuous-time tests).
 
+**Followers that avoid collisions** (``PBCFormation.for_env(env, avoidance=True)`` on a
+:mod:`pbc_envs.formation_v1` env): the leader-tracking law with barrier potentials of the sensed robots and obstacles
+added to its potential, :class:`baselines.pbc_avoidance.AvoidanceFollower` (derivation and guarantees there).
+
 **Followers on the leader's shifted pose** (``follower_law="leader-pose-tracking"``, the first route tried). A
 translation of
 a feasible trajectory is feasible under (29): with :math:`r_i` of zero heading, :math:`q_T(t) = q_L(t) + r_i` obeys
