@@ -231,3 +231,57 @@ def test_keep_slots_leaves_the_formation_equilibrium_alone(keep_slots):
         np.testing.assert_allclose(u_avoid, u_track, atol=1e-9)
     else:
         assert np.max(np.abs(u_avoid - u_track)) > 1.0
+
+
+def test_with_obstacles_and_a_moving_leader_the_joint_storage_follows_its_balance():
+    """dS/dt = Σ_i[−ȳᵢᵀCȳᵢ − k_p k_e zᵢᵀσ(zᵢ)] + k_p Σ_i ∇Φᵢ^obsᵀ ṗ_L (module docstring), integrated alongside the
+    closed loop: the residual is what the guarantee lacks with obstacles and a moving formation."""
+    from baselines.pbc_avoidance import avoidance_terms
+
+    start = np.array([[1.0, 0.0, np.pi / 2, 0.0, 0.0], [-2.0, -3.0, 0.0, 0.0, 0.0], [4.0, -3.0, 0.0, 0.0, 0.0]])
+    offsets = np.array([[-3.0, -3.0], [3.0, -3.0]])
+    obstacles = np.array([[-2.5, -0.5, 0.6], [2.0, 4.5, 0.6]])  # near the followers' paths around the circle
+    field, storage = _closed_loop(offsets, obstacles, "track", avoid=True)
+    sqrt_m = np.sqrt([PARAMS.mass_tilde, PARAMS.inertia_tilde])
+    damping = GAINS.damping_matrix
+
+    def powers(x):
+        states = x.reshape(3, 5)
+        theta_l, nu_l = states[0, 2], states[0, 3:]
+        p_l_dot = point_velocity(theta_l, nu_l, PARAMS.d)
+        target = states[0, :2] + offsets
+        velocity = np.broadcast_to(p_l_dot, target.shape)
+        p = states[:, :2]
+        centres = np.array([np.concatenate([p[[j for j in range(3) if j != i]], obstacles[:, :2]]) for i in (1, 2)])
+        contact = np.array([np.concatenate([np.full(2, 2 * RADIUS), RADIUS + obstacles[:, 2]])] * 2)
+        gamma, _, z, _, _ = avoidance_terms(
+            states[1:, :3], states[1:, 3:], target, velocity, np.zeros_like(target), centres,
+            np.zeros_like(centres), contact, np.ones((2, 4), dtype=bool), GAINS, PARAMS,
+        )  # fmt: skip
+        y = states[1:, 3:] + gamma / sqrt_m
+        sigma = z / np.sqrt(1 + np.sum(z * z, axis=-1, keepdims=True) / GAINS.approach_radius**2)
+        dissipation = np.einsum("ni,ij,nj->", y, damping, y) + GAINS.position_weight * GAINS.approach_rate * np.sum(
+            z * sigma
+        )
+        offset = p[1:, None, :] - obstacles[None, :, :2]
+        distance = np.hypot(offset[..., 0], offset[..., 1])
+        first = barrier_derivatives(distance - RADIUS - obstacles[None, :, 2], GAINS)[1]
+        gradient = np.sum(first[..., None] * offset / distance[..., None], axis=1)
+        residual = GAINS.position_weight * np.sum(gradient @ p_l_dot)
+        return -dissipation, residual
+
+    def augmented(t, x):
+        dissipation, residual = powers(x[:15])
+        return np.concatenate([field(t, x[:15]), [dissipation, residual]])
+
+    seconds = 20.0
+    times = np.linspace(0.0, seconds, 1001)
+    solution = solve_ivp(
+        augmented, (0, seconds), np.concatenate([start.ravel(), [0, 0]]), "DOP853", t_eval=times, rtol=1e-10, atol=1e-10
+    )
+    assert solution.success
+    storages = np.array([storage(solution.y[:15, k]) for k in range(len(times))])
+    balance = solution.y[15] + solution.y[16]
+    np.testing.assert_allclose(storages - storages[0], balance, atol=1e-6 * storages[0])
+    assert np.max(np.abs(solution.y[16])) > 1e-6  # the obstacles' residual really acts here
+    assert np.max(np.diff(storages)) > 1e-6 * storages[0]  # and S is not monotone: no guarantee is claimed here
