@@ -112,7 +112,10 @@ leader block. The sensing block carries no velocities: every sensed robot is tak
 (:math:`\dot c_j = \dot p_L`, exact for the leader and for a follower in its slot), and robot rows are told from
 obstacle rows by their block. Bodies beyond ``sensing_radius`` and beyond ``max_neighbours`` / ``max_obstacles``
 rows are not seen, so δ must not exceed ``sensing_radius`` (``for_env`` checks it). The law is emulated at the
-env's control period (the input of the sample held), not in a sampled-data form. A start that already overlaps
+env's control period (the input of the sample held), not in a sampled-data form. With
+``AvoidanceGains(keep_slots=True)`` the leader's row (told by its centre matching the leader block's position) gets
+δ = min(δ, |r_i| − R_i − R_L), so the barrier is 0 at the slot; every pair's β still depends on the pair's
+relative position only, so the joint-storage argument is unchanged (with that pair's δ). A start that already overlaps
 (g ≤ 0) has no finite barrier: g is floored at ``CLEARANCE_FLOOR`` · δ there, so the push is large but finite.
 """
 
