@@ -61,6 +61,12 @@ class Args:
     """layouts of :mod:`pbc_envs.formation_v1`"""
     keep_slots: bool = False
     """the avoidance follower's ``AvoidanceGains.keep_slots`` (the leader pair's δ capped at the slot's gap)"""
+    barrier_weight: float = AvoidanceGains.barrier_weight
+    """κ of the barrier (m²)"""
+    detection_distance: float = AvoidanceGains.detection_distance
+    """δ of the barrier (m)"""
+    approach_radius: float = AvoidanceGains.approach_radius
+    """ρ of the avoidance follower's σ (m): its speed relative to the formation is at most k_e ρ"""
     out: Path = Path("docs/results/avoidance")
     """folder of avoidance.json and avoidance.md"""
 
@@ -124,7 +130,8 @@ def markdown(rows: list[dict[str, Any]], free: list[dict[str, Any]], args: Args)
         "# Collisions of the avoidance follower on formation_v1",
         "",
         f"`python experiments/avoidance.py --starts {args.starts}` (dt {list(args.dts)}, keep_slots "
-        f"{args.keep_slots}): {args.starts} seeded collision-free starts per "
+        f"{args.keep_slots}, κ = {args.barrier_weight:g} m², δ = {args.detection_distance:g} m, ρ = "
+        f"{args.approach_radius:g} m): {args.starts} seeded collision-free starts per "
         f"row, {args.seconds:g} s episodes, the leader on its paper law (it avoids nothing). Follower collision: a "
         "step in which a follower's body overlaps another robot or an obstacle.",
         "",
@@ -161,6 +168,12 @@ def main() -> None:
     args = tyro.cli(Args)
     # seeding: every start is reset(seed=k), k < starts; the laws are deterministic
     args.out.mkdir(parents=True, exist_ok=True)
+    gains = AvoidanceGains(
+        keep_slots=args.keep_slots,
+        barrier_weight=args.barrier_weight,
+        detection_distance=args.detection_distance,
+        approach_radius=args.approach_radius,
+    )
     rows = []
     began = time.time()
     for mode in ("stabilize", "track"):
@@ -171,7 +184,7 @@ def main() -> None:
                 for dt in args.dts:
                     for law in args.laws:
                         env = make_env(mode, layout, scenario, dt, args.seconds)
-                        results = [episode(env, law, seed, args.keep_slots) for seed in range(args.starts)]
+                        results = [episode(env, law, seed, gains) for seed in range(args.starts)]
                         summary = summarize(results)
                         rows.append(
                             {"mode": mode, "layout": layout, "scenario": scenario, "dt": dt, "law": law}
