@@ -78,10 +78,12 @@ def make_env(mode: str, layout: str, scenario: str, dt: float, seconds: float) -
     return formation_v1.parallel_env(**kwargs)
 
 
-def episode(env: formation_v1.FormationV1ParallelEnv, law: str, seed: int, keep_slots: bool = False) -> dict[str, Any]:
+def episode(
+    env: formation_v1.FormationV1ParallelEnv, law: str, seed: int, gains: AvoidanceGains | None = None
+) -> dict[str, Any]:
     """One episode: collision steps (follower, leader–obstacle), smallest follower clearance, formation errors."""
     if law == "avoidance":
-        policy = PBCFormation.for_env(env, avoidance=True, avoidance_gains=AvoidanceGains(keep_slots=keep_slots))
+        policy = PBCFormation.for_env(env, avoidance=True, avoidance_gains=gains)
     else:
         policy = PBCFormation.for_env(env, gains="paper", follower_law=law)
     observations, infos = env.reset(seed=seed)
@@ -164,6 +166,46 @@ def markdown(rows: list[dict[str, Any]], free: list[dict[str, Any]], args: Args)
     return "\n".join(lines) + "\n"
 
 
+def free_space(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The free-space rows: avoidance against leader-tracking on the paper layout, nominal, per mode and dt."""
+    free = []
+    for row in rows:
+        if row["layout"] != "paper" or row["scenario"] != "nominal" or row["law"] != "avoidance":
+            continue
+        for other in rows:
+            same = (other["layout"], other["scenario"], other["mode"], other["dt"]) == (
+                "paper",
+                "nominal",
+                row["mode"],
+                row["dt"],
+            )
+            if same and other["law"] == "leader-tracking":
+                a, b = row["summary"], other["summary"]
+                free.append(
+                    {
+                        "mode": row["mode"],
+                        "dt": row["dt"],
+                        "avoidance_mean": a["mean_formation_error"],
+                        "tracking_mean": b["mean_formation_error"],
+                        "ratio": a["mean_formation_error"] / b["mean_formation_error"],
+                        "avoidance_final": a["final_formation_error"],
+                        "tracking_final": b["final_formation_error"],
+                    }
+                )
+    return free
+
+
+def write(args: Args, rows: list[dict[str, Any]], began: float) -> str:
+    """Write ``<out>/avoidance.json`` and ``<out>/avoidance.md``; returns the markdown."""
+    free = free_space(rows)
+    payload = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()}}
+    payload |= {"rows": rows, "free_space": free, "seconds_taken": time.time() - began}
+    atomic_write_text(args.out / "avoidance.json", json.dumps(payload, indent=1))
+    text = markdown(rows, free, args)
+    atomic_write_text(args.out / "avoidance.md", text)
+    return text
+
+
 def main() -> None:
     args = tyro.cli(Args)
     # seeding: every start is reset(seed=k), k < starts; the laws are deterministic
@@ -190,6 +232,7 @@ def main() -> None:
                             {"mode": mode, "layout": layout, "scenario": scenario, "dt": dt, "law": law}
                             | {"summary": summary, "episodes": results}
                         )
+                        write(args, rows, began)  # after every row: a cut-short run keeps what it measured
                         print(
                             f"{mode} {layout} {scenario} dt={dt} {law}: follower collisions in "
                             f"{summary['follower_collision_share']:.0%} of episodes, "
@@ -197,36 +240,7 @@ def main() -> None:
                             f"{summary['min_min_follower_clearance']:.3f} m ({time.time() - began:.0f} s)",
                             flush=True,
                         )
-    free = []
-    for row in rows:
-        if row["layout"] == "paper" and row["scenario"] == "nominal" and row["law"] == "avoidance":
-            other = [
-                r
-                for r in rows
-                if r["layout"] == "paper"
-                and r["scenario"] == "nominal"
-                and r["law"] == "leader-tracking"
-                and r["mode"] == row["mode"]
-                and r["dt"] == row["dt"]
-            ]
-            if other:
-                a, b = row["summary"], other[0]["summary"]
-                free.append(
-                    {
-                        "mode": row["mode"],
-                        "dt": row["dt"],
-                        "avoidance_mean": a["mean_formation_error"],
-                        "tracking_mean": b["mean_formation_error"],
-                        "ratio": a["mean_formation_error"] / b["mean_formation_error"],
-                        "avoidance_final": a["final_formation_error"],
-                        "tracking_final": b["final_formation_error"],
-                    }
-                )
-    payload = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()}}
-    payload |= {"rows": rows, "free_space": free, "seconds_taken": time.time() - began}
-    atomic_write_text(args.out / "avoidance.json", json.dumps(payload, indent=1))
-    atomic_write_text(args.out / "avoidance.md", markdown(rows, free, args))
-    print(markdown(rows, free, args))
+    print(write(args, rows, began))
 
 
 if __name__ == "__main__":
