@@ -117,6 +117,19 @@ env's control period (the input of the sample held), not in a sampled-data form.
 δ = min(δ, |r_i| − R_i − R_L), so the barrier is 0 at the slot; every pair's β still depends on the pair's
 relative position only, so the joint-storage argument is unchanged (with that pair's δ). A start that already overlaps
 (g ≤ 0) has no finite barrier: g is floored at ``CLEARANCE_FLOOR`` · δ there, so the push is large but finite.
+
+**Measured** (``experiments/avoidance.py``, reduced: 20 seeded collision-free starts at dt = 0.05, 5 at dt = 0.01,
+60 s, the leader on its paper law, default gains κ = 0.1 m², δ = 2 m, ρ = 2 m). Episodes with a follower collision,
+nominal / ``combined``: 0 / 0 % on ``paper``, ``heterogeneous`` and ``narrow-passage`` and on ``crossing`` in
+stabilize mode; ``obstacle-field`` 0 / 5 % in both modes; ``crossing`` in track mode 55 / 55 % (the follower's
+slot lies straight through the moving leader; it meets the leader with its input saturated, at dt = 0.01 too, so
+neither sampling nor the neighbour-velocity assumption is the cause there). The leader, which avoids nothing, hits an
+obstacle in 50–100 % of the ``narrow-passage`` and ``obstacle-field`` episodes. With κ = 1 m², ρ = 1 m (10 starts,
+dt = 0.05) track ``crossing`` drops to 0 % but the free-space formation error grows (below). Free space (``paper``,
+nominal, 10 starts, episode mean of the formation error against the leader-tracking law's): track 1.01× (both dt);
+stabilize 12.4× with the defaults (the barrier moves the slot, 0.15 m from the leader's body, to ≈ 0.66 m off) and
+0.83× with ``keep_slots=True`` — which in turn collides in every stabilize ``crossing`` episode (δ = 0.15 m for the
+leader pair leaves no room to brake at the input limits). No setting tried meets both goals (0 collisions, 1.1×).
 """
 
 from __future__ import annotations
