@@ -125,8 +125,10 @@ stabilize mode; ``obstacle-field`` 0 / 5 % in both modes; ``crossing`` in track 
 slot lies straight through the moving leader; it meets the leader with its input saturated, at dt = 0.01 too, so
 neither sampling nor the neighbour-velocity assumption is the cause there). The leader, which avoids nothing, hits an
 obstacle in 50–100 % of the ``narrow-passage`` and ``obstacle-field`` episodes. With κ = 1 m², ρ = 1 m (10 starts,
-dt = 0.05) track ``crossing`` drops to 0 % but the free-space formation error grows (below). Free space (``paper``,
-nominal, 10 starts, episode mean of the formation error against the leader-tracking law's): track 1.01× (both dt);
+dt = 0.05) track ``crossing`` drops to 0 % (``obstacle-field`` under ``combined``: 10 % in both modes) but the
+free-space formation error grows: 18× in stabilize, 1.8× in track. Free space (``paper``,
+nominal, 10 starts, episode mean of the formation error against the leader-tracking law's): track 1.01× at dt = 0.05,
+1.10× at dt = 0.01 (0.99× with ``keep_slots=True``, dt = 0.05);
 stabilize 12.4× with the defaults (the barrier moves the slot, 0.15 m from the leader's body, to ≈ 0.66 m off) and
 0.83× with ``keep_slots=True`` — which in turn collides in every stabilize ``crossing`` episode (δ = 0.15 m for the
 leader pair leaves no room to brake at the input limits). No setting tried meets both goals (0 collisions, 1.1×).
