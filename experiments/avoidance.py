@@ -208,6 +208,10 @@ def write(args: Args, rows: list[dict[str, Any]], began: float) -> str:
 
 def main() -> None:
     args = tyro.cli(Args)
+    if not set(args.laws) <= set(LAWS) or not set(args.layouts) <= set(formation_v1.LAYOUTS):
+        raise SystemExit(f"--laws must be among {LAWS} and --layouts among {formation_v1.LAYOUTS}")
+    if args.starts < 1 or args.seconds <= 0 or any(dt <= 0 for dt in args.dts):
+        raise SystemExit("--starts must be >= 1, --seconds and every --dts > 0")
     # seeding: every start is reset(seed=k), k < starts; the laws are deterministic
     args.out.mkdir(parents=True, exist_ok=True)
     gains = AvoidanceGains(
