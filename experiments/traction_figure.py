@@ -101,7 +101,8 @@ def main(args: Args) -> None:
         label: rollout(policy, args.task, scenario or args.scenario, start)
         for label, (policy, scenario) in BASELINE_POLICIES.items()
     }
-    name = Path(args.agent).parent.name if args.agent.endswith(".zip") else args.agent
+    path = Path(args.agent)
+    name = f"{path.parent.parent.name}/{path.parent.name}/{path.stem}" if args.agent.endswith(".zip") else args.agent
     runs[f"residual {name}"] = rollout(learner(args), args.task, args.scenario, start)
     figure, (paths, slip) = plt.subplots(1, 2, figsize=(11, 4.5))
     first = next(iter(runs.values()))

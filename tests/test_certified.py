@@ -484,13 +484,14 @@ def test_formation_certified_experiment_trains_selects_and_tests(tmp_path, learn
     command += ["--seeds", "0", "--timesteps", "1024", "--eval-every", "512", "--eval-starts", "1"]
     command += ["--trials", "2", "--training-starts", "1"]
     command += ["--test-starts", "2", "--n-copies", "2", "--scenarios", "nominal", "--out", str(out)]
+    command += ["--runs", str(tmp_path / "runs")]
     subprocess.run(command, check=True, cwd=root, capture_output=True)
     results = json.loads((out / "formation_residual.json").read_text())
     row = results["table"]["nominal"]["learner"]
     assert len(row["per_start_rmse"]) == 1 and len(row["per_start_rmse"][0]) == 2
     assert f"| {learner} IQM" in (out / "formation_residual.md").read_text()
     saved = "shape.json" if learner == "shaping" else "model.zip"
-    assert (out / f"track-randomized-{learner}-tuned-s0" / saved).is_file()
+    assert (tmp_path / "runs" / f"track-randomized-{learner}-tuned-s0" / saved).is_file()
 
 
 @pytest.mark.long

@@ -56,8 +56,10 @@ def test_a_tiny_run_writes_every_row_and_refuses_unknown_plants(tmp_path):
                    capture_output=True)  # fmt: skip
     results = json.loads((tmp_path / "stress_plants.json").read_text())
     rows = results["track"]["delay-4"]
-    assert set(rows) == {"pbc-tuned", *_script().AGENTS}
-    for column in _script().AGENTS:
+    script = _script()
+    labels = [script.AGENTS[key].label for key in script.Args().agents]  # the default columns
+    assert set(rows) == {"pbc-tuned", *labels}
+    for column in labels:
         assert len(rows[column]["per_seed_rmse"]) == 1 and len(rows[column]["per_start_rmse"][0]) == 2
         change = rows[column]["change_vs_base"]
         assert change["low"] <= change["change"] <= change["high"]
