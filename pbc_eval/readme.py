@@ -164,6 +164,29 @@ BLOCKS: tuple[Block, ...] = (
         ("python", "experiments/formation_bounds.py", "--out", "docs/results/formation-bounds"),
         "docs/results/formation-bounds/formation_bounds.md",
     ),
+    Block(
+        "traction-learners",
+        (
+            "python", "-m", "agents.protocol.compare", "--no-train", "--training-scenario", "randomized-traction",
+            "--agents", "residual-tuned-sac-guarded", "--last", "residual-tuned-sac-guarded", "--runs", "models",
+            "--scenarios", "nominal", "combined", "wet", "ice", "lagging-motors", "ood-black-ice", "ood-worn-motors",
+            "--backend", "ray", "--num-cpus", "2", "--out", "docs/results/traction-learners",
+        ),
+        "docs/results/traction-learners/comparison.md",
+    ),
+    Block(
+        "traction-beside-nmpc",
+        ("python", "-m", "agents.protocol.beside_nmpc", "--out", "docs/results/traction-beside-nmpc"),
+        "docs/results/traction-beside-nmpc/beside_nmpc.md",
+    ),
+    Block(
+        "stress-plants-traction",
+        (
+            "python", "experiments/stress_plants.py", "--agents", "residual-sac-guarded-traction", "--plants",
+            "delay-4", "delay-6", "--models", "models", "--out", "docs/results/stress-plants-traction",
+        ),
+        "docs/results/stress-plants-traction/stress_plants.md",
+    ),
     # last: it reads the comparison tables above
     Block(
         "headline",
