@@ -141,11 +141,17 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from baselines.pbc_position_follower import PositionTrackingGains, point_acceleration, point_velocity
+from baselines.pbc_position_follower import (
+    PositionTrackingGains,
+    momentum_shift,
+    point_acceleration,
+    point_velocity,
+    position_jacobian,
+)
 from baselines.policy import ObservationPolicy
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import formation_v0, formation_v1, tasks
-from pbc_envs.dynamics import RobotParams, inertia_sqrt
+from pbc_envs.dynamics import RobotParams
 from pbc_envs.robot_tasks import ACTION_LIMITS
 
 __all__ = [
@@ -276,7 +282,6 @@ def avoidance_terms(
     """
     d, rate, radius = params.d, gains.approach_rate, gains.approach_radius
     theta = q[..., 2]
-    cos, sin = np.cos(theta), np.sin(theta)
     p_dot = point_velocity(theta, nu, d)
     potential, gradient, gradient_rate = _barrier_field(
         q[..., :2], p_dot, centres, centre_velocities, contact, valid, gains, detection
@@ -289,22 +294,8 @@ def avoidance_terms(
     saturated_rate = (z_rate - z * along / (radius**2 * stretch)) / np.sqrt(stretch)
     wanted = target_velocity - rate * saturated
     wanted_rate = target_acceleration - rate * saturated_rate
-    wx, wy = wanted[..., 0], wanted[..., 1]
-    nu_star = np.stack([cos * wx + sin * wy, (cos * wy - sin * wx) / d], axis=-1)
-    omega = nu[..., 1]
-    wx_dot, wy_dot = wanted_rate[..., 0], wanted_rate[..., 1]
-    nu_star_rate = np.stack(
-        [
-            omega * (-sin * wx + cos * wy) + cos * wx_dot + sin * wy_dot,
-            (omega * (-sin * wy - cos * wx) + cos * wy_dot - sin * wx_dot) / d,
-        ],
-        axis=-1,
-    )
-    sqrt_inertia = inertia_sqrt(params)
-    jacobian = np.zeros(theta.shape + (2, 3))
-    jacobian[..., 0, 0] = 1.0
-    jacobian[..., 1, 1] = 1.0
-    return -sqrt_inertia * nu_star, -sqrt_inertia * nu_star_rate, z, potential, jacobian
+    gamma, gamma_rate = momentum_shift(theta, nu[..., 1], wanted, wanted_rate, params)
+    return gamma, gamma_rate, z, potential, position_jacobian(theta.shape)
 
 
 def avoidance_input(

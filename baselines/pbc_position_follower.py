@@ -119,6 +119,35 @@ def point_acceleration(theta: NDArray, nu: NDArray, nu_dot: NDArray, d: float) -
     return turning + point_velocity(theta, nu_dot, d)
 
 
+def momentum_shift(
+    theta: NDArray, omega: NDArray, wanted: NDArray, wanted_rate: NDArray, params: RobotParams
+) -> tuple[NDArray, NDArray]:
+    """γ = −M^{1/2}ν* and γ̇ for a wanted point velocity w (N, 2) and its rate ẇ: ν* = T(θ)⁻¹w and
+    ν̇* = ω (∂T⁻¹/∂θ) w + T⁻¹ ẇ, with T⁻¹ = [[cos θ, sin θ], [−sin θ/d, cos θ/d]]."""
+    d = params.d
+    cos, sin = np.cos(theta), np.sin(theta)
+    wx, wy = wanted[..., 0], wanted[..., 1]
+    nu_star = np.stack([cos * wx + sin * wy, (cos * wy - sin * wx) / d], axis=-1)
+    wx_dot, wy_dot = wanted_rate[..., 0], wanted_rate[..., 1]
+    nu_star_rate = np.stack(
+        [
+            omega * (-sin * wx + cos * wy) + cos * wx_dot + sin * wy_dot,
+            (omega * (-sin * wy - cos * wx) + cos * wy_dot - sin * wx_dot) / d,
+        ],
+        axis=-1,
+    )
+    sqrt_inertia = inertia_sqrt(params)
+    return -sqrt_inertia * nu_star, -sqrt_inertia * nu_star_rate
+
+
+def position_jacobian(shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """∂Ψ/∂q = [I₂ 0] of the position coordinates Ψ = p − p* (the heading left free), shape (*shape, 2, 3)."""
+    jacobian = np.zeros(shape + (2, 3))
+    jacobian[..., 0, 0] = 1.0
+    jacobian[..., 1, 1] = 1.0
+    return jacobian
+
+
 def position_tracking_terms(
     q: NDArray,
     nu: NDArray,
@@ -132,7 +161,6 @@ def position_tracking_terms(
     with velocity and acceleration (N, 2) (module docstring)."""
     d, rate, radius = params.d, gains.approach_rate, gains.approach_radius
     theta = q[..., 2]
-    cos, sin = np.cos(theta), np.sin(theta)
     error = q[..., :2] - target
     stretch = 1.0 + np.sum(error * error, axis=-1, keepdims=True) / radius**2
     saturated = error / np.sqrt(stretch)  # σ(e)
@@ -142,23 +170,8 @@ def position_tracking_terms(
     along = np.sum(error * error_rate, axis=-1, keepdims=True)
     saturated_rate = (error_rate - error * along / (radius**2 * stretch)) / np.sqrt(stretch)
     wanted_rate = target_acceleration - rate * saturated_rate
-    # ν* = T⁻¹ w, T⁻¹ = [[cos, sin], [−sin/d, cos/d]]; ν̇* = ω (∂T⁻¹/∂θ) w + T⁻¹ ẇ
-    wx, wy = wanted[..., 0], wanted[..., 1]
-    nu_star = np.stack([cos * wx + sin * wy, (cos * wy - sin * wx) / d], axis=-1)
-    omega = nu[..., 1]
-    wx_dot, wy_dot = wanted_rate[..., 0], wanted_rate[..., 1]
-    nu_star_rate = np.stack(
-        [
-            omega * (-sin * wx + cos * wy) + cos * wx_dot + sin * wy_dot,
-            (omega * (-sin * wy - cos * wx) + cos * wy_dot - sin * wx_dot) / d,
-        ],
-        axis=-1,
-    )
-    sqrt_inertia = inertia_sqrt(params)
-    jacobian = np.zeros(theta.shape + (2, 3))
-    jacobian[..., 0, 0] = 1.0
-    jacobian[..., 1, 1] = 1.0
-    return -sqrt_inertia * nu_star, -sqrt_inertia * nu_star_rate, error, jacobian
+    gamma, gamma_rate = momentum_shift(theta, nu[..., 1], wanted, wanted_rate, params)
+    return gamma, gamma_rate, error, position_jacobian(theta.shape)
 
 
 def position_tracking_input(
