@@ -1,19 +1,21 @@
 """How often the formation PBC collides on formation_v1's layouts: the baseline in which nothing avoids anything.
 
 For each mode and layout (:data:`pbc_envs.formation_v1.LAYOUTS`) and each follower law (the paper's, and
-``"leader-tracking"`` with ``follower_observation="leader_state"``), ``starts`` seeded starts (seeds 0, 1, …) run
+``"leader-tracking"`` with ``follower_observation="leader_state"``, and each behind the CBF-QP safety filter,
+``<law>+cbf``, :class:`baselines.SafetyFilter`), ``starts`` seeded starts (seeds 0, 1, …) run
 60 s at dt = 0.05 with the paper gains of ``baselines.PBCFormation.for_env`` acting on the v0 part of the
 observations (:meth:`~pbc_envs.formation_v1.FormationV1ParallelEnv.v0_observations`). Counted: the episodes in which
 any robot collides at least once, the median over episodes of the smallest clearance (m) and of the smallest
 centre distance between two robots (m). The bodies are the default discs (1.342 m for the paper's robot).
 
-    python experiments/formation_v1_collisions.py            # about a minute
-    python experiments/formation_v1_collisions.py --starts 5
+    python experiments/formation_v1_collisions.py --starts 10 --out docs/results/formation-v1-collisions  # ~12 min
+    python experiments/formation_v1_collisions.py --starts 5 --laws paper paper+cbf
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
@@ -49,10 +51,14 @@ def main() -> None:
     parser.add_argument("--starts", type=int, default=20)
     parser.add_argument("--laws", nargs="+", default=[*LAWS, *(law + FILTERED for law in LAWS)])
     parser.add_argument("--layouts", nargs="+", default=list(formation_v1.LAYOUTS))
+    parser.add_argument("--out", type=Path, default=None, help="also write the table to OUT/collisions.md")
     options = parser.parse_args()
     starts = options.starts
-    print("| mode | layout | follower law | episodes colliding | median min clearance (m) | median min distance (m) |")
-    print("|---|---|---|---|---|---|")
+    lines = [
+        "| mode | layout | follower law | episodes colliding | median min clearance (m) | median min distance (m) |",
+        "|---|---|---|---|---|---|",
+    ]
+    print("\n".join(lines))
     for mode in ("stabilize", "track"):
         for layout in options.layouts:
             if layout == "narrow-passage" and mode != "track":
@@ -62,7 +68,11 @@ def main() -> None:
                 hits = sum(result[0] for result in results)
                 clearance = float(np.median([result[1] for result in results]))
                 distance = float(np.median([result[2] for result in results]))
-                print(f"| {mode} | {layout} | {law} | {hits}/{starts} | {clearance:.2f} | {distance:.2f} |", flush=True)
+                lines.append(f"| {mode} | {layout} | {law} | {hits}/{starts} | {clearance:.2f} | {distance:.2f} |")
+                print(lines[-1], flush=True)
+    if options.out is not None:
+        options.out.mkdir(parents=True, exist_ok=True)
+        (options.out / "collisions.md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
