@@ -147,6 +147,7 @@ from baselines.pbc_position_follower import (
     point_acceleration,
     point_velocity,
     position_jacobian,
+    saturation,
 )
 from baselines.policy import ObservationPolicy
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
@@ -288,10 +289,7 @@ def avoidance_terms(
     )
     z = q[..., :2] - target + gradient
     z_rate = p_dot - target_velocity + gradient_rate
-    stretch = 1.0 + np.sum(z * z, axis=-1, keepdims=True) / radius**2
-    saturated = z / np.sqrt(stretch)
-    along = np.sum(z * z_rate, axis=-1, keepdims=True)
-    saturated_rate = (z_rate - z * along / (radius**2 * stretch)) / np.sqrt(stretch)
+    saturated, saturated_rate = saturation(z, z_rate, radius)
     wanted = target_velocity - rate * saturated
     wanted_rate = target_acceleration - rate * saturated_rate
     gamma, gamma_rate = momentum_shift(theta, nu[..., 1], wanted, wanted_rate, params)

@@ -119,6 +119,13 @@ def point_acceleration(theta: NDArray, nu: NDArray, nu_dot: NDArray, d: float) -
     return turning + point_velocity(theta, nu_dot, d)
 
 
+def saturation(error: NDArray, error_rate: NDArray, radius: float) -> tuple[NDArray, NDArray]:
+    """σ(e) = e / √s and its rate Dσ(e) ė = (ė − e (eᵀė) / (ρ² s)) / √s, s = 1 + |e|²/ρ², shapes (N, 2)."""
+    stretch = 1.0 + np.sum(error * error, axis=-1, keepdims=True) / radius**2
+    along = np.sum(error * error_rate, axis=-1, keepdims=True)
+    return error / np.sqrt(stretch), (error_rate - error * along / (radius**2 * stretch)) / np.sqrt(stretch)
+
+
 def momentum_shift(
     theta: NDArray, omega: NDArray, wanted: NDArray, wanted_rate: NDArray, params: RobotParams
 ) -> tuple[NDArray, NDArray]:
@@ -162,13 +169,9 @@ def position_tracking_terms(
     d, rate, radius = params.d, gains.approach_rate, gains.approach_radius
     theta = q[..., 2]
     error = q[..., :2] - target
-    stretch = 1.0 + np.sum(error * error, axis=-1, keepdims=True) / radius**2
-    saturated = error / np.sqrt(stretch)  # σ(e)
-    wanted = target_velocity - rate * saturated  # ṗ wanted: ṗ* − k_e σ(e)
     error_rate = point_velocity(theta, nu, d) - target_velocity  # ė along the motion
-    # Dσ(e) ė = (ė − e (eᵀė) / (ρ² s)) / √s, s = 1 + |e|²/ρ²
-    along = np.sum(error * error_rate, axis=-1, keepdims=True)
-    saturated_rate = (error_rate - error * along / (radius**2 * stretch)) / np.sqrt(stretch)
+    saturated, saturated_rate = saturation(error, error_rate, radius)
+    wanted = target_velocity - rate * saturated  # ṗ wanted: ṗ* − k_e σ(e)
     wanted_rate = target_acceleration - rate * saturated_rate
     gamma, gamma_rate = momentum_shift(theta, nu[..., 1], wanted, wanted_rate, params)
     return gamma, gamma_rate, error, position_jacobian(theta.shape)

@@ -142,7 +142,7 @@ def markdown(results: dict[str, Any]) -> str:
         f"episodes that ended early, of {settings['starts']} (base) and {settings['starts'] * len(settings['seeds'])} "
         "(agent).",
     ]
-    labels = [AGENTS[key].label for key in settings.get("agents", ("residual-sac", "residual-sac-guarded"))]
+    labels = [AGENTS[key].label for key in settings.get("agents", Args().agents)]
     for task in settings["tasks"]:
         header = "| plant | " + " | ".join([BASE, *labels]) + " |"
         lines += ["", f"**{task}**", "", header, "|---|" + "---|" * (1 + len(labels))]
