@@ -8,10 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import stats
 
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("rliable")
+
+from rliable import metrics  # noqa: E402
 
 from agents.protocol import statistics  # noqa: E402
 from agents.scoring import NO_HARM_WEIGHT, no_harm_score  # noqa: E402
@@ -27,6 +31,28 @@ def test_iqm_is_the_interquartile_mean_and_its_interval_contains_it():
     assert result["iqm"] == pytest.approx(stats.trim_mean(scores.ravel(), 0.25))
     assert result["low"] < result["iqm"] < result["high"]
     assert statistics.iqm_interval(scores) == result  # seeded: reproducible tables
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 40), st.integers(0, 2**32 - 1), st.booleans())
+def test_the_interquartile_mean_is_rliables_bit_for_bit(runs, starts, seed, ties):
+    """The tables' IQM is rliable's aggregate_iqm exactly (same float), on any shape, with or without ties."""
+    rng = np.random.default_rng(seed)
+    scores = rng.lognormal(-1.5, 0.8, size=(runs, starts))
+    if ties:
+        scores = np.round(scores, 1)
+    assert statistics.interquartile_mean(scores) == float(metrics.aggregate_iqm(scores))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 6), st.integers(1, 30), st.integers(0, 2**32 - 1), st.booleans())
+def test_the_probability_of_improvement_is_rliables_bit_for_bit(runs_x, runs_y, starts, seed, ties):
+    rng = np.random.default_rng(seed)
+    x, y = rng.lognormal(size=(runs_x, starts)), rng.lognormal(size=(runs_y, starts))
+    if ties:
+        x, y = np.round(x, 0), np.round(y, 0)
+        y[:, ::3] = x[: min(runs_x, runs_y), ::3][0]  # some identical columns
+    assert statistics.probability_of_improvement(x, y) == float(metrics.probability_of_improvement(x, y))
 
 
 def test_change_probability_and_worst_seed_against_a_known_improvement():

@@ -28,6 +28,8 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "BOOTSTRAP_REPS",
     "IMPROVEMENT_REPS",
+    "interquartile_mean",
+    "probability_of_improvement",
     "iqm_interval",
     "change_interval",
     "improvement_probability",
@@ -49,6 +51,30 @@ def _library():
     return library, metrics
 
 
+def interquartile_mean(scores: ArrayLike) -> float:
+    """rliable's ``metrics.aggregate_iqm`` (SciPy's ``trim_mean(scores, 0.25, axis=None)``), bit for bit, without
+    SciPy's array-API dispatch around it: that wrapper was most of a table's time (2000 resamples per interval, each
+    one call; 40 % of the comparison grid's own run time in the tests)."""
+    values = np.ravel(np.asarray(scores, dtype=np.float64))
+    cut = int(0.25 * values.size)
+    # the same partition SciPy takes, so the same elements in the same order are summed
+    return float(np.mean(np.partition(values, (cut, values.size - cut - 1))[cut : values.size - cut]))
+
+
+def probability_of_improvement(scores_x: ArrayLike, scores_y: ArrayLike) -> float:
+    """rliable's ``metrics.probability_of_improvement`` (``P(X > Y)`` per task, ties one half, averaged over the
+    tasks), bit for bit, counted pairwise for all tasks at once instead of one SciPy Mann–Whitney test per task:
+    its U statistic is the same count of pairs (ranks are halves, their sums exact in floating point), and the
+    Mann–Whitney calls were 6 s of every table cell's interval."""
+    x, y = np.asarray(scores_x, dtype=np.float64), np.asarray(scores_y, dtype=np.float64)
+    above = (x[:, None, :] > y[None, :, :]).sum(axis=(0, 1))
+    ties = (x[:, None, :] == y[None, :, :]).sum(axis=(0, 1))
+    per_task = (above + 0.5 * ties) / (x.shape[0] * y.shape[0])
+    if x.shape[0] == y.shape[0]:  # rliable's shortcut for identical columns (the same value, 0.5, by symmetry)
+        per_task[(x == y).all(axis=0)] = 0.5
+    return float(np.mean(per_task))
+
+
 def _matrix(scores: ArrayLike, name: str) -> NDArray[np.float64]:
     array = np.asarray(scores, dtype=np.float64)
     if array.ndim == 1:
@@ -68,20 +94,18 @@ def _estimate(data: Any, func, seed: int, task_bootstrap: bool, reps: int = BOOT
 
 def iqm_interval(scores: ArrayLike, seed: int = 0) -> dict[str, float]:
     """``{"iqm", "low", "high"}``: the interquartile mean of a (runs, starts) matrix and its 95 % interval."""
-    _, metrics = _library()
     matrix = _matrix(scores, "scores")
-    iqm, low, high = _estimate(matrix, lambda x: np.array([metrics.aggregate_iqm(x)]), seed, task_bootstrap=True)
+    iqm, low, high = _estimate(matrix, lambda x: np.array([interquartile_mean(x)]), seed, task_bootstrap=True)
     return {"iqm": iqm, "low": low, "high": high}
 
 
 def change_interval(agent: ArrayLike, base: ArrayLike, seed: int = 0) -> dict[str, float]:
     """``{"change", "low", "high"}``: ``IQM(agent) / IQM(base) − 1`` (negative: the agent's RMSE is lower) with a
     95 % interval from rliable's independent stratified bootstrap of the agent's and the base's matrices."""
-    _, metrics = _library()
     pair = (_matrix(agent, "agent"), _matrix(base, "base"))
 
     def change(a: NDArray, b: NDArray) -> NDArray:
-        return np.array([metrics.aggregate_iqm(a) / max(metrics.aggregate_iqm(b), 1e-12) - 1.0])
+        return np.array([interquartile_mean(a) / max(interquartile_mean(b), 1e-12) - 1.0])
 
     value, low, high = _estimate(pair, change, seed, task_bootstrap=False)
     return {"change": value, "low": low, "high": high}
@@ -90,9 +114,8 @@ def change_interval(agent: ArrayLike, base: ArrayLike, seed: int = 0) -> dict[st
 def improvement_probability(agent: ArrayLike, base: ArrayLike, seed: int = 0) -> dict[str, float]:
     """``{"p", "low", "high"}``: rliable's probability that the agent's RMSE on a start is below the base's
     (ties count one half), averaged over the starts, with its 95 % interval."""
-    _, metrics = _library()
     pair = (-_matrix(agent, "agent"), -_matrix(base, "base"))  # rliable: higher is better
-    p, low, high = _estimate(pair, metrics.probability_of_improvement, seed, False, IMPROVEMENT_REPS)
+    p, low, high = _estimate(pair, probability_of_improvement, seed, False, IMPROVEMENT_REPS)
     return {"p": p, "low": low, "high": high}
 
 
