@@ -216,7 +216,8 @@ def test_pbc_train_mode_damping_on_the_vector_path_with_normalization(tmp_path):
     pbc_train(
         ["--task", "track", "--mode", "damping", "--algo", "ppo", "--vector-env", "--n-envs", "8", "--n-steps", "32",
          "--batch-size", "128", "--n-epochs", "1", "--timesteps", "512", "--eval-every", "256", "--eval-episodes", "2",
-         "--normalize-observation", "--normalize-reward", "--no-progress", "--out", str(tmp_path)]
+         "--eval-seconds", "5", "--normalize-observation", "--normalize-reward", "--no-progress",
+         "--out", str(tmp_path)]
     )  # fmt: skip
     (run,) = tmp_path.iterdir()
     agent = load_agent(run / "model.zip")
@@ -226,7 +227,7 @@ def test_pbc_train_mode_damping_on_the_vector_path_with_normalization(tmp_path):
     from agents.training.pbc_train import Args, evaluate_agent
 
     assert summary["initial"]["rmse_position"] == pytest.approx(
-        evaluate_agent(base, Args(task="track", eval_episodes=2))["rmse_position"], rel=1e-6
+        evaluate_agent(base, Args(task="track", eval_episodes=2, eval_seconds=5.0))["rmse_position"], rel=1e-6
     )
 
 
@@ -359,7 +360,8 @@ def test_a_damping_run_resumed_from_its_last_training_state_ends_with_the_same_p
 
     arguments = ["--task", "track", "--mode", "damping", "--algo", "ppo", "--vector-env", "--n-envs", "8",
                  "--n-steps", "32", "--batch-size", "128", "--n-epochs", "1", "--timesteps", "1024",
-                 "--eval-every", "512", "--eval-episodes", "2", "--normalize-observation", "--checkpoint-every", "256",
+                 "--eval-every", "512", "--eval-episodes", "2", "--eval-seconds", "5", "--normalize-observation",
+                 "--checkpoint-every", "256",
                  "--no-progress"]  # fmt: skip
     pbc_train([*arguments, "--out", str(tmp_path / "whole")])
     (whole,) = (tmp_path / "whole").iterdir()

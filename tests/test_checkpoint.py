@@ -29,7 +29,8 @@ def small_run(out: Path, name: str, algo: str = "ppo", timesteps: int = 4096, ev
     """A seconds-long pbc-train command (16 vector robots; SAC: 4) with a training state every ``every`` steps."""
     common = ["--task", "stabilize", "--mode", "residual", "--scenario", "randomized", "--vector-env"]
     common += ["--timesteps", str(timesteps), "--checkpoint-every", str(every), "--eval-every", str(2 * every)]
-    common += ["--eval-episodes", "2", "--keep-best", "--select-on", "no-harm", "--validation-scenarios", "nominal"]
+    common += ["--eval-episodes", "2", "--eval-seconds", "5", "--keep-best", "--select-on", "no-harm"]
+    common += ["--validation-scenarios", "nominal"]
     common += ["--history", "1", "--normalize-observation", "--out", str(out), "--run-name", name, "--no-progress"]
     if algo == "ppo":
         common += ["--algo", "ppo", "--n-envs", "16", "--n-steps", "64", "--batch-size", "256", "--normalize-reward"]

@@ -31,6 +31,7 @@ TRAIN_BAD = [  # (arguments, the flag the error names, a piece of what it must b
     (["--seed", "-1"], "--seed", "[0, 2**31)"),
     (["--eval-seed", "4294967296"], "--eval-seed", "[0, 2**31)"),
     (["--eval-episodes", "0"], "--eval-episodes", ">= 1"),
+    (["--eval-seconds", "0"], "--eval-seconds", "> 0"),
     (["--eval-every", "-1"], "--eval-every", ">= 0"),
     (["--checkpoint-every", "-1"], "--checkpoint-every", ">= 0"),
     (["--batch-size", "0"], "--batch-size", ">= 1"),

@@ -156,7 +156,8 @@ def test_pbc_train_smoke(algo, tmp_path):
     from agents.training.pbc_train import main
 
     argv = ["--algo", algo, "--scenario", "combined", "--timesteps", "300", "--eval-every", "0"]
-    argv += ["--eval-episodes", "1", "--learning-starts", "100", "--out", str(tmp_path), "--no-progress"]
+    argv += ["--eval-episodes", "1", "--eval-seconds", "5", "--learning-starts", "100"]
+    argv += ["--out", str(tmp_path), "--no-progress"]
     main(argv)
     run = tmp_path / f"track-combined-residual-tuned-{algo}-s0"
     agent = load_agent(run / "model.zip")
@@ -256,7 +257,7 @@ def test_pbc_train_vector_smoke(mode, tmp_path):
     argv = ["--algo", "ppo", "--mode", mode, "--scenario", "combined", "--timesteps", "512", "--vector-env"]
     argv += ["--n-envs", "4", "--n-steps", "64", "--batch-size", "64", "--n-epochs", "1", "--eval-every", "256"]
     argv += ["--history", "1", "--normalize-observation", "--normalize-reward", "--keep-best"]
-    argv += ["--eval-episodes", "1", "--out", str(tmp_path), "--no-progress"]
+    argv += ["--eval-episodes", "1", "--eval-seconds", "5", "--out", str(tmp_path), "--no-progress"]
     if mode == "pure":
         argv += ["--select-on", "rmse"]
     main(argv)

@@ -17,18 +17,23 @@ import pytest
 from agents.protocol.compare import Args, compare
 from agents.protocol.grid import run_name
 
-#: One task, one agent (and its guarded twin), two seeds, one scenario, two test starts of 5 s; ~100 env steps per run.
+#: One task, one agent (and its guarded twin), two seeds, one scenario, two test starts of 5 s; 600 env steps per run
+#: with a training state every rollout (4 robots × 16 steps), so a run can be killed in its middle and resumed.
 TINY = {
     "tasks": ("track",),
     "agents": ("residual-tuned",),
     "seeds": (0, 1),
-    "timesteps": 64,
+    "timesteps": 600,
     "eval_every": 0,
     "scenarios": ("combined",),
     "test_starts": 2,
     "episode_seconds": 5.0,
     "jobs": 2,
-    "extra": ["--n-envs", "4", "--n-steps", "16", "--batch-size", "32", "--n-epochs", "1", "--eval-episodes", "1"],
+    "extra": [
+        *("--n-envs", "4", "--n-steps", "16", "--batch-size", "32", "--n-epochs", "1", "--eval-episodes", "1"),
+        *("--eval-seconds", "5"),
+        *("--checkpoint-every", "64"),
+    ],
 }
 
 
@@ -76,7 +81,8 @@ def ray_tmpdir(monkeypatch):
 
 @pytest.fixture(scope="module")
 def serial_grid(tmp_path_factory) -> tuple[dict, Path]:
-    """The TINY grid run serially once for both Ray tests: its results and its folder (``runs/``, ``out/``)."""
+    """The TINY grid run serially once for the Ray test and the killed grid's: its results and its folder
+    (``runs/``, ``out/``)."""
     import torch
 
     folder = tmp_path_factory.mktemp("serial")
@@ -90,14 +96,45 @@ def serial_grid(tmp_path_factory) -> tuple[dict, Path]:
 
 @pytest.mark.slow
 @ON_RAY
-def test_ray_grid_gives_the_serial_numbers(tmp_path, ray_tmpdir, serial_grid):
-    ray = pytest.importorskip("ray")
+def test_a_ray_grid_whose_worker_is_killed_gives_the_serial_numbers_and_leaves_nothing_running(
+    tmp_path, ray_tmpdir, serial_grid
+):
+    """Ray retries the task of a worker killed mid-training (``max_retries``: the run again, from scratch, in a
+    fresh folder); the grid's numbers, tables and run folders are the serial run's, bit for bit; afterwards no Ray
+    process is left and no token written."""
+    import signal
+    import threading
+    import time
 
+    ray = pytest.importorskip("ray")
     token = Path.home() / ".ray" / "auth_token"
     had_token = token.exists()
     serial, serial_folder = serial_grid
+    killed: list[int] = []
+
+    def kill_one_worker() -> None:  # the Ray worker that runs the first pbc-train child it sees
+        deadline = time.monotonic() + 300
+        while not killed and time.monotonic() < deadline:
+            for entry in Path("/proc").iterdir():
+                if not entry.name.isdigit():
+                    continue
+                try:
+                    command = (entry / "cmdline").read_bytes()
+                    parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+                except (OSError, ValueError, IndexError):
+                    continue
+                if b"agents.training" in command and b"pbc-sweep-" in command:
+                    os.kill(parent, signal.SIGKILL)
+                    killed.append(parent)
+                    return
+            time.sleep(0.01)
+
+    watcher = threading.Thread(target=kill_one_worker, daemon=True)
+    watcher.start()
     runs = tmp_path / "ray" / "runs"
     on_ray = compare(Args(**TINY, runs=runs, out=tmp_path / "ray" / "out", backend="ray", num_cpus=2))
+    watcher.join(timeout=5)
+    assert killed, "no worker was killed"
 
     assert _without_timings(on_ray) == _without_timings(serial)  # bit for bit
     row = on_ray["track"]["scenarios"]["combined"]
@@ -150,14 +187,14 @@ def test_ray_is_optional(monkeypatch, capsys):
     assert error.count("\n") == 1 and "pbc-envs[sweep]" in error
 
 
-#: TINY, longer and one run at a time, with a training state every rollout (4 robots × 16 steps), so it can be
-#: killed in the middle of its second run.
-RESUMABLE = {**TINY, "timesteps": 600, "jobs": 1, "extra": [*TINY["extra"], "--checkpoint-every", "64"]}
+#: TINY one run at a time, so the grid can be killed in the middle of its second run.
+RESUMABLE = {**TINY, "jobs": 1}
 
 
 def _grid_command(runs: Path, out: Path) -> list[str]:
     """``compare(Args(**RESUMABLE, runs=runs, out=out))`` in a fresh interpreter."""
     code = (
+        "import torch; torch.set_num_threads(1); "  # the serial grid's setting (same numbers)
         "from pathlib import Path; from agents.protocol.compare import Args, compare; "
         f"compare(Args(**{RESUMABLE!r}, runs=Path({str(runs)!r}), out=Path({str(out)!r})))"
     )
@@ -165,13 +202,13 @@ def _grid_command(runs: Path, out: Path) -> list[str]:
 
 
 @pytest.mark.slow
-def test_a_grid_killed_mid_way_and_rerun_gives_the_same_tables_without_retraining(tmp_path):
+@ON_RAY  # beside the serial grid it compares with
+def test_a_grid_killed_mid_way_and_rerun_gives_the_same_tables_without_retraining(tmp_path, serial_grid):
     import signal
     import time
 
+    serial, serial_folder = serial_grid
     root = Path(__file__).resolve().parents[1]
-    full = subprocess.run(_grid_command(tmp_path / "full", tmp_path / "full-out"), cwd=root, capture_output=True)
-    assert full.returncode == 0, full.stderr[-2000:]
     runs = tmp_path / "killed"
     first, second = (runs / run_name("track", "residual-tuned", seed) for seed in (0, 1))
     process = subprocess.Popen(_grid_command(runs, tmp_path / "killed-out"), cwd=root, start_new_session=True)
@@ -186,52 +223,12 @@ def test_a_grid_killed_mid_way_and_rerun_gives_the_same_tables_without_retrainin
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     assert ((first / "summary.json").stat().st_mtime_ns, (first / "model.zip").read_bytes()) == finished
     assert "resuming" in (runs / f"{second.name}.log").read_text()
-    expected = json.loads((tmp_path / "full-out" / "comparison.json").read_text())
     resumed = json.loads((tmp_path / "killed-out" / "comparison.json").read_text())
-    assert _without_timings(resumed)["track"] == _without_timings(expected)["track"]
+    assert _without_timings(resumed)["track"] == _without_timings(serial)["track"]
     for seed in RESUMABLE["seeds"]:
         name = run_name("track", "residual-tuned", seed)
         with (
-            zipfile.ZipFile(tmp_path / "full" / name / "model.zip") as a,
+            zipfile.ZipFile(serial_folder / "runs" / name / "model.zip") as a,
             zipfile.ZipFile(runs / name / "model.zip") as b,
         ):
             assert a.read("policy.pth") == b.read("policy.pth")
-
-
-@pytest.mark.slow
-@ON_RAY
-def test_a_ray_grid_whose_worker_is_killed_completes_with_the_serial_numbers(tmp_path, ray_tmpdir, serial_grid):
-    """Ray retries the task of a worker killed mid-training (``max_retries``); the grid's numbers are the serial
-    run's."""
-    import signal
-    import threading
-    import time
-
-    serial, _ = serial_grid
-    killed: list[int] = []
-
-    def kill_one_worker() -> None:  # the Ray worker that runs the first pbc-train child it sees
-        deadline = time.monotonic() + 300
-        while not killed and time.monotonic() < deadline:
-            for entry in Path("/proc").iterdir():
-                if not entry.name.isdigit():
-                    continue
-                try:
-                    command = (entry / "cmdline").read_bytes()
-                    parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-                except (OSError, ValueError, IndexError):
-                    continue
-                if b"agents.training" in command and b"pbc-sweep-" in command:
-                    os.kill(parent, signal.SIGKILL)
-                    killed.append(parent)
-                    return
-            time.sleep(0.01)
-
-    watcher = threading.Thread(target=kill_one_worker, daemon=True)
-    watcher.start()
-    on_ray = compare(
-        Args(**TINY, runs=tmp_path / "ray" / "runs", out=tmp_path / "ray" / "out", backend="ray", num_cpus=2)
-    )
-    watcher.join(timeout=5)
-    assert killed, "no worker was killed"
-    assert _without_timings(on_ray) == _without_timings(serial)

@@ -443,7 +443,14 @@ def _compare(args: Args) -> dict[str, Any]:
         "settings": {
             "ppo": PPO_SETTINGS,
             "sac": SAC_SETTINGS,
-            "agents": {name: AGENTS[name] for name in args.agents},
+            # the flags the runs train with (a traction residual's nominal share replaced: agent_flags)
+            "agents": {
+                name: (
+                    AGENTS[name][0],
+                    {task: agent_flags(name, task, args.training_scenario) for task in AGENTS[name][1]},
+                )
+                for name in args.agents
+            },
             "timesteps_factor": {name: TIMESTEPS[name] for name in args.agents},
             "training_scenario": args.training_scenario,
             "timesteps": args.timesteps,

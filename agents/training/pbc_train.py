@@ -175,6 +175,9 @@ class Args:
     """seeded random starts of the training-time evaluations (model selection, learning curves)"""
     eval_seed: int = 1000
     """seed of those starts (disjoint from the test starts, seed 0, and the gain-tuning starts, seed 2000)"""
+    eval_seconds: float = 60.0
+    """length of each of those episodes (s): the envs' 60 s; shorter ones select on the first seconds only (the
+    tests' seconds-long runs)"""
     checkpoint_every: int = 50_000
     """every this many env steps: an agent checkpoint (``checkpoints/step_<n>.zip``) and a training state to
     resume from (``checkpoints/state_<n>.pkl``, the newest two kept; 0: none, and no resume)"""
@@ -381,6 +384,8 @@ def evaluate_agent(agent: Any, args: Args, scenario: str | None = None) -> dict[
 
     starts = scenario_set(args.task, args.eval_episodes, seed=args.eval_seed, include_paper=False)
     kwargs = scenario_kwargs(args.task, scenario or args.scenario)
+    if args.eval_seconds != 60.0:  # the envs' default otherwise: the shipped runs' evaluations as they were
+        kwargs["episode_seconds"] = args.eval_seconds
     metrics = evaluate_batch(agent, args.task, [s.seed for s in starts], kwargs)
     return {
         "mean_return": float(metrics["episode_return"].mean()),
@@ -606,6 +611,7 @@ def check_args(args: Args) -> None:
             "n_epochs": Rule.at_least(1),
             "eval_every": Rule.at_least(0),
             "eval_episodes": Rule.at_least(1),
+            "eval_seconds": Rule.above(0),
             "eval_seed": Rule.seed(),
             "validation_scenarios": Rule(
                 lambda v: v in scenario_names(), "one of " + ", ".join(scenario_names()), empty_ok=True
