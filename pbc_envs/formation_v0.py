@@ -138,6 +138,10 @@ __all__ = [
     "FOLLOWER_OBSERVATIONS",
     "LEADER_ACCELERATION_DIM",
     "leader_acceleration",
+    "follower_tail",
+    "own_blocks",
+    "target_errors",
+    "episode_outcome",
 ]
 
 LEADER = "leader"
@@ -206,14 +210,106 @@ def validate_offsets(offsets: ArrayLike, arena_size: float = math.inf) -> NDArra
 
 
 def leader_block(follower_states: NDArray, leader_state: NDArray, offsets: NDArray) -> NDArray[np.float64]:
-    """``[Δx, Δy, cos Δθ, sin Δθ, v_L, ω_L, r_x, r_y]`` per follower, Δ = q_L − q_i (world frame), (n, 8)."""
-    block = np.empty((follower_states.shape[0], LEADER_BLOCK_DIM))
-    block[:, :3] = leader_state[:3] - follower_states[:, :3]
-    block[:, 3] = np.sin(block[:, 2])
-    block[:, 2] = np.cos(block[:, 2])
-    block[:, 4:6] = leader_state[3:5]
-    block[:, 6:8] = offsets[:, :2]
+    """``[Δx, Δy, cos Δθ, sin Δθ, v_L, ω_L, r_x, r_y]`` per follower, Δ = q_L − q_i (world frame), (..., n, 8).
+
+    Batched over any leading axes: ``follower_states`` (..., n, 5), ``leader_state`` (..., 5) (one leader per
+    formation), ``offsets`` (n, 3)."""
+    block = np.empty(follower_states.shape[:-1] + (LEADER_BLOCK_DIM,))
+    leader = leader_state[..., None, :]
+    block[..., :3] = leader[..., :3] - follower_states[..., :3]
+    block[..., 3] = np.sin(block[..., 2])
+    block[..., 2] = np.cos(block[..., 2])
+    block[..., 4:6] = leader[..., 3:5]
+    block[..., 6:8] = offsets[:, :2]
     return block
+
+
+def follower_tail(
+    states: NDArray,
+    offsets: NDArray,
+    leader_accelerations: NDArray | None,
+    low: NDArray,
+    high: NDArray,
+) -> NDArray[np.float32]:
+    """What every follower observes of its leader (float32, (..., n_followers, 8) or (..., n_followers, 10)):
+    ``[v̇_L, ω̇_L]`` (``leader_accelerations`` (..., 2); None for ``"relative_pose"``) then the
+    :func:`leader_block`, clipped to ``[low, high]``.
+
+    ``states`` (..., n_robots, state_dim), leader first; batched over any leading axes (one formation each)."""
+    block = leader_block(states[..., 1:, :], states[..., 0, :], offsets)
+    if leader_accelerations is not None:
+        shape = block.shape[:-1] + (LEADER_ACCELERATION_DIM,)
+        accelerations = np.broadcast_to(leader_accelerations[..., None, :], shape)
+        block = np.concatenate([accelerations, block], axis=-1)
+    block = np.minimum(np.maximum(block, low, out=block), high, out=block)
+    return block.astype(np.float32)
+
+
+def own_blocks(
+    task: StabilizeTask | TrackTask,
+    states: NDArray,
+    steps: NDArray,
+    offsets: NDArray,
+    low: NDArray,
+    high: NDArray,
+) -> NDArray[np.float32]:
+    """Every robot's task block of F formations, float32 (F, n_robots, obs_dim), clipped to ``[low, high]``, without
+    sensor noise: the mode's observation of each robot against its own target (the leader's; a follower's shifted
+    by its offset r_i in track mode).
+
+    Args:
+        task: The formation's task (every robot runs it). states: (F, n_robots, state_dim), leader first.
+        steps: (F,) each formation's step count (its time is ``steps · dt``). offsets: (n_followers, 3).
+    """
+    n_formations, n_robots = states.shape[:2]
+    flat = states.reshape(n_formations * n_robots, states.shape[-1])
+    if not isinstance(task, TrackTask):
+        return task.observe(flat, np.repeat(steps, n_robots), low, high).reshape(n_formations, n_robots, -1)
+    pose, velocity, acceleration, _ = task.reference_rows(steps)
+    targets = np.empty((n_formations, n_robots, 3))
+    targets[:] = pose[:, None, :]
+    targets[:, 1:] += offsets
+    velocities = np.repeat(velocity, n_robots, axis=0)
+    accelerations = np.repeat(acceleration, n_robots, axis=0)
+    own = task.observe_against(flat, targets.reshape(-1, 3), velocities, accelerations, low, high)
+    return own.reshape(n_formations, n_robots, -1)
+
+
+def target_errors(states: NDArray, targets: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(|p − p*|, wrap(θ − θ*))`` of states (..., state_dim) against their reward targets (..., 3) (m, rad)."""
+    errors = np.hypot(states[..., 0] - targets[..., 0], states[..., 1] - targets[..., 1])
+    return errors, tasks.wrap_angle(states[..., 2] - targets[..., 2])
+
+
+def episode_outcome(
+    rewards: NDArray,
+    failed: NDArray,
+    targets: NDArray,
+    steps: NDArray,
+    max_cycles: int,
+    arena_size: float,
+    track: bool,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+    """How a step ends F formations: ``(rewards (F, n_robots), terminated (F,), truncated (F,),
+    target_out_of_arena (F,))``.
+
+    A failure of any robot terminates its formation (every robot's reward of the step 0,
+    :func:`pbc_envs.tasks.forfeit_on_failure`); a formation is truncated after ``max_cycles`` steps or, in track
+    mode, when a reward target leaves the arena (``truncated`` is not masked by ``terminated`` here).
+
+    Args:
+        rewards: (F, n_robots) the transition's rewards. failed: (F, n_robots) its ``terminated`` flags.
+        targets: (F, n_robots, 3) the reward targets. steps: (F,) step counts after the step.
+    """
+    terminated = failed.any(axis=-1)
+    rewards = tasks.forfeit_on_failure(rewards, np.broadcast_to(terminated[..., None], rewards.shape))
+    truncated = steps >= max_cycles
+    if track:
+        target_out = np.abs(targets[..., :2]).max(axis=(-2, -1)) > arena_size
+        truncated = truncated | target_out
+    else:
+        target_out = np.zeros(terminated.shape, dtype=np.bool_)
+    return rewards, terminated, truncated, target_out
 
 
 def split_leader_block(observation: ArrayLike):
@@ -409,9 +505,6 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         # The drawn paths, kept only with a render_mode (grown in chunks by PathBuffer).
         self._paths = PathBuffer(len(self.robots)) if render_mode is not None else None
         self._renderer = None
-        self._targets_buffer = np.empty((len(self.robots), 3))
-        self._velocity_buffer = np.empty((len(self.robots), 2))
-        self._acceleration_buffer = np.empty((len(self.robots), 2))
         self._agent_rows = np.array([self._robot_index[name] for name in self.possible_agents])
         extra = LEADER_BLOCK_DIM + (LEADER_ACCELERATION_DIM if self._communicates_acceleration else 0)
         self._block_low = self._follower_low[-extra:].astype(np.float64)
@@ -464,27 +557,13 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         task's sensor noise (drawn robot by robot from the env's generator) and box."""
         states, task = self.states, self.task
         low, high = (-self._unbounded, self._unbounded) if task.noisy else (self._leader_low, self._leader_high)
-        if not isinstance(task, TrackTask):
-            own = task.observe(states, np.full(len(self.robots), self._steps), low, high)
-        else:
-            pose, velocity, acceleration = self._reference_sample(self._steps)
-            targets = self._targets_buffer
-            targets[:] = pose
-            targets[1:] += self.offsets
-            velocities, accelerations = self._velocity_buffer, self._acceleration_buffer
-            velocities[:] = velocity
-            accelerations[:] = acceleration
-            own = task.observe_against(states, targets, velocities, accelerations, low, high)
+        own = own_blocks(task, states[None], np.array([self._steps]), self.offsets, low, high)[0]
         return task.perturb(own, [self._rng] * len(self.robots)) if task.noisy else own
 
     def _observations(self) -> dict[str, NDArray[np.float32]]:
         own = self._own_observations()
-        block = leader_block(self.states[1:], self.states[0], self.offsets)
-        if self._communicates_acceleration:
-            accelerations = np.broadcast_to(self._leader_acceleration, (self.n_followers, LEADER_ACCELERATION_DIM))
-            block = np.concatenate([accelerations, block], axis=1)
-        block = np.minimum(np.maximum(block, self._block_low, out=block), self._block_high, out=block)
-        block = block.astype(np.float32)
+        accelerations = self._leader_acceleration if self._communicates_acceleration else None
+        block = follower_tail(self.states, self.offsets, accelerations, self._block_low, self._block_high)
         follower_obs = np.concatenate([own[1:], block], axis=1)
         observations = dict(zip(self.followers, follower_obs, strict=True))
         if self.scripted_leader:
@@ -495,8 +574,8 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
     def _infos(self, targets: NDArray, flags: NDArray | None = None, energies: NDArray | None = None):
         """Per-agent infos; ``flags`` (n_robots, 4) = [terminated, diverged, out_of_arena, speed_limit]."""
         states = self.states.copy()  # infos get views of this copy, never of the env's arrays
-        errors = np.hypot(states[:, 0] - targets[:, 0], states[:, 1] - targets[:, 1])
-        heading_errors = tasks.wrap_angle(states[:, 2] - targets[:, 2]).tolist()
+        errors, heading_errors = target_errors(states, targets)
+        heading_errors = heading_errors.tolist()
         if energies is None:
             energies = self.task.energies(states, self._plant_rows(slice(None)))
         energies = energies.tolist()
@@ -653,16 +732,18 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
             self._leader_acceleration = self._leader_acceleration_under(applied[0])
         if self._paths is not None:
             self._paths.append(states[:, :2])
-        failed = flags[:, 0]
-        terminated = bool(failed.any())
-        if terminated:  # the episode ends for every robot: each earns 0 now and forfeits the steps it will not live
-            rewards_all = tasks.forfeit_on_failure(rewards_all, np.ones_like(failed))
-        truncated = self._steps >= self.max_cycles
-        if self.mode == "track":
-            target_out = bool(abs(targets[:, :2]).max() > cfg.arena_size)
-            truncated = truncated or target_out
-        else:
-            target_out = False
+        # A failure ends the episode for every robot: each earns 0 now and forfeits the steps it will not live.
+        outcome = episode_outcome(
+            rewards_all[None],
+            flags[None, :, 0],
+            targets[None],
+            np.array([self._steps]),
+            self.max_cycles,
+            cfg.arena_size,
+            self.mode == "track",
+        )
+        rewards_all = outcome[0][0]
+        terminated, truncated, target_out = (bool(flag[0]) for flag in outcome[1:])
 
         observations = self._observations()
         infos = self._infos(targets, flags, energies)

@@ -161,7 +161,10 @@ __all__ = [
     "body_radius",
     "validate_obstacles",
     "clearances",
+    "smallest_clearances",
     "sensing_rows",
+    "sensing_block",
+    "collision_outcome",
 ]
 
 #: The named layouts (argument ``layout``).
@@ -222,49 +225,117 @@ def validate_obstacles(obstacles: ArrayLike, arena_size: float = math.inf) -> ND
 def clearances(
     positions: NDArray, radii: NDArray, obstacles: NDArray
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Pairwise geometry of n robot discs and k obstacle discs, by broadcasting.
+    """Pairwise geometry of n robot discs and k obstacle discs, by broadcasting (batched over leading axes).
 
     Args:
-        positions: Robot centres (n, 2) (m). radii: Robot radii (n,). obstacles: Rows ``(x, y, ρ)`` (k, 3).
+        positions: Robot centres (..., n, 2) (m). radii: Robot radii (n,). obstacles: Rows ``(x, y, ρ)``
+            (k, 3) or one set per formation (..., k, 3).
 
     Returns:
-        ``(robot_delta (n, n, 2), robot_clearance (n, n), obstacle_delta (n, k, 2), obstacle_clearance (n, k))``:
-        ``delta[i, j] = centre_j − p_i`` (world frame), clearance surface to surface (a robot's to itself +inf).
+        ``(robot_delta (..., n, n, 2), robot_clearance (..., n, n), obstacle_delta (..., n, k, 2),
+        obstacle_clearance (..., n, k))``: ``delta[i, j] = centre_j − p_i`` (world frame), clearance surface to
+        surface (a robot's to itself +inf).
     """
-    robot_delta = positions[None, :, :] - positions[:, None, :]
+    robot_delta = positions[..., None, :, :] - positions[..., :, None, :]
     robot_clearance = np.hypot(robot_delta[..., 0], robot_delta[..., 1]) - radii[:, None] - radii[None, :]
-    np.fill_diagonal(robot_clearance, np.inf)
-    obstacle_delta = obstacles[None, :, :2] - positions[:, None, :]
-    obstacle_clearance = np.hypot(obstacle_delta[..., 0], obstacle_delta[..., 1]) - obstacles[None, :, 2]
+    diagonal = np.arange(positions.shape[-2])
+    robot_clearance[..., diagonal, diagonal] = np.inf
+    obstacle_delta = obstacles[..., None, :, :2] - positions[..., :, None, :]
+    obstacle_clearance = np.hypot(obstacle_delta[..., 0], obstacle_delta[..., 1]) - obstacles[..., None, :, 2]
     obstacle_clearance -= radii[:, None]
     return robot_delta, robot_clearance, obstacle_delta, obstacle_clearance
+
+
+def smallest_clearances(
+    positions: NDArray, radii: NDArray, obstacles: NDArray
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Each robot's smallest clearance (m) to any other robot or obstacle and whether it collides (< 0), (..., n)
+    (arguments as :func:`clearances`)."""
+    _, robot, _, obstacle = clearances(positions, radii, obstacles)
+    smallest = np.minimum(robot.min(axis=-1), obstacle.min(axis=-1, initial=np.inf))
+    return smallest, smallest < 0.0
 
 
 def sensing_rows(
     headings: NDArray, delta: NDArray, clearance: NDArray, sensing_radius: float, count: int
 ) -> NDArray[np.float64]:
-    """The ``count`` nearest sensed bodies of each robot as rows ``[x_b, y_b, c, valid]``, (n, count, 4).
+    """The ``count`` nearest sensed bodies of each robot as rows ``[x_b, y_b, c, valid]``, (..., n, count, 4).
 
     Args:
-        headings: θ of the n observing robots (n,). delta: Centres relative to them, world frame (n, m, 2).
-        clearance: Their clearances (n, m) (+inf: never sensed). sensing_radius: Largest sensed clearance (m).
+        headings: θ of the n observing robots (..., n). delta: Centres relative to them, world frame (..., n, m, 2).
+        clearance: Their clearances (..., n, m) (+inf: never sensed). sensing_radius: Largest sensed clearance (m).
         count: Rows per robot; bodies beyond ``sensing_radius`` and unused rows are zeros with valid 0.
     """
-    n, m = clearance.shape
-    rows = np.zeros((n, count, SENSING_ROW_DIM))
+    m = clearance.shape[-1]
+    rows = np.zeros(clearance.shape[:-1] + (count, SENSING_ROW_DIM))
     used = min(count, m)
     if used == 0:
         return rows
-    order = np.argsort(clearance, axis=1, kind="stable")[:, :used]
-    picked = np.take_along_axis(clearance, order, axis=1)
-    offsets = np.take_along_axis(delta, order[..., None], axis=1)
-    cos, sin = np.cos(headings)[:, None], np.sin(headings)[:, None]
+    order = np.argsort(clearance, axis=-1, kind="stable")[..., :used]
+    picked = np.take_along_axis(clearance, order, axis=-1)
+    offsets = np.take_along_axis(delta, order[..., None], axis=-2)
+    cos, sin = np.cos(headings)[..., None], np.sin(headings)[..., None]
     valid = picked <= sensing_radius
-    rows[:, :used, 0] = np.where(valid, cos * offsets[..., 0] + sin * offsets[..., 1], 0.0)
-    rows[:, :used, 1] = np.where(valid, -sin * offsets[..., 0] + cos * offsets[..., 1], 0.0)
-    rows[:, :used, 2] = np.where(valid, picked, 0.0)
-    rows[:, :used, 3] = valid
+    rows[..., :used, 0] = np.where(valid, cos * offsets[..., 0] + sin * offsets[..., 1], 0.0)
+    rows[..., :used, 1] = np.where(valid, -sin * offsets[..., 0] + cos * offsets[..., 1], 0.0)
+    rows[..., :used, 2] = np.where(valid, picked, 0.0)
+    rows[..., :used, 3] = valid
     return rows
+
+
+def sensing_block(
+    states: NDArray,
+    radii: NDArray,
+    obstacles: NDArray,
+    sensing_radius: float,
+    max_neighbours: int,
+    max_obstacles: int,
+    low: NDArray,
+    high: NDArray,
+) -> NDArray[np.float64]:
+    """The followers' sensing blocks (..., n_followers, 4 (max_neighbours + max_obstacles)), clipped to
+    ``[low, high]``: their sensed robots' rows, then their sensed obstacles' (:func:`sensing_rows`).
+
+    Args:
+        states: (..., n_robots, state_dim), leader first (batched over leading axes, one formation each).
+        radii, obstacles: As :func:`clearances`. sensing_radius, max_neighbours, max_obstacles: The env's.
+    """
+    robot_delta, robot, obstacle_delta, obstacle = clearances(states[..., :2], radii, obstacles)
+    headings = states[..., 1:, 2]
+    blocks = [
+        sensing_rows(headings, robot_delta[..., 1:, :, :], robot[..., 1:, :], sensing_radius, max_neighbours),
+        sensing_rows(headings, obstacle_delta[..., 1:, :, :], obstacle[..., 1:, :], sensing_radius, max_obstacles),
+    ]
+    block = np.concatenate([rows.reshape(rows.shape[:-2] + (-1,)) for rows in blocks], axis=-1)
+    return np.clip(block, low, high)
+
+
+def collision_outcome(
+    rewards: NDArray,
+    terminated: NDArray,
+    collided: NDArray,
+    any_collision: NDArray,
+    terminate_on_collision: bool,
+    collision_cost: float,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The rewards after the collision cost and whether a collision ended the episode, for F formations.
+
+    Args:
+        rewards: (F, n) formation_v0's rewards of the step, one column per agent. terminated: (F,) whether
+            formation_v0 terminated the episode (a failure). collided: (F, n) whether each agent's robot collides.
+        any_collision: (F,) whether any robot of the formation collides (a scripted leader's too).
+        terminate_on_collision, collision_cost: The env's.
+
+    Returns:
+        ``(rewards (F, n), collision_terminated (F,))``: with ``terminate_on_collision`` a collision in a formation
+        not already terminated sets every reward to 0; then every colliding agent pays ``collision_cost``.
+    """
+    if terminate_on_collision:
+        ended = any_collision & ~terminated
+    else:
+        ended = np.zeros(np.shape(terminated), dtype=np.bool_)
+    rewards = np.where(ended[..., None], 0.0, rewards)
+    return np.where(collided, rewards - collision_cost, rewards), ended
 
 
 class FormationV1ParallelEnv(FormationParallelEnv):
@@ -412,20 +483,19 @@ class FormationV1ParallelEnv(FormationParallelEnv):
     def clearances(self, states: NDArray | None = None) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
         """Each robot's smallest clearance (m) to any other robot or obstacle and whether it collides, (n,)."""
         states = self.states if states is None else states
-        _, robot, _, obstacle = clearances(states[:, :2], self.robot_radii, self.obstacle_array)
-        smallest = np.minimum(robot.min(axis=1), obstacle.min(axis=1, initial=np.inf))
-        return smallest, smallest < 0.0
+        return smallest_clearances(states[:, :2], self.robot_radii, self.obstacle_array)
 
     def _sensing_block(self) -> NDArray[np.float64]:
-        states = self.states
-        robot_delta, robot, obstacle_delta, obstacle = clearances(states[:, :2], self.robot_radii, self.obstacle_array)
-        headings = states[1:, 2]
-        blocks = [
-            sensing_rows(headings, robot_delta[1:], robot[1:], self.sensing_radius, self.max_neighbours),
-            sensing_rows(headings, obstacle_delta[1:], obstacle[1:], self.sensing_radius, self.max_obstacles),
-        ]
-        block = np.concatenate([rows.reshape(self.n_followers, -1) for rows in blocks], axis=1)
-        return np.clip(block, self._sense_low, self._sense_high)
+        return sensing_block(
+            self.states,
+            self.robot_radii,
+            self.obstacle_array,
+            self.sensing_radius,
+            self.max_neighbours,
+            self.max_obstacles,
+            self._sense_low,
+            self._sense_high,
+        )
 
     # --- formation_v0's hooks ---------------------------------------------------------------------------
     def _start_slots(self) -> NDArray[np.float64]:
@@ -513,15 +583,21 @@ class FormationV1ParallelEnv(FormationParallelEnv):
         live = list(self.agents)
         observations, rewards, terminations, truncations, infos = super().step(actions)
         _, collided = self.clearances()
-        ended = self.terminate_on_collision and bool(collided.any()) and not any(terminations.values())
+        names = list(rewards)
+        row, ended_rows = collision_outcome(
+            np.array([[rewards[name] for name in names]]),
+            np.array([any(terminations.values())]),
+            collided[None, [self._robot_index[name] for name in names]],
+            collided.any(keepdims=True),
+            self.terminate_on_collision,
+            self.collision_cost,
+        )
+        ended = bool(ended_rows[0])
+        rewards = dict(zip(names, row[0].tolist(), strict=True))
         if ended:
-            rewards = dict.fromkeys(rewards, 0.0)
             terminations = dict.fromkeys(live, True)
             truncations = dict.fromkeys(live, False)
             self.agents = []
-        for name in rewards:
-            if collided[self._robot_index[name]]:
-                rewards[name] -= self.collision_cost
         self._add_collision_infos(infos, ended)
         return observations, rewards, terminations, truncations, infos
 
