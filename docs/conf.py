@@ -48,7 +48,7 @@ def write_frames(app) -> None:
     import matplotlib.pyplot as plt
 
     from baselines import PBCFormation, pbc_for_env
-    from pbc_envs import formation_v0, formation_v1
+    from pbc_envs import formation_v0, formation_v1, formation_vector
     from pbc_envs.envs.stabilize import DiffDriveStabilizeEnv
     from pbc_envs.envs.track import DiffDriveTrackEnv
 
@@ -79,6 +79,7 @@ def write_frames(app) -> None:
         "track": DiffDriveTrackEnv,
         "formation": formation_v0,
         "formation_v1": formation_v1,
+        "formation_vector": formation_vector,
     }
     for name, source in manuals.items():
         (out / f"{name}_manual.md").write_text(as_myst(inspect.getdoc(source)) + "\n")

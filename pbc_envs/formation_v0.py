@@ -301,11 +301,11 @@ def episode_outcome(
         rewards: (F, n_robots) the transition's rewards. failed: (F, n_robots) its ``terminated`` flags.
         targets: (F, n_robots, 3) the reward targets. steps: (F,) step counts after the step.
     """
-    terminated = failed.any(axis=-1)
+    terminated: NDArray[np.bool_] = np.asarray(failed.any(axis=-1))
     rewards = tasks.forfeit_on_failure(rewards, np.broadcast_to(terminated[..., None], rewards.shape))
-    truncated = steps >= max_cycles
+    truncated: NDArray[np.bool_] = np.asarray(steps >= max_cycles)
     if track:
-        target_out = np.abs(targets[..., :2]).max(axis=(-2, -1)) > arena_size
+        target_out: NDArray[np.bool_] = np.abs(targets[..., :2]).max(axis=(-2, -1)) > arena_size
         truncated = truncated | target_out
     else:
         target_out = np.zeros(terminated.shape, dtype=np.bool_)

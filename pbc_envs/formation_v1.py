@@ -588,7 +588,7 @@ class FormationV1ParallelEnv(FormationParallelEnv):
             np.array([[rewards[name] for name in names]]),
             np.array([any(terminations.values())]),
             collided[None, [self._robot_index[name] for name in names]],
-            collided.any(keepdims=True),
+            np.asarray(collided.any(keepdims=True)),
             self.terminate_on_collision,
             self.collision_cost,
         )
