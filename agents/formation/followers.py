@@ -10,7 +10,10 @@ executes
 with the *same* parameters θ for all followers and :class:`baselines.pbc_formation.PBCFormation`'s follower law
 as the base. :class:`FollowerResidualVecEnv` is a small SB3 ``VecEnv`` adapter (no SuperSuit needed): each
 follower of each formation copy is one sub-env, so any SB3 algorithm trains the shared policy on all followers'
-transitions. Episodes of all followers of one formation end together; that copy is then reset.
+transitions. All copies are stepped in one batched call (:class:`pbc_envs.formation_vector.FormationVectorEnv`;
+copy k is exactly the single env seeded ``seed + k``). Episodes of all followers of one formation end together;
+that copy is then reset (SB3's convention: the step returns its first observation, the last one in
+``info["terminal_observation"]``).
 
 :class:`FollowerDampingVecEnv` is the certified learner on the same followers (``experiments/formation_residual.py
 --learner damping``): the shared action a ∈ [−1, 1]³ picks each follower's damping matrix C(a) ≻ 0
@@ -129,19 +132,23 @@ class FollowerResidualVecEnv(VecEnv):
         import gymnasium as gym
 
         from pbc_envs import formation_v0
+        from pbc_envs.formation_vector import FormationVectorEnv
 
         if isinstance(n_copies, bool) or int(n_copies) != n_copies or n_copies < 1:
             raise ValueError(f"n_copies must be an integer >= 1, got {n_copies!r}")
-        first, self.base_policy = scripted_formation_env(gains, **env_kwargs)
-        leader = self.base_policy.leader
-        self.copies = [first] + [
-            formation_v0.parallel_env(**env_kwargs, scripted_leader=leader) for _ in range(1, n_copies)
-        ]
+        from baselines.pbc_formation import PBCFormation
+
+        self.base_policy = PBCFormation.for_env(formation_v0.parallel_env(**env_kwargs), gains=gains)
+        #: All copies, stepped together (copy k: formation k).
+        self.formations = FormationVectorEnv(
+            int(n_copies), version="v0", **env_kwargs, scripted_leader=self.base_policy.leader
+        )
+        self.n_copies = int(n_copies)
         self.scale = float(scale)
         self.include_base_action = bool(include_base_action)
-        self.followers = list(self.copies[0].possible_agents)
+        self.followers = list(self.formations.possible_agents)
         self.n_followers = len(self.followers)
-        space = self.copies[0].observation_space(self.followers[0])
+        space = self.formations.single_observation_space
         low, high = space.low, space.high
         if self.include_base_action:
             low, high = np.concatenate([low, -np.ones(2, np.float32)]), np.concatenate([high, np.ones(2, np.float32)])
@@ -165,32 +172,38 @@ class FollowerResidualVecEnv(VecEnv):
     #: Whether the learner's executed action or input needs the follower law's action (computed once per step).
     uses_base_action = True
 
-    def _rows(self, copy: int) -> slice:
-        return slice(copy * self.n_followers, (copy + 1) * self.n_followers)
+    @property
+    def copies(self) -> list[Any]:
+        """A single formation env with the copies' arguments (one entry: its spaces, reference and controller
+        attributes; the copies themselves are the formations of :attr:`formations`)."""
+        return [self.formations.single_env]
 
-    def _store(self, copy: int, observations: dict[str, NDArray]) -> None:
-        raw = np.stack([np.asarray(observations[name], np.float32) for name in self.followers])
-        self._raw[self._rows(copy)] = raw
+    def _store(self, observations: NDArray[np.float32], copies: NDArray[np.bool_] | None = None) -> None:
+        """Store the followers' observations (n_copies, n_followers, obs_dim) of all copies (or of ``copies``)
+        and the follower law's actions on them (one batched call)."""
+        if copies is None:
+            raw = observations.reshape(self.num_envs, -1)
+            self._raw[:] = raw
+            if self.uses_base_action:
+                self._base[:] = self.base_policy.predict(raw)[0]
+            return
+        rows = np.repeat(copies, self.n_followers)
+        raw = observations[copies].reshape(-1, observations.shape[-1])
+        self._raw[rows] = raw
         if self.uses_base_action:
-            self._base[self._rows(copy)] = self.base_policy.predict(raw)[0]
+            self._base[rows] = self.base_policy.predict(raw)[0]
 
     def _augmented(self, rows: slice | None = None) -> NDArray[np.float32]:
         rows = slice(None) if rows is None else rows
         history = None if self._memory is None else self._memory.features()[rows]
         return augment_observation(self._raw[rows], self._base[rows], self.include_base_action, history=history)
 
-    def _reset_copy(self, copy: int, seed: int | None = None) -> None:
-        observations, _ = self.copies[copy].reset(seed=seed)
-        self._store(copy, observations)
-        if self._memory is not None:
-            rows = np.zeros(self.num_envs, dtype=bool)
-            rows[self._rows(copy)] = True
-            self._memory.reset(self._raw, rows)
-
     def reset(self) -> NDArray[np.float32]:
         """Reset every copy; the first call seeds copy k with ``seed + k``, later ones continue its RNG."""
-        for copy in range(len(self.copies)):
-            self._reset_copy(copy, None if self._seeded else self._seed + copy)
+        observations, _ = self.formations.reset(seed=None if self._seeded else self._seed)
+        self._store(observations)
+        if self._memory is not None:
+            self._memory.reset(self._raw, np.ones(self.num_envs, dtype=bool))
         self._seeded = True
         self._returns[:] = 0.0
         self._lengths[:] = 0
@@ -204,39 +217,50 @@ class FollowerResidualVecEnv(VecEnv):
         return combine(self._base, self._actions, self.scale)
 
     def step_wait(self):
-        rewards = np.zeros(self.num_envs, np.float32)
-        dones = np.zeros(self.num_envs, dtype=bool)
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         executed = self.executed_actions()
         if self._memory is not None:
             self._memory.push(executed, self._raw)
-        for copy, env in enumerate(self.copies):
-            rows = self._rows(copy)
-            actions = dict(zip(self.followers, executed[rows], strict=True))
-            observations, reward, terminations, truncations, env_infos = env.step(actions)
-            rewards[rows] = [reward[name] for name in self.followers]
-            self._store(copy, observations)
-            self._returns[rows] += rewards[rows]
-            self._lengths[rows] += 1
-            done = any(terminations.values()) or any(truncations.values())
-            for k, name in enumerate(self.followers):
-                row = rows.start + k
-                infos[row] = dict(env_infos[name])
-                if done:
-                    truncated = truncations[name] and not terminations[name]
-                    infos[row]["TimeLimit.truncated"] = truncated
-                    infos[row]["terminal_observation"] = self._augmented(slice(row, row + 1))[0]
-                    infos[row]["episode"] = {"r": float(self._returns[row]), "l": int(self._lengths[row])}
-                    dones[row] = True
-            if done:
-                self._returns[rows] = 0.0
-                self._lengths[rows] = 0
-                self._reset_copy(copy)
+        shape = (self.n_copies, self.n_followers)
+        observations, rewards, terminated, truncated, env_infos = self.formations.step(executed.reshape(*shape, -1))
+        rewards = rewards.astype(np.float32).reshape(self.num_envs)
+        self._returns += rewards
+        self._lengths += 1
+        done_copies = terminated | truncated
+        self._store(observations)
+        infos = self._infos(env_infos)
+        dones = np.repeat(done_copies, self.n_followers)
+        if done_copies.any():
+            time_limit = np.repeat(truncated & ~terminated, self.n_followers)
+            for row in np.flatnonzero(dones).tolist():
+                infos[row]["TimeLimit.truncated"] = bool(time_limit[row])
+                infos[row]["terminal_observation"] = self._augmented(slice(row, row + 1))[0]
+                infos[row]["episode"] = {"r": float(self._returns[row]), "l": int(self._lengths[row])}
+            self._returns[dones] = 0.0
+            self._lengths[dones] = 0
+            # SB3's convention: the done copies start over now (the vector env's next-step autoreset is not used).
+            observations, _ = self.formations.reset(options={"reset_mask": done_copies})
+            self._store(observations, done_copies)
+            if self._memory is not None:
+                self._memory.reset(self._raw, dones)
         return self._augmented(), rewards, dones, infos
 
+    #: The single env's follower info entries, in its order (per follower, per copy, or per follower again).
+    _INFO_KEYS = ("state", "time", "energy", "target", "pose_error", "heading_error", "diverged", "out_of_arena")
+    _INFO_KEYS += ("speed_limit", "formation_error", "target_out_of_arena")
+
+    def _infos(self, env_infos: dict[str, NDArray]) -> list[dict[str, Any]]:
+        """Each follower's info dict (the single env's entries and order) from the vector env's arrays."""
+        n = self.num_envs
+        columns = []
+        for key in self._INFO_KEYS:
+            value = env_infos[key]
+            if value.ndim == 1:  # one entry per copy
+                value = np.repeat(value, self.n_followers)
+            columns.append(list(value.reshape(n, -1)) if value.ndim > 2 else value.reshape(n).tolist())
+        return [dict(zip(self._INFO_KEYS, values, strict=True)) for values in zip(*columns, strict=True)]
+
     def close(self) -> None:
-        for env in self.copies:
-            env.close()
+        self.formations.close()
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
         return [getattr(self, attr_name) for _ in self._indices(indices)]
