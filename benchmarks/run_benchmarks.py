@@ -13,7 +13,12 @@ formation rows in interleaved rounds so that load from other jobs hits each env 
 * start-up: constructing each env (``gym.make``; the formation env in track mode) in a fresh process — the first
   construction (reference headings read from the disk cache, and with ``PBC_ENVS_CACHE=0``, solved) and the next
   ones — vs ``gym.make("Pendulum-v1")`` the same way (goals: first <= 100 ms, later <= 20 ms);
-* formation_v0 vs MPE2 ``simple_spread_v3`` (from ``benchmarks/formation_vs_mpe2.py``) when available.
+* formation_v0 vs MPE2 ``simple_spread_v3`` (from ``benchmarks/formation_vs_mpe2.py``) when available;
+* rollout collection of the formation followers (from ``benchmarks/formation_vector_throughput.py``): the vector
+  formation env (256 formation_v1 formations, 3 followers each, scripted leader) plus a shared SB3 PPO
+  ``MlpPolicy``'s batched ``predict``, in follower-steps/s on one core, vs MPE2 ``simple_spread_v3`` with the
+  same policy size (agent-steps/s) and vs the old path (single envs in a Python loop), interleaved
+  (goal: >= 20,000 follower-steps/s).
 
 Actions are fixed samples (their sampling is not timed); episode ends and autoresets are counted in.
 
@@ -269,6 +274,21 @@ def main() -> None:
                 )
         except ImportError as error:  # pragma: no cover - optional bench extra
             print(f"formation vs MPE2 skipped: {error}")
+
+        import formation_vector_throughput as throughput
+
+        formations = 256
+        result = throughput.measure(formations, repeats=args.repeats, quick=args.quick)
+        mpe_rate = result["rates"].get("MPE2 simple_spread_v3 + policy")
+        for name, rate in result["rates"].items():
+            if name.startswith("MPE2"):
+                continue
+            reference = f"MPE2 + policy {mpe_rate:,.0f}" if mpe_rate else "MPE2 not measured"
+            ratio = f"{rate / mpe_rate:.2f}x" if mpe_rate else ""
+            rows.append((f"rollout {name}", f"{rate:,.0f} follower-steps/s", reference, ratio))
+        for name, reason in result["skipped"].items():
+            rows.append((f"rollout {name}", reason, "", ""))
+        goals.append(throughput.report(result, formations)[1])
 
     width = max(len(row[0]) for row in rows)
     for what, ours, reference, ratio in rows:
