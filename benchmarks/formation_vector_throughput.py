@@ -8,7 +8,7 @@ warm-up (numba compilation, torch):
 * ``vector``: :class:`pbc_envs.formation_vector.FormationVectorEnv` with B formations (default 256) of
   ``formation_v1`` (track mode, layout ``"paper"``, 3 followers, the leader scripted with its paper PBC, whose
   batched ``predict`` runs inside the step);
-* ``vector, env only``: the same without the policy (what the env costs);
+* ``vector, env only``: the same with zero actions and no policy (what the env costs);
 * ``adapter``: the followers' SB3 ``VecEnv`` :class:`agents.formation.followers.FollowerResidualVecEnv` on the
   vector env (``n_copies`` B, formation_v0, 3 followers: the PBC base action, residual and infos included);
 * ``single loop``: the old path: ``formation_v1.parallel_env`` copies (default 16) stepped one by one in a Python
@@ -63,7 +63,7 @@ def vector_path(formations: int, with_policy: bool) -> tuple[Callable[[int], Non
     env = FormationVectorEnv(formations, version="v1", **formation_kwargs(scripted_leader()))
     policy = shared_policy(env.single_observation_space, env.single_action_space)
     observations, _ = env.reset(seed=0)
-    fixed = np.random.default_rng(0).uniform(-1, 1, env.action_space.shape).astype(np.float32)
+    fixed = np.zeros(env.action_space.shape, np.float32)  # near the untrained policy's (few episode ends)
     per_step = formations * env.n_agents
 
     def run(steps: int) -> None:
