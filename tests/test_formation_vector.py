@@ -214,3 +214,16 @@ def test_docstring_example() -> None:
     from pbc_envs import formation_vector
 
     assert doctest.testmod(formation_vector, raise_on_error=False).failed == 0
+
+
+def test_pickle_and_deepcopy_continue_the_same_episodes() -> None:
+    import copy
+    import pickle
+
+    vec = FormationVectorEnv(2, mode="track", observation_noise=0.01)
+    vec.reset(seed=0)
+    clones = [pickle.loads(pickle.dumps(vec)), copy.deepcopy(vec)]
+    actions = np.full((2, 3, 2), 0.2)
+    expected = vec.step(actions)[0]
+    for clone in clones:
+        np.testing.assert_array_equal(clone.step(actions)[0], expected)
