@@ -40,6 +40,8 @@ from pbc_envs.tasks import (
 from pbc_envs.traction import (
     Traction,
     body_yaw_inertia,
+    ground_speeds,
+    rim_speeds,
     slip_energy,
     slip_rk4_components,
     slip_state_derivative,
@@ -260,6 +262,8 @@ if NUMBA_ENABLED:
         kinetic_energy,
         slip_state_derivative,
         slip_rk4_components,
+        ground_speeds,
+        rim_speeds,
         slip_energy,
         wheel_forces,
         actuator_output,

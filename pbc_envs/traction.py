@@ -94,6 +94,8 @@ __all__ = [
     "ground_forces",
     "motor_power",
     "body_yaw_inertia",
+    "ground_speeds",
+    "rim_speeds",
 ]
 
 #: Entries of the state with traction: ``[x, y, θ, v, ω, s, σ_L, σ_R]``.
@@ -155,6 +157,19 @@ def wheel_forces(u1: Any, u2: Any, track: Any) -> tuple[Any, Any]:
     """The wheel torques as forces ``(f_L, f_R) = (τ_L/r, τ_R/r)`` of the generalized input, element-wise."""
     half, spread = 0.5 * u1, u2 / track
     return half - spread, half + spread
+
+
+def ground_speeds(v: Any, omega: Any, track: Any) -> tuple[Any, Any]:
+    """``(w_L, w_R) = (v − (l/2) ω, v + (l/2) ω)`` (m/s): the ground speed of each wheel's contact point, element-wise."""
+    half = 0.5 * track
+    return v - half * omega, v + half * omega
+
+
+def rim_speeds(v: Any, omega: Any, sigma_left: Any, sigma_right: Any, track: Any) -> tuple[Any, Any]:
+    """``(r φ̇_L, r φ̇_R) = (w_L + σ_L, w_R + σ_R)`` (m/s): each wheel's rim speed, what its encoder measures
+    (:func:`ground_speeds` plus the longitudinal slip), element-wise."""
+    ground_left, ground_right = ground_speeds(v, omega, track)
+    return ground_left + sigma_left, ground_right + sigma_right
 
 
 def slip_state_derivative(
@@ -282,8 +297,7 @@ def slip_energy(
 ) -> Any:
     """H = ½ m (v² + (s + d ω)²) + ½ I_b ω² + ½ j Σ (w_i + σ_i)², element-wise (the paper's H at zero slip)."""
     lateral = s + d * omega
-    rim_left = v - 0.5 * track * omega + sigma_left
-    rim_right = v + 0.5 * track * omega + sigma_right
+    rim_left, rim_right = rim_speeds(v, omega, sigma_left, sigma_right, track)
     return 0.5 * (
         m * (v * v + lateral * lateral)
         + yaw_inertia * omega * omega
@@ -338,9 +352,8 @@ def motor_power(state: ArrayLike, inputs: ArrayLike, params: RobotParams) -> NDA
     """yᵀτ = Σ τ_i φ̇_i (W): the power the motors deliver at states (..., 8) under generalized inputs (..., 2)."""
     state, inputs = np.asarray(state, dtype=np.float64), np.asarray(inputs, dtype=np.float64)
     f_left, f_right = wheel_forces(inputs[..., 0], inputs[..., 1], params.l)
-    v, omega = state[..., 3], state[..., 4]
-    half = 0.5 * params.l
-    return f_left * (v - half * omega + state[..., 6]) + f_right * (v + half * omega + state[..., 7])
+    rim_left, rim_right = rim_speeds(state[..., 3], state[..., 4], state[..., 6], state[..., 7], params.l)
+    return f_left * rim_left + f_right * rim_right
 
 
 def slip_vector_field(
