@@ -23,12 +23,14 @@ from pbc_envs.envs.stabilize import DiffDriveStabilizeEnv
 from pbc_envs.envs.track import DiffDriveTrackEnv
 from pbc_envs.references import CircleReference, LineReference, Reference
 from pbc_envs.robot_tasks import EPISODE_SECONDS
+from pbc_envs.sensors import Sensors
 from pbc_envs.traction import Traction
 
 __all__ = [
     "RobotParams",
     "Traction",
     "Actuator",
+    "Sensors",
     "DiffDriveStabilizeEnv",
     "DiffDriveTrackEnv",
     "Reference",

@@ -47,7 +47,8 @@ class SB3VecEnvAdapter(VecEnv):
         self.env = env
         self.info_keys = tuple(info_keys)
         self._actions: np.ndarray | None = None
-        super().__init__(base.num_envs, base.single_observation_space, base.single_action_space)
+        # the (possibly wrapped, e.g. pbc_envs.wrappers.SensedVectorObservation) env's spaces
+        super().__init__(base.num_envs, env.single_observation_space, env.single_action_space)
 
     def reset(self) -> VecEnvObs:
         seeds = list(self._seeds)

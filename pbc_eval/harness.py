@@ -267,6 +267,20 @@ def make_policy(policy: Any, env: gym.Env, task: str | None = None):
     raise TypeError(f"policy must have a predict method, be a factory env -> policy, or a name; got {policy!r}")
 
 
+def sensed_envs(controller: Any, envs: Any) -> Any:
+    """``envs`` (a single env or a native vector env) as ``controller`` must see them: wrapped in
+    :mod:`pbc_envs.wrappers` when it reads a robot's sensors (its ``sensors``, a :class:`pbc_envs.Sensors`, e.g. a
+    residual agent trained with ``features="sensors"``), else unchanged (the PBC and every baseline)."""
+    sensors = getattr(controller, "sensors", None)
+    if sensors is None:
+        return envs
+    from pbc_envs.wrappers import SensedObservation, SensedVectorObservation
+
+    if isinstance(envs, gym.vector.VectorEnv):
+        return SensedVectorObservation(envs, sensors)
+    return SensedObservation(envs, sensors)
+
+
 #: Per-episode metrics of :func:`evaluate_batch`.
 BATCH_METRICS = (
     "rmse_position",
@@ -302,6 +316,7 @@ def evaluate_batch(
     )
     try:
         controller = make_policy(policy, envs, spec.name)
+        envs = sensed_envs(controller, envs)
         observations, info = envs.reset(seed=seeds)
         n = len(seeds)
         # Every row runs one episode; the logs of row i are its episode up to steps[i] (it is masked after that).
@@ -546,6 +561,7 @@ def evaluate(
 def _rollout(policy, spec, envs, scenarios, policy_name, tolerances, storage_tolerance, deterministic, progress):
     start = time.perf_counter()
     controller = make_policy(policy, envs[0], spec.name)
+    envs = [sensed_envs(controller, env) for env in envs]
     if hasattr(controller, "bind_plants"):  # an oracle reads each row's true plant from its own env
         controller.bind_plants(envs)
     name = policy_name or (policy if isinstance(policy, str) else type(controller).__name__)

@@ -14,7 +14,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents.residual.envs import ResidualVecEnv, ResidualWrapper, ZeroPolicy, base_controller_for
-from agents.residual.features import ObservationNormalizer, check_features, learner_observation, unbounded_extra
+from agents.residual.features import (
+    ObservationNormalizer,
+    check_features,
+    learner_observation,
+    paper_observation,
+    sensors_for,
+    unbounded_extra,
+)
 from agents.residual.guard import base_terms, check_guard, check_scale, combine
 from agents.residual.memory import ActionHistory, check_history
 from agents.saved import base_from_metadata, base_record, env_record, load_model, write_metadata
@@ -81,6 +88,13 @@ class ResidualAgent:
         return cls(model, base, scale, include, metadata, wrapper.features, normalizer, guard, history)
 
     @property
+    def sensors(self) -> Any:
+        """The :class:`pbc_envs.sensors.Sensors` whose readings the agent's observations must carry
+        (``features="sensors"``: :func:`pbc_eval.harness.evaluate` then wraps its envs in
+        :mod:`pbc_envs.wrappers`), else None."""
+        return sensors_for(self.features)
+
+    @property
     def env_observation_dim(self) -> int | None:
         """Length of the env observation the agent acts on (its learner also sees the base action, the extra
         features and the memory); None if the learner has no observation space."""
@@ -93,12 +107,13 @@ class ResidualAgent:
         self, observation: ArrayLike, state: Any = None, episode_start: Any = None, deterministic: bool = False
     ) -> tuple[NDArray[np.float32], Any]:
         """The executed action (float32, in [−1, 1]²) for one observation (obs_dim,) or a batch (N, obs_dim)."""
-        observation = np.asarray(observation, dtype=np.float32)
+        sensed = np.asarray(observation, dtype=np.float32)
+        observation = paper_observation(sensed, self.features)
         base_action, output = base_terms(self.base_policy, observation, self.passivity_guard)
         memory = self._memory(observation, state, episode_start)
         history = None if memory is None else memory.features().reshape(observation.shape[:-1] + (-1,))
         augmented = learner_observation(
-            observation, base_action, self.include_base_action, self.features, self.normalizer, history
+            sensed, base_action, self.include_base_action, self.features, self.normalizer, history
         )
         residual, _ = self.model.predict(augmented, deterministic=deterministic)
         limits = getattr(self.base_policy, "action_limits", None)

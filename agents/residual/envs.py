@@ -13,7 +13,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
-from agents.residual.features import augment_observation, check_features, learner_space
+from agents.residual.features import (
+    augment_observation,
+    check_features,
+    check_sensed_space,
+    learner_space,
+    paper_observation,
+)
 from agents.residual.guard import base_terms, check_guard, check_scale, combine
 from agents.residual.memory import ActionHistory, check_history
 
@@ -45,7 +51,9 @@ class ResidualWrapper(gym.Wrapper):
         base_policy: Object with SB3 ``predict`` on the env's observation (default: the paper PBC for ``env``).
         scale: s > 0, the residual's share of the normalized action range.
         include_base_action: Append the base action to the observation.
-        features: Extra learner features (:data:`FEATURES`; ``"tracking_error"``: track task only).
+        features: Extra learner features (:data:`FEATURES`; ``"tracking_error"``: track task only;
+            ``"sensors"``: an env wrapped in :class:`pbc_envs.wrappers.SensedObservation`, whose readings the
+            learner sees and the base does not).
         passivity_guard: Execute the guarded residual (:func:`guard_residual`): the residual never injects energy
             into the base PBC's storage (the base needs ``passive_output``).
         history: Append the learner memory (:class:`ActionHistory`: the last ``history`` executed actions and
@@ -69,6 +77,7 @@ class ResidualWrapper(gym.Wrapper):
         self.scale = check_scale(scale)
         self.include_base_action = bool(include_base_action)
         self.features = check_features(features)
+        check_sensed_space(env.observation_space, self.features)
         self.passivity_guard = check_guard(passivity_guard, self.base_policy)
         self.history = check_history(history)
         self.action_space = gym.spaces.Box(-1.0, 1.0, env.action_space.shape, np.float32)
@@ -81,15 +90,15 @@ class ResidualWrapper(gym.Wrapper):
         self._observation = None
 
     def _augment(self, observation: NDArray) -> NDArray[np.float32]:
-        self._observation = observation
-        self._base_action, self._output = base_terms(self.base_policy, observation, self.passivity_guard)
+        self._observation = paper_observation(observation, self.features)
+        self._base_action, self._output = base_terms(self.base_policy, self._observation, self.passivity_guard)
         history = None if self._memory is None else self._memory.features()[0]
         return augment_observation(observation, self._base_action, self.include_base_action, self.features, history)
 
     def reset(self, **kwargs):
         observation, info = self.env.reset(**kwargs)
         if self._memory is not None:
-            self._memory.reset(np.asarray(observation)[None])
+            self._memory.reset(paper_observation(observation, self.features)[None])
         return self._augment(observation), info
 
     def step(self, action):
@@ -144,6 +153,7 @@ class ResidualVecEnv(VecEnvWrapper):
         self.scale = check_scale(scale)
         self.include_base_action = bool(include_base_action)
         self.features = check_features(features)
+        check_sensed_space(venv.observation_space, self.features)
         self.passivity_guard = check_guard(passivity_guard, base_policy)
         self.history = check_history(history)
         space = learner_space(venv.observation_space, self.include_base_action, self.features, self.history)
@@ -154,14 +164,14 @@ class ResidualVecEnv(VecEnvWrapper):
         self._observations = None
 
     def _base(self, observations: NDArray) -> NDArray[np.float32]:
-        return base_terms(self.base_policy, observations)[0]
+        return base_terms(self.base_policy, paper_observation(observations, self.features))[0]
 
     def _history(self) -> NDArray[np.float32] | None:
         return None if self._memory is None else self._memory.features()
 
     def _augment(self, observations: NDArray) -> NDArray[np.float32]:
-        self._observations = observations
-        self._base_actions, self._outputs = base_terms(self.base_policy, observations, self.passivity_guard)
+        self._observations = paper_observation(observations, self.features)
+        self._base_actions, self._outputs = base_terms(self.base_policy, self._observations, self.passivity_guard)
         return augment_observation(
             observations, self._base_actions, self.include_base_action, self.features, self._history()
         )
@@ -169,7 +179,7 @@ class ResidualVecEnv(VecEnvWrapper):
     def reset(self):
         observations = self.venv.reset()
         if self._memory is not None:
-            self._memory.reset(observations)
+            self._memory.reset(paper_observation(observations, self.features))
         return self._augment(observations)
 
     def step_async(self, actions: NDArray) -> None:
@@ -193,5 +203,5 @@ class ResidualVecEnv(VecEnvWrapper):
                 augmented = augment_observation(terminal, base, self.include_base_action, self.features, own)
                 info["terminal_observation"] = augmented[0]
         if self._memory is not None and np.any(dones):
-            self._memory.reset(observations, np.asarray(dones, dtype=bool))
+            self._memory.reset(paper_observation(observations, self.features), np.asarray(dones, dtype=bool))
         return self._augment(observations), rewards, dones, infos

@@ -5,7 +5,9 @@ r"""The residual learner's input: :math:`o' = [o,\ a_\mathrm{PBC}(o),\ \phi(o),\
 :func:`tracking_error_features`) and the learner memory :math:`h` (:class:`agents.residual.memory.ActionHistory`);
 :func:`learner_observation` then applies the frozen ``VecNormalize`` statistics if the learner was trained with
 them (:class:`ObservationNormalizer`). :func:`learner_space` is the matching observation space of the training envs.
-The PBC always sees the raw observation.
+The PBC always sees the raw observation, and only the paper's columns of it: with ``features="sensors"`` the env's
+observation carries the robot's encoder and IMU readings (:data:`SENSORS`, appended by
+:mod:`pbc_envs.wrappers`), which :func:`paper_observation` cuts off for the base.
 """
 
 from __future__ import annotations
@@ -16,11 +18,16 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pbc_envs.tasks import TRACK_OBS_DIM
+from pbc_envs.sensors import Sensors
+from pbc_envs.tasks import STABILIZE_OBS_DIM, TRACK_OBS_DIM
 
 __all__ = [
     "FEATURES",
+    "SENSORS",
     "check_features",
+    "sensors_for",
+    "paper_observation",
+    "check_sensed_space",
     "tracking_error_features",
     "ObservationNormalizer",
     "augment_observation",
@@ -30,8 +37,12 @@ __all__ = [
 ]
 
 
-#: Extra learner features: their names and how many columns each appends.
-FEATURES = {"none": 0, "tracking_error": 4}
+#: Extra learner features: their names and how many columns each appends (``"sensors"``: none here, the readings are
+#: the sensed env's own last columns, :class:`pbc_envs.wrappers.SensedObservation`).
+FEATURES = {"none": 0, "tracking_error": 4, "sensors": 0}
+#: The sensors of ``features="sensors"``: wheel encoders and the IMU (gyro, period-averaged specific force),
+#: noise-free, :mod:`pbc_envs.sensors`.
+SENSORS = Sensors()
 
 
 def check_features(features: str) -> str:
@@ -39,6 +50,32 @@ def check_features(features: str) -> str:
     if features not in FEATURES:
         raise ValueError(f"features must be one of {sorted(FEATURES)}, got {features!r}")
     return features
+
+
+def sensors_for(features: str) -> Sensors | None:
+    """The :class:`~pbc_envs.sensors.Sensors` whose readings the env observation must carry for ``features``
+    (:data:`SENSORS` for ``"sensors"``, else None)."""
+    return SENSORS if check_features(features) == "sensors" else None
+
+
+def paper_observation(observation: ArrayLike, features: str) -> NDArray:
+    """The env's own columns of a (sensed) observation, what the base controller reads: all of them, except the
+    last :data:`SENSORS` ``.dim`` with ``features="sensors"``."""
+    observation = np.asarray(observation)
+    return observation[..., : -SENSORS.dim] if features == "sensors" else observation
+
+
+def check_sensed_space(space: gym.spaces.Box, features: str) -> None:
+    """With ``features="sensors"``, refuse an env observation space without the sensor columns."""
+    if features != "sensors":
+        return
+    widths = (TRACK_OBS_DIM + SENSORS.dim, STABILIZE_OBS_DIM + SENSORS.dim)
+    if space.shape is None or len(space.shape) != 1 or space.shape[0] not in widths:
+        raise ValueError(
+            f"features='sensors' needs an env whose observation carries the sensor readings (width {widths[0]} "
+            f"or {widths[1]}: wrap it in pbc_envs.wrappers.SensedObservation / SensedVectorObservation), "
+            f"got observation shape {space.shape}"
+        )
 
 
 def tracking_error_features(observation: ArrayLike) -> NDArray[np.float32]:

@@ -145,8 +145,10 @@ class Args:
     """learner memory (both modes): the last k executed actions and velocities and a leaky integral of the error
     (agents.residual.memory.ActionHistory), so a learner trained on randomized plants can remove any plant's steady
     error"""
-    features: Literal["none", "tracking_error"] = "none"
-    """extra learner input (both modes): tracking_error = [e_x, e_y, sin e_θ, cos e_θ − 1] in the reference frame"""
+    features: Literal["none", "tracking_error", "sensors"] = "none"
+    """extra learner input (both modes): tracking_error = [e_x, e_y, sin e_θ, cos e_θ − 1] in the reference frame;
+    sensors = a robot's wheel encoders and IMU [e_L, e_R, ω, a_x, a_y] (pbc_envs.sensors, appended to the env's
+    observation by pbc_envs.wrappers; the PBC still reads the paper's observation only)"""
     normalize_observation: bool = False
     """vector env only: normalize the learner's input with running statistics (VecNormalize; the PBC sees the raw
     observation); the saved agent stores the frozen statistics"""
@@ -205,11 +207,16 @@ def make_training_env(args: Args, seed: int | None = None):
     from stable_baselines3.common.monitor import Monitor
 
     from agents.residual.envs import ResidualWrapper, ZeroPolicy, base_controller_for
+    from agents.residual.features import sensors_for
     from agents.training.rewards import ResidualPenalty
     from pbc_envs.scenarios import make_env
+    from pbc_envs.wrappers import SensedObservation
 
     _check_passivity_guard(args)
     env = make_env(args.task, args.scenario, **training_reward_kwargs(args))
+    sensors = sensors_for(args.features)
+    if sensors is not None:
+        env = SensedObservation(env, sensors)
     if args.reward_scale != 1.0:
         env = gym.wrappers.TransformReward(env, lambda reward: args.reward_scale * reward)
     if args.mode == "damping":
@@ -245,16 +252,21 @@ def make_vector_training_env(args: Args):
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from agents.residual.envs import ResidualVecEnv, ZeroPolicy, base_controller_for
+    from agents.residual.features import sensors_for
     from agents.training.rewards import VecResidualPenalty, VecRewardScale
     from pbc_envs.sb3 import SB3VecEnvAdapter
     from pbc_envs.scenarios import TASK_IDS, scenario_kwargs
+    from pbc_envs.wrappers import SensedVectorObservation
 
     _check_passivity_guard(args)
     nominal_rows = round(args.nominal_share * args.n_envs)
 
+    sensors = sensors_for(args.features)
+
     def native_env(scenario: str, rows: int):
         kwargs = {**scenario_kwargs(args.task, scenario), **training_reward_kwargs(args)}
-        return gym.make_vec(TASK_IDS[args.task], num_envs=rows, vectorization_mode="vector_entry_point", **kwargs)
+        env = gym.make_vec(TASK_IDS[args.task], num_envs=rows, vectorization_mode="vector_entry_point", **kwargs)
+        return env if sensors is None else SensedVectorObservation(env, sensors)
 
     native = native_env(args.scenario, args.n_envs - nominal_rows)
     adapter: Any = SB3VecEnvAdapter(native)
