@@ -160,7 +160,7 @@ def wheel_forces(u1: Any, u2: Any, track: Any) -> tuple[Any, Any]:
 
 
 def ground_speeds(v: Any, omega: Any, track: Any) -> tuple[Any, Any]:
-    """``(w_L, w_R) = (v − (l/2) ω, v + (l/2) ω)`` (m/s): the ground speed of each wheel's contact point, element-wise."""
+    """``(w_L, w_R) = (v − (l/2) ω, v + (l/2) ω)`` (m/s): each wheel's contact-point ground speed, element-wise."""
     half = 0.5 * track
     return v - half * omega, v + half * omega
 

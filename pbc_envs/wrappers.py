@@ -35,7 +35,8 @@ import numpy as np
 from gymnasium.vector import VectorWrapper
 from numpy.typing import NDArray
 
-from pbc_envs import _kernels, sensors as sensing, validation
+from pbc_envs import _kernels, validation
+from pbc_envs import sensors as sensing
 from pbc_envs.envs.base import DiffDriveEnv
 from pbc_envs.sensors import Sensors
 from pbc_envs.vector import DiffDriveVectorEnv, broadcast_batch_space
@@ -74,7 +75,7 @@ def _noisy(reading: NDArray, sensors: Sensors, generators: Sequence[np.random.Ge
     return np.clip(reading + noise, -limits, limits)
 
 
-class SensedObservation(gym.Wrapper):
+class SensedObservation(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """A single-robot env (``DiffDriveStabilize-v2`` / ``DiffDriveTrack-v2``, wrappers allowed) whose observation
     carries the sensor reading of ``sensors`` (default :class:`~pbc_envs.sensors.Sensors`: encoders and IMU,
     noise-free) after its own columns (see the module docstring).
@@ -85,13 +86,16 @@ class SensedObservation(gym.Wrapper):
     """
 
     def __init__(self, env: gym.Env, sensors: Sensors | None = None) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, sensors=sensors)
         super().__init__(env)
         if not isinstance(env.unwrapped, DiffDriveEnv):
             raise TypeError(f"env must be a pbc_envs single-robot env, got {type(env.unwrapped).__name__}")
         self.sensors = _check_sensors(sensors)
+        space = env.observation_space
+        assert isinstance(space, gym.spaces.Box)
         #: Columns of the wrapped env's own observation (the PBC's input).
-        self.env_observation_dim = int(env.observation_space.shape[0])
-        self.observation_space = sensed_space(env.observation_space, self.sensors)
+        self.env_observation_dim = int(space.shape[0])
+        self.observation_space = sensed_space(space, self.sensors)
         self._previous: NDArray[np.float64] | None = None
         self._generator: np.random.Generator | None = None
 
