@@ -99,6 +99,8 @@ class DiffDriveStabilizeEnv(DiffDriveEnv):
     (:mod:`pbc_envs.perturbations`); named combinations are in :mod:`pbc_envs.scenarios`
     (``make_env("stabilize", "combined")``, ``make_env("stabilize", "wet")``). ``traction=None`` and
     ``actuator=None`` are the paper's plant bit for bit; the observation never shows the slip or the motors.
+    What a real robot measures of them (wheel encoders, an IMU: :mod:`pbc_envs.sensors`) is an opt-in wrapper,
+    :class:`pbc_envs.wrappers.SensedObservation`, that appends ``[e_L, e_R, ω, a_x, a_y]`` after these columns.
 
     ## Input checks
     Every argument, ``reset`` option and action is checked before anything changes: a wrong type raises

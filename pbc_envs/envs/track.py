@@ -67,6 +67,9 @@ class DiffDriveTrackEnv(DiffDriveEnv):
     defaults ``init_position_range=1``, ``init_heading_range=π/4``. Mismatch and noise (``params`` ≠
     ``nominal_params``, ``damping``, ``action_limits``, ``observation_noise``, ``control_delay``, ``randomization``,
     ``traction``, ``actuator``) as there (:mod:`pbc_envs.perturbations`, named scenarios in :mod:`pbc_envs.scenarios`).
+    The sensed observation (wheel encoders and an IMU appended after column 19, :mod:`pbc_envs.sensors`) is the
+    opt-in wrapper :class:`pbc_envs.wrappers.SensedObservation` (native vector env:
+    :class:`~pbc_envs.wrappers.SensedVectorObservation`).
 
     ## Input checks, subprocess vector envs
     As the stabilization env: every input is checked before anything changes (``TypeError``/``ValueError`` naming
