@@ -15,7 +15,9 @@ PIP := python -m pip install --progress-bar on -c constraints.txt
 .PHONY: demo test test-fast results plain-install lint bench docs clean
 
 # pytest on both cores (pytest-xdist); loadgroup keeps each xdist_group on one worker (tests/conftest.py)
-PYTEST := MPLBACKEND=Agg SDL_VIDEODRIVER=dummy $(BIN)/python -m pytest -q -n 2 --dist loadgroup
+# PYTEST_ARGS: more pytest options, e.g. make test PYTEST_ARGS=--durations=20 (the slowest tests, docs/developer.md)
+PYTEST_ARGS ?=
+PYTEST := MPLBACKEND=Agg SDL_VIDEODRIVER=dummy $(BIN)/python -m pytest -q -n 2 --dist loadgroup $(PYTEST_ARGS)
 # make test-fast: neither the slow tests (RL training, long simulations) nor the long ones (experiment scripts, solve_ivp certificates,
 # shipped agents' table entries), nor the long fuzz profile (a -m given here replaces pyproject's)
 FAST := -m "not slow and not long and not fuzz_long"
