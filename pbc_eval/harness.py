@@ -43,6 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 import pbc_envs  # noqa: F401  (registers the envs)
 from baselines import pbc_for_env
 from pbc_envs.tasks import wrap_angle
+from pbc_envs.wrappers import SensedObservation, SensedVectorObservation
 
 __all__ = [
     "TaskSpec",
@@ -274,8 +275,6 @@ def sensed_envs(controller: Any, envs: Any) -> Any:
     sensors = getattr(controller, "sensors", None)
     if sensors is None:
         return envs
-    from pbc_envs.wrappers import SensedObservation, SensedVectorObservation
-
     if isinstance(envs, gym.vector.VectorEnv):
         return SensedVectorObservation(envs, sensors)
     return SensedObservation(envs, sensors)
