@@ -168,7 +168,8 @@ BLOCKS: tuple[Block, ...] = (
         "traction-learners",
         (
             "python", "-m", "agents.protocol.compare", "--no-train", "--training-scenario", "randomized-traction",
-            "--agents", "residual-tuned-sac-guarded", "--last", "residual-tuned-sac-guarded", "--runs", "models",
+            "--agents", "residual-tuned-sac-guarded", "pure-sac", "damping-tuned",
+            "--last", "residual-tuned-sac-guarded", "--runs", "models",
             "--scenarios", "nominal", "combined", "wet", "ice", "lagging-motors", "ood-black-ice", "ood-worn-motors",
             "--backend", "ray", "--num-cpus", "2", "--out", "docs/results/traction-learners",
         ),
