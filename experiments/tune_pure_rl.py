@@ -71,6 +71,8 @@ class Args:
     """periodic evaluation period of each trial (its score is the best one)"""
     eval_episodes: int = 32
     """tuning starts per evaluation"""
+    eval_seconds: float = 60.0
+    """length of each evaluation episode (s): the envs' 60 s (the tests' tiny searches: shorter)"""
     seed: int = 0
     """seed of the TPE sampler and of every trial's training"""
     out: Path = Path("results/pure_tuning")
@@ -131,6 +133,7 @@ def objective(trial: optuna.Trial, args: Args) -> float:
         run_name=f"trial-{trial.number}",
         eval_every=args.eval_every,
         eval_episodes=args.eval_episodes,
+        eval_seconds=args.eval_seconds,
         eval_seed=TUNING_SEED,
         progress=False,
     )
@@ -173,6 +176,7 @@ def write_tables(study: optuna.Study, args: Args) -> dict:
             "wall_s": round(sum(t.user_attrs.get("wall_s", 0.0) for t in done), 1),
             "tuning_seed": TUNING_SEED,
             "eval_episodes": args.eval_episodes,
+            **({"eval_seconds": args.eval_seconds} if args.eval_seconds != 60.0 else {}),
         },
         "library": f"optuna {optuna.__version__}",
     }

@@ -152,7 +152,8 @@ def test_the_pure_rl_search_resumes_and_writes_its_best_trial(tmp_path):
     from agents.training.pbc_train import Args as TrainArgs
 
     command = [sys.executable, "experiments/tune_pure_rl.py", "--algo", "sac", "--task", "stabilize"]
-    command += ["--timesteps", "256", "--eval-every", "128", "--eval-episodes", "2", "--out", str(tmp_path)]
+    command += ["--timesteps", "256", "--eval-every", "128", "--eval-episodes", "2", "--eval-seconds", "5"]
+    command += ["--out", str(tmp_path)]
     for trials in ("2", "3"):
         done = subprocess.run([*command, "--trials", trials], cwd=ROOT, capture_output=True, text=True)
         assert done.returncode == 0, done.stderr[-3000:]  # the search's traceback, not only its exit status
@@ -163,6 +164,7 @@ def test_the_pure_rl_search_resumes_and_writes_its_best_trial(tmp_path):
     best = json.loads((folder / "best.json").read_text())
     assert best["score"] == min(float(row["score"]) for row in rows)
     assert best["budget"]["trials"] == 3 and best["budget"]["timesteps_per_trial"] == 256
+    assert best["budget"]["eval_seconds"] == 5.0  # recorded where it is not the envs' 60 s
     assert best["fixed"]["algo"] == "sac" and "initial_log_std" not in best["pbc_train"]
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in best["pbc_train"].items()}
     run = TrainArgs(task="stabilize", **best["fixed"], **values)
