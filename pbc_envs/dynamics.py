@@ -32,6 +32,7 @@ calls the very same helpers row by row.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -257,8 +258,20 @@ def kinetic_energy(v: Any, omega: Any, mass_tilde: Any, inertia_tilde: Any) -> A
 
 
 def inertia_sqrt(params: RobotParams) -> NDArray[np.float64]:
-    """The diagonal of M^{1/2}, ``[√m̃, √Ĩ]``, shape (2,) (or (..., 2) for array-valued parameters)."""
-    return np.stack(np.broadcast_arrays(np.sqrt(params.mass_tilde), np.sqrt(params.inertia_tilde)), axis=-1)
+    """The diagonal of M^{1/2}, ``[√m̃, √Ĩ]``, shape (2,) (or (..., 2) for array-valued parameters); read-only."""
+    try:
+        return _scalar_inertia_sqrt(params)  # the controllers ask for it several times a step, per robot
+    except TypeError:  # array-valued parameters are not hashable: computed each time
+        return _inertia_sqrt(params)
+
+
+def _inertia_sqrt(params: RobotParams) -> NDArray[np.float64]:
+    root = np.stack(np.broadcast_arrays(np.sqrt(params.mass_tilde), np.sqrt(params.inertia_tilde)), axis=-1)
+    root.flags.writeable = False
+    return root
+
+
+_scalar_inertia_sqrt = functools.lru_cache(maxsize=64)(_inertia_sqrt)
 
 
 def interconnection_product(
