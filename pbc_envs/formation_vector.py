@@ -306,6 +306,17 @@ class FormationVectorEnv:
             actions = np.stack([np.asarray(self._leader_act(row), dtype=np.float64) for row in observations])
         return validation.validate_action(actions, (self.num_formations,), name="the scripted leader's actions")
 
+    def scripted_leader_actions(self) -> NDArray[np.float64]:
+        """The scripted leaders' normalized actions (B, 2) that the next :meth:`step` applies (before any control
+        delay), from the current leader observations: what a centralized safety filter of the followers needs.
+
+        Raises:
+            RuntimeError: The leader is not scripted, or ``reset`` was not called.
+        """
+        if not self.scripted_leader or not self._was_reset:
+            raise RuntimeError("scripted_leader_actions() needs a scripted leader and a reset() first")
+        return self._scripted_actions()
+
     def step(self, actions: ArrayLike):
         """Step every formation (formations that ended at the previous step are reset instead; their actions are
         ignored): ``(observations, rewards, terminations, truncations, infos)``.

@@ -20,6 +20,16 @@ that copy is then reset (SB3's convention: the step returns its first observatio
 (:class:`baselines.learned_damping.DampingParameterization` around the follower law's C₀), executed through the
 follower law's Theorem 1 input u₀ + (C₀ − C(a))ȳ, so every follower's storage keeps dĤ_i/dt = −ȳᵀC(a)ȳ ≤ 0 (the
 position law: minus its kinematic term too) for any policy, trained or not, under the nominal model.
+
+**formation_v1** (bodies, obstacles, layouts; ``experiments/formation_marl.py``): ``FollowerResidualVecEnv(...,
+version="v1", avoidance=True, layout=..., follower_observation="leader_state")`` puts the residual on the avoidance
+PBC (:class:`baselines.pbc_avoidance.AvoidanceFollower`, ``PBCFormation.for_env(env, avoidance=True)``), which reads
+the whole v1 follower observation (sensing block included); ``pure=True`` is IPPO with parameter sharing through
+the same code path (the base a :class:`agents.residual.envs.ZeroPolicy`, scale 1, no base action in the input: the
+shared policy outputs the whole action). The v1 infos add ``collision`` and ``min_clearance`` per follower, which
+:class:`FollowerClearanceCost` (training only) turns into a clearance-margin cost. :func:`formation_episodes`
+evaluates any follower policy from seeded starts in one :class:`~pbc_envs.formation_vector.FormationVectorEnv`
+(optionally behind the CBF-QP safety filter) and counts the followers' collisions.
 """
 
 from __future__ import annotations
@@ -32,10 +42,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from agents.certified.damping import LearnedDampingAgent, damping_parameterization, execute_damping
 from agents.residual.agent import ResidualAgent
+from agents.residual.envs import ZeroPolicy
 from agents.residual.features import ObservationNormalizer, augment_observation
 from agents.residual.guard import combine
 from agents.residual.memory import ActionHistory
@@ -45,6 +56,8 @@ from pbc_envs.scenarios import scenario_kwargs
 __all__ = [
     "FollowerResidualVecEnv",
     "FollowerDampingVecEnv",
+    "FollowerClearanceCost",
+    "formation_episodes",
     "scripted_formation_env",
     "formation_residual_agent",
     "formation_damping_agent",
@@ -91,6 +104,119 @@ def formation_scores(policy: Any, kwargs: dict[str, Any], seeds: list[int], gain
     return {"per_start_rmse": rmse, "rmse": float(np.mean(rmse)), "failures": int(failed.sum())}
 
 
+def formation_episodes(
+    policy: Any,
+    kwargs: dict[str, Any],
+    seeds: list[int],
+    gains: str,
+    *,
+    version: str = "v0",
+    avoidance: bool = False,
+    filtered: bool = False,
+) -> dict[str, Any]:
+    """One episode from each seeded start, all starts as the formations of one
+    :class:`~pbc_envs.formation_vector.FormationVectorEnv` (formation k is the single env reset with ``seeds[k]``)
+    and all followers of all formations in one batched ``predict`` per step.
+
+    Args:
+        policy: None (the base PBC: the follower law of ``gains``, or the avoidance law with ``avoidance``) or an
+            agent with SB3 ``predict`` on raw follower observations (e.g. :func:`formation_residual_agent`'s);
+            the leader runs its PBC (``gains``) either way.
+        kwargs: The formation env's arguments (``formation_v0``/``formation_v1`` ``parallel_env``).
+        seeds: One start per seed.
+        gains: Gains preset of the formation PBC.
+        version: ``"v0"`` or ``"v1"``. avoidance: The base is the avoidance PBC (v1, ``follower_observation=
+            "leader_state"``).
+        filtered: Every step's follower actions pass the CBF-QP safety filter
+            (:class:`baselines.safety_filter.SafetyFilter`, one QP per formation with its bodies and obstacles,
+            the leader's action fixed): v1 only.
+
+    Returns:
+        ``per_start_rmse`` (mean over followers of the formation-error RMSE |p_i − p_L − r_i| over the episode, m),
+        ``rmse`` (their mean), ``failures`` (episodes ended by a failure); v1 also per start
+        ``collision_steps`` (steps in which some follower's body overlaps another robot or an obstacle),
+        ``collided`` (such a step happened), ``min_clearance`` (the followers' smallest clearance, m) and
+        ``leader_obstacle_steps`` (the leader, which avoids nothing, overlapping an obstacle), and
+        ``collision_share`` (share of the starts with a follower collision), ``collision_steps_mean``,
+        ``filter_interventions`` (steps × formations where the filter changed an action; 0 unfiltered).
+    """
+    from baselines.pbc_formation import PBCFormation
+    from pbc_envs import formation_v0, formation_v1
+    from pbc_envs.formation_vector import FormationVectorEnv
+
+    module = formation_v1 if version == "v1" else formation_v0
+    pbc = PBCFormation.for_env(module.parallel_env(**kwargs), gains=gains, avoidance=avoidance)
+    envs = FormationVectorEnv(len(seeds), version=version, **kwargs, scripted_leader=pbc.leader)
+    v1 = version == "v1"
+    if filtered and not v1:
+        raise ValueError("filtered=True needs version='v1' (bodies and obstacles)")
+    acting = pbc if policy is None else policy
+    observations, infos = envs.reset(seed=list(seeds))
+    batch, n = len(seeds), envs.n_followers
+    errors = [infos["formation_error"]]  # (B, n) per step; start k's episode is the first lengths[k] rows
+    lengths = np.ones(batch, dtype=int)
+    alive, failed = np.ones(batch, dtype=bool), np.zeros(batch, dtype=bool)
+    collision_steps = np.zeros(batch, dtype=int)
+    leader_steps = np.zeros(batch, dtype=int)
+    clearance = np.full(batch, np.inf)
+    if v1:
+        clearance = infos["min_clearance"].min(axis=-1)
+        collision_steps += infos["collision"].any(axis=-1)
+    safety = _formation_filters(envs) if filtered else None
+    interventions, state = 0, None
+    while alive.any():
+        flat = observations.reshape(batch * n, -1)
+        actions, state = acting.predict(flat, state=state, deterministic=True)
+        actions = np.asarray(actions, dtype=np.float32).reshape(batch, n, -1)
+        if safety is not None:
+            leader = envs.scripted_leader_actions()
+            for row in np.flatnonzero(alive).tolist():
+                proposed = np.concatenate([leader[row : row + 1], actions[row]]).astype(np.float64)
+                controlled = np.arange(n + 1) > 0
+                safe = safety[row].filter(envs.states[row, :, :5], proposed, controlled)
+                interventions += int(safety[row].last_active and not np.allclose(safe, np.clip(proposed, -1, 1)))
+                actions[row] = safe[1:]
+        observations, _, terminated, truncated, infos = envs.step(actions)
+        errors.append(infos["formation_error"])
+        lengths += alive
+        failed |= alive & terminated
+        if v1:
+            collision_steps += alive & infos["collision"].any(axis=-1)
+            clearance = np.where(alive, np.minimum(clearance, infos["min_clearance"].min(axis=-1)), clearance)
+            _, _, _, obstacle = formation_v1.clearances(envs.states[:, :1, :2], envs.robot_radii[:1], envs.obstacles)
+            leader_steps += alive & (obstacle[:, 0].min(axis=-1, initial=np.inf) < 0.0)
+        alive &= ~(terminated | truncated)
+    stacked = np.stack(errors)
+    rmse = [float(np.sqrt(np.mean(np.square(stacked[: lengths[k], k]), axis=0)).mean()) for k in range(batch)]
+    result: dict[str, Any] = {
+        "per_start_rmse": rmse,
+        "rmse": float(np.mean(rmse)),
+        "failures": int(failed.sum()),
+    }
+    if v1:
+        result.update(
+            collision_steps=collision_steps.tolist(),
+            collided=(collision_steps > 0).tolist(),
+            min_clearance=clearance.tolist(),
+            leader_obstacle_steps=leader_steps.tolist(),
+            collision_share=float(np.mean(collision_steps > 0)),
+            collision_steps_mean=float(np.mean(collision_steps)),
+            filter_interventions=interventions,
+        )
+    return result
+
+
+def _formation_filters(envs: Any) -> list[Any]:
+    """One :class:`baselines.safety_filter.SafetyFilter` per formation of a v1 vector env (its bodies and its
+    obstacles, the controllers' nominal model and action limits)."""
+    from baselines.safety_filter import SafetyFilter
+
+    return [
+        SafetyFilter(envs.robot_radii, obstacles, envs.nominal_params, envs.action_limits)
+        for obstacles in envs.obstacles
+    ]
+
+
 def scripted_formation_env(gains: str = "paper", **env_kwargs: Any):
     """A formation env (``formation_v0.parallel_env(**env_kwargs)``) whose leader is driven by its PBC, and that
     formation PBC (gains preset ``gains``), built for the env's nominal model: ``(env, pbc)``, followers as agents.
@@ -112,11 +238,19 @@ class FollowerResidualVecEnv(VecEnv):
         scale: Residual share s of the normalized action range.
         include_base_action: Append the follower PBC action to each follower's observation.
         seed: Seed of the first copy (copy k uses ``seed + k``).
-        gains: Gains preset of the formation PBC (``"paper"`` or ``"tuned"``), the residual's base.
+        gains: Gains preset of the formation PBC (``"paper"`` or ``"tuned"``), the residual's base (with
+            ``avoidance``: the leader's preset; the followers run the avoidance law's default gains).
         history: The learner memory (:class:`agents.residual.memory.ActionHistory`), per follower: its last ``history``
             executed actions and velocities and a leaky integral of its formation error (0: none).
-        env_kwargs: Keyword arguments of ``formation_v0.parallel_env`` (``mode``, ``params``, ``damping``, …);
-            the leader is scripted with its paper PBC.
+        version: ``"v0"`` (:mod:`pbc_envs.formation_v0`, default) or ``"v1"`` (:mod:`pbc_envs.formation_v1`: bodies,
+            obstacles, ``layout``); on v1 the base is the avoidance PBC (``avoidance=True``) or none (``pure``).
+        avoidance: The followers' base is :class:`baselines.pbc_avoidance.AvoidanceFollower`
+            (``PBCFormation.for_env(env, avoidance=True)``: v1 with ``follower_observation="leader_state"``).
+        pure: IPPO with parameter sharing: the base is a :class:`~agents.residual.envs.ZeroPolicy`, ``scale`` is 1
+            and ``include_base_action`` False whatever is passed (the learner outputs the whole action); the
+            leader is still scripted with its PBC.
+        env_kwargs: Keyword arguments of ``formation_v0.parallel_env`` / ``formation_v1.parallel_env`` (``mode``,
+            ``params``, ``damping``, ``layout``, …); the leader is scripted with its PBC.
     """
 
     def __init__(
@@ -127,25 +261,45 @@ class FollowerResidualVecEnv(VecEnv):
         seed: int = 0,
         gains: str = "paper",
         history: int = 0,
+        *,
+        version: str = "v0",
+        avoidance: bool = False,
+        pure: bool = False,
         **env_kwargs: Any,
     ) -> None:
         import gymnasium as gym
 
-        from pbc_envs import formation_v0
-        from pbc_envs.formation_vector import FormationVectorEnv
+        from pbc_envs import formation_v0, formation_v1
+        from pbc_envs.formation_vector import VERSIONS, FormationVectorEnv
 
         if isinstance(n_copies, bool) or int(n_copies) != n_copies or n_copies < 1:
             raise ValueError(f"n_copies must be an integer >= 1, got {n_copies!r}")
+        if version not in VERSIONS:
+            raise ValueError(f"version must be one of {VERSIONS}, got {version!r}")
+        if version == "v1" and not (avoidance or pure):
+            raise ValueError(
+                "version='v1' needs avoidance=True (the residual on the avoidance PBC, which reads the sensing block) "
+                "or pure=True (no base); the v0 follower laws do not read v1 observations"
+            )
         from baselines.pbc_formation import PBCFormation
 
-        self.base_policy = PBCFormation.for_env(formation_v0.parallel_env(**env_kwargs), gains=gains)
+        module = formation_v1 if version == "v1" else formation_v0
+        #: The formation PBC: the scripted leader's law and (unless ``pure``) the followers' base.
+        self.formation_policy = PBCFormation.for_env(
+            module.parallel_env(**env_kwargs), gains=gains, avoidance=bool(avoidance)
+        )
+        self.pure = bool(pure)
+        self.avoidance = bool(avoidance)
+        self.version = version
+        #: The followers' base: the formation PBC (its ``predict`` is the follower law), or 0 in pure mode.
+        self.base_policy: Any = ZeroPolicy() if self.pure else self.formation_policy
         #: All copies, stepped together (copy k: formation k).
         self.formations = FormationVectorEnv(
-            int(n_copies), version="v0", **env_kwargs, scripted_leader=self.base_policy.leader
+            int(n_copies), version=version, **env_kwargs, scripted_leader=self.formation_policy.leader
         )
         self.n_copies = int(n_copies)
-        self.scale = float(scale)
-        self.include_base_action = bool(include_base_action)
+        self.scale = 1.0 if self.pure else float(scale)
+        self.include_base_action = False if self.pure else bool(include_base_action)
         self.followers = list(self.formations.possible_agents)
         self.n_followers = len(self.followers)
         space = self.formations.single_observation_space
@@ -168,6 +322,7 @@ class FollowerResidualVecEnv(VecEnv):
         self._lengths = np.zeros(self.num_envs, dtype=int)
         self._actions: NDArray[np.float32] | None = None
         self._memory = ActionHistory(self.history, self.num_envs) if self.history else None
+        self._info_keys = self._INFO_KEYS + (self._V1_INFO_KEYS if version == "v1" else ())
 
     #: Whether the learner's executed action or input needs the follower law's action (computed once per step).
     uses_base_action = True
@@ -247,17 +402,19 @@ class FollowerResidualVecEnv(VecEnv):
     #: The single env's follower info entries, in its order (per follower, per copy, or per follower again).
     _INFO_KEYS = ("state", "time", "energy", "target", "pose_error", "heading_error", "diverged", "out_of_arena")
     _INFO_KEYS += ("speed_limit", "formation_error", "target_out_of_arena")
+    #: formation_v1's extra entries (per follower, and per copy).
+    _V1_INFO_KEYS = ("collision", "min_clearance", "collision_terminated")
 
     def _infos(self, env_infos: dict[str, NDArray]) -> list[dict[str, Any]]:
         """Each follower's info dict (the single env's entries and order) from the vector env's arrays."""
         n = self.num_envs
         columns = []
-        for key in self._INFO_KEYS:
+        for key in self._info_keys:
             value = env_infos[key]
             if value.ndim == 1:  # one entry per copy
                 value = np.repeat(value, self.n_followers)
             columns.append(list(value.reshape(n, -1)) if value.ndim > 2 else value.reshape(n).tolist())
-        return [dict(zip(self._INFO_KEYS, values, strict=True)) for values in zip(*columns, strict=True)]
+        return [dict(zip(self._info_keys, values, strict=True)) for values in zip(*columns, strict=True)]
 
     def close(self) -> None:
         self.formations.close()
@@ -309,6 +466,32 @@ class FollowerDampingVecEnv(FollowerResidualVecEnv):
         return execute_damping(
             self.base_policy.follower, self.parameterization, self._raw.astype(np.float64), self._actions
         )[0]
+
+
+class FollowerClearanceCost(VecEnvWrapper):
+    """Training only: a clearance-margin cost on a v1 :class:`FollowerResidualVecEnv` (every row a follower).
+
+    Row i's reward becomes ``r_i − weight · clip(1 − c_i / margin, 0, 1)``, with ``c_i`` the follower's
+    ``info["min_clearance"]`` (m, its smallest clearance to any other robot or obstacle after the step): 0 while
+    the follower keeps ``margin`` m of clearance, growing linearly to ``weight`` at contact and staying there while
+    it overlaps. The env's own per-step collision cost (formation_v1's ``collision_cost`` on ``info["collision"]``)
+    is already in ``r_i``; selection and tests do not use rewards.
+    """
+
+    def __init__(self, venv: Any, margin: float, weight: float) -> None:
+        if not margin > 0.0 or not weight >= 0.0:
+            raise ValueError(f"margin must be > 0 (m) and weight >= 0, got margin={margin!r}, weight={weight!r}")
+        super().__init__(venv)
+        self.margin, self.weight = float(margin), float(weight)
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        observations, rewards, dones, infos = self.venv.step_wait()
+        clearance = np.array([info["min_clearance"] for info in infos], dtype=np.float64)
+        cost = self.weight * np.clip(1.0 - clearance / self.margin, 0.0, 1.0)
+        return observations, (np.asarray(rewards, dtype=np.float64) - cost).astype(np.float32), dones, infos
 
 
 def formation_residual_agent(
