@@ -225,7 +225,7 @@ def train(args: Args, layout: str, learner: str, seed: int) -> dict[str, Any]:
         "MlpPolicy",
         normalize,
         n_steps=args.n_steps,
-        batch_size=512,
+        batch_size=min(512, args.n_steps * vec.num_envs),
         n_epochs=10,
         learning_rate=args.learning_rate,
         gamma=0.99,

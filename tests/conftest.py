@@ -35,6 +35,7 @@ LONGEST_FIRST = (
     "test_any_follower_damping_learner_keeps_the_followers_storage_non_increasing_along_solve_ivp",
     "tests/test_stress_plants.py::test_a_tiny_run_writes_every_row_and_refuses_unknown_plants",
     "tests/test_formation_bounds.py::test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset",
+    "tests/test_formation_marl.py::test_script_end_to_end_resumes_and_is_deterministic",
     "tests/test_residual_bounds.py::test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset",
 )
 
