@@ -36,6 +36,11 @@ Protocol (the followers' one of ``experiments/formation_residual.py``, per layou
     python experiments/formation_marl.py --seeds 0 --timesteps 2000 --eval-every 1000 --test-starts 2 \\
         --runs /tmp/marl --out /tmp/marl
 
+Defaults of the residual (scale 0.1, log-std −1, step size 1e-4) and 16 selection starts were chosen on the
+selection starts only (seed 1000; one 300 k-step seed-0 run each): scale 0.3 / log-std −0.5 / 3e-4 made every
+checkpoint worse than the base there, and a single narrow-passage start can swing by 40 % with a 1 % change of the
+action (which side of an obstacle a follower takes), so 8 selection starts were too noisy to select on.
+
 Trains the runs without ``summary.json`` into ``<runs>/<layout>-<learner>-s<seed>`` (``model.zip``,
 ``normalizer.npz``, ``summary.json``: resumable); writes ``<out>/formation_marl.json``, ``<out>/formation_marl.md``
 and ``<out>/learning_curves.png``.
@@ -94,7 +99,7 @@ class Args:
     """follower transitions per training run (all followers of all copies count)"""
     n_copies: int = 16
     """formation envs stepped together (each with 2 followers)"""
-    scale: float = 0.3
+    scale: float = 0.1
     """residual share of the normalized action range (pure: 1)"""
     gains: Literal["paper", "tuned"] = "paper"
     """gains preset of the scripted leader's PBC (the avoidance followers run AvoidanceGains' defaults)"""
@@ -106,14 +111,18 @@ class Args:
     """training: the clearance-margin cost at contact (per step)"""
     eval_every: int = 50_000
     """training-time evaluation period in follower steps (selection, learning curves)"""
-    eval_starts: int = 8
+    eval_starts: int = 16
     """selection starts (seed 1000; training scenario and nominal plant)"""
     test_starts: int = 100
     """test starts (seed 0)"""
-    initial_log_std: float = -0.5
-    """initial exploration log-std of the PPO policy"""
-    learning_rate: float = 3e-4
-    """PPO step size"""
+    initial_log_std: float = -1.0
+    """residual: initial exploration log-std of the PPO policy"""
+    learning_rate: float = 1e-4
+    """residual: PPO step size"""
+    pure_initial_log_std: float = -0.5
+    """pure: initial exploration log-std of the PPO policy"""
+    pure_learning_rate: float = 3e-4
+    """pure: PPO step size"""
     n_steps: int = 64
     """PPO rollout length per row (a rollout is n_steps × 2 n_copies follower steps)"""
     train_scenario: str = "randomized"
@@ -221,20 +230,21 @@ def train(args: Args, layout: str, learner: str, seed: int) -> dict[str, Any]:
     run.mkdir(parents=True, exist_ok=True)
     shaped = VecRewardScale(FollowerClearanceCost(vec, args.clearance_margin, args.clearance_weight), 1.0, -1.0)
     normalize = VecNormalize(VecMonitor(shaped), gamma=0.99)
+    log_std = args.pure_initial_log_std if learner == "pure" else args.initial_log_std
     model = PPO(
         "MlpPolicy",
         normalize,
         n_steps=args.n_steps,
         batch_size=min(512, args.n_steps * vec.num_envs),
         n_epochs=10,
-        learning_rate=args.learning_rate,
+        learning_rate=args.pure_learning_rate if learner == "pure" else args.learning_rate,
         gamma=0.99,
-        policy_kwargs={"log_std_init": args.initial_log_std, "net_arch": [64, 64]},
+        policy_kwargs={"log_std_init": log_std, "net_arch": [64, 64]},
         seed=seed,
         device="cpu",
     )
     if learner == "residual":
-        zero_init_residual(model, args.initial_log_std)  # the untrained residual is the avoidance PBC, exactly
+        zero_init_residual(model, log_std)  # the untrained residual is the avoidance PBC, exactly
     selection = Selection(vec, normalize, args, layout, learner, run)
     started = time.perf_counter()
     model.learn(args.timesteps, callback=selection)
