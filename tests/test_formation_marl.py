@@ -175,3 +175,15 @@ def test_script_end_to_end_resumes_and_is_deterministic(tmp_path):
         ]
         for key in params[0]:
             np.testing.assert_array_equal(params[0][key].numpy(), params[1][key].numpy())
+
+
+def test_formation_episodes_on_v0_matches_formation_scores():
+    """The batched evaluation on formation_v0 gives the deep-copy loop's per-start RMSE and failures (to rounding:
+    the vector env computes the formation errors with its batched functions)."""
+    from agents.formation.followers import env_kwargs, formation_scores
+
+    kwargs = {**env_kwargs("track", "combined"), "max_cycles": 150}
+    loop = formation_scores(None, kwargs, [0, 1, 2], "tuned")
+    batched = formation_episodes(None, kwargs, [0, 1, 2], "tuned")
+    np.testing.assert_allclose(batched["per_start_rmse"], loop["per_start_rmse"], rtol=1e-12)
+    assert batched["failures"] == loop["failures"] and "collision_steps" not in batched
