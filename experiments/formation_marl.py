@@ -291,6 +291,7 @@ def collision_summary(results: list[dict[str, Any]]) -> dict[str, Any]:
         "collision_steps_per_episode": float(np.mean(steps)),
         "min_clearance": float(np.min(np.concatenate([r["min_clearance"] for r in results]))),
         "failures": int(sum(r["failures"] for r in results)),
+        "mean_steps": float(np.mean(np.concatenate([r["steps"] for r in results]))),
         "filter_interventions": int(sum(r["filter_interventions"] for r in results)),
     }
 
@@ -351,12 +352,13 @@ def write_tables(results: dict[str, Any], out: Path) -> None:
         "(seed 0), IQM over seeds × starts with its 95 % stratified-bootstrap interval (rliable); Δ: IQM change "
         "against the avoidance PBC; P: probability that the learner's RMSE on a start is below the PBC's; collisions: "
         "episodes with a follower collision / episodes, and follower collision steps per episode; failures: episodes "
-        "ended by a failure (on narrow-passage mostly a follower leaving the arena at the end of the path). "
+        "ended by a failure (on narrow-passage mostly a follower leaving the arena at the end of the path), with the "
+        "mean episode length in control steps (dt = 0.05 s; RMSEs are over each episode as it ran). "
         "Filtered rows: every policy behind the CBF-QP safety filter at test time.",
         "",
         "| layout / scenario | policy | IQM [95 % CI] | Δ [95 % CI] | P(better) | worst seed Δ | colliding episodes "
-        "| collision steps / episode | min clearance (m) | failures |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| collision steps / episode | min clearance (m) | failures | mean episode steps |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, row in table.items():
         for policy, entry in row.items():
@@ -377,6 +379,7 @@ def write_tables(results: dict[str, Any], out: Path) -> None:
                 f"{entry['collision_steps_per_episode']:.2f}",
                 f"{entry['min_clearance']:.3f}",
                 str(entry["failures"]),
+                f"{entry['mean_steps']:.0f}",
             ]
             lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Selected step per seed and training wall time per seed (s; 2 cores shared with other jobs):", ""]

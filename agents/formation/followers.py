@@ -133,7 +133,8 @@ def formation_episodes(
 
     Returns:
         ``per_start_rmse`` (mean over followers of the formation-error RMSE |p_i − p_L − r_i| over the episode, m),
-        ``rmse`` (their mean), ``failures`` (episodes ended by a failure); v1 also per start
+        ``rmse`` (their mean), ``failures`` (episodes ended by a failure), ``steps`` (each episode's length in
+        control steps); v1 also per start
         ``collision_steps`` (steps in which some follower's body overlaps another robot or an obstacle),
         ``collided`` (such a step happened), ``min_clearance`` (the followers' smallest clearance, m) and
         ``leader_obstacle_steps`` (the leader, which avoids nothing, overlapping an obstacle), and
@@ -192,6 +193,7 @@ def formation_episodes(
         "per_start_rmse": rmse,
         "rmse": float(np.mean(rmse)),
         "failures": int(failed.sum()),
+        "steps": (lengths - 1).tolist(),
     }
     if v1:
         result.update(
