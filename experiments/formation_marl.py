@@ -15,14 +15,17 @@ Protocol (the followers' one of ``experiments/formation_residual.py``, per layou
 
 1. **Training** on the ``train_scenario`` plants (default ``randomized``). Reward per follower and step: formation_v1's
    ``1 − tanh(c/b) − collision_cost · 1[collision]`` (its ``collision_cost`` argument, on ``info["collision"]``),
-   minus the alive unit 1 (the cost alone), minus the clearance-margin term
+   minus the clearance-margin term
    ``clearance_weight · clip(1 − c_min/clearance_margin, 0, 1)`` of the follower's smallest clearance c_min
    (:class:`agents.formation.followers.FollowerClearanceCost`).
 2. **Selection** every ``eval_every`` follower steps on ``eval_starts`` starts of seed 1000 under the training
    scenario and the nominal plant (:func:`agents.formation.followers.formation_episodes`). ``residual``: do no harm,
-   the lowest :func:`agents.scoring.no_harm_score` of the formation RMSE plus 10 per selection episode with a follower
-   collision beyond the base's (the untrained agent, i.e. the avoidance PBC, is the first candidate); ``pure``: the
-   lowest mean selection RMSE plus 10 × the share of selection episodes with a follower collision.
+   the lowest :func:`agents.scoring.no_harm_score` of the formation RMSE plus 10 × the share of selection episodes
+   with a follower collision beyond the base's (the untrained agent, i.e. the avoidance PBC, is the first
+   candidate); ``pure``: the lowest mean selection RMSE plus 10 × the share of selection episodes with a follower
+   collision. Both also pay 10 × the share of *short* selection episodes, ended by a failure more than 5 % earlier
+   than the avoidance PBC's episode from the same start (an RMSE over a shorter episode is not comparable: a policy
+   that leaves the arena at once has a small one).
 3. **Test** on ``test_starts`` starts of seed 0 under each ``scenarios`` entry, every start a formation of one
    :class:`~pbc_envs.formation_vector.FormationVectorEnv`: the formation-error RMSE per start (mean over followers of
    the RMSE of |p_i − p_L − r_i| over the episode), IQM over seeds × starts with rliable intervals
@@ -73,13 +76,15 @@ from agents.protocol import statistics
 from agents.residual.features import ObservationNormalizer
 from agents.residual.training import zero_init_residual
 from agents.scoring import no_harm_score
-from agents.training.rewards import VecRewardScale
 from pbc_eval.files import atomic_write_text
 
 #: Seeds of the selection starts (training-time evaluations) and of the test starts.
 SELECTION_SEED, TEST_SEED = 1000, 0
-#: Selection cost per selection episode with a follower collision (beyond the base's, for the residual).
+#: Selection cost of the share of selection episodes with a follower collision (beyond the base's, for the residual)
+#: and of the share of short ones.
 COLLISION_SELECTION_WEIGHT = 10.0
+#: A selection episode is short if it ends before this fraction of the avoidance PBC's from the same start.
+SHORT_EPISODE = 0.95
 #: What each learner is, in the table.
 DESCRIPTIONS = {"residual": "residual on the avoidance PBC", "pure": "pure IPPO (shared policy, whole action)"}
 Learner = Literal["residual", "pure"]
@@ -178,9 +183,12 @@ class Selection(BaseCallback):
         )  # fmt: skip
         self.seeds = list(range(SELECTION_SEED, SELECTION_SEED + args.eval_starts))
         self.suites = list(dict.fromkeys([args.train_scenario, "nominal"]))
-        self.curve: list[tuple[int, float, float, float]] = []
-        self.base: dict[str, float] = {}
-        self.base_collisions = 0
+        self.curve: list[tuple[int, float, float, float, float]] = []
+        # the avoidance PBC on the selection starts: its RMSE, collision share and episode lengths
+        base = {name: scores(args, None, layout, name, self.seeds) for name in self.suites}
+        self.base = {name: result["rmse"] for name, result in base.items()}
+        self.base_collisions = float(np.mean([c for r in base.values() for c in r["collided"]]))
+        self.base_steps = {name: np.array(result["steps"]) for name, result in base.items()}
         self.best = np.inf
         self.selected_step = 0
         self.next = 0
@@ -190,17 +198,18 @@ class Selection(BaseCallback):
         agent = formation_residual_agent(self.model, self.vec, normalizer)
         results = {name: scores(self.args, agent, self.layout, name, self.seeds) for name in self.suites}
         rmse = {name: result["rmse"] for name, result in results.items()}
-        collisions = sum(int(np.sum(result["collided"])) for result in results.values())
-        episodes = len(self.suites) * len(self.seeds)
+        collisions = float(np.mean([c for result in results.values() for c in result["collided"]]))
+        lengths = [
+            np.array(result["steps"]) < SHORT_EPISODE * self.base_steps[name] for name, result in results.items()
+        ]
+        short = float(np.mean(lengths))
         if self.learner == "residual":
-            if not self.base:  # the first evaluation: the untrained agent, the avoidance PBC
-                self.base.update(rmse)
-                self.base_collisions = collisions
-            extra = max(0, collisions - self.base_collisions)
+            extra = max(0.0, collisions - self.base_collisions)
             cost = no_harm_score(rmse, self.base) + COLLISION_SELECTION_WEIGHT * extra
         else:
-            cost = float(np.mean(list(rmse.values()))) + COLLISION_SELECTION_WEIGHT * collisions / episodes
-        self.curve.append((self.num_timesteps, rmse[self.args.train_scenario], rmse["nominal"], collisions / episodes))
+            cost = float(np.mean(list(rmse.values()))) + COLLISION_SELECTION_WEIGHT * collisions
+        cost += COLLISION_SELECTION_WEIGHT * short
+        self.curve.append((self.num_timesteps, rmse[self.args.train_scenario], rmse["nominal"], collisions, short))
         if cost < self.best:
             self.best, self.selected_step = cost, self.num_timesteps
             self.model.save(self.run / "model.zip")
@@ -228,7 +237,9 @@ def train(args: Args, layout: str, learner: str, seed: int) -> dict[str, Any]:
     if (run / "summary.json").exists():  # a finished run (a killed one, without its summary, is trained again)
         return {**json.loads((run / "summary.json").read_text()), "agent": load_run(run, vec)}
     run.mkdir(parents=True, exist_ok=True)
-    shaped = VecRewardScale(FollowerClearanceCost(vec, args.clearance_margin, args.clearance_weight), 1.0, -1.0)
+    # The env's reward (in [−collision_cost, 1]) minus the clearance-margin cost; no alive-unit offset: with the
+    # cost alone (reward − 1 ≤ 0) ending an episode early pays, and pure IPPO learned to leave the arena at once.
+    shaped = FollowerClearanceCost(vec, args.clearance_margin, args.clearance_weight)
     normalize = VecNormalize(VecMonitor(shaped), gamma=0.99)
     log_std = args.pure_initial_log_std if learner == "pure" else args.initial_log_std
     model = PPO(
