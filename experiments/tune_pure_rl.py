@@ -34,6 +34,7 @@ import tyro
 
 from agents.training.pbc_train import Args as TrainArgs
 from agents.training.pbc_train import train
+from pbc_envs.robot_tasks import EPISODE_SECONDS
 from pbc_eval.files import atomic_write_text
 
 #: Seed of the tuning starts (tests use 0, pbc-train's selection 1000, the gain tuning 2000).
@@ -71,7 +72,7 @@ class Args:
     """periodic evaluation period of each trial (its score is the best one)"""
     eval_episodes: int = 32
     """tuning starts per evaluation"""
-    eval_seconds: float = 60.0
+    eval_seconds: float = EPISODE_SECONDS
     """length of each evaluation episode (s): the envs' 60 s (the tests' tiny searches: shorter)"""
     seed: int = 0
     """seed of the TPE sampler and of every trial's training"""
@@ -176,7 +177,7 @@ def write_tables(study: optuna.Study, args: Args) -> dict:
             "wall_s": round(sum(t.user_attrs.get("wall_s", 0.0) for t in done), 1),
             "tuning_seed": TUNING_SEED,
             "eval_episodes": args.eval_episodes,
-            **({"eval_seconds": args.eval_seconds} if args.eval_seconds != 60.0 else {}),
+            **({"eval_seconds": args.eval_seconds} if args.eval_seconds != EPISODE_SECONDS else {}),
         },
         "library": f"optuna {optuna.__version__}",
     }

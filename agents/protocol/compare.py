@@ -55,6 +55,7 @@ from agents.protocol.grid import (
     run_name,
 )
 from agents.scoring import scenario_scores
+from pbc_envs.robot_tasks import EPISODE_SECONDS
 from pbc_eval.files import atomic_write_text
 from pbc_eval.readme import BLOCKS, Block, markers, replace_block
 
@@ -226,7 +227,7 @@ class Args:
     """test scenarios (pbc_envs.scenarios)"""
     test_starts: int = 100
     """seeded random test starts"""
-    episode_seconds: float = 60.0
+    episode_seconds: float = EPISODE_SECONDS
     """length of a test episode (s); the tables use the envs' 60 s, the tests of the grid itself a shorter one"""
     test_seed: int = 0
     """seed of the test starts (the pbc-eval starts; training selects on seed 1000, gain tuning on 2000)"""
@@ -458,7 +459,7 @@ def _compare(args: Args) -> dict[str, Any]:
             "test_starts": args.test_starts,
             "test_seed": args.test_seed,
             # only where it is not the envs' 60 s (the grid's own tests): the shipped tables' settings stay as written
-            **({"episode_seconds": args.episode_seconds} if args.episode_seconds != 60.0 else {}),
+            **({"episode_seconds": args.episode_seconds} if args.episode_seconds != EPISODE_SECONDS else {}),
         }
     }
     if args.train:

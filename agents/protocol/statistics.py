@@ -46,9 +46,9 @@ IMPROVEMENT_REPS = 50
 
 
 def _library():
-    from rliable import library, metrics
+    from rliable import library
 
-    return library, metrics
+    return library
 
 
 def interquartile_mean(scores: ArrayLike) -> float:
@@ -85,7 +85,7 @@ def _matrix(scores: ArrayLike, name: str) -> NDArray[np.float64]:
 
 
 def _estimate(data: Any, func, seed: int, task_bootstrap: bool, reps: int = BOOTSTRAP_REPS) -> tuple[float, ...]:
-    library, _ = _library()
+    library = _library()
     np.random.seed(seed)  # noqa: NPY002 - rliable's StratifiedBootstrap draws its indices from np.random
     point, interval = library.get_interval_estimates({"x": data}, func, reps=reps, task_bootstrap=task_bootstrap)
     low, high = np.asarray(interval["x"]).reshape(2)

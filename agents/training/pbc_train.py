@@ -38,6 +38,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.scoring import no_harm_score
+from pbc_envs.robot_tasks import EPISODE_SECONDS
 
 try:  # the training dependencies are the `train` extra; without them the command says so in one line
     import stable_baselines3  # noqa: F401
@@ -177,7 +178,7 @@ class Args:
     """seeded random starts of the training-time evaluations (model selection, learning curves)"""
     eval_seed: int = 1000
     """seed of those starts (disjoint from the test starts, seed 0, and the gain-tuning starts, seed 2000)"""
-    eval_seconds: float = 60.0
+    eval_seconds: float = EPISODE_SECONDS
     """length of each of those episodes (s): the envs' 60 s; shorter ones select on the first seconds only (the
     tests' seconds-long runs)"""
     checkpoint_every: int = 50_000
@@ -396,8 +397,7 @@ def evaluate_agent(agent: Any, args: Args, scenario: str | None = None) -> dict[
 
     starts = scenario_set(args.task, args.eval_episodes, seed=args.eval_seed, include_paper=False)
     kwargs = scenario_kwargs(args.task, scenario or args.scenario)
-    if args.eval_seconds != 60.0:  # the envs' default otherwise: the shipped runs' evaluations as they were
-        kwargs["episode_seconds"] = args.eval_seconds
+    kwargs["episode_seconds"] = args.eval_seconds  # the default is the envs' own (no scenario sets another)
     metrics = evaluate_batch(agent, args.task, [s.seed for s in starts], kwargs)
     return {
         "mean_return": float(metrics["episode_return"].mean()),
