@@ -763,8 +763,11 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         return _kernels.body_accelerations(self.states[:1], np.asarray(action)[None], self._plant_rows(slice(0, 1)))[0]
 
     def render(self) -> NDArray[np.uint8] | None:
-        reach = float(np.max(np.abs(self.offsets[:, :2]))) + 2.5
-        return self._draw(min(self.config.arena_size, max(4.0, reach)), **self._frame())
+        return self._draw(min(self.config.arena_size, self._view_reach()), **self._frame())
+
+    def _view_reach(self) -> float:
+        """Half the width of the drawn square (m), before the arena's bound: the formation's slots and a margin."""
+        return max(4.0, float(np.max(np.abs(self.offsets[:, :2]))) + 2.5)
 
     def _frame(self) -> dict[str, Any]:
         """What :meth:`render` draws (the keyword arguments of :meth:`pbc_envs.rendering.Renderer.draw`)."""

@@ -610,14 +610,13 @@ class FormationV1ParallelEnv(FormationParallelEnv):
             info["min_clearance"] = smallest_list[index]
             info["collision_terminated"] = ended
 
-    def render(self) -> NDArray[np.uint8] | None:
+    def _view_reach(self) -> float:
         # formation_v0's view, widened to hold the obstacles and every body where it stands when the first frame is
         # drawn (the view is fixed from then on): a layout's robots may start far from the origin (narrow-passage)
         reach = float(np.max(np.abs(self.states[:, :2]) + self.robot_radii[:, None])) + 1.0
         if len(self.obstacle_array):
             reach = max(reach, float(np.max(np.abs(self.obstacle_array[:, :2]) + self.obstacle_array[:, 2:3])) + 1.0)
-        v0_reach = max(4.0, float(np.max(np.abs(self.offsets[:, :2]))) + 2.5)
-        return self._draw(min(self.config.arena_size, max(v0_reach, reach)), **self._frame())
+        return max(super()._view_reach(), reach)
 
     def _frame(self) -> dict[str, Any]:
         return {**super()._frame(), "bodies": self.robot_radii, "obstacles": self.obstacle_array}
