@@ -174,6 +174,12 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     # (unguarded: +5.7 % on ``ood-light``)
     "residual-tuned-sac-guarded": ("sac", {task: [*flags, "--passivity-guard"]
                                            for task, flags in SAC_RESIDUAL.items()}),
+    # the guarded SAC residual reading the robot's wheel encoders and IMU as well (``--features sensors``,
+    # pbc_envs.sensors; the PBC base still reads the paper's columns only): on ``randomized-traction`` the blind one
+    # traded the nominal plant for the slipping ones (its selection kept the base on every tracking seed), and slip
+    # is what the encoders measure (encoder − ground speed: 1e-8 m/s at nominal, ~1 m/s on ice)
+    "residual-tuned-sac-guarded-sensed": ("sac", {task: [*flags, "--passivity-guard", "--features", "sensors"]
+                                                  for task, flags in SAC_RESIDUAL.items()}),
     # certified (agents.certified.damping): the learner picks the tuned law's damping matrix C(o) ≻ 0; no memory (its
     # input is the env observation), the same selection and training reward as the residuals
     "damping-tuned": ("ppo", {
@@ -201,6 +207,7 @@ TIMESTEPS = {
     "pure-sac": {"track": 0.5, "stabilize": 1.0},
     "residual-tuned-sac": {"track": 1.5, "stabilize": 0.5},
     "residual-tuned-sac-guarded": {"track": 1.5, "stabilize": 0.5},
+    "residual-tuned-sac-guarded-sensed": {"track": 1.0, "stabilize": 0.5},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }
 
