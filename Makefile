@@ -12,7 +12,7 @@ STAMP := $(VENV)/.installed
 PLAIN := .venv-plain
 PIP := python -m pip install --progress-bar on -c constraints.txt
 
-.PHONY: demo test test-fast results plain-install lint bench docs clean
+.PHONY: demo test test-fast results plain-install types lint bench docs clean
 
 # pytest on both cores (pytest-xdist); loadgroup keeps each xdist_group on one worker (tests/conftest.py)
 # PYTEST_ARGS: more pytest options, e.g. make test PYTEST_ARGS=--durations=20 (the slowest tests, docs/developer.md)
@@ -60,12 +60,11 @@ plain-install: $(STAMP)
 	grep -q "pip install 'pbc-envs\[train\]'" $(PLAIN)/pbc-train.err
 	rm -rf $(PLAIN)
 
-test: $(STAMP) plain-install
+test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	# static types of the public API (envs and control laws), as SB3 does
-	$(BIN)/mypy pbc_envs baselines
-	$(MAKE) docs
+	# the release check, the types and the docs side by side (each single-threaded: the two cores shared), then pytest
+	$(MAKE) -j3 --output-sync=target plain-install types docs
 	$(PYTEST)
 
 test-fast: $(STAMP)
@@ -74,6 +73,10 @@ test-fast: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(PYTEST) $(FAST)
+
+types: $(STAMP)
+	# static types of the public API (envs and control laws), as SB3 does
+	$(BIN)/mypy pbc_envs baselines
 
 docs: $(STAMP)
 	# the documentation site (Sphinx, warnings are errors): docs/_build/html/index.html
