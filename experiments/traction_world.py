@@ -10,6 +10,8 @@ it is slow (a stiff 8-state model under the env's RK4), so it runs ``oracle_star
 
     python experiments/traction_world.py                                    # about 1.5 h on one core
     python experiments/traction_world.py --starts 2 --oracle-starts 1 --scenarios wet --tasks track --out /tmp/tw
+    python experiments/traction_world.py --policies pbc-tuned nmpc --starts 2 --oracle-starts 0 \
+        --out docs/results/nmpc-timing                                      # the solve-time benchmark, quiet machine
 
 Writes ``<out>/traction_world.json`` and ``<out>/traction_world.md``.
 """
@@ -49,6 +51,10 @@ class Args:
     """of those, the starts nmpc-oracle runs (the first ones)"""
     oracle_scenarios: tuple[str, ...] = ("wet", "ice", "lagging-motors")
     """scenarios nmpc-oracle runs"""
+    policies: tuple[str, ...] = ()
+    """the policies to run, among each task's (:data:`POLICIES`); empty: all of them. The NMPC's solve-time
+    benchmark is ``--policies pbc-tuned nmpc --starts 2 --oracle-starts 0`` on a machine doing nothing else (the
+    tuned PBC's wall time beside the NMPC's is the peer)"""
     out: Path = Path("docs/results")
     """where the JSON and the table go"""
 
@@ -103,12 +109,17 @@ def table(rows: list[dict]) -> str:
 
 
 def main(args: Args) -> None:
+    unknown = set(args.policies) - {name for names in POLICIES.values() for name in names}
+    if unknown:
+        raise SystemExit(f"--policies: unknown {sorted(unknown)}; each task's policies are {POLICIES}")
     rows = []
     out_json = args.out / "traction_world.json"
     for task in args.tasks:
         seeds = [s.seed for s in scenario_set(task, args.starts, seed=TEST_SEED, include_paper=False)]
         for scenario in args.scenarios:
             for policy in POLICIES[task]:
+                if args.policies and policy not in args.policies:
+                    continue
                 if policy == "nmpc-oracle":
                     if scenario not in args.oracle_scenarios or not args.oracle_starts:
                         continue

@@ -173,3 +173,24 @@ def test_the_traction_world_tables_reproduce_their_pbc_rows():
             assert int(np.sum(metrics["failed"])) == row["failures"]
             checked += 1
         assert checked == 7
+
+
+@pytest.mark.long
+def test_the_traction_world_script_runs_the_policies_it_is_given_and_times_the_nmpc(tmp_path):
+    """``experiments/traction_world.py --policies``: only those rows, the NMPC's with its solve times; an unknown
+    policy is refused by name."""
+    from experiments import traction_world as script
+
+    with pytest.raises(SystemExit, match="unknown \\['nmpc-orcale'\\]"):
+        script.main(script.Args(policies=("nmpc-orcale",), out=tmp_path))
+    args = script.Args(
+        tasks=("stabilize",), scenarios=("nominal",), starts=1, oracle_starts=0, policies=("pbc-tuned", "nmpc"),
+        out=tmp_path,
+    )  # fmt: skip
+    script.main(args)
+    rows = json.loads((tmp_path / "traction_world.json").read_text())
+    assert [row["policy"] for row in rows] == ["pbc-tuned", "nmpc"]
+    nmpc = rows[1]
+    assert nmpc["solves"] == 1200 and 0 < nmpc["solve_ms_median"] <= nmpc["solve_ms_p99"]
+    assert nmpc["real_time_factor"] == pytest.approx(50.0 / nmpc["solve_ms_p99"])
+    assert "| stabilize | `nominal` | nmpc | 1 |" in (tmp_path / "traction_world.md").read_text()
