@@ -180,6 +180,14 @@ AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     # is what the encoders measure (encoder − ground speed: 1e-8 m/s at nominal, ~1 m/s on ice)
     "residual-tuned-sac-guarded-sensed": ("sac", {task: [*flags, "--passivity-guard", "--features", "sensors"]
                                                   for task, flags in SAC_RESIDUAL.items()}),
+    # ... and behind the slip gate (agents.residual.gate, width 0.3 m/s): the residual acts only while the encoders
+    # see the wheels slip, so on a plant that grips it is its PBC bit for bit (the sensed one above still traded the
+    # nominal plant for the slipping ones: seeds 0 and 1 at 0.5 M steps, 0.171 / 0.148 m at nominal against the
+    # base's 0.134 m on the selection starts, both kept their base); it trains on the slipping world alone
+    "residual-tuned-sac-guarded-gated": ("sac", {
+        task: [*flags, "--passivity-guard", "--features", "sensors", "--slip-gate", "0.3"]
+        for task, flags in SAC_RESIDUAL.items()
+    }),
     # certified (agents.certified.damping): the learner picks the tuned law's damping matrix C(o) ≻ 0; no memory (its
     # input is the env observation), the same selection and training reward as the residuals
     "damping-tuned": ("ppo", {
@@ -208,6 +216,7 @@ TIMESTEPS = {
     "residual-tuned-sac": {"track": 1.5, "stabilize": 0.5},
     "residual-tuned-sac-guarded": {"track": 1.5, "stabilize": 0.5},
     "residual-tuned-sac-guarded-sensed": {"track": 1.0, "stabilize": 0.5},
+    "residual-tuned-sac-guarded-gated": {"track": 1.0, "stabilize": 0.5},
     "damping-tuned": {"track": 0.5, "stabilize": 0.25},
 }
 
@@ -265,13 +274,15 @@ class Args:
 
 def agent_flags(agent: str, task: str, training_scenario: str) -> list[str]:
     """The agent's ``pbc-train`` arguments for ``task`` (:data:`AGENTS`); a residual trained on
-    ``randomized-traction`` takes :data:`TRACTION_NOMINAL_SHARE` instead of its own nominal share."""
+    ``randomized-traction`` takes :data:`TRACTION_NOMINAL_SHARE` instead of its own nominal share, but a slip-gated
+    one none (on the nominal plant it executes its base whatever it learns)."""
     flags = list(AGENTS[agent][1][task])
     if training_scenario == "randomized-traction" and agent.startswith("residual"):
         if "--nominal-share" in flags:
             at = flags.index("--nominal-share")
             del flags[at : at + 2]
-        flags += TRACTION_NOMINAL_SHARE
+        if "--slip-gate" not in flags:
+            flags += TRACTION_NOMINAL_SHARE
     return flags
 
 

@@ -84,6 +84,7 @@ def guarded(agent: Any) -> Any:
         agent.normalizer,
         passivity_guard=True,
         history=agent.history,
+        slip_gate=agent.slip_gate,
     )
 
 

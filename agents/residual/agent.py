@@ -22,6 +22,7 @@ from agents.residual.features import (
     sensors_for,
     unbounded_extra,
 )
+from agents.residual.gate import check_slip_gate, gate_of
 from agents.residual.guard import base_terms, check_guard, check_scale, combine
 from agents.residual.memory import ActionHistory, check_history
 from agents.saved import base_from_metadata, base_record, env_record, load_model, write_metadata
@@ -50,6 +51,7 @@ class ResidualAgent:
         passivity_guard: The wrapper's ``passivity_guard`` (:func:`guard_residual`).
         history: The wrapper's ``history``; then ``predict`` keeps the :class:`ActionHistory` as its SB3 ``state``
             (pass ``state`` and ``episode_start`` back as for a recurrent policy; ``state=None`` starts afresh).
+        slip_gate: The wrapper's ``slip_gate`` (:mod:`agents.residual.gate`).
     """
 
     def __init__(
@@ -63,6 +65,7 @@ class ResidualAgent:
         normalizer: ObservationNormalizer | None = None,
         passivity_guard: bool = False,
         history: int = 0,
+        slip_gate: float = 0.0,
     ) -> None:
         self.model = model
         self.base_policy = base_policy
@@ -73,6 +76,7 @@ class ResidualAgent:
         self.normalizer = normalizer
         self.passivity_guard = check_guard(passivity_guard, base_policy)
         self.history = check_history(history)
+        self.slip_gate = check_slip_gate(slip_gate, self.features, base_policy)
 
     @classmethod
     def from_wrapper(
@@ -85,7 +89,9 @@ class ResidualAgent:
         """Build from the model and the :class:`ResidualWrapper` or :class:`ResidualVecEnv` it was trained on."""
         base, scale, include = wrapper.base_policy, wrapper.scale, wrapper.include_base_action
         guard, history = wrapper.passivity_guard, wrapper.history
-        return cls(model, base, scale, include, metadata, wrapper.features, normalizer, guard, history)
+        return cls(
+            model, base, scale, include, metadata, wrapper.features, normalizer, guard, history, wrapper.slip_gate
+        )
 
     @property
     def sensors(self) -> Any:
@@ -117,7 +123,8 @@ class ResidualAgent:
         )
         residual, _ = self.model.predict(augmented, deterministic=deterministic)
         limits = getattr(self.base_policy, "action_limits", None)
-        executed = combine(base_action, residual, self.scale, self.passivity_guard, output, limits)
+        gate = gate_of(self.base_policy, sensed, self.slip_gate)
+        executed = combine(base_action, residual, self.scale, self.passivity_guard, output, limits, gate)
         if memory is None:
             return executed, state
         memory.push(executed.reshape(-1, 2), observation.reshape(-1, observation.shape[-1]))
@@ -155,6 +162,7 @@ class ResidualAgent:
             "features": self.features,
             "history": self.history,
             "passivity_guard": self.passivity_guard,
+            "slip_gate": self.slip_gate,
             "normalizer": None if self.normalizer is None else self.normalizer.as_dict(),
             **base_record(self.base_policy),
         }
@@ -195,4 +203,5 @@ def load_saved(path: str | Path, metadata: dict[str, Any], env: gym.Env | None =
         None if normalizer is None else ObservationNormalizer(**normalizer),
         bool(metadata.get("passivity_guard", False)),
         int(metadata.get("history", 0)),
+        float(metadata.get("slip_gate", 0.0)),
     )

@@ -20,6 +20,7 @@ from agents.residual.features import (
     learner_space,
     paper_observation,
 )
+from agents.residual.gate import check_slip_gate, gate_of
 from agents.residual.guard import base_terms, check_guard, check_scale, combine
 from agents.residual.memory import ActionHistory, check_history
 
@@ -58,6 +59,8 @@ class ResidualWrapper(gym.Wrapper):
             into the base PBC's storage (the base needs ``passive_output``).
         history: Append the learner memory (:class:`ActionHistory`: the last ``history`` executed actions and
             velocities and the leaky error integral; 0: none).
+        slip_gate: The slip gate's width w (m/s; 0: no gate): the residual is multiplied by γ(ς) of the wheels'
+            slip, so it acts only while they slip (:mod:`agents.residual.gate`; needs ``features="sensors"``).
 
     ``info`` of every step gains ``base_action``, ``residual_action`` and ``executed_action``.
     """
@@ -71,6 +74,7 @@ class ResidualWrapper(gym.Wrapper):
         features: str = "none",
         passivity_guard: bool = False,
         history: int = 0,
+        slip_gate: float = 0.0,
     ) -> None:
         super().__init__(env)
         self.base_policy = base_policy if base_policy is not None else base_controller_for(env)
@@ -80,6 +84,8 @@ class ResidualWrapper(gym.Wrapper):
         check_sensed_space(env.observation_space, self.features)
         self.passivity_guard = check_guard(passivity_guard, self.base_policy)
         self.history = check_history(history)
+        self.slip_gate = check_slip_gate(slip_gate, self.features, self.base_policy)
+        self._gate = None
         self.action_space = gym.spaces.Box(-1.0, 1.0, env.action_space.shape, np.float32)
         self.observation_space = learner_space(
             env.observation_space, self.include_base_action, self.features, self.history
@@ -92,6 +98,7 @@ class ResidualWrapper(gym.Wrapper):
     def _augment(self, observation: NDArray) -> NDArray[np.float32]:
         self._observation = paper_observation(observation, self.features)
         self._base_action, self._output = base_terms(self.base_policy, self._observation, self.passivity_guard)
+        self._gate = gate_of(self.base_policy, observation, self.slip_gate)
         history = None if self._memory is None else self._memory.features()[0]
         return augment_observation(observation, self._base_action, self.include_base_action, self.features, history)
 
@@ -105,7 +112,7 @@ class ResidualWrapper(gym.Wrapper):
         residual = np.asarray(action, dtype=np.float32)
         base_action = self._base_action
         limits = getattr(self.base_policy, "action_limits", None)
-        executed = combine(base_action, residual, self.scale, self.passivity_guard, self._output, limits)
+        executed = combine(base_action, residual, self.scale, self.passivity_guard, self._output, limits, self._gate)
         if self._memory is not None:
             self._memory.push(executed[None], np.asarray(self._observation)[None])
         observation, reward, terminated, truncated, info = self.env.step(executed)
@@ -130,6 +137,7 @@ class ResidualVecEnv(VecEnvWrapper):
         passivity_guard: Execute the guarded residual (:func:`guard_residual`), as :class:`ResidualWrapper`.
         history: Append the last ``history`` executed actions and velocities (:class:`ActionHistory`), per row;
             a finished episode's terminal observation sees its own history, the next one starts afresh.
+        slip_gate: The slip gate's width (m/s; 0: none), as :class:`ResidualWrapper`.
 
     ``infos[i]`` gains ``executed_action`` (the action the plant received, before any delay).
     """
@@ -143,6 +151,7 @@ class ResidualVecEnv(VecEnvWrapper):
         features: str = "none",
         passivity_guard: bool = False,
         history: int = 0,
+        slip_gate: float = 0.0,
     ) -> None:
         if base_policy is None:
             inner = venv
@@ -156,6 +165,8 @@ class ResidualVecEnv(VecEnvWrapper):
         check_sensed_space(venv.observation_space, self.features)
         self.passivity_guard = check_guard(passivity_guard, base_policy)
         self.history = check_history(history)
+        self.slip_gate = check_slip_gate(slip_gate, self.features, base_policy)
+        self._gates = None
         space = learner_space(venv.observation_space, self.include_base_action, self.features, self.history)
         super().__init__(venv, observation_space=space, action_space=gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
         self._base_actions = np.zeros((self.num_envs, 2), np.float32)
@@ -172,6 +183,7 @@ class ResidualVecEnv(VecEnvWrapper):
     def _augment(self, observations: NDArray) -> NDArray[np.float32]:
         self._observations = paper_observation(observations, self.features)
         self._base_actions, self._outputs = base_terms(self.base_policy, self._observations, self.passivity_guard)
+        self._gates = gate_of(self.base_policy, observations, self.slip_gate)
         return augment_observation(
             observations, self._base_actions, self.include_base_action, self.features, self._history()
         )
@@ -185,7 +197,9 @@ class ResidualVecEnv(VecEnvWrapper):
     def step_async(self, actions: NDArray) -> None:
         residual = np.asarray(actions, dtype=np.float32)
         limits = getattr(self.base_policy, "action_limits", None)
-        executed = combine(self._base_actions, residual, self.scale, self.passivity_guard, self._outputs, limits)
+        executed = combine(
+            self._base_actions, residual, self.scale, self.passivity_guard, self._outputs, limits, self._gates
+        )
         self._executed = executed
         if self._memory is not None:
             self._memory.push(executed, self._observations)

@@ -93,8 +93,12 @@ def combine(
     passivity_guard: bool = False,
     output: NDArray | SampledDataTerms | None = None,
     action_limits: ArrayLike | None = None,
+    gate: NDArray | None = None,
 ) -> NDArray[np.float32]:
     """The executed action, float32: ``clip(base + scale · residual, −1, 1)`` (base + scale · 0 is base, bit for bit).
+
+    ``gate``: a factor in [0, 1] per row (shape ``(..., 1)``, :func:`agents.residual.gate.slip_gate`) that multiplies
+    the residual first; the guard then acts on the gated residual.
 
     With ``passivity_guard``: ``clip(base + guard_residual(base, scale · residual, output, action_limits), −1, 1)``
     (:func:`guard_residual`; the clip only absorbs float32 rounding), which needs ``output`` (ȳ) and
@@ -103,6 +107,8 @@ def combine(
     """
     base_action = np.asarray(base_action, dtype=np.float32)
     residual = np.asarray(residual_action, dtype=np.float32)
+    if gate is not None:
+        residual = np.asarray(gate, dtype=np.float32) * residual
     if not passivity_guard:
         return np.clip(base_action + np.float32(scale) * residual, -1.0, 1.0).astype(np.float32)
     if output is None or action_limits is None:

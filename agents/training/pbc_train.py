@@ -150,6 +150,10 @@ class Args:
     """extra learner input (both modes): tracking_error = [e_x, e_y, sin e_θ, cos e_θ − 1] in the reference frame;
     sensors = a robot's wheel encoders and IMU [e_L, e_R, ω, a_x, a_y] (pbc_envs.sensors, appended to the env's
     observation by pbc_envs.wrappers; the PBC still reads the paper's observation only)"""
+    slip_gate: float = 0.0
+    """residual mode with ``--features sensors``: the slip gate's width w (m/s; 0: none): the residual is multiplied
+    by γ(ς) ∈ [0, 1) of the wheels' measured slip ς, 0 below w/2, so it acts only while the wheels slip and a robot
+    that grips executes its PBC (agents.residual.gate)"""
     normalize_observation: bool = False
     """vector env only: normalize the learner's input with running statistics (VecNormalize; the PBC sees the raw
     observation); the saved agent stores the frozen statistics"""
@@ -236,6 +240,7 @@ def make_training_env(args: Args, seed: int | None = None):
             features=args.features,
             passivity_guard=args.passivity_guard,
             history=args.history,
+            slip_gate=args.slip_gate,
         )
         if args.residual_penalty:
             penalty = args.residual_penalty * args.reward_scale
@@ -286,7 +291,14 @@ def make_vector_training_env(args: Args):
     elif args.mode == "residual":
         base = base_controller_for(native, args.base)
         env = ResidualVecEnv(
-            env, base, args.residual_scale, args.include_base_action, args.features, args.passivity_guard, args.history
+            env,
+            base,
+            args.residual_scale,
+            args.include_base_action,
+            args.features,
+            args.passivity_guard,
+            args.history,
+            slip_gate=args.slip_gate,
         )
         if args.residual_penalty:
             env = VecResidualPenalty(env, args.residual_penalty * args.reward_scale)
@@ -618,6 +630,7 @@ def check_args(args: Args) -> None:
             "n_envs": Rule.at_least(1),
             "nominal_share": Rule.between(0, 1, include_low=True, include_high=False),
             "history": Rule.at_least(0),
+            "slip_gate": Rule.between(0, 1e3, include_low=True, include_high=True),
             "n_steps": Rule.at_least(0),
             "batch_size": Rule.at_least(1),
             "n_epochs": Rule.at_least(1),
@@ -633,6 +646,8 @@ def check_args(args: Args) -> None:
             "torch_threads": Rule.at_least(1),
         },
     )
+    if args.slip_gate and (args.mode != "residual" or args.features != "sensors"):
+        raise UsageError("--slip-gate needs --mode residual and --features sensors (it reads the wheel encoders)")
     if args.passivity_guard and args.mode != "residual":
         raise UsageError("--passivity-guard needs --mode residual (it guards the residual on top of the PBC)")
     if args.select_on == "no-harm" and args.mode == "pure":
