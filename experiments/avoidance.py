@@ -5,22 +5,31 @@ For each mode and layout (:data:`pbc_envs.formation_v1.LAYOUTS`; ``narrow-passag
 scenario (``nominal`` and ``combined``: :func:`pbc_envs.scenarios.scenario_kwargs` on top of the layout), each
 control period ``dt`` and each follower law (``avoidance`` and, for comparison, ``leader-tracking``, the law it
 is built on; both with ``follower_observation="leader_state"``, the leader on its paper law), ``starts`` seeded
-starts (``reset(seed=k)``, k < starts: random, collision-free starts as the env draws them) run ``seconds``.
+starts (``reset(seed=k)``, k < starts: random, collision-free starts as the env draws them) run ``seconds``
+(``max_cycles = seconds / dt``). One row runs all its starts at once: they are the formations of one
+:class:`pbc_envs.formation_vector.FormationVectorEnv` (formation k is exactly the single env reset with seed k),
+stepped by :func:`agents.formation.followers.formation_episodes` (the avoidance law on the whole v1 observation,
+the leader-tracking law on its v0 part, ``v0_observations``; tests/test_avoidance_experiment.py checks the numbers
+against the single-env loop).
 
 Counted per episode, from the robots' states after every step: collision steps (steps in which any two bodies
 overlap) split into those of a follower (with a robot or an obstacle) and those of the leader with an obstacle
-(the leader runs its own law and avoids nothing; a follower cannot prevent those), and the smallest follower
-clearance (m). Per configuration: the share of episodes with a follower collision, the mean follower collision
-steps per episode, the share with a leader–obstacle collision and the median smallest follower clearance.
+(the leader runs its own law and avoids nothing; a follower cannot prevent those), the smallest follower
+clearance (m, over the episode, its start included) and the smallest clearance of any robot at the start. Per
+configuration: the share of episodes with a follower collision, the mean follower collision steps per episode,
+the share with a leader–obstacle collision, the median and the smallest of the episodes' smallest follower
+clearances, the smallest start clearance and the episodes ended early by a failure (the env's divergence,
+speed-limit or arena checks: a shorter episode has fewer steps in which to collide).
 
-Free space (``paper`` layout, nominal, no obstacles): the followers' formation error |p_i − p_L − r_i| (mean
-over followers), its mean over the episode and its value at the end, avoidance against leader-tracking (the
-issue's goal: the ratio within 1.1).
+Formation error |p_i − p_L − r_i| (m, mean over followers): its mean over the episode's steps and its value after
+the last step, averaged over the starts (the RMSE over the episode, start included, is in the JSON as
+``rmse``). Free space (``paper`` layout, nominal, no obstacles): avoidance against leader-tracking (the issue's
+goal: the ratio of the episode means within 1.1).
 
-    python experiments/avoidance.py                                   # the full run (100 starts): hours on 1 core
-    python experiments/avoidance.py --starts 20 --out /tmp/avoidance
+    python experiments/avoidance.py                                   # the full run (100 starts)
+    python experiments/avoidance.py --starts 20 --dts 0.05 --out /tmp/avoidance
 
-Writes ``<out>/avoidance.json`` and ``<out>/avoidance.md``.
+Writes ``<out>/avoidance.json`` and ``<out>/avoidance.md`` after every row (a cut-short run keeps what it measured).
 """
 
 from __future__ import annotations
@@ -34,13 +43,14 @@ from typing import Any
 import numpy as np
 import tyro
 
-from baselines import PBCFormation
+from agents.formation.followers import formation_episodes
 from baselines.pbc_avoidance import AvoidanceGains
 from pbc_envs import formation_v1
-from pbc_envs.scenarios import scenario_kwargs
+from pbc_envs.scenarios import scenario_kwargs, scenario_names
 from pbc_eval.files import atomic_write_text
 
 LAWS = ("avoidance", "leader-tracking")
+MODES = ("stabilize", "track")
 
 
 @dataclass
@@ -71,44 +81,38 @@ class Args:
     """folder of avoidance.json and avoidance.md"""
 
 
-def make_env(mode: str, layout: str, scenario: str, dt: float, seconds: float) -> formation_v1.FormationV1ParallelEnv:
+def env_kwargs(mode: str, layout: str, scenario: str, dt: float, seconds: float) -> dict[str, Any]:
+    """The formation_v1 arguments of one configuration: the scenario's, the layout, dt, the leader-state follower
+    observation and ``max_cycles = seconds / dt``."""
     kwargs = scenario_kwargs(mode, scenario)
     kwargs.update(mode=mode, layout=layout, dt=dt, follower_observation="leader_state")
     kwargs["max_cycles"] = int(round(seconds / dt))
-    return formation_v1.parallel_env(**kwargs)
+    return kwargs
 
 
-def episode(
-    env: formation_v1.FormationV1ParallelEnv, law: str, seed: int, gains: AvoidanceGains | None = None
-) -> dict[str, Any]:
-    """One episode: collision steps (follower, leader–obstacle), smallest follower clearance, formation errors."""
+def configuration(kwargs: dict[str, Any], law: str, starts: int, gains: AvoidanceGains) -> list[dict[str, Any]]:
+    """One episode per start (seeds 0 … starts − 1) of ``law``, all starts in one batched vector env: per episode
+    follower collision steps, leader–obstacle steps, smallest follower clearance, start clearance, formation
+    errors (episode mean, final, RMSE), steps and whether a failure ended it."""
+    seeds = list(range(starts))
     if law == "avoidance":
-        policy = PBCFormation.for_env(env, avoidance=True, avoidance_gains=gains)
+        run = formation_episodes(None, kwargs, seeds, "paper", version="v1", avoidance=True, avoidance_gains=gains)
     else:
-        policy = PBCFormation.for_env(env, gains="paper", follower_law=law)
-    observations, infos = env.reset(seed=seed)
-    radii = env.robot_radii
-    follower_steps = leader_steps = 0
-    clearance, errors = np.inf, []
-    start_clearance = float(np.min(env.clearances()[0]))
-    while env.agents:
-        seen = observations if law == "avoidance" else env.v0_observations(observations)
-        observations, _, _, _, infos = env.step(policy.act(seen))
-        _, robot, _, obstacle = formation_v1.clearances(env.states[:, :2], radii, env.obstacle_array)
-        follower = np.minimum(robot[1:].min(axis=1), obstacle[1:].min(axis=1, initial=np.inf))
-        clearance = min(clearance, float(follower.min()))
-        follower_steps += bool(follower.min() < 0.0)
-        leader_steps += bool(obstacle[0].min(initial=np.inf) < 0.0)
-        errors.append(np.mean([infos[name]["formation_error"] for name in env.followers if name in infos]))
-    return {
-        "follower_steps": follower_steps,
-        "leader_obstacle_steps": leader_steps,
-        "min_follower_clearance": clearance,
-        "start_clearance": start_clearance,
-        "mean_formation_error": float(np.mean(errors)),
-        "final_formation_error": float(errors[-1]),
-        "steps": len(errors),
-    }
+        run = formation_episodes(None, kwargs, seeds, "paper", version="v1", follower_law=law)
+    return [
+        {
+            "follower_steps": run["collision_steps"][k],
+            "leader_obstacle_steps": run["leader_obstacle_steps"][k],
+            "min_follower_clearance": run["min_clearance"][k],
+            "start_clearance": run["start_clearance"][k],
+            "mean_formation_error": run["mean_formation_error"][k],
+            "final_formation_error": run["final_formation_error"][k],
+            "rmse": run["per_start_rmse"][k],
+            "steps": run["steps"][k],
+            "failed": run["failed"][k],
+        }
+        for k in range(starts)
+    ]
 
 
 def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
@@ -123,24 +127,26 @@ def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
         "min_start_clearance": float(np.min([r["start_clearance"] for r in results])),
         "mean_formation_error": float(np.mean([r["mean_formation_error"] for r in results])),
         "final_formation_error": float(np.mean([r["final_formation_error"] for r in results])),
+        "rmse": float(np.mean([r["rmse"] for r in results])),
+        "failures": int(sum(r["failed"] for r in results)),
         "truncated_early": int(sum(r["steps"] < max(x["steps"] for x in results) for r in results)),
     }
 
 
 def markdown(rows: list[dict[str, Any]], free: list[dict[str, Any]], args: Args) -> str:
     lines = [
-        "# Collisions of the avoidance follower on formation_v1",
-        "",
         f"`python experiments/avoidance.py --starts {args.starts}` (dt {list(args.dts)}, keep_slots "
         f"{args.keep_slots}, κ = {args.barrier_weight:g} m², δ = {args.detection_distance:g} m, ρ = "
         f"{args.approach_radius:g} m): {args.starts} seeded collision-free starts per "
         f"row, {args.seconds:g} s episodes, the leader on its paper law (it avoids nothing). Follower collision: a "
-        "step in which a follower's body overlaps another robot or an obstacle.",
+        "step in which a follower's body overlaps another robot or an obstacle. Clearances: each episode's smallest "
+        "follower clearance (start included), their median and minimum over the episodes; start: the smallest "
+        "clearance of any robot at any start. Ended early: episodes ended by a failure.",
         "",
         "| mode | layout | scenario | dt (s) | follower law | episodes with a follower collision | follower "
         "collision steps / episode | episodes with a leader–obstacle collision | median min follower clearance (m) "
-        "| min (m) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| min (m) | start (m) | ended early |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         s = row["summary"]
@@ -148,11 +154,13 @@ def markdown(rows: list[dict[str, Any]], free: list[dict[str, Any]], args: Args)
             f"| {row['mode']} | {row['layout']} | {row['scenario']} | {row['dt']:g} | {row['law']} | "
             f"{s['follower_collision_share']:.0%} | {s['follower_collision_steps_per_episode']:.1f} | "
             f"{s['leader_obstacle_share']:.0%} | {s['median_min_follower_clearance']:.3f} | "
-            f"{s['min_min_follower_clearance']:.3f} |"
+            f"{s['min_min_follower_clearance']:.3f} | {s['min_start_clearance']:.3f} | "
+            f"{s['failures']}/{s['episodes']} |"
         )
     lines += [
         "",
-        "Free space (paper layout, nominal): formation error |p_i − p_L − r_i| (m, mean over followers and starts).",
+        "Free space (paper layout, nominal): formation error |p_i − p_L − r_i| (m, mean over followers and starts; "
+        "episode mean: over the episode's steps, the start excluded).",
         "",
         "| mode | dt (s) | avoidance: episode mean | leader-tracking: episode mean | ratio | avoidance: at the end "
         "| leader-tracking: at the end |",
@@ -206,42 +214,63 @@ def write(args: Args, rows: list[dict[str, Any]], began: float) -> str:
     return text
 
 
-def main() -> None:
-    args = tyro.cli(Args)
-    if not set(args.laws) <= set(LAWS) or not set(args.layouts) <= set(formation_v1.LAYOUTS):
-        raise SystemExit(f"--laws must be among {LAWS} and --layouts among {formation_v1.LAYOUTS}")
-    if args.starts < 1 or args.seconds <= 0 or any(dt <= 0 for dt in args.dts):
-        raise SystemExit("--starts must be >= 1, --seconds and every --dts > 0")
-    # seeding: every start is reset(seed=k), k < starts; the laws are deterministic
+def check(args: Args) -> None:
+    """Refuse bad arguments, naming them (SystemExit), before any row runs."""
+    for name, values, allowed in (
+        ("--laws", args.laws, LAWS),
+        ("--layouts", args.layouts, formation_v1.LAYOUTS),
+        ("--scenarios", args.scenarios, tuple(scenario_names())),
+    ):
+        if not values or not set(values) <= set(allowed):
+            raise SystemExit(f"{name} must be among {list(allowed)}, got {list(values)}")
+    if args.starts < 1:
+        raise SystemExit(f"--starts must be >= 1, got {args.starts}")
+    if not args.seconds > 0 or not args.dts or not all(dt > 0 for dt in args.dts):
+        raise SystemExit(f"--seconds and every --dts must be > 0, got {args.seconds} and {list(args.dts)}")
+    if any(int(round(args.seconds / dt)) < 1 for dt in args.dts):
+        raise SystemExit(f"--seconds {args.seconds} must hold at least one step of every --dts {list(args.dts)}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = tyro.cli(Args, args=argv)
+    check(args)
+    try:
+        gains = AvoidanceGains(
+            keep_slots=args.keep_slots,
+            barrier_weight=args.barrier_weight,
+            detection_distance=args.detection_distance,
+            approach_radius=args.approach_radius,
+        )
+    except ValueError as error:
+        raise SystemExit(f"--barrier-weight, --detection-distance, --approach-radius: {error}") from None
+
+    # seeding: start k of every row is reset(seed=k), k < starts (formation k of the row's vector env); the laws
+    # and the leader's law are deterministic, so a row's numbers depend on nothing else
     args.out.mkdir(parents=True, exist_ok=True)
-    gains = AvoidanceGains(
-        keep_slots=args.keep_slots,
-        barrier_weight=args.barrier_weight,
-        detection_distance=args.detection_distance,
-        approach_radius=args.approach_radius,
-    )
     rows = []
     began = time.time()
-    for mode in ("stabilize", "track"):
+    for mode in MODES:
         for layout in args.layouts:
             if layout == "narrow-passage" and mode != "track":
                 continue
             for scenario in args.scenarios:
                 for dt in args.dts:
                     for law in args.laws:
-                        env = make_env(mode, layout, scenario, dt, args.seconds)
-                        results = [episode(env, law, seed, gains) for seed in range(args.starts)]
+                        started = time.time()
+                        kwargs = env_kwargs(mode, layout, scenario, dt, args.seconds)
+                        results = configuration(kwargs, law, args.starts, gains)
                         summary = summarize(results)
                         rows.append(
                             {"mode": mode, "layout": layout, "scenario": scenario, "dt": dt, "law": law}
-                            | {"summary": summary, "episodes": results}
+                            | {"summary": summary, "seconds_taken": time.time() - started, "episodes": results}
                         )
                         write(args, rows, began)  # after every row: a cut-short run keeps what it measured
                         print(
                             f"{mode} {layout} {scenario} dt={dt} {law}: follower collisions in "
                             f"{summary['follower_collision_share']:.0%} of episodes, "
                             f"{summary['follower_collision_steps_per_episode']:.1f} steps/episode, min clearance "
-                            f"{summary['min_min_follower_clearance']:.3f} m ({time.time() - began:.0f} s)",
+                            f"{summary['min_min_follower_clearance']:.3f} m ({time.time() - started:.0f} s, "
+                            f"{time.time() - began:.0f} s in all)",
                             flush=True,
                         )
     print(write(args, rows, began))

@@ -113,6 +113,8 @@ def formation_episodes(
     version: str = "v0",
     avoidance: bool = False,
     filtered: bool = False,
+    follower_law: str = "paper",
+    avoidance_gains: Any = None,
 ) -> dict[str, Any]:
     """One episode from each seeded start, all starts as the formations of one
     :class:`~pbc_envs.formation_vector.FormationVectorEnv` (formation k is the single env reset with ``seeds[k]``)
@@ -130,28 +132,46 @@ def formation_episodes(
         filtered: Every step's follower actions pass the CBF-QP safety filter
             (:class:`baselines.safety_filter.SafetyFilter`, one QP per formation with its bodies and obstacles,
             the leader's action fixed): v1 only.
+        follower_law: The base's follower law (``PBCFormation.for_env``'s ``follower_law``, e.g.
+            ``"leader-tracking"``, which needs ``follower_observation="leader_state"``). On v1 without
+            ``avoidance`` the base is a formation_v0 law: it reads the observations without their sensing block
+            (``formation_v1``'s ``v0_observations``); a ``policy`` always reads the raw ones.
+        avoidance_gains: The avoidance PBC's :class:`baselines.pbc_avoidance.AvoidanceGains` (default: its
+            defaults); only with ``avoidance``.
 
     Returns:
         ``per_start_rmse`` (mean over followers of the formation-error RMSE |p_i − p_L − r_i| over the episode, m),
-        ``rmse`` (their mean), ``failures`` (episodes ended by a failure), ``steps`` (each episode's length in
+        ``rmse`` (their mean), ``mean_formation_error`` and ``final_formation_error`` (per start: the followers'
+        mean |p_i − p_L − r_i| averaged over the episode's steps, the start excluded, and after its last step, m),
+        ``failures`` (episodes ended by a failure), ``failed`` (per start), ``steps`` (each episode's length in
         control steps); v1 also per start
         ``collision_steps`` (steps in which some follower's body overlaps another robot or an obstacle),
-        ``collided`` (such a step happened), ``min_clearance`` (the followers' smallest clearance, m) and
-        ``leader_obstacle_steps`` (the leader, which avoids nothing, overlapping an obstacle), and
-        ``collision_share`` (share of the starts with a follower collision), ``collision_steps_mean``,
-        ``filter_interventions`` (steps × formations where the filter changed an action; 0 unfiltered).
+        ``collided`` (such a step happened), ``min_clearance`` (the followers' smallest clearance over the
+        episode, start included, m), ``start_clearance`` (the smallest clearance of any robot, the leader
+        included, at the start, m) and ``leader_obstacle_steps`` (the leader, which avoids nothing, overlapping
+        an obstacle), and ``collision_share`` (share of the starts with a follower collision),
+        ``collision_steps_mean``, ``filter_interventions`` (steps × formations where the filter changed an
+        action; 0 unfiltered).
     """
     from baselines.pbc_formation import PBCFormation
     from pbc_envs import formation_v0, formation_v1
     from pbc_envs.formation_vector import FormationVectorEnv
 
     module = formation_v1 if version == "v1" else formation_v0
-    pbc = PBCFormation.for_env(module.parallel_env(**kwargs), gains=gains, avoidance=avoidance)
-    envs = FormationVectorEnv(len(seeds), version=version, **kwargs, scripted_leader=pbc.leader)
     v1 = version == "v1"
     if filtered and not v1:
         raise ValueError("filtered=True needs version='v1' (bodies and obstacles)")
+    if avoidance_gains is not None and not avoidance:
+        raise ValueError("avoidance_gains needs avoidance=True (they are the avoidance PBC's gains)")
+    single = module.parallel_env(**kwargs)
+    pbc = PBCFormation.for_env(
+        single, gains=gains, follower_law=follower_law, avoidance=avoidance, avoidance_gains=avoidance_gains
+    )
+    envs = FormationVectorEnv(len(seeds), version=version, **kwargs, scripted_leader=pbc.leader)
     acting = pbc if policy is None else policy
+    # A formation_v0 follower law on v1 reads the observations without their sensing block.
+    follower = envs.followers[0]
+    strip = v1 and policy is None and not avoidance
     observations, infos = envs.reset(seed=list(seeds))
     batch, n = len(seeds), envs.n_followers
     errors = [infos["formation_error"]]  # (B, n) per step; start k's episode is the first lengths[k] rows
@@ -160,13 +180,18 @@ def formation_episodes(
     collision_steps = np.zeros(batch, dtype=int)
     leader_steps = np.zeros(batch, dtype=int)
     clearance = np.full(batch, np.inf)
+    start_clearance = np.full(batch, np.inf)
     if v1:
         clearance = infos["min_clearance"].min(axis=-1)
         collision_steps += infos["collision"].any(axis=-1)
+        start_clearance = formation_v1.smallest_clearances(envs.states[..., :2], envs.robot_radii, envs.obstacles)[0]
+        start_clearance = start_clearance.min(axis=-1)
     safety = _formation_filters(envs) if filtered else None
     interventions, state = 0, None
     while alive.any():
         flat = observations.reshape(batch * n, -1)
+        if strip:
+            flat = single.v0_observations({follower: flat})[follower]
         actions, state = acting.predict(flat, state=state, deterministic=True)
         actions = np.asarray(actions, dtype=np.float32).reshape(batch, n, -1)
         if safety is not None:
@@ -192,7 +217,10 @@ def formation_episodes(
     result: dict[str, Any] = {
         "per_start_rmse": rmse,
         "rmse": float(np.mean(rmse)),
+        "mean_formation_error": [float(stacked[1 : lengths[k], k].mean(axis=-1).mean()) for k in range(batch)],
+        "final_formation_error": [float(stacked[lengths[k] - 1, k].mean()) for k in range(batch)],
         "failures": int(failed.sum()),
+        "failed": failed.tolist(),
         "steps": (lengths - 1).tolist(),
     }
     if v1:
@@ -200,6 +228,7 @@ def formation_episodes(
             collision_steps=collision_steps.tolist(),
             collided=(collision_steps > 0).tolist(),
             min_clearance=clearance.tolist(),
+            start_clearance=start_clearance.tolist(),
             leader_obstacle_steps=leader_steps.tolist(),
             collision_share=float(np.mean(collision_steps > 0)),
             collision_steps_mean=float(np.mean(collision_steps)),
