@@ -90,46 +90,45 @@ def env_kwargs(mode: str, layout: str, scenario: str, dt: float, seconds: float)
     return kwargs
 
 
-def configuration(kwargs: dict[str, Any], law: str, starts: int, gains: AvoidanceGains) -> list[dict[str, Any]]:
-    """One episode per start (seeds 0 … starts − 1) of ``law``, all starts in one batched vector env: per episode
-    follower collision steps, leader–obstacle steps, smallest follower clearance, start clearance, formation
-    errors (episode mean, final, RMSE), steps and whether a failure ended it."""
+def configuration(kwargs: dict[str, Any], law: str, starts: int, gains: AvoidanceGains) -> dict[str, list[Any]]:
+    """One episode per start (seeds 0 … starts − 1) of ``law``, all starts in one batched vector env: per start
+    (one list entry each) follower collision steps, leader–obstacle steps, smallest follower clearance, start
+    clearance, formation errors (episode mean, final, RMSE), steps and whether a failure ended the episode."""
     seeds = list(range(starts))
     if law == "avoidance":
         run = formation_episodes(None, kwargs, seeds, "paper", version="v1", avoidance=True, avoidance_gains=gains)
     else:
         run = formation_episodes(None, kwargs, seeds, "paper", version="v1", follower_law=law)
-    return [
-        {
-            "follower_steps": run["collision_steps"][k],
-            "leader_obstacle_steps": run["leader_obstacle_steps"][k],
-            "min_follower_clearance": run["min_clearance"][k],
-            "start_clearance": run["start_clearance"][k],
-            "mean_formation_error": run["mean_formation_error"][k],
-            "final_formation_error": run["final_formation_error"][k],
-            "rmse": run["per_start_rmse"][k],
-            "steps": run["steps"][k],
-            "failed": run["failed"][k],
-        }
-        for k in range(starts)
-    ]
-
-
-def summarize(results: list[dict[str, Any]]) -> dict[str, Any]:
-    steps = np.array([r["follower_steps"] for r in results])
     return {
-        "episodes": len(results),
+        "follower_steps": run["collision_steps"],
+        "leader_obstacle_steps": run["leader_obstacle_steps"],
+        "min_follower_clearance": run["min_clearance"],
+        "start_clearance": run["start_clearance"],
+        "mean_formation_error": run["mean_formation_error"],
+        "final_formation_error": run["final_formation_error"],
+        "rmse": run["per_start_rmse"],
+        "steps": run["steps"],
+        "failed": run["failed"],
+    }
+
+
+def summarize(episodes: dict[str, list[Any]]) -> dict[str, Any]:
+    """A row's numbers from its per-start columns (:func:`configuration`)."""
+    column = {key: np.asarray(values) for key, values in episodes.items()}
+    steps = column["follower_steps"]
+    return {
+        "episodes": len(steps),
         "follower_collision_share": float(np.mean(steps > 0)),
         "follower_collision_steps_per_episode": float(np.mean(steps)),
-        "leader_obstacle_share": float(np.mean([r["leader_obstacle_steps"] > 0 for r in results])),
-        "median_min_follower_clearance": float(np.median([r["min_follower_clearance"] for r in results])),
-        "min_min_follower_clearance": float(np.min([r["min_follower_clearance"] for r in results])),
-        "min_start_clearance": float(np.min([r["start_clearance"] for r in results])),
-        "mean_formation_error": float(np.mean([r["mean_formation_error"] for r in results])),
-        "final_formation_error": float(np.mean([r["final_formation_error"] for r in results])),
-        "rmse": float(np.mean([r["rmse"] for r in results])),
-        "failures": int(sum(r["failed"] for r in results)),
-        "truncated_early": int(sum(r["steps"] < max(x["steps"] for x in results) for r in results)),
+        "leader_obstacle_share": float(np.mean(column["leader_obstacle_steps"] > 0)),
+        "median_min_follower_clearance": float(np.median(column["min_follower_clearance"])),
+        "min_min_follower_clearance": float(np.min(column["min_follower_clearance"])),
+        "min_start_clearance": float(np.min(column["start_clearance"])),
+        "mean_formation_error": float(np.mean(column["mean_formation_error"])),
+        "final_formation_error": float(np.mean(column["final_formation_error"])),
+        "rmse": float(np.mean(column["rmse"])),
+        "failures": int(np.sum(column["failed"])),
+        "truncated_early": int(np.sum(column["steps"] < column["steps"].max())),
     }
 
 
@@ -258,11 +257,11 @@ def main(argv: list[str] | None = None) -> None:
                     for law in args.laws:
                         started = time.time()
                         kwargs = env_kwargs(mode, layout, scenario, dt, args.seconds)
-                        results = configuration(kwargs, law, args.starts, gains)
-                        summary = summarize(results)
+                        episodes = configuration(kwargs, law, args.starts, gains)
+                        summary = summarize(episodes)
                         rows.append(
                             {"mode": mode, "layout": layout, "scenario": scenario, "dt": dt, "law": law}
-                            | {"summary": summary, "seconds_taken": time.time() - started, "episodes": results}
+                            | {"summary": summary, "seconds_taken": time.time() - started, "episodes": episodes}
                         )
                         write(args, rows, began)  # after every row: a cut-short run keeps what it measured
                         print(

@@ -83,12 +83,12 @@ def test_a_batched_row_equals_the_single_env_loop(mode, layout, scenario, law):
     gains = AvoidanceGains()
     kwargs = script.env_kwargs(mode, layout, scenario, 0.05, 6.0)
     batched = script.configuration(kwargs, law, 3, gains)
-    for seed, row in enumerate(batched):
+    for seed in range(3):
         reference = single_env_episode(kwargs, law, seed, gains)
         for key, value in reference.items():
-            assert row[key] == pytest.approx(value, rel=1e-12, abs=1e-12), (seed, key)
+            assert batched[key][seed] == pytest.approx(value, rel=1e-12, abs=1e-12), (seed, key)
     if layout != "narrow-passage" or law != "avoidance":  # rows that collide: the counts are compared, not zeros
-        assert any(row["follower_steps"] for row in batched)
+        assert any(batched["follower_steps"])
 
 
 def test_a_tiny_run_writes_every_row_and_refuses_bad_arguments(tmp_path):
@@ -102,8 +102,11 @@ def test_a_tiny_run_writes_every_row_and_refuses_bad_arguments(tmp_path):
     expected = {(mode, layout, "nominal", 0.05, law) for mode, layout in configurations for law in script.LAWS}
     assert rows == expected and len(results["rows"]) == 6
     for row in results["rows"]:
-        assert row["summary"]["episodes"] == 2 and len(row["episodes"]) == 2
-        assert all(episode["steps"] == 40 for episode in row["episodes"] if not episode["failed"])
+        episodes = row["episodes"]
+        assert row["summary"]["episodes"] == 2 and all(len(column) == 2 for column in episodes.values())
+        lengths = zip(episodes["steps"], episodes["failed"], strict=True)
+        assert all(steps == 40 for steps, failed in lengths if not failed)  # 2 s at dt = 0.05
+        assert row["summary"] == script.summarize(episodes)
     assert {(r["mode"], r["dt"]) for r in results["free_space"]} == {("stabilize", 0.05), ("track", 0.05)}
     table = (tmp_path / "avoidance.md").read_text()
     assert table.count("| nominal | 0.05 |") == 6 and table.count("| 0.05 |") == 8
