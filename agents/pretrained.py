@@ -139,6 +139,10 @@ def _single(task: str) -> dict[tuple[str, str], Spec]:
 SPECS: dict[tuple[str, str], Spec] = {
     **_single("track"),
     **_single("stabilize"),
+    ("track", "residual-sac-guarded-gated-traction"): Spec(
+        "the traction world's flagship behind the slip gate: it acts only while the wheel encoders see slip", "sac",
+        (TableEntry("traction-gated", "residual-tuned-sac-guarded-gated"),), "residual-tuned-sac-guarded-gated",
+        training_scenario="randomized-traction"),
     ("formation-track", "residual-ppo"): Spec(
         "the followers' shared PPO residual on the tuned formation PBC", "ppo",
         (TableEntry("formation-residual", "residual"),), None, "residual"),

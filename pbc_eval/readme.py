@@ -48,6 +48,21 @@ class Block:
 _SINGLE = ("--task", "stabilize", "--task", "track")
 _CONDITIONS = ("heavy", "damped", "noisy", "delayed", "combined")
 
+#: The traction world's test scenarios (``pbc_envs.scenarios``), its two OOD rows included.
+_TRACTION_SCENARIOS = ("nominal", "combined", "wet", "ice", "lagging-motors", "ood-black-ice", "ood-worn-motors")
+
+
+def _traction_compare(name: str, selection: tuple[str, ...]) -> Block:
+    """A block of the traction world's learners: the comparison of the shipped agents trained on
+    ``randomized-traction`` that ``selection`` (tasks, agents, last models) names, on Ray with 2 CPUs."""
+    command = (
+        "python", "-m", "agents.protocol.compare", "--no-train", "--training-scenario", "randomized-traction",
+        *selection, "--runs", "models", "--scenarios", *_TRACTION_SCENARIOS,
+        "--backend", "ray", "--num-cpus", "2", "--out", f"docs/results/{name}",
+    )  # fmt: skip
+    return Block(name, command, f"docs/results/{name}/comparison.md")
+
+
 #: The README's generated blocks, in the order ``make results`` runs them.
 BLOCKS: tuple[Block, ...] = (
     Block("eval", ("pbc-eval", "--no-progress", "--out", "docs/results/eval"), "docs/results/eval/summary.md"),
@@ -164,16 +179,14 @@ BLOCKS: tuple[Block, ...] = (
         ("python", "experiments/formation_bounds.py", "--out", "docs/results/formation-bounds"),
         "docs/results/formation-bounds/formation_bounds.md",
     ),
-    Block(
+    _traction_compare(
         "traction-learners",
-        (
-            "python", "-m", "agents.protocol.compare", "--no-train", "--training-scenario", "randomized-traction",
-            "--agents", "residual-tuned-sac-guarded", "pure-sac", "damping-tuned",
-            "--last", "residual-tuned-sac-guarded", "--runs", "models",
-            "--scenarios", "nominal", "combined", "wet", "ice", "lagging-motors", "ood-black-ice", "ood-worn-motors",
-            "--backend", "ray", "--num-cpus", "2", "--out", "docs/results/traction-learners",
-        ),
-        "docs/results/traction-learners/comparison.md",
+        ("--agents", "residual-tuned-sac-guarded", "pure-sac", "damping-tuned", "--last", "residual-tuned-sac-guarded"),
+    ),
+    _traction_compare(
+        "traction-gated",
+        ("--tasks", "track", "--agents", "residual-tuned-sac-guarded-gated",
+         "--last", "residual-tuned-sac-guarded-gated"),
     ),
     Block(
         "traction-beside-nmpc",

@@ -3,10 +3,7 @@ writes every row and refuses bad arguments by name."""
 
 from __future__ import annotations
 
-import functools
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,14 +19,11 @@ from pbc_envs import formation_v1  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@functools.cache
 def _script():
-    """The script as a module (its dataclass needs it in ``sys.modules``)."""
-    spec = importlib.util.spec_from_file_location("avoidance_experiment", ROOT / "experiments" / "avoidance.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    """The script as a module."""
+    from experiments import avoidance
+
+    return avoidance
 
 
 def single_env_episode(kwargs: dict, law: str, seed: int, gains: AvoidanceGains) -> dict:
