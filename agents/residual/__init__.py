@@ -37,4 +37,6 @@ The pieces, each in its own module (import from the module that defines a name):
 * :func:`~agents.residual.guard.guard_residual` — the passivity guard (``passivity_guard=True`` on the wrapper, the
   vec-env and the agent): the residual input never injects energy into the PBC's shaped storage,
   :math:`\bar y^\top\Delta u \le 0` (:func:`~agents.residual.guard.combine`: how the residual meets the PBC).
+* :func:`~agents.residual.gate.slip_gate` — the slip gate (``slip_gate=`` width, with ``features="sensors"``): the
+  residual times :math:`\gamma(\varsigma)` of the wheels' measured slip, so a robot that grips executes its PBC.
 """
