@@ -99,3 +99,16 @@ def test_the_traction_worlds_residuals_train_half_their_robots_on_the_nominal_pl
     # the other world and the pure agents keep their own settings
     assert agent_flags("residual-tuned-sac-guarded", "track", "randomized").count("0.25") == 1
     assert "--nominal-share" not in agent_flags("pure-sac", "track", "randomized-traction")
+    # the slip-gated residual trains on the slipping world alone: on the nominal plant it is its base
+    gated = agent_flags("residual-tuned-sac-guarded-gated", "track", "randomized-traction")
+    assert "--nominal-share" not in gated and gated[gated.index("--slip-gate") + 1] == "0.3"
+
+
+def test_every_agent_row_is_compared_with_its_own_base():
+    from agents.protocol.compare import AGENTS, LAST, base_of
+
+    paper_based = {"residual-paper"}
+    for agent in AGENTS:
+        expected = "pbc" if agent in paper_based else "pbc-tuned"
+        assert base_of(agent) == base_of(agent + LAST) == base_of(agent + "+guard") == expected, agent
+    assert base_of("pbc-tuned") is None and base_of("kanayama") is None

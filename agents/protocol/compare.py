@@ -360,18 +360,8 @@ def steps_to_target(steps: np.ndarray, rmse: np.ndarray, target: float) -> float
 
 #: Residual agents whose tables also test them behind the passivity guard (row ``<agent>+guard``).
 GUARDED = ("residual-tuned", "residual-tuned-sac")
-#: Agent row -> the baseline row it is compared with: a residual's own PBC base; pure RL against the tuned PBC.
-BASE_OF = {
-    "pure": "pbc-tuned",
-    "pure-sac": "pbc-tuned",
-    "residual-tuned": "pbc-tuned",
-    "residual-tuned+guard": "pbc-tuned",
-    "residual-paper": "pbc",
-    "residual-tuned-sac": "pbc-tuned",
-    "residual-tuned-sac+guard": "pbc-tuned",
-    "residual-tuned-sac-guarded": "pbc-tuned",
-    "damping-tuned": "pbc-tuned",
-}
+#: A residual's ``--base`` preset -> the baseline row of that PBC.
+BASE_ROWS = {"tuned": "pbc-tuned", "paper": "pbc"}
 
 
 #: Suffix of the rows of the runs' last models (``--last``), which the selection did not pick.
@@ -379,8 +369,14 @@ LAST = " (last, unselected)"
 
 
 def base_of(row: str) -> str | None:
-    """The baseline row ``row`` is compared with (:data:`BASE_OF`; a last model's as its agent's), or None."""
-    return BASE_OF.get(row.removesuffix(LAST))
+    """The baseline row an agent's row is compared with, read from its :data:`AGENTS` flags: a residual's (or a
+    learned damping's) own PBC (``--base``, :data:`BASE_ROWS`), pure RL against the tuned PBC; a last model's and a
+    ``+guard`` row's as their agent's; None for a row that is no agent of the grid (a baseline)."""
+    agent = row.removesuffix(LAST).removesuffix("+guard")
+    if agent not in AGENTS:
+        return None
+    flags = AGENTS[agent][1]["track"]  # one base for both tasks
+    return BASE_ROWS[flags[flags.index("--base") + 1]] if "--base" in flags else "pbc-tuned"
 
 
 def table_rows(task: str, runs: dict[str, list[Path]], last: tuple[str, ...] = ()) -> dict[str, list[tuple[str, bool]]]:
