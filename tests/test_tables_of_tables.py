@@ -71,6 +71,21 @@ def test_beside_nmpc_averages_the_learner_over_the_nmpc_starts_only():
     assert "| `wet` | 2.000 | 2.500 (worst seed 4.000; 1.25×) | 1.000 | 2.000 (worst seed 3.000; 2.00×) |" in table
 
 
+def test_beside_nmpc_reads_several_comparisons_as_one():
+    settings = {"test_seed": 0, "test_starts": 100}
+    learners = {"settings": settings, "track": {"scenarios": {"wet": {"pbc-tuned": 1, "pure-sac": 2}}}}
+    gated = {"settings": settings, "track": {"scenarios": {"wet": {"pbc-tuned": 1, "gated": 3}}}}
+    assert beside_nmpc.merged([learners, gated])["track"]["scenarios"]["wet"] == {
+        "pbc-tuned": 1,
+        "pure-sac": 2,
+        "gated": 3,
+    }
+    with pytest.raises(UsageError, match=r"rows \['pure-sac'\] are in more than one"):
+        beside_nmpc.merged([learners, learners])
+    with pytest.raises(UsageError, match="share their test seed and starts"):
+        beside_nmpc.merged([learners, {**gated, "settings": {"test_seed": 0, "test_starts": 20}}])
+
+
 def test_beside_nmpc_refuses_other_test_starts():
     with pytest.raises(UsageError, match="seed 0"):
         beside_nmpc.beside_nmpc({"settings": {"test_seed": 7}}, [])

@@ -22,18 +22,22 @@ from agents.training.arguments import UsageError, exit_usage, parse, plain
 from pbc_eval.files import atomic_write_text
 from pbc_eval.readme import ROOT
 
-__all__ = ["Args", "beside_nmpc", "main"]
+__all__ = ["Args", "merged", "beside_nmpc", "main"]
 
-#: Rows of the comparison table shown beside the NMPCs (those present in it).
-LEARNERS = ("residual-tuned-sac-guarded", "pure-sac", "damping-tuned")
+#: Rows of the comparison tables shown beside the NMPCs (those present in them).
+LEARNERS = ("residual-tuned-sac-guarded", "residual-tuned-sac-guarded-gated", "pure-sac", "damping-tuned")
 
 
 @dataclass
 class Args:
     """Arguments of the table."""
 
-    comparison: Path = Path("docs/results/traction-learners/comparison.json")
-    """the learners' comparison (python -m agents.protocol.compare --training-scenario randomized-traction)"""
+    comparisons: tuple[Path, ...] = (
+        Path("docs/results/traction-learners/comparison.json"),
+        Path("docs/results/traction-gated/comparison.json"),
+    )
+    """the learners' comparisons (python -m agents.protocol.compare --training-scenario randomized-traction), read
+    as one (:func:`merged`)"""
     controllers: tuple[Path, ...] = (
         Path("docs/results/traction-world-track/traction_world.json"),
         Path("docs/results/traction-world-stabilize/traction_world.json"),
@@ -47,6 +51,24 @@ def _mean_over(row: dict[str, Any], starts: int) -> tuple[float, float]:
     """Mean RMSE over the first ``starts`` test starts and training seeds, and the worst seed's mean."""
     per_seed = np.array(row["per_start_rmse"])[:, :starts].mean(axis=1)
     return float(per_seed.mean()), float(per_seed.max())
+
+
+def merged(comparisons: list[dict[str, Any]]) -> dict[str, Any]:
+    """One comparison of several on the same test starts: each task's scenario rows of all of them (a row named in
+    two is refused). The settings are the first one's; every one must share its test seed and starts."""
+    first = comparisons[0]["settings"]
+    out: dict[str, Any] = {"settings": first}
+    for comparison in comparisons:
+        settings = comparison["settings"]
+        if (settings["test_seed"], settings.get("test_starts")) != (first["test_seed"], first.get("test_starts")):
+            raise UsageError("--comparisons must share their test seed and starts")
+        for task in ("track", "stabilize"):
+            for scenario, rows in comparison.get(task, {}).get("scenarios", {}).items():
+                into = out.setdefault(task, {"scenarios": {}})["scenarios"].setdefault(scenario, {})
+                if twice := set(into) & set(rows) - {"pbc", "pbc-tuned", "kanayama", "polar"}:
+                    raise UsageError(f"--comparisons: rows {sorted(twice)} are in more than one of them")
+                into.update(rows)
+    return out
 
 
 def beside_nmpc(comparison: dict[str, Any], controllers: list[dict[str, Any]]) -> str:
@@ -92,7 +114,7 @@ def main(argv: list[str] | None = None) -> None:
     prog = "python -m agents.protocol.beside_nmpc"
     try:
         args = parse(Args, argv, prog=prog, description=plain(__doc__.split("\n\n")[0]))
-        comparison = json.loads((ROOT / args.comparison).read_text())
+        comparison = merged([json.loads((ROOT / path).read_text()) for path in args.comparisons])
         controllers = [json.loads((ROOT / path).read_text()) for path in args.controllers]
         table = beside_nmpc(comparison, controllers)
     except (UsageError, FileNotFoundError) as error:
