@@ -14,6 +14,7 @@ from agents import pretrained
 from agents.formation.followers import env_kwargs, scripted_formation_env
 from agents.protocol.grid import run_dir
 from pbc_envs.scenarios import make_env
+from pbc_envs.wrappers import SensedObservation
 from pbc_eval.models import load_named_policy, register_name_resolver
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,19 +44,21 @@ def test_the_index_lists_every_shipped_folder_once():
         assert all(table.block for table in entry.tables) and entry.env_id
 
 
-def _observations(task: str) -> np.ndarray:
+def _observations(task: str, sensors=None) -> np.ndarray:
+    """Observations of the agent's env: a sensed agent's carry its sensors' readings (pbc_envs.wrappers)."""
     if task.startswith("formation-"):
         env, _ = scripted_formation_env("tuned", **env_kwargs(task.removeprefix("formation-"), "nominal"))
         observations, _ = env.reset(seed=0)
         return np.stack([observations[name] for name in observations if name != "leader"])
-    return np.stack([make_env(task, "nominal").reset(seed=seed)[0] for seed in range(2)])
+    env = make_env(task, "nominal") if sensors is None else SensedObservation(make_env(task, "nominal"), sensors)
+    return np.stack([env.reset(seed=seed)[0] for seed in range(2)])
 
 
 @pytest.mark.parametrize("entry", ENTRIES, ids=[f"{e.task}/{e.agent}" for e in ENTRIES])
 def test_every_shipped_agent_loads_and_acts(entry):
-    batch = _observations(entry.task)
     for seed in entry.seeds:
         agent = pretrained.load(entry.task, entry.agent, seed)
+        batch = _observations(entry.task, getattr(agent, "sensors", None))
         actions = agent.predict(batch, deterministic=True)[0]
         assert actions.shape[0] == len(batch) and np.all(np.isfinite(actions)), seed
 

@@ -25,6 +25,7 @@ REPRODUCED = {
     "pure-sac": ("pure-sac", "nominal", ("track", "stabilize")),
     "residual-sac": ("residual-tuned-sac", "combined", ("track", "stabilize")),
     "residual-sac-guarded": ("residual-tuned-sac-guarded", "combined", ("track", "stabilize")),
+    "traction-gated": ("residual-tuned-sac-guarded-gated", "ice", ("track",)),  # a sensed agent, slip-gated
 }
 
 
@@ -47,7 +48,8 @@ def test_a_shipped_agent_reproduces_its_table_entry(task, folder):
     results = shipped_table(folder)
     agent_name, scenario, _ = REPRODUCED[folder]
     starts, seed = results["settings"]["test_starts"], results["settings"]["test_seed"]
-    agent = load_agent(run_dir(MODELS, task, agent_name, 0) / "model.zip")  # models/<task>/<pretrained name>/s0
+    trained_on = results["settings"]["training_scenario"]
+    agent = load_agent(run_dir(MODELS, task, agent_name, 0, trained_on) / "model.zip")  # models/<task>/<name>/s0
     row = results[task]["scenarios"][scenario][agent_name]
     scores = scenario_scores(agent, task, scenario, starts, seed)
     assert scores["rmse_position"] == pytest.approx(row["per_seed_rmse"][0], rel=1e-9)
