@@ -34,10 +34,10 @@ while overlapping); a robot **collides** when its smallest clearance is < 0.
 
 Static discs ``(x, y, ρ)`` (m): ``obstacles=`` gives them explicitly (replacing the layout's; ``()`` for none),
 else the layout's (fixed, or drawn from the env's generator at every reset: ``"obstacle-field"``). A random
-start is redrawn while any two robots' discs overlap or a robot overlaps a fixed obstacle (up to
-:data:`MAX_START_DRAWS` tries, then ``RuntimeError``); given states (``options["states"]``) are taken as given,
-overlapping or not. Seeded obstacles are drawn after the robots' starts, plants and delays and never overlap
-a start.
+start is redrawn while any two robots' discs overlap, a robot overlaps a fixed obstacle or a robot's disc leaves
+the arena (``|x| + R_i > arena_size`` or ``|y| + R_i > arena_size``) (up to :data:`MAX_START_DRAWS` tries, then
+``RuntimeError``); given states (``options["states"]``) are taken as given, overlapping or outside or not.
+Seeded obstacles are drawn after the robots' starts, plants and delays and never overlap a start.
 
 ## Layouts (argument ``layout``)
 
@@ -48,7 +48,15 @@ a start.
 * ``"narrow-passage"`` (track mode only): the leader on the line ``p_d(t) = (−6 + 0.5 t, 0)`` m and two
   obstacles of radius 1 m at ``x = 0`` on either side of its path, their surfaces ``2 R_max + 1`` m apart
   (3.68 m): one robot fits through the gap, the formation (3 m + 2 R across the path) does not; it must
-  deform and re-form. The episode is truncated when follower_1's target leaves the arena (t ≈ 26 s).
+  deform and re-form. Its default episode is :data:`PASSAGE_SECONDS` (22 s, ``max_cycles = round(22 / dt)``;
+  ``max_cycles=`` or ``episode_seconds=`` given explicitly override it): on the line, follower_1's target
+  ``q_L + (3, −3)`` is then at x = 8 m, 2 m from the arena's edge (more than a robot radius, 1.34 m), so the
+  episode ends by truncation before any target comes within a radius of the edge (follower_1's target reaches
+  x = 10 − R at t ≈ 23.3 s, and x = 10, the env's own truncation, at t ≈ 26 s, in the same step in which the
+  follower leaves the arena: a failure). At t = 22 s the leader is 5 m past the gap and follower_0 about 2 m
+  past it. With the default start spread about two thirds of the draws are redrawn by the arena rule above:
+  follower_0's slot is at x = −9 m at t = 0, so its disc reaches past x = −10 m unless it starts right of
+  x = −8.66 m.
 * ``"obstacle-field"``: as ``"paper"``, plus :data:`FIELD_OBSTACLES` (6) discs drawn at every reset: radius
   ``U(0.3, 0.8)`` m, centred on a random point of the leader's path (track: ``q_d(t)`` at a step uniform over
   the episode; stabilize: the segment from the leader's start to the origin) plus an offset uniform in a disc
@@ -127,6 +135,11 @@ other robot or obstacle) and ``"collision_terminated"`` (bool); at reset for the
 
 ## Version history
 
+* v1 (revised, same version): a random start also keeps every robot's disc inside the arena (redrawn like an
+  overlap; before, about one ``"narrow-passage"`` start in eight (14 of seeds 0–99) put follower_0's centre
+  outside it, a failure after one step, and two in three its disc partly; the other layouts' starts never left
+  it, so their draws are unchanged); ``"narrow-passage"``'s default
+  episode is :data:`PASSAGE_SECONDS` (22 s; before, 60 s, which every episode failed to reach at t ≈ 26 s).
 * v1: robot bodies (collision, clearance, collision cost and termination), obstacles (explicit and seeded),
   the followers' sensing block, layouts, heterogeneous robots (``robot_params``).
 * v0: :mod:`pbc_envs.formation_v0` (reward v2).
@@ -156,6 +169,7 @@ __all__ = [
     "LAYOUTS",
     "SENSING_ROW_DIM",
     "MAX_START_DRAWS",
+    "PASSAGE_SECONDS",
     "FIELD_OBSTACLES",
     "HETEROGENEOUS_SCALES",
     "body_radius",
@@ -184,6 +198,9 @@ PASSAGE_START = (-6.0, 0.0)
 PASSAGE_SPEED = 0.5
 PASSAGE_OBSTACLE_RADIUS = 1.0
 PASSAGE_MARGIN = 1.0
+#: The ``"narrow-passage"`` layout's default episode (s): truncated before follower_1's target on the line,
+#: ``(−3 + 0.5 t, −3)``, comes within a robot radius of the arena's edge (x = 8 m at 22 s; 10 − R at 23.3 s).
+PASSAGE_SECONDS = 22.0
 #: Largest robot radius and obstacle radius (m); largest ``max_obstacles``.
 MAX_RADIUS = 1e3
 MAX_OBSTACLES = 1000
@@ -381,6 +398,8 @@ class FormationV1ParallelEnv(FormationParallelEnv):
                 reference = LineReference(speed=PASSAGE_SPEED, start=PASSAGE_START, d=d)
             else:
                 reference = "circle"
+        if self._passage and kwargs.get("max_cycles") is None and "episode_seconds" not in kwargs:
+            kwargs["episode_seconds"] = PASSAGE_SECONDS  # the layout's episode (module docstring)
         super().__init__(mode=mode, reference=reference, **kwargs)
         cfg, n_robots = self.config, len(self.robots)
 
@@ -504,17 +523,19 @@ class FormationV1ParallelEnv(FormationParallelEnv):
     def _draw_states(self, rng: np.random.Generator, given: Mapping[str, NDArray]) -> NDArray[np.float64]:
         fixed = np.array([name in given for name in self.robots])
         positions_given = fixed[:, None] & fixed[None, :]
-        radii, obstacles = self.robot_radii, self._fixed_obstacles
+        radii, obstacles, arena = self.robot_radii, self._fixed_obstacles, self.config.arena_size
         for _ in range(MAX_START_DRAWS):
             states = super()._draw_states(rng, given)
             _, robot, _, obstacle = clearances(states[:, :2], radii, obstacles)
             robot_ok = (robot >= 0.0) | positions_given
             obstacle_ok = (obstacle >= 0.0) | fixed[:, None]
-            if robot_ok.all() and obstacle_ok.all():
+            inside = (np.abs(states[:, :2]).max(axis=1) + radii <= arena) | fixed
+            if robot_ok.all() and obstacle_ok.all() and inside.all():
                 return states
         raise RuntimeError(
-            f"reset: no start without overlapping bodies in {MAX_START_DRAWS} draws (layout={self.layout!r}, "
-            f"robot radii {self.robot_radii.tolist()}); lower robot_radius or widen init_position_range"
+            f"reset: no start without overlapping bodies or a body outside the arena in {MAX_START_DRAWS} draws "
+            f"(layout={self.layout!r}, robot radii {self.robot_radii.tolist()}, arena_size {arena}); lower "
+            "robot_radius or widen init_position_range"
         )
 
     def _sample_coefficients(self, rng: np.random.Generator) -> NDArray[np.float64] | None:

@@ -202,6 +202,51 @@ def test_narrow_passage_is_narrower_than_the_formation():
     assert env.leader_target(0)[1] == 0.0 and lower < 0.0 < upper  # the leader's line runs through the gap
 
 
+@pytest.mark.parametrize(("mode", "layout"), LAYOUT_MODES)
+def test_no_start_leaves_the_arena(mode, layout):
+    # every robot's disc inside the arena at reset (|x|, |y| + R <= arena_size), 200 seeds per layout
+    env = formation_v1.parallel_env(mode=mode, layout=layout)
+    for seed in range(200):
+        env.reset(seed=seed)
+        reach = np.abs(env.states[:, :2]).max(axis=1) + env.robot_radii
+        assert reach.max() <= env.config.arena_size, (seed, env.states[:, :2])
+
+
+def test_given_starts_may_leave_the_arena():
+    env = formation_v1.parallel_env(mode="track", layout="paper")
+    env.reset(seed=0, options={"states": _states(follower_0=(-9.5, 0.0))})
+    assert env.states[1, 0] == -9.5
+
+
+def test_narrow_passage_default_episode_ends_before_a_target_nears_the_edge():
+    dt = 0.05
+    env = formation_v1.parallel_env(mode="track", layout="narrow-passage", dt=dt)
+    assert env.max_cycles == round(formation_v1.PASSAGE_SECONDS / dt) == 440
+    # on the line, the last step's targets lie more than a robot radius inside the arena
+    leader = env.leader_target(env.max_cycles)
+    assert np.abs(leader[:2] + env.offsets[:, :2]).max() < env.config.arena_size - env.robot_radii.max()
+    assert formation_v1.parallel_env(mode="track", layout="narrow-passage", dt=0.01).max_cycles == 2200
+    assert formation_v1.parallel_env(mode="track", layout="narrow-passage", max_cycles=50).max_cycles == 50
+    assert formation_v1.parallel_env(mode="track", layout="narrow-passage", episode_seconds=30).max_cycles == 600
+    assert formation_v1.parallel_env(mode="track", layout="paper").max_cycles == 1200  # the other layouts: 60 s
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 12])
+def test_narrow_passage_with_the_tuned_leader_ends_by_truncation(seed):
+    from baselines import PBCFormation
+
+    env = formation_v1.parallel_env(mode="track", layout="narrow-passage", follower_observation="leader_state")
+    policy = PBCFormation.for_env(env, gains="tuned", avoidance=True)
+    observations, _ = env.reset(seed=seed)
+    steps = 0
+    while env.agents:
+        observations, _, terminations, truncations, infos = env.step(policy.act(observations))
+        steps += 1
+    assert steps == env.max_cycles
+    assert all(truncations.values()) and not any(terminations.values())
+    assert not any(info["target_out_of_arena"] or info["out_of_arena"] for info in infos.values())
+
+
 def test_heterogeneous_robots_follow_their_own_plants():
     # From rest with u2 = 0 the plant is v̇ = u1 / m̃: after one period v = u1 dt / m̃, robot by robot.
     params = RobotParams()

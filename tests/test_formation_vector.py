@@ -82,6 +82,26 @@ def test_v1_layouts_equal_single_envs(layout: str, mode: str) -> None:
     assert run_against_singles("v1", mode=mode, layout=layout, max_cycles=20) >= B  # two autoresets each
 
 
+def test_narrow_passage_equals_single_envs_inside_the_arena() -> None:
+    # the layout's starts (redrawn inside the arena) and its default episode (22 s) hold in the vector env too
+    kwargs = {"mode": "track", "layout": "narrow-passage", "follower_observation": "leader_state"}
+    run_against_singles("v1", **kwargs)
+    vec = FormationVectorEnv(50, version="v1", **kwargs)
+    vec.reset(seed=0)
+    assert vec.max_cycles == round(formation_v1.PASSAGE_SECONDS / vec.config.dt)
+    reach = np.abs(vec.states[..., :2]).max(axis=-1) + vec.robot_radii
+    assert reach.max() <= vec.config.arena_size
+
+
+def test_narrow_passage_with_the_tuned_leader_is_truncated_in_the_vector_env() -> None:
+    from agents.formation.followers import formation_episodes
+
+    kwargs = {"mode": "track", "layout": "narrow-passage", "follower_observation": "leader_state"}
+    run = formation_episodes(None, kwargs, [0, 1, 2, 3, 12], "tuned", version="v1", avoidance=True)
+    assert run["failures"] == 0
+    assert run["steps"] == [round(formation_v1.PASSAGE_SECONDS / 0.05)] * 5
+
+
 @pytest.mark.parametrize("mode", ["stabilize", "track"])
 def test_scripted_leader_equals_single_envs(mode: str) -> None:
     kwargs = {"mode": mode, "layout": "obstacle-field", "max_cycles": 15, "scripted_leader": scripted_leader(mode)}
