@@ -4,9 +4,16 @@ collisions on formation_v1's layouts, and what does it cost in formation error?
 For each mode and layout (:data:`pbc_envs.formation_v1.LAYOUTS`; ``narrow-passage`` in track mode only), each
 scenario (``nominal`` and ``combined``: :func:`pbc_envs.scenarios.scenario_kwargs` on top of the layout), each
 control period ``dt`` and each follower law (``avoidance`` and, for comparison, ``leader-tracking``, the law it
-is built on; both with ``follower_observation="leader_state"``, the leader on its paper law), ``starts`` seeded
-starts (``reset(seed=k)``, k < starts: random, collision-free starts as the env draws them) run ``seconds``
-(``max_cycles = seconds / dt``). One row runs all its starts at once: they are the formations of one
+is built on; both with ``follower_observation="leader_state"``), ``starts`` seeded starts (``reset(seed=k)``,
+k < starts: random, collision-free starts inside the arena as the env draws them) run ``seconds``
+(``max_cycles = seconds / dt``; on ``narrow-passage`` at most the layout's episode,
+:data:`pbc_envs.formation_v1.PASSAGE_SECONDS` = 22 s, which ends before a target nears the arena's edge: a longer
+one ends by a follower leaving the arena at t ≈ 26 s). Both laws run beside the same leader, its PBC on the
+*tuned* gains (:data:`LEADER_GAINS`, ``PBCFormation.for_env(env, gains="tuned", ...)``): on the paper gains the
+leader's tracker wanders metres off its line on ``narrow-passage`` and hits the obstacles in most episodes, so the
+formation rarely goes through the gap; the tuned leader keeps within about 1 m of it. The followers' laws are the
+same under both presets (the avoidance law its :class:`~baselines.pbc_avoidance.AvoidanceGains`, leader-tracking
+its defaults). One row runs all its starts at once: they are the formations of one
 :class:`pbc_envs.formation_vector.FormationVectorEnv` (formation k is exactly the single env reset with seed k),
 stepped by :func:`agents.formation.followers.formation_episodes` (the avoidance law on the whole v1 observation,
 the leader-tracking law on its v0 part, ``v0_observations``; tests/test_avoidance_experiment.py checks the numbers
@@ -50,6 +57,8 @@ from pbc_envs.scenarios import scenario_kwargs, scenario_names
 from pbc_eval.files import atomic_write_text
 
 LAWS = ("avoidance", "leader-tracking")
+#: The leader's PBC gains preset (both follower laws run beside it; see the module docstring).
+LEADER_GAINS = "tuned"
 MODES = ("stabilize", "track")
 
 
@@ -83,9 +92,11 @@ class Args:
 
 def env_kwargs(mode: str, layout: str, scenario: str, dt: float, seconds: float) -> dict[str, Any]:
     """The formation_v1 arguments of one configuration: the scenario's, the layout, dt, the leader-state follower
-    observation and ``max_cycles = seconds / dt``."""
+    observation and ``max_cycles = seconds / dt`` (``narrow-passage``: at most the layout's 22 s)."""
     kwargs = scenario_kwargs(mode, scenario)
     kwargs.update(mode=mode, layout=layout, dt=dt, follower_observation="leader_state")
+    if layout == "narrow-passage":
+        seconds = min(seconds, formation_v1.PASSAGE_SECONDS)
     kwargs["max_cycles"] = int(round(seconds / dt))
     return kwargs
 
@@ -96,9 +107,9 @@ def configuration(kwargs: dict[str, Any], law: str, starts: int, gains: Avoidanc
     clearance, formation errors (episode mean, final, RMSE), steps and whether a failure ended the episode."""
     seeds = list(range(starts))
     if law == "avoidance":
-        run = formation_episodes(None, kwargs, seeds, "paper", version="v1", avoidance=True, avoidance_gains=gains)
+        run = formation_episodes(None, kwargs, seeds, LEADER_GAINS, version="v1", avoidance=True, avoidance_gains=gains)
     else:
-        run = formation_episodes(None, kwargs, seeds, "paper", version="v1", follower_law=law)
+        run = formation_episodes(None, kwargs, seeds, LEADER_GAINS, version="v1", follower_law=law)
     return {
         "follower_steps": run["collision_steps"],
         "leader_obstacle_steps": run["leader_obstacle_steps"],
@@ -137,7 +148,9 @@ def markdown(rows: list[dict[str, Any]], free: list[dict[str, Any]], args: Args)
         f"`python experiments/avoidance.py --starts {args.starts}` (dt {list(args.dts)}, keep_slots "
         f"{args.keep_slots}, κ = {args.barrier_weight:g} m², δ = {args.detection_distance:g} m, ρ = "
         f"{args.approach_radius:g} m): {args.starts} seeded collision-free starts per "
-        f"row, {args.seconds:g} s episodes, the leader on its paper law (it avoids nothing). Follower collision: a "
+        f"row, {args.seconds:g} s episodes (narrow-passage: at most the layout's "
+        f"{formation_v1.PASSAGE_SECONDS:g} s), the leader on its {LEADER_GAINS} PBC (it avoids nothing). "
+        "Follower collision: a "
         "step in which a follower's body overlaps another robot or an obstacle. Clearances: each episode's smallest "
         "follower clearance (start included), their median and minimum over the episodes; start: the smallest "
         "clearance of any robot at any start. Ended early: episodes ended by a failure.",

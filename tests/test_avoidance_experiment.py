@@ -33,13 +33,13 @@ def _script():
 
 
 def single_env_episode(kwargs: dict, law: str, seed: int, gains: AvoidanceGains) -> dict:
-    """The script's former per-episode loop on one single env (the leader an agent on its paper law), counting
+    """The script's former per-episode loop on one single env (the leader an agent on its tuned law), counting
     as it did; the follower clearance also takes the start, as the batched rows do."""
     env = formation_v1.parallel_env(**kwargs)
     if law == "avoidance":
-        policy = PBCFormation.for_env(env, avoidance=True, avoidance_gains=gains)
+        policy = PBCFormation.for_env(env, gains="tuned", avoidance=True, avoidance_gains=gains)
     else:
-        policy = PBCFormation.for_env(env, gains="paper", follower_law=law)
+        policy = PBCFormation.for_env(env, gains="tuned", follower_law=law)
     observations, infos = env.reset(seed=seed)
     radii = env.robot_radii
     follower_steps = leader_steps = 0
