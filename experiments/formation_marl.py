@@ -2,7 +2,12 @@
 
 Both learners share one PPO policy between every follower (parameter sharing,
 :class:`agents.formation.followers.FollowerResidualVecEnv` on :mod:`pbc_envs.formation_v1`, ``version="v1"``); the
-leader is scripted with its paper PBC and avoids nothing.
+leader is scripted with its PBC on the *tuned* gains (``--gains``, default ``tuned``) and avoids nothing: on the paper
+gains the leader's tracker wanders metres off its line on ``narrow-passage`` and hits the obstacles in most episodes,
+so the formation rarely goes through the gap; the tuned leader keeps within about 1 m of it (the avoidance followers
+run :class:`~baselines.pbc_avoidance.AvoidanceGains`' defaults under either preset). Episodes are the layouts' own
+(``narrow-passage``: 22 s, :data:`pbc_envs.formation_v1.PASSAGE_SECONDS`, truncated before a target nears the arena's
+edge; the others 60 s).
 
 * ``residual``: follower i executes ``clip(a_av(o_i) + s π([o_i, a_av(o_i)]), −1, 1)``, with ``a_av`` the avoidance
   PBC (:class:`baselines.pbc_avoidance.AvoidanceFollower`, ``PBCFormation.for_env(env, avoidance=True)``) on the
@@ -106,7 +111,7 @@ class Args:
     """formation envs stepped together (each with 2 followers)"""
     scale: float = 0.1
     """residual share of the normalized action range (pure: 1)"""
-    gains: Literal["paper", "tuned"] = "paper"
+    gains: Literal["paper", "tuned"] = "tuned"
     """gains preset of the scripted leader's PBC (the avoidance followers run AvoidanceGains' defaults)"""
     collision_cost: float = 1.0
     """training: formation_v1's per-step cost of a colliding follower (the env's ``collision_cost``)"""
@@ -359,11 +364,12 @@ def write_tables(results: dict[str, Any], out: Path) -> None:
     args, table = results["args"], results["table"]
     lines = [
         f"Formation followers on formation_v1 (track mode), shared PPO policies ({args['timesteps']} follower steps "
-        f"per seed, seeds {list(args['seeds'])}): formation-error RMSE (m) from {args['test_starts']} test starts "
+        f"per seed, seeds {list(args['seeds'])}; the leader scripted with its {args['gains']} PBC; each layout's own "
+        f"episode, narrow-passage 22 s): formation-error RMSE (m) from {args['test_starts']} test starts "
         "(seed 0), IQM over seeds × starts with its 95 % stratified-bootstrap interval (rliable); Δ: IQM change "
         "against the avoidance PBC; P: probability that the learner's RMSE on a start is below the PBC's; collisions: "
         "episodes with a follower collision / episodes, and follower collision steps per episode; failures: episodes "
-        "ended by a failure (on narrow-passage mostly a follower leaving the arena at the end of the path), with the "
+        "ended by a failure (a robot diverging, leaving the arena or exceeding a speed bound), with the "
         "mean episode length in control steps (dt = 0.05 s; RMSEs are over each episode as it ran). "
         "Filtered rows: every policy behind the CBF-QP safety filter at test time.",
         "",

@@ -2,9 +2,13 @@
 
 For each mode and layout (:data:`pbc_envs.formation_v1.LAYOUTS`) and each follower law (the paper's, and
 ``"leader-tracking"`` with ``follower_observation="leader_state"``, and each behind the CBF-QP safety filter,
-``<law>+cbf``, :class:`baselines.SafetyFilter`), ``starts`` seeded starts (seeds 0, 1, …) run
-60 s at dt = 0.05 with the paper gains of ``baselines.PBCFormation.for_env`` acting on the v0 part of the
-observations (:meth:`~pbc_envs.formation_v1.FormationV1ParallelEnv.v0_observations`). Counted: the episodes in which
+``<law>+cbf``, :class:`baselines.SafetyFilter`), ``starts`` seeded starts (seeds 0, 1, …) run the layout's
+episode (60 s; ``narrow-passage`` 22 s, :data:`pbc_envs.formation_v1.PASSAGE_SECONDS`) at dt = 0.05 with the
+*tuned* gains of ``baselines.PBCFormation.for_env`` (:data:`GAINS`) acting on the v0 part of the observations
+(:meth:`~pbc_envs.formation_v1.FormationV1ParallelEnv.v0_observations`): the leader on its tuned PBC (on the paper
+gains its tracker wanders metres off its line on ``narrow-passage`` and hits the obstacles in most episodes), the
+paper follower law on the tuned preset too (the tracker's in track mode, ``formation_stabilizer``'s in stabilize
+mode), the leader-tracking law on its defaults (the same under both presets). Counted: the episodes in which
 any robot collides at least once, the median over episodes of the smallest clearance (m) and of the smallest
 centre distance between two robots (m). The bodies are the default discs (1.342 m for the paper's robot).
 
@@ -23,6 +27,8 @@ from baselines import PBCFormation, SafetyFilter
 from pbc_envs import formation_v1
 
 LAWS = {"paper": "relative_pose", "leader-tracking": "leader_state"}
+#: The gains preset of ``PBCFormation.for_env`` (leader and paper follower law; see the module docstring).
+GAINS = "tuned"
 #: ``<law>+cbf``: the law behind the CBF-QP safety filter (:class:`baselines.SafetyFilter`).
 FILTERED = "+cbf"
 
@@ -31,7 +37,7 @@ def run(mode: str, layout: str, law: str, seed: int) -> tuple[bool, float, float
     """One episode: ``(collided, smallest clearance (m), smallest robot centre distance (m))``."""
     base = law.removesuffix(FILTERED)
     env = formation_v1.parallel_env(mode=mode, layout=layout, dt=0.05, follower_observation=LAWS[base])
-    policy = PBCFormation.for_env(env, gains="paper", follower_law=base)
+    policy = PBCFormation.for_env(env, gains=GAINS, follower_law=base)
     if law.endswith(FILTERED):
         policy = SafetyFilter.for_env(env, policy)
     observations, infos = env.reset(seed=seed)

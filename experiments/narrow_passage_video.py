@@ -3,7 +3,7 @@
 The followers run the leader-tracking law (``follower_observation="leader_state"``, ``--gains``, default tuned)
 behind the CBF-QP safety filter (:class:`baselines.SafetyFilter`), the leader its own PBC along the reference
 between the two obstacles; :mod:`pbc_envs.formation_v1`'s ``layout="narrow-passage"``, track mode, dt = 0.05 s,
-until the layout's truncation (about 26 s). The start is
+until the layout's episode ends (22 s, :data:`pbc_envs.formation_v1.PASSAGE_SECONDS`). The start is
 ``--seed`` (default 0, the first test start: not picked), and the caption line the script prints says whether any
 robot touched another or an obstacle on the way (``infos[agent]["collision"]``) and the smallest clearance.
 
