@@ -119,19 +119,21 @@ relative position only, so the joint-storage argument is unchanged (with that pa
 (g ≤ 0) has no finite barrier: g is floored at ``CLEARANCE_FLOOR`` · δ there, so the push is large but finite.
 
 **Measured** (``experiments/avoidance.py``, ``docs/results/avoidance``: 100 seeded collision-free starts per row,
-60 s, dt = 0.05 and 0.01, ``nominal`` and ``combined``, the leader on its paper law, default gains κ = 0.1 m²,
-δ = 2 m, ρ = 2 m). Episodes with a follower collision: none on ``paper``, ``heterogeneous`` and ``narrow-passage``,
-none on ``obstacle-field`` at dt = 0.01 (1–2 % at dt = 0.05: starts with a body within about 0.1 m of another, the
-follower's input saturated from the first step); ``crossing`` 8–18 % in stabilize mode and 26–59 % in track mode (the
-follower's slot lies across the leader: it closes on the leader at up to k_e ρ while the barrier is weak next to the
-formation error, and meets it, or in a few episodes the other follower, with its input saturated, at dt = 0.01 too, so
-sampling is not the cause, nor, for the leader pair, the neighbour-velocity assumption). The leader, which avoids
-nothing, hits an obstacle in 56–72 % of the ``narrow-passage`` and 88–100 % of the ``obstacle-field`` episodes. Free
-space (``paper``, nominal, episode mean of the formation error against the leader-tracking law's): track 1.01× at
-dt = 0.05, 1.09× at dt = 0.01; stabilize 11× (the barrier moves the slot, 0.15 m from the leader's body, to ≈ 0.66 m
-off). Reduced runs (10–20 starts, dt = 0.05): with κ = 1 m², ρ = 1 m track ``crossing`` drops to 0 %
-(``obstacle-field`` under ``combined``: 10 % in both modes) but the free-space formation error grows: 18× in
-stabilize, 1.8× in track; ``keep_slots=True`` gives 0.99× (track) and 0.83× (stabilize) in free space but collides in
+60 s (``narrow-passage``: the layout's 22 s), dt = 0.05 and 0.01, ``nominal`` and ``combined``, the leader on its
+tuned PBC, default gains κ = 0.1 m², δ = 2 m, ρ = 2 m). Episodes with a follower collision: none on ``paper`` and
+``heterogeneous``; ``narrow-passage`` none except 6 % under ``combined`` at dt = 0.05 (each an episode in which the
+leader itself lies against an obstacle for 22–50 steps); ``obstacle-field`` at most 3 % (starts with a body within
+about 0.1 m of another, the follower's input saturated from the first step); ``crossing`` 9–25 % in stabilize mode
+and 38–75 % in track mode (the follower's slot lies across the leader: it closes on the leader at up to k_e ρ while
+the barrier is weak next to the formation error, and meets it, or in a few episodes the other follower, with its
+input saturated, at dt = 0.01 too, so sampling is not the cause, nor, for the leader pair, the neighbour-velocity
+assumption). The leader, which avoids nothing, hits an obstacle in 25–59 % of the ``narrow-passage`` episodes at
+dt = 0.05 (none at dt = 0.01) and in 91–100 % of the ``obstacle-field`` ones; no ``narrow-passage`` episode fails.
+Free space (``paper``, nominal, episode mean of the formation error against the leader-tracking law's): track 0.98×
+at dt = 0.05, 1.06× at dt = 0.01; stabilize 11× (the barrier moves the slot, 0.15 m from the leader's body, to
+≈ 0.66 m off). Reduced runs (10–20 starts, dt = 0.05, with the paper-gain leader): with κ = 1 m², ρ = 1 m track
+``crossing`` drops to 0 % (``obstacle-field`` under ``combined``: 10 % in both modes) but the free-space formation
+error grows: 18× in stabilize, 1.8× in track; ``keep_slots=True`` gives 0.99× (track) and 0.83× (stabilize) in free space but collides in
 every stabilize ``crossing`` episode (δ = 0.15 m for the leader pair leaves no room to brake at the input limits). No
 setting tried meets both goals (0 collisions, 1.1×).
 """
