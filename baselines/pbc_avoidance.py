@@ -133,9 +133,9 @@ Free space (``paper``, nominal, episode mean of the formation error against the 
 at dt = 0.05, 1.06× at dt = 0.01; stabilize 11× (the barrier moves the slot, 0.15 m from the leader's body, to
 ≈ 0.66 m off). Reduced runs (10–20 starts, dt = 0.05, with the paper-gain leader): with κ = 1 m², ρ = 1 m track
 ``crossing`` drops to 0 % (``obstacle-field`` under ``combined``: 10 % in both modes) but the free-space formation
-error grows: 18× in stabilize, 1.8× in track; ``keep_slots=True`` gives 0.99× (track) and 0.83× (stabilize) in free space but collides in
-every stabilize ``crossing`` episode (δ = 0.15 m for the leader pair leaves no room to brake at the input limits). No
-setting tried meets both goals (0 collisions, 1.1×).
+error grows: 18× in stabilize, 1.8× in track; ``keep_slots=True`` gives 0.99× (track) and 0.83× (stabilize) in
+free space but collides in every stabilize ``crossing`` episode (δ = 0.15 m for the leader pair leaves no room to
+brake at the input limits). No setting tried meets both goals (0 collisions, 1.1×).
 """
 
 from __future__ import annotations

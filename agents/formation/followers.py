@@ -28,8 +28,9 @@ the whole v1 follower observation (sensing block included); ``pure=True`` is IPP
 the same code path (the base a :class:`agents.residual.envs.ZeroPolicy`, scale 1, no base action in the input: the
 shared policy outputs the whole action). With ``avoidance`` the ``gains`` preset is the scripted leader's only;
 the v1 experiments (``experiments/formation_marl.py``, ``experiments/avoidance.py``) pass ``"tuned"``: on the paper
-gains the leader wanders metres off its line on ``narrow-passage``. The v1 infos add ``collision`` and ``min_clearance`` per follower, which
-:class:`FollowerClearanceCost` (training only) turns into a clearance-margin cost. :func:`formation_episodes`
+gains the leader wanders metres off its line on ``narrow-passage``. The v1 infos add ``collision`` and
+``min_clearance`` per follower, which :class:`FollowerClearanceCost` (training only) turns into a clearance-margin
+cost. :func:`formation_episodes`
 evaluates any follower policy from seeded starts in one :class:`~pbc_envs.formation_vector.FormationVectorEnv`
 (optionally behind the CBF-QP safety filter) and counts the followers' collisions.
 """
