@@ -12,7 +12,7 @@ mode), the leader-tracking law on its defaults (the same under both presets). Co
 any robot collides at least once, the median over episodes of the smallest clearance (m) and of the smallest
 centre distance between two robots (m). The bodies are the default discs (1.342 m for the paper's robot).
 
-    python experiments/formation_v1_collisions.py --starts 10 --out docs/results/formation-v1-collisions  # ~12 min
+    python experiments/formation_v1_collisions.py --starts 10 --out docs/results/formation-v1-collisions  # ~16 min
     python experiments/formation_v1_collisions.py --starts 5 --laws paper paper+cbf
 """
 
