@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.protocol.compare import Args, markdown, readme_block
+from agents.protocol.compare import LAST, Args, markdown, readme_block
 from agents.protocol.grid import run_dir
 from agents.registry import load_agent
 from agents.scoring import scenario_scores
@@ -68,7 +68,8 @@ def test_every_table_row_has_its_rliable_statistics(folder):
                 iqm = row["iqm_rmse"]
                 assert iqm["low"] <= iqm["iqm"] <= iqm["high"], (task, scenario, name)
                 if name.startswith(("residual", "pure")):
-                    runs = len(results[task]["training"][name.removesuffix("+guard")]["timesteps"])
+                    agent = name.removesuffix(LAST).removesuffix("+guard")  # a last model's row: its agent's runs
+                    runs = len(results[task]["training"][agent]["timesteps"])
                     assert runs == len(results["settings"]["seeds"]) >= 3, (task, name)
                     assert len(row["per_start_rmse"]) == runs and len(row["per_start_rmse"][0]) == 100
                     change = row["change_vs_base"]
