@@ -27,12 +27,12 @@ import numpy as np
 import tyro
 
 from baselines.nmpc import NMPC
-from pbc_envs.scenarios import scenario_kwargs
+from pbc_envs.scenarios import TRACTION_TEST_SCENARIOS, scenario_kwargs
 from pbc_eval.files import atomic_write_text
 from pbc_eval.harness import evaluate_batch, make_policy, scenario_set
 
 TEST_SEED = 0
-SCENARIOS = ("nominal", "combined", "wet", "ice", "lagging-motors", "ood-black-ice", "ood-worn-motors")
+SCENARIOS = TRACTION_TEST_SCENARIOS
 POLICIES = {"track": ("pbc", "pbc-tuned", "kanayama", "nmpc", "nmpc-oracle"),
             "stabilize": ("pbc", "pbc-tuned", "polar", "nmpc", "nmpc-oracle")}  # fmt: skip
 

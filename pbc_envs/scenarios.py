@@ -69,6 +69,7 @@ __all__ = [
     "OUT_OF_DISTRIBUTION",
     "TRACTION_SCENARIOS",
     "TRACTION_OUT_OF_DISTRIBUTION",
+    "TRACTION_TEST_SCENARIOS",
     "scenario_names",
     "scenario_kwargs",
     "make_env",
@@ -118,6 +119,8 @@ WORN_MOTORS = Actuator(time_constant=0.35, rate_limit=1.5)
 #: The named scenarios of the traction world and its two OOD rows.
 TRACTION_SCENARIOS = ("wet", "ice", "lagging-motors")
 TRACTION_OUT_OF_DISTRIBUTION = ("ood-black-ice", "ood-worn-motors")
+#: The traction world's test rows: the no-slip world's nominal and ``combined``, its floors and motors, its OOD rows.
+TRACTION_TEST_SCENARIOS = ("nominal", "combined", *TRACTION_SCENARIOS, *TRACTION_OUT_OF_DISTRIBUTION)
 
 
 def traction_for(mu: float) -> Traction:

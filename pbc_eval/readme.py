@@ -26,6 +26,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from pbc_envs.scenarios import TRACTION_TEST_SCENARIOS
 from pbc_eval.files import atomic_write_text
 
 __all__ = ["Block", "BLOCKS", "PAGES", "markers", "page_of", "replace_block", "render", "main"]
@@ -48,16 +49,13 @@ class Block:
 _SINGLE = ("--task", "stabilize", "--task", "track")
 _CONDITIONS = ("heavy", "damped", "noisy", "delayed", "combined")
 
-#: The traction world's test scenarios (``pbc_envs.scenarios``), its two OOD rows included.
-_TRACTION_SCENARIOS = ("nominal", "combined", "wet", "ice", "lagging-motors", "ood-black-ice", "ood-worn-motors")
-
 
 def _traction_compare(name: str, selection: tuple[str, ...]) -> Block:
     """A block of the traction world's learners: the comparison of the shipped agents trained on
     ``randomized-traction`` that ``selection`` (tasks, agents, last models) names, on Ray with 2 CPUs."""
     command = (
         "python", "-m", "agents.protocol.compare", "--no-train", "--training-scenario", "randomized-traction",
-        *selection, "--runs", "models", "--scenarios", *_TRACTION_SCENARIOS,
+        *selection, "--runs", "models", "--scenarios", *TRACTION_TEST_SCENARIOS,
         "--backend", "ray", "--num-cpus", "2", "--out", f"docs/results/{name}",
     )  # fmt: skip
     return Block(name, command, f"docs/results/{name}/comparison.md")

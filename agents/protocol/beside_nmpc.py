@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.protocol.grid import BASELINES
 from agents.training.arguments import UsageError, exit_usage, parse, plain
 from pbc_eval.files import atomic_write_text
 from pbc_eval.readme import ROOT
@@ -65,7 +66,7 @@ def merged(comparisons: list[dict[str, Any]]) -> dict[str, Any]:
         for task in ("track", "stabilize"):
             for scenario, rows in comparison.get(task, {}).get("scenarios", {}).items():
                 into = out.setdefault(task, {"scenarios": {}})["scenarios"].setdefault(scenario, {})
-                if twice := set(into) & set(rows) - {"pbc", "pbc-tuned", "kanayama", "polar"}:
+                if twice := set(into) & set(rows) - set(BASELINES[task]):
                     raise UsageError(f"--comparisons: rows {sorted(twice)} are in more than one of them")
                 into.update(rows)
     return out
