@@ -132,6 +132,11 @@ def _single(task: str) -> dict[tuple[str, str], Spec]:
             "certified: the learned damping, trained where wheels slip and motors lag", "ppo",
             (TableEntry("traction-learners", "damping-tuned"), TableEntry("traction-beside-nmpc", "damping-tuned")),
             "damping-tuned", training_scenario="randomized-traction"),
+        (task, "residual-sac-guarded-gated-traction"): Spec(
+            "the traction world's flagship behind the slip gate: it acts only while the wheel encoders see slip",
+            "sac", (TableEntry("traction-gated", "residual-tuned-sac-guarded-gated"),
+                    TableEntry("traction-beside-nmpc", "residual-tuned-sac-guarded-gated")),
+            "residual-tuned-sac-guarded-gated", training_scenario="randomized-traction"),
     }  # fmt: skip
 
 
@@ -139,10 +144,6 @@ def _single(task: str) -> dict[tuple[str, str], Spec]:
 SPECS: dict[tuple[str, str], Spec] = {
     **_single("track"),
     **_single("stabilize"),
-    ("track", "residual-sac-guarded-gated-traction"): Spec(
-        "the traction world's flagship behind the slip gate: it acts only while the wheel encoders see slip", "sac",
-        (TableEntry("traction-gated", "residual-tuned-sac-guarded-gated"),), "residual-tuned-sac-guarded-gated",
-        training_scenario="randomized-traction"),
     ("formation-track", "residual-ppo"): Spec(
         "the followers' shared PPO residual on the tuned formation PBC", "ppo",
         (TableEntry("formation-residual", "residual"),), None, "residual"),

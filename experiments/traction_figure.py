@@ -1,4 +1,4 @@
-"""A slipping trajectory beside the no-slip one: the tuned PBC, the residual trained in the traction world and the NMPC
+"""A slipping trajectory beside the no-slip one: the tuned PBC, the residuals trained in the traction world and the NMPC
 on a slippery floor, against the tuned PBC on the paper's plant; and the axle's lateral slip velocity over time.
 
 One start, 60 s at dt = 0.05, ``--scenario`` (``wet``): by default the tracking test start (seed 0's ninth,
@@ -7,6 +7,7 @@ One start, 60 s at dt = 0.05, ``--scenario`` (``wet``): by default the tracking 
 
     python experiments/traction_figure.py                      # about 1 min
     python experiments/traction_figure.py --scenario ice --out /tmp/figure
+    python experiments/traction_figure.py --agents residual-sac-guarded-traction models/track/x/s0/final.zip
 
 Writes ``<out>/traction_<task>_<scenario>.png`` (paths left, lateral slip s(t) right) and ``<out>/traction_figure.json``
 (per policy: position RMSE, peak |s|).
@@ -24,7 +25,7 @@ import tyro
 
 from pbc_envs.scenarios import make_env
 from pbc_eval.files import atomic_write_text
-from pbc_eval.harness import TASKS, make_policy
+from pbc_eval.harness import TASKS, make_policy, sensed_envs
 
 #: The ninth tracking test start of seed 0 (``scenario_set("track", 12, seed=0)``): the tuned PBC's RMSE is 0.14 m
 #: on the paper's plant and 2.7 m on ``wet`` (the other eleven: 0.9–1.6× their no-slip RMSE but one, 7.4×).
@@ -46,10 +47,10 @@ class Args:
     """task (track or stabilize)"""
     scenario: str = "wet"
     """the slippery scenario (pbc_envs.scenarios)"""
-    agent: str = "residual-sac-guarded-traction"
-    """the learner: a pretrained agent's name (agents.pretrained) or a model.zip path"""
+    agents: tuple[str, ...] = ("residual-sac-guarded-gated-traction",)
+    """the learners: pretrained agents' names (agents.pretrained) or saved agents' paths (.zip)"""
     seed: int = 0
-    """the learner's training seed (a pretrained name)"""
+    """the learners' training seed (a pretrained name)"""
     start_seed: int = SLIPPING_START
     """the seeded start (the env's reset seed)"""
     paper_start: bool = False
@@ -63,6 +64,7 @@ def rollout(policy: Any, task: str, scenario: str, start_seed: int | None) -> di
     and the targets, per step."""
     env = make_env(task, scenario)
     policy = make_policy(policy, env, task)
+    env = sensed_envs(policy, env)  # a learner that reads the wheel encoders and the IMU (pbc_envs.sensors)
     options = None if start_seed is not None else {"state": list(TASKS[task].paper_state)}
     obs, info = env.reset(seed=start_seed if start_seed is not None else 0, options=options)
     states, errors, start = [info["state"]], [info[TASKS[task].error_key]], [True]
@@ -79,15 +81,16 @@ def rollout(policy: Any, task: str, scenario: str, start_seed: int | None) -> di
     return {"states": np.array(states), "errors": np.array(errors), "references": np.array(references)}
 
 
-def learner(args: Args) -> Any:
-    """The learner of ``args.agent``: a pretrained name, else a saved agent's path."""
-    if args.agent.endswith(".zip"):
+def learner(agent: str, args: Args) -> tuple[str, Any]:
+    """The figure's label and the learner of ``agent``: a pretrained name, else a saved agent's path."""
+    if agent.endswith(".zip"):
         from agents.registry import load_agent
 
-        return load_agent(args.agent)
+        path = Path(agent)
+        return f"{path.parent.parent.name}/{path.parent.name}/{path.stem}", load_agent(agent)
     from agents import pretrained
 
-    return pretrained.load(args.task, args.agent, seed=args.seed)
+    return f"{agent}/s{args.seed}", pretrained.load(args.task, agent, seed=args.seed)
 
 
 def main(args: Args) -> None:
@@ -101,9 +104,9 @@ def main(args: Args) -> None:
         label: rollout(policy, args.task, scenario or args.scenario, start)
         for label, (policy, scenario) in BASELINE_POLICIES.items()
     }
-    path = Path(args.agent)
-    name = f"{path.parent.parent.name}/{path.parent.name}/{path.stem}" if args.agent.endswith(".zip") else args.agent
-    runs[f"residual {name}"] = rollout(learner(args), args.task, args.scenario, start)
+    for agent in args.agents:
+        label, policy = learner(agent, args)
+        runs[label] = rollout(policy, args.task, args.scenario, start)
     figure, (paths, slip) = plt.subplots(1, 2, figsize=(11, 4.5))
     first = next(iter(runs.values()))
     if args.task == "track":
@@ -121,8 +124,8 @@ def main(args: Args) -> None:
         }
     paths.set(xlabel="x (m)", ylabel="y (m)", title=f"{args.task} on '{args.scenario}': paths", aspect="equal")
     slip.set(xlabel="t (s)", ylabel="lateral slip velocity s (m/s)", title="the axle's sideways slide")
-    figure.legend(*paths.get_legend_handles_labels(), loc="lower center", ncol=5, fontsize=8, frameon=False)
-    figure.tight_layout(rect=(0, 0.07, 1, 1))
+    figure.legend(*paths.get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False)
+    figure.tight_layout(rect=(0, 0.12, 1, 1))
     args.out.mkdir(parents=True, exist_ok=True)
     figure.savefig(args.out / f"traction_{args.task}_{args.scenario}.png", dpi=120)
     plt.close(figure)

@@ -183,7 +183,7 @@ BLOCKS: tuple[Block, ...] = (
     ),
     _traction_compare(
         "traction-gated",
-        ("--tasks", "track", "--agents", "residual-tuned-sac-guarded-gated",
+        ("--tasks", "track", "stabilize", "--agents", "residual-tuned-sac-guarded-gated",
          "--last", "residual-tuned-sac-guarded-gated"),
     ),
     Block(

@@ -101,3 +101,36 @@ def _same(fresh: str, saved: str) -> bool:
         return fresh == saved or float(fresh) == pytest.approx(float(saved), rel=1e-7, abs=1e-15)
     except ValueError:
         return False
+
+
+def _shipped_files() -> set[str] | None:
+    """The files git tracks in this checkout (None outside a git checkout): what a fresh clone has."""
+    listed = subprocess.run(["git", "ls-files", "models"], cwd=ROOT, capture_output=True, text=True)
+    return set(listed.stdout.split()) if listed.returncode == 0 and listed.stdout else None
+
+
+@pytest.mark.parametrize(
+    "block",
+    [b for b in BLOCKS if b.command[2:4] == ("agents.protocol.compare", "--no-train") and "models" in b.command],
+    ids=lambda b: b.name,
+)
+def test_a_comparison_of_shipped_agents_reads_only_shipped_files(block):
+    """A block of the shipped agents (``--runs models``) re-runs from a fresh clone: every model its rows load, the
+    last models of its ``--last`` rows included, is tracked (a file that is only on the machine that made the table
+    would pass every other test and fail the reader)."""
+    from agents.protocol.compare import Args, table_rows
+    from agents.protocol.grid import run_dir
+    from agents.training.arguments import parse
+
+    shipped = _shipped_files()
+    if shipped is None:
+        pytest.skip("not a git checkout")
+    args = parse(Args, list(block.command[3:]), prog="compare", description="")
+    for task in args.tasks:
+        runs = {agent: [run_dir(args.runs, task, agent, s, args.training_scenario) for s in args.seeds]
+                for agent in args.agents}  # fmt: skip
+        for agent, dirs in runs.items():
+            assert all(str(d / "model.zip") in shipped for d in dirs), (task, agent)
+        for row, policies in table_rows(task, runs, args.last).items():
+            files = [path for path, _ in policies if path.endswith(".zip")]
+            assert all(path in shipped for path in files), (block.name, task, row)

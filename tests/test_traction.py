@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -329,3 +330,23 @@ def test_traction_world_scenarios_lie_where_they_say():
         terms = env.config.plant_terms(env.plant_coefficients)
         grips.add(round(terms["lateral_limit"] / (0.5 * 9.81 * terms["m"]), 6))
     assert len(grips) == 6 and all(low - 1e-9 <= mu <= high + 1e-9 for mu in grips)
+
+
+@pytest.mark.long
+def test_the_traction_figures_learners_are_its_json():
+    """``experiments/traction_figure.py``'s shipped numbers come from its learners: the slip-gated residual (a
+    sensed agent, read through pbc_envs.sensors) and a saved last model, each rolled out on the figure's start."""
+    pytest.importorskip("stable_baselines3")
+    import json
+
+    from experiments import traction_figure as script
+
+    shipped = json.loads(Path("docs/results/traction-figure/traction_figure.json").read_text())
+    args = script.Args()
+    agents = ["residual-sac-guarded-gated-traction", "models/track/residual-sac-guarded-traction/s0/final.zip"]
+    for agent in agents:
+        label, policy = script.learner(agent, args)
+        run = script.rollout(policy, args.task, args.scenario, args.start_seed)
+        rmse = float(np.sqrt(np.mean(run["errors"] ** 2)))
+        assert rmse == pytest.approx(shipped[label]["rmse_position"], rel=1e-9), label
+        assert np.max(np.abs(run["states"][:, 5])) == pytest.approx(shipped[label]["peak_lateral_slip"], rel=1e-9)
