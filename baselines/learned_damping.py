@@ -31,7 +31,9 @@ its smallest).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -78,8 +80,14 @@ class DampingParameterization:
     @property
     def base_factor(self) -> NDArray[np.float64]:
         """L₀, the lower Cholesky factor of C₀ − c_min I."""
-        shifted = np.asarray(self.preset, dtype=np.float64) - self.minimum * np.eye(2)
-        return np.linalg.cholesky(shifted).astype(np.float64)
+        return self._base_factor().copy()
+
+    def _base_factor(self) -> NDArray[np.float64]:
+        """:attr:`base_factor`, read-only, factored once per (C₀, c_min) (:meth:`matrix` runs at every step)."""
+        try:
+            return _cholesky_factor(self.preset, self.minimum)
+        except TypeError:  # unhashable fields (arrays): factored each time
+            return _cholesky_factor.__wrapped__(self.preset, self.minimum)
 
     @property
     def largest(self) -> float:
@@ -91,8 +99,16 @@ class DampingParameterization:
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         factor = np.zeros(a.shape[:-1] + (2, 2))
         factor[..., 0, 0], factor[..., 1, 1], factor[..., 1, 0] = a[..., 0], a[..., 1], a[..., 2]
-        factor = self.base_factor + self.spread * factor
+        factor = self._base_factor() + self.spread * factor
         return self.minimum * np.eye(2) + factor @ np.swapaxes(factor, -1, -2)
+
+
+@functools.lru_cache(maxsize=64)
+def _cholesky_factor(preset: Any, minimum: float) -> NDArray[np.float64]:
+    shifted = np.asarray(preset, dtype=np.float64) - minimum * np.eye(2)
+    factor = np.linalg.cholesky(shifted).astype(np.float64)
+    factor.flags.writeable = False
+    return factor
 
 
 def damping_input(policy, observation: NDArray, damping: NDArray) -> NDArray[np.float64]:

@@ -136,6 +136,7 @@ from baselines.pbc_stabilizer import (
     StabilizerGains,
     advance_phase,
     matched_phase_gains,
+    stabilizer_coordinates,
     stabilizer_terms,
 )
 from baselines.pbc_tracker import (
@@ -190,10 +191,20 @@ def follower_coordinates(q: NDArray, leader_q: NDArray, offsets: NDArray, slot_c
     γ and J12 depend on θ only, so Ψ(q − c, t) solves PDE (14) whenever Ψ does.
     """
     q = np.asarray(q, dtype=np.float64)
-    offsets = np.broadcast_to(np.asarray(offsets, dtype=np.float64), q.shape)
+    offsets = _broadcast(np.asarray(offsets, dtype=np.float64), q.shape)
     if slot_centred:
-        return q - offsets, np.broadcast_to(np.asarray(leader_q, dtype=np.float64), q.shape)
+        return q - offsets, _broadcast(np.asarray(leader_q, dtype=np.float64), q.shape)
     return q, formation_target(leader_q, offsets)
+
+
+def _broadcast(array: NDArray, shape: tuple[int, ...]) -> NDArray:
+    """``np.broadcast_to(array, shape)``, read-only, skipping broadcast_to's cost where the shape is already
+    right (each step of each follower)."""
+    if array.shape != shape:
+        return np.broadcast_to(array, shape)
+    view = array.view()
+    view.flags.writeable = False
+    return view
 
 
 def follower_potential_gradient(
@@ -208,9 +219,8 @@ def follower_potential_gradient(
 ) -> NDArray[np.float64]:
     """∇W_i = K(Ψ(q_i − c, t) − Ψ(q_L + r_i − c, t)), shape (N, 3) (c: see :func:`follower_coordinates`)."""
     own, target = follower_coordinates(q, leader_q, offsets, slot_centred)
-    zeros = np.zeros(own.shape[:-1] + (2,))
-    _, _, psi, _ = stabilizer_terms(own, zeros, sin_wt, cos_wt, gains, params)
-    _, _, psi_target, _ = stabilizer_terms(target, zeros, sin_wt, cos_wt, gains, params)
+    psi = stabilizer_coordinates(own, sin_wt, cos_wt, gains, params)
+    psi_target = stabilizer_coordinates(target, sin_wt, cos_wt, gains, params)
     return gains.component_weights * (psi - psi_target)
 
 
@@ -285,7 +295,9 @@ def _leader_state(observation: NDArray, q: NDArray):
 def _pose_and_velocity(observation: NDArray):
     """``(q, ν)`` from the first six entries ``[x, y, cos θ, sin θ, v, ω]`` of any follower observation."""
     obs = np.asarray(observation, dtype=np.float64)
-    return np.stack([obs[..., 0], obs[..., 1], np.arctan2(obs[..., 3], obs[..., 2])], axis=-1), obs[..., 4:6]
+    q = obs[..., 0:3].copy()  # as tasks.split_track_observation: θ written over cos θ
+    q[..., 2] = np.arctan2(obs[..., 3], obs[..., 2])
+    return q, obs[..., 4:6]
 
 
 def _split_follower_stabilize(observation: NDArray):

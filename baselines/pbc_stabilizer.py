@@ -41,6 +41,7 @@ from baselines.policy import ObservationPolicy, as_gain_matrix
 from baselines.sampled_data import advance_robot, pose_rows
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import tasks
+from pbc_envs._arrays import stack_last
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.tasks import split_stabilize_observation
 
@@ -49,6 +50,7 @@ __all__ = [
     "StabilizerGains",
     "matched_phase_gains",
     "stabilizer_terms",
+    "stabilizer_coordinates",
     "stabilizer_input",
     "stabilizer_storage",
     "stabilizer_output",
@@ -119,10 +121,10 @@ def stabilizer_terms(
     k, w = gains.gamma_amplitude, gains.gamma_frequency
     zeros = np.zeros_like(theta)
     cos, sin = np.cos(theta), np.sin(theta)
-    gamma = np.stack([k * sin * sin_wt, zeros], axis=-1)
-    gamma_rate = np.stack([k * (nu[..., 1] * cos * sin_wt + sin * w * cos_wt), zeros], axis=-1)
+    gamma = stack_last([k * sin * sin_wt, zeros])
+    gamma_rate = stack_last([k * (nu[..., 1] * cos * sin_wt + sin * w * cos_wt), zeros])
     scale = k * cos_wt / (w * np.sqrt(params.mass_tilde))
-    psi = np.stack([x - scale * sin * cos, y * cos - x * sin, cos - 1.0, sin], axis=-1)
+    psi = _psi(x, y, cos, sin, scale)
     jacobian = np.zeros(theta.shape + (4, 3))
     jacobian[..., 0, 0] = 1.0
     jacobian[..., 0, 2] = -scale * (cos * cos - sin * sin)
@@ -132,6 +134,21 @@ def stabilizer_terms(
     jacobian[..., 2, 2] = -sin
     jacobian[..., 3, 2] = cos
     return gamma, gamma_rate, psi, jacobian
+
+
+def _psi(x: NDArray, y: NDArray, cos: NDArray, sin: NDArray, scale: NDArray) -> NDArray[np.float64]:
+    return stack_last([x - scale * sin * cos, y * cos - x * sin, cos - 1.0, sin])
+
+
+def stabilizer_coordinates(
+    q: NDArray, sin_wt: NDArray, cos_wt: NDArray, gains: StabilizerGains, params: RobotParams
+) -> NDArray[np.float64]:
+    """Ψ alone, shape (N, 4): :func:`stabilizer_terms`' third term (the same numbers), for the callers that need
+    no γ, γ̇ or ∂Ψ/∂q (the formation followers' potential gradient, several times a step)."""
+    x, y, theta = q[..., 0], q[..., 1], q[..., 2]
+    k, w = gains.gamma_amplitude, gains.gamma_frequency
+    cos, sin = np.cos(theta), np.sin(theta)
+    return _psi(x, y, cos, sin, k * cos_wt / (w * np.sqrt(params.mass_tilde)))
 
 
 def stabilizer_input(

@@ -37,6 +37,7 @@ from baselines.policy import ObservationPolicy, as_gain_matrix
 from baselines.sampled_data import advance_moving_frame, advance_robot
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import tasks
+from pbc_envs._arrays import stack_last
 from pbc_envs.dynamics import RobotParams, inertia_sqrt
 from pbc_envs.references import Reference
 from pbc_envs.tasks import split_track_observation
@@ -77,12 +78,8 @@ class TrackerGains:
 
 def tracking_coordinates(q: NDArray, reference_pose: NDArray) -> tuple[NDArray, NDArray]:
     """Ψ(q, t) for the reference pose q_d(t) and its Jacobian ∂Ψ/∂q: shapes (N, 4), (N, 4, 3)."""
-    heading_error = q[..., 2] - reference_pose[..., 2]
-    cos, sin = np.cos(heading_error), np.sin(heading_error)
-    rotated_x = cos * reference_pose[..., 0] - sin * reference_pose[..., 1]
-    rotated_y = sin * reference_pose[..., 0] + cos * reference_pose[..., 1]
-    psi = np.stack([q[..., 0] - rotated_x, q[..., 1] - rotated_y, cos, sin], axis=-1)
-    jacobian = np.zeros(heading_error.shape + (4, 3))
+    psi, cos, sin, rotated_x, rotated_y = _tracking_terms(q, reference_pose)
+    jacobian = np.zeros(cos.shape + (4, 3))
     jacobian[..., 0, 0] = 1.0
     jacobian[..., 0, 2] = rotated_y  # −∂(R p_d)_x/∂θ
     jacobian[..., 1, 1] = 1.0
@@ -90,6 +87,16 @@ def tracking_coordinates(q: NDArray, reference_pose: NDArray) -> tuple[NDArray, 
     jacobian[..., 2, 2] = -sin
     jacobian[..., 3, 2] = cos
     return psi, jacobian
+
+
+def _tracking_terms(q: NDArray, reference_pose: NDArray):
+    """``(Ψ, cos e_θ, sin e_θ, (R(e_θ) p_d)_x, (R(e_θ) p_d)_y)``: Ψ and what its Jacobian is made of."""
+    heading_error = q[..., 2] - reference_pose[..., 2]
+    cos, sin = np.cos(heading_error), np.sin(heading_error)
+    rotated_x = cos * reference_pose[..., 0] - sin * reference_pose[..., 1]
+    rotated_y = sin * reference_pose[..., 0] + cos * reference_pose[..., 1]
+    psi = stack_last([q[..., 0] - rotated_x, q[..., 1] - rotated_y, cos, sin])
+    return psi, cos, sin, rotated_x, rotated_y
 
 
 _PSI_AT_REFERENCE = np.array([0.0, 0.0, 1.0, 0.0])
@@ -133,7 +140,7 @@ def tracker_storage(
     q, nu, reference_pose, reference_velocity, gains: TrackerGains, params: RobotParams
 ) -> NDArray[np.float64]:
     """Ĥ = ½(ν − ν_d)ᵀM(ν − ν_d) + W, shape (N,)."""
-    psi, _ = tracking_coordinates(q, reference_pose)
+    psi = _tracking_terms(q, reference_pose)[0]  # Ψ without its Jacobian
     potential = 0.5 * np.sum(gains.potential_weights * (psi - _PSI_AT_REFERENCE) ** 2, axis=-1)
     return storage_function(nu, -inertia_sqrt(params) * reference_velocity, potential, params)
 

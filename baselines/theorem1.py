@@ -33,6 +33,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pbc_envs._arrays import stack_last
 from pbc_envs.dynamics import RobotParams, inertia_sqrt, interconnection_product
 
 __all__ = ["shaped_momentum", "passive_output", "passivity_based_input", "potential_force", "storage_function"]
@@ -96,10 +97,9 @@ def potential_force(
     # J12ᵀ (∂Ψ/∂qᵀ ∇W), with J12ᵀ written out (no (N, 3, 2) matrices)
     pose_force = np.einsum("...kj,...k->...j", psi_jacobian, potential_gradient)
     cos, sin = np.cos(q[..., 2]), np.sin(q[..., 2])
-    return np.stack(
+    return stack_last(
         [
             cos * pose_force[..., 0] + sin * pose_force[..., 1],
             params.d * (cos * pose_force[..., 1] - sin * pose_force[..., 0]) + pose_force[..., 2],
-        ],
-        axis=-1,
+        ]
     )

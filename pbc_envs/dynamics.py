@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pbc_envs import validation
+from pbc_envs._arrays import stack_last
 
 __all__ = [
     "STATE_DIM",
@@ -281,10 +282,13 @@ def interconnection_product(
     the yaw rate ``omega`` (...) and R22 = diag(``damping``); x = ν gives the plant's drift in ``M ν̇``."""
     vector = np.asarray(vector, dtype=np.float64)
     coupling = params.m * params.d * np.asarray(omega, dtype=np.float64)
-    b_v, b_omega = np.broadcast_to(np.asarray(damping, dtype=np.float64), (2,))
-    return np.stack(
-        [coupling * vector[..., 1] - b_v * vector[..., 0], -coupling * vector[..., 0] - b_omega * vector[..., 1]],
-        axis=-1,
+    damping = np.asarray(damping, dtype=np.float64)
+    if damping.ndim == 0:  # the controllers' common case, without broadcast_to's cost (the same scalars)
+        b_v = b_omega = damping[()]
+    else:
+        b_v, b_omega = np.broadcast_to(damping, (2,))
+    return stack_last(
+        [coupling * vector[..., 1] - b_v * vector[..., 0], -coupling * vector[..., 0] - b_omega * vector[..., 1]]
     )
 
 

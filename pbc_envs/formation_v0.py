@@ -315,8 +315,10 @@ def episode_outcome(
 def split_leader_block(observation: ArrayLike):
     """Inverse of :func:`leader_block` from the last 8 entries: ``(Δq, ν_L, r)``, Δθ in (−π, π]."""
     obs = np.asarray(observation, dtype=np.float64)[..., -LEADER_BLOCK_DIM:]
-    relative = np.stack([obs[..., 0], obs[..., 1], np.arctan2(obs[..., 3], obs[..., 2])], axis=-1)
-    offsets = np.concatenate([obs[..., 6:8], np.zeros(obs.shape[:-1] + (1,))], axis=-1)
+    relative = obs[..., 0:3].copy()  # [Δx, Δy, ·], then Δθ over cos Δθ (np.stack's result, without its overhead)
+    relative[..., 2] = np.arctan2(obs[..., 3], obs[..., 2])
+    offsets = np.zeros(obs.shape[:-1] + (3,))  # [r_x, r_y, 0]
+    offsets[..., :2] = obs[..., 6:8]
     return relative, obs[..., 4:6], offsets
 
 

@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import OdeSolution, solve_ivp
 
 from pbc_envs import validation
+from pbc_envs._arrays import stack_last
 
 __all__ = ["Reference", "CircleReference", "LineReference", "ShiftedReference", "ReferenceSample", "make_reference"]
 
@@ -226,11 +227,9 @@ class Reference(abc.ABC):
         # Differentiate v_d and d·ω_d along θ̇_d = ω_d.
         forward_dot = omega * lateral + cos * xd_ddot + sin * yd_ddot
         omega_dot = (-omega * forward - sin * xd_ddot + cos * yd_ddot) / self.d
-        pose = np.stack([position[..., 0], position[..., 1], theta], axis=-1)
+        pose = stack_last([position[..., 0], position[..., 1], theta])
         return ReferenceSample(
-            pose=pose,
-            velocity=np.stack([forward, omega], axis=-1),
-            acceleration=np.stack([forward_dot, omega_dot], axis=-1),
+            pose=pose, velocity=stack_last([forward, omega]), acceleration=stack_last([forward_dot, omega_dot])
         )
 
     def spec(self) -> dict:
@@ -272,8 +271,9 @@ class CircleReference(Reference):
 
     def path(self, t):
         angle = self.angular_rate * np.asarray(t, dtype=np.float64) + self.phase
-        unit = np.stack([np.cos(angle), np.sin(angle)], axis=-1)
-        tangent = np.stack([-np.sin(angle), np.cos(angle)], axis=-1)
+        cos, sin = np.cos(angle), np.sin(angle)
+        unit = stack_last([cos, sin])
+        tangent = stack_last([-sin, cos])
         position = self.center + self.radius * unit
         velocity = self.radius * self.angular_rate * tangent
         acceleration = -self.radius * self.angular_rate**2 * unit

@@ -88,8 +88,8 @@ def stabilize_features(x: Any, y: Any, theta: Any, v: Any, omega: Any, phase: An
 def split_stabilize_observation(observation: ArrayLike):
     """Inverse of :func:`stabilize_observation`: ``(q, nu, sin wt, cos wt)``; θ is recovered in (−π, π]."""
     obs = np.asarray(observation, dtype=np.float64)
-    theta = np.arctan2(obs[..., 3], obs[..., 2])
-    q = np.stack([obs[..., 0], obs[..., 1], theta], axis=-1)
+    q = obs[..., 0:3].copy()  # [x, y, ·] copied, then θ in place of cos θ (np.stack's result, without its overhead)
+    q[..., 2] = np.arctan2(obs[..., 3], obs[..., 2])
     return q, obs[..., 4:6], obs[..., 6], obs[..., 7]
 
 
@@ -198,8 +198,9 @@ def track_observation_bounds(
 def split_track_observation(observation: ArrayLike):
     """Inverse of :func:`track_observation` (columns 0–13): ``(q, nu, q_d, nu_d, nu_dot_d)``, angles in (−π, π]."""
     obs = np.asarray(observation, dtype=np.float64)
-    q = np.stack([obs[..., 0], obs[..., 1], np.arctan2(obs[..., 3], obs[..., 2])], axis=-1)
-    q_d = np.stack([obs[..., 6], obs[..., 7], np.arctan2(obs[..., 9], obs[..., 8])], axis=-1)
+    q, q_d = obs[..., 0:3].copy(), obs[..., 6:9].copy()  # as split_stabilize_observation: θ written over cos θ
+    q[..., 2] = np.arctan2(obs[..., 3], obs[..., 2])
+    q_d[..., 2] = np.arctan2(obs[..., 9], obs[..., 8])
     return q, obs[..., 4:6], q_d, obs[..., 10:12], obs[..., 12:14]
 
 
