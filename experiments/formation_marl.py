@@ -125,6 +125,9 @@ class Args:
     """selection starts (seed 1000; training scenario and nominal plant)"""
     test_starts: int = 100
     """test starts (seed 0)"""
+    eval_seconds: float | None = None
+    """length (s) of the selection and test episodes (default: the layout's, 22 s for narrow-passage); the tests'
+    seconds-long runs evaluate on short ones"""
     initial_log_std: float = -1.0
     """residual: initial exploration log-std of the PPO policy"""
     learning_rate: float = 1e-4
@@ -172,6 +175,8 @@ def learner_env(args: Args, layout: str, learner: str, seed: int) -> FollowerRes
 def scores(args: Args, policy: Any, layout: str, scenario: str, seeds: list[int], filtered: bool = False):
     """:func:`formation_episodes` of ``policy`` (None: the avoidance PBC) on ``layout`` under ``scenario``."""
     kwargs = layout_kwargs(layout, scenario)
+    if args.eval_seconds is not None:
+        kwargs["episode_seconds"] = args.eval_seconds
     return formation_episodes(policy, kwargs, seeds, args.gains, version="v1", avoidance=True, filtered=filtered)
 
 

@@ -173,9 +173,14 @@ class Reference(abc.ABC):
     def heading(self, t: ArrayLike) -> NDArray[np.float64]:
         """θ_d(t) (rad, continuous, not wrapped)."""
         t = np.asarray(t, dtype=np.float64)
-        if np.any(t < 0.0) or not np.all(np.isfinite(t)):
+        if t.ndim == 0:  # one time (a solver's right-hand side): the same checks without the reductions
+            t_max = float(t)
+            if not (t_max >= 0.0 and math.isfinite(t_max)):
+                raise ValueError(f"reference time must be finite and >= 0, got {t!r}")
+        elif np.any(t < 0.0) or not np.all(np.isfinite(t)):
             raise ValueError(f"reference time must be finite and >= 0, got {t!r}")
-        t_max = float(np.max(t)) if t.size else 0.0
+        else:
+            t_max = float(np.max(t)) if t.size else 0.0
         if t_max > self._horizon:
             self._integrate(max(2.0 * self._horizon, t_max + 1.0))
         return self._solution(t.ravel())[0].reshape(t.shape)

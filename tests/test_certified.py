@@ -60,12 +60,13 @@ def _deterministic_actor(model):
     layers = [layer for layer in model.policy.mlp_extractor.policy_net if isinstance(layer, torch.nn.Linear)]
     weights = [(layer.weight.detach().numpy().astype(np.float64), layer.bias.detach().numpy()) for layer in layers]
     head = model.policy.action_net
+    head_weight, head_bias = head.weight.detach().numpy().T.astype(np.float64), head.bias.detach().numpy()
 
     def actor(observation):
         hidden = observation
         for weight, bias in weights:
             hidden = np.tanh(hidden @ weight.T + bias)
-        return hidden @ head.weight.detach().numpy().T.astype(np.float64) + head.bias.detach().numpy()
+        return hidden @ head_weight + head_bias
 
     return actor
 

@@ -48,24 +48,32 @@ def policy_parameters(path: Path) -> dict[str, torch.Tensor]:
         return torch.load(io.BytesIO(archive.read("policy.pth")), weights_only=False)
 
 
-def test_an_existing_run_folder_is_refused_with_one_line_and_nothing_written(tmp_path):
+def refused(arguments: list[str], capsys) -> str:
+    """``pbc-train``'s stderr for ``arguments`` (those of ``python -m agents.training``), which it must refuse with
+    exit status 2: in this process, as the command's ``main`` (that the real process exits 2 with only its one line
+    on stderr is tests/test_cli_args.py's)."""
+    from agents.training.pbc_train import main
+
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit:
+        main(arguments)
+    assert exit.value.code == 2
+    return capsys.readouterr().err
+
+
+def test_an_existing_run_folder_is_refused_with_one_line_and_nothing_written(tmp_path, capsys):
     folder = tmp_path / "run"
     folder.mkdir()
     (folder / "model.zip").write_bytes(b"an earlier run")
-    result = train_command(small_run(tmp_path, "run"))
-    assert result.returncode == 2
-    lines = result.stderr.strip().splitlines()
+    lines = refused(small_run(tmp_path, "run")[3:], capsys).strip().splitlines()
     assert len(lines) == 1 and str(folder) in lines[0] and "--resume" in lines[0] and "--overwrite" in lines[0]
     assert sorted(p.name for p in folder.iterdir()) == ["model.zip"]
     assert (folder / "model.zip").read_bytes() == b"an earlier run"
 
 
-@pytest.mark.long
-def test_resume_and_overwrite_exclude_each_other_and_resume_needs_a_run(tmp_path):
-    result = train_command([sys.executable, "-m", "agents.training", "--resume", str(tmp_path), "--overwrite"])
-    assert result.returncode == 2 and "exclude each other" in result.stderr
-    result = train_command([sys.executable, "-m", "agents.training", "--resume", str(tmp_path / "none")])
-    assert result.returncode == 2 and "--resume must be a run folder with args.json" in result.stderr
+def test_resume_and_overwrite_exclude_each_other_and_resume_needs_a_run(tmp_path, capsys):
+    assert "exclude each other" in refused(["--resume", str(tmp_path), "--overwrite"], capsys)
+    assert "--resume must be a run folder with args.json" in refused(["--resume", str(tmp_path / "none")], capsys)
 
 
 @pytest.mark.slow

@@ -136,7 +136,7 @@ def _script(tmp_path: Path, name: str, *extra: str):
     from experiments import formation_marl
 
     argv = ["formation_marl.py", "--seeds", "0", "--timesteps", "256", "--n-copies", "2", "--n-steps", "32"]
-    argv += ["--eval-every", "128", "--eval-starts", "1", "--test-starts", "2"]
+    argv += ["--eval-every", "128", "--eval-starts", "1", "--test-starts", "2", "--eval-seconds", "5"]
     argv += ["--runs", str(tmp_path / name / "runs"), "--out", str(tmp_path / name / "out"), *extra]
     old, sys.argv = sys.argv, argv
     try:
