@@ -27,15 +27,21 @@ if "PYTEST_XDIST_WORKER" in os.environ:
 #: The tests of half a minute or more on the 2-core machine, longest first (docs/developer.md lists the slowest).
 #: Only the order of an xdist run depends on this list: a test renamed here just loses its head start.
 LONGEST_FIRST = (
+    # an xdist_group's first test here brings the whole group forward (its tests run on one worker)
+    "tests/test_zoo.py::test_zoo_train_writes_its_run_folders",
     "tests/test_sweep.py::test_a_grid_killed_mid_way_and_rerun_gives_the_same_tables_without_retraining",
     "tests/test_certified.py::test_any_damping_learner_keeps_the_storage_non_increasing_along_solve_ivp[track]",
-    "tests/test_checkpoint.py::test_a_run_killed_three_times_and_resumed_equals_the_uninterrupted_run[sac]",
-    "tests/test_checkpoint.py::test_a_run_killed_three_times_and_resumed_equals_the_uninterrupted_run[ppo]",
     "tests/test_certified.py::"
     "test_any_follower_damping_learner_keeps_the_followers_storage_non_increasing_along_solve_ivp",
-    "tests/test_stress_plants.py::test_a_tiny_run_writes_every_row_and_refuses_unknown_plants",
-    "tests/test_formation_bounds.py::test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset",
+    "tests/test_checkpoint.py::test_a_run_killed_three_times_and_resumed_equals_the_uninterrupted_run[ppo]",
+    "tests/test_checkpoint.py::test_a_run_killed_three_times_and_resumed_equals_the_uninterrupted_run[sac]",
     "tests/test_formation_marl.py::test_script_end_to_end_resumes_and_is_deterministic",
+    "tests/test_certified.py::test_formation_certified_experiment_trains_selects_and_tests[damping]",
+    "tests/test_formation.py::test_stabilization_figures",
+    "tests/test_formation_bounds.py::test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset",
+    "tests/test_formation.py::test_scenario_series_shapes",
+    "tests/test_rl_protocol.py::test_the_pure_rl_search_resumes_and_writes_its_best_trial",
+    "tests/test_stress_plants.py::test_a_tiny_run_writes_every_row_and_refuses_unknown_plants",
     "tests/test_residual_bounds.py::test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset",
 )
 

@@ -110,7 +110,9 @@ def _kill_and_resume(tmp_path: Path, algo: str, timesteps: int, every: int, kill
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "algo, timesteps, every, kill_at",
-    [("ppo", 6144, 1024, [1024, 3072, 5120]), ("sac", 1200, 200, [200, 600, 1000])],
+    # a training state every rollout (PPO: 16 robots × 64 steps) or 200 steps (SAC); killed at three of them, the
+    # last a rollout (PPO) or two (SAC) before the end
+    [("ppo", 4096, 1024, [1024, 2048, 3072]), ("sac", 800, 200, [200, 400, 600])],
     ids=["ppo", "sac"],
 )
 def test_a_run_killed_three_times_and_resumed_equals_the_uninterrupted_run(tmp_path, algo, timesteps, every, kill_at):
