@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import OdeSolution, solve_ivp
 
 from pbc_envs import validation
+from pbc_envs._arrays import stack_last
 
 __all__ = ["Reference", "CircleReference", "LineReference", "ShiftedReference", "ReferenceSample", "make_reference"]
 
@@ -172,9 +173,14 @@ class Reference(abc.ABC):
     def heading(self, t: ArrayLike) -> NDArray[np.float64]:
         """θ_d(t) (rad, continuous, not wrapped)."""
         t = np.asarray(t, dtype=np.float64)
-        if np.any(t < 0.0) or not np.all(np.isfinite(t)):
+        if t.ndim == 0:  # one time (a solver's right-hand side): the same checks without the reductions
+            t_max = float(t)
+            if not (t_max >= 0.0 and math.isfinite(t_max)):
+                raise ValueError(f"reference time must be finite and >= 0, got {t!r}")
+        elif np.any(t < 0.0) or not np.all(np.isfinite(t)):
             raise ValueError(f"reference time must be finite and >= 0, got {t!r}")
-        t_max = float(np.max(t)) if t.size else 0.0
+        else:
+            t_max = float(np.max(t)) if t.size else 0.0
         if t_max > self._horizon:
             self._integrate(max(2.0 * self._horizon, t_max + 1.0))
         return self._solution(t.ravel())[0].reshape(t.shape)
@@ -226,11 +232,9 @@ class Reference(abc.ABC):
         # Differentiate v_d and d·ω_d along θ̇_d = ω_d.
         forward_dot = omega * lateral + cos * xd_ddot + sin * yd_ddot
         omega_dot = (-omega * forward - sin * xd_ddot + cos * yd_ddot) / self.d
-        pose = np.stack([position[..., 0], position[..., 1], theta], axis=-1)
+        pose = stack_last([position[..., 0], position[..., 1], theta])
         return ReferenceSample(
-            pose=pose,
-            velocity=np.stack([forward, omega], axis=-1),
-            acceleration=np.stack([forward_dot, omega_dot], axis=-1),
+            pose=pose, velocity=stack_last([forward, omega]), acceleration=stack_last([forward_dot, omega_dot])
         )
 
     def spec(self) -> dict:
@@ -272,8 +276,9 @@ class CircleReference(Reference):
 
     def path(self, t):
         angle = self.angular_rate * np.asarray(t, dtype=np.float64) + self.phase
-        unit = np.stack([np.cos(angle), np.sin(angle)], axis=-1)
-        tangent = np.stack([-np.sin(angle), np.cos(angle)], axis=-1)
+        cos, sin = np.cos(angle), np.sin(angle)
+        unit = stack_last([cos, sin])
+        tangent = stack_last([-sin, cos])
         position = self.center + self.radius * unit
         velocity = self.radius * self.angular_rate * tangent
         acceleration = -self.radius * self.angular_rate**2 * unit
