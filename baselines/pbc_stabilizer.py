@@ -41,7 +41,7 @@ from baselines.policy import ObservationPolicy, as_gain_matrix
 from baselines.sampled_data import advance_robot, pose_rows
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import tasks
-from pbc_envs._arrays import stack_last
+from pbc_envs.arrays import stack_last
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.tasks import split_stabilize_observation
 

@@ -37,7 +37,7 @@ from baselines.policy import ObservationPolicy, as_gain_matrix
 from baselines.sampled_data import advance_moving_frame, advance_robot
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import tasks
-from pbc_envs._arrays import stack_last
+from pbc_envs.arrays import stack_last
 from pbc_envs.dynamics import RobotParams, inertia_sqrt
 from pbc_envs.references import Reference
 from pbc_envs.tasks import split_track_observation

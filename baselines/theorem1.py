@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from pbc_envs._arrays import stack_last
+from pbc_envs.arrays import stack_last
 from pbc_envs.dynamics import RobotParams, inertia_sqrt, interconnection_product
 
 __all__ = ["shaped_momentum", "passive_output", "passivity_based_input", "potential_force", "storage_function"]

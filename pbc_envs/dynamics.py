@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pbc_envs import validation
-from pbc_envs._arrays import stack_last
+from pbc_envs.arrays import stack_last
 
 __all__ = [
     "STATE_DIM",

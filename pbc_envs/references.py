@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import OdeSolution, solve_ivp
 
 from pbc_envs import validation
-from pbc_envs._arrays import stack_last
+from pbc_envs.arrays import stack_last
 
 __all__ = ["Reference", "CircleReference", "LineReference", "ShiftedReference", "ReferenceSample", "make_reference"]
 

@@ -1,4 +1,4 @@
-"""Small-array helpers of the per-step paths (private).
+"""Small-array helpers of the per-step paths (the envs' and the controllers').
 
 The controllers and envs run one robot, or a handful, per call, thousands of times an episode: there NumPy's
 per-call overhead, not the arithmetic, is the cost, and ``np.stack`` (dispatch, ``asanyarray`` and
