@@ -140,7 +140,7 @@ brake at the input limits). No setting tried meets both goals (0 collisions, 1.1
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -179,6 +179,8 @@ LEADER_MATCH = 1e-2
 #: Largest detection distance (m) and barrier weight (m²) accepted.
 MAX_DETECTION_DISTANCE = 100.0
 MAX_BARRIER_WEIGHT = 1e6
+#: Largest braking deceleration (m/s²) accepted.
+MAX_BRAKING_DECELERATION = 1e3
 
 
 @dataclass(frozen=True)
@@ -199,13 +201,31 @@ class AvoidanceGains(PositionTrackingGains):
     """
 
     approach_radius: float = 2.0
+    damping_gain: tuple = field(default=(100.0, 100.0))
     barrier_weight: float = 0.1
     detection_distance: float = 2.0
     keep_slots: bool = False
+    braking_deceleration: float | None = 0.5
+    braking_range: float = 3.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name, high in (("barrier_weight", MAX_BARRIER_WEIGHT), ("detection_distance", MAX_DETECTION_DISTANCE)):
+        braking = self.braking_deceleration
+        if braking is not None and not (
+            isinstance(braking, int | float | np.floating)
+            and not isinstance(braking, bool)
+            and np.isfinite(braking)
+            and 0.0 < braking <= MAX_BRAKING_DECELERATION
+        ):
+            raise ValueError(
+                f"AvoidanceGains.braking_deceleration must be None (no braking governor) or lie in "
+                f"(0, {MAX_BRAKING_DECELERATION:g}] m/s², got {braking!r}"
+            )
+        for name, high in (
+            ("barrier_weight", MAX_BARRIER_WEIGHT),
+            ("detection_distance", MAX_DETECTION_DISTANCE),
+            ("braking_range", MAX_DETECTION_DISTANCE),
+        ):
             value = getattr(self, name)
             if not (isinstance(value, int | float | np.floating) and np.isfinite(value) and 0.0 < value <= high):
                 raise ValueError(f"AvoidanceGains.{name} must lie in (0, {high:g}], got {value!r}")
@@ -255,7 +275,40 @@ def _barrier_field(p, p_dot, centres, centre_velocities, contact, valid, gains, 
     along = np.sum(normal * relative, axis=-1, keepdims=True)
     # ∇²β (ṗ_i − ċ_j) = β'' n (nᵀ ṙ) + β'/|Δ| (ṙ − n (nᵀ ṙ))
     rate = second[..., None] * normal * along + (first / distance)[..., None] * (relative - normal * along)
-    return value.sum(axis=1), gradient, rate.sum(axis=1)
+    geometry = (normal, distance, distance - contact, along[..., 0], (relative - normal * along) / distance[..., None])
+    return value.sum(axis=1), gradient, rate.sum(axis=1), geometry
+
+
+def braking_throttle(sigma, sigma_rate, geometry, valid, gains):
+    """The braking governor λ ∈ (0, 1] and its rate λ̇ (N, 1) (module docstring, "Braking governor").
+
+    Args:
+        sigma, sigma_rate: σ(z) and its rate (N, 2). geometry: ``(n, |Δ|, g, ġ, ṅ)`` of every body
+            (:func:`_barrier_field`). valid: Which bodies count (N, m). gains: :class:`AvoidanceGains` (its
+            ``braking_deceleration`` a not None).
+    """
+    normal, _, clearance, clearance_rate, normal_rate = geometry
+    delta = gains.braking_range
+    a = gains.braking_deceleration
+    floor = CLEARANCE_FLOOR * delta
+    g = np.maximum(clearance, floor)
+    g_rate = np.where(clearance > floor, clearance_rate, 0.0)
+    # χ(g): 1 up to D/2, a C¹ smoothstep down to 0 at D (D: braking_range)
+    t = np.clip(2.0 * g / delta - 1.0, 0.0, 1.0)
+    chi = 1.0 - 3.0 * t**2 + 2.0 * t**3
+    chi_rate = np.where((t > 0.0) & (t < 1.0), (-6.0 * t + 6.0 * t**2) * 2.0 / delta, 0.0) * g_rate
+    weight = chi / (a * g) ** 2  # χ / v_max⁴, v_max² = a g
+    weight_rate = chi_rate / (a * g) ** 2 - 2.0 * chi * g_rate / (a**2 * g**3)
+    k_e = gains.approach_rate
+    closing = k_e * np.sum(sigma[:, None, :] * normal, axis=-1)  # c_j = k_e σ·n_j > 0: the correction closes on j
+    closing_rate = k_e * (np.sum(sigma_rate[:, None, :] * normal, axis=-1) + np.sum(sigma[:, None, :] * normal_rate, axis=-1))
+    mask = np.asarray(valid, dtype=bool)
+    positive = np.where(mask, np.maximum(closing, 0.0), 0.0)
+    ratio = np.sum(weight * positive**4, axis=1)
+    ratio_rate = np.sum(weight_rate * positive**4 + 4.0 * weight * positive**3 * closing_rate, axis=1)
+    throttle = (1.0 + ratio) ** -0.25
+    throttle_rate = -0.25 * (1.0 + ratio) ** -1.25 * ratio_rate
+    return throttle[:, None], throttle_rate[:, None]
 
 
 def avoidance_terms(
@@ -288,12 +341,15 @@ def avoidance_terms(
     d, rate, radius = params.d, gains.approach_rate, gains.approach_radius
     theta = q[..., 2]
     p_dot = point_velocity(theta, nu, d)
-    potential, gradient, gradient_rate = _barrier_field(
+    potential, gradient, gradient_rate, geometry = _barrier_field(
         q[..., :2], p_dot, centres, centre_velocities, contact, valid, gains, detection
     )
     z = q[..., :2] - target + gradient
     z_rate = p_dot - target_velocity + gradient_rate
     saturated, saturated_rate = saturation(z, z_rate, radius)
+    if gains.braking_deceleration is not None:
+        throttle, throttle_rate = braking_throttle(saturated, saturated_rate, geometry, valid, gains)
+        saturated, saturated_rate = throttle * saturated, throttle * saturated_rate + throttle_rate * saturated
     wanted = target_velocity - rate * saturated
     wanted_rate = target_acceleration - rate * saturated_rate
     gamma, gamma_rate = momentum_shift(theta, nu[..., 1], wanted, wanted_rate, params)

@@ -86,6 +86,8 @@ class Args:
     """δ of the barrier (m)"""
     approach_radius: float = AvoidanceGains.approach_radius
     """ρ of the avoidance follower's σ (m): its speed relative to the formation is at most k_e ρ"""
+    braking_deceleration: float | None = AvoidanceGains.braking_deceleration
+    """a of the avoidance follower's braking governor (m/s²; None: no governor, the law before it)"""
     out: Path = Path("docs/results/avoidance")
     """folder of avoidance.json and avoidance.md"""
 
@@ -147,7 +149,9 @@ def markdown(rows: list[dict[str, Any]], free: list[dict[str, Any]], args: Args)
     lines = [
         f"`python experiments/avoidance.py --starts {args.starts}` (dt {list(args.dts)}, keep_slots "
         f"{args.keep_slots}, κ = {args.barrier_weight:g} m², δ = {args.detection_distance:g} m, ρ = "
-        f"{args.approach_radius:g} m): {args.starts} seeded collision-free starts per "
+        f"{args.approach_radius:g} m, braking deceleration "
+        f"{'none' if args.braking_deceleration is None else format(args.braking_deceleration, 'g') + ' m/s²'}): "
+        f"{args.starts} seeded collision-free starts per "
         f"row, {args.seconds:g} s episodes (narrow-passage: at most the layout's "
         f"{formation_v1.PASSAGE_SECONDS:g} s), the leader on its {LEADER_GAINS} PBC (it avoids nothing). "
         "Follower collision: a "
@@ -252,9 +256,12 @@ def main(argv: list[str] | None = None) -> None:
             barrier_weight=args.barrier_weight,
             detection_distance=args.detection_distance,
             approach_radius=args.approach_radius,
+            braking_deceleration=args.braking_deceleration,
         )
     except ValueError as error:
-        raise SystemExit(f"--barrier-weight, --detection-distance, --approach-radius: {error}") from None
+        raise SystemExit(
+            f"--barrier-weight, --detection-distance, --approach-radius, --braking-deceleration: {error}"
+        ) from None
 
     # seeding: start k of every row is reset(seed=k), k < starts (formation k of the row's vector env); the laws
     # and the leader's law are deterministic, so a row's numbers depend on nothing else

@@ -259,10 +259,13 @@ def test_with_obstacles_and_a_moving_leader_the_joint_storage_follows_its_balanc
             np.zeros_like(centres), contact, np.ones((2, 4), dtype=bool), GAINS, PARAMS,
         )  # fmt: skip
         y = states[1:, 3:] + gamma / sqrt_m
+        # w − ṗ* = −k_e λ σ(z) (λ the braking governor's factor, 1 without it), read off the law's own ν* = −γ/√M
+        wanted = point_velocity(states[1:, 2], -gamma / sqrt_m, PARAMS.d)
         sigma = z / np.sqrt(1 + np.sum(z * z, axis=-1, keepdims=True) / GAINS.approach_radius**2)
-        dissipation = np.einsum("ni,ij,nj->", y, damping, y) + GAINS.position_weight * GAINS.approach_rate * np.sum(
-            z * sigma
-        )
+        correction = wanted - velocity
+        throttle = -np.sum(correction * sigma, axis=-1) / (GAINS.approach_rate * np.sum(sigma * sigma, axis=-1))
+        np.testing.assert_allclose(correction, -GAINS.approach_rate * throttle[:, None] * sigma, atol=1e-9)
+        dissipation = np.einsum("ni,ij,nj->", y, damping, y) - GAINS.position_weight * np.sum(z * correction)
         offset = p[1:, None, :] - obstacles[None, :, :2]
         distance = np.hypot(offset[..., 0], offset[..., 1])
         first = barrier_derivatives(distance - RADIUS - obstacles[None, :, 2], GAINS)[1]
