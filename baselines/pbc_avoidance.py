@@ -47,6 +47,33 @@ Theorem 1's input (:mod:`baselines.theorem1`, paper eqs. (11)–(17)) with :math
 needs :math:`\ddot p^*_i` (the leader's acceleration) and :math:`\dot z_i = \dot e_i + \sum_j \nabla^2\beta_{ij}
 (\dot p_i - \dot c_j)`, i.e. the other bodies' velocities :math:`\dot c_j` (0 for obstacles).
 
+**Braking governor** (``AvoidanceGains.braking_deceleration`` a, default 0.5 m/s²; None: off, the law as first
+shipped). The barrier alone leaves the follower's speed towards a body at up to k_e ρ until the barrier's gradient
+outgrows the formation error, :math:`|\beta'(g)| > e_i^\top n_{ij}`: with |e| ≈ 5 m (a follower starting across
+the leader from its slot) that is g ≈ 0.5 m, less than the 0.8–1.7 m that braking 2 m/s needs at the input box's
+2.4–3 m/s² (the paper robot: :math:`u_{1,\max}/\tilde m = 100/33`, :math:`d\,u_{2,\max}/\tilde I = 1.2 \cdot 50/24.7`),
+so ν̇* leaves the box and the follower meets the body with its input saturated. The governor scales the
+kinematic correction by a factor λ ∈ (0, 1],
+
+.. math::
+
+    w_i = \dot p^*_i - k_e\,\lambda_i\,\sigma(z_i), \qquad
+    \lambda_i = \Bigl(1 + \sum_j \chi(g_{ij})\,\frac{(c_{ij}^+)^4}{(a\,g_{ij})^2}\Bigr)^{-1/4}, \qquad
+    c_{ij} = k_e\,\sigma(z_i)^\top n_{ij},
+
+where :math:`c_{ij}` is the speed at which the correction closes on body j and χ is 1 up to ``braking_range``/2
+(D, default 3 m, at most the env's ``sensing_radius``), a C¹ smoothstep to 0 at D: the correction's closing speed
+is at most :math:`\lambda c_{ij} \le v_{\max}(g_{ij}) = \sqrt{a\,g_{ij}}` wherever χ = 1, the speed from which
+deceleration a stops in half the gap (both robots of a pair brake). λ = 1 while nothing is approached (escape is
+never slowed) and at a slot (z = 0), so the formation's equilibria are unchanged. λ is C¹ in the positions, so
+ν* stays C¹ and ν̇* (its rate: :func:`braking_throttle`) bounded. **The storage argument is unchanged**: every
+balance below holds with :math:`k_e z^\top\sigma(z)` replaced by :math:`k_e\lambda\, z^\top\sigma(z) \ge 0`
+(any kinematic correction u with :math:`z^\top u \le 0` does). The governor shapes ν* only; the follower's
+actual velocity is ν* + ȳ, and ȳ is driven by the potential force :math:`-T^\top k_p z` (up to 20 N at a 5 m
+error), settling near :math:`|\bar y| \approx k_p|z|/C`: with the position follower's C = diag(20, 20) that is
+about 1 m/s, enough to bypass the governor, so the avoidance follower's default damping injection is
+C = diag(100, 100).
+
 **Energy balance of one follower.** As in Theorem 1 (J22 skew), :math:`\tfrac{d}{dt}\tfrac12\bar y^\top M\bar y =
 -\bar y^\top(C + R_{22})\bar y - k_p z_i^\top T\bar y_i`, and with :math:`\dot p_i = T\bar y_i + w_i`
 
@@ -196,8 +223,17 @@ class AvoidanceGains(PositionTrackingGains):
             slot and the formation's equilibria stay those of the leader-tracking law (default False: δ for every
             pair, the slot shifted where it lies within δ of the leader; the paper's stabilizing slots leave 0.15 m).
 
+        braking_deceleration: a (m/s²) of the braking governor (module docstring, "Braking governor"): the
+            correction's closing speed on a body within ``braking_range``/2 is at most √(a g); in (0, 1e3], or
+            None (no governor, λ = 1). Default 0.5 m/s², a fifth of the paper robot's smallest input-box
+            deceleration (2.4 m/s²), the rest left to the feed-forward and the model mismatch.
+        braking_range: D (m): the governor acts on bodies with g < D (fully up to D/2), in (0, 100]; it must not
+            exceed the env's ``sensing_radius`` (``for_env`` checks it, as for δ).
+
     ``approach_radius`` defaults to 2 m here (0.5 m in the position follower): the follower's speed relative to the
-    formation, which is also its escape speed from a body, is at most k_e ρ.
+    formation, which is also its escape speed from a body, is at most k_e ρ. ``damping_gain`` defaults to
+    diag(100, 100) here (20 in the position follower): the velocity error ȳ, driven by the potential force, stays
+    near k_p|z|/C, small enough that the governed ν* is the motion (module docstring).
     """
 
     approach_radius: float = 2.0
@@ -301,7 +337,9 @@ def braking_throttle(sigma, sigma_rate, geometry, valid, gains):
     weight_rate = chi_rate / (a * g) ** 2 - 2.0 * chi * g_rate / (a**2 * g**3)
     k_e = gains.approach_rate
     closing = k_e * np.sum(sigma[:, None, :] * normal, axis=-1)  # c_j = k_e σ·n_j > 0: the correction closes on j
-    closing_rate = k_e * (np.sum(sigma_rate[:, None, :] * normal, axis=-1) + np.sum(sigma[:, None, :] * normal_rate, axis=-1))
+    closing_rate = k_e * (
+        np.sum(sigma_rate[:, None, :] * normal, axis=-1) + np.sum(sigma[:, None, :] * normal_rate, axis=-1)
+    )
     mask = np.asarray(valid, dtype=bool)
     positive = np.where(mask, np.maximum(closing, 0.0), 0.0)
     ratio = np.sum(weight * positive**4, axis=1)

@@ -725,6 +725,11 @@ class PBCFormation:
                 f"avoidance_gains.detection_distance ({avoidance_gains.detection_distance} m) must not exceed "
                 f"the env's sensing_radius ({base.sensing_radius} m): beyond it a barrier would switch on at the edge"
             )
+        if avoidance_gains.braking_deceleration is not None and avoidance_gains.braking_range > base.sensing_radius:
+            raise ValueError(
+                f"avoidance_gains.braking_range ({avoidance_gains.braking_range} m) must not exceed the env's "
+                f"sensing_radius ({base.sensing_radius} m): beyond it the braking governor would switch on at the edge"
+            )
         if gains is not None:
             stabilizer_gains, tracker_gains = PBCStabilizer.preset(gains), PBCTracker.preset(gains)
         policy = cls(

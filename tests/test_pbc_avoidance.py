@@ -288,3 +288,90 @@ def test_with_obstacles_and_a_moving_leader_the_joint_storage_follows_its_balanc
     np.testing.assert_allclose(storages - storages[0], balance, atol=1e-6 * storages[0])
     assert np.max(np.abs(solution.y[16])) > 1e-6  # the obstacles' residual really acts here
     assert np.max(np.diff(storages)) > 1e-6 * storages[0]  # and S is not monotone: no guarantee is claimed here
+
+
+# --- the braking governor ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.inf, np.nan, 1e4, True, "1"])
+def test_braking_deceleration_is_validated(bad):
+    with pytest.raises(ValueError, match="braking_deceleration"):
+        AvoidanceGains(braking_deceleration=bad)
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.inf, 1e3])
+def test_braking_range_is_validated(bad):
+    with pytest.raises(ValueError, match="braking_range"):
+        AvoidanceGains(braking_range=bad)
+
+
+def test_unknown_gain_is_refused_by_name():
+    with pytest.raises(TypeError, match="braking_distance"):
+        AvoidanceGains(braking_distance=1.0)  # type: ignore[call-arg]
+
+
+def test_for_env_refuses_a_braking_range_beyond_the_sensing_radius():
+    env = formation_v1.parallel_env(mode="track", follower_observation="leader_state", sensing_radius=2.5)
+    with pytest.raises(ValueError, match="braking_range"):
+        PBCFormation.for_env(env, avoidance=True)
+    PBCFormation.for_env(env, avoidance=True, avoidance_gains=AvoidanceGains(braking_range=2.5))
+    PBCFormation.for_env(env, avoidance=True, avoidance_gains=AvoidanceGains(braking_deceleration=None))
+
+
+def _correction(gains, q, target, centres, contact):
+    """The law's kinematic correction w − ṗ* (target at rest) and z, one follower, bodies at rest."""
+    from baselines.pbc_avoidance import avoidance_terms
+
+    zeros = np.zeros((1, 2))
+    valid = np.ones(contact.shape, dtype=bool)
+    gamma, _, z, _, _ = avoidance_terms(
+        q, zeros, target, zeros, zeros, centres, np.zeros_like(centres), contact, valid, gains, PARAMS
+    )
+    sqrt_m = np.sqrt([PARAMS.mass_tilde, PARAMS.inertia_tilde])
+    return point_velocity(q[:, 2], -gamma / sqrt_m, PARAMS.d), z
+
+
+@pytest.mark.parametrize("gap", [0.05, 0.3, 0.8, 1.4])
+def test_the_governor_caps_the_closing_speed_and_never_slows_an_escape(gap):
+    """A body straight between the follower and its slot 6 m off: without the governor the correction closes on it
+    at about k_e ρ / √2; with it, at most √(a g) (the braking profile) wherever χ = 1 (g ≤ D/2). Slot and body
+    swapped (the follower escaping), the correction is the ungoverned one."""
+    governed, free = AvoidanceGains(), AvoidanceGains(braking_deceleration=None)
+    q = np.array([[0.0, 0.0, 0.3]])
+    centres = np.array([[[gap + 2 * RADIUS, 0.0]]])
+    contact = np.array([[2 * RADIUS]])
+    ahead = np.array([[6.0 + 2 * RADIUS, 0.5]])
+    w_free, z = _correction(free, q, ahead, centres, contact)
+    w_gov, _ = _correction(governed, q, ahead, centres, contact)
+    closing_free, closing_gov = w_free[0, 0], w_gov[0, 0]  # n = (−1, 0): closing = +x velocity
+    assert gap < 0.5 or z[0, 0] < 0  # from 0.8 m on the correction approaches: the cap below is exercised
+    if z[0, 0] < 0:  # the formation error still beats the barrier at this gap: the correction approaches
+        assert closing_free > np.sqrt(governed.braking_deceleration * gap)
+        assert 0 < closing_gov <= np.sqrt(governed.braking_deceleration * gap) * (1 + 1e-9)
+        np.testing.assert_allclose(w_gov / np.hypot(*w_gov.T), w_free / np.hypot(*w_free.T), atol=1e-12)  # λ scales
+    behind = np.array([[-6.0, 0.5]])
+    w_free, _ = _correction(free, q, behind, centres, contact)
+    w_gov, _ = _correction(governed, q, behind, centres, contact)
+    np.testing.assert_allclose(w_gov, w_free, atol=1e-12)
+
+
+# Crossing starts (formation_v1 layout "crossing", nominal, dt = 0.05) in which the law as first shipped (no
+# governor, C = diag(20, 20)) brought a follower into contact: with the leader (stabilize) or with the other
+# follower or the leader (track), first contact within 2.4 s (stabilize) and 6.3 s (track).
+CROSSING_COLLIDED = {"stabilize": [9, 12, 15], "track": [2, 9, 10, 11, 12, 13, 14]}
+
+
+@pytest.mark.parametrize("mode", ["stabilize", "track"])
+def test_crossing_starts_that_collided_before_no_longer_collide(mode):
+    from agents.formation.followers import formation_episodes
+
+    seeds = CROSSING_COLLIDED[mode]
+    kwargs = {"mode": mode, "layout": "crossing", "dt": 0.05, "follower_observation": "leader_state"}
+    old = AvoidanceGains(braking_deceleration=None, damping_gain=(20.0, 20.0))
+    before = formation_episodes(
+        None, kwargs | {"max_cycles": 160}, seeds, "tuned", version="v1", avoidance=True, avoidance_gains=old
+    )
+    assert all(before["collided"])  # the old law collides in each, within 8 s
+    after = formation_episodes(None, kwargs | {"max_cycles": 1200}, seeds, "tuned", version="v1", avoidance=True)
+    assert not any(after["collided"]) and min(after["min_clearance"]) > 0  # the default law in none, over 60 s
+    assert after["failures"] == 0
