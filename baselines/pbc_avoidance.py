@@ -147,22 +147,28 @@ relative position only, so the joint-storage argument is unchanged (with that pa
 
 **Measured** (``experiments/avoidance.py``, ``docs/results/avoidance``: 100 seeded collision-free starts per row,
 60 s (``narrow-passage``: the layout's 22 s), dt = 0.05 and 0.01, ``nominal`` and ``combined``, the leader on its
-tuned PBC, default gains κ = 0.1 m², δ = 2 m, ρ = 2 m). Episodes with a follower collision: none on ``paper`` and
-``heterogeneous``; ``narrow-passage`` none except 6 % under ``combined`` at dt = 0.05 (each an episode in which the
-leader itself lies against an obstacle for 22–50 steps); ``obstacle-field`` at most 3 % (starts with a body within
-about 0.1 m of another, the follower's input saturated from the first step); ``crossing`` 9–25 % in stabilize mode
-and 38–75 % in track mode (the follower's slot lies across the leader: it closes on the leader at up to k_e ρ while
-the barrier is weak next to the formation error, and meets it, or in a few episodes the other follower, with its
-input saturated, at dt = 0.01 too, so sampling is not the cause, nor, for the leader pair, the neighbour-velocity
-assumption). The leader, which avoids nothing, hits an obstacle in 25–59 % of the ``narrow-passage`` episodes at
-dt = 0.05 (none at dt = 0.01) and in 91–100 % of the ``obstacle-field`` ones; no ``narrow-passage`` episode fails.
-Free space (``paper``, nominal, episode mean of the formation error against the leader-tracking law's): track 0.98×
-at dt = 0.05, 1.06× at dt = 0.01; stabilize 11× (the barrier moves the slot, 0.15 m from the leader's body, to
-≈ 0.66 m off). Reduced runs (10–20 starts, dt = 0.05, with the paper-gain leader): with κ = 1 m², ρ = 1 m track
-``crossing`` drops to 0 % (``obstacle-field`` under ``combined``: 10 % in both modes) but the free-space formation
-error grows: 18× in stabilize, 1.8× in track; ``keep_slots=True`` gives 0.99× (track) and 0.83× (stabilize) in
-free space but collides in every stabilize ``crossing`` episode (δ = 0.15 m for the leader pair leaves no room to
-brake at the input limits). No setting tried meets both goals (0 collisions, 1.1×).
+tuned PBC, default gains κ = 0.1 m², δ = 2 m, ρ = 2 m, a = 0.5 m/s², D = 3 m, C = diag(100, 100)). Episodes with
+a follower collision: none on ``paper`` and ``heterogeneous``; ``crossing`` 0–3 % (stabilize: 2 % under
+``combined`` at dt = 0.05, else 0; track: 1 % nominal at dt = 0.01, 3 % ``combined`` at dt = 0.05, else 0; before
+the governor 9–25 % and 38–75 %); ``obstacle-field`` at most 3 % (1 % stabilize / 3 % track under ``combined`` at
+dt = 0.05, 1 % track ``combined`` at dt = 0.01; before: the same but 1 % also on track nominal at dt = 0.05):
+starts with a follower a few centimetres from an obstacle in a pocket between two, its input saturated from the
+first step (the barrier's force), bouncing between them on the heavier, delayed ``combined`` plant;
+``narrow-passage`` none except 13 % under ``combined`` at dt = 0.05 (6 % before the governor; episodes in which
+the leader, which avoids nothing, lies against an obstacle). Diagnosed before the governor (20 starts,
+``crossing``): every stabilize contact and about half the track ones are follower–leader, the rest
+follower–follower (the two followers crossing), first contact at 1.3–2.4 s (leader) and 5–6.3 s (followers);
+from g = 0.6 m to contact the follower's input is saturated in 90–100 % of the steps, it closes at 1.1–2.5 m/s
+(the leader contributes 0–0.5 m/s in stabilize mode), and dt = 0.01 collides as often as 0.05 (5–40 % vs
+15–35 %): the input box, not sampling and not the leader, is the cause. The governor alone (C = 20) left track
+``crossing`` at 20–25 %: the follower's actual velocity exceeded the governed ν* by ȳ ≈ k_p|z|/C ≈ 1 m/s; with
+C = diag(100, 100) it reached 0 % on 20 starts. Free space (``paper``, nominal, episode mean of the formation
+error against the leader-tracking law's): track 0.59× at dt = 0.05, 0.77× at dt = 0.01 (0.98× and 1.06× before);
+stabilize 11× (unchanged: the barrier moves the slot, 0.15 m from the leader's body, to ≈ 0.66 m off; the governor
+does not move equilibria). Reduced runs before the governor (10–20 starts, dt = 0.05, with the paper-gain leader):
+with κ = 1 m², ρ = 1 m track ``crossing`` drops to 0 % but the free-space formation error grows: 18× in
+stabilize, 1.8× in track; ``keep_slots=True`` gives 0.99× (track) and 0.83× (stabilize) in free space but collides
+in every stabilize ``crossing`` episode. No setting tried meets both goals (0 collisions, 1.1×).
 """
 
 from __future__ import annotations

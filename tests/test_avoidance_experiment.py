@@ -75,6 +75,8 @@ def test_a_batched_row_equals_the_single_env_loop(mode, layout, scenario, law):
     on the machine that wrote this; 1e-12 allows for other CPUs' reductions)."""
     script = _script()
     gains = AvoidanceGains()
+    if layout == "crossing":  # the law before the braking governor, which collides here: counts, not zeros
+        gains = AvoidanceGains(braking_deceleration=None, damping_gain=(20.0, 20.0))
     kwargs = script.env_kwargs(mode, layout, scenario, 0.05, 6.0)
     batched = script.configuration(kwargs, law, 3, gains)
     for seed in range(3):
