@@ -47,6 +47,33 @@ Theorem 1's input (:mod:`baselines.theorem1`, paper eqs. (11)–(17)) with :math
 needs :math:`\ddot p^*_i` (the leader's acceleration) and :math:`\dot z_i = \dot e_i + \sum_j \nabla^2\beta_{ij}
 (\dot p_i - \dot c_j)`, i.e. the other bodies' velocities :math:`\dot c_j` (0 for obstacles).
 
+**Braking governor** (``AvoidanceGains.braking_deceleration`` a, default 0.5 m/s²; None: off, the law as first
+shipped). The barrier alone leaves the follower's speed towards a body at up to k_e ρ until the barrier's gradient
+outgrows the formation error, :math:`|\beta'(g)| > e_i^\top n_{ij}`: with |e| ≈ 5 m (a follower starting across
+the leader from its slot) that is g ≈ 0.5 m, less than the 0.8–1.7 m that braking 2 m/s needs at the input box's
+2.4–3 m/s² (the paper robot: :math:`u_{1,\max}/\tilde m = 100/33`, :math:`d\,u_{2,\max}/\tilde I = 1.2 \cdot 50/24.7`),
+so ν̇* leaves the box and the follower meets the body with its input saturated. The governor scales the
+kinematic correction by a factor λ ∈ (0, 1],
+
+.. math::
+
+    w_i = \dot p^*_i - k_e\,\lambda_i\,\sigma(z_i), \qquad
+    \lambda_i = \Bigl(1 + \sum_j \chi(g_{ij})\,\frac{(c_{ij}^+)^4}{(a\,g_{ij})^2}\Bigr)^{-1/4}, \qquad
+    c_{ij} = k_e\,\sigma(z_i)^\top n_{ij},
+
+where :math:`c_{ij}` is the speed at which the correction closes on body j and χ is 1 up to ``braking_range``/2
+(D, default 3 m, at most the env's ``sensing_radius``), a C¹ smoothstep to 0 at D: the correction's closing speed
+is at most :math:`\lambda c_{ij} \le v_{\max}(g_{ij}) = \sqrt{a\,g_{ij}}` wherever χ = 1, the speed from which
+deceleration a stops in half the gap (both robots of a pair brake). λ = 1 while nothing is approached (escape is
+never slowed) and at a slot (z = 0), so the formation's equilibria are unchanged. λ is C¹ in the positions, so
+ν* stays C¹ and ν̇* (its rate: :func:`braking_throttle`) bounded. **The storage argument is unchanged**: every
+balance below holds with :math:`k_e z^\top\sigma(z)` replaced by :math:`k_e\lambda\, z^\top\sigma(z) \ge 0`
+(any kinematic correction u with :math:`z^\top u \le 0` does). The governor shapes ν* only; the follower's
+actual velocity is ν* + ȳ, and ȳ is driven by the potential force :math:`-T^\top k_p z` (up to 20 N at a 5 m
+error), settling near :math:`|\bar y| \approx k_p|z|/C`: with the position follower's C = diag(20, 20) that is
+about 1 m/s, enough to bypass the governor, so the avoidance follower's default damping injection is
+C = diag(100, 100).
+
 **Energy balance of one follower.** As in Theorem 1 (J22 skew), :math:`\tfrac{d}{dt}\tfrac12\bar y^\top M\bar y =
 -\bar y^\top(C + R_{22})\bar y - k_p z_i^\top T\bar y_i`, and with :math:`\dot p_i = T\bar y_i + w_i`
 
@@ -120,27 +147,33 @@ relative position only, so the joint-storage argument is unchanged (with that pa
 
 **Measured** (``experiments/avoidance.py``, ``docs/results/avoidance``: 100 seeded collision-free starts per row,
 60 s (``narrow-passage``: the layout's 22 s), dt = 0.05 and 0.01, ``nominal`` and ``combined``, the leader on its
-tuned PBC, default gains κ = 0.1 m², δ = 2 m, ρ = 2 m). Episodes with a follower collision: none on ``paper`` and
-``heterogeneous``; ``narrow-passage`` none except 6 % under ``combined`` at dt = 0.05 (each an episode in which the
-leader itself lies against an obstacle for 22–50 steps); ``obstacle-field`` at most 3 % (starts with a body within
-about 0.1 m of another, the follower's input saturated from the first step); ``crossing`` 9–25 % in stabilize mode
-and 38–75 % in track mode (the follower's slot lies across the leader: it closes on the leader at up to k_e ρ while
-the barrier is weak next to the formation error, and meets it, or in a few episodes the other follower, with its
-input saturated, at dt = 0.01 too, so sampling is not the cause, nor, for the leader pair, the neighbour-velocity
-assumption). The leader, which avoids nothing, hits an obstacle in 25–59 % of the ``narrow-passage`` episodes at
-dt = 0.05 (none at dt = 0.01) and in 91–100 % of the ``obstacle-field`` ones; no ``narrow-passage`` episode fails.
-Free space (``paper``, nominal, episode mean of the formation error against the leader-tracking law's): track 0.98×
-at dt = 0.05, 1.06× at dt = 0.01; stabilize 11× (the barrier moves the slot, 0.15 m from the leader's body, to
-≈ 0.66 m off). Reduced runs (10–20 starts, dt = 0.05, with the paper-gain leader): with κ = 1 m², ρ = 1 m track
-``crossing`` drops to 0 % (``obstacle-field`` under ``combined``: 10 % in both modes) but the free-space formation
-error grows: 18× in stabilize, 1.8× in track; ``keep_slots=True`` gives 0.99× (track) and 0.83× (stabilize) in
-free space but collides in every stabilize ``crossing`` episode (δ = 0.15 m for the leader pair leaves no room to
-brake at the input limits). No setting tried meets both goals (0 collisions, 1.1×).
+tuned PBC, default gains κ = 0.1 m², δ = 2 m, ρ = 2 m, a = 0.5 m/s², D = 3 m, C = diag(100, 100)). Episodes with
+a follower collision: none on ``paper`` and ``heterogeneous``; ``crossing`` 0–3 % (stabilize: 2 % under
+``combined`` at dt = 0.05, else 0; track: 1 % nominal at dt = 0.01, 3 % ``combined`` at dt = 0.05, else 0; before
+the governor 9–25 % and 38–75 %); ``obstacle-field`` at most 3 % (1 % stabilize / 3 % track under ``combined`` at
+dt = 0.05, 1 % track ``combined`` at dt = 0.01; before: the same but 1 % also on track nominal at dt = 0.05):
+starts with a follower a few centimetres from an obstacle in a pocket between two, its input saturated from the
+first step (the barrier's force), bouncing between them on the heavier, delayed ``combined`` plant;
+``narrow-passage`` none except 13 % under ``combined`` at dt = 0.05 (6 % before the governor; episodes in which
+the leader, which avoids nothing, lies against an obstacle). Diagnosed before the governor (20 starts,
+``crossing``): every stabilize contact and about half the track ones are follower–leader, the rest
+follower–follower (the two followers crossing), first contact at 1.3–2.4 s (leader) and 5–6.3 s (followers);
+from g = 0.6 m to contact the follower's input is saturated in 90–100 % of the steps, it closes at 1.1–2.5 m/s
+(the leader contributes 0–0.5 m/s in stabilize mode), and dt = 0.01 collides as often as 0.05 (5–40 % vs
+15–35 %): the input box, not sampling and not the leader, is the cause. The governor alone (C = 20) left track
+``crossing`` at 20–25 %: the follower's actual velocity exceeded the governed ν* by ȳ ≈ k_p|z|/C ≈ 1 m/s; with
+C = diag(100, 100) it reached 0 % on 20 starts. Free space (``paper``, nominal, episode mean of the formation
+error against the leader-tracking law's): track 0.59× at dt = 0.05, 0.77× at dt = 0.01 (0.98× and 1.06× before);
+stabilize 11× (unchanged: the barrier moves the slot, 0.15 m from the leader's body, to ≈ 0.66 m off; the governor
+does not move equilibria). Reduced runs before the governor (10–20 starts, dt = 0.05, with the paper-gain leader):
+with κ = 1 m², ρ = 1 m track ``crossing`` drops to 0 % but the free-space formation error grows: 18× in
+stabilize, 1.8× in track; ``keep_slots=True`` gives 0.99× (track) and 0.83× (stabilize) in free space but collides
+in every stabilize ``crossing`` episode. No setting tried meets both goals (0 collisions, 1.1×).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -179,6 +212,8 @@ LEADER_MATCH = 1e-2
 #: Largest detection distance (m) and barrier weight (m²) accepted.
 MAX_DETECTION_DISTANCE = 100.0
 MAX_BARRIER_WEIGHT = 1e6
+#: Largest braking deceleration (m/s²) accepted.
+MAX_BRAKING_DECELERATION = 1e3
 
 
 @dataclass(frozen=True)
@@ -194,18 +229,45 @@ class AvoidanceGains(PositionTrackingGains):
             slot and the formation's equilibria stay those of the leader-tracking law (default False: δ for every
             pair, the slot shifted where it lies within δ of the leader; the paper's stabilizing slots leave 0.15 m).
 
+        braking_deceleration: a (m/s²) of the braking governor (module docstring, "Braking governor"): the
+            correction's closing speed on a body within ``braking_range``/2 is at most √(a g); in (0, 1e3], or
+            None (no governor, λ = 1). Default 0.5 m/s², a fifth of the paper robot's smallest input-box
+            deceleration (2.4 m/s²), the rest left to the feed-forward and the model mismatch.
+        braking_range: D (m): the governor acts on bodies with g < D (fully up to D/2), in (0, 100]; it must not
+            exceed the env's ``sensing_radius`` (``for_env`` checks it, as for δ).
+
     ``approach_radius`` defaults to 2 m here (0.5 m in the position follower): the follower's speed relative to the
-    formation, which is also its escape speed from a body, is at most k_e ρ.
+    formation, which is also its escape speed from a body, is at most k_e ρ. ``damping_gain`` defaults to
+    diag(100, 100) here (20 in the position follower): the velocity error ȳ, driven by the potential force, stays
+    near k_p|z|/C, small enough that the governed ν* is the motion (module docstring).
     """
 
     approach_radius: float = 2.0
+    damping_gain: tuple = field(default=(100.0, 100.0))
     barrier_weight: float = 0.1
     detection_distance: float = 2.0
     keep_slots: bool = False
+    braking_deceleration: float | None = 0.5
+    braking_range: float = 3.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name, high in (("barrier_weight", MAX_BARRIER_WEIGHT), ("detection_distance", MAX_DETECTION_DISTANCE)):
+        braking = self.braking_deceleration
+        if braking is not None and not (
+            isinstance(braking, int | float | np.floating)
+            and not isinstance(braking, bool)
+            and np.isfinite(braking)
+            and 0.0 < braking <= MAX_BRAKING_DECELERATION
+        ):
+            raise ValueError(
+                f"AvoidanceGains.braking_deceleration must be None (no braking governor) or lie in "
+                f"(0, {MAX_BRAKING_DECELERATION:g}] m/s², got {braking!r}"
+            )
+        for name, high in (
+            ("barrier_weight", MAX_BARRIER_WEIGHT),
+            ("detection_distance", MAX_DETECTION_DISTANCE),
+            ("braking_range", MAX_DETECTION_DISTANCE),
+        ):
             value = getattr(self, name)
             if not (isinstance(value, int | float | np.floating) and np.isfinite(value) and 0.0 < value <= high):
                 raise ValueError(f"AvoidanceGains.{name} must lie in (0, {high:g}], got {value!r}")
@@ -255,7 +317,42 @@ def _barrier_field(p, p_dot, centres, centre_velocities, contact, valid, gains, 
     along = np.sum(normal * relative, axis=-1, keepdims=True)
     # ∇²β (ṗ_i − ċ_j) = β'' n (nᵀ ṙ) + β'/|Δ| (ṙ − n (nᵀ ṙ))
     rate = second[..., None] * normal * along + (first / distance)[..., None] * (relative - normal * along)
-    return value.sum(axis=1), gradient, rate.sum(axis=1)
+    geometry = (normal, distance, distance - contact, along[..., 0], (relative - normal * along) / distance[..., None])
+    return value.sum(axis=1), gradient, rate.sum(axis=1), geometry
+
+
+def braking_throttle(sigma, sigma_rate, geometry, valid, gains):
+    """The braking governor λ ∈ (0, 1] and its rate λ̇ (N, 1) (module docstring, "Braking governor").
+
+    Args:
+        sigma, sigma_rate: σ(z) and its rate (N, 2). geometry: ``(n, |Δ|, g, ġ, ṅ)`` of every body
+            (:func:`_barrier_field`). valid: Which bodies count (N, m). gains: :class:`AvoidanceGains` (its
+            ``braking_deceleration`` a not None).
+    """
+    normal, _, clearance, clearance_rate, normal_rate = geometry
+    delta = gains.braking_range
+    a = gains.braking_deceleration
+    floor = CLEARANCE_FLOOR * delta
+    g = np.maximum(clearance, floor)
+    g_rate = np.where(clearance > floor, clearance_rate, 0.0)
+    # χ(g): 1 up to D/2, a C¹ smoothstep down to 0 at D (D: braking_range)
+    t = np.clip(2.0 * g / delta - 1.0, 0.0, 1.0)
+    chi = 1.0 - 3.0 * t**2 + 2.0 * t**3
+    chi_rate = np.where((t > 0.0) & (t < 1.0), (-6.0 * t + 6.0 * t**2) * 2.0 / delta, 0.0) * g_rate
+    weight = chi / (a * g) ** 2  # χ / v_max⁴, v_max² = a g
+    weight_rate = chi_rate / (a * g) ** 2 - 2.0 * chi * g_rate / (a**2 * g**3)
+    k_e = gains.approach_rate
+    closing = k_e * np.sum(sigma[:, None, :] * normal, axis=-1)  # c_j = k_e σ·n_j > 0: the correction closes on j
+    closing_rate = k_e * (
+        np.sum(sigma_rate[:, None, :] * normal, axis=-1) + np.sum(sigma[:, None, :] * normal_rate, axis=-1)
+    )
+    mask = np.asarray(valid, dtype=bool)
+    positive = np.where(mask, np.maximum(closing, 0.0), 0.0)
+    ratio = np.sum(weight * positive**4, axis=1)
+    ratio_rate = np.sum(weight_rate * positive**4 + 4.0 * weight * positive**3 * closing_rate, axis=1)
+    throttle = (1.0 + ratio) ** -0.25
+    throttle_rate = -0.25 * (1.0 + ratio) ** -1.25 * ratio_rate
+    return throttle[:, None], throttle_rate[:, None]
 
 
 def avoidance_terms(
@@ -288,12 +385,15 @@ def avoidance_terms(
     d, rate, radius = params.d, gains.approach_rate, gains.approach_radius
     theta = q[..., 2]
     p_dot = point_velocity(theta, nu, d)
-    potential, gradient, gradient_rate = _barrier_field(
+    potential, gradient, gradient_rate, geometry = _barrier_field(
         q[..., :2], p_dot, centres, centre_velocities, contact, valid, gains, detection
     )
     z = q[..., :2] - target + gradient
     z_rate = p_dot - target_velocity + gradient_rate
     saturated, saturated_rate = saturation(z, z_rate, radius)
+    if gains.braking_deceleration is not None:
+        throttle, throttle_rate = braking_throttle(saturated, saturated_rate, geometry, valid, gains)
+        saturated, saturated_rate = throttle * saturated, throttle * saturated_rate + throttle_rate * saturated
     wanted = target_velocity - rate * saturated
     wanted_rate = target_acceleration - rate * saturated_rate
     gamma, gamma_rate = momentum_shift(theta, nu[..., 1], wanted, wanted_rate, params)
