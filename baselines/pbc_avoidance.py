@@ -122,7 +122,37 @@ The last term is the barrier's rate along the *feed-forward*: it is ≤ 0 unless
   by another body's (a follower squeezed between two bodies, or between a body and its target, has no such
   bound): a sufficient *local* condition, not a proof. The leader itself is not covered: it follows its own law
   (:class:`~baselines.pbc_stabilizer.PBCStabilizer` / :class:`~baselines.pbc_tracker.PBCTracker`) and avoids
-  nothing, so a reference through an obstacle collides the leader; only the followers avoid.
+  nothing, so a reference through an obstacle collides the leader; only the followers avoid (unless the leader
+  runs :class:`AvoidanceLeader`, below).
+
+**An avoiding leader** (opt-in: :class:`AvoidanceLeader`, ``PBCFormation.for_env(env, avoidance=True,
+leader_avoidance=True)``). The leader runs the same law with its own target and the obstacles only: its target
+point is the reference's, :math:`p^*_L = p_d(t)` with :math:`\dot p^*_L = T(\theta_d)\nu_d` and
+:math:`\ddot p^*_L = T'(\theta_d)\omega_d\nu_d + T(\theta_d)\dot\nu_d` (track mode: the reference pose,
+velocity and acceleration of the leader's own observation, as :class:`~baselines.pbc_tracker.PBCTracker` reads
+them), or the goal :math:`p^*_L = 0` at rest (stabilize mode; only the position is stabilized, the heading is
+left free: the point law has no Brockett obstruction because the heading is not part of its target), and
+:math:`\Phi_L = \sum_k \beta(g_{Lk})` over the static obstacles k (the followers already take full responsibility
+for every leader–follower pair, so the leader ignores them and the joint-storage argument above is untouched: it
+holds for every leader motion). The leader's observation (formation_v0's single-robot observation) has no
+sensing block; the obstacles are the env's static layout (``obstacle_array``: fixed or drawn at reset, then
+static), known in advance like the reference path, and the leader reads all of them from the env (none is
+hidden by ``sensing_radius`` or ``max_obstacles``; β is 0 beyond δ anyway). Its balance is the single follower's
+with :math:`\dot c_k = 0`:
+
+.. math::
+
+    \frac{d\hat H_L}{dt} = -\bar y_L^\top(C + R_{22})\bar y_L - k_pk_e\lambda_L\, z_L^\top\sigma(z_L)
+        + k_p\sum_k \beta'(g_{Lk})\, n_{Lk}^\top \dot p_d .
+
+In stabilize mode (:math:`\dot p_d = 0`) Ĥ_L is a storage function and the leader never touches an obstacle from
+a collision-free start (the "static obstacles, target at rest" case). In track mode the reference moves and the
+same residual as the followers' remains (positive while the reference carries the target towards an obstacle,
+unbounded as the gap closes): no guarantee, only the local condition :math:`|\dot p_d| < k_e\rho` of the
+followers' case; a reference *through* an obstacle makes the leader stop short of it and go around (or stall
+against it where the obstacle's gradient and the target's pull are collinear). The leader's tracking of its
+reference is the point law's, not the tuned tracker's: the price is measured (``experiments/avoidance.py
+--leader-avoidance``).
 
 What it assumes, as :mod:`baselines.pbc_position_follower`: the nominal model (M, d, R22 compensated), the
 leader's acceleration and every sensed body's velocity known, continuous time, and no saturation of u (the
@@ -173,6 +203,7 @@ in every stabilize ``crossing`` episode. No setting tried meets both goals (0 co
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -191,6 +222,7 @@ from baselines.theorem1 import passive_output, passivity_based_input, storage_fu
 from pbc_envs import formation_v0, formation_v1, tasks
 from pbc_envs.dynamics import RobotParams
 from pbc_envs.robot_tasks import ACTION_LIMITS
+from pbc_envs.tasks import split_stabilize_observation, split_track_observation
 
 __all__ = [
     "AvoidanceGains",
@@ -203,6 +235,7 @@ __all__ = [
     "avoidance_output",
     "pair_barrier",
     "AvoidanceFollower",
+    "AvoidanceLeader",
 ]
 
 #: Clearances are floored at this fraction of δ (an overlapping body gives a large but finite barrier).
@@ -580,3 +613,89 @@ class AvoidanceFollower(ObservationPolicy):
     def output(self, observation: NDArray) -> NDArray[np.float64]:
         (q, nu, target, velocity, _, centres, _, contact, valid), detection = self.split(observation)
         return avoidance_output(q, nu, target, velocity, centres, contact, valid, self.gains, self.params, detection)
+
+
+class AvoidanceLeader(ObservationPolicy):
+    """The avoidance law as the leader's: its reference point (or the origin) as the target, the env's static
+    obstacles as the bodies (module docstring, "An avoiding leader").
+
+    Args:
+        mode: The env's mode (``"track"``: the target is the reference of the leader's observation; ``"stabilize"``:
+            the origin, at rest).
+        obstacles: The obstacles ``(x, y, ρ)``: an array (k, 3) shared by every observation row, (N, k, 3) one per
+            row (a vector env's formations), or a callable returning either (read at every call: seeded obstacles
+            change at reset). :meth:`baselines.pbc_formation.PBCFormation.for_env` binds the env's
+            ``obstacle_array``; a vector env's ``obstacles`` are bound with ``functools.partial(getattr, envs,
+            "obstacles")``.
+        radius: The leader's body radius (m).
+        params, action_limits, gains, nominal_damping: As :class:`AvoidanceFollower`.
+
+    The observation is the leader's own (formation_v0's single-robot observation: 20 entries in track mode, 8 in
+    stabilize mode).
+    """
+
+    gains_class = AvoidanceGains
+
+    def __init__(
+        self,
+        mode: str,
+        obstacles: ArrayLike | Callable[[], ArrayLike],
+        radius: float,
+        params: RobotParams | None = None,
+        action_limits: ArrayLike = ACTION_LIMITS,
+        gains: AvoidanceGains | None = None,
+        nominal_damping: ArrayLike = 0.0,
+    ) -> None:
+        super().__init__(params, action_limits, gains, nominal_damping)
+        if mode not in formation_v0.MODES:
+            raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
+        if not (isinstance(radius, int | float | np.floating) and np.isfinite(radius) and radius > 0):
+            raise ValueError(f"radius must be a finite leader body radius > 0 (m), got {radius!r}")
+        if not callable(obstacles):
+            obstacles = formation_v1.validate_obstacles(obstacles) if np.ndim(obstacles) != 3 else obstacles
+        self.mode = mode
+        self.obstacles = obstacles
+        self.radius = float(radius)
+        self.observation_dim = tasks.TRACK_OBS_DIM if mode == "track" else tasks.STABILIZE_OBS_DIM
+
+    def obstacle_rows(self, n: int) -> NDArray[np.float64]:
+        """The obstacles of each of n observation rows, (n, k, 3)."""
+        rows = np.asarray(self.obstacles() if callable(self.obstacles) else self.obstacles, dtype=np.float64)
+        if rows.ndim == 2 and rows.shape[-1] == 3:
+            return np.broadcast_to(rows, (n,) + rows.shape)
+        if rows.ndim == 3 and rows.shape[0] == n and rows.shape[-1] == 3:
+            return rows
+        raise ValueError(
+            f"AvoidanceLeader.obstacles must give (k, 3) or ({n}, k, 3) rows (x, y, radius) for {n} observations, "
+            f"got shape {rows.shape}"
+        )
+
+    def split(self, observation: NDArray):
+        """``(q, ν, p*, ṗ*, p̈*, centres, velocities, contact, valid)`` of a batch of leader observations: the
+        arguments of :func:`avoidance_input`."""
+        obs = np.asarray(observation, dtype=np.float64)
+        d = self.params.d
+        if self.mode == "track":
+            q, nu, q_d, nu_d, nu_dot_d = split_track_observation(obs)
+            target = q_d[:, :2]
+            velocity = point_velocity(q_d[:, 2], nu_d, d)
+            acceleration = point_acceleration(q_d[:, 2], nu_d, nu_dot_d, d)
+        else:
+            q, nu, _, _ = split_stabilize_observation(obs)
+            target = velocity = acceleration = np.zeros((len(obs), 2))
+        rows = self.obstacle_rows(len(obs))
+        centres = rows[..., :2]
+        contact = rows[..., 2] + self.radius
+        valid = np.ones(contact.shape, dtype=bool)
+        return q, nu, target, velocity, acceleration, centres, np.zeros_like(centres), contact, valid
+
+    def control(self, observation: NDArray) -> NDArray[np.float64]:
+        return avoidance_input(*self.split(observation), self.gains, self.params, self.nominal_damping)
+
+    def storage(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, target, velocity, _, centres, _, contact, valid = self.split(observation)
+        return avoidance_storage(q, nu, target, velocity, centres, contact, valid, self.gains, self.params)
+
+    def output(self, observation: NDArray) -> NDArray[np.float64]:
+        q, nu, target, velocity, _, centres, _, contact, valid = self.split(observation)
+        return avoidance_output(q, nu, target, velocity, centres, contact, valid, self.gains, self.params)

@@ -72,7 +72,9 @@ under its last input: one control period old in the env, exact in the continuous
 
 **Followers that avoid collisions** (``PBCFormation.for_env(env, avoidance=True)`` on a
 :mod:`pbc_envs.formation_v1` env): the leader-tracking law with barrier potentials of the sensed robots and obstacles
-added to its potential, :class:`baselines.pbc_avoidance.AvoidanceFollower` (derivation and guarantees there).
+added to its potential, :class:`baselines.pbc_avoidance.AvoidanceFollower` (derivation and guarantees there);
+with ``leader_avoidance=True`` the leader too runs that law, on its reference and the static obstacles
+(:class:`baselines.pbc_avoidance.AvoidanceLeader`).
 
 **Followers on the leader's shifted pose** (``follower_law="leader-pose-tracking"``, the first route tried). A
 translation of
@@ -117,12 +119,13 @@ policy over follower observation batches (:meth:`PBCFormation.predict`).
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from baselines.pbc_avoidance import AvoidanceFollower, AvoidanceGains
+from baselines.pbc_avoidance import AvoidanceFollower, AvoidanceGains, AvoidanceLeader
 from baselines.pbc_position_follower import (
     PositionTrackingGains,
     point_acceleration,
@@ -655,6 +658,7 @@ class PBCFormation:
         sampled_data: bool = False,
         avoidance: bool = False,
         avoidance_gains: AvoidanceGains | None = None,
+        leader_avoidance: bool = False,
     ) -> PBCFormation:
         """Build from a formation env: its mode, nominal parameters, action limits, phase frequency and follower
         observations (the ``"leader-*"`` laws refuse an env without ``follower_observation=
@@ -674,12 +678,36 @@ class PBCFormation:
         :class:`~baselines.pbc_avoidance.AvoidanceGains`; its δ must not exceed the env's ``sensing_radius``), on
         the full v1 observation; ``follower_law`` must be ``"paper"`` (the default, replaced) or
         ``"leader-tracking"``, and ``sampled_data`` is refused (the law is emulated at the env's dt).
+
+        ``leader_avoidance=True`` (only with ``avoidance=True``; default False: the leader on its PBC, which avoids
+        nothing): the leader runs :class:`baselines.pbc_avoidance.AvoidanceLeader` instead, the same avoidance law
+        with the reference point (track) or the origin (stabilize) as its target and the env's static obstacles
+        (its ``obstacle_array``, read at every call) as its bodies, on the same ``avoidance_gains``; ``gains``,
+        ``stabilizer_gains`` and ``tracker_gains`` then set nothing of the leader.
         """
         base = _formation_base(env)
+        if not isinstance(leader_avoidance, bool):
+            raise TypeError(f"leader_avoidance must be a bool, got {leader_avoidance!r}")
+        if leader_avoidance and not avoidance:
+            raise ValueError(
+                "leader_avoidance=True needs avoidance=True (the leader runs the avoidance followers' law on the "
+                "obstacles; the followers must avoid the leader)"
+            )
         if avoidance:
-            return cls._avoiding(
+            policy = cls._avoiding(
                 base, stabilizer_gains, tracker_gains, gains, follower_law, sampled_data, avoidance_gains
             )
+            if leader_avoidance:
+                policy.leader = AvoidanceLeader(
+                    base.mode,
+                    functools.partial(getattr, base, "obstacle_array"),
+                    float(base.robot_radii[0]),
+                    base.nominal_params,
+                    tuple(base.action_limits),
+                    policy.follower.gains,
+                    base.nominal_damping,
+                )
+            return policy
         if gains is not None:
             stabilizer_gains, tracker_gains = PBCStabilizer.preset(gains), PBCTracker.preset(gains)
             follower_gains = (

@@ -37,6 +37,16 @@ goal: the ratio of the episode means within 1.1).
     python experiments/avoidance.py --starts 20 --dts 0.05 --out /tmp/avoidance
 
 Writes ``<out>/avoidance.json`` and ``<out>/avoidance.md`` after every row (a cut-short run keeps what it measured).
+
+``--leader-avoidance`` (default off: the table above, unchanged): every configuration of the avoidance law runs
+twice, beside the leader on its tuned PBC (``leader: pbc``, which avoids nothing) and beside the leader running the
+avoidance law itself (``leader: avoidance``, ``PBCFormation.for_env(env, avoidance=True, leader_avoidance=True)``,
+:class:`baselines.pbc_avoidance.AvoidanceLeader`: its reference point as target, the env's static obstacles as
+bodies), and the table gains a ``leader`` column and the leader's mean distance to its reference point
+(``leader_error``: |p_L − p_d| over the episode's steps, m; stabilize: to the origin); only ``--laws avoidance``::
+
+    python experiments/avoidance.py --leader-avoidance --layouts obstacle-field narrow-passage --laws avoidance \
+        --dts 0.05 --out docs/results/avoidance-leader
 """
 
 from __future__ import annotations
@@ -90,6 +100,9 @@ class Args:
     """a of the avoidance follower's braking governor (m/s²; None: no governor, the law before it)"""
     out: Path = Path("docs/results/avoidance")
     """folder of avoidance.json and avoidance.md"""
+    leader_avoidance: bool = False
+    """also run every configuration with the leader on the avoidance law (``AvoidanceLeader``), beside its PBC;
+    adds the ``leader`` and leader-error columns (needs ``--laws avoidance``)"""
 
 
 def env_kwargs(mode: str, layout: str, scenario: str, dt: float, seconds: float) -> dict[str, Any]:
@@ -103,16 +116,25 @@ def env_kwargs(mode: str, layout: str, scenario: str, dt: float, seconds: float)
     return kwargs
 
 
-def configuration(kwargs: dict[str, Any], law: str, starts: int, gains: AvoidanceGains) -> dict[str, list[Any]]:
+def configuration(
+    kwargs: dict[str, Any], law: str, starts: int, gains: AvoidanceGains, leader: str | None = None
+) -> dict[str, list[Any]]:
     """One episode per start (seeds 0 … starts − 1) of ``law``, all starts in one batched vector env: per start
     (one list entry each) follower collision steps, leader–obstacle steps, smallest follower clearance, start
-    clearance, formation errors (episode mean, final, RMSE), steps and whether a failure ended the episode."""
+    clearance, formation errors (episode mean, final, RMSE), steps and whether a failure ended the episode.
+
+    ``leader``: None (the shipped table: the leader on its PBC), or ``"pbc"`` / ``"avoidance"`` (``--leader-avoidance``:
+    the leader on its PBC or on :class:`~baselines.pbc_avoidance.AvoidanceLeader`; ``law`` must be ``"avoidance"``),
+    which also records the leader's error to its reference point (``leader_error``)."""
     seeds = list(range(starts))
     if law == "avoidance":
-        run = formation_episodes(None, kwargs, seeds, LEADER_GAINS, version="v1", avoidance=True, avoidance_gains=gains)
+        options = {"leader_avoidance": True} if leader == "avoidance" else {}
+        run = formation_episodes(
+            None, kwargs, seeds, LEADER_GAINS, version="v1", avoidance=True, avoidance_gains=gains, **options
+        )
     else:
         run = formation_episodes(None, kwargs, seeds, LEADER_GAINS, version="v1", follower_law=law)
-    return {
+    episodes = {
         "follower_steps": run["collision_steps"],
         "leader_obstacle_steps": run["leader_obstacle_steps"],
         "min_follower_clearance": run["min_clearance"],
@@ -123,6 +145,9 @@ def configuration(kwargs: dict[str, Any], law: str, starts: int, gains: Avoidanc
         "steps": run["steps"],
         "failed": run["failed"],
     }
+    if leader is not None:
+        episodes["leader_error"] = run["leader_error"]
+    return episodes
 
 
 def summarize(episodes: dict[str, list[Any]]) -> dict[str, Any]:
@@ -142,7 +167,7 @@ def summarize(episodes: dict[str, list[Any]]) -> dict[str, Any]:
         "rmse": float(np.mean(column["rmse"])),
         "failures": int(np.sum(column["failed"])),
         "truncated_early": int(np.sum(column["steps"] < column["steps"].max())),
-    }
+    } | ({"leader_error": float(np.mean(column["leader_error"]))} if "leader_error" in column else {})
 
 
 def markdown(rows: list[dict[str, Any]], free: list[dict[str, Any]], args: Args) -> str:
@@ -190,6 +215,38 @@ def markdown(rows: list[dict[str, Any]], free: list[dict[str, Any]], args: Args)
     return "\n".join(lines) + "\n"
 
 
+def leader_markdown(rows: list[dict[str, Any]], args: Args) -> str:
+    """The ``--leader-avoidance`` table: each configuration beside the leader on its PBC and on the avoidance law."""
+    lines = [
+        f"`python experiments/avoidance.py --leader-avoidance --starts {args.starts} --layouts "
+        f"{' '.join(args.layouts)} --laws avoidance --dts {' '.join(format(dt, 'g') for dt in args.dts)}` "
+        f"(scenarios {list(args.scenarios)}, keep_slots {args.keep_slots}, κ = {args.barrier_weight:g} m², "
+        f"δ = {args.detection_distance:g} m, ρ = {args.approach_radius:g} m, braking deceleration "
+        f"{'none' if args.braking_deceleration is None else format(args.braking_deceleration, 'g') + ' m/s²'}): "
+        f"{args.starts} seeded collision-free starts per row, {args.seconds:g} s episodes (narrow-passage: at most "
+        f"the layout's {formation_v1.PASSAGE_SECONDS:g} s), the followers on the avoidance PBC. Leader `pbc`: its "
+        f"{LEADER_GAINS} PBC (it avoids nothing); `avoidance`: the avoidance law on its reference point and the "
+        "static obstacles (`leader_avoidance=True`). Leader error: its distance |p_L − p_d| to the reference point "
+        "(stabilize: to the origin), mean over the episode's steps and the starts; formation error: the followers' "
+        "|p_i − p_L − r_i|, likewise. Clearances as in the avoidance table.",
+        "",
+        "| mode | layout | scenario | dt (s) | leader | episodes with a leader–obstacle collision | episodes with a "
+        "follower collision | follower collision steps / episode | median min follower clearance (m) | min (m) "
+        "| start (m) | leader error (m) | formation error (m) | ended early |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        s = row["summary"]
+        lines.append(
+            f"| {row['mode']} | {row['layout']} | {row['scenario']} | {row['dt']:g} | {row['leader']} | "
+            f"{s['leader_obstacle_share']:.0%} | {s['follower_collision_share']:.0%} | "
+            f"{s['follower_collision_steps_per_episode']:.1f} | {s['median_min_follower_clearance']:.3f} | "
+            f"{s['min_min_follower_clearance']:.3f} | {s['min_start_clearance']:.3f} | {s['leader_error']:.3f} | "
+            f"{s['mean_formation_error']:.3f} | {s['failures']}/{s['episodes']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def free_space(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The free-space rows: avoidance against leader-tracking on the paper layout, nominal, per mode and dt."""
     free = []
@@ -225,7 +282,7 @@ def write(args: Args, rows: list[dict[str, Any]], began: float) -> str:
     payload = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(args).items()}}
     payload |= {"rows": rows, "free_space": free, "seconds_taken": time.time() - began}
     atomic_write_text(args.out / "avoidance.json", json.dumps(payload, indent=1))
-    text = markdown(rows, free, args)
+    text = leader_markdown(rows, args) if args.leader_avoidance else markdown(rows, free, args)
     atomic_write_text(args.out / "avoidance.md", text)
     return text
 
@@ -239,6 +296,11 @@ def check(args: Args) -> None:
     ):
         if not values or not set(values) <= set(allowed):
             raise SystemExit(f"{name} must be among {list(allowed)}, got {list(values)}")
+    if args.leader_avoidance and tuple(args.laws) != ("avoidance",):
+        raise SystemExit(
+            f"--leader-avoidance runs the avoidance followers beside both leaders: it needs --laws avoidance, "
+            f"got {list(args.laws)}"
+        )
     if args.starts < 1:
         raise SystemExit(f"--starts must be >= 1, got {args.starts}")
     if not args.seconds > 0 or not args.dts or not all(dt > 0 for dt in args.dts):
@@ -267,6 +329,7 @@ def main(argv: list[str] | None = None) -> None:
     # and the leader's law are deterministic, so a row's numbers depend on nothing else
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
+    leaders: tuple[str | None, ...] = ("pbc", "avoidance") if args.leader_avoidance else (None,)
     began = time.time()
     for mode in MODES:
         for layout in args.layouts:
@@ -274,18 +337,20 @@ def main(argv: list[str] | None = None) -> None:
                 continue
             for scenario in args.scenarios:
                 for dt in args.dts:
-                    for law in args.laws:
+                    for law, leader in [(law, leader) for law in args.laws for leader in leaders]:
                         started = time.time()
                         kwargs = env_kwargs(mode, layout, scenario, dt, args.seconds)
-                        episodes = configuration(kwargs, law, args.starts, gains)
+                        episodes = configuration(kwargs, law, args.starts, gains, leader)
                         summary = summarize(episodes)
                         rows.append(
                             {"mode": mode, "layout": layout, "scenario": scenario, "dt": dt, "law": law}
+                            | ({} if leader is None else {"leader": leader})
                             | {"summary": summary, "seconds_taken": time.time() - started, "episodes": episodes}
                         )
                         write(args, rows, began)  # after every row: a cut-short run keeps what it measured
                         print(
-                            f"{mode} {layout} {scenario} dt={dt} {law}: follower collisions in "
+                            f"{mode} {layout} {scenario} dt={dt} {law}"
+                            f"{'' if leader is None else ' leader=' + leader}: follower collisions in "
                             f"{summary['follower_collision_share']:.0%} of episodes, "
                             f"{summary['follower_collision_steps_per_episode']:.1f} steps/episode, min clearance "
                             f"{summary['min_min_follower_clearance']:.3f} m ({time.time() - started:.0f} s, "

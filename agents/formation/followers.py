@@ -37,6 +37,7 @@ evaluates any follower policy from seeded starts in one :class:`~pbc_envs.format
 
 from __future__ import annotations
 
+import functools
 import json
 from copy import deepcopy
 from pathlib import Path
@@ -118,6 +119,7 @@ def formation_episodes(
     filtered: bool = False,
     follower_law: str = "paper",
     avoidance_gains: Any = None,
+    leader_avoidance: bool = False,
 ) -> dict[str, Any]:
     """One episode from each seeded start, all starts as the formations of one
     :class:`~pbc_envs.formation_vector.FormationVectorEnv` (formation k is the single env reset with ``seeds[k]``)
@@ -141,6 +143,9 @@ def formation_episodes(
             (``formation_v1``'s ``v0_observations``); a ``policy`` always reads the raw ones.
         avoidance_gains: The avoidance PBC's :class:`baselines.pbc_avoidance.AvoidanceGains` (default: its
             defaults); only with ``avoidance``.
+        leader_avoidance: The leader runs the avoidance law too (``PBCFormation.for_env``'s ``leader_avoidance``,
+            :class:`baselines.pbc_avoidance.AvoidanceLeader`), each formation's leader avoiding that formation's
+            obstacles (the vector env's ``obstacles``, bound to the leader law); only with ``avoidance``.
 
     Returns:
         ``per_start_rmse`` (mean over followers of the formation-error RMSE |p_i − p_L − r_i| over the episode, m),
@@ -154,7 +159,8 @@ def formation_episodes(
         included, at the start, m) and ``leader_obstacle_steps`` (the leader, which avoids nothing, overlapping
         an obstacle), and ``collision_share`` (share of the starts with a follower collision),
         ``collision_steps_mean``, ``filter_interventions`` (steps × formations where the filter changed an
-        action; 0 unfiltered).
+        action; 0 unfiltered); ``leader_error`` (per start: the leader's distance |p_L − p_d| to its reference
+        point, the origin in stabilize mode, averaged over the episode's steps, the start excluded, m).
     """
     from baselines.pbc_formation import PBCFormation
     from pbc_envs import formation_v0, formation_v1
@@ -166,11 +172,17 @@ def formation_episodes(
         raise ValueError("filtered=True needs version='v1' (bodies and obstacles)")
     if avoidance_gains is not None and not avoidance:
         raise ValueError("avoidance_gains needs avoidance=True (they are the avoidance PBC's gains)")
+    if leader_avoidance and not avoidance:
+        raise ValueError("leader_avoidance=True needs avoidance=True (the leader runs the avoidance law)")
     single = module.parallel_env(**kwargs)
+    options = {"leader_avoidance": True} if leader_avoidance else {}
     pbc = PBCFormation.for_env(
-        single, gains=gains, follower_law=follower_law, avoidance=avoidance, avoidance_gains=avoidance_gains
+        single, gains=gains, follower_law=follower_law, avoidance=avoidance, avoidance_gains=avoidance_gains, **options
     )
     envs = FormationVectorEnv(len(seeds), version=version, **kwargs, scripted_leader=pbc.leader)
+    if leader_avoidance:
+        # each formation's leader avoids its own formation's obstacles (read at every step: resets redraw them)
+        pbc.leader.obstacles = functools.partial(getattr, envs, "obstacles")
     acting = pbc if policy is None else policy
     # A formation_v0 follower law on v1 reads the observations without their sensing block.
     follower = envs.followers[0]
@@ -182,6 +194,7 @@ def formation_episodes(
     alive, failed = np.ones(batch, dtype=bool), np.zeros(batch, dtype=bool)
     collision_steps = np.zeros(batch, dtype=int)
     leader_steps = np.zeros(batch, dtype=int)
+    leader_error = np.zeros(batch)
     clearance = np.full(batch, np.inf)
     start_clearance = np.full(batch, np.inf)
     if v1:
@@ -208,6 +221,8 @@ def formation_episodes(
         observations, _, terminated, truncated, infos = envs.step(actions)
         errors.append(infos["formation_error"])
         lengths += alive
+        leader_target = envs._leader_targets(envs.steps)[:, :2]
+        leader_error += np.where(alive, np.hypot(*(envs.states[:, 0, :2] - leader_target).T), 0.0)
         failed |= alive & terminated
         if v1:
             collision_steps += alive & infos["collision"].any(axis=-1)
@@ -225,6 +240,7 @@ def formation_episodes(
         "failures": int(failed.sum()),
         "failed": failed.tolist(),
         "steps": (lengths - 1).tolist(),
+        "leader_error": (leader_error / np.maximum(lengths - 1, 1)).tolist(),
     }
     if v1:
         result.update(
