@@ -46,7 +46,7 @@ bodies), and the table gains a ``leader`` column and the leader's mean distance 
 (``leader_error``: |p_L − p_d| over the episode's steps, m; stabilize: to the origin); only ``--laws avoidance``::
 
     python experiments/avoidance.py --leader-avoidance --layouts obstacle-field narrow-passage --laws avoidance \
-        --dts 0.05 --out docs/results/avoidance-leader
+        --starts 100 --out docs/results/avoidance-leader
 """
 
 from __future__ import annotations

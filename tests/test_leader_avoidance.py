@@ -133,3 +133,18 @@ def test_off_by_default_the_leader_is_its_pbc_and_the_experiment_rows_are_as_shi
     assert "leader_error" not in shipped and "leader_error" not in avoidance.summarize(shipped)
     before = avoidance.configuration(kwargs, "avoidance", 2, GAINS, "pbc")
     assert {key: before[key] for key in shipped} == shipped and len(before["leader_error"]) == 2
+
+
+def test_in_the_vector_env_each_formation_leader_avoids_its_own_obstacles():
+    """All starts batched (one leader ``predict`` per step, each row with its formation's seeded obstacles) count
+    what each start run alone counts."""
+    from agents.formation.followers import formation_episodes
+
+    kwargs = {"mode": "track", "layout": "obstacle-field", "dt": 0.05, "max_cycles": 200}
+    kwargs["follower_observation"] = "leader_state"
+    seeds = [5, 6, 7]
+    batched = formation_episodes(None, kwargs, seeds, "tuned", version="v1", avoidance=True, leader_avoidance=True)
+    for k, seed in enumerate(seeds):
+        alone = formation_episodes(None, kwargs, [seed], "tuned", version="v1", avoidance=True, leader_avoidance=True)
+        for key in ("leader_obstacle_steps", "collision_steps", "leader_error", "mean_formation_error"):
+            assert alone[key][0] == pytest.approx(batched[key][k], rel=1e-9, abs=1e-12), (seed, key)
