@@ -676,7 +676,9 @@ class AvoidanceLeader(ObservationPolicy):
             f"got shape {rows.shape}"
         )
 
-    def split(self, observation: NDArray):
+    def split(
+        self, observation: NDArray
+    ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray]:
         """``(q, ν, p*, ṗ*, p̈*, centres, velocities, contact, valid)`` of a batch of leader observations: the
         arguments of :func:`avoidance_input`."""
         obs = np.asarray(observation, dtype=np.float64)
