@@ -272,8 +272,10 @@ class FormationVectorEnv:
         return self._observations.copy(), infos
 
     # --- stepping -------------------------------------------------------------------------------------------
-    def _leader_targets(self, steps: NDArray[np.int64]) -> NDArray[np.float64]:
-        """Each leader's goal pose q* (B, 3) at its formation's step: the origin or q_d(t)."""
+    def leader_targets(self, steps: NDArray[np.int64] | None = None) -> NDArray[np.float64]:
+        """Each leader's goal pose q* (B, 3) at its formation's step (default: each formation's current step): the
+        origin or q_d(t)."""
+        steps = self.steps if steps is None else steps
         if not isinstance(self.task, TrackTask):
             return np.zeros((steps.shape[0], 3))
         return self.task.reference_rows(steps)[0].copy()
@@ -281,7 +283,7 @@ class FormationVectorEnv:
     def _reward_targets(self) -> NDArray[np.float64]:
         """Every robot's reward target (B, n_robots, 3) now: the leader's q*, each follower's q_L + r_i."""
         targets = np.empty((self.num_formations, self.n_robots, 3))
-        targets[:, 0] = self._leader_targets(self.steps)
+        targets[:, 0] = self.leader_targets(self.steps)
         targets[:, 1:] = self.states[:, :1, :3] + self.offsets
         return targets
 
@@ -339,7 +341,7 @@ class FormationVectorEnv:
         # The task's fused step: all leaders, then all followers (their targets q_L + r_i need the new leader poses).
         steps = self.steps + 1
         targets = np.empty((batch, n_robots, 3))
-        targets[:, 0] = self._leader_targets(steps)
+        targets[:, 0] = self.leader_targets(steps)
         states = self.states
         lead = cfg.transition(
             np.ascontiguousarray(states[:, 0]),

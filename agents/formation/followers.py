@@ -221,7 +221,7 @@ def formation_episodes(
         observations, _, terminated, truncated, infos = envs.step(actions)
         errors.append(infos["formation_error"])
         lengths += alive
-        leader_target = envs._leader_targets(envs.steps)[:, :2]
+        leader_target = envs.leader_targets()[:, :2]
         leader_error += np.where(alive, np.hypot(*(envs.states[:, 0, :2] - leader_target).T), 0.0)
         failed |= alive & terminated
         if v1:
