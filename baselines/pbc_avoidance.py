@@ -546,8 +546,7 @@ class AvoidanceFollower(ObservationPolicy):
         nominal_damping: ArrayLike = 0.0,
     ) -> None:
         super().__init__(params, action_limits, gains, nominal_damping)
-        if mode not in formation_v0.MODES:
-            raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
+        formation_v0.check_mode(mode)
         for name, value in (("n_neighbours", n_neighbours), ("n_obstacles", n_obstacles)):
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0 (sensing rows), got {value!r}")
@@ -653,8 +652,7 @@ class AvoidanceLeader(ObservationPolicy):
         nominal_damping: ArrayLike = 0.0,
     ) -> None:
         super().__init__(params, action_limits, gains, nominal_damping)
-        if mode not in formation_v0.MODES:
-            raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
+        formation_v0.check_mode(mode)
         if not (isinstance(radius, int | float | np.floating) and np.isfinite(radius) and radius > 0):
             raise ValueError(f"radius must be a finite leader body radius > 0 (m), got {radius!r}")
         if not callable(obstacles):

@@ -453,8 +453,7 @@ class _LeaderStateFollower(_FollowerPolicy):
         slot_centred: bool = True,
     ) -> None:
         super().__init__(params, action_limits, gains, nominal_damping, slot_centred, "leader_state")
-        if mode not in formation_v0.MODES:
-            raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
+        formation_v0.check_mode(mode)
         own = tasks.STABILIZE_OBS_DIM if mode == "stabilize" else tasks.TRACK_OBS_DIM
         self.observation_dim = own + formation_v0.LEADER_ACCELERATION_DIM + formation_v0.LEADER_BLOCK_DIM
 
@@ -605,8 +604,7 @@ class PBCFormation:
         follower_law: str = "paper",
         follower_observation: str = "relative_pose",
     ) -> None:
-        if mode not in formation_v0.MODES:
-            raise ValueError(f"mode must be one of {formation_v0.MODES}, got {mode!r}")
+        formation_v0.check_mode(mode)
         if follower_law not in FOLLOWER_LAWS:
             raise ValueError(f"follower_law must be one of {FOLLOWER_LAWS}, got {follower_law!r}")
         if follower_law in _LEADER_STATE_LAWS and follower_observation != "leader_state":

@@ -128,9 +128,15 @@ def configuration(
     which also records the leader's error to its reference point (``leader_error``)."""
     seeds = list(range(starts))
     if law == "avoidance":
-        options = {"leader_avoidance": True} if leader == "avoidance" else {}
         run = formation_episodes(
-            None, kwargs, seeds, LEADER_GAINS, version="v1", avoidance=True, avoidance_gains=gains, **options
+            None,
+            kwargs,
+            seeds,
+            LEADER_GAINS,
+            version="v1",
+            avoidance=True,
+            avoidance_gains=gains,
+            leader_avoidance=leader == "avoidance",
         )
     else:
         run = formation_episodes(None, kwargs, seeds, LEADER_GAINS, version="v1", follower_law=law)
@@ -170,12 +176,18 @@ def summarize(episodes: dict[str, list[Any]]) -> dict[str, Any]:
     } | ({"leader_error": float(np.mean(column["leader_error"]))} if "leader_error" in column else {})
 
 
+def gains_text(args: Args) -> str:
+    """The avoidance gains of a run, as both tables' headers state them."""
+    braking = "none" if args.braking_deceleration is None else f"{args.braking_deceleration:g} m/s²"
+    return (
+        f"keep_slots {args.keep_slots}, κ = {args.barrier_weight:g} m², δ = {args.detection_distance:g} m, "
+        f"ρ = {args.approach_radius:g} m, braking deceleration {braking}"
+    )
+
+
 def markdown(rows: list[dict[str, Any]], free: list[dict[str, Any]], args: Args) -> str:
     lines = [
-        f"`python experiments/avoidance.py --starts {args.starts}` (dt {list(args.dts)}, keep_slots "
-        f"{args.keep_slots}, κ = {args.barrier_weight:g} m², δ = {args.detection_distance:g} m, ρ = "
-        f"{args.approach_radius:g} m, braking deceleration "
-        f"{'none' if args.braking_deceleration is None else format(args.braking_deceleration, 'g') + ' m/s²'}): "
+        f"`python experiments/avoidance.py --starts {args.starts}` (dt {list(args.dts)}, {gains_text(args)}): "
         f"{args.starts} seeded collision-free starts per "
         f"row, {args.seconds:g} s episodes (narrow-passage: at most the layout's "
         f"{formation_v1.PASSAGE_SECONDS:g} s), the leader on its {LEADER_GAINS} PBC (it avoids nothing). "
@@ -220,9 +232,7 @@ def leader_markdown(rows: list[dict[str, Any]], args: Args) -> str:
     lines = [
         f"`python experiments/avoidance.py --leader-avoidance --starts {args.starts} --layouts "
         f"{' '.join(args.layouts)} --laws avoidance --dts {' '.join(format(dt, 'g') for dt in args.dts)}` "
-        f"(scenarios {list(args.scenarios)}, keep_slots {args.keep_slots}, κ = {args.barrier_weight:g} m², "
-        f"δ = {args.detection_distance:g} m, ρ = {args.approach_radius:g} m, braking deceleration "
-        f"{'none' if args.braking_deceleration is None else format(args.braking_deceleration, 'g') + ' m/s²'}): "
+        f"(scenarios {list(args.scenarios)}, {gains_text(args)}): "
         f"{args.starts} seeded collision-free starts per row, {args.seconds:g} s episodes (narrow-passage: at most "
         f"the layout's {formation_v1.PASSAGE_SECONDS:g} s), the followers on the avoidance PBC. Leader `pbc`: its "
         f"{LEADER_GAINS} PBC (it avoids nothing); `avoidance`: the avoidance law on its reference point and the "

@@ -131,6 +131,7 @@ __all__ = [
     "PAPER_OFFSETS",
     "PAPER_INITIAL_STATES",
     "LEADER_BLOCK_DIM",
+    "check_mode",
     "follower_names",
     "validate_offsets",
     "leader_block",
@@ -175,6 +176,13 @@ PAPER_INITIAL_STATES: dict[str, dict[str, tuple[float, ...]]] = {
         "follower_1": (2.0, -1.5, 0.0, 0.0, 0.0),
     },
 }
+
+
+def check_mode(mode: str) -> str:
+    """``mode`` if it is one of :data:`MODES`, else a ``ValueError`` naming them (the env's and its laws' check)."""
+    if not isinstance(mode, str) or mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    return mode
 
 
 def follower_names(n_followers: int) -> list[str]:
@@ -425,9 +433,7 @@ class FormationParallelEnv(RenderMixin, ControllerModel, ParallelEnv):
         render_mode: str | None = None,
         **config: Any,
     ) -> None:
-        if not isinstance(mode, str) or mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-        self.mode = mode
+        self.mode = check_mode(mode)
         if not isinstance(follower_observation, str) or follower_observation not in FOLLOWER_OBSERVATIONS:
             raise ValueError(
                 f"follower_observation must be one of {FOLLOWER_OBSERVATIONS}, got {follower_observation!r}"

@@ -172,12 +172,14 @@ def formation_episodes(
         raise ValueError("filtered=True needs version='v1' (bodies and obstacles)")
     if avoidance_gains is not None and not avoidance:
         raise ValueError("avoidance_gains needs avoidance=True (they are the avoidance PBC's gains)")
-    if leader_avoidance and not avoidance:
-        raise ValueError("leader_avoidance=True needs avoidance=True (the leader runs the avoidance law)")
     single = module.parallel_env(**kwargs)
-    options = {"leader_avoidance": True} if leader_avoidance else {}
     pbc = PBCFormation.for_env(
-        single, gains=gains, follower_law=follower_law, avoidance=avoidance, avoidance_gains=avoidance_gains, **options
+        single,
+        gains=gains,
+        follower_law=follower_law,
+        avoidance=avoidance,
+        avoidance_gains=avoidance_gains,
+        leader_avoidance=leader_avoidance,
     )
     envs = FormationVectorEnv(len(seeds), version=version, **kwargs, scripted_leader=pbc.leader)
     if leader_avoidance:
