@@ -10,7 +10,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 PLAIN := .venv-plain
-PIP := python -m pip install --progress-bar on -c constraints.txt
+PIP_OPTIONS := install --progress-bar on -c constraints.txt
+PIP := python -m pip $(PIP_OPTIONS)
 
 .PHONY: demo test test-fast results plain-install types lint bench docs clean
 
@@ -50,8 +51,10 @@ plain-install: $(STAMP)
 	rm -rf $(PLAIN)
 	$(BIN)/python -m build --no-isolation --sdist --wheel --outdir $(PLAIN)/dist .
 	$(BIN)/twine check --strict $(PLAIN)/dist/*
-	$(PYTHON) -m venv $(PLAIN)
-	$(PLAIN)/bin/$(PIP) $(PLAIN)/dist/*.whl
+	# the fresh venv without a pip of its own (the dev venv's pip installs into it) and without byte-compiling every
+	# dependency at install time (Python compiles what the checks import): 45 s of the check's 60 s went there
+	$(PYTHON) -m venv --without-pip $(PLAIN)
+	$(BIN)/python -m pip --python $(PLAIN)/bin/python $(PIP_OPTIONS) --no-compile $(PLAIN)/dist/*.whl
 	mkdir -p $(PLAIN)/outside
 	cd $(PLAIN)/outside && MPLBACKEND=Agg ../bin/python $(CURDIR)/tests/readme_snippets.py Quickstart
 	cd $(PLAIN)/outside && MPLBACKEND=Agg ../bin/pbc-eval --episodes 1 --seconds 5 --no-figures --no-progress --out eval

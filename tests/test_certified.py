@@ -477,9 +477,10 @@ def test_formation_certified_experiment_trains_selects_and_tests(tmp_path, learn
     """experiments/formation_residual.py --learner damping / shaping, tiny: a run folder with the selected agent,
     the table with the learner's rows."""
     import json
-    import subprocess
     import sys
     from pathlib import Path
+
+    import forked
 
     root = Path(__file__).resolve().parents[1]
     out = tmp_path / "formation-damping"
@@ -488,7 +489,7 @@ def test_formation_certified_experiment_trains_selects_and_tests(tmp_path, learn
     command += ["--trials", "2", "--training-starts", "1"]
     command += ["--test-starts", "2", "--n-copies", "2", "--scenarios", "nominal", "--out", str(out)]
     command += ["--runs", str(tmp_path / "runs")]
-    subprocess.run(command, check=True, cwd=root, capture_output=True)
+    forked.run(command, cwd=root, check=True)
     results = json.loads((out / "formation_residual.json").read_text())
     row = results["table"]["nominal"]["learner"]
     assert len(row["per_start_rmse"]) == 1 and len(row["per_start_rmse"][0]) == 2

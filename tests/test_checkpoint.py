@@ -18,6 +18,8 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 import torch  # noqa: E402
+from forked import Forked  # noqa: E402
+from forked import run as run_forked  # noqa: E402
 
 from agents.saved import ENV_VERSION, check_env_version, env_record, read_metadata  # noqa: E402
 from agents.training import checkpoint  # noqa: E402
@@ -39,8 +41,9 @@ def small_run(out: Path, name: str, algo: str = "ppo", timesteps: int = 4096, ev
     return [sys.executable, "-m", "agents.training", *common]
 
 
-def train_command(arguments: list[str], **kwargs) -> subprocess.CompletedProcess:
-    return subprocess.run(arguments, cwd=ROOT, capture_output=True, text=True, **kwargs)
+def train_command(arguments: list[str]) -> subprocess.CompletedProcess:
+    """``arguments`` run in a process forked from this one (tests/forked.py)."""
+    return run_forked(arguments, cwd=ROOT)
 
 
 def policy_parameters(path: Path) -> dict[str, torch.Tensor]:
@@ -90,19 +93,25 @@ def test_finished_run_resume_says_nothing_to_do_and_overwrite_replaces(tmp_path)
 
 
 def _kill_and_resume(tmp_path: Path, algo: str, timesteps: int, every: int, kill_at: list[int]) -> Path:
+    """The run started, SIGKILLed at each of ``kill_at``'s training states and resumed after each kill: in processes
+    forked from this one (tests/forked.py), but the last resume in a fresh interpreter, which therefore finishes the
+    run from nothing but the files on disk."""
     killed = small_run(tmp_path, "killed", algo, timesteps, every)
-    process = subprocess.Popen(killed, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process: Forked | subprocess.Popen = Forked(killed, cwd=ROOT)
     run = tmp_path / "killed"
-    for step in kill_at:
+    resume = [sys.executable, "-m", "agents.training", "--resume", str(run), "--no-progress"]
+    for number, step in enumerate(kill_at, start=1):
         deadline = time.monotonic() + 600
         while not checkpoint.state_path(run, step).exists():
             assert process.poll() is None, "the run ended before the kill point"
             assert time.monotonic() < deadline
             time.sleep(0.02)
         process.send_signal(signal.SIGKILL)
-        process.wait()
-        resume = [sys.executable, "-m", "agents.training", "--resume", str(run), "--no-progress"]
-        process = subprocess.Popen(resume, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        assert process.wait() == -signal.SIGKILL
+        if number < len(kill_at):
+            process = Forked(resume, cwd=ROOT)
+        else:
+            process = subprocess.Popen(resume, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     assert process.wait() == 0
     return run
 
@@ -141,7 +150,7 @@ def test_a_run_killed_three_times_and_resumed_equals_the_uninterrupted_run(tmp_p
 @pytest.mark.slow
 def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous_one(tmp_path, capsys):
     command = small_run(tmp_path, "run", "ppo", 4096, 1024)
-    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process = Forked(command, cwd=ROOT)
     run = tmp_path / "run"
     while not checkpoint.state_path(run, 2048).exists():
         assert process.poll() is None

@@ -1,10 +1,10 @@
 """``experiments/formation_bounds.py``: the reference follower laws for the formation residual's goal."""
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import numpy as np
 import pytest
 
@@ -17,7 +17,7 @@ ORACLE = "tuned PBC built for the true plant"
 @pytest.mark.long
 def test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset(tmp_path):
     command = [sys.executable, "experiments/formation_bounds.py", "--test-starts", "2", "--tuning-starts", "1"]
-    subprocess.run([*command, "--trials", "2", "--out", str(tmp_path)], check=True, cwd=ROOT, capture_output=True)
+    forked.run([*command, "--trials", "2", "--out", str(tmp_path)], cwd=ROOT, check=True)
     results = json.loads((tmp_path / "formation_bounds.json").read_text())
     rows = results["rows"]
     assert set(rows) == {

@@ -1,9 +1,10 @@
 """Gain presets ("paper", "tuned"), the Optuna search that writes them, and the batched evaluation they use."""
 
 import json
-import subprocess
 import sys
+from pathlib import Path
 
+import forked
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -14,6 +15,8 @@ from baselines.policy import PRESETS_FILE, load_presets
 from pbc_envs import formation_v0
 from pbc_envs.scenarios import scenario_kwargs
 from pbc_eval.harness import evaluate, evaluate_batch, scenario_set
+
+ROOT = Path(__file__).resolve().parents[1]
 
 TEST_SEEDS = [s.seed for s in scenario_set("track", 8, seed=0, include_paper=False)]
 
@@ -87,9 +90,9 @@ def test_the_search_script_runs_and_reproduces(tmp_path):
     out = tmp_path / "presets.json"
     command = [sys.executable, "experiments/tune_gains.py", "--laws", "tracker", "--trials", "2", "--starts", "2"]
     command += ["--out", str(out), "--storage", str(tmp_path / "optuna.db")]
-    subprocess.run(command, check=True, capture_output=True, timeout=300)
+    forked.run(command, cwd=ROOT, check=True, timeout=300)
     first = json.loads(out.read_text())["tracker"]
-    subprocess.run(command, check=True, capture_output=True, timeout=300)
+    forked.run(command, cwd=ROOT, check=True, timeout=300)
     assert json.loads(out.read_text())["tracker"]["gains"] == first["gains"]
     assert first["paper_objective"] == pytest.approx(
         evaluate_batch("pbc", "track", [s.seed for s in scenario_set("track", 2, seed=2000, include_paper=False)])[

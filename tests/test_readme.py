@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import pytest
 from readme_snippets import PAGES as SNIPPET_PAGES
 from readme_snippets import run, snippets
@@ -82,7 +83,7 @@ def _rows(path: Path, scenario: str) -> dict[tuple[str, str], dict[str, str]]:
 def test_the_eval_table_reproduces_from_its_command(tmp_path):
     # The paper-scenario rows do not depend on the number of random starts: re-run them cheaply.
     command = [sys.executable, "-m", "pbc_eval.cli", "--task", "stabilize", "--task", "track", "--episodes", "1"]
-    subprocess.run([*command, "--no-figures", "--no-progress", "--out", str(tmp_path)], check=True, cwd=ROOT)
+    forked.run([*command, "--no-figures", "--no-progress", "--out", str(tmp_path)], cwd=ROOT, check=True)
     fresh, saved = _rows(tmp_path / "summary.csv", "paper"), _rows(ROOT / "docs/results/eval/summary.csv", "paper")
     saved = {key: row for key, row in saved.items() if key[0] in ("stabilize", "track")}
     assert fresh.keys() == saved.keys() and len(fresh) == 6

@@ -1,10 +1,10 @@
 """``experiments/residual_bounds.py``: the reference laws for the single-robot residual's goal under ``combined``."""
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import numpy as np
 import pytest
 
@@ -17,7 +17,7 @@ SEARCHED = "gains searched on combined"
 @pytest.mark.long
 def test_a_tiny_run_writes_every_row_and_starts_its_search_from_the_preset(tmp_path):
     command = [sys.executable, "experiments/residual_bounds.py", "--test-starts", "2", "--tuning-starts", "1"]
-    subprocess.run([*command, "--trials", "2", "--out", str(tmp_path)], check=True, cwd=ROOT, capture_output=True)
+    forked.run([*command, "--trials", "2", "--out", str(tmp_path)], cwd=ROOT, check=True)
     results = json.loads((tmp_path / "residual_bounds.json").read_text())
     assert set(results["tasks"]) == {"track", "stabilize"}
     for task, baselines in (("track", "kanayama"), ("stabilize", "polar")):

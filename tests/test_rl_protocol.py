@@ -146,8 +146,9 @@ def test_the_pure_rl_search_resumes_and_writes_its_best_trial(tmp_path):
     ones (a row each in trials.csv), and best.json holds the best trial's ``pbc-train`` arguments (which build a
     pbc-train run), its score and the search budget."""
     import csv
-    import subprocess
     import sys
+
+    import forked
 
     from agents.training.pbc_train import Args as TrainArgs
 
@@ -155,7 +156,7 @@ def test_the_pure_rl_search_resumes_and_writes_its_best_trial(tmp_path):
     command += ["--timesteps", "256", "--eval-every", "128", "--eval-episodes", "2", "--eval-seconds", "5"]
     command += ["--out", str(tmp_path)]
     for trials in ("2", "3"):
-        done = subprocess.run([*command, "--trials", trials], cwd=ROOT, capture_output=True, text=True)
+        done = forked.run([*command, "--trials", trials], cwd=ROOT)
         assert done.returncode == 0, done.stderr[-3000:]  # the search's traceback, not only its exit status
     folder = tmp_path / "stabilize-sac"
     with (folder / "trials.csv").open() as f:

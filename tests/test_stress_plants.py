@@ -3,10 +3,10 @@
 import functools
 import importlib.util
 import json
-import subprocess
 import sys
 from pathlib import Path
 
+import forked
 import pytest
 
 from agents.scoring import scenario_scores
@@ -52,8 +52,7 @@ def test_every_plant_lies_outside_the_training_distribution(plant):
 @pytest.mark.long
 def test_a_tiny_run_writes_every_row_and_refuses_unknown_plants(tmp_path):
     command = [sys.executable, "experiments/stress_plants.py", "--starts", "2", "--plants", "delay-4", "--tasks"]
-    subprocess.run([*command, "track", "--seeds", "0", "--out", str(tmp_path)], check=True, cwd=ROOT,
-                   capture_output=True)  # fmt: skip
+    forked.run([*command, "track", "--seeds", "0", "--out", str(tmp_path)], cwd=ROOT, check=True)
     results = json.loads((tmp_path / "stress_plants.json").read_text())
     rows = results["track"]["delay-4"]
     script = _script()
@@ -64,7 +63,7 @@ def test_a_tiny_run_writes_every_row_and_refuses_unknown_plants(tmp_path):
         change = rows[column]["change_vs_base"]
         assert change["low"] <= change["change"] <= change["high"]
     assert (tmp_path / "stress_plants.md").read_text().count("| `delay-4` |") == 1
-    refused = subprocess.run([*command, "track", "--plants", "nope"], cwd=ROOT, capture_output=True, text=True)
+    refused = forked.run([*command, "track", "--plants", "nope"], cwd=ROOT)
     assert refused.returncode != 0 and "--plants must be among" in refused.stderr
 
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 import math
 import re
-import subprocess
 import sys
 import warnings
 from pathlib import Path
 
+import forked
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -233,7 +233,7 @@ def test_zero_init_callback_leaves_a_trained_model():
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# Real Zoo runs (subprocesses, as a user types them; a few thousand env steps each)
+# Real Zoo runs (processes, as a user types them; a few thousand env steps each)
 # ---------------------------------------------------------------------------------------------------------------
 
 
@@ -245,11 +245,8 @@ def zoo_command(script: str, *args: str) -> list[str]:
 def run_zoo(*commands: list[str]) -> list[str]:
     """Run Zoo commands side by side from the repository root (so ``agents`` is this checkout's); their stdout +
     stderr. Fails on an error or a warning in any."""
-    processes = [
-        subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        for command in commands
-    ]
-    outputs = [process.communicate(timeout=300)[0] for process in processes]
+    processes = [forked.Forked(command, cwd=ROOT) for command in commands]  # tests/forked.py
+    outputs = ["".join(process.communicate(timeout=300)) for process in processes]
     for command, process, output in zip(commands, processes, outputs, strict=True):
         assert process.returncode == 0, f"{' '.join(command)}\n{output[-4000:]}"
         assert "Warning" not in output, output[-4000:]
