@@ -83,13 +83,19 @@ def ray_tmpdir(monkeypatch):
 def serial_grid(tmp_path_factory) -> tuple[dict, Path]:
     """The TINY grid run serially once for the Ray test and the killed grid's: its results and its folder
     (``runs/``, ``out/``)."""
+    folder = tmp_path_factory.mktemp("serial")
+    return compare_on_one_thread(Args(**TINY, runs=folder / "runs", out=folder / "out")), folder
+
+
+def compare_on_one_thread(args: Args) -> dict:
+    """``compare(args)`` in this process with torch on one thread: the Ray workers' setting (OMP_NUM_THREADS=1);
+    the same numbers, 5x faster on 2 cores."""
     import torch
 
-    folder = tmp_path_factory.mktemp("serial")
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # the Ray workers' setting (OMP_NUM_THREADS=1); same numbers, 5x faster on 2 cores
+    torch.set_num_threads(1)
     try:
-        return compare(Args(**TINY, runs=folder / "runs", out=folder / "out")), folder
+        return compare(args)
     finally:
         torch.set_num_threads(threads)
 
@@ -219,8 +225,7 @@ def test_a_grid_killed_mid_way_and_rerun_gives_the_same_tables_without_retrainin
     process.wait()
     assert (first / "summary.json").exists() and not (second / "summary.json").exists()
     finished = (first / "summary.json").stat().st_mtime_ns, (first / "model.zip").read_bytes()
-    rerun = subprocess.run(_grid_command(runs, tmp_path / "killed-out"), cwd=root, capture_output=True)
-    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    compare_on_one_thread(Args(**RESUMABLE, runs=runs, out=tmp_path / "killed-out"))  # the rerun, from the files
     assert ((first / "summary.json").stat().st_mtime_ns, (first / "model.zip").read_bytes()) == finished
     assert "resuming" in (runs / f"{second.name}.log").read_text()
     resumed = json.loads((tmp_path / "killed-out" / "comparison.json").read_text())
