@@ -14,6 +14,16 @@ and static obstacles) are discs of centre :math:`c_j` and radius :math:`R_j` (:m
     \qquad \beta'(g) = -\tfrac{\kappa}{\delta}\,\frac{(1/s - 1)^2}{s^2}, \qquad
     \beta''(g) = \tfrac{2\kappa}{\delta^2}\Bigl(\frac{1/s - 1}{s^4} + \frac{(1/s-1)^2}{s^3}\Bigr),
 
+where, with a safety margin μ ≥ 0 (``AvoidanceGains.safety_margin``, m; default 0.2 m; μ = 0: the barrier as first
+shipped), g is first passed through the *margin map*
+:math:`h(g) = k\,g\,(g + \mu/4)/(g + 5\mu/4)`, :math:`k = (\delta + 5\mu/4)/(\delta + \mu/4)` (β(g) stands for
+:math:`\beta_0(h(g))`, :math:`\beta_0` the formula above; :math:`\beta' = \beta_0'(h)h'`,
+:math:`\beta'' = \beta_0''(h)h'^2 + \beta_0'(h)h''`). h is increasing, :math:`h(0) = 0`, :math:`h(\delta) = \delta`
+and :math:`g - \mu < h(g) < g` on (0, δ), :math:`h(g) = k(g - \mu + \tfrac54\mu^2/(g + \tfrac54\mu))`: the
+barrier still vanishes (C²) at g = δ and blows up only at contact (as :math:`(5\delta/(kg))^3`), but well inside δ
+it is that of bodies inflated by almost μ; a start inside the margin (obstacle-field starts down to 1 mm) has a
+large barrier, not an infinite one. Either way β ≥ 0 is a function of the pair's
+clearance only, so everything below holds for it as written. This is
 a Khatib-type repulsive potential (O. Khatib, *Real-time obstacle avoidance for manipulators and mobile
 robots*, IJRR 5(1), 1986; the avoidance functions of D. M. Stipanović et al., *Cooperative avoidance control for
 multiagent systems*, J. Dyn. Sys. Meas. Control 129(5), 2007, have the same shape): β ≥ 0, β → ∞ as g → 0⁺,
@@ -73,6 +83,44 @@ actual velocity is ν* + ȳ, and ȳ is driven by the potential force :math:`-T^\
 error), settling near :math:`|\bar y| \approx k_p|z|/C`: with the position follower's C = diag(20, 20) that is
 about 1 m/s, enough to bypass the governor, so the avoidance follower's default damping injection is
 C = diag(100, 100).
+
+**Safety margin and delay prediction** (the ``combined`` scenario's collisions). Under ``combined`` (a plant 1.5×
+heavier than the law's model, unmodelled damping, sensor noise, a one-step control delay, ±10 % randomization)
+the governed law still met bodies at dt = 0.05: a follower reaching 0.3–2 m/s towards a body with its input
+saturated from g ≈ 0.6 m on. Rerun with one perturbation off at a time (the seeds of
+``docs/results/avoidance`` before this change), the one-step delay is what breaks them: without it none of the
+13 ``narrow-passage`` and 3 track ``crossing`` contacts happen, and 1 of 2 stabilize ``crossing`` ones (the
+heavier plant's lag is the other: without it, neither); in ``obstacle-field`` pockets both matter. Two parts:
+
+* the margin μ above, 0.2 m by default: the distance a follower closing at its largest correction speed
+  :math:`k_e\rho` = 2 m/s covers in the 75 ms that a sample's input waits and is held at dt = 0.05 with one step of
+  delay (1.5 Δt: 0.15 m), plus the scenario's 2 cm position noise, rounded up;
+* a *delay prediction* of the geometry (``AvoidanceGains.prediction_horizon`` τ, s; default 0.15 s; 0: off): in
+  the env (:class:`AvoidanceFollower`) the barrier and the governor see every sensed body where it will be
+  *relative to the follower* τ ahead: the follower's own pose advanced at constant ν
+  (:func:`baselines.sampled_data.advance_moving_frame`), every sensed robot moved by
+  :math:`\tau\dot p_L + \tfrac12\tau^2\ddot p_L` (the leader's observed velocity and acceleration: the sensed
+  robots are already taken to move with it), the obstacles at rest, and the body placed at the follower's observed
+  position plus that predicted offset :math:`\hat c_j - \hat p_i`. The formation error, the target, ν and every
+  velocity are as observed. An input computed at sample k acts from sample k + d (d the delay in steps) and is
+  held one period, so it acts on the state about (d + ½)Δt ahead (75 ms under ``combined`` at dt = 0.05);
+  τ = 0.15 s also covers the heavier plant's lag. τ and μ were chosen on those colliding seeds (26 episodes in 7
+  rows): predicting the whole state (the formation error too), τ = 0.05 / 0.1 / 0.15 / 0.2 s left 13 / 7 / 5 / 2
+  of them colliding and τ = 0.15 s with μ = 0.2 m 2, but it multiplied the free-space track error by 4 (0.023 →
+  0.097 m, 20 starts); the geometry alone with τ = 0.15 s, μ = 0.2 m leaves 3 (all ``narrow-passage``, the
+  follower squeezed by the leader, which avoids nothing) at the free-space error of before; μ = 0.2 / 0.4 m
+  without any prediction left 14 / 13.
+
+**What the prediction does to the storage argument.** Nothing to the storage function or to the continuous-time law:
+Ĥ_i, S and every state-level function of this module (:func:`avoidance_input`, :func:`avoidance_storage`, …)
+have no prediction, and the balances below are theirs. The prediction is how :class:`AvoidanceFollower` *implements*
+that law on a sampled, delayed plant: its barrier terms (∇Φ, its rate, λ) are the law's at the relative geometry
+of the time the input acts, up to the prediction's error (second order in τ in the follower's own acceleration,
+plus the noise and the plant mismatch), and they remain functions of each pair's relative position as in the law;
+the formation-error terms are the observed ones. On a plant without delay (τ > 0 in continuous time) the same
+error is a perturbation of the balance, not covered by it: the storage argument is the undelayed continuous-time
+law's, as the emulation at the env's period already was. (:class:`AvoidanceLeader` has the margin, not the
+prediction.)
 
 **Energy balance of one follower.** As in Theorem 1 (J22 skew), :math:`\tfrac{d}{dt}\tfrac12\bar y^\top M\bar y =
 -\bar y^\top(C + R_{22})\bar y - k_p z_i^\top T\bar y_i`, and with :math:`\dot p_i = T\bar y_i + w_i`
@@ -235,6 +283,7 @@ __all__ = [
     "CLEARANCE_FLOOR",
     "barrier",
     "barrier_derivatives",
+    "margin_map",
     "avoidance_terms",
     "avoidance_input",
     "avoidance_storage",
@@ -253,6 +302,11 @@ MAX_DETECTION_DISTANCE = 100.0
 MAX_BARRIER_WEIGHT = 1e6
 #: Largest braking deceleration (m/s²) accepted.
 MAX_BRAKING_DECELERATION = 1e3
+#: Largest safety margin (m) accepted.
+MAX_SAFETY_MARGIN = 10.0
+#: Largest prediction horizon (s) accepted, and the RK4 steps of the own pose's prediction.
+MAX_PREDICTION_HORIZON = 1.0
+PREDICTION_SUBSTEPS = 2
 
 
 @dataclass(frozen=True)
@@ -274,6 +328,14 @@ class AvoidanceGains(PositionTrackingGains):
             deceleration (2.4 m/s²), the rest left to the feed-forward and the model mismatch.
         braking_range: D (m): the governor acts on bodies with g < D (fully up to D/2), in (0, 100]; it must not
             exceed the env's ``sensing_radius`` (``for_env`` checks it, as for δ).
+        safety_margin: μ (m) of the margin map h(g) = k g (g + μ/4)/(g + 5μ/4) through which the barrier and the
+            governor read every clearance (module docstring, "Safety margin"), in [0, 10]; 0: the clearance itself
+            (the law before). Default 0.2 m: the 75 ms a sample's input waits and is held under a one-step delay at
+            dt = 0.05 at the largest correction speed k_e ρ = 2 m/s, plus a 2 cm position-noise bound, rounded up.
+        prediction_horizon: τ (s): :class:`AvoidanceFollower`'s barrier and governor see the sensed bodies where
+            they will be relative to the follower τ ahead (module docstring, "delay prediction"), in [0, 1]; 0: as
+            observed (the law before). Default 0.15 s (a one-step delay and the hold at dt = 0.05 are 75 ms; the
+            rest covers the ``combined`` plant's lag; chosen on the seeds that collided without it).
 
     ``approach_radius`` defaults to 2 m here (0.5 m in the position follower): the follower's speed relative to the
     formation, which is also its escape speed from a body, is at most k_e ρ. ``damping_gain`` defaults to
@@ -288,6 +350,8 @@ class AvoidanceGains(PositionTrackingGains):
     keep_slots: bool = False
     braking_deceleration: float | None = 0.5
     braking_range: float = 3.0
+    safety_margin: float = 0.2
+    prediction_horizon: float = 0.15
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -310,24 +374,62 @@ class AvoidanceGains(PositionTrackingGains):
             value = getattr(self, name)
             if not (isinstance(value, int | float | np.floating) and np.isfinite(value) and 0.0 < value <= high):
                 raise ValueError(f"AvoidanceGains.{name} must lie in (0, {high:g}], got {value!r}")
+        margin = self.safety_margin
+        if not (
+            isinstance(margin, int | float | np.floating)
+            and not isinstance(margin, bool)
+            and np.isfinite(margin)
+            and 0.0 <= margin <= MAX_SAFETY_MARGIN
+        ):
+            raise ValueError(f"AvoidanceGains.safety_margin must lie in [0, {MAX_SAFETY_MARGIN:g}] m, got {margin!r}")
+        horizon = self.prediction_horizon
+        if not (
+            isinstance(horizon, int | float | np.floating)
+            and not isinstance(horizon, bool)
+            and np.isfinite(horizon)
+            and 0.0 <= horizon <= MAX_PREDICTION_HORIZON
+        ):
+            raise ValueError(
+                f"AvoidanceGains.prediction_horizon must lie in [0, {MAX_PREDICTION_HORIZON:g}] s, got {horizon!r}"
+            )
         if not isinstance(self.keep_slots, bool):
             raise TypeError(f"AvoidanceGains.keep_slots must be a bool, got {self.keep_slots!r}")
+
+
+def margin_map(clearance: ArrayLike, margin: float, detection: ArrayLike) -> tuple[NDArray, NDArray, NDArray]:
+    """``(h, h', h'')`` of the margin map h(g) = k g (g + μ/4)/(g + 5μ/4), k = (δ + 5μ/4)/(δ + μ/4) (module
+    docstring, "Safety margin"), g floored at ``CLEARANCE_FLOOR`` · δ (h' and h'' then taken at the floor, as β'
+    and β''); μ = 0: h(g) = g."""
+    delta = np.asarray(detection, dtype=np.float64)
+    g = np.maximum(np.asarray(clearance, dtype=np.float64), CLEARANCE_FLOOR * delta)
+    if margin == 0.0:
+        return g, np.ones_like(g), np.zeros_like(g)
+    a, b = 0.25 * margin, 1.25 * margin
+    k = (delta + b) / (delta + a)
+    # h = k (g + a − b + b(b − a)/(g + b)), b − a = μ
+    value = k * (g - margin + b * margin / (g + b))
+    first = k * (1.0 - b * margin / (g + b) ** 2)
+    second = k * 2.0 * b * margin / (g + b) ** 3
+    return value, first, second
 
 
 def barrier_derivatives(
     clearance: ArrayLike, gains: AvoidanceGains, detection: ArrayLike | None = None
 ) -> tuple[NDArray, NDArray, NDArray]:
-    """``(β, β', β'')`` of the clearances g (any shape; module docstring), 0 for g ≥ δ, g floored at
-    ``CLEARANCE_FLOOR`` · δ; ``detection``: δ per entry (broadcast; default ``gains.detection_distance``)."""
+    """``(β, β', β'')`` of the clearances g (any shape; module docstring): β∘h with h the margin map
+    (:func:`margin_map`, the identity for ``safety_margin`` 0), 0 for g ≥ δ, g floored at ``CLEARANCE_FLOOR`` · δ;
+    ``detection``: δ per entry (broadcast; default ``gains.detection_distance``)."""
     delta = gains.detection_distance if detection is None else np.asarray(detection, dtype=np.float64)
     kappa = gains.barrier_weight
-    s = np.maximum(np.asarray(clearance, dtype=np.float64) / delta, CLEARANCE_FLOOR)
+    h, h_first, h_second = margin_map(clearance, gains.safety_margin, delta)  # g floored at CLEARANCE_FLOOR · δ
+    s = h / delta  # > 0; = max(g/δ, CLEARANCE_FLOOR) without a margin
     active = s < 1.0
     a = np.where(active, 1.0 / s - 1.0, 0.0)  # 1/s − 1 ≥ 0
     value = kappa / 3.0 * a**3
     first = -kappa / delta * a**2 / s**2
     second = 2.0 * kappa / delta**2 * (a / s**4 + a**2 / s**3)
-    return value, first, second
+    # chain rule through h: (β∘h)' = β'(h) h', (β∘h)'' = β''(h) h'² + β'(h) h''
+    return value, first * h_first, second * h_first**2 + first * h_second
 
 
 def barrier(clearance: ArrayLike, gains: AvoidanceGains) -> NDArray[np.float64]:
@@ -372,8 +474,9 @@ def braking_throttle(sigma, sigma_rate, geometry, valid, gains):
     delta = gains.braking_range
     a = gains.braking_deceleration
     floor = CLEARANCE_FLOOR * delta
-    g = np.maximum(clearance, floor)
-    g_rate = np.where(clearance > floor, clearance_rate, 0.0)
+    # the braking profile acts on the margin-mapped gap h(g) (module docstring, "Safety margin")
+    g, g_first, _ = margin_map(clearance, gains.safety_margin, delta)
+    g_rate = np.where(clearance > floor, g_first * clearance_rate, 0.0)
     # χ(g): 1 up to D/2, a C¹ smoothstep down to 0 at D (D: braking_range)
     t = np.clip(2.0 * g / delta - 1.0, 0.0, 1.0)
     chi = 1.0 - 3.0 * t**2 + 2.0 * t**3
@@ -591,9 +694,29 @@ class AvoidanceFollower(ObservationPolicy):
             detection = np.where(is_leader, np.clip(slot_gap, CLEARANCE_FLOOR * delta, delta), delta)
         return (q, nu, target, velocity, acceleration, centres, velocities, contact, valid), detection
 
+    def predict_ahead(self, parts: tuple, horizon: float) -> tuple:
+        """The law's arguments (:meth:`split`'s first part) with every sensed body moved to where it will be
+        relative to the follower ``horizon`` seconds ahead (module docstring, "delay prediction"): the follower's own
+        pose advanced at constant ν (:func:`~baselines.sampled_data.advance_moving_frame`), every sensed robot by
+        τṗ_L + ½τ²p̈_L (the leader's observed velocity and acceleration), obstacles at rest; the bodies are then
+        placed at the follower's observed position plus that predicted offset. The follower's pose, ν, its target
+        and every velocity are as observed (so the formation error is not predicted)."""
+        q, nu, target, velocity, acceleration, centres, velocities, contact, valid = parts
+        if horizon == 0.0:
+            return parts
+        from baselines.sampled_data import advance_moving_frame
+
+        q_ahead, _ = advance_moving_frame(q, nu, np.zeros_like(nu), self.params, horizon, PREDICTION_SUBSTEPS)
+        shift = horizon * velocity + 0.5 * horizon**2 * acceleration
+        robots = (np.arange(centres.shape[1]) < self.n_neighbours)[None, :, None]
+        centres_ahead = centres + np.where(robots, shift[:, None, :], 0.0)
+        centres_relative = q[:, None, :2] + (centres_ahead - q_ahead[:, None, :2])
+        return q, nu, target, velocity, acceleration, centres_relative, velocities, contact, valid
+
     def control(self, observation: NDArray) -> NDArray[np.float64]:
-        (q, nu, target, velocity, acceleration, centres, velocities, contact, valid), detection = self.split(
-            observation
+        parts, detection = self.split(observation)
+        (q, nu, target, velocity, acceleration, centres, velocities, contact, valid) = self.predict_ahead(
+            parts, self.gains.prediction_horizon
         )
         return avoidance_input(
             q,

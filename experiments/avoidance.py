@@ -35,6 +35,8 @@ goal: the ratio of the episode means within 1.1).
 
     python experiments/avoidance.py                                   # the full run (100 starts)
     python experiments/avoidance.py --starts 20 --dts 0.05 --out /tmp/avoidance
+    python experiments/avoidance.py --modes track --layouts crossing --scenarios combined --dts 0.05 \
+        --laws avoidance --out /tmp/avoidance-rows                   # one row
 
 Writes ``<out>/avoidance.json`` and ``<out>/avoidance.md`` after every row (a cut-short run keeps what it measured).
 
@@ -86,6 +88,8 @@ class Args:
     """scenarios of :mod:`pbc_envs.scenarios` on top of each layout"""
     laws: tuple[str, ...] = LAWS
     """follower laws: ``avoidance`` and/or ``leader-tracking``"""
+    modes: tuple[str, ...] = MODES
+    """modes of the formation env (``stabilize`` and/or ``track``; ``narrow-passage`` runs in track mode only)"""
     layouts: tuple[str, ...] = formation_v1.LAYOUTS
     """layouts of :mod:`pbc_envs.formation_v1`"""
     keep_slots: bool = False
@@ -98,6 +102,10 @@ class Args:
     """ρ of the avoidance follower's σ (m): its speed relative to the formation is at most k_e ρ"""
     braking_deceleration: float | None = AvoidanceGains.braking_deceleration
     """a of the avoidance follower's braking governor (m/s²; None: no governor, the law before it)"""
+    safety_margin: float = AvoidanceGains.safety_margin
+    """μ of the avoidance follower's margin map (m; 0: no margin)"""
+    prediction_horizon: float = AvoidanceGains.prediction_horizon
+    """τ of the avoidance follower's delay prediction (s; 0: the law on the observation as it comes)"""
     out: Path = Path("docs/results/avoidance")
     """folder of avoidance.json and avoidance.md"""
     leader_avoidance: bool = False
@@ -181,7 +189,8 @@ def gains_text(args: Args) -> str:
     braking = "none" if args.braking_deceleration is None else f"{args.braking_deceleration:g} m/s²"
     return (
         f"keep_slots {args.keep_slots}, κ = {args.barrier_weight:g} m², δ = {args.detection_distance:g} m, "
-        f"ρ = {args.approach_radius:g} m, braking deceleration {braking}"
+        f"ρ = {args.approach_radius:g} m, braking deceleration {braking}, safety margin {args.safety_margin:g} m, "
+        f"prediction horizon {args.prediction_horizon:g} s"
     )
 
 
@@ -301,6 +310,7 @@ def check(args: Args) -> None:
     """Refuse bad arguments, naming them (SystemExit), before any row runs."""
     for name, values, allowed in (
         ("--laws", args.laws, LAWS),
+        ("--modes", args.modes, MODES),
         ("--layouts", args.layouts, formation_v1.LAYOUTS),
         ("--scenarios", args.scenarios, tuple(scenario_names())),
     ):
@@ -329,10 +339,13 @@ def main(argv: list[str] | None = None) -> None:
             detection_distance=args.detection_distance,
             approach_radius=args.approach_radius,
             braking_deceleration=args.braking_deceleration,
+            safety_margin=args.safety_margin,
+            prediction_horizon=args.prediction_horizon,
         )
     except ValueError as error:
         raise SystemExit(
-            f"--barrier-weight, --detection-distance, --approach-radius, --braking-deceleration: {error}"
+            f"--barrier-weight, --detection-distance, --approach-radius, --braking-deceleration, --safety-margin, "
+            f"--prediction-horizon: {error}"
         ) from None
 
     # seeding: start k of every row is reset(seed=k), k < starts (formation k of the row's vector env); the laws
@@ -341,7 +354,7 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     leaders: tuple[str | None, ...] = ("pbc", "avoidance") if args.leader_avoidance else (None,)
     began = time.time()
-    for mode in MODES:
+    for mode in [mode for mode in MODES if mode in args.modes]:
         for layout in args.layouts:
             if layout == "narrow-passage" and mode != "track":
                 continue

@@ -6,6 +6,7 @@ from scipy.integrate import solve_ivp
 
 from baselines import PBCFormation
 from baselines.pbc_avoidance import (
+    CLEARANCE_FLOOR,
     AvoidanceFollower,
     AvoidanceGains,
     avoidance_input,
@@ -367,7 +368,9 @@ def test_crossing_starts_that_collided_before_no_longer_collide(mode):
 
     seeds = CROSSING_COLLIDED[mode]
     kwargs = {"mode": mode, "layout": "crossing", "dt": 0.05, "follower_observation": "leader_state"}
-    old = AvoidanceGains(braking_deceleration=None, damping_gain=(20.0, 20.0))
+    old = AvoidanceGains(
+        braking_deceleration=None, damping_gain=(20.0, 20.0), safety_margin=0.0, prediction_horizon=0.0
+    )
     before = formation_episodes(
         None, kwargs | {"max_cycles": 160}, seeds, "tuned", version="v1", avoidance=True, avoidance_gains=old
     )
@@ -375,3 +378,55 @@ def test_crossing_starts_that_collided_before_no_longer_collide(mode):
     after = formation_episodes(None, kwargs | {"max_cycles": 1200}, seeds, "tuned", version="v1", avoidance=True)
     assert not any(after["collided"]) and min(after["min_clearance"]) > 0  # the default law in none, over 60 s
     assert after["failures"] == 0
+
+
+# --- the safety margin and the delay prediction -------------------------------------------------------------------
+
+# Starts (formation_v1, ``combined``, dt = 0.05, ``experiments/avoidance.py``'s seeds) in which the law before the
+# margin and the prediction (safety_margin 0, prediction_horizon 0) brought a follower into contact within 3 s:
+# follower–leader (crossing) and follower–obstacle or follower–leader in a pocket (obstacle-field), the input
+# saturated from g = 0.6 m on; the one-step delay is what breaks them (module docstring, "Safety margin").
+# Track mode draws the obstacle field along the episode's reference, so that row runs its full 60 s episodes.
+COMBINED_COLLIDED = [
+    ("stabilize", "crossing", [46], 3.0),
+    ("stabilize", "obstacle-field", [2], 3.0),
+    ("track", "crossing", [44], 3.0),
+    ("track", "obstacle-field", [4, 37, 55], 60.0),
+]
+
+
+@pytest.mark.parametrize(("mode", "layout", "seeds", "seconds"), COMBINED_COLLIDED, ids=lambda x: str(x))
+def test_combined_starts_that_collided_before_the_margin_no_longer_collide(mode, layout, seeds, seconds):
+    from agents.formation.followers import formation_episodes
+    from experiments.avoidance import env_kwargs
+
+    kwargs = env_kwargs(mode, layout, "combined", 0.05, seconds)
+    old = AvoidanceGains(safety_margin=0.0, prediction_horizon=0.0)
+    before = formation_episodes(None, kwargs, seeds, "tuned", version="v1", avoidance=True, avoidance_gains=old)
+    assert all(before["collided"])  # the law without them collides in each, within 3 s
+    longer = env_kwargs(mode, layout, "combined", 0.05, max(seconds, 8.0))
+    after = formation_episodes(None, longer, seeds, "tuned", version="v1", avoidance=True)
+    assert not any(after["collided"]) and min(after["min_clearance"]) > 0  # the default law in none, over 8 s
+    assert after["failures"] == 0
+
+
+def test_safety_margin_and_prediction_horizon_are_validated_and_zero_is_the_law_before():
+    for name, bad in (("safety_margin", -0.1), ("safety_margin", np.inf), ("prediction_horizon", -1.0)):
+        with pytest.raises(ValueError, match=name):
+            AvoidanceGains(**{name: bad})
+    with pytest.raises(ValueError, match="prediction_horizon"):
+        AvoidanceGains(prediction_horizon=True)
+    g = np.linspace(0.0, 3.0, 301)
+    plain = AvoidanceGains(safety_margin=0.0)
+    kappa, delta = plain.barrier_weight, plain.detection_distance
+    s = np.maximum(g / delta, CLEARANCE_FLOOR)
+    a = np.where(s < 1, 1 / s - 1, 0.0)
+    before = (kappa / 3 * a**3, -kappa / delta * a**2 / s**2, 2 * kappa / delta**2 * (a / s**4 + a**2 / s**3))
+    np.testing.assert_allclose(np.stack(barrier_derivatives(g, plain)), np.stack(before), rtol=1e-12)  # as shipped
+    # the margin acts as bodies about μ larger well inside δ and leaves β = 0 beyond δ (for_env's sensing check)
+    margin = GAINS.safety_margin
+    value, _, _ = barrier_derivatives(g, GAINS)
+    assert np.all(value[g >= GAINS.detection_distance] == 0)
+    inside = (g > 3 * margin) & (g < 0.5 * GAINS.detection_distance)
+    assert np.all(value[inside] > barrier_derivatives(g[inside], plain)[0])
+    assert np.all(value[inside] < barrier_derivatives(g[inside] - margin, plain)[0])
