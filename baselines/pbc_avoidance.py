@@ -200,7 +200,8 @@ unbounded as the gap closes): no guarantee, only the local condition :math:`|\do
 followers' case; a reference *through* an obstacle makes the leader stop short of it and go around (or stall
 against it where the obstacle's gradient and the target's pull are collinear). The leader's tracking of its
 reference is the point law's, not the tuned tracker's. Measured (``experiments/avoidance.py --leader-avoidance``,
-``docs/results/avoidance-leader``, 100 starts per row, beside the avoidance followers): on ``narrow-passage`` no
+``docs/results/avoidance-leader``, 100 starts per row, beside the avoidance followers, before the safety margin and
+the delay prediction): on ``narrow-passage`` no
 leader and no follower contact in any row (the plain leader: 25 % / 59 % of the episodes at dt = 0.05, nominal /
 ``combined``, the followers 13 % under ``combined``); on ``obstacle-field`` the leader's contacts fall from
 91–100 % to 18–48 % (dt = 0.05) and 5–17 % (dt = 0.01), all from starts in which the leader begins within half a
@@ -231,14 +232,18 @@ relative position only, so the joint-storage argument is unchanged (with that pa
 
 **Measured** (``experiments/avoidance.py``, ``docs/results/avoidance``: 100 seeded collision-free starts per row,
 60 s (``narrow-passage``: the layout's 22 s), dt = 0.05 and 0.01, ``nominal`` and ``combined``, the leader on its
-tuned PBC, default gains κ = 0.1 m², δ = 2 m, ρ = 2 m, a = 0.5 m/s², D = 3 m, C = diag(100, 100)). Episodes with
-a follower collision: none on ``paper`` and ``heterogeneous``; ``crossing`` 0–3 % (stabilize: 2 % under
-``combined`` at dt = 0.05, else 0; track: 1 % nominal at dt = 0.01, 3 % ``combined`` at dt = 0.05, else 0; before
-the governor 9–25 % and 38–75 %); ``obstacle-field`` at most 3 % (1 % stabilize / 3 % track under ``combined`` at
-dt = 0.05, 1 % track ``combined`` at dt = 0.01; before: the same but 1 % also on track nominal at dt = 0.05):
-starts with a follower a few centimetres from an obstacle in a pocket between two, its input saturated from the
-first step (the barrier's force), bouncing between them on the heavier, delayed ``combined`` plant;
-``narrow-passage`` none except 13 % under ``combined`` at dt = 0.05 (6 % before the governor; episodes in which
+tuned PBC, default gains κ = 0.1 m², δ = 2 m, ρ = 2 m, a = 0.5 m/s², D = 3 m, C = diag(100, 100), μ = 0.2 m,
+τ = 0.15 s). Episodes with a follower collision: none in every stabilize row and in every ``paper``,
+``heterogeneous`` and ``obstacle-field`` row; three rows remain, each a follower meeting the leader (which avoids
+nothing): track ``crossing`` 1 % nominal at dt = 0.01 (one episode, contact at 4.1 s closing at 0.6 m/s with the
+input saturated in 75 % of the steps from g = 0.6 m: the input box, no delay or noise there) and 1 % ``combined``
+at dt = 0.05 (one episode, 4 steps, −1 cm), track ``narrow-passage`` 3 % ``combined`` at dt = 0.05; rerun without
+the delay, the ``combined`` ones do not collide. Before the margin and the prediction (the governed law):
+``crossing`` stabilize 2 % ``combined`` at dt = 0.05, track 1 % nominal at dt = 0.01 and 3 % ``combined`` at
+dt = 0.05 (before the governor 9–25 % and 38–75 %); ``obstacle-field`` 1 % stabilize / 3 % track ``combined`` at
+dt = 0.05, 1 % track ``combined`` at dt = 0.01 (starts with a follower a few centimetres from an obstacle in a
+pocket between two, its input saturated from the first step, on the heavier, delayed ``combined`` plant);
+``narrow-passage`` 13 % ``combined`` at dt = 0.05 (6 % before the governor; episodes in which
 the leader, which avoids nothing, lies against an obstacle). Diagnosed before the governor (20 starts,
 ``crossing``): every stabilize contact and about half the track ones are follower–leader, the rest
 follower–follower (the two followers crossing), first contact at 1.3–2.4 s (leader) and 5–6.3 s (followers);
@@ -247,12 +252,14 @@ from g = 0.6 m to contact the follower's input is saturated in 90–100 % of the
 15–35 %): the input box, not sampling and not the leader, is the cause. The governor alone (C = 20) left track
 ``crossing`` at 20–25 %: the follower's actual velocity exceeded the governed ν* by ȳ ≈ k_p|z|/C ≈ 1 m/s; with
 C = diag(100, 100) it reached 0 % on 20 starts. Free space (``paper``, nominal, episode mean of the formation
-error against the leader-tracking law's): track 0.59× at dt = 0.05, 0.77× at dt = 0.01 (0.98× and 1.06× before);
-stabilize 11× (unchanged: the barrier moves the slot, 0.15 m from the leader's body, to ≈ 0.66 m off; the governor
-does not move equilibria). Reduced runs before the governor (10–20 starts, dt = 0.05, with the paper-gain leader):
-with κ = 1 m², ρ = 1 m track ``crossing`` drops to 0 % but the free-space formation error grows: 18× in
-stabilize, 1.8× in track; ``keep_slots=True`` gives 0.99× (track) and 0.83× (stabilize) in free space but collides
-in every stabilize ``crossing`` episode. No setting tried meets both goals (0 collisions, 1.1×).
+error against the leader-tracking law's): track 0.63× at dt = 0.05, 0.85× at dt = 0.01 (0.59× and 0.77× before
+the margin, 0.98× and 1.06× before the governor); stabilize 12.2× (11.0× before the margin: the barrier moves the
+slot, 0.15 m from the leader's body, to ≈ 0.74 m off, 0.66 m before; the governor and the prediction do not move
+equilibria; predicting the formation error too would have cost 4× in track, see "Safety margin"). Reduced runs
+before the governor (10–20 starts, dt = 0.05, with the paper-gain leader): with κ = 1 m², ρ = 1 m track ``crossing``
+drops to 0 % but the free-space formation error grows: 18× in stabilize, 1.8× in track; ``keep_slots=True`` gives 0.99×
+(track) and 0.83× (stabilize) in free space but collides in every stabilize ``crossing`` episode. No setting tried meets
+both goals (0 collisions, 1.1×).
 """
 
 from __future__ import annotations
