@@ -13,7 +13,7 @@ PLAIN := .venv-plain
 PIP_OPTIONS := install --progress-bar on -c constraints.txt
 PIP := python -m pip $(PIP_OPTIONS)
 
-.PHONY: demo test test-fast results plain-install types lint bench docs clean
+.PHONY: demo test test-suite test-fast results plain-install types lint bench docs clean
 
 # pytest on both cores (pytest-xdist); loadgroup keeps each xdist_group on one worker (tests/conftest.py)
 # PYTEST_ARGS: more pytest options, e.g. make test PYTEST_ARGS=--durations=20 (the slowest tests, docs/developer.md)
@@ -66,8 +66,12 @@ plain-install: $(STAMP)
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	# the release check, the types and the docs side by side (each single-threaded: the two cores shared), then pytest
-	$(MAKE) -j3 --output-sync=target plain-install types docs
+	# the release check, the types, the docs and the test suite side by side (make -j4; each output printed whole when
+	# its part ends, pytest's last): the three checks are single-threaded and, run before pytest, left a core idle
+	$(MAKE) -j4 --output-sync=target plain-install types docs test-suite
+
+test-suite: $(STAMP)
+	# the whole pytest suite on both cores (what make test runs beside its checks)
 	$(PYTEST)
 
 test-fast: $(STAMP)
