@@ -381,24 +381,18 @@ class AvoidanceGains(PositionTrackingGains):
             value = getattr(self, name)
             if not (isinstance(value, int | float | np.floating) and np.isfinite(value) and 0.0 < value <= high):
                 raise ValueError(f"AvoidanceGains.{name} must lie in (0, {high:g}], got {value!r}")
-        margin = self.safety_margin
-        if not (
-            isinstance(margin, int | float | np.floating)
-            and not isinstance(margin, bool)
-            and np.isfinite(margin)
-            and 0.0 <= margin <= MAX_SAFETY_MARGIN
+        for name, high, unit in (
+            ("safety_margin", MAX_SAFETY_MARGIN, "m"),
+            ("prediction_horizon", MAX_PREDICTION_HORIZON, "s"),
         ):
-            raise ValueError(f"AvoidanceGains.safety_margin must lie in [0, {MAX_SAFETY_MARGIN:g}] m, got {margin!r}")
-        horizon = self.prediction_horizon
-        if not (
-            isinstance(horizon, int | float | np.floating)
-            and not isinstance(horizon, bool)
-            and np.isfinite(horizon)
-            and 0.0 <= horizon <= MAX_PREDICTION_HORIZON
-        ):
-            raise ValueError(
-                f"AvoidanceGains.prediction_horizon must lie in [0, {MAX_PREDICTION_HORIZON:g}] s, got {horizon!r}"
-            )
+            value = getattr(self, name)
+            if not (
+                isinstance(value, int | float | np.floating)
+                and not isinstance(value, bool)
+                and np.isfinite(value)
+                and 0.0 <= value <= high
+            ):
+                raise ValueError(f"AvoidanceGains.{name} must lie in [0, {high:g}] {unit}, got {value!r}")
         if not isinstance(self.keep_slots, bool):
             raise TypeError(f"AvoidanceGains.keep_slots must be a bool, got {self.keep_slots!r}")
 
