@@ -200,14 +200,14 @@ unbounded as the gap closes): no guarantee, only the local condition :math:`|\do
 followers' case; a reference *through* an obstacle makes the leader stop short of it and go around (or stall
 against it where the obstacle's gradient and the target's pull are collinear). The leader's tracking of its
 reference is the point law's, not the tuned tracker's. Measured (``experiments/avoidance.py --leader-avoidance``,
-``docs/results/avoidance-leader``, 100 starts per row, beside the avoidance followers, before the safety margin and
-the delay prediction): on ``narrow-passage`` no
-leader and no follower contact in any row (the plain leader: 25 % / 59 % of the episodes at dt = 0.05, nominal /
-``combined``, the followers 13 % under ``combined``); on ``obstacle-field`` the leader's contacts fall from
-91–100 % to 18–48 % (dt = 0.05) and 5–17 % (dt = 0.01), all from starts in which the leader begins within half a
-metre of an obstacle and chatters between discs under the emulated, saturated barrier, the followers' rise to
-0–15 % (at most 3 % beside the plain leader), and the leader's mean distance to its reference grows from
-0.04–0.49 m to 1.7–2.2 m.
+``docs/results/avoidance-leader``, 100 starts per row, beside the avoidance followers, default gains): on
+``narrow-passage`` no leader and no follower contact in any row (the plain leader: 25 % / 59 % of the episodes at
+dt = 0.05, nominal / ``combined``, the followers 3 % under ``combined``), the leader 1.3–1.65 m off its path (it
+keeps its margin from the passage's discs); on ``obstacle-field`` the leader's contacts fall from 91–100 % to
+25–55 % (dt = 0.05) and 10–21 % (dt = 0.01), from starts in which the leader begins within half a metre of an
+obstacle and chatters between discs under the emulated, saturated barrier (diagnosed before the safety margin,
+which raised them from 18–48 % and 5–17 %), the followers' rise to 0–10 % (none beside the plain leader), and the
+leader's mean distance to its reference grows from 0.04–0.49 m to 1.9–2.5 m.
 
 What it assumes, as :mod:`baselines.pbc_position_follower`: the nominal model (M, d, R22 compensated), the
 leader's acceleration and every sensed body's velocity known, continuous time, and no saturation of u (the
