@@ -8,9 +8,18 @@ import sys
 import warnings
 
 import forked
+import pytest
 
 
-def test_a_forked_command_exits_prints_and_warns_as_a_fresh_interpreter(tmp_path):
+@pytest.fixture(params=["forked", "fresh interpreter"])
+def route(request, monkeypatch):
+    """Both of :class:`forked.Forked`'s routes: the fork, and the fresh interpreter it falls back to."""
+    if request.param == "fresh interpreter":
+        monkeypatch.setattr(forked, "forks", lambda: False)
+    return request.param
+
+
+def test_a_forked_command_exits_prints_and_warns_as_a_fresh_interpreter(tmp_path, route):
     script = tmp_path / "script.py"
     script.write_text(
         "import sys, warnings\nwarnings.warn('hello', UserWarning)\nprint('out', sys.argv[1:])\nsys.exit(3)\n"
@@ -26,7 +35,7 @@ def test_a_forked_command_exits_prints_and_warns_as_a_fresh_interpreter(tmp_path
     assert done.returncode == 1 and "ValueError: a traceback" in done.stderr
 
 
-def test_a_forked_command_can_be_killed(tmp_path):
+def test_a_forked_command_can_be_killed(tmp_path, route):
     (tmp_path / "sleeps.py").write_text("import time\ntime.sleep(60)\n")
     child = forked.Forked([sys.executable, "sleeps.py"], cwd=tmp_path)
     assert child.poll() is None
