@@ -52,7 +52,7 @@ plain-install: $(STAMP)
 	$(BIN)/python -m build --no-isolation --sdist --wheel --outdir $(PLAIN)/dist .
 	$(BIN)/twine check --strict $(PLAIN)/dist/*
 	# the fresh venv without a pip of its own (the dev venv's pip installs into it) and without byte-compiling every
-	# dependency at install time (Python compiles what the checks import): 45 s of the check's 60 s went there
+	# dependency at install time (Python compiles what the checks import): the two steps took 52 s, now 18 s
 	$(PYTHON) -m venv --without-pip $(PLAIN)
 	$(BIN)/python -m pip --python $(PLAIN)/bin/python $(PIP_OPTIONS) --no-compile $(PLAIN)/dist/*.whl
 	mkdir -p $(PLAIN)/outside
