@@ -279,6 +279,7 @@ from baselines.pbc_position_follower import (
     saturation,
 )
 from baselines.policy import ObservationPolicy
+from baselines.sampled_data import advance_moving_frame
 from baselines.theorem1 import passive_output, passivity_based_input, storage_function
 from pbc_envs import formation_v0, formation_v1, tasks
 from pbc_envs.dynamics import RobotParams
@@ -705,8 +706,6 @@ class AvoidanceFollower(ObservationPolicy):
         q, nu, target, velocity, acceleration, centres, velocities, contact, valid = parts
         if horizon == 0.0:
             return parts
-        from baselines.sampled_data import advance_moving_frame
-
         q_ahead, _ = advance_moving_frame(q, nu, np.zeros_like(nu), self.params, horizon, PREDICTION_SUBSTEPS)
         shift = horizon * velocity + 0.5 * horizon**2 * acceleration
         robots = (np.arange(centres.shape[1]) < self.n_neighbours)[None, :, None]
