@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -117,13 +117,17 @@ def robot_sensor_noise(
 
 
 def add_observation_noise(
-    rng: np.random.Generator, observation: NDArray[np.float32], std: NDArray[np.float64]
+    rngs: Sequence[np.random.Generator], observations: NDArray[np.float32], std: NDArray[np.float64]
 ) -> NDArray[np.float32]:
-    """``observation + std ⊙ N(0, I)`` (float32); draws nothing and returns the input when ``std`` is all zero."""
+    """``observations + std ⊙ N(0, I)`` (float32) for a batch (N, obs_dim), row i's noise drawn from ``rngs[i]``
+    (each robot its own stream, so a row's noise does not depend on the batch); draws nothing and returns the input
+    when ``std`` is all zero."""
     if not np.any(std):
-        return observation
-    noise = std * rng.standard_normal(observation.shape)
-    return (observation + noise).astype(np.float32)
+        return observations
+    if len(rngs) != len(observations):
+        raise ValueError(f"add_observation_noise needs one generator per row, got {len(rngs)} for {len(observations)}")
+    draws = np.stack([rng.standard_normal(observations.shape[1:]) for rng in rngs])
+    return (observations + std * draws).astype(np.float32)
 
 
 _DELAY_TEXT = f"an integer in [0, {validation.MAX_CONTROL_DELAY}] or a pair (k_min, k_max) of them (control steps)"

@@ -450,9 +450,8 @@ class RobotTask(ControllerModel):
 
     def perturb(self, raw: NDArray[np.float32], rngs) -> NDArray[np.float32]:
         """Sensor noise on unclipped observations (N, obs_dim), row i from ``rngs[i]``, then the box."""
-        noise_std = self.noise_std
-        noisy = [perturbations.add_observation_noise(rng, row, noise_std) for rng, row in zip(rngs, raw, strict=True)]
-        return np.clip(np.stack(noisy), self.observation_low, self.observation_high)
+        noisy = perturbations.add_observation_noise(rngs, raw, self.noise_std)
+        return np.clip(noisy, self.observation_low, self.observation_high)
 
     def step(self, states: NDArray, applied: NDArray, commanded: NDArray, steps: NDArray, coefficients: NDArray):
         """Advance N robots one period; ``steps`` are the step counts *after* the step.

@@ -105,10 +105,11 @@ def test_burn_in_keeps_the_actor_at_zero(algo):
     wrapper = ResidualWrapper(make_env("track", "combined"))
     kwargs = {"learning_starts": 50, "batch_size": 32} if algo == "sac" else {"n_steps": 64, "batch_size": 32}
     model = zero_init_residual(ALGOS[algo]("MlpPolicy", wrapper, policy_kwargs=small(), seed=0, device="cpu", **kwargs))
-    model.learn(300, callback=ActorBurnIn(10_000))
+    steps = 120 if algo == "sac" else 300  # SAC: 70 gradient steps of the critic (and, unguarded, the actor) each
+    model.learn(steps, callback=ActorBurnIn(10_000))
     obs, _ = wrapper.reset(seed=0)
     assert np.all(model.predict(obs, deterministic=True)[0] == 0.0)
-    model.learn(300, callback=ActorBurnIn(0), reset_num_timesteps=False)
+    model.learn(steps, callback=ActorBurnIn(0), reset_num_timesteps=False)
     assert np.any(model.predict(obs, deterministic=True)[0] != 0.0)
 
 
