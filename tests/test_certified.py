@@ -54,54 +54,85 @@ def _random_agent(task: str, seed: int) -> LearnedDampingAgent:
     return LearnedDampingAgent(model, base)
 
 
-def _deterministic_actor(model):
-    """The PPO policy's deterministic action as a NumPy function (its own weights: tanh MLP, then action_net),
-    so that solve_ivp can call it thousands of times; checked against ``model.predict``."""
-    layers = [layer for layer in model.policy.mlp_extractor.policy_net if isinstance(layer, torch.nn.Linear)]
-    weights = [(layer.weight.detach().numpy().astype(np.float64), layer.bias.detach().numpy()) for layer in layers]
-    head = model.policy.action_net
-    head_weight, head_bias = head.weight.detach().numpy().T.astype(np.float64), head.bias.detach().numpy()
+def _deterministic_actors(models):
+    """The PPO policies' deterministic actions as one NumPy function of observations (n, k), row i through model i
+    (its own weights: tanh MLP, then action_net), so that solve_ivp can call it thousands of times on the n closed
+    loops at once; checked against each ``model.predict``."""
+
+    def weights(module):
+        return module.weight.detach().numpy().astype(np.float64), module.bias.detach().numpy().astype(np.float64)
+
+    nets = [
+        [layer for layer in m.policy.mlp_extractor.policy_net if isinstance(layer, torch.nn.Linear)] for m in models
+    ]
+    layers = [
+        tuple(np.stack(part) for part in zip(*(weights(net[k]) for net in nets), strict=True))
+        for k in range(len(nets[0]))
+    ]
+    head_weight, head_bias = (
+        np.stack(part) for part in zip(*(weights(m.policy.action_net) for m in models), strict=True)
+    )
 
     def actor(observation):
         hidden = observation
-        for weight, bias in weights:
-            hidden = np.tanh(hidden @ weight.T + bias)
-        return hidden @ head_weight + head_bias
+        for weight, bias in layers:
+            hidden = np.tanh(np.einsum("noi,ni->no", weight, hidden) + bias)
+        return np.einsum("noi,ni->no", head_weight, hidden) + head_bias
 
     return actor
 
 
 def _observation(task: str, state: np.ndarray, t: float, reference) -> np.ndarray:
+    return _observations(task, state[None], t, reference)[0]
+
+
+def _observations(task: str, states: np.ndarray, t: float, reference) -> np.ndarray:
+    """The task's observations (n, k) of states (n, 5) at time t (noise-free, unclipped)."""
+    x, y, theta, v, omega = states.T
     if task == "stabilize":
-        x, y, theta, v, omega = state
-        return np.array([x, y, np.cos(theta), np.sin(theta), v, omega, np.sin(t), np.cos(t)])
+        phase = np.full_like(x, t)
+        return np.stack([x, y, np.cos(theta), np.sin(theta), v, omega, np.sin(phase), np.cos(phase)], axis=1)
     sample = reference(np.array(t))
-    columns = (*state, *sample.pose, *sample.velocity, *sample.acceleration)
-    return np.array(tasks.track_features(*columns), dtype=np.float64)
+    columns = (x, y, theta, v, omega, *sample.pose, *sample.velocity, *sample.acceleration)
+    return np.stack(np.broadcast_arrays(*tasks.track_features(*columns)), axis=1).astype(np.float64)
 
 
-def _storages_under_damping(law, damping, observe, start: np.ndarray, seconds: float = 5.0) -> np.ndarray:
-    """Ĥ of ``law`` along a tight solve_ivp trajectory of the nominal plant driven by the law with the damping
-    matrices ``damping(obs)`` (the input not clipped); ``observe(state, t)`` is the law's observation."""
+def _storages_under_damping(law, damping, observe, starts: np.ndarray, seconds: float = 5.0) -> np.ndarray:
+    """Ĥ (times, n) of ``law`` along tight solve_ivp trajectories of the nominal plant from ``starts`` (n, 5), each
+    driven by the law with the damping matrices ``damping(obs)`` (n, 2, 2) (the input not clipped);
+    ``observe(states, t)`` is the law's observations (n, k). The n closed loops are integrated as one system whose
+    tolerance is the single loop's over √n: its error norm is the RMS over all components, so every loop's local
+    error stays within what it would be integrated alone."""
+    n = len(starts)
 
-    def rhs(t, state):
-        obs = observe(state, t)[None]
-        return vector_field(state, damping_input(law, obs, damping(obs))[0], law.params)
+    def rhs(t, flat):
+        states = flat.reshape(n, 5)
+        obs = observe(states, t)
+        return vector_field(states, damping_input(law, obs, damping(obs)), law.params).ravel()
 
     times = np.linspace(0.0, seconds, round(50 * seconds) + 1)
-    solution = solve_ivp(rhs, (0.0, seconds), start, t_eval=times, rtol=1e-9, atol=1e-9, method="DOP853")
+    tolerance = 1e-9 / np.sqrt(n)
+    solution = solve_ivp(
+        rhs, (0.0, seconds), starts.ravel(), t_eval=times, rtol=tolerance, atol=tolerance, method="DOP853"
+    )
     assert solution.success
-    return np.array([law.storage(observe(z, t)[None])[0] for t, z in zip(times, solution.y.T, strict=True)])
+    return np.array([law.storage(observe(z.reshape(n, 5), t)) for t, z in zip(times, solution.y.T, strict=True)])
 
 
-def _storages_under_learned_damping(agent, actor, observe, start: np.ndarray) -> np.ndarray:
-    """:func:`_storages_under_damping` (5 s) of the agent's base law with the damping ``actor`` picks; checks first
-    that ``actor`` is the model's deterministic action."""
-    probe = observe(start, 0.3)[None]
-    predicted, _ = agent.model.predict(probe.astype(np.float32), deterministic=True)
-    np.testing.assert_allclose(np.clip(actor(probe), -1, 1), predicted, atol=1e-5)
+def _storages_under_learned_damping(agents, observe, starts: np.ndarray) -> np.ndarray:
+    """:func:`_storages_under_damping` (5 s) of the agents' common base law, loop i with the damping agent i's
+    network picks; checks first that the batched actor is each model's deterministic action."""
+    actor = _deterministic_actors([agent.model for agent in agents])
+    probe = np.stack([observe(start[None], 0.3)[0] for start in starts])
+    for i, agent in enumerate(agents):
+        predicted, _ = agent.model.predict(probe[i].astype(np.float32), deterministic=True)
+        np.testing.assert_allclose(np.clip(actor(probe)[i], -1, 1), predicted, atol=1e-5)
+    parameterization = agents[0].parameterization
+    corners = np.array(np.meshgrid(*[[-1.0, 0.0, 1.0]] * 3)).reshape(3, -1).T
+    for agent in agents:  # one parameterization for all: the base law's C₀
+        np.testing.assert_array_equal(agent.parameterization.matrix(corners), parameterization.matrix(corners))
     return _storages_under_damping(
-        agent.base_policy, lambda obs: agent.parameterization.matrix(actor(obs)), observe, start
+        agents[0].base_policy, lambda obs: parameterization.matrix(actor(obs)), observe, starts
     )
 
 
@@ -112,18 +143,13 @@ def test_any_damping_learner_keeps_the_storage_non_increasing_along_solve_ivp(ta
     input is not clipped) the base law's Ĥ never rises by more than 1e-9, and its rate is −ȳᵀC(o)ȳ."""
     env = make_env(task, "nominal")
     reference = getattr(env.unwrapped, "reference", None)
-    rises, decreases = [], []
-    for seed in range(NETWORKS):
-        agent = _random_agent(task, seed)
-        actor = _deterministic_actor(agent.model)
-        start = np.array([0.8, -0.6, 0.9, 0.3, -0.2]) * (1 + 0.05 * seed)
-        storages = _storages_under_learned_damping(
-            agent, actor, lambda state, t: _observation(task, state, t, reference), start
-        )
-        rises.append(np.max(np.diff(storages)))
-        decreases.append(storages[-1] < storages[0])
-    assert max(rises) <= 1e-9, max(rises)
-    assert all(decreases)
+    agents = [_random_agent(task, seed) for seed in range(NETWORKS)]
+    starts = np.array([0.8, -0.6, 0.9, 0.3, -0.2]) * (1 + 0.05 * np.arange(NETWORKS))[:, None]
+    storages = _storages_under_learned_damping(
+        agents, lambda states, t: _observations(task, states, t, reference), starts
+    )
+    assert np.max(np.diff(storages, axis=0)) <= 1e-9, np.max(np.diff(storages, axis=0), axis=0)
+    assert np.all(storages[-1] < storages[0])
 
 
 def test_an_untrained_learner_is_its_base():
@@ -401,15 +427,19 @@ def test_shaped_and_leader_tracking_laws_check_their_inputs():
 
 
 def _follower_track_observation(state: np.ndarray, t: float, reference, offset: np.ndarray) -> np.ndarray:
-    """A track-mode follower observation (28 entries): the track observation against the leader's reference shifted
-    by r_i, then the leader block with the leader on its reference (the follower law reads only r_i from it)."""
+    return _follower_track_observations(state[None], t, reference, offset)[0]
+
+
+def _follower_track_observations(states: np.ndarray, t: float, reference, offset: np.ndarray) -> np.ndarray:
+    """Track-mode follower observations (n, 28) of follower states (n, 5): the track observation against the
+    leader's reference shifted by r_i, then the leader block with the leader on its reference (the follower law reads
+    only r_i from it)."""
     sample = reference(np.array(t))
     shifted = np.asarray(sample.pose) + offset
-    own = tasks.track_features(*state, *shifted, *sample.velocity, *sample.acceleration)
+    own = tasks.track_features(*states.T, *shifted, *sample.velocity, *sample.acceleration)
     leader = np.concatenate([sample.pose, sample.velocity])
-    return np.concatenate(
-        [np.asarray(own, np.float64), formation_v0.leader_block(state[None], leader, offset[None])[0]]
-    )
+    own = np.stack(np.broadcast_arrays(*own), axis=1).astype(np.float64)
+    return np.concatenate([own, formation_v0.leader_block(states, leader, offset[None])], axis=1)
 
 
 def _random_follower_agent(seed: int):
@@ -432,22 +462,17 @@ def test_any_follower_damping_learner_keeps_the_followers_storage_non_increasing
     r_i): along tight solve_ivp trajectories of the nominal plant the follower's Ĥ_i never rises by more than
     1e-9, and it ends lower than it started."""
     offset = np.array([-2.0, -2.0, 0.0])
-    rises, decreases = [], []
-    for seed in range(NETWORKS):
-        agent, vec = _random_follower_agent(seed)
-        reference = vec.copies[0].reference
-        actor = _deterministic_actor(agent.model)
-        start = np.array([-1.2, -2.6, 0.4, 0.3, -0.2]) * (1 + 0.05 * seed)
-        storages = _storages_under_learned_damping(
-            agent,
-            actor,
-            lambda state, t, reference=reference: _follower_track_observation(state, t, reference, offset),
-            start,
-        )
-        rises.append(np.max(np.diff(storages)))
-        decreases.append(storages[-1] < storages[0])
-    assert max(rises) <= 1e-9, max(rises)
-    assert all(decreases)
+    agents, vecs = zip(*(_random_follower_agent(seed) for seed in range(NETWORKS)), strict=True)
+    reference = vecs[0].copies[0].reference
+    times = np.linspace(0.0, 5.0, 11)
+    for vec in vecs:  # every learner's env follows the same reference
+        np.testing.assert_array_equal(vec.copies[0].reference(times).pose, reference(times).pose)
+    starts = np.array([-1.2, -2.6, 0.4, 0.3, -0.2]) * (1 + 0.05 * np.arange(NETWORKS))[:, None]
+    storages = _storages_under_learned_damping(
+        agents, lambda states, t: _follower_track_observations(states, t, reference, offset), starts
+    )
+    assert np.max(np.diff(storages, axis=0)) <= 1e-9, np.max(np.diff(storages, axis=0), axis=0)
+    assert np.all(storages[-1] < storages[0])
 
 
 def test_the_follower_damping_env_executes_the_follower_law_with_the_chosen_damping():
@@ -583,8 +608,8 @@ def test_the_shipped_follower_damping_agents_keep_the_certificate_along_solve_iv
         storages = _storages_under_damping(
             agent.base_policy,
             agent.damping,
-            lambda state, t, reference=reference: _follower_track_observation(state, t, reference, offset),
-            np.array([-1.2, -2.6, 0.4, 0.3, -0.2]),
+            lambda states, t, reference=reference: _follower_track_observations(states, t, reference, offset),
+            np.array([[-1.2, -2.6, 0.4, 0.3, -0.2]]),
             seconds=2.0,
         )
-        assert np.max(np.diff(storages)) <= 1e-9, seed
+        assert np.max(np.diff(storages, axis=0)) <= 1e-9, seed
