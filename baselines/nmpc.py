@@ -59,10 +59,13 @@ from numpy.typing import ArrayLike, NDArray
 from pbc_envs.dynamics import rk4_components
 from pbc_envs.traction import slip_rk4_components, wheel_forces
 
-__all__ = ["NMPC", "NMPCWeights", "NMPCStatistics", "MODELS", "PRESETS_FILE", "preset_weights"]
+__all__ = ["NMPC", "NMPCWeights", "NMPCStatistics", "MODELS", "SOLVERS", "PRESETS_FILE", "preset_weights"]
 
 #: The models an NMPC can predict with (see the module docstring).
 MODELS = ("nominal", "plant")
+#: The NLP solvers an NMPC can use (see :class:`NMPC`): IPOPT on the whole problem (MUMPS, the default) or FATROP on
+#: the same problem written stage by stage (a structure-exploiting interior-point method).
+SOLVERS = ("ipopt", "fatrop")
 #: The tuned weights and horizon per task, written by ``experiments/tune_nmpc.py`` with how they were found.
 PRESETS_FILE = Path(__file__).with_name("nmpc_presets.json")
 
@@ -157,6 +160,11 @@ class NMPC:
         fallback: The policy used when no plan is left (default: the tuned PBC of the env).
         compile: Compile the problem's functions to C with the system's C compiler (CasADi's JIT) before the first
             solve: seconds to build, then several times faster solves.
+        solver: ``"ipopt"`` (the default) or ``"fatrop"``: the same problem (the same optimum) written stage by stage,
+            variables ordered [s_0, a_0, s_1, a_1, …, s_N] with s_j = (z_j, a_{j−1}) (the previous action carried as
+            state so that the smoothness term and the motors' rate constraints are per stage; with motors the model's
+            last two states already are a_{j−1}), z_0 and a_{−1} fixed by bounds, and solved by FATROP (CasADi's
+            plugin): primal warm start only (FATROP takes no multipliers).
     """
 
     def __init__(
@@ -168,11 +176,14 @@ class NMPC:
         max_iter: int = 60,
         fallback: Any = None,
         compile: bool = False,
+        solver: str = "ipopt",
     ) -> None:
         import casadi as ca
 
         if model not in MODELS:
             raise ValueError(f"model must be one of {list(MODELS)}, got {model!r}")
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {list(SOLVERS)}, got {solver!r}")
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or not 1 <= horizon <= 200:
             raise ValueError(f"horizon must be an integer in [1, 200] (control periods), got {horizon!r}")
         if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or not 1 <= max_iter <= 10_000:
@@ -186,6 +197,7 @@ class NMPC:
         self.config = base.config
         self.model, self.horizon, self.max_iter = model, int(horizon), int(max_iter)
         self.compile = bool(compile)
+        self.solver = solver
         self.dt = float(self.config.dt)
         self.tracking = getattr(base, "reference", None) is not None
         self.reference = base.reference if self.tracking else None
@@ -220,7 +232,7 @@ class NMPC:
         """The NMPC of ``env`` with the given model, horizon and weights: an :class:`NMPCWeights`, a dict of its
         fields, or ``"tuned"`` (the weights and horizon of :data:`PRESETS_FILE`, found by
         ``experiments/tune_nmpc.py``; an explicit ``horizon`` overrides the preset's); ``options``: ``max_iter``,
-        ``fallback``, ``compile``. Without weights: :class:`NMPCWeights`'s defaults and a horizon of 20."""
+        ``fallback``, ``compile``, ``solver``. Without weights: :class:`NMPCWeights`'s defaults and a horizon of 20."""
         if isinstance(weights, str):
             task = (
                 "track"
@@ -317,6 +329,9 @@ class NMPC:
         return ca.Function("step", [z, a, p], [ca.vertcat(*nxt)])
 
     def _build(self, ca: Any) -> None:
+        if self.solver == "fatrop":
+            self._build_staged(ca)
+            return
         n, horizon, w = self.state_dim, self.horizon, self.weights
         step = self._step_function(ca)
         n_terms = len(self._terms())
@@ -384,6 +399,102 @@ class NMPC:
         self._lbx, self._ubx = bound, -bound
         self._ubx[: n * (horizon + 1)] = np.inf
         self._n_variables = n * (horizon + 1) + 2 * horizon
+        self._state_index = np.arange(n * (horizon + 1)).reshape(horizon + 1, n)
+        self._action_index = n * (horizon + 1) + np.arange(2 * horizon).reshape(horizon, 2)
+        self._previous_index = None
+
+    def _stage_cost(self, ca: Any, zj: Any, ref: Any, last_stage: bool) -> Any:
+        """ℓ(z_{j+1}, q_d(t_{k+j+1})), times 1 + w_T on the last predicted state (as :meth:`_build` writes it)."""
+        w = self.weights
+        stage = (zj[0] - ref[0]) ** 2 + (zj[1] - ref[1]) ** 2 + w.heading * 2.0 * (1.0 - ca.cos(zj[2] - ref[2]))
+        if self.tracking and w.velocity > 0.0:
+            stage = stage + w.velocity * ((zj[3] - ref[3]) ** 2 + (zj[4] - ref[4]) ** 2)
+        return stage * (1.0 + (w.terminal if last_stage else 0.0))
+
+    def _build_staged(self, ca: Any) -> None:
+        """The problem of :meth:`_build`, stage by stage for FATROP (see the class docstring).
+
+        Stage j ≤ N − 1 has the state s_j = (z_j, a_{j−1}) (without motors; with motors a_{j−1} is z_j's last two
+        entries) and the input a_j; its rows of g are the gap s_{j+1} − (Φ(z_j, a_j), a_j) = 0, then (motors) the
+        command box and the rate bounds of a_j, which read only s_j and a_j. The cost is a sum of stage terms: the
+        effort and smoothness of a_j on stage j, ℓ(z_{j+1}) on stage j + 1. s_0 is fixed by bounds (lbx = ubx)."""
+        n, horizon, w = self.state_dim, self.horizon, self.weights
+        step = self._step_function(ca)
+        n_terms = len(self._terms())
+        carried = 0 if self.motors else 2  # the previous action as extra state entries
+        m = n + carried
+        states = [ca.SX.sym(f"s{j}", m) for j in range(horizon + 1)]
+        inputs = [ca.SX.sym(f"a{j}", 2) for j in range(horizon)]
+        z0 = ca.SX.sym("z0", n)
+        previous = ca.SX.sym("previous", 2)
+        reference = ca.SX.sym("reference", 5, horizon)
+        terms = ca.SX.sym("terms", n_terms)
+        cost = 0
+        constraints, lower, upper, path_rows = [], [], [], []
+        for j in range(horizon):
+            sj, aj = states[j], inputs[j]
+            last = sj[n:] if carried else sj[n - 2 :]
+            nxt = step(sj[:n], aj, terms)
+            constraints.append(states[j + 1] - (ca.vertcat(nxt, aj) if carried else nxt))
+            lower.append(np.zeros(m))
+            upper.append(np.zeros(m))
+            rows = 0
+            if self.motors:
+                retention, rate = terms[n_terms - 2], terms[n_terms - 1]
+                constraints += [(aj - retention * last) / (1.0 - retention), aj - last - rate, -(aj - last) - rate]
+                lower += [-np.ones(2), -np.inf * np.ones(2), -np.inf * np.ones(2)]
+                upper += [np.ones(2), np.zeros(2), np.zeros(2)]
+                rows = 6
+            path_rows.append(rows)
+            cost = cost + self._stage_cost(ca, states[j + 1][:n], reference[:, j], j == horizon - 1)
+            cost = cost + w.effort * ca.sumsqr(aj) + w.smoothness * ca.sumsqr(aj - last)
+        path_rows.append(0)
+        variables = ca.vertcat(*[item for j in range(horizon) for item in (states[j], inputs[j])], states[horizon])
+        parameters = ca.vertcat(z0, previous, ca.vec(reference), terms)
+        problem = {"x": variables, "p": parameters, "f": cost, "g": ca.vertcat(*constraints)}
+        options: dict[str, Any] = {
+            "print_time": False,
+            "error_on_fail": False,
+            "structure_detection": "manual",
+            "N": horizon,
+            "nx": [m] * (horizon + 1),
+            "nu": [2] * horizon + [0],
+            "ng": path_rows,
+            "fatrop": {
+                "print_level": 0,
+                "max_iter": self.max_iter,
+                "tol": 1e-6,
+                "tol_acceptable": 1e-4,
+                "acceptable_iter": 3,
+                "mu_init": 1e-3,
+                "bound_push": 1e-6,
+                "bound_frac": 1e-6,
+            },
+        }
+        if self.compile:
+            options.update({"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}})
+        self._solver = ca.nlpsol("nmpc", "fatrop", problem, options)
+        self._lbg, self._ubg = np.concatenate(lower), np.concatenate(upper)
+        stride = m + 2
+        self._n_variables = stride * horizon + m
+        offsets = stride * np.arange(horizon + 1)
+        self._state_index = offsets[:, None] + np.arange(n)
+        self._action_index = offsets[:horizon, None] + m + np.arange(2)
+        self._previous_index = offsets[:, None] + n + np.arange(2) if carried else None
+        self._lbx = np.full(self._n_variables, -np.inf)
+        self._ubx = np.full(self._n_variables, np.inf)
+        self._lbx[self._action_index], self._ubx[self._action_index] = -1.0, 1.0
+
+    def _pack(self, states: NDArray, actions: NDArray, previous: NDArray) -> NDArray[np.float64]:
+        """The variable vector of states (N + 1, n), actions (N, 2) and a_{−1} (the staged layout carries it)."""
+        if self.solver == "ipopt":
+            return np.concatenate([states.ravel(), actions.ravel()])
+        x = np.empty(self._n_variables)
+        x[self._state_index] = states
+        x[self._action_index] = actions
+        if self._previous_index is not None:
+            x[self._previous_index] = np.concatenate([previous[None], actions])
+        return x
 
     # --- the controller -----------------------------------------------------------------------------------
     def reset_statistics(self) -> None:
@@ -449,31 +560,38 @@ class NMPC:
             "lbg": self._lbg,
             "ubg": self._ubg,
         }
+        if self.solver == "fatrop":  # s_0 = (z_0, a_{-1}) fixed by its bounds
+            fixed = (
+                self._state_index[0]
+                if self._previous_index is None
+                else np.r_[self._state_index[0], self._previous_index[0]]
+            )
+            lbx, ubx = self._lbx.copy(), self._ubx.copy()
+            lbx[fixed] = ubx[fixed] = z0 if self._previous_index is None else np.concatenate([z0, previous])
+            arguments["lbx"], arguments["ubx"] = lbx, ubx
         if row.warm is not None:
             arguments.update(row.warm)
         else:
-            guess = np.concatenate([np.tile(z0, self.horizon + 1), np.zeros(2 * self.horizon)])
-            arguments["x0"] = guess
+            arguments["x0"] = self._pack(np.tile(z0, (self.horizon + 1, 1)), np.zeros((self.horizon, 2)), previous)
         start = time.perf_counter()
         solution = self._solver(**arguments)
         self.statistics.solve_seconds.append(time.perf_counter() - start)
         stats = self._solver.stats()
+        if self.solver == "fatrop":  # FATROP's return flag: 0 converged, 2 at an acceptable point (1: iteration limit)
+            stats = {"success": stats.get("fatrop", {}).get("return_flag") in (0, 2)}
         if not stats.get("success", False) or stats.get("return_status") == "Maximum_Iterations_Exceeded":
             self.statistics.failed_solves += 1
             row.warm = None
             return None
         x = np.asarray(solution["x"]).ravel()
-        n, horizon = self.state_dim, self.horizon
-        states = x[: n * (horizon + 1)].reshape(horizon + 1, n)
-        actions = x[n * (horizon + 1) :].reshape(horizon, 2)
+        states, actions = x[self._state_index], x[self._action_index]
         # warm start: the plan shifted by one period (last action and state repeated)
-        shifted = np.concatenate([states[1:], states[-1:]]).ravel()
-        shifted_actions = np.concatenate([actions[1:], actions[-1:]]).ravel()
-        row.warm = {
-            "x0": np.concatenate([shifted, shifted_actions]),
-            "lam_x0": np.asarray(solution["lam_x"]).ravel(),
-            "lam_g0": np.asarray(solution["lam_g"]).ravel(),
-        }
+        shifted = np.concatenate([states[1:], states[-1:]])
+        shifted_actions = np.concatenate([actions[1:], actions[-1:]])
+        row.warm = {"x0": self._pack(shifted, shifted_actions, actions[0])}
+        if self.solver == "ipopt":
+            row.warm["lam_x0"] = np.asarray(solution["lam_x"]).ravel()
+            row.warm["lam_g0"] = np.asarray(solution["lam_g"]).ravel()
         return actions
 
     def _command(self, plan_action: NDArray, previous: NDArray, terms: NDArray) -> NDArray[np.float64]:

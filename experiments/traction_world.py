@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import tyro
 
-from baselines.nmpc import NMPC
+from baselines.nmpc import NMPC, SOLVERS
 from pbc_envs.scenarios import TRACTION_TEST_SCENARIOS, scenario_kwargs
 from pbc_eval.files import atomic_write_text
 from pbc_eval.harness import evaluate_batch, make_policy, scenario_set
@@ -55,21 +55,28 @@ class Args:
     """the policies to run, among each task's (:data:`POLICIES`); empty: all of them. The NMPC's solve-time
     benchmark is ``--policies pbc-tuned nmpc --starts 2 --oracle-starts 0`` on a machine doing nothing else (the
     tuned PBC's wall time beside the NMPC's is the peer)"""
+    solvers: tuple[str, ...] = ("ipopt",)
+    """the NLP solvers the NMPC rows run (``baselines.nmpc.SOLVERS``), each on the same starts: one row per solver,
+    the policy named ``nmpc[fatrop]`` for a solver other than IPOPT (the default, the shipped rows)"""
     out: Path = Path("docs/results")
     """where the JSON and the table go"""
 
 
-def run(policy: str, task: str, scenario: str, seeds: list[int]) -> dict:
+def run(policy: str, task: str, scenario: str, seeds: list[int], solver: str = "ipopt") -> dict:
     made: list = []
 
     def factory(env):
-        made.append(make_policy(policy, env, task))
+        if solver == "ipopt":
+            made.append(make_policy(policy, env, task))
+        else:  # the harness's NMPC (its model, the tuned weights) with another solver
+            model = "plant" if policy == "nmpc-oracle" else "nominal"
+            made.append(NMPC.for_env(env, model=model, weights="tuned", solver=solver))
         return made[-1]
 
     began = time.perf_counter()
     metrics = evaluate_batch(factory, task, seeds, scenario_kwargs(task, scenario))
     row = {
-        "policy": policy,
+        "policy": policy if solver == "ipopt" else f"{policy}[{solver}]",
         "task": task,
         "scenario": scenario,
         "starts": len(seeds),
@@ -112,6 +119,8 @@ def main(args: Args) -> None:
     unknown = set(args.policies) - {name for names in POLICIES.values() for name in names}
     if unknown:
         raise SystemExit(f"--policies: unknown {sorted(unknown)}; each task's policies are {POLICIES}")
+    if set(args.solvers) - set(SOLVERS) or not args.solvers:
+        raise SystemExit(f"--solvers: each must be one of {list(SOLVERS)}, got {list(args.solvers)}")
     rows = []
     out_json = args.out / "traction_world.json"
     for task in args.tasks:
@@ -120,12 +129,11 @@ def main(args: Args) -> None:
             for policy in POLICIES[task]:
                 if args.policies and policy not in args.policies:
                     continue
-                if policy == "nmpc-oracle":
-                    if scenario not in args.oracle_scenarios or not args.oracle_starts:
-                        continue
-                    rows.append(run(policy, task, scenario, seeds[: args.oracle_starts]))
-                else:
-                    rows.append(run(policy, task, scenario, seeds))
+                if policy == "nmpc-oracle" and (scenario not in args.oracle_scenarios or not args.oracle_starts):
+                    continue
+                chosen = seeds[: args.oracle_starts] if policy == "nmpc-oracle" else seeds
+                for solver in args.solvers if policy.startswith("nmpc") else ("ipopt",):
+                    rows.append(run(policy, task, scenario, chosen, solver))
                 args.out.mkdir(parents=True, exist_ok=True)
                 atomic_write_text(out_json, json.dumps(rows, indent=1) + "\n")
     atomic_write_text(args.out / "traction_world.md", table(rows))
