@@ -263,6 +263,10 @@ class NMPC:
             "b_omega": 0.0,
         }
 
+    #: The solvers' convergence and acceptable tolerances (IPOPT's ``tol`` and ``acceptable_tol``, FATROP's ``tol`` and
+    #: ``tol_acceptable``).
+    _tolerances = (1e-6, 1e-4)
+
     #: The coefficient names the model reads, in the order of its parameter vector.
     _PAPER_TERMS = ("u1_max", "u2_max", "d", "mass_tilde", "inertia_tilde", "md", "b_v", "b_omega")
     _SLIP_TERMS = ("m", "lateral_limit", "stiffness", "track", "body_yaw_inertia", "wheel_mass")
@@ -382,8 +386,8 @@ class NMPC:
                 "print_level": 0,
                 "sb": "yes",
                 "max_iter": self.max_iter,
-                "tol": 1e-6,
-                "acceptable_tol": 1e-4,
+                "tol": self._tolerances[0],
+                "acceptable_tol": self._tolerances[1],
                 "acceptable_iter": 3,
                 "warm_start_init_point": "yes",
                 "warm_start_bound_push": 1e-6,
@@ -463,8 +467,8 @@ class NMPC:
             "fatrop": {
                 "print_level": 0,
                 "max_iter": self.max_iter,
-                "tol": 1e-6,
-                "tol_acceptable": 1e-4,
+                "tol": self._tolerances[0],
+                "tol_acceptable": self._tolerances[1],
                 "acceptable_iter": 3,
                 "mu_init": 1e-3,
                 "bound_push": 1e-6,
