@@ -129,11 +129,64 @@ def test_vector_env_oracle_reads_each_row():
         ({"weights": {"headng": 1.0}}, TypeError, "headng"),
         ({"weights": "best"}, ValueError, "weights must be"),
         ({"max_iter": 0}, ValueError, "max_iter"),
+        ({"solver": "Fatrop"}, ValueError, "solver must be one of"),
+        ({"solver": "hpipm"}, ValueError, "solver must be one of"),
     ],
 )
 def test_refuses_bad_arguments(kwargs, error, match):
     with pytest.raises(error, match=match):
         NMPC.for_env(gym.make(TRACK), **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("task", "scenario", "model", "slip", "motors"),
+    [
+        ("stabilize", "nominal", "nominal", False, False),
+        ("track", "nominal", "nominal", False, False),
+        pytest.param("stabilize", "ice", "plant", True, False, marks=pytest.mark.long),  # the slip model: ~30 s
+        pytest.param("track", "wet", "plant", True, False, marks=pytest.mark.long),
+        ("stabilize", "lagging-motors", "plant", False, True),
+        ("track", "lagging-motors", "plant", False, True),
+    ],
+)
+def test_fatrop_solves_the_same_problem_as_ipopt(task, scenario, model, slip, motors):
+    """solver="fatrop" (the stage-wise problem: the previous action carried as state, the motors' box and rate per
+    stage) has IPOPT's optimum: the first action of a fresh start agrees to 1e-4 at the shipped tolerances and
+    horizons, and to 1e-6 with both solved tight."""
+    env = make_env(task, scenario)
+    observation, _ = env.reset(seed=0)
+    actions = {}
+    for solver in ("ipopt", "fatrop"):
+        controller = NMPC.for_env(env, model=model, weights="tuned", solver=solver)
+        controller.bind_plants(env)
+        assert (controller.slip, controller.motors) == (slip, motors)
+        actions[solver], _ = controller.predict(observation, episode_start=[True])
+        controller._tolerances = (1e-10, 1e-10)  # noqa: SLF001 - both solved to the optimum
+        controller.max_iter = 500
+        controller._build(casadi)  # noqa: SLF001
+        actions[solver, "tight"], _ = controller.predict(observation, episode_start=[True])
+        assert controller.statistics.failed_solves == 0
+    np.testing.assert_allclose(actions["fatrop"], actions["ipopt"], atol=1e-4)
+    np.testing.assert_allclose(actions["fatrop", "tight"], actions["ipopt", "tight"], atol=1e-6)
+
+
+def test_fatrop_closed_loop_follows_ipopt_and_falls_back_like_it():
+    """A short warm-started episode: FATROP's actions stay within 5e-3 of IPOPT's (each solver stops within its
+    tolerance of the optimum, ~1e-3 apart at horizon 12), its solves succeed; with one iteration a solve fails and
+    the fallback is the tuned PBC's, as for IPOPT."""
+    env = gym.make(STABILIZE, episode_seconds=1.0)
+    runs = {}
+    for solver in ("ipopt", "fatrop"):
+        controller = NMPC.for_env(env, model="nominal", weights="tuned", horizon=12, solver=solver)
+        runs[solver], _ = _episode(env, controller, 20)
+        assert controller.statistics.failed_solves == 0 and controller.statistics.solves == len(runs[solver])
+    np.testing.assert_allclose(np.asarray(runs["fatrop"]), np.asarray(runs["ipopt"]), atol=5e-3)
+    observation, _ = env.reset(seed=0)
+    fresh = NMPC.for_env(env, model="nominal", horizon=8, max_iter=1, solver="fatrop")
+    action, _ = fresh.predict(observation, episode_start=[True])
+    expected, _ = fresh.fallback.predict(observation, deterministic=True)
+    assert fresh.statistics.failed_solves == 1 and fresh.statistics.pbc_fallbacks == 1
+    np.testing.assert_array_equal(action, expected)
 
 
 def test_refuses_wrong_observations():
@@ -183,6 +236,8 @@ def test_the_traction_world_script_runs_the_policies_it_is_given_and_times_the_n
 
     with pytest.raises(SystemExit, match="unknown \\['nmpc-orcale'\\]"):
         script.main(script.Args(policies=("nmpc-orcale",), out=tmp_path))
+    with pytest.raises(SystemExit, match="--solvers: each must be one of"):
+        script.main(script.Args(solvers=("hpipm",), out=tmp_path))
     args = script.Args(
         tasks=("stabilize",), scenarios=("nominal",), starts=1, oracle_starts=0, policies=("pbc-tuned", "nmpc"),
         out=tmp_path,
