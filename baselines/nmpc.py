@@ -28,6 +28,11 @@ Two models (``NMPC.for_env(env, model=...)``):
   robot measures its wheel slip). It is the bound of what a controller can reach, not a deployable controller;
   it does not know a control delay or sensor noise.
 
+Two solvers (``NMPC(..., solver=...)``): ``"ipopt"`` (the default, MUMPS) on the problem as written above, or
+``"fatrop"``, the same problem written stage by stage (the previous action carried as state, so that every cost term
+and constraint belongs to one stage) for FATROP's structure-exploiting interior-point method (CasADi's plugin): the
+same optimum, cheaper iterations and fewer solves that run out of them where the wheels spin.
+
 A solve that fails or runs out of iterations does not raise: the action is the previous plan shifted by the
 periods since it was made, or, without one (or once it is used up), the tuned PBC's. :attr:`NMPC.statistics`
 counts both and the solve times (median, p99; the real-time factor is dt over the p99 solve time).
