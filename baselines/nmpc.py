@@ -1,4 +1,4 @@
-r"""Nonlinear model-predictive control (NMPC) of the robot tasks, with CasADi and IPOPT.
+r"""Nonlinear model-predictive control (NMPC) of the robot tasks, with CasADi (FATROP or IPOPT).
 
 At every control instant :math:`t_k` the controller solves, over a horizon of N periods,
 
@@ -28,10 +28,11 @@ Two models (``NMPC.for_env(env, model=...)``):
   robot measures its wheel slip). It is the bound of what a controller can reach, not a deployable controller;
   it does not know a control delay or sensor noise.
 
-Two solvers (``NMPC(..., solver=...)``): ``"ipopt"`` (the default, MUMPS) on the problem as written above, or
-``"fatrop"``, the same problem written stage by stage (the previous action carried as state, so that every cost term
-and constraint belongs to one stage) for FATROP's structure-exploiting interior-point method (CasADi's plugin): the
-same optimum, cheaper iterations and fewer solves that run out of them where the wheels spin.
+Two solvers (``NMPC(..., solver=...)``): ``"fatrop"`` (the default), the problem written stage by stage (the
+previous action carried as state, so that every cost term and constraint belongs to one stage) for FATROP's
+structure-exploiting interior-point method (CasADi's plugin), or ``"ipopt"`` (MUMPS) on the problem as written above:
+the same optimum; FATROP's iterations are cheaper and fewer of its solves run out of them where the wheels spin (p99
+solve time about half of IPOPT's, under dt = 0.05 on every row of the solve-time benchmark, docs/traction.md).
 
 A solve that fails or runs out of iterations does not raise: the action is the previous plan shifted by the
 periods since it was made, or, without one (or once it is used up), the tuned PBC's. :attr:`NMPC.statistics`
@@ -64,13 +65,24 @@ from numpy.typing import ArrayLike, NDArray
 from pbc_envs.dynamics import rk4_components
 from pbc_envs.traction import slip_rk4_components, wheel_forces
 
-__all__ = ["NMPC", "NMPCWeights", "NMPCStatistics", "MODELS", "SOLVERS", "PRESETS_FILE", "preset_weights"]
+__all__ = [
+    "NMPC",
+    "NMPCWeights",
+    "NMPCStatistics",
+    "MODELS",
+    "SOLVERS",
+    "DEFAULT_SOLVER",
+    "PRESETS_FILE",
+    "preset_weights",
+]
 
 #: The models an NMPC can predict with (see the module docstring).
 MODELS = ("nominal", "plant")
-#: The NLP solvers an NMPC can use (see :class:`NMPC`): IPOPT on the whole problem (MUMPS, the default) or FATROP on
-#: the same problem written stage by stage (a structure-exploiting interior-point method).
-SOLVERS = ("ipopt", "fatrop")
+#: The NLP solvers an NMPC can use (see :class:`NMPC`): FATROP on the problem written stage by stage (a
+#: structure-exploiting interior-point method; the default) or IPOPT on the whole problem (MUMPS).
+SOLVERS = ("fatrop", "ipopt")
+#: The solver of ``NMPC(...)`` and of the harness's ``nmpc`` / ``nmpc-oracle`` policies.
+DEFAULT_SOLVER = "fatrop"
 #: The tuned weights and horizon per task, written by ``experiments/tune_nmpc.py`` with how they were found.
 PRESETS_FILE = Path(__file__).with_name("nmpc_presets.json")
 
@@ -161,15 +173,15 @@ class NMPC:
         model: ``"nominal"`` or ``"plant"`` (module docstring).
         horizon: N, control periods predicted (1–200).
         weights: :class:`NMPCWeights`.
-        max_iter: IPOPT iterations per solve before it counts as failed (falls back).
+        max_iter: The solver's iterations per solve before it counts as failed (falls back).
         fallback: The policy used when no plan is left (default: the tuned PBC of the env).
         compile: Compile the problem's functions to C with the system's C compiler (CasADi's JIT) before the first
-            solve: seconds to build, then several times faster solves.
-        solver: ``"ipopt"`` (the default) or ``"fatrop"``: the same problem (the same optimum) written stage by stage,
-            variables ordered [s_0, a_0, s_1, a_1, …, s_N] with s_j = (z_j, a_{j−1}) (the previous action carried as
-            state so that the smoothness term and the motors' rate constraints are per stage; with motors the model's
-            last two states already are a_{j−1}), z_0 and a_{−1} fixed by bounds, and solved by FATROP (CasADi's
-            plugin): primal warm start only (FATROP takes no multipliers).
+            solve: seconds to build, then faster solves (FATROP's about 2× on the slipping model; IPOPT's barely).
+        solver: ``"fatrop"`` (the default) or ``"ipopt"``. For FATROP the same problem (the same optimum) is written
+            stage by stage, variables ordered [s_0, a_0, s_1, a_1, …, s_N] with s_j = (z_j, a_{j−1}) (the previous
+            action carried as state so that the smoothness term and the motors' rate constraints are per stage; with
+            motors the model's last two states already are a_{j−1}), z_0 and a_{−1} fixed by bounds; its warm start
+            is primal only (FATROP takes no multipliers), IPOPT's primal and dual.
     """
 
     def __init__(
@@ -181,7 +193,7 @@ class NMPC:
         max_iter: int = 60,
         fallback: Any = None,
         compile: bool = False,
-        solver: str = "ipopt",
+        solver: str = DEFAULT_SOLVER,
     ) -> None:
         import casadi as ca
 

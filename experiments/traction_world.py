@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import tyro
 
-from baselines.nmpc import NMPC, SOLVERS
+from baselines.nmpc import DEFAULT_SOLVER, NMPC, SOLVERS
 from pbc_envs.scenarios import TRACTION_TEST_SCENARIOS, scenario_kwargs
 from pbc_eval.files import atomic_write_text
 from pbc_eval.harness import evaluate_batch, make_policy, scenario_set
@@ -55,18 +55,18 @@ class Args:
     """the policies to run, among each task's (:data:`POLICIES`); empty: all of them. The NMPC's solve-time
     benchmark is ``--policies pbc-tuned nmpc --starts 2 --oracle-starts 0`` on a machine doing nothing else (the
     tuned PBC's wall time beside the NMPC's is the peer)"""
-    solvers: tuple[str, ...] = ("ipopt",)
+    solvers: tuple[str, ...] = (DEFAULT_SOLVER,)
     """the NLP solvers the NMPC rows run (``baselines.nmpc.SOLVERS``), each on the same starts: one row per solver,
-    the policy named ``nmpc[fatrop]`` for a solver other than IPOPT (the default, the shipped rows)"""
+    the policy named e.g. ``nmpc[ipopt]`` for a solver other than the default (FATROP, the shipped rows)"""
     out: Path = Path("docs/results")
     """where the JSON and the table go"""
 
 
-def run(policy: str, task: str, scenario: str, seeds: list[int], solver: str = "ipopt") -> dict:
+def run(policy: str, task: str, scenario: str, seeds: list[int], solver: str = DEFAULT_SOLVER) -> dict:
     made: list = []
 
     def factory(env):
-        if solver == "ipopt":
+        if solver == DEFAULT_SOLVER:
             made.append(make_policy(policy, env, task))
         else:  # the harness's NMPC (its model, the tuned weights) with another solver
             model = "plant" if policy == "nmpc-oracle" else "nominal"
@@ -76,7 +76,7 @@ def run(policy: str, task: str, scenario: str, seeds: list[int], solver: str = "
     began = time.perf_counter()
     metrics = evaluate_batch(factory, task, seeds, scenario_kwargs(task, scenario))
     row = {
-        "policy": policy if solver == "ipopt" else f"{policy}[{solver}]",
+        "policy": policy if solver == DEFAULT_SOLVER else f"{policy}[{solver}]",
         "task": task,
         "scenario": scenario,
         "starts": len(seeds),
@@ -132,7 +132,7 @@ def main(args: Args) -> None:
                 if policy == "nmpc-oracle" and (scenario not in args.oracle_scenarios or not args.oracle_starts):
                     continue
                 chosen = seeds[: args.oracle_starts] if policy == "nmpc-oracle" else seeds
-                for solver in args.solvers if policy.startswith("nmpc") else ("ipopt",):
+                for solver in args.solvers if policy.startswith("nmpc") else (DEFAULT_SOLVER,):
                     rows.append(run(policy, task, scenario, chosen, solver))
                 args.out.mkdir(parents=True, exist_ok=True)
                 atomic_write_text(out_json, json.dumps(rows, indent=1) + "\n")

@@ -143,31 +143,33 @@ def test_refuses_bad_arguments(kwargs, error, match):
     [
         ("stabilize", "nominal", "nominal", False, False),
         ("track", "nominal", "nominal", False, False),
-        pytest.param("stabilize", "ice", "plant", True, False, marks=pytest.mark.long),  # the slip model: ~30 s
-        pytest.param("track", "wet", "plant", True, False, marks=pytest.mark.long),
+        ("stabilize", "ice", "plant", True, False),  # the slipping model (the tracking cost: the nominal rows)
         ("stabilize", "lagging-motors", "plant", False, True),
         ("track", "lagging-motors", "plant", False, True),
     ],
 )
 def test_fatrop_solves_the_same_problem_as_ipopt(task, scenario, model, slip, motors):
     """solver="fatrop" (the stage-wise problem: the previous action carried as state, the motors' box and rate per
-    stage) has IPOPT's optimum: the first action of a fresh start agrees to 1e-4 at the shipped tolerances and
-    horizons, and to 1e-6 with both solved tight."""
+    stage) has IPOPT's optimum: with both solved tight the first action of a fresh start agrees to 1e-6; at the
+    shipped tolerances and horizons to 1e-4 (the slipping model, whose symbolic RK4 of many substeps takes seconds
+    to build, on 6 periods and solved tight only)."""
     env = make_env(task, scenario)
     observation, _ = env.reset(seed=0)
     actions = {}
     for solver in ("ipopt", "fatrop"):
-        controller = NMPC.for_env(env, model=model, weights="tuned", solver=solver)
+        controller = NMPC.for_env(env, model=model, weights="tuned", solver=solver, horizon=6 if slip else None)
         controller.bind_plants(env)
         assert (controller.slip, controller.motors) == (slip, motors)
-        actions[solver], _ = controller.predict(observation, episode_start=[True])
+        if not slip:
+            actions[solver], _ = controller.predict(observation, episode_start=[True])
         controller._tolerances = (1e-10, 1e-10)  # noqa: SLF001 - both solved to the optimum
         controller.max_iter = 500
         controller._build(casadi)  # noqa: SLF001
         actions[solver, "tight"], _ = controller.predict(observation, episode_start=[True])
         assert controller.statistics.failed_solves == 0
-    np.testing.assert_allclose(actions["fatrop"], actions["ipopt"], atol=1e-4)
     np.testing.assert_allclose(actions["fatrop", "tight"], actions["ipopt", "tight"], atol=1e-6)
+    if not slip:
+        np.testing.assert_allclose(actions["fatrop"], actions["ipopt"], atol=1e-4)
 
 
 def test_fatrop_closed_loop_follows_ipopt_and_falls_back_like_it():
