@@ -371,11 +371,7 @@ class NMPC:
             constraints.append(z[:, j + 1] - step(z[:, j], a[:, j], terms))
             lower.append(np.zeros(n))
             upper.append(np.zeros(n))
-            zj, ref = z[:, j + 1], reference[:, j]
-            stage = (zj[0] - ref[0]) ** 2 + (zj[1] - ref[1]) ** 2 + w.heading * 2.0 * (1.0 - ca.cos(zj[2] - ref[2]))
-            if self.tracking and w.velocity > 0.0:
-                stage = stage + w.velocity * ((zj[3] - ref[3]) ** 2 + (zj[4] - ref[4]) ** 2)
-            cost = cost + stage * (1.0 + (w.terminal if j == horizon - 1 else 0.0))
+            cost = cost + self._stage_cost(ca, z[:, j + 1], reference[:, j], j == horizon - 1)
             cost = cost + w.effort * ca.sumsqr(a[:, j]) + w.smoothness * ca.sumsqr(a[:, j] - last)
             if self.motors:  # a is the motors' output; the command that produces it must lie in [−1, 1]
                 retention = terms[n_terms - 2]
@@ -422,10 +418,10 @@ class NMPC:
         self._n_variables = n * (horizon + 1) + 2 * horizon
         self._state_index = np.arange(n * (horizon + 1)).reshape(horizon + 1, n)
         self._action_index = n * (horizon + 1) + np.arange(2 * horizon).reshape(horizon, 2)
-        self._previous_index = None
+        self._previous_index: NDArray[np.intp] | None = None  # the staged layout's a_{j-1} entries (FATROP's)
 
     def _stage_cost(self, ca: Any, zj: Any, ref: Any, last_stage: bool) -> Any:
-        """ℓ(z_{j+1}, q_d(t_{k+j+1})), times 1 + w_T on the last predicted state (as :meth:`_build` writes it)."""
+        """ℓ(z_{j+1}, q_d(t_{k+j+1})), times 1 + w_T on the last predicted state (both layouts' stage cost)."""
         w = self.weights
         stage = (zj[0] - ref[0]) ** 2 + (zj[1] - ref[1]) ** 2 + w.heading * 2.0 * (1.0 - ca.cos(zj[2] - ref[2]))
         if self.tracking and w.velocity > 0.0:
