@@ -29,7 +29,7 @@ import tyro
 from baselines.nmpc import DEFAULT_SOLVER, NMPC, SOLVERS
 from pbc_envs.scenarios import TRACTION_TEST_SCENARIOS, scenario_kwargs
 from pbc_eval.files import atomic_write_text
-from pbc_eval.harness import evaluate_batch, make_policy, scenario_set
+from pbc_eval.harness import NMPC_MODELS, evaluate_batch, make_policy, nmpc_policy, scenario_set
 
 TEST_SEED = 0
 SCENARIOS = TRACTION_TEST_SCENARIOS
@@ -66,11 +66,7 @@ def run(policy: str, task: str, scenario: str, seeds: list[int], solver: str = D
     made: list = []
 
     def factory(env):
-        if solver == DEFAULT_SOLVER:
-            made.append(make_policy(policy, env, task))
-        else:  # the harness's NMPC (its model, the tuned weights) with another solver
-            model = "plant" if policy == "nmpc-oracle" else "nominal"
-            made.append(NMPC.for_env(env, model=model, weights="tuned", solver=solver))
+        made.append(nmpc_policy(policy, env, solver) if policy in NMPC_MODELS else make_policy(policy, env, task))
         return made[-1]
 
     began = time.perf_counter()
@@ -132,7 +128,7 @@ def main(args: Args) -> None:
                 if policy == "nmpc-oracle" and (scenario not in args.oracle_scenarios or not args.oracle_starts):
                     continue
                 chosen = seeds[: args.oracle_starts] if policy == "nmpc-oracle" else seeds
-                for solver in args.solvers if policy.startswith("nmpc") else (DEFAULT_SOLVER,):
+                for solver in args.solvers if policy in NMPC_MODELS else (DEFAULT_SOLVER,):
                     rows.append(run(policy, task, scenario, chosen, solver))
                 args.out.mkdir(parents=True, exist_ok=True)
                 atomic_write_text(out_json, json.dumps(rows, indent=1) + "\n")

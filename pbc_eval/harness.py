@@ -30,6 +30,7 @@ The scenarios of a task run in lockstep: one batched ``predict`` call per contro
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -188,16 +189,17 @@ def _polar_for_env(env: gym.Env):
     return PolarStabilizer.for_env(env)
 
 
-def _nmpc_for_env(env: gym.Env):
-    from baselines.nmpc import NMPC
-
-    return NMPC.for_env(env, model="nominal", weights="tuned")
+#: The built-in NMPC policies and the model each predicts with (:class:`baselines.nmpc.NMPC`'s ``model``).
+NMPC_MODELS = {"nmpc": "nominal", "nmpc-oracle": "plant"}
 
 
-def _nmpc_oracle_for_env(env: gym.Env):
-    from baselines.nmpc import NMPC
+def nmpc_policy(name: str, env: gym.Env, solver: str | None = None):
+    """The built-in NMPC policy ``name`` (:data:`NMPC_MODELS`, the tuned weights) for ``env``, solved by ``solver``
+    (None: the NMPC's default, :data:`baselines.nmpc.DEFAULT_SOLVER`)."""
+    from baselines.nmpc import NMPC  # CasADi is an extra: imported only when an NMPC is asked for
 
-    return NMPC.for_env(env, model="plant", weights="tuned")
+    options = {} if solver is None else {"solver": solver}
+    return NMPC.for_env(env, model=NMPC_MODELS[name], weights="tuned", **options)
 
 
 #: name -> (factory env -> policy, tasks it applies to).
@@ -208,8 +210,7 @@ BUILTIN_POLICIES: dict[str, tuple[Callable[[gym.Env], Any], tuple[str, ...]]] = 
     "pbc-tuned-sd": (_sampled_tuned_pbc_for_env, ("stabilize", "track")),
     "kanayama": (_kanayama_for_env, ("track",)),
     "polar": (_polar_for_env, ("stabilize",)),
-    "nmpc": (_nmpc_for_env, ("stabilize", "track")),
-    "nmpc-oracle": (_nmpc_oracle_for_env, ("stabilize", "track")),
+    **{name: (functools.partial(nmpc_policy, name), ("stabilize", "track")) for name in NMPC_MODELS},
 }
 
 
