@@ -497,7 +497,10 @@ class NMPC:
         offsets = stride * np.arange(horizon + 1)
         self._state_index = offsets[:, None] + np.arange(n)
         self._action_index = offsets[:horizon, None] + m + np.arange(2)
-        self._previous_index = offsets[:, None] + n + np.arange(2) if carried else None
+        previous_index = offsets[:, None] + n + np.arange(2)
+        self._previous_index = previous_index if carried else None
+        # s_0's entries: z_0, then a_{-1} where it is carried (with motors a_{-1} is z_0's last two entries)
+        self._initial_index = np.r_[self._state_index[0], previous_index[0]] if carried else self._state_index[0]
         self._lbx = np.full(self._n_variables, -np.inf)
         self._ubx = np.full(self._n_variables, np.inf)
         self._lbx[self._action_index], self._ubx[self._action_index] = -1.0, 1.0
@@ -577,14 +580,10 @@ class NMPC:
             "lbg": self._lbg,
             "ubg": self._ubg,
         }
-        if self.solver == "fatrop":  # s_0 = (z_0, a_{-1}) fixed by its bounds
-            fixed = (
-                self._state_index[0]
-                if self._previous_index is None
-                else np.r_[self._state_index[0], self._previous_index[0]]
-            )
+        if self.solver == "fatrop":  # s_0 fixed by its bounds
+            fixed = self._initial_index
             lbx, ubx = self._lbx.copy(), self._ubx.copy()
-            lbx[fixed] = ubx[fixed] = z0 if self._previous_index is None else np.concatenate([z0, previous])
+            lbx[fixed] = ubx[fixed] = np.concatenate([z0, previous])[: fixed.size]
             arguments["lbx"], arguments["ubx"] = lbx, ubx
         if row.warm is not None:
             arguments.update(row.warm)

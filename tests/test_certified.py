@@ -123,10 +123,11 @@ def _storages_under_learned_damping(agents, observe, starts: np.ndarray) -> np.n
     """:func:`_storages_under_damping` (5 s) of the agents' common base law, loop i with the damping agent i's
     network picks; checks first that the batched actor is each model's deterministic action."""
     actor = _deterministic_actors([agent.model for agent in agents])
-    probe = np.stack([observe(start[None], 0.3)[0] for start in starts])
+    probe = observe(starts, 0.3)
+    batched = np.clip(actor(probe), -1, 1)
     for i, agent in enumerate(agents):
         predicted, _ = agent.model.predict(probe[i].astype(np.float32), deterministic=True)
-        np.testing.assert_allclose(np.clip(actor(probe)[i], -1, 1), predicted, atol=1e-5)
+        np.testing.assert_allclose(batched[i], predicted, atol=1e-5)
     parameterization = agents[0].parameterization
     corners = np.array(np.meshgrid(*[[-1.0, 0.0, 1.0]] * 3)).reshape(3, -1).T
     for agent in agents:  # one parameterization for all: the base law's C₀
