@@ -201,19 +201,47 @@ followers' case; a reference *through* an obstacle makes the leader stop short o
 against it where the obstacle's gradient and the target's pull are collinear). The leader's tracking of its
 reference is the point law's, not the tuned tracker's. Measured (``experiments/avoidance.py --leader-avoidance``,
 ``docs/results/avoidance-leader``, 100 starts per row, beside the avoidance followers, default gains): on
-``narrow-passage`` no leader and no follower contact in any row (the plain leader: 25 % / 59 % of the episodes at
-dt = 0.05, nominal / ``combined``, the followers 3 % under ``combined``), the leader 1.3–1.65 m off its path (it
-keeps its margin from the passage's discs); on ``obstacle-field`` the leader's contacts fall from 91–100 % to
-25–55 % (dt = 0.05) and 10–21 % (dt = 0.01), from starts in which the leader begins within half a metre of an
-obstacle and chatters between discs under the emulated, saturated barrier (diagnosed before the safety margin,
-which raised them from 18–48 % and 5–17 %), the followers' rise to 0–10 % (none beside the plain leader), and the
-leader's mean distance to its reference grows from 0.04–0.49 m to 1.9–2.5 m.
+``narrow-passage`` no leader contact in any row (the plain leader: 25 % / 59 % of the episodes at dt = 0.05,
+nominal / ``combined``) and one follower contact (``combined``, dt = 0.05; 2 % beside the plain leader), the leader
+1.9 m off its path (it keeps its margin from the passage's discs); on ``obstacle-field`` the leader's contacts fall
+from 91–100 % to 27–59 % (dt = 0.05) and 13–29 % (dt = 0.01), from starts in which the leader begins within half a
+metre of an obstacle and chatters between discs under the emulated, saturated barrier, the followers' rise to 0–6 %
+(none beside the plain leader), and the leader's mean distance to its reference grows from 0.04–0.49 m to
+2.1–2.8 m.
 
 What it assumes, as :mod:`baselines.pbc_position_follower`: the nominal model (M, d, R22 compensated), the
 leader's acceleration and every sensed body's velocity known, continuous time, and no saturation of u (the
 barrier's :math:`M\dot\nu^*` grows without bound as a gap closes; the env clips the action to ±1). The formation
 is also shifted where a slot lies within δ of another body: the equilibria satisfy :math:`e_i = -\nabla\Phi_i`
-(the paper's stabilizing slots leave 0.15 m between the leader's and a follower's bodies, so δ > 0.15 m moves them).
+(the paper's stabilizing slots leave 0.15 m between the leader's and a follower's bodies, so δ > 0.15 m moves them),
+unless the pair's barrier fades at the slot (next).
+
+**Slot fade** (``AvoidanceGains.slot_fade_radius`` E, default 1 m; None: off). With one δ for every pair, the
+paper's stabilizing slots are not equilibria: the leader's barrier held the followers ≈ 0.74 m off them (12× the
+leader-tracking law's free-space formation error). Capping that pair's δ at the slot's gap (``keep_slots``) keeps
+the slot but leaves a barrier too short to turn a follower that crosses the leader (every stabilize ``crossing``
+episode collided), and fading the barrier's *weight* towards the slot leaves a ring of local minima around it
+(β grows as (δ/g)³ faster than any fade falls). The fade shrinks the barrier's *reach* instead: for the
+follower–leader pair, with :math:`u = p_i - p_L - r_i` (the formation error e_i) and the slot's own gap
+:math:`g_s = |r_i| - R_i - R_L`, the barrier acts on the stretched clearance
+
+.. math::
+
+    \hat g = \frac{g}{\sigma(u)}, \qquad \sigma(u) = \sigma_s + (1 - \sigma_s)\,\varphi(|u|^2/E^2), \qquad
+    \varphi(x) = 1 - (1 - x)^3 \ (x < 1), \quad \varphi(x) = 1 \ (x \ge 1), \qquad
+    \sigma_s = \operatorname{clip}(g_s/\delta,\ \text{floor},\ 1),
+
+:math:`\beta(\hat g)` in place of β(g) (margin map and all). At least E from the slot σ = 1: the barrier as before,
+reach δ; at the slot σ = σ_s and ĝ = δ g/g_s = δ, so β, β' and β'' vanish there and the slot is the leader-tracking
+law's equilibrium; in between the reach shrinks smoothly from δ to the slot's gap (as ``keep_slots`` near the slot,
+as the plain barrier beyond E). :math:`\beta(\hat g)` is still ≥ 0, a function of the pair's relative position
+:math:`p_i - p_L` only (u and g are), C² (φ is C² at x = 1), and infinite at contact (ĝ → 0 as g → 0 because
+σ ≥ σ_s > 0), so every balance above and the no-contact bound :math:`k_p\beta \le S(0)` hold as written with it.
+The law needs :math:`\nabla\hat g = n/\sigma - g\nabla\sigma/\sigma^2` and, for ν̇*,
+:math:`(\nabla^2\hat g)\dot r` (:func:`slot_fade` gives φ's terms; tested against finite differences). Only the
+leader's row fades (in the env the leader's row is known; a sensed follower's slot is not). Along the paper
+layout's radial approach the faded barrier is 0 for the last ≈ 0.2 m before the slot and then rises, but its
+gradient points *towards* the slot (the reach grows with |u|), so the approach meets no hill there.
 
 **In the env** (:class:`AvoidanceFollower`, ``PBCFormation.for_env(env, avoidance=True)`` on a
 :mod:`pbc_envs.formation_v1` env with ``follower_observation="leader_state"``): the law acts on the follower's
@@ -232,34 +260,33 @@ relative position only, so the joint-storage argument is unchanged (with that pa
 
 **Measured** (``experiments/avoidance.py``, ``docs/results/avoidance``: 100 seeded collision-free starts per row,
 60 s (``narrow-passage``: the layout's 22 s), dt = 0.05 and 0.01, ``nominal`` and ``combined``, the leader on its
-tuned PBC, default gains κ = 0.1 m², δ = 2 m, ρ = 2 m, a = 0.5 m/s², D = 3 m, C = diag(100, 100), μ = 0.2 m,
-τ = 0.15 s). Episodes with a follower collision: none in every stabilize row and in every ``paper``,
-``heterogeneous`` and ``obstacle-field`` row; three rows remain, each a follower meeting the leader (which avoids
-nothing): track ``crossing`` 1 % nominal at dt = 0.01 (one episode, contact at 4.1 s closing at 0.6 m/s with the
-input saturated in 75 % of the steps from g = 0.6 m: the input box, no delay or noise there) and 1 % ``combined``
-at dt = 0.05 (one episode, 4 steps, −1 cm), track ``narrow-passage`` 3 % ``combined`` at dt = 0.05; rerun without
-the delay, the ``combined`` ones do not collide. Before the margin and the prediction (the governed law):
-``crossing`` stabilize 2 % ``combined`` at dt = 0.05, track 1 % nominal at dt = 0.01 and 3 % ``combined`` at
-dt = 0.05 (before the governor 9–25 % and 38–75 %); ``obstacle-field`` 1 % stabilize / 3 % track ``combined`` at
-dt = 0.05, 1 % track ``combined`` at dt = 0.01 (starts with a follower a few centimetres from an obstacle in a
-pocket between two, its input saturated from the first step, on the heavier, delayed ``combined`` plant);
-``narrow-passage`` 13 % ``combined`` at dt = 0.05 (6 % before the governor; episodes in which
-the leader, which avoids nothing, lies against an obstacle). Diagnosed before the governor (20 starts,
-``crossing``): every stabilize contact and about half the track ones are follower–leader, the rest
-follower–follower (the two followers crossing), first contact at 1.3–2.4 s (leader) and 5–6.3 s (followers);
-from g = 0.6 m to contact the follower's input is saturated in 90–100 % of the steps, it closes at 1.1–2.5 m/s
-(the leader contributes 0–0.5 m/s in stabilize mode), and dt = 0.01 collides as often as 0.05 (5–40 % vs
-15–35 %): the input box, not sampling and not the leader, is the cause. The governor alone (C = 20) left track
-``crossing`` at 20–25 %: the follower's actual velocity exceeded the governed ν* by ȳ ≈ k_p|z|/C ≈ 1 m/s; with
-C = diag(100, 100) it reached 0 % on 20 starts. Free space (``paper``, nominal, episode mean of the formation
-error against the leader-tracking law's): track 0.63× at dt = 0.05, 0.85× at dt = 0.01 (0.59× and 0.77× before
-the margin, 0.98× and 1.06× before the governor); stabilize 12.2× (11.0× before the margin: the barrier moves the
-slot, 0.15 m from the leader's body, to ≈ 0.74 m off, 0.66 m before; the governor and the prediction do not move
-equilibria; predicting the formation error too would have cost 4× in track, see "Safety margin"). Reduced runs
-before the governor (10–20 starts, dt = 0.05, with the paper-gain leader): with κ = 1 m², ρ = 1 m track ``crossing``
-drops to 0 % but the free-space formation error grows: 18× in stabilize, 1.8× in track; ``keep_slots=True`` gives 0.99×
-(track) and 0.83× (stabilize) in free space but collides in every stabilize ``crossing`` episode. No setting tried meets
-both goals (0 collisions, 1.1×).
+tuned PBC, default gains κ = 0.3 m², δ = 2 m, ρ = 2 m, a = 0.5 m/s², D = 3 m, C = diag(100, 100), μ = 0.2 m,
+τ = 0.15 s, E = 1 m). Episodes with a follower collision: none in 35 of the 36 rows; one remains, track
+``narrow-passage`` ``combined`` at dt = 0.05 (2 %, seeds 34 and 49, 11–13 steps, −0.09 / −0.11 m): the leader, which
+avoids nothing, turning at up to 1.5 rad/s drives into the side of a follower that lies against a passage disc, and
+a differential drive cannot move sideways (its input is saturated through the contact). With the avoiding leader
+(``docs/results/avoidance-leader``) the same row keeps one such episode. Free space (``paper``, nominal, episode mean
+of the formation error against the leader-tracking law's): stabilize 1.00× at both periods, track 0.52× (dt = 0.05)
+and 0.61× (dt = 0.01); no episode ends by a failure. **What the slot fade and κ = 0.3 changed** (the table before,
+κ = 0.1 m² and no fade): stabilize free space 12.2× → 1.00× (the barrier had moved each slot, 0.15 m from the
+leader's body, to ≈ 0.74 m off); track ``crossing`` 1 % nominal at dt = 0.01 and 1 % ``combined`` at dt = 0.05 → 0 %;
+``narrow-passage`` ``combined`` 3 % → 2 %. Swept first on the two ``combined`` rows at dt = 0.05 (100 starts each,
+~10 s a row): without the fade, τ ∈ {0.15, 0.25, 0.35} s × μ ∈ {0.2, 0.3, 0.4} m left 3–6 %, braking 0.25 / 1 m/s²
+and D = 1 / 3 m 3–5 %, κ = 0.03 m² 12 %; κ = 0.3 m² with δ = 3 m reached 0 % on both but cost 4.9× in free space
+(the barrier then acts between the followers' slots, 2.98 m apart in ``paper``). With the fade (E = 1 m):
+κ = 0.1 / 0.3 / 0.5 / 1 m² left 3 / 2 / 1 / 0 % on ``narrow-passage`` but κ = 1 m² (and κ = 0.3 m² with δ = 2.9 m)
+ended one (two) of its episodes by a follower leaving the arena (a start 0.4 m from the leader's body, pushed off
+at once); E = 2 m no better; a stronger barrier for the obstacles only (κ = 1 / 3 m², δ = 3 m) 2–6 %. Earlier
+history: before the margin and the prediction (the governed law) ``crossing`` stabilize 2 % ``combined`` at
+dt = 0.05, track 1 % nominal at dt = 0.01 and 3 % ``combined`` at dt = 0.05 (before the governor 9–25 % and
+38–75 %); ``obstacle-field`` 1 % stabilize / 3 % track ``combined`` at dt = 0.05, 1 % track ``combined`` at
+dt = 0.01 (starts with a follower a few centimetres from an obstacle in a pocket between two, its input saturated
+from the first step, on the heavier, delayed ``combined`` plant); ``narrow-passage`` 13 % ``combined`` at dt = 0.05.
+Diagnosed before the governor (20 starts, ``crossing``): every stabilize contact and about half the track ones are
+follower–leader, the rest follower–follower, from g = 0.6 m to contact the follower's input saturated in 90–100 %
+of the steps, closing at 1.1–2.5 m/s, and dt = 0.01 collides as often as 0.05: the input box, not sampling, is the
+cause. The governor alone (C = 20) left track ``crossing`` at 20–25 %: the follower's actual velocity exceeded the
+governed ν* by ȳ ≈ k_p|z|/C ≈ 1 m/s; with C = diag(100, 100) it reached 0 % on 20 starts.
 """
 
 from __future__ import annotations
@@ -297,6 +324,8 @@ __all__ = [
     "avoidance_storage",
     "avoidance_output",
     "pair_barrier",
+    "barrier_field",
+    "slot_fade",
     "AvoidanceFollower",
     "AvoidanceLeader",
 ]
@@ -323,7 +352,9 @@ class AvoidanceGains(PositionTrackingGains):
     ρ, C) plus the barrier (module docstring). Not a law of the paper; the defaults are set by hand.
 
     Attributes:
-        barrier_weight: κ of β(g) = κ/3 (δ/g − 1)³ (m²), in (0, 1e6].
+        barrier_weight: κ of β(g) = κ/3 (δ/g − 1)³ (m²), in (0, 1e6]. Default 0.3 m² (0.1 before the slot fade:
+            with the fade the leader's barrier no longer holds a follower off its slot, so the stronger barrier that
+            the track ``crossing`` and ``narrow-passage`` contacts asked for costs no free-space error).
         detection_distance: δ (m), the clearance beyond which the barrier vanishes, in (0, 100].
         keep_slots: In the env (:class:`AvoidanceFollower`), the leader–follower pair's δ is
             ``min(δ, |r_i| − R_i − R_L)``, the gap the formation itself leaves, so the barrier never acts at the
@@ -344,6 +375,9 @@ class AvoidanceGains(PositionTrackingGains):
             they will be relative to the follower τ ahead (module docstring, "delay prediction"), in [0, 1]; 0: as
             observed (the law before). Default 0.15 s (a one-step delay and the hold at dt = 0.05 are 75 ms; the
             rest covers the ``combined`` plant's lag; chosen on the seeds that collided without it).
+        slot_fade_radius: E (m): within E of its slot, the follower–leader pair's barrier reach shrinks from δ to
+            the slot's own gap (module docstring, "Slot fade"), in (0, 100], or None (off: δ everywhere). Default
+            1 m.
 
     ``approach_radius`` defaults to 2 m here (0.5 m in the position follower): the follower's speed relative to the
     formation, which is also its escape speed from a body, is at most k_e ρ. ``damping_gain`` defaults to
@@ -353,13 +387,14 @@ class AvoidanceGains(PositionTrackingGains):
 
     approach_radius: float = 2.0
     damping_gain: tuple = field(default=(100.0, 100.0))
-    barrier_weight: float = 0.1
+    barrier_weight: float = 0.3
     detection_distance: float = 2.0
     keep_slots: bool = False
     braking_deceleration: float | None = 0.5
     braking_range: float = 3.0
     safety_margin: float = 0.2
     prediction_horizon: float = 0.15
+    slot_fade_radius: float | None = 1.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -394,6 +429,17 @@ class AvoidanceGains(PositionTrackingGains):
                 and 0.0 <= value <= high
             ):
                 raise ValueError(f"AvoidanceGains.{name} must lie in [0, {high:g}] {unit}, got {value!r}")
+        fade = self.slot_fade_radius
+        if fade is not None and not (
+            isinstance(fade, int | float | np.floating)
+            and not isinstance(fade, bool)
+            and np.isfinite(fade)
+            and 0.0 < fade <= MAX_DETECTION_DISTANCE
+        ):
+            raise ValueError(
+                f"AvoidanceGains.slot_fade_radius must be None (no fade) or lie in (0, {MAX_DETECTION_DISTANCE:g}] m, "
+                f"got {fade!r}"
+            )
         if not isinstance(self.keep_slots, bool):
             raise TypeError(f"AvoidanceGains.keep_slots must be a bool, got {self.keep_slots!r}")
 
@@ -447,21 +493,75 @@ def pair_barrier(positions: NDArray, radii: NDArray, gains: AvoidanceGains) -> N
     return barrier(gap, gains)
 
 
-def _barrier_field(p, p_dot, centres, centre_velocities, contact, valid, gains, detection):
-    """Φ (N,), ∇Φ (N, 2) and d/dt ∇Φ (N, 2) of follower positions p (N, 2) against bodies (N, m, ·)."""
+def slot_fade(slot_error: NDArray, slot_error_rate: NDArray, radius: float) -> tuple[NDArray, NDArray, NDArray]:
+    """``(φ, ∇φ, (∇²φ) u̇)`` of the slot fade φ(u) = 1 − (1 − |u|²/E²)³ inside the fade radius E (m) and 1 beyond
+    (C² across it; module docstring, "Slot fade"), for slot errors u (..., 2) and their rates u̇ (..., 2)."""
+    scale = 1.0 / radius**2
+    x = scale * np.sum(slot_error * slot_error, axis=-1)
+    y = np.maximum(1.0 - x, 0.0)
+    value = 1.0 - y**3
+    first, second = 3.0 * y**2, -6.0 * y  # dφ/dx, d²φ/dx²
+    gradient = (2.0 * scale * first)[..., None] * slot_error
+    along = np.sum(slot_error * slot_error_rate, axis=-1, keepdims=True)
+    rate = (4.0 * scale**2 * second)[..., None] * slot_error * along + (2.0 * scale * first)[
+        ..., None
+    ] * slot_error_rate
+    return value, gradient, rate
+
+
+def barrier_field(
+    p: NDArray,
+    p_dot: NDArray,
+    centres: NDArray,
+    centre_velocities: NDArray,
+    contact: NDArray,
+    valid: NDArray,
+    gains: AvoidanceGains,
+    detection: NDArray | None = None,
+    slots: NDArray | None = None,
+) -> tuple[NDArray, NDArray, NDArray, tuple[NDArray, ...]]:
+    """Φ (N,), ∇Φ (N, 2), d/dt ∇Φ (N, 2) and the bodies' geometry ``(n, |Δ|, g, ġ, ṅ)`` (each (N, m[, 2])) of
+    follower positions p (N, 2) moving at ṗ against bodies (N, m, ·) (arguments: :func:`avoidance_terms`)."""
     offset = p[:, None, :] - centres
     distance = np.maximum(np.hypot(offset[..., 0], offset[..., 1]), 1e-12)
     normal = offset / distance[..., None]
-    value, first, second = barrier_derivatives(distance - contact, gains, detection)
-    mask = np.asarray(valid, dtype=bool)
-    value, first, second = (np.where(mask, x, 0.0) for x in (value, first, second))
-    gradient = np.sum(first[..., None] * normal, axis=1)
+    clearance = distance - contact
     relative = p_dot[:, None, :] - centre_velocities
     along = np.sum(normal * relative, axis=-1, keepdims=True)
-    # ∇²β (ṗ_i − ċ_j) = β'' n (nᵀ ṙ) + β'/|Δ| (ṙ − n (nᵀ ṙ))
-    rate = second[..., None] * normal * along + (first / distance)[..., None] * (relative - normal * along)
-    geometry = (normal, distance, distance - contact, along[..., 0], (relative - normal * along) / distance[..., None])
-    return value.sum(axis=1), gradient, rate.sum(axis=1), geometry
+    # the barrier's argument ĝ, its gradient G = ∇ĝ and (∇²ĝ) ṙ, ṙ = ṗ_i − ċ_j; ĝ = g: G = n, (∇²g) ṙ = (ṙ − n nᵀṙ)/|Δ|
+    normal_rate = (relative - normal * along) / distance[..., None]
+    argument, jacobian, curvature = clearance, normal, normal_rate
+    if slots is not None:
+        # ĝ = g/σ with σ = σ_s + (1 − σ_s) φ(Δ − r), σ_s = (|r| − contact)/δ (module docstring, "Slot fade")
+        faded = np.all(np.isfinite(slots), axis=-1)
+        delta = gains.detection_distance if detection is None else np.asarray(detection, dtype=np.float64)
+        slot_gap = np.hypot(slots[..., 0], slots[..., 1]) - contact
+        at_slot = np.where(faded, np.clip(slot_gap / delta, CLEARANCE_FLOOR, 1.0), 1.0)
+        fade, fade_gradient, fade_rate = slot_fade(
+            np.where(faded[..., None], offset - slots, 0.0), relative, gains.slot_fade_radius
+        )
+        stretch = at_slot + (1.0 - at_slot) * fade  # σ_s ≤ σ ≤ 1; 1 where not faded
+        stretch_gradient = (1.0 - at_slot)[..., None] * fade_gradient
+        stretch_rate = (1.0 - at_slot)[..., None] * fade_rate
+        g_over = (clearance / stretch**2)[..., None]
+        argument = clearance / stretch
+        jacobian = normal / stretch[..., None] - g_over * stretch_gradient
+        gradient_along = np.sum(stretch_gradient * relative, axis=-1, keepdims=True)
+        curvature = (
+            curvature / stretch[..., None]
+            - (normal * gradient_along + stretch_gradient * along) / stretch[..., None] ** 2
+            - g_over * stretch_rate
+            + 2.0 * g_over / stretch[..., None] * stretch_gradient * gradient_along
+        )
+    value, first, second = barrier_derivatives(argument, gains, detection)
+    mask = np.asarray(valid, dtype=bool)
+    value, first, second = (np.where(mask, x, 0.0) for x in (value, first, second))
+    gradient = first[..., None] * jacobian
+    # d/dt ∇β(ĝ) = β'' G (Gᵀṙ) + β' (∇²ĝ) ṙ
+    jacobian_along = np.sum(jacobian * relative, axis=-1, keepdims=True)
+    rate = second[..., None] * jacobian * jacobian_along + first[..., None] * curvature
+    geometry = (normal, distance, clearance, along[..., 0], normal_rate)
+    return value.sum(axis=1), gradient.sum(axis=1), rate.sum(axis=1), geometry
 
 
 def braking_throttle(sigma, sigma_rate, geometry, valid, gains):
@@ -469,7 +569,7 @@ def braking_throttle(sigma, sigma_rate, geometry, valid, gains):
 
     Args:
         sigma, sigma_rate: σ(z) and its rate (N, 2). geometry: ``(n, |Δ|, g, ġ, ṅ)`` of every body
-            (:func:`_barrier_field`). valid: Which bodies count (N, m). gains: :class:`AvoidanceGains` (its
+            (:func:`barrier_field`). valid: Which bodies count (N, m). gains: :class:`AvoidanceGains` (its
             ``braking_deceleration`` a not None).
     """
     normal, _, clearance, clearance_rate, normal_rate = geometry
@@ -512,6 +612,7 @@ def avoidance_terms(
     gains: AvoidanceGains,
     params: RobotParams,
     detection: NDArray | None = None,
+    slots: NDArray | None = None,
 ):
     """γ = −M^{1/2}ν*, γ̇, z = e + ∇Φ, Φ and ∂Ψ/∂q of the law (module docstring).
 
@@ -522,6 +623,8 @@ def avoidance_terms(
         contact: Centre distance at contact R_i + R_j (N, m) (m). valid: Which bodies count (N, m) (bool).
         gains: :class:`AvoidanceGains`. params: Nominal robot parameters.
         detection: δ per body (N, m) (default: ``gains.detection_distance`` for all).
+        slots: Per body, the relative position p_i − c_j (world frame, (N, m, 2)) at which its barrier fades out
+            (module docstring, "Slot fade"; needs ``gains.slot_fade_radius``); NaN rows and None: not faded.
 
     Returns:
         ``(γ (N, 2), γ̇ (N, 2), z (N, 2), Φ (N,), ∂Ψ/∂q (N, 2, 3))``.
@@ -529,8 +632,8 @@ def avoidance_terms(
     d, rate, radius = params.d, gains.approach_rate, gains.approach_radius
     theta = q[..., 2]
     p_dot = point_velocity(theta, nu, d)
-    potential, gradient, gradient_rate, geometry = _barrier_field(
-        q[..., :2], p_dot, centres, centre_velocities, contact, valid, gains, detection
+    potential, gradient, gradient_rate, geometry = barrier_field(
+        q[..., :2], p_dot, centres, centre_velocities, contact, valid, gains, detection, slots
     )
     z = q[..., :2] - target + gradient
     z_rate = p_dot - target_velocity + gradient_rate
@@ -558,6 +661,7 @@ def avoidance_input(
     params: RobotParams,
     nominal_damping: ArrayLike = 0.0,
     detection: NDArray | None = None,
+    slots: NDArray | None = None,
 ) -> NDArray[np.float64]:
     """The input u = [u1, u2] (N, N·m) of the law, shape (N, 2) (arguments: :func:`avoidance_terms`)."""
     gamma, gamma_rate, z, _, jacobian = avoidance_terms(
@@ -573,6 +677,7 @@ def avoidance_input(
         gains,
         params,
         detection,
+        slots,
     )
     force = gains.position_weight * z
     return passivity_based_input(
@@ -591,6 +696,7 @@ def avoidance_storage(
     gains: AvoidanceGains,
     params: RobotParams,
     detection: NDArray | None = None,
+    slots: NDArray | None = None,
 ) -> NDArray[np.float64]:
     """Follower i's Ĥ_i = ½ȳᵀMȳ + k_p(½|e|² + Φ_i) with every body of its rows in Φ_i, shape (N,).
 
@@ -599,7 +705,19 @@ def avoidance_storage(
     """
     zeros = np.zeros_like(target_velocity)
     gamma, _, z, potential, _ = avoidance_terms(
-        q, nu, target, target_velocity, zeros, centres, np.zeros_like(centres), contact, valid, gains, params, detection
+        q,
+        nu,
+        target,
+        target_velocity,
+        zeros,
+        centres,
+        np.zeros_like(centres),
+        contact,
+        valid,
+        gains,
+        params,
+        detection,
+        slots,
     )
     error = q[..., :2] - target
     shaped = gains.position_weight * (0.5 * np.sum(error * error, axis=-1) + potential)
@@ -617,11 +735,24 @@ def avoidance_output(
     gains: AvoidanceGains,
     params: RobotParams,
     detection: NDArray | None = None,
+    slots: NDArray | None = None,
 ) -> NDArray[np.float64]:
     """The passive output ȳ = ν − ν*, shape (N, 2)."""
     zeros = np.zeros_like(target_velocity)
     gamma, _, _, _, _ = avoidance_terms(
-        q, nu, target, target_velocity, zeros, centres, np.zeros_like(centres), contact, valid, gains, params, detection
+        q,
+        nu,
+        target,
+        target_velocity,
+        zeros,
+        centres,
+        np.zeros_like(centres),
+        contact,
+        valid,
+        gains,
+        params,
+        detection,
+        slots,
     )
     return passive_output(nu, gamma, params)
 
@@ -664,9 +795,11 @@ class AvoidanceFollower(ObservationPolicy):
         )
 
     def split(self, observation: NDArray):
-        """``(q, ν, p*, ṗ*, p̈*, centres, velocities, contact, valid), detection`` of a batch of observations
-        (N, dim): the arguments of :func:`avoidance_input` and its δ per body (``keep_slots``: the leader's row,
-        told by its centre matching the leader block's, gets ``min(δ, |r_i| − contact)``; else None)."""
+        """``(q, ν, p*, ṗ*, p̈*, centres, velocities, contact, valid), shaping`` of a batch of observations (N, dim):
+        the arguments of :func:`avoidance_input` and its keyword arguments ``detection`` (δ per body;
+        ``keep_slots``: the leader's row, told by its centre matching the leader block's, gets
+        ``min(δ, |r_i| − contact)``; else None) and ``slots`` (``slot_fade_radius``: the leader's row fades out at
+        the follower's offset r_i, NaN elsewhere; else None)."""
         obs = np.asarray(observation, dtype=np.float64)
         q = np.stack([obs[:, 0], obs[:, 1], np.arctan2(obs[:, 3], obs[:, 2])], axis=-1)
         nu = obs[:, 4:6]
@@ -687,14 +820,16 @@ class AvoidanceFollower(ObservationPolicy):
         robots = np.arange(rows.shape[1]) < self.n_neighbours
         # No velocities are sensed: every robot is taken to move with the leader (ċ_j = ṗ_L), obstacles rest.
         velocities = np.where(robots[None, :, None], velocity[:, None, :], 0.0)
-        detection = None
+        leader = q[:, None, :2] + relative[:, None, :2]
+        is_leader = robots[None, :] & valid & (np.hypot(*np.moveaxis(centres - leader, -1, 0)) < LEADER_MATCH)
+        shaping: dict[str, NDArray | None] = {"detection": None, "slots": None}
         if self.gains.keep_slots:
-            leader = q[:, None, :2] + relative[:, None, :2]
-            is_leader = robots[None, :] & valid & (np.hypot(*np.moveaxis(centres - leader, -1, 0)) < LEADER_MATCH)
             slot_gap = np.hypot(offsets[:, 0], offsets[:, 1])[:, None] - contact
             delta = self.gains.detection_distance
-            detection = np.where(is_leader, np.clip(slot_gap, CLEARANCE_FLOOR * delta, delta), delta)
-        return (q, nu, target, velocity, acceleration, centres, velocities, contact, valid), detection
+            shaping["detection"] = np.where(is_leader, np.clip(slot_gap, CLEARANCE_FLOOR * delta, delta), delta)
+        if self.gains.slot_fade_radius is not None:
+            shaping["slots"] = np.where(is_leader[..., None], offsets[:, None, :2], np.nan)
+        return (q, nu, target, velocity, acceleration, centres, velocities, contact, valid), shaping
 
     def predict_ahead(self, parts: tuple, horizon: float) -> tuple:
         """The law's arguments (:meth:`split`'s first part) with every sensed body moved to where it will be
@@ -714,7 +849,7 @@ class AvoidanceFollower(ObservationPolicy):
         return q, nu, target, velocity, acceleration, centres_relative, velocities, contact, valid
 
     def control(self, observation: NDArray) -> NDArray[np.float64]:
-        parts, detection = self.split(observation)
+        parts, shaping = self.split(observation)
         (q, nu, target, velocity, acceleration, centres, velocities, contact, valid) = self.predict_ahead(
             parts, self.gains.prediction_horizon
         )
@@ -731,16 +866,16 @@ class AvoidanceFollower(ObservationPolicy):
             self.gains,
             self.params,
             self.nominal_damping,
-            detection,
+            **shaping,
         )
 
     def storage(self, observation: NDArray) -> NDArray[np.float64]:
-        (q, nu, target, velocity, _, centres, _, contact, valid), detection = self.split(observation)
-        return avoidance_storage(q, nu, target, velocity, centres, contact, valid, self.gains, self.params, detection)
+        (q, nu, target, velocity, _, centres, _, contact, valid), shaping = self.split(observation)
+        return avoidance_storage(q, nu, target, velocity, centres, contact, valid, self.gains, self.params, **shaping)
 
     def output(self, observation: NDArray) -> NDArray[np.float64]:
-        (q, nu, target, velocity, _, centres, _, contact, valid), detection = self.split(observation)
-        return avoidance_output(q, nu, target, velocity, centres, contact, valid, self.gains, self.params, detection)
+        (q, nu, target, velocity, _, centres, _, contact, valid), shaping = self.split(observation)
+        return avoidance_output(q, nu, target, velocity, centres, contact, valid, self.gains, self.params, **shaping)
 
 
 class AvoidanceLeader(ObservationPolicy):

@@ -106,6 +106,8 @@ class Args:
     """μ of the avoidance follower's margin map (m; 0: no margin)"""
     prediction_horizon: float = AvoidanceGains.prediction_horizon
     """τ of the avoidance follower's delay prediction (s; 0: the law on the observation as it comes)"""
+    slot_fade_radius: float | None = AvoidanceGains.slot_fade_radius
+    """E of the avoidance follower's slot fade (m; None: the leader pair's barrier does not fade at the slot)"""
     out: Path = Path("docs/results/avoidance")
     """folder of avoidance.json and avoidance.md"""
     leader_avoidance: bool = False
@@ -190,7 +192,8 @@ def gains_text(args: Args) -> str:
     return (
         f"keep_slots {args.keep_slots}, κ = {args.barrier_weight:g} m², δ = {args.detection_distance:g} m, "
         f"ρ = {args.approach_radius:g} m, braking deceleration {braking}, safety margin {args.safety_margin:g} m, "
-        f"prediction horizon {args.prediction_horizon:g} s"
+        f"prediction horizon {args.prediction_horizon:g} s, slot fade radius "
+        f"{'none' if args.slot_fade_radius is None else f'{args.slot_fade_radius:g} m'}"
     )
 
 
@@ -341,11 +344,12 @@ def main(argv: list[str] | None = None) -> None:
             braking_deceleration=args.braking_deceleration,
             safety_margin=args.safety_margin,
             prediction_horizon=args.prediction_horizon,
+            slot_fade_radius=args.slot_fade_radius,
         )
     except ValueError as error:
         raise SystemExit(
             f"--barrier-weight, --detection-distance, --approach-radius, --braking-deceleration, --safety-margin, "
-            f"--prediction-horizon: {error}"
+            f"--prediction-horizon, --slot-fade-radius: {error}"
         ) from None
 
     # seeding: start k of every row is reset(seed=k), k < starts (formation k of the row's vector env); the laws

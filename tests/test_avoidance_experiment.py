@@ -77,7 +77,12 @@ def test_a_batched_row_equals_the_single_env_loop(mode, layout, scenario, law):
     gains = AvoidanceGains()
     if layout == "crossing":  # the law before the braking governor, which collides here: counts, not zeros
         gains = AvoidanceGains(
-            braking_deceleration=None, damping_gain=(20.0, 20.0), safety_margin=0.0, prediction_horizon=0.0
+            braking_deceleration=None,
+            damping_gain=(20.0, 20.0),
+            safety_margin=0.0,
+            prediction_horizon=0.0,
+            barrier_weight=0.1,
+            slot_fade_radius=None,
         )
     kwargs = script.env_kwargs(mode, layout, scenario, 0.05, 6.0)
     batched = script.configuration(kwargs, law, 3, gains)

@@ -12,7 +12,9 @@ from baselines.pbc_avoidance import (
     avoidance_input,
     avoidance_storage,
     barrier_derivatives,
+    barrier_field,
     pair_barrier,
+    slot_fade,
 )
 from baselines.pbc_position_follower import point_acceleration, point_velocity, position_tracking_input
 from baselines.pbc_stabilizer import StabilizerGains, stabilizer_input
@@ -22,6 +24,8 @@ from pbc_envs.references import CircleReference
 
 PARAMS = dynamics.RobotParams()
 GAINS = AvoidanceGains()
+#: The barrier before the slot fade (and the stronger barrier it allowed): the earlier laws' tests pin it.
+BEFORE_FADE = {"barrier_weight": 0.1, "slot_fade_radius": None}
 RADIUS = formation_v1.body_radius(PARAMS)
 
 
@@ -35,7 +39,7 @@ def test_barrier_is_c2_vanishes_beyond_detection_and_blows_up_at_contact():
     beyond = g >= delta
     assert np.all(value[beyond] == 0) and np.all(first[beyond] == 0) and np.all(second[beyond] == 0)
     edge = barrier_derivatives(np.array([delta * (1 - 1e-6)]), GAINS)
-    assert max(abs(float(x[0])) for x in edge) < 1e-7  # β, β', β'' → 0 at g = δ: C²
+    assert max(abs(float(x[0])) for x in edge) < 1e-6 * GAINS.barrier_weight  # β, β', β'' → 0 at g = δ: C²
     assert np.all(np.diff(value[~beyond]) < 0)
     near = barrier_derivatives(np.array([2e-3, 4e-3]) * delta, GAINS)[0]
     assert near[0] > 1e4 and near[0] / near[1] > 7.5  # ~ (δ/g)³ as g → 0
@@ -51,8 +55,9 @@ def test_gains_are_validated(field, bad):
 # --- the closed loop along solve_ivp: the leader under its law, every follower under the avoidance law ------------
 
 
-def _closed_loop(offsets, obstacles, leader_law, avoid=True):
-    """``f(t, x)`` of n = 1 + len(offsets) robots; the followers sense every other robot and every obstacle."""
+def _closed_loop(offsets, obstacles, leader_law, avoid=True, fade=False):
+    """``f(t, x)`` of n = 1 + len(offsets) robots; the followers sense every other robot and every obstacle
+    (``fade``: the leader's row, first of every follower's, fades at the follower's slot)."""
     n = 1 + len(offsets)
     stab, track, reference = StabilizerGains(), TrackerGains(), CircleReference()
 
@@ -78,6 +83,11 @@ def _closed_loop(offsets, obstacles, leader_law, avoid=True):
         valid = np.ones((n - 1, n - 1 + len(obstacles)), dtype=bool)
         return np.array(centres), np.array(velocities), np.array(contact), valid
 
+    slots = None
+    if fade:
+        slots = np.full((n - 1, n - 1 + len(obstacles), 2), np.nan)
+        slots[:, 0] = offsets  # the leader is every follower's first body
+
     def field(t, x):
         states = x.reshape(n, 5)
         u = np.empty((n, 2))
@@ -89,7 +99,7 @@ def _closed_loop(offsets, obstacles, leader_law, avoid=True):
         acceleration = np.broadcast_to(point_acceleration(theta_l, nu_l, leader_rate[3:], PARAMS.d), target.shape)
         q, nu = states[1:, :3], states[1:, 3:]
         if avoid:
-            u[1:] = avoidance_input(q, nu, target, velocity, acceleration, *bodies(states), GAINS, PARAMS)
+            u[1:] = avoidance_input(q, nu, target, velocity, acceleration, *bodies(states), GAINS, PARAMS, slots=slots)
         else:
             u[1:] = position_tracking_input(q, nu, target, velocity, acceleration, GAINS, PARAMS)
         return dynamics.vector_field(states, u, PARAMS).ravel()
@@ -102,7 +112,7 @@ def _closed_loop(offsets, obstacles, leader_law, avoid=True):
         velocity = np.broadcast_to(point_velocity(theta_l, nu_l, PARAMS.d), target.shape)
         centres, _, contact, valid = bodies(states)
         own = avoidance_storage(
-            states[1:, :3], states[1:, 3:], target, velocity, centres, contact, valid, GAINS, PARAMS
+            states[1:, :3], states[1:, 3:], target, velocity, centres, contact, valid, GAINS, PARAMS, slots=slots
         )
         pairs = pair_barrier(states[1:, :2], np.full(n - 1, RADIUS), GAINS)
         return float(own.sum() - GAINS.position_weight * np.triu(pairs, 1).sum())
@@ -116,8 +126,8 @@ def _clearance(x, n, obstacles):
     return float(min(robot.min(), obstacle.min(initial=np.inf)))
 
 
-def _integrate(start, offsets, obstacles, leader_law, seconds, avoid=True):
-    field, storage = _closed_loop(offsets, obstacles, leader_law, avoid)
+def _integrate(start, offsets, obstacles, leader_law, seconds, avoid=True, fade=False):
+    field, storage = _closed_loop(offsets, obstacles, leader_law, avoid, fade)
     times = np.linspace(0.0, seconds, int(seconds * 50) + 1)
     solution = solve_ivp(field, (0.0, seconds), start.ravel(), "DOP853", t_eval=times, rtol=1e-10, atol=1e-10)
     n = len(start)
@@ -158,12 +168,14 @@ def test_storage_never_rises_and_no_contact_where_the_plain_law_collides(start, 
     assert GAINS.position_weight * floor <= storages[0] * (1 + 1e-9)
 
 
-def test_crossing_under_a_tracking_leader_keeps_the_joint_storage_monotone():
-    """No obstacles, the leader on the circle (moving throughout): S never rises for every leader motion."""
+@pytest.mark.parametrize("fade", [False, True], ids=["plain-barrier", "slot-fade"])
+def test_crossing_under_a_tracking_leader_keeps_the_joint_storage_monotone(fade):
+    """No obstacles, the leader on the circle (moving throughout): S never rises for every leader motion, with the
+    leader's barrier faded at the slots too (it is still a function of the pair's relative position)."""
     start = np.array([[1.0, 0.0, np.pi / 2, 0.0, 0.0], [4.0, 3.0, 0.0, 0.0, 0.0], [-2.0, 3.0, 0.0, 0.0, 0.0]])
     offsets = np.array([[-3.0, -3.0], [3.0, -3.0]])  # crossing: each follower starts near the other's slot
     _, plain, _ = _integrate(start, offsets, np.zeros((0, 3)), "track", 20.0, avoid=False)
-    solution, clearance, storages = _integrate(start, offsets, np.zeros((0, 3)), "track", 20.0)
+    solution, clearance, storages = _integrate(start, offsets, np.zeros((0, 3)), "track", 20.0, fade=fade)
     assert solution.success
     assert np.max(np.diff(storages)) <= 1e-9 * storages[0]
     assert plain.min() < 0 < clearance.min()  # the plain law collides, this one does not
@@ -210,10 +222,19 @@ def test_for_env_refuses_what_it_cannot_do():
         PBCFormation.for_env(formation_v0.parallel_env(follower_observation="leader_state"), avoidance=True)
 
 
-@pytest.mark.parametrize("keep_slots", [True, False])
-def test_keep_slots_leaves_the_formation_equilibrium_alone(keep_slots):
+@pytest.mark.parametrize(
+    ("gains", "kept"),
+    [
+        (AvoidanceGains(keep_slots=True, slot_fade_radius=None), True),
+        (AvoidanceGains(), True),  # the slot fade (default)
+        (AvoidanceGains(slot_fade_radius=None), False),
+    ],
+    ids=["keep-slots", "slot-fade", "neither"],
+)
+def test_keep_slots_and_the_slot_fade_leave_the_formation_equilibrium_alone(gains, kept):
     """The paper's stabilizing slots are 0.15 m from the leader's body: with keep_slots the leader pair's δ is that
-    gap and the law at the slot is the leader-tracking law's; without, the barrier pushes the follower off it."""
+    gap, with the slot fade its reach shrinks to it at the slot, and the law at the slot is the leader-tracking law's;
+    with neither, the barrier pushes the follower off it."""
     env = formation_v1.parallel_env(mode="stabilize", follower_observation="leader_state")
     offsets = env.offsets
     states = {"leader": np.zeros(5)}
@@ -221,17 +242,63 @@ def test_keep_slots_leaves_the_formation_equilibrium_alone(keep_slots):
         states[name] = np.array([offset[0], offset[1], 0.3, 0.0, 0.0])
     observations, infos = env.reset(seed=0, options={"states": states})
     assert 0.1 < infos["follower_0"]["min_clearance"] < 0.2  # the slot's gap: 2√2 − 2R = 0.15 m
-    avoiding = PBCFormation.for_env(env, avoidance=True, avoidance_gains=AvoidanceGains(keep_slots=keep_slots))
+    avoiding = PBCFormation.for_env(env, avoidance=True, avoidance_gains=gains)
     tracking = PBCFormation.for_env(env, follower_law="leader-tracking")
     names = env.followers
     batch = np.stack([observations[name] for name in names])
     v0 = env.v0_observations(observations)
     u_avoid = avoiding.follower.control(batch)
     u_track = tracking.follower.control(np.stack([v0[name] for name in names]))
-    if keep_slots:
+    if kept:
         np.testing.assert_allclose(u_avoid, u_track, atol=1e-9)
     else:
         assert np.max(np.abs(u_avoid - u_track)) > 1.0
+
+
+def test_the_slot_fades_terms_match_finite_differences_and_vanish_at_the_slot():
+    """Φ, ∇Φ and d/dt ∇Φ of barrier_field with faded rows: ∇Φ against central differences of Φ, d/dt ∇Φ against
+    those of ∇Φ along the motion (ṗ_i, ċ_j); at the slot the faded pair's terms are 0; beyond E the plain barrier."""
+    rng = np.random.default_rng(0)
+    n, m = 400, 2
+    p, p_dot = rng.uniform(-2.0, 2.0, (n, 2)), rng.normal(size=(n, 2))
+    centres, velocities = rng.uniform(-2.0, 2.0, (n, m, 2)), rng.normal(size=(n, m, 2))
+    contact, valid = np.full((n, m), 0.5), np.ones((n, m), dtype=bool)
+    slots = np.full((n, m, 2), np.nan)  # row 0 faded at a slot near the start's relative position, row 1 plain
+    slots[:, 0] = p - centres[:, 0] + rng.normal(scale=0.5, size=(n, 2))
+
+    def field(p, centres):
+        return barrier_field(p, p_dot, centres, velocities, contact, valid, GAINS, slots=slots)
+
+    potential, gradient, rate, _ = field(p, centres)
+    apart = np.min(np.hypot(*np.moveaxis(p[:, None] - centres, -1, 0)) - contact, axis=1) > 0.05
+    eps = 1e-6
+    numeric = np.stack(
+        [(field(p + eps * e, centres)[0] - field(p - eps * e, centres)[0]) / (2 * eps) for e in np.eye(2)], axis=-1
+    )
+    np.testing.assert_allclose(numeric[apart], gradient[apart], rtol=1e-6, atol=1e-6)
+    ahead, behind = (
+        field(p + eps * p_dot, centres + eps * velocities),
+        field(p - eps * p_dot, centres - eps * velocities),
+    )
+    np.testing.assert_allclose(((ahead[1] - behind[1]) / (2 * eps))[apart], rate[apart], rtol=1e-5, atol=1e-5)
+    assert np.any(slots[:, 0, 0] != 0) and np.ptp(potential[apart]) > 1.0  # the barrier was active
+    # at the slot (a gap of 0.3 m, inside δ) the faded barrier is 0 with its derivatives; 1.5 E away, the plain one
+    slot = np.array([[[0.8 + 0.3, 0.0]]])
+    one = (np.zeros((1, 1, 2)), np.zeros((1, 1, 2)), np.full((1, 1), 0.8), np.ones((1, 1), dtype=bool), GAINS)
+    at_slot = barrier_field(slot[:, 0], np.ones((1, 2)), one[0], *one[1:], slots=slot)
+    assert float(at_slot[0][0]) == 0.0 and not np.any(at_slot[1]) and not np.any(at_slot[2])
+    far = slot[:, 0] + np.array([[0.0, 1.5 * GAINS.slot_fade_radius]])
+    faded, plain = (barrier_field(far, np.ones((1, 2)), *one, slots=s_)[:3] for s_ in (slot, None))
+    for a, b in zip(faded, plain, strict=True):
+        np.testing.assert_array_equal(a, b)
+    value, _, _ = slot_fade(np.array([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [2.0, 0.0]]), np.zeros((4, 2)), 1.0)
+    np.testing.assert_allclose(value, [0.0, 1 - 0.75**3, 1.0, 1.0])
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.inf, 1e3, True])
+def test_slot_fade_radius_is_validated(bad):
+    with pytest.raises(ValueError, match="slot_fade_radius"):
+        AvoidanceGains(slot_fade_radius=bad)
 
 
 def test_with_obstacles_and_a_moving_leader_the_joint_storage_follows_its_balance():
@@ -369,7 +436,11 @@ def test_crossing_starts_that_collided_before_no_longer_collide(mode):
     seeds = CROSSING_COLLIDED[mode]
     kwargs = {"mode": mode, "layout": "crossing", "dt": 0.05, "follower_observation": "leader_state"}
     old = AvoidanceGains(
-        braking_deceleration=None, damping_gain=(20.0, 20.0), safety_margin=0.0, prediction_horizon=0.0
+        braking_deceleration=None,
+        damping_gain=(20.0, 20.0),
+        safety_margin=0.0,
+        prediction_horizon=0.0,
+        **BEFORE_FADE,
     )
     before = formation_episodes(
         None, kwargs | {"max_cycles": 160}, seeds, "tuned", version="v1", avoidance=True, avoidance_gains=old
@@ -401,12 +472,32 @@ def test_combined_starts_that_collided_before_the_margin_no_longer_collide(mode,
     from experiments.avoidance import env_kwargs
 
     kwargs = env_kwargs(mode, layout, "combined", 0.05, seconds)
-    old = AvoidanceGains(safety_margin=0.0, prediction_horizon=0.0)
+    old = AvoidanceGains(safety_margin=0.0, prediction_horizon=0.0, **BEFORE_FADE)
     before = formation_episodes(None, kwargs, seeds, "tuned", version="v1", avoidance=True, avoidance_gains=old)
     assert all(before["collided"])  # the law without them collides in each, within 3 s
     longer = env_kwargs(mode, layout, "combined", 0.05, max(seconds, 8.0))
     after = formation_episodes(None, longer, seeds, "tuned", version="v1", avoidance=True)
     assert not any(after["collided"]) and min(after["min_clearance"]) > 0  # the default law in none, over 8 s
+    assert after["failures"] == 0
+
+
+# Starts (``experiments/avoidance.py``'s seeds) in which the law before the slot fade (κ = 0.1 m², no fade) brought a
+# follower into contact with the leader: track ``crossing`` nominal at dt = 0.01 (seed 69, 33 steps) and
+# ``combined`` at dt = 0.05 (seed 28, 4 steps) of the shipped table before this change (the first at 4.1 s, the
+# second later in its 60 s episode).
+FADE_COLLIDED = [("nominal", 0.01, 69, 8.0), ("combined", 0.05, 28, 60.0)]
+
+
+@pytest.mark.parametrize(("scenario", "dt", "seed", "seconds"), FADE_COLLIDED, ids=lambda x: str(x))
+def test_crossing_starts_that_collided_before_the_slot_fade_no_longer_collide(scenario, dt, seed, seconds):
+    from agents.formation.followers import formation_episodes
+    from experiments.avoidance import env_kwargs
+
+    kwargs = env_kwargs("track", "crossing", scenario, dt, seconds)
+    old = AvoidanceGains(**BEFORE_FADE)
+    before = formation_episodes(None, kwargs, [seed], "tuned", version="v1", avoidance=True, avoidance_gains=old)
+    after = formation_episodes(None, kwargs, [seed], "tuned", version="v1", avoidance=True)
+    assert all(before["collided"]) and not any(after["collided"]) and min(after["min_clearance"]) > 0
     assert after["failures"] == 0
 
 

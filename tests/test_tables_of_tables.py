@@ -118,6 +118,18 @@ def test_the_traction_worlds_residuals_train_half_their_robots_on_the_nominal_pl
     gated = agent_flags("residual-tuned-sac-guarded-gated", "track", "randomized-traction")
     assert "--nominal-share" not in gated and gated[gated.index("--slip-gate") + 1] == "0.3"
 
+    # the traction world's ungated stabilizing residual acts with a wider residual than the no-slip world's
+    def scale(agent: str, scenario: str) -> str:
+        flags = agent_flags(agent, "stabilize", scenario)
+        return flags[flags.index("--residual-scale") + 1]
+
+    assert scale("residual-tuned-sac-guarded", "randomized-traction") == "0.2"
+    assert (
+        scale("residual-tuned-sac-guarded", "randomized")
+        == scale("residual-tuned-sac-guarded-gated", "randomized-traction")
+        == "0.05"
+    )
+
 
 def test_every_agent_row_is_compared_with_its_own_base():
     from agents.protocol.compare import AGENTS, LAST, base_of

@@ -130,6 +130,12 @@ SAC_RESIDUAL = {
 #: 0.90 / 0.86 m on ``randomized-traction`` against the base's 1.36 m, but 0.186 / 0.170 m at nominal against its
 #: 0.134 m, so the no-harm selection would keep the base (runs stopped there).
 TRACTION_NOMINAL_SHARE = ["--nominal-share", "0.5"]
+#: The traction world's stabilizing residuals act with residual scale 0.2 (the no-slip world's 0.05 is a quarter of
+#: it): the guarded SAC residual at 0.05 (five seeds, 0.25 M steps) took 4–8 % off its base on ``wet`` and
+#: ``lagging-motors`` and kept improving to its last step in three seeds. A pilot at 0.2 (seed 0, 0.5 M steps, 269 s)
+#: reached selection RMSE 0.686 m on ``randomized-traction`` (base 1.558 m) and 0.559 m at nominal (base 0.849 m),
+#: still falling at its last step.
+TRACTION_STABILIZE_SCALE = "0.2"
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
     "residual-tuned": ("ppo", {
@@ -275,7 +281,8 @@ class Args:
 def agent_flags(agent: str, task: str, training_scenario: str) -> list[str]:
     """The agent's ``pbc-train`` arguments for ``task`` (:data:`AGENTS`); a residual trained on
     ``randomized-traction`` takes :data:`TRACTION_NOMINAL_SHARE` instead of its own nominal share, but a slip-gated
-    one none (on the nominal plant it executes its base whatever it learns)."""
+    one none (on the nominal plant it executes its base whatever it learns); the ungated stabilizing ones act with
+    the residual scale :data:`TRACTION_STABILIZE_SCALE`."""
     flags = list(AGENTS[agent][1][task])
     if training_scenario == "randomized-traction" and agent.startswith("residual"):
         if "--nominal-share" in flags:
@@ -283,6 +290,8 @@ def agent_flags(agent: str, task: str, training_scenario: str) -> list[str]:
             del flags[at : at + 2]
         if "--slip-gate" not in flags:
             flags += TRACTION_NOMINAL_SHARE
+            if task == "stabilize":
+                flags[flags.index("--residual-scale") + 1] = TRACTION_STABILIZE_SCALE
     return flags
 
 
