@@ -398,17 +398,20 @@ class AvoidanceGains(PositionTrackingGains):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        braking = self.braking_deceleration
-        if braking is not None and not (
-            isinstance(braking, int | float | np.floating)
-            and not isinstance(braking, bool)
-            and np.isfinite(braking)
-            and 0.0 < braking <= MAX_BRAKING_DECELERATION
+        for name, high, unit, off in (
+            ("braking_deceleration", MAX_BRAKING_DECELERATION, "m/s²", "no braking governor"),
+            ("slot_fade_radius", MAX_DETECTION_DISTANCE, "m", "no fade"),
         ):
-            raise ValueError(
-                f"AvoidanceGains.braking_deceleration must be None (no braking governor) or lie in "
-                f"(0, {MAX_BRAKING_DECELERATION:g}] m/s², got {braking!r}"
-            )
+            value = getattr(self, name)
+            if value is not None and not (
+                isinstance(value, int | float | np.floating)
+                and not isinstance(value, bool)
+                and np.isfinite(value)
+                and 0.0 < value <= high
+            ):
+                raise ValueError(
+                    f"AvoidanceGains.{name} must be None ({off}) or lie in (0, {high:g}] {unit}, got {value!r}"
+                )
         for name, high in (
             ("barrier_weight", MAX_BARRIER_WEIGHT),
             ("detection_distance", MAX_DETECTION_DISTANCE),
@@ -429,17 +432,6 @@ class AvoidanceGains(PositionTrackingGains):
                 and 0.0 <= value <= high
             ):
                 raise ValueError(f"AvoidanceGains.{name} must lie in [0, {high:g}] {unit}, got {value!r}")
-        fade = self.slot_fade_radius
-        if fade is not None and not (
-            isinstance(fade, int | float | np.floating)
-            and not isinstance(fade, bool)
-            and np.isfinite(fade)
-            and 0.0 < fade <= MAX_DETECTION_DISTANCE
-        ):
-            raise ValueError(
-                f"AvoidanceGains.slot_fade_radius must be None (no fade) or lie in (0, {MAX_DETECTION_DISTANCE:g}] m, "
-                f"got {fade!r}"
-            )
         if not isinstance(self.keep_slots, bool):
             raise TypeError(f"AvoidanceGains.keep_slots must be a bool, got {self.keep_slots!r}")
 
@@ -685,6 +677,16 @@ def avoidance_input(
     )
 
 
+def _terms_at_rest(q, nu, target, target_velocity, centres, contact, valid, gains, params, detection, slots):
+    """:func:`avoidance_terms` with no target acceleration and every body at rest: ν*, hence Ĥ and ȳ, needs neither
+    (only ν̇* does)."""
+    zeros = np.zeros_like(target_velocity)
+    return avoidance_terms(
+        q, nu, target, target_velocity, zeros, centres, np.zeros_like(centres), contact, valid, gains, params,
+        detection, slots,
+    )  # fmt: skip
+
+
 def avoidance_storage(
     q: NDArray,
     nu: NDArray,
@@ -703,21 +705,8 @@ def avoidance_storage(
     ν* does not depend on the bodies' velocities (only ν̇* does), so none are needed. The joint storage S of the
     module docstring is the sum of these with each robot pair counted once (:func:`pair_barrier`).
     """
-    zeros = np.zeros_like(target_velocity)
-    gamma, _, z, potential, _ = avoidance_terms(
-        q,
-        nu,
-        target,
-        target_velocity,
-        zeros,
-        centres,
-        np.zeros_like(centres),
-        contact,
-        valid,
-        gains,
-        params,
-        detection,
-        slots,
+    gamma, _, z, potential, _ = _terms_at_rest(
+        q, nu, target, target_velocity, centres, contact, valid, gains, params, detection, slots
     )
     error = q[..., :2] - target
     shaped = gains.position_weight * (0.5 * np.sum(error * error, axis=-1) + potential)
@@ -738,22 +727,7 @@ def avoidance_output(
     slots: NDArray | None = None,
 ) -> NDArray[np.float64]:
     """The passive output ȳ = ν − ν*, shape (N, 2)."""
-    zeros = np.zeros_like(target_velocity)
-    gamma, _, _, _, _ = avoidance_terms(
-        q,
-        nu,
-        target,
-        target_velocity,
-        zeros,
-        centres,
-        np.zeros_like(centres),
-        contact,
-        valid,
-        gains,
-        params,
-        detection,
-        slots,
-    )
+    gamma = _terms_at_rest(q, nu, target, target_velocity, centres, contact, valid, gains, params, detection, slots)[0]
     return passive_output(nu, gamma, params)
 
 
