@@ -134,7 +134,9 @@ TRACTION_NOMINAL_SHARE = ["--nominal-share", "0.5"]
 #: it): the guarded SAC residual at 0.05 (five seeds, 0.25 M steps) took 4–8 % off its base on ``wet`` and
 #: ``lagging-motors`` and kept improving to its last step in three seeds. A pilot at 0.2 (seed 0, 0.5 M steps, 269 s)
 #: reached selection RMSE 0.686 m on ``randomized-traction`` (base 1.558 m) and 0.559 m at nominal (base 0.849 m),
-#: still falling at its last step.
+#: still falling at its last step. Five seeds at 0.2 and 0.75 M steps (``--tasks stabilize --timesteps 1500000``,
+#: 901 ± 219 s a run, two at a time): IQM against the base nominal −11.9 %, ``wet`` −16.0 %, ``lagging-motors``
+#: −19.1 %, ``ice`` −60.9 % (at 0.05: −4.3 %, −7.0 %, −8.1 %, −29.8 %), no seed worse than its base by more than 0.2 %.
 TRACTION_STABILIZE_SCALE = "0.2"
 #: agent name -> (algorithm, its ``pbc-train`` arguments per task).
 AGENTS: dict[str, tuple[str, dict[str, list[str]]]] = {
