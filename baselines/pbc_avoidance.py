@@ -524,6 +524,8 @@ def barrier_field(
     normal_rate = (relative - normal * along) / distance[..., None]
     argument, jacobian, curvature = clearance, normal, normal_rate
     if slots is not None:
+        if gains.slot_fade_radius is None:
+            raise ValueError("slots fade the barrier at the slots: they need AvoidanceGains.slot_fade_radius, got None")
         # ĝ = g/σ with σ = σ_s + (1 − σ_s) φ(Δ − r), σ_s = (|r| − contact)/δ (module docstring, "Slot fade")
         faded = np.all(np.isfinite(slots), axis=-1)
         delta = gains.detection_distance if detection is None else np.asarray(detection, dtype=np.float64)

@@ -301,6 +301,14 @@ def test_slot_fade_radius_is_validated(bad):
         AvoidanceGains(slot_fade_radius=bad)
 
 
+def test_slots_without_a_fade_radius_are_refused_by_name():
+    one = (np.zeros((1, 1, 2)), np.zeros((1, 1, 2)), np.full((1, 1), 0.8), np.ones((1, 1), dtype=bool))
+    with pytest.raises(ValueError, match="slot_fade_radius"):
+        barrier_field(
+            np.ones((1, 2)), np.ones((1, 2)), *one, AvoidanceGains(slot_fade_radius=None), slots=np.ones((1, 1, 2))
+        )
+
+
 def test_with_obstacles_and_a_moving_leader_the_joint_storage_follows_its_balance():
     """dS/dt = Σ_i[−ȳᵢᵀCȳᵢ − k_p k_e zᵢᵀσ(zᵢ)] + k_p Σ_i ∇Φᵢ^obsᵀ ṗ_L (module docstring), integrated alongside the
     closed loop: the residual is what the guarantee lacks with obstacles and a moving formation."""
