@@ -240,8 +240,9 @@ as the plain barrier beyond E). :math:`\beta(\hat g)` is still ≥ 0, a function
 The law needs :math:`\nabla\hat g = n/\sigma - g\nabla\sigma/\sigma^2` and, for ν̇*,
 :math:`(\nabla^2\hat g)\dot r` (:func:`slot_fade` gives φ's terms; tested against finite differences). Only the
 leader's row fades (in the env the leader's row is known; a sensed follower's slot is not). Along the paper
-layout's radial approach the faded barrier is 0 for the last ≈ 0.2 m before the slot and then rises, but its
-gradient points *towards* the slot (the reach grows with |u|), so the approach meets no hill there.
+layout's radial approach (the slot 0.15 m from the leader's body) the faded barrier is 0 for the last ≈ 0.2 m before
+the slot and peaks at β ≈ 0.2 (κ = 0.3 m²) 0.7 m out, where its gradient points *towards* the slot (the reach grows
+with |u|); ½|e|² + β rises monotonically away from the slot along that line, so the approach meets no hill there.
 
 **In the env** (:class:`AvoidanceFollower`, ``PBCFormation.for_env(env, avoidance=True)`` on a
 :mod:`pbc_envs.formation_v1` env with ``follower_observation="leader_state"``): the law acts on the follower's
