@@ -494,12 +494,10 @@ def slot_fade(slot_error: NDArray, slot_error_rate: NDArray, radius: float) -> t
     y = np.maximum(1.0 - x, 0.0)
     value = 1.0 - y**3
     first, second = 3.0 * y**2, -6.0 * y  # dφ/dx, d²φ/dx²
-    gradient = (2.0 * scale * first)[..., None] * slot_error
+    slope = (2.0 * scale * first)[..., None]  # ∇φ = 2 φ'(x) u / E²
     along = np.sum(slot_error * slot_error_rate, axis=-1, keepdims=True)
-    rate = (4.0 * scale**2 * second)[..., None] * slot_error * along + (2.0 * scale * first)[
-        ..., None
-    ] * slot_error_rate
-    return value, gradient, rate
+    rate = (4.0 * scale**2 * second)[..., None] * slot_error * along + slope * slot_error_rate
+    return value, slope * slot_error, rate
 
 
 def barrier_field(
